@@ -1,0 +1,1 @@
+"""Ground-side processes: the ground station, the recorder and replay front ends."""

@@ -1,0 +1,162 @@
+"""Point-mass flight model of the paper (Eqs. 1–6): atmosphere, drag, input limits, RK4.
+
+State arrays have shape ``(N, 6)`` with columns ``[x, y, z, V, χ, γ]`` (metres, m/s,
+radians; x north, y east, z up — DESIGN §3). Input arrays have shape ``(N, 3)`` with
+columns ``[φ, L, T]`` (rad, N, N). Everything is vectorised over the leading vehicle axis
+and pure: functions take state and parameters and return new arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uavlink.airframe import Airframe
+
+__all__ = [
+    "G",
+    "STATE_DIM",
+    "air_density",
+    "derivative",
+    "drag",
+    "dynamic_pressure",
+    "level_trim",
+    "limit_inputs",
+    "lift_max",
+    "step",
+    "velocity",
+]
+
+FloatArray = NDArray[np.float64]
+
+G = 9.80665  # standard gravity, m/s²
+STATE_DIM = 6
+X, Y, Z, V, CHI, GAMMA = range(6)
+PHI, LIFT, THRUST = range(3)
+
+# ISA troposphere (0–11 km): T = T0 − L h, p = p0 (T/T0)^(g/(R L)), ρ = p/(R T).
+_T0_K = 288.15
+_P0_PA = 101325.0
+_LAPSE_K_PER_M = 0.0065
+_R_AIR = 287.05287
+_ISA_EXPONENT = G / (_R_AIR * _LAPSE_K_PER_M)
+_MIN_SPEED_MPS = 1.0  # guards Eqs. 5–6 against division by zero far outside the envelope
+_MIN_COS_GAMMA = 1e-3
+
+
+def air_density(altitude_m: FloatArray | float) -> FloatArray:
+    """ISA troposphere density in kg/m³; altitudes are clamped to [−1 km, 11 km]."""
+    h = np.clip(np.asarray(altitude_m, dtype=np.float64), -1000.0, 11000.0)
+    temperature = _T0_K - _LAPSE_K_PER_M * h
+    pressure = _P0_PA * (temperature / _T0_K) ** _ISA_EXPONENT
+    return np.asarray(pressure / (_R_AIR * temperature))
+
+
+def dynamic_pressure(altitude_m: FloatArray | float, speed_mps: FloatArray | float) -> FloatArray:
+    """q̄ = ½ ρ(z) V², in Pa."""
+    speed = np.asarray(speed_mps, dtype=np.float64)
+    return np.asarray(0.5 * air_density(altitude_m) * speed * speed)
+
+
+def drag(
+    altitude_m: FloatArray | float,
+    speed_mps: FloatArray | float,
+    lift_n: FloatArray | float,
+    airframe: Airframe,
+) -> FloatArray:
+    """Drag polar ``D = q̄ S (C_D0 + K C_L²)`` with ``C_L = L / (q̄ S)``, in N."""
+    qs = dynamic_pressure(altitude_m, np.maximum(speed_mps, _MIN_SPEED_MPS)) * airframe.wing_area_m2
+    lift = np.asarray(lift_n, dtype=np.float64)
+    return np.asarray(qs * airframe.cd0 + airframe.induced_drag_k * lift * lift / qs)
+
+
+def lift_max(altitude_m: FloatArray | float, speed_mps: FloatArray | float, airframe: Airframe) -> FloatArray:
+    """Largest lift the airframe can make: min(q̄ S C_L,max, n_max m g), in N."""
+    aero = dynamic_pressure(altitude_m, speed_mps) * airframe.wing_area_m2 * airframe.cl_max
+    return np.asarray(np.minimum(aero, airframe.load_factor_max * airframe.mass_kg * G))
+
+
+def limit_inputs(state: FloatArray, inputs: FloatArray, airframe: Airframe) -> FloatArray:
+    """Clamp ``[φ, L, T]`` to what the airframe can do at ``state`` (bank, C_L/load, thrust).
+
+    Non-finite inputs become the nearest safe value (0 bank, 0 lift, 0 thrust is *not*
+    safe, so NaN lift/thrust become the level-flight trim); the vehicle process relies on
+    this so that a peer's NaN never reaches the integrator.
+    """
+    inputs = np.array(inputs, dtype=np.float64, copy=True)
+    bad = ~np.isfinite(inputs)
+    if bad.any():
+        trim = level_trim(state, airframe)
+        inputs = np.where(bad, trim, inputs)
+    inputs[:, PHI] = np.clip(inputs[:, PHI], -airframe.bank_max_rad, airframe.bank_max_rad)
+    inputs[:, LIFT] = np.clip(inputs[:, LIFT], 0.0, lift_max(state[:, Z], state[:, V], airframe))
+    inputs[:, THRUST] = np.clip(inputs[:, THRUST], 0.0, airframe.thrust_max_n)
+    return inputs
+
+
+def level_trim(state: FloatArray, airframe: Airframe) -> FloatArray:
+    """Inputs ``[0, m g cos γ, D + m g sin γ]`` that hold the current V, χ, γ (Eqs. 4–6 = 0)."""
+    m = airframe.mass_kg
+    lift = m * G * np.cos(state[:, GAMMA])
+    thrust = drag(state[:, Z], state[:, V], lift, airframe) + m * G * np.sin(state[:, GAMMA])
+    return np.stack([np.zeros_like(lift), lift, np.clip(thrust, 0.0, airframe.thrust_max_n)], axis=1)
+
+
+def derivative(state: FloatArray, inputs: FloatArray, airframe: Airframe) -> FloatArray:
+    """Right-hand side of Eqs. 1–6 for held inputs ``[φ, L, T]``; shape ``(N, 6)``."""
+    z = state[:, Z]
+    speed = np.maximum(state[:, V], _MIN_SPEED_MPS)
+    chi = state[:, CHI]
+    gamma = state[:, GAMMA]
+    phi = inputs[:, PHI]
+    lift = inputs[:, LIFT]
+    thrust = inputs[:, THRUST]
+    m = airframe.mass_kg
+    cos_gamma = np.cos(gamma)
+    sin_gamma = np.sin(gamma)
+    out = np.empty_like(state)
+    out[:, X] = speed * np.cos(chi) * cos_gamma  # Eq. 1
+    out[:, Y] = speed * np.sin(chi) * cos_gamma  # Eq. 2
+    out[:, Z] = speed * sin_gamma  # Eq. 3
+    out[:, V] = -G * sin_gamma + (thrust - drag(z, speed, lift, airframe)) / m  # Eq. 4
+    out[:, CHI] = lift * np.sin(phi) / (m * speed * np.maximum(cos_gamma, _MIN_COS_GAMMA))  # Eq. 5
+    out[:, GAMMA] = (lift * np.cos(phi) - m * G * cos_gamma) / (m * speed)  # Eq. 6
+    return out
+
+
+def step(
+    state: FloatArray,
+    inputs: FloatArray,
+    dt_s: float,
+    airframe: Airframe,
+    substeps: int = 1,
+) -> FloatArray:
+    """Advance ``state`` by ``dt_s`` with inputs held (zero-order hold), RK4 in ``substeps``.
+
+    Inputs are clamped by :func:`limit_inputs` once, at the start of the interval. χ is
+    wrapped to [−π, π) afterwards.
+    """
+    if substeps < 1:
+        raise ValueError("substeps must be >= 1")
+    held = limit_inputs(state, inputs, airframe)
+    h = dt_s / substeps
+    s = np.array(state, dtype=np.float64, copy=True)
+    for _ in range(substeps):
+        k1 = derivative(s, held, airframe)
+        k2 = derivative(s + 0.5 * h * k1, held, airframe)
+        k3 = derivative(s + 0.5 * h * k2, held, airframe)
+        k4 = derivative(s + h * k3, held, airframe)
+        s = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    s[:, CHI] = (s[:, CHI] + np.pi) % (2.0 * np.pi) - np.pi
+    return s
+
+
+def velocity(state: FloatArray) -> FloatArray:
+    """Inertial velocity ``(N, 3)`` from ``[V, χ, γ]`` (Eqs. 1–3)."""
+    speed = state[:, V]
+    chi = state[:, CHI]
+    gamma = state[:, GAMMA]
+    cos_gamma = np.cos(gamma)
+    return np.stack(
+        [speed * np.cos(chi) * cos_gamma, speed * np.sin(chi) * cos_gamma, speed * np.sin(gamma)], axis=1
+    )
