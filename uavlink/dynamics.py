@@ -40,16 +40,19 @@ _P0_PA = 101325.0
 _LAPSE_K_PER_M = 0.0065
 _R_AIR = 287.05287
 _ISA_EXPONENT = G / (_R_AIR * _LAPSE_K_PER_M)
+_RHO0 = _P0_PA / (_R_AIR * _T0_K)
 _MIN_SPEED_MPS = 1.0  # guards Eqs. 5–6 against division by zero far outside the envelope
 _MIN_COS_GAMMA = 1e-3
 
 
 def air_density(altitude_m: FloatArray | float) -> FloatArray:
-    """ISA troposphere density in kg/m³; altitudes are clamped to [−1 km, 11 km]."""
-    h = np.clip(np.asarray(altitude_m, dtype=np.float64), -1000.0, 11000.0)
-    temperature = _T0_K - _LAPSE_K_PER_M * h
-    pressure = _P0_PA * (temperature / _T0_K) ** _ISA_EXPONENT
-    return np.asarray(pressure / (_R_AIR * temperature))
+    """ISA troposphere density in kg/m³; altitudes are clamped to [−1 km, 11 km].
+
+    ``ρ = p / (R T)`` with ``T = T0 − L h`` and ``p = p0 (T/T0)^(g/(R L))``, written as the
+    single power ``ρ0 (T/T0)^(g/(R L) − 1)``.
+    """
+    h = np.minimum(np.maximum(altitude_m, -1000.0), 11000.0)
+    return np.asarray(_RHO0 * (1.0 - (_LAPSE_K_PER_M / _T0_K) * h) ** (_ISA_EXPONENT - 1.0))
 
 
 def dynamic_pressure(altitude_m: FloatArray | float, speed_mps: FloatArray | float) -> FloatArray:
@@ -70,7 +73,9 @@ def drag(
     return np.asarray(qs * airframe.cd0 + airframe.induced_drag_k * lift * lift / qs)
 
 
-def lift_max(altitude_m: FloatArray | float, speed_mps: FloatArray | float, airframe: Airframe) -> FloatArray:
+def lift_max(
+    altitude_m: FloatArray | float, speed_mps: FloatArray | float, airframe: Airframe
+) -> FloatArray:
     """Largest lift the airframe can make: min(q̄ S C_L,max, n_max m g), in N."""
     aero = dynamic_pressure(altitude_m, speed_mps) * airframe.wing_area_m2 * airframe.cl_max
     return np.asarray(np.minimum(aero, airframe.load_factor_max * airframe.mass_kg * G))
@@ -99,12 +104,13 @@ def level_trim(state: FloatArray, airframe: Airframe) -> FloatArray:
     m = airframe.mass_kg
     lift = m * G * np.cos(state[:, GAMMA])
     thrust = drag(state[:, Z], state[:, V], lift, airframe) + m * G * np.sin(state[:, GAMMA])
-    return np.stack([np.zeros_like(lift), lift, np.clip(thrust, 0.0, airframe.thrust_max_n)], axis=1)
+    return np.stack(
+        [np.zeros_like(lift), lift, np.clip(thrust, 0.0, airframe.thrust_max_n)], axis=1
+    )
 
 
 def derivative(state: FloatArray, inputs: FloatArray, airframe: Airframe) -> FloatArray:
     """Right-hand side of Eqs. 1–6 for held inputs ``[φ, L, T]``; shape ``(N, 6)``."""
-    z = state[:, Z]
     speed = np.maximum(state[:, V], _MIN_SPEED_MPS)
     chi = state[:, CHI]
     gamma = state[:, GAMMA]
@@ -114,13 +120,17 @@ def derivative(state: FloatArray, inputs: FloatArray, airframe: Airframe) -> Flo
     m = airframe.mass_kg
     cos_gamma = np.cos(gamma)
     sin_gamma = np.sin(gamma)
+    qs = (0.5 * airframe.wing_area_m2) * air_density(state[:, Z]) * speed * speed
+    drag_n = qs * airframe.cd0 + airframe.induced_drag_k * lift * lift / qs  # drag polar
+    horizontal = speed * cos_gamma
+    m_speed = m * speed
     out = np.empty_like(state)
-    out[:, X] = speed * np.cos(chi) * cos_gamma  # Eq. 1
-    out[:, Y] = speed * np.sin(chi) * cos_gamma  # Eq. 2
+    out[:, X] = horizontal * np.cos(chi)  # Eq. 1
+    out[:, Y] = horizontal * np.sin(chi)  # Eq. 2
     out[:, Z] = speed * sin_gamma  # Eq. 3
-    out[:, V] = -G * sin_gamma + (thrust - drag(z, speed, lift, airframe)) / m  # Eq. 4
-    out[:, CHI] = lift * np.sin(phi) / (m * speed * np.maximum(cos_gamma, _MIN_COS_GAMMA))  # Eq. 5
-    out[:, GAMMA] = (lift * np.cos(phi) - m * G * cos_gamma) / (m * speed)  # Eq. 6
+    out[:, V] = (thrust - drag_n) / m - G * sin_gamma  # Eq. 4
+    out[:, CHI] = lift * np.sin(phi) / (m_speed * np.maximum(cos_gamma, _MIN_COS_GAMMA))  # Eq. 5
+    out[:, GAMMA] = (lift * np.cos(phi) - m * G * cos_gamma) / m_speed  # Eq. 6
     return out
 
 
@@ -158,5 +168,6 @@ def velocity(state: FloatArray) -> FloatArray:
     gamma = state[:, GAMMA]
     cos_gamma = np.cos(gamma)
     return np.stack(
-        [speed * np.cos(chi) * cos_gamma, speed * np.sin(chi) * cos_gamma, speed * np.sin(gamma)], axis=1
+        [speed * np.cos(chi) * cos_gamma, speed * np.sin(chi) * cos_gamma, speed * np.sin(gamma)],
+        axis=1,
     )

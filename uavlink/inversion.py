@@ -19,7 +19,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.airframe import Airframe
-from uavlink.dynamics import CHI, GAMMA, LIFT, PHI, THRUST, V, Z, G, drag, dynamic_pressure, lift_max
+from uavlink.dynamics import (
+    CHI,
+    GAMMA,
+    LIFT,
+    PHI,
+    THRUST,
+    V,
+    Z,
+    G,
+    drag,
+    dynamic_pressure,
+    lift_max,
+)
 from uavlink.frames import matrix_from_quaternion, quaternion_multiply, wind_axes, wind_quaternion
 
 __all__ = [
@@ -134,7 +146,9 @@ def invert(u: FloatArray, state: FloatArray, airframe: Airframe) -> Inversion:
     lift = m * np.hypot(a_chi, a_gamma)
     bank = np.abs(phi) > airframe.bank_max_rad
     phi_c = np.clip(phi, -airframe.bank_max_rad, airframe.bank_max_rad)
-    lift = np.where(bank, m * np.maximum(a_chi * np.sin(phi_c) + a_gamma * np.cos(phi_c), 0.0), lift)
+    lift = np.where(
+        bank, m * np.maximum(a_chi * np.sin(phi_c) + a_gamma * np.cos(phi_c), 0.0), lift
+    )
     phi = phi_c
     flags |= np.where(bank, Saturation.BANK, 0)
 
@@ -153,22 +167,30 @@ def invert(u: FloatArray, state: FloatArray, airframe: Airframe) -> Inversion:
     thrust = np.clip(thrust, 0.0, airframe.thrust_max_n)
 
     inputs = np.stack([phi, lift, thrust], axis=1)
-    return Inversion(inputs=inputs, saturation=flags, achieved=acceleration(state, inputs, airframe))
+    return Inversion(
+        inputs=inputs, saturation=flags, achieved=acceleration(state, inputs, airframe)
+    )
 
 
-def lift_from_aoa(alpha_rad: FloatArray, altitude_m: FloatArray, speed_mps: FloatArray, airframe: Airframe) -> FloatArray:
+def lift_from_aoa(
+    alpha_rad: FloatArray, altitude_m: FloatArray, speed_mps: FloatArray, airframe: Airframe
+) -> FloatArray:
     """``L = q̄ S C_Lα α`` with ``0 ≤ C_L ≤ C_L,max`` (the model has no negative lift)."""
     cl = np.clip(airframe.lift_slope_per_rad * np.asarray(alpha_rad), 0.0, airframe.cl_max)
     return np.asarray(dynamic_pressure(altitude_m, speed_mps) * airframe.wing_area_m2 * cl)
 
 
-def aoa_from_lift(lift_n: FloatArray, altitude_m: FloatArray, speed_mps: FloatArray, airframe: Airframe) -> FloatArray:
+def aoa_from_lift(
+    lift_n: FloatArray, altitude_m: FloatArray, speed_mps: FloatArray, airframe: Airframe
+) -> FloatArray:
     """``α = L / (q̄ S C_Lα)``, the inverse of :func:`lift_from_aoa` below ``C_L,max``."""
     qs = dynamic_pressure(altitude_m, np.maximum(speed_mps, 1.0)) * airframe.wing_area_m2
     return np.asarray(np.asarray(lift_n) / (qs * airframe.lift_slope_per_rad))
 
 
-def attitude_setpoint(state: FloatArray, inputs: FloatArray, airframe: Airframe) -> tuple[FloatArray, FloatArray]:
+def attitude_setpoint(
+    state: FloatArray, inputs: FloatArray, airframe: Airframe
+) -> tuple[FloatArray, FloatArray]:
     """``[φ, L, T]`` → (body quaternion ``(N, 4)``, thrust fraction ``(N,)``) for SET_ATTITUDE_TARGET.
 
     The body attitude is the wind attitude (yaw χ, pitch γ, bank φ) pitched up by the
@@ -177,12 +199,16 @@ def attitude_setpoint(state: FloatArray, inputs: FloatArray, airframe: Airframe)
     alpha = aoa_from_lift(inputs[:, LIFT], state[:, Z], state[:, V], airframe)
     q_wind = wind_quaternion(state[:, CHI], state[:, GAMMA], inputs[:, PHI])
     half = 0.5 * alpha
-    q_alpha = np.stack([np.cos(half), np.zeros_like(half), np.sin(half), np.zeros_like(half)], axis=1)
+    q_alpha = np.stack(
+        [np.cos(half), np.zeros_like(half), np.sin(half), np.zeros_like(half)], axis=1
+    )
     thrust = np.clip(inputs[:, THRUST] / airframe.thrust_max_n, 0.0, 1.0)
     return quaternion_multiply(q_wind, q_alpha), thrust
 
 
-def bank_and_aoa(q: FloatArray, chi: FloatArray, gamma: FloatArray) -> tuple[FloatArray, FloatArray]:
+def bank_and_aoa(
+    q: FloatArray, chi: FloatArray, gamma: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Bank φ and angle of attack α of body attitude ``q`` relative to the wind axes (χ, γ).
 
     ``R_wind(χ, γ, 0)ᵀ R(q) = R_x(φ) R_y(α)`` exactly for attitudes built by
@@ -203,5 +229,7 @@ def inputs_from_attitude_setpoint(
     """The vehicle's side of DESIGN §5: (``q``, thrust ∈ [0, 1]) → ``[φ, L, T]`` (unclamped φ)."""
     phi, alpha = bank_and_aoa(q, state[:, CHI], state[:, GAMMA])
     lift = lift_from_aoa(alpha, state[:, Z], state[:, V], airframe)
-    thrust = np.clip(np.asarray(thrust_fraction, dtype=np.float64), 0.0, 1.0) * airframe.thrust_max_n
+    thrust = (
+        np.clip(np.asarray(thrust_fraction, dtype=np.float64), 0.0, 1.0) * airframe.thrust_max_n
+    )
     return np.stack([phi, lift, thrust], axis=1)

@@ -1,0 +1,220 @@
+"""The batch engine: a whole scenario in one process, vectorised over vehicles and links.
+
+Per control tick ``k`` (``t_k = k Δt``): every vehicle publishes its state sample; each
+receiver picks its delayed neighbour samples (:mod:`uavlink.delay`); the control law
+(:mod:`uavlink.control`) gives ``u``; Eqs. 8–10 (:mod:`uavlink.inversion`) give the held
+inputs; RK4 (:mod:`uavlink.dynamics`) advances to ``t_{k+1}``. With a :class:`LogWriter`
+it writes the DESIGN §8 topics this engine can produce.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uavlink.control import NeighbourSamples, formation_law
+from uavlink.delay import DelayBuffer, LinkDelays, choose_samples, link_keys
+from uavlink.dynamics import step, velocity
+from uavlink.inversion import Saturation, invert
+from uavlink.keys import key, vehicle_key
+from uavlink.log import LogWriter, run_metadata
+from uavlink.messages import Control, FormationCommand, Link, LinkSample, Obstacles, Sphere, State
+from uavlink.scenario import Scenario
+from uavlink.topology import links
+
+__all__ = ["BatchEngine", "BatchResult", "run_batch"]
+
+FloatArray = NDArray[np.float64]
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass(frozen=True, slots=True)
+class BatchResult:
+    """Outcome of a batch run: final state ``(N, 6)``, ticks flown, wall time, saturation."""
+
+    final_state: FloatArray
+    ticks: int
+    wall_s: float
+    saturated_samples: int
+    control_samples: int
+
+
+class BatchEngine:
+    """Holds the evolving state of one batch run; :meth:`run` flies it to the end."""
+
+    def __init__(self, scenario: Scenario, *, log: LogWriter | None = None, swarm: str = "batch") -> None:
+        self.scenario = scenario
+        self.log = log
+        self.swarm = swarm
+        sc = scenario
+        self.ids = np.array(sc.vehicle_ids, dtype=np.int64)
+        n = len(self.ids)
+        self.state = sc.initial_states()
+        self.dt = sc.period_ms / 1000.0
+        if sc.gains.collision_scope == "all":
+            full = np.ones((n, n), dtype=np.int64) - np.eye(n, dtype=np.int64)
+            self.receiver, self.sender = links(full)
+            self.consensus_w = sc.adjacency[self.receiver, self.sender].astype(np.float64)
+            self.collision_w = np.ones(len(self.receiver))
+        else:
+            self.receiver, self.sender = links(sc.adjacency)
+            self.consensus_w = np.ones(len(self.receiver))
+            self.collision_w = np.ones(len(self.receiver))
+        self.keys = link_keys(self.ids[self.receiver], self.ids[self.sender])
+        self.delays = LinkDelays(sc.delay, self.keys, sc.seed, self.dt)
+        lookback = int(np.ceil(max(sc.delay.max_delay_s(), self.dt) / self.dt)) + 1
+        # Lost samples are skipped toward older ones; 64 extra ticks bound that search.
+        self.buffer = DelayBuffer(n, lookback + (64 if sc.delay.loss > 0 else 1))
+        self.obstacle_c = np.array([o.centre_m for o in sc.obstacles], dtype=np.float64).reshape(-1, 3)
+        self.obstacle_r = np.array([o.radius_m for o in sc.obstacles], dtype=np.float64)
+        self.formation_index = -1
+        self.offsets = np.zeros((n, 3))
+        self.u0 = np.zeros(3)
+        # Per receiver, the consensus links to log on vehicle/<id>/link.
+        self._logged_links = [np.flatnonzero((self.receiver == i) & (self.consensus_w > 0)) for i in range(n)]
+
+    def _command_formations(self, tick: int, t: float) -> None:
+        sc = self.scenario
+        due = sc.active_formation(t)
+        if due == self.formation_index:
+            return
+        self.formation_index = due
+        item = sc.schedule[due]
+        self.offsets = sc.formation_offsets(item.formation)
+        if self.log is not None:
+            p0, v0 = sc.reference(item.t_s)
+            frame = sc.formations[item.formation].offsets_m
+            cmd = FormationCommand(
+                id=due + 1,
+                name=item.formation,
+                t_start=item.t_s,
+                offsets={str(i): off.tolist() for i, off in zip(self.ids, self.offsets, strict=True)},
+                offsets_frame={str(i): list(frame[int(i)]) for i in self.ids},
+                p0=p0.tolist(),
+                v0=v0.tolist(),
+            )
+            self.log.write(key(self.swarm, "ground/formation"), cmd, t)
+        _ = tick
+
+    def run(self, progress: ProgressFn | None = None, *, ticks: int | None = None) -> BatchResult:
+        sc = self.scenario
+        total = sc.ticks if ticks is None else ticks
+        started = time.perf_counter()
+        log = self.log
+        if log is not None:
+            spheres = [Sphere(c=list(o.centre_m), r=o.radius_m) for o in sc.obstacles]
+            log.write(key(self.swarm, "obstacles"), Obstacles(t=0.0, spheres=spheres), 0.0)
+        saturated = 0
+        n = len(self.ids)
+        for k in range(total + 1):
+            t = k * sc.period_ms / 1000.0
+            vel = velocity(self.state)
+            self.buffer.push(k, np.concatenate([self.state[:, :3], vel], axis=1))
+            if log is not None:
+                self._log_state(k, t, vel)
+            if k == total:
+                break
+            self._command_formations(k, t)
+            tau = np.maximum(self.delays.advance(k), self.dt)
+            choice = choose_samples(k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest)
+            samples = self.buffer.gather(choice.sample_tick, self.sender)
+            has = (choice.sample_tick >= 0).astype(np.float64)
+            neighbours = NeighbourSamples(
+                receiver=self.receiver,
+                p=samples[:, :3],
+                v=samples[:, 3:],
+                offsets=self.offsets[self.sender],
+                consensus=self.consensus_w * has,
+                collision=self.collision_w * has,
+                age_s=(k - choice.sample_tick) * self.dt,
+            )
+            p0, v0 = sc.reference(t)
+            out = formation_law(
+                self.state[:, :3], vel, self.offsets, p0, v0, self.u0, neighbours, sc.gains,
+                self.obstacle_c, self.obstacle_r,
+            )  # fmt: skip
+            inv = invert(out.u, self.state, sc.airframe)
+            flags = inv.saturation | out.limited
+            saturated += int(np.count_nonzero(flags))
+            if log is not None:
+                self._log_control(k, t, out, inv.inputs, inv.achieved, flags)
+                self._log_links(k, t, tau, choice.sample_tick, choice.lost)
+            self.state = step(self.state, inv.inputs, self.dt, sc.airframe, sc.physics_substeps)
+            if progress is not None and (k % 50 == 0):
+                progress(k, total)
+        if progress is not None:
+            progress(total, total)
+        return BatchResult(
+            final_state=self.state,
+            ticks=total,
+            wall_s=time.perf_counter() - started,
+            saturated_samples=saturated,
+            control_samples=total * n,
+        )
+
+    # -- logging (per-vehicle payloads; only with a log) ------------------------------------
+
+    def _log_state(self, k: int, t: float, vel: FloatArray) -> None:
+        assert self.log is not None
+        pos = self.state[:, :3].tolist()
+        vl = vel.tolist()
+        for i, sysid in enumerate(self.ids.tolist()):
+            msg = State(sysid=sysid, seq=k, t=t, p=pos[i], v=vl[i])
+            self.log.write(vehicle_key(self.swarm, sysid, "state"), msg, t)
+
+    def _log_control(self, k: int, t: float, out: object, inputs: FloatArray, achieved: FloatArray, flags: NDArray[np.int64]) -> None:
+        assert self.log is not None
+        u, u_g, u_o, u_r = (np.asarray(getattr(out, name)).tolist() for name in ("u", "u_G", "u_O", "u_R"))
+        ach = achieved.tolist()
+        inp = inputs.tolist()
+        fid = self.formation_index + 1
+        for i, sysid in enumerate(self.ids.tolist()):
+            mask = int(flags[i])
+            msg = Control(
+                sysid=sysid, seq=k, t=t, formation_id=fid, u=u[i], u_G=u_g[i], u_O=u_o[i], u_R=u_r[i],
+                u_achieved=ach[i], phi=inp[i][0], L=inp[i][1], T=inp[i][2], saturation=mask,
+                saturated=Saturation.names(mask),
+            )  # fmt: skip
+            self.log.write(vehicle_key(self.swarm, sysid, "control"), msg, t)
+
+    def _log_links(self, k: int, t: float, tau: FloatArray, sample_tick: NDArray[np.int64], lost: NDArray[np.int64]) -> None:
+        assert self.log is not None
+        period_ms = self.scenario.period_ms
+        for i, sysid in enumerate(self.ids.tolist()):
+            entries = []
+            for e in self._logged_links[i].tolist():
+                s = int(sample_tick[e])
+                sample_t = s * period_ms / 1000.0 if s >= 0 else None
+                entries.append(
+                    LinkSample(
+                        id=int(self.ids[self.sender[e]]),
+                        sample_t=sample_t,
+                        delay_s=None if sample_t is None else (k - s) * period_ms / 1000.0,
+                        tau_s=float(tau[e]),
+                        lost=int(lost[e]),
+                        dropped=bool(lost[e] > 0),
+                    )
+                )
+            self.log.write(vehicle_key(self.swarm, sysid, "link"), Link(sysid=sysid, seq=k, t=t, neighbours=entries), t)
+
+
+def run_batch(
+    scenario: Scenario, log_path: str | None, *, progress: ProgressFn | None = None, swarm: str = "batch"
+) -> BatchResult:
+    """Fly ``scenario`` with the batch engine, writing an MCAP log to ``log_path`` if given."""
+    if log_path is None:
+        return BatchEngine(scenario, swarm=swarm).run(progress)
+    with LogWriter(log_path) as log:
+        log.metadata(
+            "uavlink.run",
+            run_metadata(
+                scenario_name=scenario.name, scenario_text=scenario.text, seed=scenario.seed, engine="batch",
+                swarm=swarm, epoch_ns=log.epoch_ns, duration_s=scenario.duration_s,
+                control_period_s=scenario.control_period_s,
+            ),
+        )  # fmt: skip
+        return BatchEngine(scenario, log=log, swarm=swarm).run(progress)

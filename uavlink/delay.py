@@ -1,0 +1,210 @@
+"""Communication delay and loss per link (DESIGN §4, §7): τ(t) profiles and delay buffers.
+
+Randomness is counter-based: every draw is a hash of ``(seed, link, tick)``, so the batch
+engine (all links at once) and a formation agent (only its own incoming links, in its
+own process) draw exactly the same delays and losses, whatever the evaluation order.
+
+Selection rule (DESIGN §4/§7): at tick ``k`` (time ``t_k = k Δt``) a receiver uses the
+newest sample of the sender stamped at or before ``t_k − τ(t_k)`` that was not lost, and
+never one younger than one control period (``s ≤ k − 1``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "DELAY_PROFILES",
+    "DelayBuffer",
+    "DelayProfile",
+    "LinkDelays",
+    "SampleChoice",
+    "choose_samples",
+    "hash_uniform",
+    "link_keys",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+DELAY_PROFILES = ("constant", "sinusoid", "random-walk", "trace")
+_M64 = (1 << 64) - 1
+_SALT_WALK = 0x5741_4C4B
+_SALT_LOSS = 0x4C4F_5353
+_SALT_PHASE = 0x5048_4153
+
+
+def _splitmix64(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    with np.errstate(over="ignore"):
+        z = x + np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return z ^ (z >> np.uint64(31))
+
+
+def hash_uniform(seed: int, salt: int, keys: IntArray, counter: IntArray | int) -> FloatArray:
+    """Uniform draws in [0, 1) from ``(seed, salt, key, counter)``; broadcasts keys/counter."""
+    base = _splitmix64(np.array([(seed * 0x100000001B3 + salt) & _M64], dtype=np.uint64))
+    k = np.asarray(keys, dtype=np.int64).astype(np.uint64)
+    c = np.asarray(counter, dtype=np.int64).astype(np.uint64)
+    h = _splitmix64(_splitmix64(base ^ k) ^ c)
+    return np.asarray((h >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53)))
+
+
+def link_keys(receiver_ids: IntArray, sender_ids: IntArray) -> IntArray:
+    """A stable integer per directed link, from vehicle ids (not array indices)."""
+    return np.asarray(receiver_ids, dtype=np.int64) * (1 << 20) + np.asarray(
+        sender_ids, dtype=np.int64
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class DelayProfile:
+    """τ(t) of every link, plus a per-sample loss probability.
+
+    ``constant``: τ = ``tau_s``. ``sinusoid``: ``tau_s + amplitude_s sin(2π t / period_s
+    + φ_link)`` with a seeded phase per link. ``random-walk``: starts at ``tau_s``, moves by
+    ``walk_std_s · √Δt · N(0, 1)`` per tick, reflected into ``[min_s, max_s]``. ``trace``:
+    piecewise-linear in ``trace`` = ((t, τ), ...), held past its ends. τ is never below one
+    control period (the engine raises it).
+    """
+
+    kind: str = "constant"
+    tau_s: float = 0.5
+    amplitude_s: float = 0.0
+    period_s: float = 10.0
+    walk_std_s: float = 0.1
+    min_s: float = 0.0
+    max_s: float = 2.0
+    trace: tuple[tuple[float, float], ...] = ()
+    loss: float = 0.0
+
+    def max_delay_s(self) -> float:
+        """Upper bound of τ(t) over all time (sizes the delay buffers)."""
+        if self.kind == "constant":
+            return self.tau_s
+        if self.kind == "sinusoid":
+            return self.tau_s + abs(self.amplitude_s)
+        if self.kind == "random-walk":
+            return self.max_s
+        return max((tau for _, tau in self.trace), default=self.tau_s)
+
+
+@dataclass
+class LinkDelays:
+    """τ(t_k) of a set of links, advanced tick by tick (the random walk has memory).
+
+    ``keys`` from :func:`link_keys`; call :meth:`advance` once per tick, in order.
+    """
+
+    profile: DelayProfile
+    keys: IntArray
+    seed: int
+    period_s: float
+    tau: FloatArray = field(init=False)
+    tick: int = field(init=False, default=-1)
+
+    def __post_init__(self) -> None:
+        self.tau = np.full(len(self.keys), self.profile.tau_s, dtype=np.float64)
+        if self.profile.kind == "random-walk":
+            self.tau = np.clip(self.tau, self.profile.min_s, self.profile.max_s)
+
+    def advance(self, tick: int) -> FloatArray:
+        """τ at tick ``tick`` (= previous tick + 1), not yet raised to one period."""
+        if tick != self.tick + 1:
+            raise ValueError(f"LinkDelays.advance: expected tick {self.tick + 1}, got {tick}")
+        self.tick = tick
+        prof = self.profile
+        t = tick * self.period_s
+        if prof.kind == "sinusoid":
+            phase = 2.0 * math.pi * hash_uniform(self.seed, _SALT_PHASE, self.keys, 0)
+            self.tau = prof.tau_s + prof.amplitude_s * np.sin(
+                2.0 * math.pi * t / prof.period_s + phase
+            )
+        elif prof.kind == "random-walk" and tick > 0:
+            u1 = hash_uniform(self.seed, _SALT_WALK, self.keys, 2 * tick)
+            u2 = hash_uniform(self.seed, _SALT_WALK, self.keys, 2 * tick + 1)
+            normal = np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * math.pi * u2)  # Box–Muller
+            self.tau = _reflect(
+                self.tau + prof.walk_std_s * math.sqrt(self.period_s) * normal,
+                prof.min_s,
+                prof.max_s,
+            )
+        elif prof.kind == "trace":
+            times = np.array([p[0] for p in prof.trace])
+            values = np.array([p[1] for p in prof.trace])
+            self.tau = np.full(len(self.keys), float(np.interp(t, times, values)))
+        return self.tau
+
+
+def _reflect(x: FloatArray, lo: float, hi: float) -> FloatArray:
+    width = hi - lo
+    if width <= 0:
+        return np.full_like(x, lo)
+    y = np.mod(x - lo, 2.0 * width)
+    return np.asarray(lo + np.where(y > width, 2.0 * width - y, y))
+
+
+@dataclass(frozen=True, slots=True)
+class SampleChoice:
+    """Which sender sample each link uses at a tick: its tick (−1: none yet), lost count."""
+
+    sample_tick: IntArray
+    lost: IntArray
+
+
+def choose_samples(
+    tick: int,
+    tau_s: FloatArray,
+    period_s: float,
+    keys: IntArray,
+    seed: int,
+    loss: float,
+    oldest_tick: int = 0,
+) -> SampleChoice:
+    """The selection rule of the module docstring, vectorised over links.
+
+    A sample stamped at tick ``s`` on a link is lost with probability ``loss``
+    (``hash(seed, link, s)``); lost samples are skipped toward older ones, but never past
+    ``oldest_tick`` (the receiver's history), where the link reports no sample (−1).
+    """
+    lag = np.maximum(1, np.ceil(np.asarray(tau_s) / period_s - 1e-9).astype(np.int64))
+    s = tick - lag
+    lost = np.zeros(len(s), dtype=np.int64)
+    if loss > 0.0:
+        pending = s >= oldest_tick
+        while pending.any():
+            gone = np.zeros(len(s), dtype=bool)
+            gone[pending] = hash_uniform(seed, _SALT_LOSS, keys[pending], s[pending]) < loss
+            s = np.where(gone, s - 1, s)
+            lost += gone
+            pending = gone & (s >= oldest_tick)
+    s = np.where(s >= oldest_tick, s, -1)
+    return SampleChoice(sample_tick=s, lost=lost)
+
+
+class DelayBuffer:
+    """Ring buffer of every vehicle's published ``[p, v]`` samples, by tick (batch engine).
+
+    ``history`` ticks are kept; ``gather(ticks, senders)`` returns the samples ``(E, 6)``.
+    """
+
+    def __init__(self, n_vehicles: int, history: int) -> None:
+        self._data = np.zeros((history, n_vehicles, 6))
+        self._history = history
+        self.newest = -1
+
+    @property
+    def oldest(self) -> int:
+        return max(0, self.newest - self._history + 1)
+
+    def push(self, tick: int, samples: FloatArray) -> None:
+        self._data[tick % self._history] = samples
+        self.newest = tick
+
+    def gather(self, ticks: IntArray, senders: IntArray) -> FloatArray:
+        return self._data[np.maximum(ticks, 0) % self._history, senders]

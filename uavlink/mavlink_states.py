@@ -1,0 +1,174 @@
+"""Explicit state tables of the vehicle endpoint: arming, flight modes, parameter and mission
+transactions, and the custom-mode numbers on the wire (DESIGN §5, docs/vehicle.md).
+
+Each table is a plain ``dict[(state, event)] -> (next state, result)`` so that tests can
+walk every pair and the docs can print it. A pair missing from a table is a programming
+error (:class:`KeyError`), never a peer's fault: the endpoint only feeds it events it
+has already classified.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+from pymavlink.dialects.v20 import common as mavlink
+
+__all__ = [
+    "ARMING_TABLE",
+    "CUSTOM_MODE",
+    "MISSION_TABLE",
+    "MODE_TABLE",
+    "PARAM_TABLE",
+    "PX4_MAIN_MODE",
+    "ArmEvent",
+    "ArmState",
+    "MissionEvent",
+    "MissionReply",
+    "Mode",
+    "ModeEvent",
+    "ParamEvent",
+    "ParamState",
+    "mode_event_for_request",
+    "mode_from_custom_mode",
+]
+
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+DENIED = mavlink.MAV_RESULT_DENIED
+
+
+class Mode(enum.Enum):
+    """Flight modes. CRUISE: own autopilot holds wings level, speed and altitude."""
+
+    CRUISE = "CRUISE"
+    OFFBOARD = "OFFBOARD"
+
+
+# PX4's custom_mode layout: main mode in bits 16–23, sub mode in bits 24–31. Our modes
+# are reported as PX4 main modes so that MAVSDK (which decodes every non-ArduPilot
+# autopilot the PX4 way) shows them: CRUISE = POSCTL (3), OFFBOARD = OFFBOARD (6).
+PX4_MAIN_MODE: dict[Mode, int] = {Mode.CRUISE: 3, Mode.OFFBOARD: 6}
+CUSTOM_MODE: dict[Mode, int] = {mode: main << 16 for mode, main in PX4_MAIN_MODE.items()}
+
+# PX4 main modes we accept in a request and what they mean here. ALTCTL, POSCTL and
+# every AUTO sub-mode (MAVSDK's hold(), Offboard.stop()) fall back to CRUISE.
+_REQUESTABLE_MAIN_MODES: dict[int, Mode] = {2: Mode.CRUISE, 3: Mode.CRUISE, 4: Mode.CRUISE, 6: Mode.OFFBOARD}
+
+
+def mode_from_custom_mode(value: float) -> Mode | None:
+    """Mode named by a requested custom mode, or ``None`` if it is not one we fly.
+
+    Two encodings are accepted: a full PX4 ``custom_mode`` (main mode in bits 16–23, as in
+    HEARTBEAT and SET_MODE) and a bare main mode 1–255 (DO_SET_MODE's param2 as PX4 reads
+    it, with the sub mode in param3).
+    """
+    if not math.isfinite(value) or value < 0 or value != int(value) or value >= 2**32:
+        return None
+    number = int(value)
+    main = number if number < 256 else (number >> 16) & 0xFF
+    return _REQUESTABLE_MAIN_MODES.get(main)
+
+
+class ModeEvent(enum.Enum):
+    REQUEST_CRUISE = "request CRUISE"
+    REQUEST_OFFBOARD_READY = "request OFFBOARD with a fresh setpoint"
+    REQUEST_OFFBOARD_STALE = "request OFFBOARD without a fresh setpoint"
+    REQUEST_UNKNOWN = "request an unknown mode"
+    SETPOINT_TIMEOUT = "setpoint timeout"
+
+
+def mode_event_for_request(mode: Mode | None, setpoint_fresh: bool) -> ModeEvent:
+    if mode is None:
+        return ModeEvent.REQUEST_UNKNOWN
+    if mode is Mode.CRUISE:
+        return ModeEvent.REQUEST_CRUISE
+    return ModeEvent.REQUEST_OFFBOARD_READY if setpoint_fresh else ModeEvent.REQUEST_OFFBOARD_STALE
+
+
+# (mode, event) -> (next mode, MAV_RESULT for a command, or None where nobody asked).
+MODE_TABLE: dict[tuple[Mode, ModeEvent], tuple[Mode, int | None]] = {
+    (Mode.CRUISE, ModeEvent.REQUEST_CRUISE): (Mode.CRUISE, ACCEPTED),
+    (Mode.CRUISE, ModeEvent.REQUEST_OFFBOARD_READY): (Mode.OFFBOARD, ACCEPTED),
+    (Mode.CRUISE, ModeEvent.REQUEST_OFFBOARD_STALE): (Mode.CRUISE, DENIED),
+    (Mode.CRUISE, ModeEvent.REQUEST_UNKNOWN): (Mode.CRUISE, DENIED),
+    (Mode.CRUISE, ModeEvent.SETPOINT_TIMEOUT): (Mode.CRUISE, None),
+    (Mode.OFFBOARD, ModeEvent.REQUEST_CRUISE): (Mode.CRUISE, ACCEPTED),
+    (Mode.OFFBOARD, ModeEvent.REQUEST_OFFBOARD_READY): (Mode.OFFBOARD, ACCEPTED),
+    (Mode.OFFBOARD, ModeEvent.REQUEST_OFFBOARD_STALE): (Mode.OFFBOARD, ACCEPTED),
+    (Mode.OFFBOARD, ModeEvent.REQUEST_UNKNOWN): (Mode.OFFBOARD, DENIED),
+    (Mode.OFFBOARD, ModeEvent.SETPOINT_TIMEOUT): (Mode.CRUISE, None),
+}
+
+
+class ArmState(enum.Enum):
+    DISARMED = "DISARMED"
+    ARMED = "ARMED"
+
+
+class ArmEvent(enum.Enum):
+    ARM = "arm"
+    DISARM = "disarm"
+    INVALID = "invalid request"  # param1 neither 0 nor 1
+
+
+# The vehicles fly from t = 0 (the paper starts them airborne), so disarming in flight is
+# allowed: it cuts thrust and the vehicle glides under its CRUISE/OFFBOARD lift and bank.
+ARMING_TABLE: dict[tuple[ArmState, ArmEvent], tuple[ArmState, int]] = {
+    (ArmState.DISARMED, ArmEvent.ARM): (ArmState.ARMED, ACCEPTED),
+    (ArmState.DISARMED, ArmEvent.DISARM): (ArmState.DISARMED, ACCEPTED),
+    (ArmState.DISARMED, ArmEvent.INVALID): (ArmState.DISARMED, DENIED),
+    (ArmState.ARMED, ArmEvent.ARM): (ArmState.ARMED, ACCEPTED),
+    (ArmState.ARMED, ArmEvent.DISARM): (ArmState.DISARMED, ACCEPTED),
+    (ArmState.ARMED, ArmEvent.INVALID): (ArmState.ARMED, DENIED),
+}
+
+
+class ParamState(enum.Enum):
+    IDLE = "IDLE"
+    LISTING = "LISTING"  # PARAM_VALUEs of a PARAM_REQUEST_LIST still queued
+
+
+class ParamEvent(enum.Enum):
+    REQUEST_LIST = "PARAM_REQUEST_LIST"
+    LIST_DRAINED = "last PARAM_VALUE of the list sent"
+    READ = "PARAM_REQUEST_READ"
+    SET = "PARAM_SET"
+
+
+# A new PARAM_REQUEST_LIST during a listing restarts it from index 0; READ and SET are
+# answered at once in either state (their PARAM_VALUE jumps the queue).
+PARAM_TABLE: dict[tuple[ParamState, ParamEvent], ParamState] = {
+    (ParamState.IDLE, ParamEvent.REQUEST_LIST): ParamState.LISTING,
+    (ParamState.IDLE, ParamEvent.LIST_DRAINED): ParamState.IDLE,
+    (ParamState.IDLE, ParamEvent.READ): ParamState.IDLE,
+    (ParamState.IDLE, ParamEvent.SET): ParamState.IDLE,
+    (ParamState.LISTING, ParamEvent.REQUEST_LIST): ParamState.LISTING,
+    (ParamState.LISTING, ParamEvent.LIST_DRAINED): ParamState.IDLE,
+    (ParamState.LISTING, ParamEvent.READ): ParamState.LISTING,
+    (ParamState.LISTING, ParamEvent.SET): ParamState.LISTING,
+}
+
+
+class MissionEvent(enum.Enum):
+    REQUEST_LIST = "MISSION_REQUEST_LIST"
+    UPLOAD_EMPTY = "MISSION_COUNT 0"
+    UPLOAD_ITEMS = "MISSION_COUNT > 0"
+    CLEAR_ALL = "MISSION_CLEAR_ALL"
+    REQUEST_ITEM = "MISSION_REQUEST(_INT)"
+
+
+class MissionReply(enum.Enum):
+    COUNT_ZERO = "MISSION_COUNT 0"
+    ACK_ACCEPTED = "MISSION_ACK ACCEPTED"
+    ACK_NO_SPACE = "MISSION_ACK NO_SPACE"
+    ACK_INVALID_SEQUENCE = "MISSION_ACK INVALID_SEQUENCE"
+
+
+# The vehicle holds no mission: one state, and every transaction ends in one reply.
+MISSION_TABLE: dict[MissionEvent, MissionReply] = {
+    MissionEvent.REQUEST_LIST: MissionReply.COUNT_ZERO,
+    MissionEvent.UPLOAD_EMPTY: MissionReply.ACK_ACCEPTED,
+    MissionEvent.UPLOAD_ITEMS: MissionReply.ACK_NO_SPACE,
+    MissionEvent.CLEAR_ALL: MissionReply.ACK_ACCEPTED,
+    MissionEvent.REQUEST_ITEM: MissionReply.ACK_INVALID_SEQUENCE,
+}
