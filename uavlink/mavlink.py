@@ -36,7 +36,7 @@ from uavlink.mavlink_params import (
     DEFAULT_STREAM_RATES_HZ,
     PARAM_IDS,
     STREAM_PARAM_IDS,
-    ParamRejected,
+    ParamRejectedError,
     VehicleSettings,
     get_param,
     param_index,
@@ -192,8 +192,14 @@ class Counters:
     @property
     def errors(self) -> int:
         return (
-            self.bad_frames + self.truncated + self.oversized + self.bad_signature
-            + self.bad_fields + self.clamped + self.wrong_target + self.unsupported
+            self.bad_frames
+            + self.truncated
+            + self.oversized
+            + self.bad_signature
+            + self.bad_fields
+            + self.clamped
+            + self.wrong_target
+            + self.unsupported
         )
 
     @property
@@ -234,7 +240,7 @@ class VehicleEndpoint:
             sig.timestamp = signing_timestamp(config.unix_epoch_s + t_s)
         self._out: list[bytes] = []
         self._events: list[Event] = []
-        self._next_due: dict[str, float] = {name: t_s for name in DEFAULT_STREAM_RATES_HZ}
+        self._next_due: dict[str, float] = dict.fromkeys(DEFAULT_STREAM_RATES_HZ, t_s)
         self._param_queue: list[int] = []
         self._last_setpoint_s: float | None = None
         self._warned_at: dict[str, float] = {}
@@ -327,7 +333,9 @@ class VehicleEndpoint:
 
     def statustext(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (cut to 50 characters)."""
-        self.send_message(mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace")))
+        self.send_message(
+            mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"))
+        )
 
     # --- sending ---------------------------------------------------------------------
 
@@ -349,11 +357,16 @@ class VehicleEndpoint:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
         return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, base, self.custom_mode, status, 3
+            mavlink.MAV_TYPE_FIXED_WING,
+            mavlink.MAV_AUTOPILOT_GENERIC,
+            base,
+            self.custom_mode,
+            status,
+            3,
         )
 
     def autopilot_version(self) -> mavlink.MAVLink_message:
-        major, minor, patch = (int(p) for p in (__version__.split(".") + ["0", "0"])[:3])
+        major, minor, patch = (int(p) for p in [*__version__.split("."), "0", "0"][:3])
         version = (major << 24) | (minor << 16) | (patch << 8) | 0xFF
         return mavlink.MAVLink_autopilot_version_message(
             _CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.config.sysid
@@ -366,7 +379,9 @@ class VehicleEndpoint:
         if name == "SYS_STATUS":
             c = self.counters
             return sys_status_message(
-                c.errors, c.drop_rate_cpct(), (c.bad_signature, c.bad_fields, c.wrong_target, c.setpoint_timeouts)
+                c.errors,
+                c.drop_rate_cpct(),
+                (c.bad_signature, c.bad_fields, c.wrong_target, c.setpoint_timeouts),
             )
         if self._telemetry is None:
             return None
@@ -428,7 +443,9 @@ class VehicleEndpoint:
         if target_system in (0, self.config.sysid) and target_component in (0, self.config.compid):
             return True
         self.counters.wrong_target += 1
-        self._warn("wrong_target", f"ignored {msg.get_type()} for {target_system}/{target_component}")
+        self._warn(
+            "wrong_target", f"ignored {msg.get_type()} for {target_system}/{target_component}"
+        )
         return False
 
     # --- setpoints -------------------------------------------------------------------
@@ -465,7 +482,10 @@ class VehicleEndpoint:
         if not self._for_us(msg):
             return
         mask = msg.type_mask
-        frame_ok = msg.coordinate_frame in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED)
+        frame_ok = msg.coordinate_frame in (
+            mavlink.MAV_FRAME_LOCAL_NED,
+            mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+        )
         if not frame_ok or (mask & _POS_VEL_IGNORE) != _POS_VEL_IGNORE or mask & _ACCEL_BITS:
             self.counters.unsupported += 1
             self._warn("unsupported_setpoint", "only acceleration-only LOCAL_NED targets are flown")
@@ -480,7 +500,9 @@ class VehicleEndpoint:
             self._warn("clamped", f"acceleration {norm:.3g} m/s2 scaled down")
             a_ned *= ACCEL_MAX_MPS2 / norm
         self._last_setpoint_s = self._now
-        self._events.append(AccelerationSetpoint(self._now, np.array([a_ned[0], a_ned[1], -a_ned[2]])))
+        self._events.append(
+            AccelerationSetpoint(self._now, np.array([a_ned[0], a_ned[1], -a_ned[2]]))
+        )
 
     def setpoint_fresh(self, t_s: float) -> bool:
         last = self._last_setpoint_s
@@ -490,7 +512,10 @@ class VehicleEndpoint:
         if self.mode is Mode.OFFBOARD and not self.setpoint_fresh(t_s):
             self.counters.setpoint_timeouts += 1
             self._apply_mode_event(ModeEvent.SETPOINT_TIMEOUT, "setpoint timeout")
-            self._warn("setpoint_timeout", f"no setpoint for {self.settings.setpoint_timeout_s:g} s: CRUISE")
+            self._warn(
+                "setpoint_timeout",
+                f"no setpoint for {self.settings.setpoint_timeout_s:g} s: CRUISE",
+            )
 
     # --- modes and arming (tables in uavlink.mavlink_states) ---------------------------
 
@@ -505,7 +530,13 @@ class VehicleEndpoint:
     def _apply_mode_event(self, event: ModeEvent, reason: str) -> int | None:
         new_mode, result = MODE_TABLE[(self.mode, event)]
         if new_mode is not self.mode:
-            _log.info("sysid %d: mode %s -> %s (%s)", self.config.sysid, self.mode.value, new_mode.value, reason)
+            _log.info(
+                "sysid %d: mode %s -> %s (%s)",
+                self.config.sysid,
+                self.mode.value,
+                new_mode.value,
+                reason,
+            )
             self.mode = new_mode
             self._events.append(ModeChanged(self._now, new_mode, reason))
             self.statustext(mavlink.MAV_SEVERITY_INFO, f"mode {new_mode.value} ({reason})")
@@ -521,25 +552,46 @@ class VehicleEndpoint:
         return result
 
     def _on_set_mode(self, msg: mavlink.MAVLink_message) -> None:
-        if self._for_us(msg, component=False) and msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if (
+            self._for_us(msg, component=False)
+            and msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        ):
             self.request_mode(mode_from_custom_mode(float(msg.custom_mode)), "SET_MODE")
 
     # --- commands (uavlink.mavlink_commands) -------------------------------------------
 
     def _on_command_long(self, msg: mavlink.MAVLink_message) -> None:
         if self._for_us(msg):
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            params = (
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                msg.param5,
+                msg.param6,
+                msg.param7,
+            )
             self._commands.handle(msg, msg.command, params)
 
     def _on_command_int(self, msg: mavlink.MAVLink_message) -> None:
         if self._for_us(msg):
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            params = (
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                float(msg.x),
+                float(msg.y),
+                msg.z,
+            )
             self._commands.handle(msg, msg.command, params)
 
     def ack(self, request: mavlink.MAVLink_message, command: int, result: int) -> None:
         header = request.get_header()
         self.send_message(
-            mavlink.MAVLink_command_ack_message(command, result, 0, 0, header.srcSystem, header.srcComponent)
+            mavlink.MAVLink_command_ack_message(
+                command, result, 0, 0, header.srcSystem, header.srcComponent
+            )
         )
 
     def set_stream_interval(self, message_id: int, interval_us: float) -> int:
@@ -574,8 +626,11 @@ class VehicleEndpoint:
     def _param_value(self, index: int) -> mavlink.MAVLink_message:
         pid = PARAM_IDS[index]
         return mavlink.MAVLink_param_value_message(
-            pid.encode("ascii"), get_param(self.settings, pid), mavlink.MAV_PARAM_TYPE_REAL32,
-            len(PARAM_IDS), index,
+            pid.encode("ascii"),
+            get_param(self.settings, pid),
+            mavlink.MAV_PARAM_TYPE_REAL32,
+            len(PARAM_IDS),
+            index,
         )
 
     def _param_event(self, event: ParamEvent) -> None:
@@ -590,7 +645,10 @@ class VehicleEndpoint:
     def _drain_params(self) -> None:
         if self.param_state is not ParamState.LISTING:
             return
-        batch, self._param_queue = self._param_queue[:PARAM_VALUES_PER_TICK], self._param_queue[PARAM_VALUES_PER_TICK:]
+        batch, self._param_queue = (
+            self._param_queue[:PARAM_VALUES_PER_TICK],
+            self._param_queue[PARAM_VALUES_PER_TICK:],
+        )
         for index in batch:
             self.send_message(self._param_value(index))
         if not self._param_queue:
@@ -632,7 +690,7 @@ class VehicleEndpoint:
         value = float(msg.param_value)
         try:
             self._change_setting(pid, value)
-        except ParamRejected as exc:
+        except ParamRejectedError as exc:
             if not math.isfinite(value):
                 self.counters.bad_fields += 1
             self._warn("param_rejected", f"{pid}: {exc}"[:50])
@@ -668,7 +726,11 @@ class VehicleEndpoint:
         header = msg.get_header()
         mission_type = getattr(msg, "mission_type", 0)
         if reply is MissionReply.COUNT_ZERO:
-            self.send_message(mavlink.MAVLink_mission_count_message(header.srcSystem, header.srcComponent, 0, mission_type))
+            self.send_message(
+                mavlink.MAVLink_mission_count_message(
+                    header.srcSystem, header.srcComponent, 0, mission_type
+                )
+            )
             return
         result = {
             MissionReply.ACK_ACCEPTED: mavlink.MAV_MISSION_ACCEPTED,
@@ -676,7 +738,9 @@ class VehicleEndpoint:
             MissionReply.ACK_INVALID_SEQUENCE: mavlink.MAV_MISSION_INVALID_SEQUENCE,
         }[reply]
         self.send_message(
-            mavlink.MAVLink_mission_ack_message(header.srcSystem, header.srcComponent, result, mission_type)
+            mavlink.MAVLink_mission_ack_message(
+                header.srcSystem, header.srcComponent, result, mission_type
+            )
         )
 
     def _on_timesync(self, msg: mavlink.MAVLink_message) -> None:
@@ -686,5 +750,8 @@ class VehicleEndpoint:
     def _on_ping(self, msg: mavlink.MAVLink_message) -> None:
         if msg.target_system == 0:
             header = msg.get_header()
-            self.send_message(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, header.srcSystem, header.srcComponent))
-
+            self.send_message(
+                mavlink.MAVLink_ping_message(
+                    msg.time_usec, msg.seq, header.srcSystem, header.srcComponent
+                )
+            )

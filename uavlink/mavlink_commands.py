@@ -68,7 +68,10 @@ class CommandHandler:
 
     def _set_mode(self, p: Params) -> int:
         base_mode, custom = p[0], p[1]
-        if not math.isfinite(base_mode) or not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if (
+            not math.isfinite(base_mode)
+            or not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        ):
             return mavlink.MAV_RESULT_DENIED
         return self._ep.request_mode(mode_from_custom_mode(custom), "DO_SET_MODE")
 

@@ -4,7 +4,7 @@
 change: the airframe (every :class:`~uavlink.airframe.Airframe` field), the home
 position, the setpoint timeout, the CRUISE autopilot gains and the stream rates. The
 parameter table maps 16-character ids to fields; :func:`set_param` returns a *new*
-validated settings record (or raises :class:`ParamRejected`), so a PARAM_SET takes effect
+validated settings record (or raises :class:`ParamRejectedError`), so a PARAM_SET takes effect
 by the endpoint swapping its record. All values travel as ``MAV_PARAM_TYPE_REAL32``,
 which reads the same under C-cast and byte-wise parameter encodings (MAVSDK, QGC,
 MAVProxy).
@@ -16,6 +16,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from uavlink.airframe import Airframe
 
@@ -23,7 +24,7 @@ __all__ = [
     "DEFAULT_STREAM_RATES_HZ",
     "PARAM_IDS",
     "STREAM_PARAM_IDS",
-    "ParamRejected",
+    "ParamRejectedError",
     "VehicleSettings",
     "get_param",
     "param_index",
@@ -63,7 +64,7 @@ STREAM_PARAM_IDS: dict[str, str] = {
 MAX_STREAM_RATE_HZ = 1000.0
 
 
-class ParamRejected(ValueError):
+class ParamRejectedError(ValueError):
     """A PARAM_SET value the vehicle will not take (the old value is echoed instead)."""
 
 
@@ -121,7 +122,7 @@ def _airframe_param(name: str) -> tuple[_Getter, _Setter]:
         try:
             airframe = s.airframe.replace(**{name: value})
         except ValueError as exc:
-            raise ParamRejected(str(exc)) from exc
+            raise ParamRejectedError(str(exc)) from exc
         return dataclasses.replace(s, airframe=airframe)
 
     return get, put
@@ -133,8 +134,9 @@ def _settings_param(name: str, low: float, high: float) -> tuple[_Getter, _Sette
 
     def put(s: VehicleSettings, value: float) -> VehicleSettings:
         if not low <= value <= high:
-            raise ParamRejected(f"{name} must be within [{low}, {high}], got {value}")
-        return dataclasses.replace(s, **{name: value})
+            raise ParamRejectedError(f"{name} must be within [{low}, {high}], got {value}")
+        changes: dict[str, Any] = {name: value}
+        return dataclasses.replace(s, **changes)
 
     return get, put
 
@@ -145,7 +147,7 @@ def _stream_param(message: str) -> tuple[_Getter, _Setter]:
 
     def put(s: VehicleSettings, value: float) -> VehicleSettings:
         if not 0.0 <= value <= MAX_STREAM_RATE_HZ:
-            raise ParamRejected(f"stream rate must be within [0, {MAX_STREAM_RATE_HZ}] Hz")
+            raise ParamRejectedError(f"stream rate must be within [0, {MAX_STREAM_RATE_HZ}] Hz")
         return s.with_stream_rate(message, value)
 
     return get, put
@@ -181,9 +183,9 @@ def get_param(settings: VehicleSettings, param_id: str) -> float:
 
 
 def set_param(settings: VehicleSettings, param_id: str, value: float) -> VehicleSettings:
-    """New settings with ``param_id`` set to ``value``; :class:`ParamRejected` if invalid."""
+    """New settings with ``param_id`` set to ``value``; :class:`ParamRejectedError` if invalid."""
     if param_id not in _TABLE:
-        raise ParamRejected(f"no parameter {param_id!r}")
+        raise ParamRejectedError(f"no parameter {param_id!r}")
     if not math.isfinite(value):
-        raise ParamRejected(f"{param_id} must be finite, got {value!r}")
+        raise ParamRejectedError(f"{param_id} must be finite, got {value!r}")
     return _TABLE[param_id][1](settings, float(value))

@@ -52,7 +52,12 @@ CUSTOM_MODE: dict[Mode, int] = {mode: main << 16 for mode, main in PX4_MAIN_MODE
 
 # PX4 main modes we accept in a request and what they mean here. ALTCTL, POSCTL and
 # every AUTO sub-mode (MAVSDK's hold(), Offboard.stop()) fall back to CRUISE.
-_REQUESTABLE_MAIN_MODES: dict[int, Mode] = {2: Mode.CRUISE, 3: Mode.CRUISE, 4: Mode.CRUISE, 6: Mode.OFFBOARD}
+_REQUESTABLE_MAIN_MODES: dict[int, Mode] = {
+    2: Mode.CRUISE,
+    3: Mode.CRUISE,
+    4: Mode.CRUISE,
+    6: Mode.OFFBOARD,
+}
 
 
 def mode_from_custom_mode(value: float) -> Mode | None:

@@ -140,7 +140,9 @@ def build_message(name: str, tel: Telemetry, unix_epoch_s: float) -> mavlink.MAV
     if name == "ATTITUDE_QUATERNION":
         w, x, y, z = (float(c) for c in tel.attitude)
         p, q, r = tel.body_rates
-        return mavlink.MAVLink_attitude_quaternion_message(ms, w, x, y, z, p, q, r, [1.0, 0.0, 0.0, 0.0])
+        return mavlink.MAVLink_attitude_quaternion_message(
+            ms, w, x, y, z, p, q, r, [1.0, 0.0, 0.0, 0.0]
+        )
     if name == "LOCAL_POSITION_NED":
         v = tel.velocity_ned
         return mavlink.MAVLink_local_position_ned_message(
@@ -165,7 +167,11 @@ def build_message(name: str, tel: Telemetry, unix_epoch_s: float) -> mavlink.MAV
         throttle = _clamp_int(100.0 * float(tel.inputs[2]) / s.airframe.thrust_max_n, 0, 100)
         heading = _clamp_int(math.degrees(chi) % 360.0, 0, 359)
         return mavlink.MAVLink_vfr_hud_message(
-            speed, speed * math.cos(gamma), heading, throttle, s.home_alt_m + float(st[2]),
+            speed,
+            speed * math.cos(gamma),
+            heading,
+            throttle,
+            s.home_alt_m + float(st[2]),
             speed * math.sin(gamma),
         )
     if name == "ATTITUDE_TARGET":
@@ -188,8 +194,17 @@ def build_message(name: str, tel: Telemetry, unix_epoch_s: float) -> mavlink.MAV
     if name == "HOME_POSITION":
         lat, lon, alt = s.home_lat_deg, s.home_lon_deg, s.home_alt_m
         return mavlink.MAVLink_home_position_message(
-            _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), 0.0, 0.0, 0.0,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, _clamp_int(tel.t_s * 1e6, 0, 2**64 - 1),
+            _i32(lat * 1e7),
+            _i32(lon * 1e7),
+            _i32(alt * 1000.0),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            _clamp_int(tel.t_s * 1e6, 0, 2**64 - 1),
         )
     if name == "EXTENDED_SYS_STATE":
         return mavlink.MAVLink_extended_sys_state_message(
@@ -198,10 +213,23 @@ def build_message(name: str, tel: Telemetry, unix_epoch_s: float) -> mavlink.MAV
     return None
 
 
-def sys_status_message(errors_comm: int, drop_rate_cpct: int, counts: tuple[int, int, int, int]) -> mavlink.MAVLink_message:
+def sys_status_message(
+    errors_comm: int, drop_rate_cpct: int, counts: tuple[int, int, int, int]
+) -> mavlink.MAVLink_message:
     """SYS_STATUS with the endpoint's counters (see docs/vehicle.md, "Counters")."""
     c1, c2, c3, c4 = (_clamp_int(c, 0, 65535) for c in counts)
     return mavlink.MAVLink_sys_status_message(
-        _SENSORS, _SENSORS, _SENSORS, 0, 65535, -1, -1,
-        _clamp_int(drop_rate_cpct, 0, 10000), _clamp_int(errors_comm, 0, 65535), c1, c2, c3, c4,
+        _SENSORS,
+        _SENSORS,
+        _SENSORS,
+        0,
+        65535,
+        -1,
+        -1,
+        _clamp_int(drop_rate_cpct, 0, 10000),
+        _clamp_int(errors_comm, 0, 65535),
+        c1,
+        c2,
+        c3,
+        c4,
     )
