@@ -220,15 +220,13 @@ def run_vehicle(
                     transport.send(endpoint.data_to_send())
                 if wait <= 0 or stop.requested:
                     break
+            # Zero-order hold over [t, t_next] of what the setpoints received until now ask for.
+            sim.update_control(endpoint.mode, endpoint.armed)
             sim.advance(period)
             t = t_next
-            for event in endpoint.next_events():
-                sim.handle(event)
-            sim.update_control(endpoint.mode, endpoint.armed)
             frames = endpoint.tick(t, sim.telemetry(t))
             for event in endpoint.next_events():  # a failsafe changes the mode in tick()
                 sim.handle(event)
-                sim.update_control(endpoint.mode, endpoint.armed)
             transport.send(frames)
             clock.tick_done(t)
     finally:
