@@ -55,6 +55,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserError as exc:
         print(f"uavlink {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_status
+    except BrokenPipeError:  # `uavlink report --json | head`: the reader went away, fine
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"uavlink {args.command}: interrupted", file=sys.stderr)
         return 130

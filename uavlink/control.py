@@ -37,10 +37,13 @@ class Gains:
     ``alpha``, ``gamma``: Eq. 23 (α, γ > 0). ``k1``, ``sigma_m``: Eq. 21 (k₁ > 0; σ the
     interaction distance). ``k_goal``: Eq. 13 (k; 0 switches u^G off, Eq. 23's navigation
     term already pulls toward the slot). ``eta``, ``rho0_m``, ``n``: Eq. 14 (η, ρ₀, n).
-    ``accel_limit_mps2``: the navigation part ``u^G + u^R`` is scaled to at most this norm
-    before the obstacle term is added, so repulsion keeps priority (paper-notes "Limits").
+    ``accel_limit_mps2``: the formation-keeping part (``u^G`` and Eq. 23 without Eq. 21) is
+    scaled to at most this norm before the collision (Eq. 21) and obstacle (Eq. 14) terms
+    are added, so avoidance keeps priority (paper-notes "Limits").
     ``collision_scope``: which pairs Eq. 21 sums over: ``"neighbours"`` (N_i, the paper)
     or ``"all"`` (every other vehicle, as if sensed on board).
+    ``goal_lookahead_s``: the target ``p_g`` of Eqs. 13–14 is the vehicle's slot this far
+    ahead on the reference, ``p_0(t + T_g) + d_i`` (paper-notes "Obstacle target").
     ``delay_compensation``: ``"reference"`` moves a neighbour sample of age ``a`` forward by
     ``v_0 a`` (what the shared reference moved meanwhile) before Eqs. 21 and 23 use it;
     ``"none"`` uses it as is, the literal Eq. 23, which leaves a steady lag of order
@@ -59,13 +62,15 @@ class Gains:
     obstacles_enabled: bool = True
     collision_scope: str = "neighbours"
     delay_compensation: str = "reference"
+    goal_lookahead_s: float = 10.0
 
 
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
     """Per-vehicle commanded acceleration and its parts (all ``(N, 3)``, m/s²).
 
-    ``u = limit_norm(u_G + u_R) + u_O`` (Eq. 11 with the navigation part limited);
+    ``u = limit_norm(u_G + u_R − u_coll) + u_coll + u_O`` (Eq. 11 with the formation-keeping
+    part limited; ``u_coll`` is Eq. 21's term inside ``u_R``);
     ``limited`` has :data:`Saturation.ACCEL_NORM` where that limit bound.
     """
 
@@ -190,11 +195,14 @@ def formation_law(
         (p - offsets) - p0[None, :] + gains.gamma * (v - v0[None, :])
     )
     u_r = collision + consensus + navigation
-    u_g = gains.k_goal * (goal - p)  # Eq. 13: k ρ(p, p_g) toward the slot
-    u_o = obstacle_field(p, goal, obstacle_centres, obstacle_radii, gains)
-    nav, over = limit_norm(u_g + u_r, gains.accel_limit_mps2)
+    target = goal + gains.goal_lookahead_s * v0[None, :]  # p_g, the slot T_g ahead
+    u_g = gains.k_goal * (target - p)  # Eq. 13: k ρ(p, p_g) toward the target
+    u_o = obstacle_field(p, target, obstacle_centres, obstacle_radii, gains)
+    # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
+    # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
+    nav, over = limit_norm(u_g + consensus + navigation, gains.accel_limit_mps2)
     limited = np.where(over, int(Saturation.ACCEL_NORM), 0).astype(np.int64)
-    return ControlOutput(u=nav + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
+    return ControlOutput(u=nav + collision + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
 
 
 def _sum_per_receiver(values: FloatArray, receiver: IntArray, n: int) -> FloatArray:

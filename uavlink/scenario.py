@@ -411,7 +411,7 @@ def _parse_gains(r: _Reader, table: dict[str, Any]) -> Gains:
             values[name] = r.string(table, key, default, choices=("neighbours", "all"))
         elif name == "delay_compensation":
             values[name] = r.string(table, key, default, choices=("reference", "none"))
-        elif name in {"k_goal", "n"}:
+        elif name in {"k_goal", "n", "goal_lookahead_s"}:
             values[name] = r.number(table, key, default, non_negative=True)
         else:
             values[name] = r.number(table, key, default, positive=True)
@@ -461,14 +461,22 @@ def _parse_delay(r: _Reader, table: dict[str, Any], period: float) -> DelayProfi
 def _shape_offsets(shape: str, spacing: float, ids: list[int]) -> dict[int, tuple[float, float, float]]:
     n = len(ids)
     k = np.arange(n, dtype=np.float64)
-    if shape == "line":  # abreast, centred, left to right in id order
-        pts = np.stack([np.zeros(n), (k - (n - 1) / 2) * spacing, np.zeros(n)], axis=1)
-    elif shape == "column":
-        pts = np.stack([-(k - (n - 1) / 2) * spacing, np.zeros(n), np.zeros(n)], axis=1)
-    elif shape == "v":  # leader at the apex, then alternately right and left, 45° back
-        rank = np.ceil(k / 2)
-        side = np.where(k % 2 == 1, 1.0, -1.0) * (k > 0)
-        arm = rank * spacing / math.sqrt(2.0)
+    # Slots are filled centre-out: the first vehicle at the centre (apex), then alternately
+    # right and left (ahead and behind), so switching between shapes keeps the lateral order
+    # and nobody crosses anybody.
+    rank = np.ceil(k / 2)
+    side = np.where(k % 2 == 1, 1.0, -1.0) * (k > 0)
+    if n % 2 == 0:  # even count: no centre slot, shift by half a spacing
+        lateral = (side * rank - 0.5) * spacing
+    else:
+        lateral = side * rank * spacing
+    if shape == "line":  # abreast
+        pts = np.stack([np.zeros(n), lateral, np.zeros(n)], axis=1)
+    elif shape == "column":  # in trail, the first vehicle in front
+        pts = np.stack([-k * spacing, np.zeros(n), np.zeros(n)], axis=1)
+        pts[:, 0] -= pts[:, 0].mean()
+    elif shape == "v":  # the first vehicle at the apex, arms swept back 45°
+        arm = rank * spacing
         pts = np.stack([-arm, side * arm, np.zeros(n)], axis=1)
         pts[:, 0] -= pts[:, 0].mean()
     elif shape == "circle":

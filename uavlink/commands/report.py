@@ -1,0 +1,42 @@
+"""``uavlink report LOG [--json] [--plots DIR]``: metrics and figures of a run from its log."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from uavlink.errors import UserError
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", help="an MCAP log written by uavlink run or uavlink record")
+    parser.add_argument("--json", action="store_true", help="print the DESIGN §10 report as JSON")
+    parser.add_argument("--plots", metavar="DIR", help="write the paper's figures as PNG into DIR")
+
+
+def run(args: argparse.Namespace) -> int:
+    from uavlink.report import compute_report, load_run, write_plots
+
+    path = Path(args.log)
+    if not path.is_file():
+        raise UserError(f"{path}: no such log file")
+    try:
+        data = load_run(path)
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}") from None
+    except Exception as exc:  # a damaged file: say so in one line, never a traceback
+        raise UserError(f"{path}: cannot read the log ({type(exc).__name__}: {exc})") from None
+    report = compute_report(data)
+    if args.json:
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        from uavlink.commands.summary import print_summary
+
+        print_summary(report)
+    if args.plots:
+        for written in write_plots(data, args.plots):
+            print(f"wrote {written}", file=sys.stderr)
+    return 0

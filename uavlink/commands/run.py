@@ -1,0 +1,83 @@
+"""``uavlink run [SCENARIO]``: fly a scenario, record it to MCAP, print a summary and the log."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from uavlink.errors import UserError
+from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+
+ENGINES = ("batch",)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario", nargs="?", default=DEFAULT_SCENARIO,
+        help=f"a bundled scenario name (see `uavlink scenarios`) or a TOML file (default {DEFAULT_SCENARIO})",
+    )  # fmt: skip
+    parser.add_argument("--engine", choices=ENGINES, default="batch", help="engine (default batch)")
+    parser.add_argument("--log", metavar="PATH", help="MCAP log to write (default logs/<scenario>-<time>.mcap)")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def apply_overrides(scenario: Scenario, seed: int | None, duration: float | None) -> Scenario:
+    if seed is not None:
+        if seed < 0:
+            raise UserError(f"--seed must not be negative, got {seed}")
+        scenario = scenario.replace(seed=seed)
+    if duration is not None:
+        if not duration >= scenario.control_period_s:
+            raise UserError(f"--duration must be at least one control period ({scenario.control_period_s:g} s)")
+        scenario = scenario.replace(duration_s=duration)
+    return scenario
+
+
+def default_log_path(scenario: Scenario) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("logs") / f"{scenario.name}-{stamp}.mcap"
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from uavlink.batch import run_batch
+    from uavlink.commands.summary import print_summary
+    from uavlink.report import compute_report, load_run
+
+    scenario = apply_overrides(load_scenario(args.scenario), args.seed, args.duration)
+    err = Console(stderr=True)
+    for warning in scenario.warnings:
+        err.print(f"[yellow]warning:[/yellow] {scenario.source}: {warning}")
+    log_path = Path(args.log) if args.log else default_log_path(scenario)
+    if log_path.exists() and log_path.is_dir():
+        raise UserError(f"--log {log_path}: is a directory")
+    try:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--log {log_path}: {exc.strerror}") from None
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
+        TimeElapsedColumn(), console=err, disable=args.quiet or not err.is_terminal, transient=True,
+    ) as progress:  # fmt: skip
+        task = progress.add_task(f"{scenario.name} ({args.engine})", total=scenario.ticks, sim="")
+
+        def on_progress(tick: int, total: int) -> None:
+            t = tick * scenario.control_period_s
+            progress.update(task, completed=tick, sim=f"t = {t:6.1f} / {scenario.duration_s:g} s")
+
+        try:
+            result = run_batch(scenario, str(log_path), progress=on_progress)
+        except OSError as exc:
+            raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
+    report = compute_report(load_run(log_path))
+    print_summary(report, Console())
+    print(f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time")
+    print(f"log: {log_path}")
+    sys.stdout.flush()
+    return 0
