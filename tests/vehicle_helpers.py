@@ -178,7 +178,7 @@ class VehicleProcess:
         self.args = [sys.executable, "-m", "vehicles", "vehicle", *args]
         self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(  # noqa: S603
+        self.proc = subprocess.Popen(
             self.args,
             cwd=REPO,
             stdout=subprocess.DEVNULL,

@@ -176,6 +176,7 @@ class Counters:
     """Input statistics. ``errors`` is what SYS_STATUS reports as ``errors_comm``."""
 
     datagrams: int = 0
+    datagrams_rejected: int = 0  # datagrams in which at least one thing was rejected
     frames: int = 0  # frames decoded and accepted
     bad_frames: int = 0  # bad CRC, bad length, bad prefix, bad header
     truncated: int = 0  # datagrams ending in an incomplete frame
@@ -207,8 +208,9 @@ class Counters:
         return self.errors - self.clamped
 
     def drop_rate_cpct(self) -> int:
-        """Rejected inputs per received datagram, in c% (SYS_STATUS ``drop_rate_comm``)."""
-        return min(10000, (10000 * self.rejected) // self.datagrams) if self.datagrams else 0
+        """Datagrams with something rejected, per datagram received, in c% (SYS_STATUS
+        ``drop_rate_comm``)."""
+        return (10000 * self.datagrams_rejected) // self.datagrams if self.datagrams else 0
 
 
 class VehicleEndpoint:
@@ -279,6 +281,13 @@ class VehicleEndpoint:
     def receive(self, data: bytes, t_s: float) -> int:
         """Parse one datagram received at simulation time ``t_s``; return how many frames in
         it were accepted (a caller may treat the sender as a peer only if > 0)."""
+        rejected_before = self.counters.rejected
+        accepted = self._receive(data, t_s)
+        if self.counters.rejected > rejected_before:
+            self.counters.datagrams_rejected += 1
+        return accepted
+
+    def _receive(self, data: bytes, t_s: float) -> int:
         self._now = t_s
         self.counters.datagrams += 1
         if len(data) > MAX_DATAGRAM_BYTES:

@@ -1,0 +1,87 @@
+"""An unchanged third-party client: MAVSDK-Python (the native ``mavsdk`` >= 4 binding) discovers
+the vehicle, streams position and attitude, lists parameters and flies it in Offboard."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+from vehicle_helpers import free_udp_port, running_vehicle
+
+mavsdk = pytest.importorskip("mavsdk", reason="mavsdk is not installed (pip install mavsdk)")
+pytest.importorskip("mavsdk.asyncio", reason="needs the native mavsdk >= 4 binding")
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+
+async def _first(gen):  # type: ignore[no-untyped-def]
+    async for item in gen:
+        await gen.aclose()
+        return item
+    return None
+
+
+async def _fly(push_port: int) -> dict[str, object]:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: PLC0415
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: PLC0415
+    from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: PLC0415
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: PLC0415
+    from mavsdk.plugins.offboard import Attitude  # noqa: PLC0415
+    from mavsdk.plugins.telemetry import FlightMode  # noqa: PLC0415
+
+    async def mode() -> str:
+        value = await asyncio.wait_for(_first(telemetry.subscribe_flight_mode()), 10)
+        return FlightMode(int(value)).name
+
+    seen: dict[str, object] = {}
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{push_port}")
+        system = await sdk.first_autopilot(timeout_s=20.0)
+        assert system is not None, "MAVSDK did not discover the vehicle"
+        seen["sysid"] = await system.get_system_id()
+        telemetry = TelemetryAsync(system)
+        seen["position"] = await asyncio.wait_for(_first(telemetry.subscribe_position()), 10)
+        seen["attitude"] = await asyncio.wait_for(_first(telemetry.subscribe_attitude_euler()), 10)
+        seen["mode_before"] = await mode()
+        params = await ParamAsync(system).get_all_params()
+        seen["params"] = {p.name: p.value for p in params.float_params}
+
+        offboard = OffboardAsync(system)
+        await offboard.set_attitude(Attitude(30.0, 2.0, 0.0, 0.4))
+        await offboard.start()
+        yaws = []
+        for _ in range(30):  # ~3 s wall at 20 Hz setpoints (MAVSDK keeps sending them)
+            await asyncio.sleep(0.1)
+            att = await asyncio.wait_for(_first(telemetry.subscribe_attitude_euler()), 5)
+            yaws.append(att.yaw_deg)
+        seen["mode_offboard"] = await mode()
+        seen["roll_offboard"] = att.roll_deg
+        seen["yaw_change"] = yaws[-1] - yaws[0]
+        await offboard.stop()
+        await asyncio.sleep(0.5)
+        seen["mode_after"] = await mode()
+    return seen
+
+
+def test_mavsdk_discovers_streams_lists_and_flies_offboard() -> None:
+    port, push = free_udp_port(), free_udp_port()
+    with running_vehicle(
+        "--sysid", "1", "--listen", f"udp:127.0.0.1:{port}", "--out", f"udp:127.0.0.1:{push}"
+    ):
+        seen = asyncio.run(asyncio.wait_for(_fly(push), 90))
+    print(seen)
+    assert seen["sysid"] == 1
+    position = seen["position"]
+    assert position.absolute_altitude_m == pytest.approx(3000.0, abs=50.0)  # type: ignore[attr-defined]
+    assert math.isfinite(seen["attitude"].pitch_deg)  # type: ignore[attr-defined]
+    params = seen["params"]
+    assert isinstance(params, dict)
+    assert params["AF_MASS_KG"] == pytest.approx(500.0)
+    assert len(params) >= 25
+    assert seen["mode_before"] == "POSCTL"  # CRUISE is reported as PX4 POSCTL
+    assert seen["mode_offboard"] == "OFFBOARD"
+    assert seen["roll_offboard"] == pytest.approx(30.0, abs=3.0)
+    assert seen["yaw_change"] > 3.0  # a right turn
+    assert seen["mode_after"] != "OFFBOARD"
