@@ -187,14 +187,16 @@ def test_param_set_changes_dynamics() -> None:
 def test_mission_timesync_ping() -> None:
     pair = Pair()
     (count,) = pair.send(mavlink.MAVLink_mission_request_list_message(1, 1, 0))
-    assert count.get_type() == "MISSION_COUNT" and count.count == 0
+    assert count.get_type() == "MISSION_COUNT"
+    assert count.count == 0
     (ack,) = pair.send(mavlink.MAVLink_mission_count_message(1, 1, 3, 0))
     assert ack.type == mavlink.MAV_MISSION_NO_SPACE
     (ack,) = pair.send(mavlink.MAVLink_mission_clear_all_message(1, 1, 0))
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED
     pair.step(10)
     (ts,) = pair.send(mavlink.MAVLink_timesync_message(0, 12345))
-    assert ts.ts1 == 12345 and ts.tc1 == round(pair.t * 1e9)
+    assert ts.ts1 == 12345
+    assert ts.tc1 == round(pair.t * 1e9)
     (pong,) = pair.send(mavlink.MAVLink_ping_message(99, 7, 0, 0))
     assert (pong.seq, pong.target_system) == (7, 255)
 
@@ -223,7 +225,8 @@ def test_set_message_interval_changes_rate() -> None:
     replies = pair.send(
         command(1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT)
     )
-    assert replies[-1].get_type() == "MESSAGE_INTERVAL" and replies[-1].interval_us == 1_000_000
+    assert replies[-1].get_type() == "MESSAGE_INTERVAL"
+    assert replies[-1].interval_us == 1_000_000
 
 
 # --- setpoints and failsafe -----------------------------------------------------------------------
@@ -311,7 +314,7 @@ def test_near_unit_quaternion_is_normalised() -> None:
     assert pair.endpoint.setpoint_fresh(pair.t)
 
 
-# --- hostile input and signing -----------------------------------------------------------------------
+# --- hostile input and signing ---------------------------------------------------------
 
 
 def _garbage(rng: random.Random, valid: bytes) -> bytes:
@@ -349,7 +352,8 @@ def test_hostile_bytes_in_memory() -> None:
     assert pair.endpoint.mode is Mode.OFFBOARD  # the valid setpoints kept it there
     assert pair.sim.applied[0, 0] == pytest.approx(math.radians(20), abs=0.05)
     status = pair.endpoint.message_for("SYS_STATUS")
-    assert status.errors_comm == min(c.errors, 65535) and status.drop_rate_comm > 0
+    assert status.errors_comm == min(c.errors, 65535)
+    assert status.drop_rate_comm > 0
     # Warnings are rate limited: 100 ticks = 2 s → at most one per kind.
     assert len(pair.of_type("STATUSTEXT")) < 20
 
@@ -381,7 +385,8 @@ def test_one_malformed_datagram_does_not_eat_the_next() -> None:
 
 def test_stepped_clock_is_due_at_once() -> None:
     clock = SteppedClock()
-    assert clock.time_until(0.5) == 0.0 and clock.now() == 0.5
+    assert clock.time_until(0.5) == 0.0
+    assert clock.now() == 0.5
 
 
 def test_real_time_clock_paces_and_reanchors() -> None:
@@ -391,7 +396,8 @@ def test_real_time_clock_paces_and_reanchors() -> None:
     wall[0] += 0.5
     assert clock.time_until(2.0) == 0.0
     wall[0] += 10.0  # far behind: re-anchored, counted
-    assert clock.time_until(2.04) == 0.0 and clock.overruns == 1
+    assert clock.time_until(2.04) == 0.0
+    assert clock.overruns == 1
     assert clock.time_until(2.08) == pytest.approx(0.01)
 
 

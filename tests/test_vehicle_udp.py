@@ -66,6 +66,7 @@ def test_bad_arguments_give_one_line_and_status_2(args: list[str]) -> None:
         capture_output=True,
         text=True,
         timeout=30,
+        check=False,
     )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
@@ -100,7 +101,8 @@ def test_heartbeat_params_and_commands(vehicle_port: int) -> None:
             break
         count = msg.param_count
         values[msg.param_index] = msg
-    assert count is not None and count >= 25
+    assert count is not None
+    assert count >= 25
     assert sorted(values) == list(range(count))
     by_id = {m.param_id: m.param_value for m in values.values()}
     assert by_id["AF_MASS_KG"] == 500.0
@@ -228,7 +230,8 @@ def test_offboard_turn_thrust_and_failsafe() -> None:
         speed = float(np.mean([s[3] for _, s in samples]))
         coordinated = G * math.tan(bank) / speed
         print(
-            f"turn rate: measured {measured:.5f} rad/s, Eq. 5 {np.mean(predicted):.5f}, g tanφ/V {coordinated:.5f}"
+            f"turn rate: measured {measured:.5f} rad/s, Eq. 5 {np.mean(predicted):.5f},"
+            f" g tanφ/V {coordinated:.5f}"
         )
         assert measured > 0  # positive bank turns right (χ grows)
         assert measured == pytest.approx(np.mean(predicted), rel=0.02)
@@ -350,7 +353,8 @@ def test_hostile_input() -> None:
         att = wait_for(conn, "ATTITUDE", 5)
         hb = wait_for(conn, "HEARTBEAT", 5)
         print(
-            f"hostile: sent {sent}, errors_comm {status.errors_comm}, drop_rate {status.drop_rate_comm} c%, "
+            f"hostile: sent {sent}, errors_comm {status.errors_comm},"
+            f" drop_rate {status.drop_rate_comm} c%, "
             f"bad fields {status.errors_count2}, wrong target {status.errors_count3}"
         )
         assert vehicle.proc.poll() is None

@@ -133,7 +133,8 @@ def attitude_target(
 def bank_setpoint(
     state: Sequence[float], bank_rad: float, thrust_n: float | None = None
 ) -> tuple[list[float], float]:
-    """Quaternion and thrust fraction for a coordinated level turn at ``bank_rad`` (L = m g / cos φ),
+    """Quaternion and thrust fraction for a coordinated level turn at ``bank_rad``
+    (L = m g / cos φ),
     built with the core's own mapping as an agent would."""
     airframe = load_airframe()
     s = np.asarray(state, dtype=np.float64).reshape(1, 6)
@@ -220,7 +221,8 @@ def running_vehicle(*args: str) -> Iterator[VehicleProcess]:
 def connect(
     port: int, *, sysid: int = 255, key: bytes | None = None, timeout_s: float = 10.0
 ) -> mavutil.mavfile:
-    """A mavutil client that has heard the vehicle on ``port`` (heartbeats sent until it answers)."""
+    """A mavutil client that has heard the vehicle on ``port`` (heartbeats sent until it
+    answers)."""
     conn = mavutil.mavlink_connection(
         f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=190
     )
