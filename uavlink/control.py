@@ -95,7 +95,7 @@ def limit_norm(vec: FloatArray, limit: float) -> tuple[FloatArray, NDArray[np.bo
     """Scale rows of ``vec`` to a norm of at most ``limit``; also return which rows were."""
     norm = np.linalg.norm(vec, axis=1)
     over = norm > limit
-    scale = np.where(over, limit / np.maximum(norm, 1e-300), 1.0)
+    scale = np.where(over, limit / np.where(over, norm, 1.0), 1.0)
     return vec * scale[:, None], over
 
 

@@ -1,0 +1,173 @@
+"""The batch engine on the paper's scenarios, read back from the MCAP logs it writes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from uavlink.batch import run_batch
+from uavlink.keys import parse_key
+from uavlink.log import read_messages, read_run_metadata
+from uavlink.report import compute_report, load_run
+from uavlink.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+
+SAFETY_DISTANCE_M = 20.0  # docs/paper-notes.md, "Safety distance"
+
+
+def test_paper_fig3_meets_the_papers_result(fig3_report: dict) -> None:
+    final = fig3_report["final"]
+    assert final["formation"] == "line"
+    for speed in final["speed_mps"].values():
+        assert speed == pytest.approx(160.0, abs=0.5)
+    pairs = final["pair_distance_m"]
+    assert pairs["1-2"] == pytest.approx(100.0, abs=1.0)
+    assert pairs["1-3"] == pytest.approx(100.0, abs=1.0)
+    assert pairs["2-3"] == pytest.approx(200.0, abs=1.0)
+    assert final["shape_error_m"] < 1.0
+    triangle, line = fig3_report["reconfigurations"]
+    assert triangle["formation"] == "triangle"
+    assert line["formation"] == "line"
+    assert triangle["settle_time_s"] is not None
+    assert triangle["t_s"] + triangle["settle_time_s"] < line["t_s"]  # triangle before the line
+    assert line["settle_time_s"] is not None
+    assert fig3_report["min_separation_m"] > SAFETY_DISTANCE_M
+    assert fig3_report["min_obstacle_clearance_m"] is None
+
+
+def test_paper_fig6_avoids_every_obstacle_and_ends_in_line(fig6_report: dict) -> None:
+    final = fig6_report["final"]
+    assert final["formation"] == "line"
+    assert final["shape_error_m"] < 1.0
+    for speed in final["speed_mps"].values():
+        assert speed == pytest.approx(160.0, abs=0.5)
+    assert fig6_report["min_obstacle_clearance_m"] > 0.0  # outside every sphere, at all times
+    assert fig6_report["min_separation_m"] > SAFETY_DISTANCE_M
+
+
+def test_paper_fig6_without_the_obstacle_term_enters_a_sphere(tmp_path: Path) -> None:
+    """The obstacles are really in the way: switch Eq. 14 off and a vehicle flies into one."""
+    sc = load_scenario("paper-fig6")
+    sc = sc.replace(gains=dataclasses.replace(sc.gains, obstacles_enabled=False), duration_s=180.0)
+    path = tmp_path / "no-obstacle-term.mcap"
+    run_batch(sc, str(path))
+    assert compute_report(load_run(path))["min_obstacle_clearance_m"] < 0.0
+
+
+def test_log_layout_schemas_and_metadata(fig3_log: Path) -> None:
+    with open(fig3_log, "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {ch.topic for ch in summary.channels.values()}
+        for ch in summary.channels.values():
+            schema = summary.schemas[ch.schema_id]
+            assert ch.message_encoding == "json"
+            assert schema.encoding == "jsonschema"
+            assert schema.name.startswith("uavlink.")
+    for sysid in (1, 2, 3):
+        for kind in ("state", "control", "link"):
+            assert f"uavlink/batch/vehicle/{sysid}/{kind}" in topics
+    assert "uavlink/batch/ground/formation" in topics
+    assert "uavlink/batch/obstacles" in topics
+    meta = read_run_metadata(fig3_log)
+    assert meta["engine"] == "batch"
+    assert meta["scenario"] == "paper-fig3"
+    assert meta["seed"] == "1"
+    assert "[[vehicles]]" in meta["scenario_text"]
+    assert int(meta["epoch_ns"]) > 0
+
+
+def test_every_payload_validates_against_its_channel_schema(fig3_log: Path) -> None:
+    with open(fig3_log, "rb") as stream:
+        reader = make_reader(stream)
+        validators = {}
+        seen = 0
+        for schema, channel, message in reader.iter_messages():
+            if channel.id not in validators:
+                validators[channel.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            if message.sequence % 97 == 0 or parse_key(channel.topic).kind in ("ground/formation", "obstacles"):
+                validators[channel.id].validate(json.loads(message.data))
+                seen += 1
+    assert seen > 100
+
+
+def test_state_sequence_has_no_gaps_and_log_time_is_sim_time(fig3_log: Path) -> None:
+    meta = read_run_metadata(fig3_log)
+    epoch = int(meta["epoch_ns"])
+    seqs = []
+    for msg in read_messages(fig3_log, topics=["uavlink/batch/vehicle/2/state"]):
+        body = json.loads(msg.data)
+        seqs.append(body["seq"])
+        assert msg.log_time_ns == epoch + round(body["t"] * 1e9)
+    assert seqs == list(range(len(seqs)))
+    assert len(seqs) == load_scenario("paper-fig3").ticks + 1
+
+
+def test_link_log_shows_the_delay_actually_used(fig3_log: Path) -> None:
+    entries = [json.loads(m.data) for m in read_messages(fig3_log, topics=["uavlink/batch/vehicle/3/link"])]
+    early, later = entries[10], entries[1000]
+    assert [n["id"] for n in later["neighbours"]] == [1, 2]
+    assert all(n["sample_t"] is None for n in early["neighbours"])  # t = 0.2 s < τ
+    for n in later["neighbours"]:
+        assert n["delay_s"] == pytest.approx(0.5)
+        assert n["sample_t"] == pytest.approx(later["t"] - 0.5)
+        assert n["dropped"] is False
+
+
+def _payloads(path: Path) -> dict[str, list[bytes]]:
+    out: dict[str, list[bytes]] = {}
+    for msg in read_messages(path):
+        kind = parse_key(msg.topic).kind
+        if kind in ("state", "control", "link"):
+            out.setdefault(msg.topic, []).append(msg.data)
+    return out
+
+
+def test_two_runs_with_one_seed_are_byte_identical(tmp_path: Path) -> None:
+    sc = load_scenario("ring12-v-to-line").replace(duration_s=8.0)
+    run_batch(sc, str(tmp_path / "a.mcap"))
+    run_batch(sc, str(tmp_path / "b.mcap"))
+    a, b = _payloads(tmp_path / "a.mcap"), _payloads(tmp_path / "b.mcap")
+    assert a.keys() == b.keys()
+    assert len(a) == 36
+    for topic in a:
+        assert a[topic] == b[topic], topic
+    run_batch(sc.replace(seed=sc.seed + 1), str(tmp_path / "c.mcap"))
+    c = _payloads(tmp_path / "c.mcap")
+    assert any(a[t] != c[t] for t in a)  # the seed matters (losses, phases)
+
+
+def test_lossy_sinusoidal_links_are_logged(tmp_path: Path) -> None:
+    sc = load_scenario("ring12-v-to-line").replace(duration_s=10.0)
+    run_batch(sc, str(tmp_path / "r.mcap"))
+    delays, dropped, total = [], 0, 0
+    for msg in read_messages(tmp_path / "r.mcap", topics=["uavlink/batch/vehicle/5/link"]):
+        for n in json.loads(msg.data)["neighbours"]:
+            if n["sample_t"] is not None:
+                delays.append(n["delay_s"])
+                total += 1
+                dropped += n["dropped"]
+                assert n["delay_s"] >= n["tau_s"] - 1e-9
+    assert 0.3 - 1e-9 <= min(delays) and max(delays) <= 0.7 + 0.02 * 20
+    assert 0.02 < dropped / total < 0.09  # 5 % loss
+
+
+def test_convergence_at_tau_half_second_on_the_ring(tmp_path: Path) -> None:
+    report = compute_report(load_run(_fly(tmp_path, "ring12-v-to-line")))
+    assert report["final"]["shape_error_m"] < 1.0
+    assert report["min_separation_m"] > SAFETY_DISTANCE_M
+    assert all(rec["settle_time_s"] is not None for rec in report["reconfigurations"])
+
+
+def _fly(tmp_path: Path, name: str) -> Path:
+    path = tmp_path / f"{name}.mcap"
+    run_batch(load_scenario(name), str(path))
+    return path

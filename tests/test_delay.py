@@ -1,0 +1,94 @@
+"""Delay profiles, loss and the sample selection rule (DESIGN §4, §7)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uavlink.delay import DelayBuffer, DelayProfile, LinkDelays, choose_samples, hash_uniform, link_keys
+
+DT = 0.02
+
+
+def test_constant_delay_picks_the_sample_tau_old_and_never_the_current_one() -> None:
+    keys = link_keys(np.array([1, 2]), np.array([2, 1]))
+    choice = choose_samples(100, np.array([0.5, 0.0]), DT, keys, seed=0, loss=0.0)
+    assert choice.sample_tick.tolist() == [75, 99]  # τ = 0 is raised to one period
+    early = choose_samples(10, np.array([0.5, 0.5]), DT, keys, seed=0, loss=0.0)
+    assert early.sample_tick.tolist() == [-1, -1]  # nothing old enough yet
+
+
+def test_non_integer_delay_rounds_to_the_newest_sample_at_or_before_t_minus_tau() -> None:
+    keys = link_keys(np.array([1]), np.array([2]))
+    # τ = 0.51 s → t − τ = k Δt − 25.5 Δt: the newest sample at or before is k − 26.
+    assert choose_samples(100, np.array([0.51]), DT, keys, 0, 0.0).sample_tick.tolist() == [74]
+    assert choose_samples(100, np.array([0.5]), DT, keys, 0, 0.0).sample_tick.tolist() == [75]
+
+
+def test_loss_skips_to_older_samples_deterministically() -> None:
+    keys = link_keys(np.arange(1, 201), np.full(200, 300))
+    tau = np.full(200, 0.1)
+    a = choose_samples(500, tau, DT, keys, seed=3, loss=0.3, oldest_tick=400)
+    b = choose_samples(500, tau, DT, keys, seed=3, loss=0.3, oldest_tick=400)
+    np.testing.assert_array_equal(a.sample_tick, b.sample_tick)
+    assert (a.sample_tick == 495 - a.lost).all()
+    assert 0.2 < (a.lost > 0).mean() < 0.4  # ≈ loss
+    c = choose_samples(500, tau, DT, keys, seed=4, loss=0.3, oldest_tick=400)
+    assert (a.lost != c.lost).any()  # another seed, other losses
+
+
+def test_loss_never_reaches_past_the_history() -> None:
+    keys = link_keys(np.arange(1, 50), np.full(49, 99))
+    choice = choose_samples(10, np.full(49, 0.02), DT, keys, seed=1, loss=0.95, oldest_tick=5)
+    assert ((choice.sample_tick >= 5) | (choice.sample_tick == -1)).all()
+    assert (choice.sample_tick == -1).any()
+
+
+def test_hash_uniform_is_uniform_and_counter_based() -> None:
+    keys = np.arange(100_000)
+    u = hash_uniform(7, 11, keys, 5)
+    assert 0.0 <= u.min() and u.max() < 1.0
+    assert abs(u.mean() - 0.5) < 0.01
+    assert hash_uniform(7, 11, keys[123:124], 5)[0] == u[123]  # same draw alone or in a batch
+
+
+def test_sinusoid_profile_stays_in_its_band_with_per_link_phase() -> None:
+    keys = link_keys(np.array([1, 2, 3]), np.array([2, 3, 1]))
+    delays = LinkDelays(DelayProfile("sinusoid", tau_s=0.5, amplitude_s=0.2, period_s=10.0), keys, 5, DT)
+    taus = np.array([delays.advance(k) for k in range(1000)])
+    assert taus.min() >= 0.3 - 1e-12
+    assert taus.max() <= 0.7 + 1e-12
+    assert not np.allclose(taus[:, 0], taus[:, 1])  # phases differ per link
+
+
+def test_random_walk_is_bounded_and_reproducible_per_link() -> None:
+    prof = DelayProfile("random-walk", tau_s=0.5, walk_std_s=0.5, min_s=0.2, max_s=0.9)
+    keys = link_keys(np.array([1, 2, 3, 4]), np.array([2, 1, 4, 3]))
+    whole = LinkDelays(prof, keys, 9, DT)
+    taus = np.array([whole.advance(k).copy() for k in range(3000)])
+    assert taus.min() >= 0.2 and taus.max() <= 0.9
+    assert taus.std() > 0.05
+    # an agent that only tracks link 2 draws exactly the same sequence
+    alone = LinkDelays(prof, keys[2:3], 9, DT)
+    np.testing.assert_array_equal(np.array([alone.advance(k)[0] for k in range(3000)]), taus[:, 2])
+    with pytest.raises(ValueError, match="expected tick"):
+        alone.advance(5)
+
+
+def test_trace_profile_interpolates_and_holds() -> None:
+    prof = DelayProfile("trace", trace=((0.0, 0.1), (10.0, 1.1)))
+    delays = LinkDelays(prof, link_keys(np.array([1]), np.array([2])), 0, DT)
+    taus = [delays.advance(k)[0] for k in range(1000)]
+    assert taus[0] == pytest.approx(0.1)
+    assert taus[250] == pytest.approx(0.6)  # t = 5 s
+    assert taus[999] == pytest.approx(1.1)
+    assert prof.max_delay_s() == pytest.approx(1.1)
+
+
+def test_delay_buffer_returns_what_was_pushed() -> None:
+    buf = DelayBuffer(3, history=4)
+    for k in range(10):
+        buf.push(k, np.full((3, 6), float(k)))
+    assert buf.oldest == 6
+    out = buf.gather(np.array([9, 6, 7]), np.array([0, 1, 2]))
+    assert out[:, 0].tolist() == [9.0, 6.0, 7.0]
