@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uavlink.control import NeighbourSamples, formation_law
+from uavlink.control import ControlOutput, NeighbourSamples, formation_law
 from uavlink.delay import DelayBuffer, LinkDelays, choose_samples, link_keys
 from uavlink.dynamics import step, velocity
 from uavlink.inversion import Saturation, invert
@@ -73,11 +73,14 @@ class BatchEngine:
         self.obstacle_r = np.array([o.radius_m for o in sc.obstacles], dtype=np.float64)
         self.formation_index = -1
         self.offsets = np.zeros((n, 3))
+        self.desired_m = np.zeros(len(self.receiver))
         self.u0 = np.zeros(3)
+        self.tick = 0
+        self.saturated_samples = 0
         # Per receiver, the consensus links to log on vehicle/<id>/link.
         self._logged_links = [np.flatnonzero((self.receiver == i) & (self.consensus_w > 0)) for i in range(n)]
 
-    def _command_formations(self, tick: int, t: float) -> None:
+    def _command_formations(self, t: float) -> None:
         sc = self.scenario
         due = sc.active_formation(t)
         if due == self.formation_index:
@@ -85,6 +88,7 @@ class BatchEngine:
         self.formation_index = due
         item = sc.schedule[due]
         self.offsets = sc.formation_offsets(item.formation)
+        self.desired_m = np.linalg.norm(self.offsets[self.receiver] - self.offsets[self.sender], axis=1)
         if self.log is not None:
             p0, v0 = sc.reference(item.t_s)
             frame = sc.formations[item.formation].offsets_m
@@ -98,27 +102,40 @@ class BatchEngine:
                 v0=v0.tolist(),
             )
             self.log.write(key(self.swarm, "ground/formation"), cmd, t)
-        _ = tick
 
-    def run(self, progress: ProgressFn | None = None, *, ticks: int | None = None) -> BatchResult:
-        sc = self.scenario
-        total = sc.ticks if ticks is None else ticks
+    def run(self, progress: ProgressFn | None = None) -> BatchResult:
+        """Fly from the current tick to the end of the scenario; log the final state."""
         started = time.perf_counter()
+        total = self.scenario.ticks
+        if self.log is not None and self.tick == 0:
+            spheres = [Sphere(c=list(o.centre_m), r=o.radius_m) for o in self.scenario.obstacles]
+            self.log.write(key(self.swarm, "obstacles"), Obstacles(t=0.0, spheres=spheres), 0.0)
+        while self.tick < total:
+            self.advance(min(50, total - self.tick))
+            if progress is not None:
+                progress(self.tick, total)
+        if self.log is not None:
+            self._log_state(self.tick, self.tick * self.dt, velocity(self.state))
+        return BatchResult(
+            final_state=self.state,
+            ticks=total,
+            wall_s=time.perf_counter() - started,
+            saturated_samples=self.saturated_samples,
+            control_samples=total * len(self.ids),
+        )
+
+    def advance(self, ticks: int) -> None:
+        """Fly ``ticks`` control ticks: publish, delay, control law, inversion, RK4."""
+        sc = self.scenario
         log = self.log
-        if log is not None:
-            spheres = [Sphere(c=list(o.centre_m), r=o.radius_m) for o in sc.obstacles]
-            log.write(key(self.swarm, "obstacles"), Obstacles(t=0.0, spheres=spheres), 0.0)
-        saturated = 0
-        n = len(self.ids)
-        for k in range(total + 1):
+        for _ in range(ticks):
+            k = self.tick
             t = k * sc.period_ms / 1000.0
             vel = velocity(self.state)
             self.buffer.push(k, np.concatenate([self.state[:, :3], vel], axis=1))
             if log is not None:
                 self._log_state(k, t, vel)
-            if k == total:
-                break
-            self._command_formations(k, t)
+            self._command_formations(t)
             tau = np.maximum(self.delays.advance(k), self.dt)
             choice = choose_samples(k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest)
             samples = self.buffer.gather(choice.sample_tick, self.sender)
@@ -131,6 +148,7 @@ class BatchEngine:
                 consensus=self.consensus_w * has,
                 collision=self.collision_w * has,
                 age_s=(k - choice.sample_tick) * self.dt,
+                desired_m=self.desired_m,
             )
             p0, v0 = sc.reference(t)
             out = formation_law(
@@ -139,22 +157,12 @@ class BatchEngine:
             )  # fmt: skip
             inv = invert(out.u, self.state, sc.airframe)
             flags = inv.saturation | out.limited
-            saturated += int(np.count_nonzero(flags))
+            self.saturated_samples += int(np.count_nonzero(flags))
             if log is not None:
                 self._log_control(k, t, out, inv.inputs, inv.achieved, flags)
                 self._log_links(k, t, tau, choice.sample_tick, choice.lost)
             self.state = step(self.state, inv.inputs, self.dt, sc.airframe, sc.physics_substeps)
-            if progress is not None and (k % 50 == 0):
-                progress(k, total)
-        if progress is not None:
-            progress(total, total)
-        return BatchResult(
-            final_state=self.state,
-            ticks=total,
-            wall_s=time.perf_counter() - started,
-            saturated_samples=saturated,
-            control_samples=total * n,
-        )
+            self.tick = k + 1
 
     # -- logging (per-vehicle payloads; only with a log) ------------------------------------
 
@@ -166,7 +174,7 @@ class BatchEngine:
             msg = State(sysid=sysid, seq=k, t=t, p=pos[i], v=vl[i])
             self.log.write(vehicle_key(self.swarm, sysid, "state"), msg, t)
 
-    def _log_control(self, k: int, t: float, out: object, inputs: FloatArray, achieved: FloatArray, flags: NDArray[np.int64]) -> None:
+    def _log_control(self, k: int, t: float, out: ControlOutput, inputs: FloatArray, achieved: FloatArray, flags: NDArray[np.int64]) -> None:
         assert self.log is not None
         u, u_g, u_o, u_r = (np.asarray(getattr(out, name)).tolist() for name in ("u", "u_G", "u_O", "u_R"))
         ach = achieved.tolist()

@@ -93,7 +93,7 @@ def formation_frame(v0: FloatArray) -> FloatArray:
 
 def limit_norm(vec: FloatArray, limit: float) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Scale rows of ``vec`` to a norm of at most ``limit``; also return which rows were."""
-    norm = np.linalg.norm(vec, axis=1)
+    norm = _row_norm(vec)
     over = norm > limit
     scale = np.where(over, limit / np.where(over, norm, 1.0), 1.0)
     return vec * scale[:, None], over
@@ -139,7 +139,8 @@ class NeighbourSamples:
     ``d_j``. ``consensus`` ``(E,)`` weights the link in Eq. 23's consensus sum (``a_ij``,
     0 while no sample exists) and ``collision`` in Eq. 21's sum (``a_ij`` for
     ``collision_scope = "neighbours"``, 1 for ``"all"``; 0 without a sample). ``age_s``
-    ``(E,)`` is ``t − t_sample``, the delay actually used.
+    ``(E,)`` is ``t − t_sample``, the delay actually used. ``desired_m`` ``(E,)`` optionally
+    caches ``d_ij = |d_i − d_j|`` (it only changes with the formation).
     """
 
     receiver: IntArray
@@ -149,6 +150,7 @@ class NeighbourSamples:
     consensus: FloatArray
     collision: FloatArray
     age_s: FloatArray
+    desired_m: FloatArray | None = None
 
 
 def formation_law(
@@ -172,37 +174,37 @@ def formation_law(
     n = len(p)
     recv = neighbours.receiver
     goal = p0[None, :] + offsets
+    own_rel = p - offsets  # p_i − d_i
     their_p = neighbours.p
     if gains.delay_compensation == "reference":
         their_p = their_p + neighbours.age_s[:, None] * v0[None, :]
 
     # Eq. 23, delayed consensus: Σ_j a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
-    mine = p[recv] - offsets[recv]
-    theirs = their_p - neighbours.offsets
-    cons = neighbours.consensus[:, None] * (theirs - mine + gains.gamma * (neighbours.v - v[recv]))
-    consensus = _sum_per_receiver(cons, recv, n)
+    cons = (their_p - neighbours.offsets) - own_rel[recv] + gains.gamma * (neighbours.v - v[recv])
+    consensus = _sum_per_receiver(neighbours.consensus[:, None] * cons, recv, n)
 
     # Eq. 21 (corrected, DESIGN §4): −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
     rel = their_p - p[recv]
-    rho = np.maximum(np.linalg.norm(rel, axis=1), _MIN_DISTANCE_M)
-    d_ij = np.linalg.norm(neighbours.offsets - offsets[recv], axis=1)
-    inside = rho < gains.sigma_m
-    coeff = np.where(inside, -gains.k1 * (rho - d_ij) * (rho - gains.sigma_m) / rho**2, 0.0)
+    rho = np.maximum(_row_norm(rel), _MIN_DISTANCE_M)
+    d_ij = neighbours.desired_m if neighbours.desired_m is not None else _row_norm(neighbours.offsets - offsets[recv])
+    coeff = np.where(rho < gains.sigma_m, -gains.k1 * (rho - d_ij) * (rho - gains.sigma_m) / (rho * rho), 0.0)
     collision = _sum_per_receiver((neighbours.collision * coeff)[:, None] * rel, recv, n)
 
     # Eq. 23, feed-forward and navigation: u_0 − α((p_i − d_i) − p_0 + γ (v_i − v_0))
-    navigation = u0[None, :] - gains.alpha * (
-        (p - offsets) - p0[None, :] + gains.gamma * (v - v0[None, :])
-    )
+    navigation = u0[None, :] - gains.alpha * ((own_rel - p0[None, :]) + gains.gamma * (v - v0[None, :]))
     u_r = collision + consensus + navigation
     target = goal + gains.goal_lookahead_s * v0[None, :]  # p_g, the slot T_g ahead
-    u_g = gains.k_goal * (target - p)  # Eq. 13: k ρ(p, p_g) toward the target
+    u_g = gains.k_goal * (target - p) if gains.k_goal else np.zeros_like(p)  # Eq. 13: k ρ(p, p_g)
     u_o = obstacle_field(p, target, obstacle_centres, obstacle_radii, gains)
     # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
     # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
     nav, over = limit_norm(u_g + consensus + navigation, gains.accel_limit_mps2)
     limited = np.where(over, int(Saturation.ACCEL_NORM), 0).astype(np.int64)
     return ControlOutput(u=nav + collision + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
+
+
+def _row_norm(vec: FloatArray) -> FloatArray:
+    return np.sqrt(np.einsum("ij,ij->i", vec, vec))
 
 
 def _sum_per_receiver(values: FloatArray, receiver: IntArray, n: int) -> FloatArray:

@@ -145,20 +145,82 @@ def step(
 
     Inputs are clamped by :func:`limit_inputs` once, at the start of the interval. χ is
     wrapped to [−π, π) afterwards.
+
+    Eqs. 1–6 are integrated in their Cartesian form: with ``v = V e_V``, Eqs. 4–6 are
+    exactly ``v̇ = (T − D)/m e_V + (L/m)(sin φ e_χ + cos φ e_γ) − g ẑ`` (the derivative of
+    Eqs. 1–3, DESIGN §4), where the wind axes come from ``v`` itself with square roots
+    instead of trigonometric functions — the latter dominated the cost. Bank is measured
+    about ``e_V`` from the vertical plane, as in Eqs. 5–6; a test checks this right-hand
+    side against :func:`derivative`. ``(6, N)`` rows keep the arrays contiguous.
     """
     if substeps < 1:
         raise ValueError("substeps must be >= 1")
     held = limit_inputs(state, inputs, airframe)
+    m = airframe.mass_kg
+    lift = held[:, LIFT]
+    terms = _HeldTerms(
+        lift_sin_over_m=lift * np.sin(held[:, PHI]) / m,
+        lift_cos_over_m=lift * np.cos(held[:, PHI]) / m,
+        thrust_over_m=held[:, THRUST] / m,
+        induced_over_m=airframe.induced_drag_k * lift * lift / m,
+        half_s=0.5 * airframe.wing_area_m2,
+        cd0_over_m=airframe.cd0 / m,
+    )
     h = dt_s / substeps
-    s = np.array(state, dtype=np.float64, copy=True)
+    s = np.empty((6, len(state)))
+    s[:3] = state[:, :3].T
+    s[3:] = velocity(state).T
     for _ in range(substeps):
-        k1 = derivative(s, held, airframe)
-        k2 = derivative(s + 0.5 * h * k1, held, airframe)
-        k3 = derivative(s + 0.5 * h * k2, held, airframe)
-        k4 = derivative(s + h * k3, held, airframe)
-        s = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    s[:, CHI] = (s[:, CHI] + np.pi) % (2.0 * np.pi) - np.pi
-    return s
+        k1 = _cartesian_derivative(s, terms)
+        k2 = _cartesian_derivative(s + (0.5 * h) * k1, terms)
+        k3 = _cartesian_derivative(s + (0.5 * h) * k2, terms)
+        k4 = _cartesian_derivative(s + h * k3, terms)
+        s = s + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    out = np.empty_like(state, dtype=np.float64)
+    out[:, :3] = s[:3].T
+    vx, vy, vz = s[3], s[4], s[5]
+    horizontal = np.hypot(vx, vy)
+    out[:, V] = np.hypot(horizontal, vz)
+    out[:, CHI] = np.arctan2(vy, vx)
+    out[:, GAMMA] = np.arctan2(vz, horizontal)
+    return out
+
+
+class _HeldTerms:
+    """Per-interval constants of Eqs. 4–6 (held inputs divided by the mass)."""
+
+    __slots__ = ("cd0_over_m", "half_s", "induced_over_m", "lift_cos_over_m", "lift_sin_over_m", "thrust_over_m")
+
+    def __init__(self, **values: FloatArray | float) -> None:
+        for name, value in values.items():
+            setattr(self, name, value)
+
+
+def _cartesian_derivative(s: FloatArray, c: _HeldTerms) -> FloatArray:
+    """``[ṗ, v̇]`` ``(6, N)`` of Eqs. 1–6 in Cartesian form (see :func:`step`)."""
+    vx, vy, vz = s[3], s[4], s[5]
+    h2 = vx * vx + vy * vy
+    horizontal = np.sqrt(h2)
+    speed2 = h2 + vz * vz
+    raw_speed = np.sqrt(speed2)
+    speed = np.maximum(raw_speed, _MIN_SPEED_MPS)
+    inv_speed = 1.0 / speed
+    inv_h = 1.0 / np.maximum(horizontal, _MIN_COS_GAMMA * speed)
+    # e_V = v / V;  e_χ = (−sin χ, cos χ, 0);  e_γ = (−cos χ sin γ, −sin χ sin γ, cos γ)
+    cos_chi, sin_chi = vx * inv_h, vy * inv_h
+    sin_gamma, cos_gamma = vz * inv_speed, horizontal * inv_speed
+    qs = c.half_s * air_density(s[Z]) * speed2  # q̄ S
+    along = c.thrust_over_m - qs * c.cd0_over_m - c.induced_over_m / qs  # (T − D)/m
+    side = c.lift_sin_over_m
+    normal = c.lift_cos_over_m
+    a_v = along * inv_speed  # multiplies v (= V e_V)
+    n_sin = normal * sin_gamma
+    out = np.empty_like(s)
+    out[:3] = s[3:]
+    out[3] = a_v * vx - side * sin_chi - n_sin * cos_chi
+    out[4] = a_v * vy + side * cos_chi - n_sin * sin_chi
+    out[5] = a_v * vz + normal * cos_gamma - G
+    return out
 
 
 def velocity(state: FloatArray) -> FloatArray:

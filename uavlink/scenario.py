@@ -28,6 +28,7 @@ from uavlink.topology import GRAPH_NAMES, TopologyError, named_graph, validate_a
 
 __all__ = [
     "DEFAULT_SCENARIO",
+    "MAX_VEHICLE_ID",
     "FORMATION_SHAPES",
     "Formation",
     "Obstacle",
@@ -42,6 +43,9 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 DEFAULT_SCENARIO = "paper-fig3"
+# Vehicle ids are MAVLink system ids (1–255) wherever a MAVLink endpoint exists (the swarm
+# engine checks that); the batch engine flies larger swarms, up to 2^20 − 1 ids.
+MAX_VEHICLE_ID = (1 << 20) - 1
 FORMATION_SHAPES = ("line", "column", "v", "circle", "triangle")
 
 
@@ -51,7 +55,7 @@ class ScenarioError(UserError):
 
 @dataclass(frozen=True, slots=True)
 class VehicleSpec:
-    """One vehicle: id (MAVLink sysid, 1–255) and initial state (heading/γ in radians)."""
+    """One vehicle: id (the MAVLink sysid in the swarm engine) and initial state (radians)."""
 
     id: int
     position_m: tuple[float, float, float]
@@ -357,8 +361,8 @@ def _parse_vehicles(r: _Reader, value: object) -> tuple[VehicleSpec, ...]:
             raise r.fail(key, "expected a table")
         r.known(item, key, {"id", "position", "speed_mps", "heading_deg", "flight_path_deg"})
         vid = r.integer(item, f"{key}.id", k + 1, minimum=1)
-        if vid > 255:
-            raise r.fail(f"{key}.id", f"must be a MAVLink system id 1–255, got {vid}")
+        if vid > MAX_VEHICLE_ID:
+            raise r.fail(f"{key}.id", f"must be at most {MAX_VEHICLE_ID}, got {vid}")
         if vid in seen:
             raise r.fail(f"{key}.id", f"duplicate vehicle id {vid}")
         seen.add(vid)
