@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import jsonschema
-import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -93,7 +92,10 @@ def test_every_payload_validates_against_its_channel_schema(fig3_log: Path) -> N
         for schema, channel, message in reader.iter_messages():
             if channel.id not in validators:
                 validators[channel.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
-            if message.sequence % 97 == 0 or parse_key(channel.topic).kind in ("ground/formation", "obstacles"):
+            if message.sequence % 97 == 0 or parse_key(channel.topic).kind in (
+                "ground/formation",
+                "obstacles",
+            ):
                 validators[channel.id].validate(json.loads(message.data))
                 seen += 1
     assert seen > 100
@@ -112,7 +114,9 @@ def test_state_sequence_has_no_gaps_and_log_time_is_sim_time(fig3_log: Path) -> 
 
 
 def test_link_log_shows_the_delay_actually_used(fig3_log: Path) -> None:
-    entries = [json.loads(m.data) for m in read_messages(fig3_log, topics=["uavlink/batch/vehicle/3/link"])]
+    entries = [
+        json.loads(m.data) for m in read_messages(fig3_log, topics=["uavlink/batch/vehicle/3/link"])
+    ]
     early, later = entries[10], entries[1000]
     assert [n["id"] for n in later["neighbours"]] == [1, 2]
     assert all(n["sample_t"] is None for n in early["neighbours"])  # t = 0.2 s < τ

@@ -12,14 +12,20 @@ ZERO3 = np.zeros(3)
 NO_OBST = (np.zeros((0, 3)), np.zeros(0))
 
 
-def _samples(p: np.ndarray, v: np.ndarray, offsets: np.ndarray, adjacency: np.ndarray, age: float = 0.0) -> NeighbourSamples:
+def _samples(
+    p: np.ndarray, v: np.ndarray, offsets: np.ndarray, adjacency: np.ndarray, age: float = 0.0
+) -> NeighbourSamples:
     recv, send = links(adjacency)
     one = np.ones(len(recv))
-    return NeighbourSamples(recv, p[send], v[send], offsets[send], one, one, np.full(len(recv), age))
+    return NeighbourSamples(
+        recv, p[send], v[send], offsets[send], one, one, np.full(len(recv), age)
+    )
 
 
 def _law(p, v, offsets, adjacency, gains, p0=ZERO3, v0=ZERO3, obstacles=NO_OBST):
-    return formation_law(p, v, offsets, p0, v0, ZERO3, _samples(p, v, offsets, adjacency), gains, *obstacles)
+    return formation_law(
+        p, v, offsets, p0, v0, ZERO3, _samples(p, v, offsets, adjacency), gains, *obstacles
+    )
 
 
 def test_eq21_repels_below_d_attracts_between_d_and_sigma_and_vanishes_beyond() -> None:
@@ -32,7 +38,13 @@ def test_eq21_repels_below_d_attracts_between_d_and_sigma_and_vanishes_beyond() 
         p = np.array([[0.0, 0, 0], [gap, 0, 0]])
         out = _law(p, v, offsets, adjacency, gains)
         # subtract the consensus part (it pulls toward d as well): isolate Eq. 21 via k1 = 0
-        base = _law(p, v, offsets, adjacency, Gains(alpha=0.0, gamma=0.0, k1=0.0, sigma_m=200.0, accel_limit_mps2=1e9))
+        base = _law(
+            p,
+            v,
+            offsets,
+            adjacency,
+            Gains(alpha=0.0, gamma=0.0, k1=0.0, sigma_m=200.0, accel_limit_mps2=1e9),
+        )
         return float(out.u[0, 0] - base.u[0, 0])
 
     assert force_on_1(50.0) < 0  # too close: pushed away from 2 (−x)
@@ -61,7 +73,9 @@ def test_obstacle_field_points_away_is_zero_beyond_rho0_and_grows_inward() -> No
     side = field(-150.0, 60.0)
     assert side[1] > 0
     # with the obstacle term disabled nothing is produced
-    off = obstacle_field(np.array([[-150.0, 0, 0]]), goal, centre, radius, Gains(obstacles_enabled=False))
+    off = obstacle_field(
+        np.array([[-150.0, 0, 0]]), goal, centre, radius, Gains(obstacles_enabled=False)
+    )
     np.testing.assert_array_equal(off, 0.0)
 
 
@@ -116,6 +130,7 @@ def test_consensus_matches_the_linearised_closed_loop() -> None:
     assert eigvals.real.max() == pytest.approx(-0.5)  # slowest mode of the paper's graph
     dt, t_end = 0.01, 8.0
     for _ in range(int(t_end / dt)):  # RK4 of p̈ = u(p, v)
+
         def acc(pp: np.ndarray, vv: np.ndarray) -> np.ndarray:
             return _law(pp, vv, offsets, adjacency, gains).u
 
@@ -133,7 +148,9 @@ def test_consensus_matches_the_linearised_closed_loop() -> None:
 @pytest.mark.parametrize(("compensation", "converges"), [("reference", True), ("none", False)])
 def test_delayed_consensus_with_a_moving_reference(compensation: str, converges: bool) -> None:
     """τ = 0.5 s, v0 = 160 m/s: compensated samples converge to p0 + d; raw ones lag."""
-    gains = Gains(alpha=1.0, gamma=1.0, k1=0.0, accel_limit_mps2=1e12, delay_compensation=compensation)
+    gains = Gains(
+        alpha=1.0, gamma=1.0, k1=0.0, accel_limit_mps2=1e12, delay_compensation=compensation
+    )
     adjacency = PAPER_ADJACENCY
     recv, send = links(adjacency)
     offsets = np.array([[50.0, 0, 0], [-25.0, -40.0, 0], [-25.0, 40.0, 0]])
@@ -145,7 +162,15 @@ def test_delayed_consensus_with_a_moving_reference(compensation: str, converges:
     for k in range(3000):  # 60 s, semi-implicit Euler
         old_p, old_v = history[max(0, k - lag)]
         age = np.full(len(recv), min(k, lag) * dt)
-        samples = NeighbourSamples(recv, old_p[send], old_v[send], offsets[send], np.ones(len(recv)), np.ones(len(recv)), age)
+        samples = NeighbourSamples(
+            recv,
+            old_p[send],
+            old_v[send],
+            offsets[send],
+            np.ones(len(recv)),
+            np.ones(len(recv)),
+            age,
+        )
         u = formation_law(p, v, offsets, v0 * k * dt, v0, ZERO3, samples, gains, *NO_OBST).u
         v = v + dt * u
         p = p + dt * v
@@ -166,7 +191,7 @@ def test_batched_law_equals_each_agent_alone() -> None:
     adjacency[idx, (idx + 1) % n] = adjacency[(idx + 1) % n, idx] = 1
     adjacency[0, 4] = adjacency[4, 0] = 1
     p = rng.normal(0, 200, (n, 3))
-    v = rng.normal(0, 20, (n, 3)) + [150.0, 0, 0]
+    v = [*rng.normal(0, 20, (n, 3)), 150.0, 0, 0]
     offsets = rng.normal(0, 50, (n, 3))
     obstacles = (np.array([[100.0, 50.0, 0.0]]), np.array([60.0]))
     gains = Gains(k_goal=0.1)
@@ -175,7 +200,9 @@ def test_batched_law_equals_each_agent_alone() -> None:
     age = rng.uniform(0.1, 0.6, len(recv))
     delayed_p = p[send] + rng.normal(0, 5, (len(recv), 3))
     delayed_v = v[send]
-    both = NeighbourSamples(recv, delayed_p, delayed_v, offsets[send], np.ones(len(recv)), np.ones(len(recv)), age)
+    both = NeighbourSamples(
+        recv, delayed_p, delayed_v, offsets[send], np.ones(len(recv)), np.ones(len(recv)), age
+    )
     batched = formation_law(p, v, offsets, p0, v0, ZERO3, both, gains, *obstacles)
     for i in range(n):
         sel = recv == i
@@ -183,6 +210,8 @@ def test_batched_law_equals_each_agent_alone() -> None:
             np.zeros(sel.sum(), dtype=np.int64), delayed_p[sel], delayed_v[sel], offsets[send][sel],
             np.ones(sel.sum()), np.ones(sel.sum()), age[sel],
         )  # fmt: skip
-        alone = formation_law(p[i : i + 1], v[i : i + 1], offsets[i : i + 1], p0, v0, ZERO3, mine, gains, *obstacles)
+        alone = formation_law(
+            p[i : i + 1], v[i : i + 1], offsets[i : i + 1], p0, v0, ZERO3, mine, gains, *obstacles
+        )
         np.testing.assert_allclose(alone.u[0], batched.u[i], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(alone.u_R[0], batched.u_R[i], rtol=1e-12, atol=1e-12)

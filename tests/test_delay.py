@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uavlink.delay import DelayBuffer, DelayProfile, LinkDelays, choose_samples, hash_uniform, link_keys
+from uavlink.delay import (
+    DelayBuffer,
+    DelayProfile,
+    LinkDelays,
+    choose_samples,
+    hash_uniform,
+    link_keys,
+)
 
 DT = 0.02
 
@@ -54,7 +61,9 @@ def test_hash_uniform_is_uniform_and_counter_based() -> None:
 
 def test_sinusoid_profile_stays_in_its_band_with_per_link_phase() -> None:
     keys = link_keys(np.array([1, 2, 3]), np.array([2, 3, 1]))
-    delays = LinkDelays(DelayProfile("sinusoid", tau_s=0.5, amplitude_s=0.2, period_s=10.0), keys, 5, DT)
+    delays = LinkDelays(
+        DelayProfile("sinusoid", tau_s=0.5, amplitude_s=0.2, period_s=10.0), keys, 5, DT
+    )
     taus = np.array([delays.advance(k) for k in range(1000)])
     assert taus.min() >= 0.3 - 1e-12
     assert taus.max() <= 0.7 + 1e-12

@@ -122,3 +122,29 @@ def test_step_is_batched_like_one_by_one() -> None:
         [step(state[i : i + 1], inputs[i : i + 1], 0.02, AF, substeps=3) for i in range(n)]
     )
     np.testing.assert_array_equal(batched, single)
+
+
+def test_cartesian_integrator_matches_rk4_of_eqs_1_to_6() -> None:
+    """step() integrates Eqs. 1–6 in Cartesian form; RK4 on the angle form agrees."""
+    rng = np.random.default_rng(11)
+    n = 20
+    state = np.column_stack([
+        rng.uniform(-1e3, 1e3, n), rng.uniform(-1e3, 1e3, n), rng.uniform(2e3, 4e3, n),
+        rng.uniform(90, 190, n), rng.uniform(-3, 3, n), rng.uniform(-0.3, 0.3, n),
+    ])  # fmt: skip
+    inputs = np.column_stack(
+        [rng.uniform(-1, 1, n), rng.uniform(2e3, 1.5e4, n), rng.uniform(0, 5e3, n)]
+    )
+    held = limit_inputs(state, inputs, AF)
+    h = 0.01
+    s = state.copy()
+    for _ in range(2):  # reference: classic RK4 on [x, y, z, V, χ, γ]
+        k1 = derivative(s, held, AF)
+        k2 = derivative(s + 0.5 * h * k1, held, AF)
+        k3 = derivative(s + 0.5 * h * k2, held, AF)
+        k4 = derivative(s + h * k3, held, AF)
+        s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    out = step(state, inputs, 0.02, AF, substeps=2)
+    np.testing.assert_allclose(out[:, :4], s[:, :4], rtol=1e-9, atol=1e-7)
+    np.testing.assert_allclose(np.cos(out[:, 4] - s[:, 4]), 1.0, atol=1e-12)
+    np.testing.assert_allclose(out[:, 5], s[:, 5], atol=1e-9)

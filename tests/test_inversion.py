@@ -10,7 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from uavlink.airframe import load_airframe
-from uavlink.dynamics import CHI, GAMMA, V, G, derivative, drag
+from uavlink.dynamics import CHI, GAMMA, G, V, derivative, drag
 from uavlink.frames import euler_from_quaternion, quaternion_from_euler
 from uavlink.inversion import (
     Saturation,
@@ -93,7 +93,9 @@ def test_each_limit_is_reported_by_name() -> None:
     down = np.array([[0.0, 0.0, -30.0]])  # needs negative lift: bank past the limit
     assert Saturation.BANK in Saturation(int(invert(down, s, AF).saturation[0]))
     fast = np.array([[0.0, 0.0, 3000.0, AF.speed_max_mps - 0.5, 0.0, 0.0]])
-    assert Saturation.SPEED_MAX in Saturation(int(invert(np.array([[3.0, 0, 0]]), fast, AF).saturation[0]))
+    assert Saturation.SPEED_MAX in Saturation(
+        int(invert(np.array([[3.0, 0, 0]]), fast, AF).saturation[0])
+    )
     slow_high = np.array([[0.0, 0.0, 3000.0, 60.0, 0.0, 0.0]])  # C_L,max binds before n_max
     assert Saturation.LIFT_CL_MAX in Saturation(int(invert(east, slow_high, AF).saturation[0]))
     assert Saturation.names(int(Saturation.BANK | Saturation.THRUST_MAX)) == ["thrust_max", "bank"]
@@ -106,7 +108,9 @@ def test_each_limit_is_reported_by_name() -> None:
     phi=st.floats(-1.2, 1.2),
     alpha=st.floats(-0.2, 0.25),
 )
-def test_quaternion_round_trip_bank_and_aoa(chi: float, gamma: float, phi: float, alpha: float) -> None:
+def test_quaternion_round_trip_bank_and_aoa(
+    chi: float, gamma: float, phi: float, alpha: float
+) -> None:
     """(χ, γ, φ, α) → body quaternion → (φ, α) relative to the wind axes, exactly."""
     from uavlink.frames import quaternion_multiply, wind_quaternion
 

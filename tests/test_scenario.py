@@ -42,7 +42,11 @@ def test_bundled_scenarios_load() -> None:
 
 def test_paper_fig3_is_the_papers_setup() -> None:
     sc = load_scenario("paper-fig3")
-    assert [v.position_m for v in sc.vehicles] == [(2000, 1000, 3000), (1000, 400, 3000), (2200, 1100, 3000)]
+    assert [v.position_m for v in sc.vehicles] == [
+        (2000, 1000, 3000),
+        (1000, 400, 3000),
+        (2200, 1100, 3000),
+    ]
     assert sc.adjacency.tolist() == [[0, 0, 1], [0, 0, 1], [1, 1, 0]]
     assert sc.delay.tau_s == 0.5
     assert sc.gains.alpha == sc.gains.gamma == 1.0
@@ -82,17 +86,38 @@ def test_shapes_generate_offsets() -> None:
 @pytest.mark.parametrize(
     ("edit", "expected"),
     [
-        (lambda t: t.replace('duration_s = 10.0', 'duration_s = "ten"'), "duration_s: expected a number, got a string"),
-        (lambda t: t.replace('duration_s = 10.0\n', ''), "duration_s: missing"),
-        (lambda t: t.replace('control_period_s = 0.02', 'control_period_s = 0.0'), "control_period_s: must be positive"),
-        (lambda t: t.replace('control_period_s = 0.02', 'control_period_s = 0.0155'), "whole number of milliseconds"),
-        (lambda t: t + '[topology]\nadjacency = [[0, 1], [0, 0]]\n', "topology: adjacency is not symmetric"),
-        (lambda t: t + '[[schedule]]\nt_s = 0.0\nformation = "diamond"\n', "schedule[0].formation: unknown formation 'diamond'"),
-        (lambda t: t + '[gains]\nalpah = 1.0\n', "gains.alpah: unknown key"),
-        (lambda t: t.replace('position = [0.0, 100.0, 3000.0]', 'position = [0.0, 100.0]'), "vehicles[1].position"),
-        (lambda t: t.replace('2 = [0.0, 50.0, 0.0]', ''), "formations.pair: no offset for vehicle(s) 2"),
-        (lambda t: t + '[delay]\nloss = 1.5\n', "delay.loss: must be below 1"),
-        (lambda t: t.replace('[reference]', '[reference'), "TOML syntax error"),
+        (
+            lambda t: t.replace("duration_s = 10.0", 'duration_s = "ten"'),
+            "duration_s: expected a number, got a string",
+        ),
+        (lambda t: t.replace("duration_s = 10.0\n", ""), "duration_s: missing"),
+        (
+            lambda t: t.replace("control_period_s = 0.02", "control_period_s = 0.0"),
+            "control_period_s: must be positive",
+        ),
+        (
+            lambda t: t.replace("control_period_s = 0.02", "control_period_s = 0.0155"),
+            "whole number of milliseconds",
+        ),
+        (
+            lambda t: t + "[topology]\nadjacency = [[0, 1], [0, 0]]\n",
+            "topology: adjacency is not symmetric",
+        ),
+        (
+            lambda t: t + '[[schedule]]\nt_s = 0.0\nformation = "diamond"\n',
+            "schedule[0].formation: unknown formation 'diamond'",
+        ),
+        (lambda t: t + "[gains]\nalpah = 1.0\n", "gains.alpah: unknown key"),
+        (
+            lambda t: t.replace("position = [0.0, 100.0, 3000.0]", "position = [0.0, 100.0]"),
+            "vehicles[1].position",
+        ),
+        (
+            lambda t: t.replace("2 = [0.0, 50.0, 0.0]", ""),
+            "formations.pair: no offset for vehicle(s) 2",
+        ),
+        (lambda t: t + "[delay]\nloss = 1.5\n", "delay.loss: must be below 1"),
+        (lambda t: t.replace("[reference]", "[reference"), "TOML syntax error"),
     ],
 )
 def test_broken_scenarios_name_file_key_and_problem(edit, expected: str) -> None:
@@ -115,14 +140,22 @@ def test_missing_file_and_unknown_name() -> None:
     ("content", "fragment"),
     [
         ("name = 'x'\nduration_s = [", "TOML syntax error"),
-        (MINIMAL.replace("speed_mps = 150.0\n[[vehicles]]", "speed_mps = 'fast'\n[[vehicles]]"), "vehicles[0].speed_mps: expected a number"),
+        (
+            MINIMAL.replace("speed_mps = 150.0\n[[vehicles]]", "speed_mps = 'fast'\n[[vehicles]]"),
+            "vehicles[0].speed_mps: expected a number",
+        ),
         (MINIMAL + "[topology]\nadjacency = [[0, 1], [0, 0]]\n", "not symmetric"),
-        (MINIMAL.replace("control_period_s = 0.02", "control_period_s = -1"), "control_period_s: must be positive"),
+        (
+            MINIMAL.replace("control_period_s = 0.02", "control_period_s = -1"),
+            "control_period_s: must be positive",
+        ),
         (MINIMAL + "[[schedule]]\nt_s = 0.0\nformation = 'nope'\n", "unknown formation"),
         (MINIMAL.replace("[reference]\nv0 = [150.0, 0.0, 0.0]\n", ""), "reference: missing"),
     ],
 )
-def test_cli_reports_a_broken_scenario_in_one_line_with_status_2(tmp_path: Path, content: str, fragment: str) -> None:
+def test_cli_reports_a_broken_scenario_in_one_line_with_status_2(
+    tmp_path: Path, content: str, fragment: str
+) -> None:
     path = tmp_path / "broken.toml"
     path.write_text(content)
     proc = subprocess.run(

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uavlink.topology import PAPER_ADJACENCY, TopologyError, is_connected, links, named_graph, validate_adjacency
+from uavlink.topology import (
+    PAPER_ADJACENCY,
+    TopologyError,
+    is_connected,
+    links,
+    named_graph,
+    validate_adjacency,
+)
 
 
 def test_paper_graph_is_valid_and_connected() -> None:

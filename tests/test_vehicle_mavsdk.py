@@ -23,12 +23,12 @@ async def _first(gen):  # type: ignore[no-untyped-def]
 
 
 async def _fly(push_port: int) -> dict[str, object]:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: PLC0415
-    from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: PLC0415
-    from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: PLC0415
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: PLC0415
-    from mavsdk.plugins.offboard import Attitude  # noqa: PLC0415
-    from mavsdk.plugins.telemetry import FlightMode  # noqa: PLC0415
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.offboard import Attitude
+    from mavsdk.plugins.telemetry import FlightMode
 
     async def mode() -> str:
         value = await asyncio.wait_for(_first(telemetry.subscribe_flight_mode()), 10)

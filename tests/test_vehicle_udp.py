@@ -378,7 +378,7 @@ def test_signing() -> None:
         msg = wait_for(signed, "ATTITUDE")
         assert msg._signed  # outgoing frames are signed
 
-        from pymavlink import mavutil  # noqa: PLC0415
+        from pymavlink import mavutil
 
         unsigned = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250)
         wrong = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=251)

@@ -46,7 +46,9 @@ class BatchResult:
 class BatchEngine:
     """Holds the evolving state of one batch run; :meth:`run` flies it to the end."""
 
-    def __init__(self, scenario: Scenario, *, log: LogWriter | None = None, swarm: str = "batch") -> None:
+    def __init__(
+        self, scenario: Scenario, *, log: LogWriter | None = None, swarm: str = "batch"
+    ) -> None:
         self.scenario = scenario
         self.log = log
         self.swarm = swarm
@@ -69,7 +71,9 @@ class BatchEngine:
         lookback = int(np.ceil(max(sc.delay.max_delay_s(), self.dt) / self.dt)) + 1
         # Lost samples are skipped toward older ones; 64 extra ticks bound that search.
         self.buffer = DelayBuffer(n, lookback + (64 if sc.delay.loss > 0 else 1))
-        self.obstacle_c = np.array([o.centre_m for o in sc.obstacles], dtype=np.float64).reshape(-1, 3)
+        self.obstacle_c = np.array([o.centre_m for o in sc.obstacles], dtype=np.float64).reshape(
+            -1, 3
+        )
         self.obstacle_r = np.array([o.radius_m for o in sc.obstacles], dtype=np.float64)
         self.formation_index = -1
         self.offsets = np.zeros((n, 3))
@@ -78,7 +82,9 @@ class BatchEngine:
         self.tick = 0
         self.saturated_samples = 0
         # Per receiver, the consensus links to log on vehicle/<id>/link.
-        self._logged_links = [np.flatnonzero((self.receiver == i) & (self.consensus_w > 0)) for i in range(n)]
+        self._logged_links = [
+            np.flatnonzero((self.receiver == i) & (self.consensus_w > 0)) for i in range(n)
+        ]
 
     def _command_formations(self, t: float) -> None:
         sc = self.scenario
@@ -88,7 +94,9 @@ class BatchEngine:
         self.formation_index = due
         item = sc.schedule[due]
         self.offsets = sc.formation_offsets(item.formation)
-        self.desired_m = np.linalg.norm(self.offsets[self.receiver] - self.offsets[self.sender], axis=1)
+        self.desired_m = np.linalg.norm(
+            self.offsets[self.receiver] - self.offsets[self.sender], axis=1
+        )
         if self.log is not None:
             p0, v0 = sc.reference(item.t_s)
             frame = sc.formations[item.formation].offsets_m
@@ -96,7 +104,9 @@ class BatchEngine:
                 id=due + 1,
                 name=item.formation,
                 t_start=item.t_s,
-                offsets={str(i): off.tolist() for i, off in zip(self.ids, self.offsets, strict=True)},
+                offsets={
+                    str(i): off.tolist() for i, off in zip(self.ids, self.offsets, strict=True)
+                },
                 offsets_frame={str(i): list(frame[int(i)]) for i in self.ids},
                 p0=p0.tolist(),
                 v0=v0.tolist(),
@@ -137,7 +147,9 @@ class BatchEngine:
                 self._log_state(k, t, vel)
             self._command_formations(t)
             tau = np.maximum(self.delays.advance(k), self.dt)
-            choice = choose_samples(k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest)
+            choice = choose_samples(
+                k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest
+            )
             samples = self.buffer.gather(choice.sample_tick, self.sender)
             has = (choice.sample_tick >= 0).astype(np.float64)
             neighbours = NeighbourSamples(
@@ -147,7 +159,7 @@ class BatchEngine:
                 offsets=self.offsets[self.sender],
                 consensus=self.consensus_w * has,
                 collision=self.collision_w * has,
-                age_s=(k - choice.sample_tick) * self.dt,
+                age_s=((k - choice.sample_tick) * self.dt).astype(np.float64),
                 desired_m=self.desired_m,
             )
             p0, v0 = sc.reference(t)
@@ -174,9 +186,19 @@ class BatchEngine:
             msg = State(sysid=sysid, seq=k, t=t, p=pos[i], v=vl[i])
             self.log.write(vehicle_key(self.swarm, sysid, "state"), msg, t)
 
-    def _log_control(self, k: int, t: float, out: ControlOutput, inputs: FloatArray, achieved: FloatArray, flags: NDArray[np.int64]) -> None:
+    def _log_control(
+        self,
+        k: int,
+        t: float,
+        out: ControlOutput,
+        inputs: FloatArray,
+        achieved: FloatArray,
+        flags: NDArray[np.int64],
+    ) -> None:
         assert self.log is not None
-        u, u_g, u_o, u_r = (np.asarray(getattr(out, name)).tolist() for name in ("u", "u_G", "u_O", "u_R"))
+        u, u_g, u_o, u_r = (
+            np.asarray(getattr(out, name)).tolist() for name in ("u", "u_G", "u_O", "u_R")
+        )
         ach = achieved.tolist()
         inp = inputs.tolist()
         fid = self.formation_index + 1
@@ -189,7 +211,14 @@ class BatchEngine:
             )  # fmt: skip
             self.log.write(vehicle_key(self.swarm, sysid, "control"), msg, t)
 
-    def _log_links(self, k: int, t: float, tau: FloatArray, sample_tick: NDArray[np.int64], lost: NDArray[np.int64]) -> None:
+    def _log_links(
+        self,
+        k: int,
+        t: float,
+        tau: FloatArray,
+        sample_tick: NDArray[np.int64],
+        lost: NDArray[np.int64],
+    ) -> None:
         assert self.log is not None
         period_ms = self.scenario.period_ms
         for i, sysid in enumerate(self.ids.tolist()):
@@ -207,11 +236,19 @@ class BatchEngine:
                         dropped=bool(lost[e] > 0),
                     )
                 )
-            self.log.write(vehicle_key(self.swarm, sysid, "link"), Link(sysid=sysid, seq=k, t=t, neighbours=entries), t)
+            self.log.write(
+                vehicle_key(self.swarm, sysid, "link"),
+                Link(sysid=sysid, seq=k, t=t, neighbours=entries),
+                t,
+            )
 
 
 def run_batch(
-    scenario: Scenario, log_path: str | None, *, progress: ProgressFn | None = None, swarm: str = "batch"
+    scenario: Scenario,
+    log_path: str | None,
+    *,
+    progress: ProgressFn | None = None,
+    swarm: str = "batch",
 ) -> BatchResult:
     """Fly ``scenario`` with the batch engine, writing an MCAP log to ``log_path`` if given."""
     if log_path is None:

@@ -186,12 +186,20 @@ def formation_law(
     # Eq. 21 (corrected, DESIGN §4): −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
     rel = their_p - p[recv]
     rho = np.maximum(_row_norm(rel), _MIN_DISTANCE_M)
-    d_ij = neighbours.desired_m if neighbours.desired_m is not None else _row_norm(neighbours.offsets - offsets[recv])
-    coeff = np.where(rho < gains.sigma_m, -gains.k1 * (rho - d_ij) * (rho - gains.sigma_m) / (rho * rho), 0.0)
+    d_ij = (
+        neighbours.desired_m
+        if neighbours.desired_m is not None
+        else _row_norm(neighbours.offsets - offsets[recv])
+    )
+    coeff = np.where(
+        rho < gains.sigma_m, -gains.k1 * (rho - d_ij) * (rho - gains.sigma_m) / (rho * rho), 0.0
+    )
     collision = _sum_per_receiver((neighbours.collision * coeff)[:, None] * rel, recv, n)
 
     # Eq. 23, feed-forward and navigation: u_0 − α((p_i − d_i) − p_0 + γ (v_i − v_0))
-    navigation = u0[None, :] - gains.alpha * ((own_rel - p0[None, :]) + gains.gamma * (v - v0[None, :]))
+    navigation = u0[None, :] - gains.alpha * (
+        (own_rel - p0[None, :]) + gains.gamma * (v - v0[None, :])
+    )
     u_r = collision + consensus + navigation
     target = goal + gains.goal_lookahead_s * v0[None, :]  # p_g, the slot T_g ahead
     u_g = gains.k_goal * (target - p) if gains.k_goal else np.zeros_like(p)  # Eq. 13: k ρ(p, p_g)

@@ -8,21 +8,23 @@ and pure: functions take state and parameters and return new arrays.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.airframe import Airframe
 
 __all__ = [
-    "G",
     "STATE_DIM",
+    "G",
     "air_density",
     "derivative",
     "drag",
     "dynamic_pressure",
     "level_trim",
-    "limit_inputs",
     "lift_max",
+    "limit_inputs",
     "step",
     "velocity",
 ]
@@ -186,14 +188,16 @@ def step(
     return out
 
 
+@dataclass(frozen=True, slots=True)
 class _HeldTerms:
     """Per-interval constants of Eqs. 4–6 (held inputs divided by the mass)."""
 
-    __slots__ = ("cd0_over_m", "half_s", "induced_over_m", "lift_cos_over_m", "lift_sin_over_m", "thrust_over_m")
-
-    def __init__(self, **values: FloatArray | float) -> None:
-        for name, value in values.items():
-            setattr(self, name, value)
+    lift_sin_over_m: FloatArray
+    lift_cos_over_m: FloatArray
+    thrust_over_m: FloatArray
+    induced_over_m: FloatArray
+    half_s: float
+    cd0_over_m: float
 
 
 def _cartesian_derivative(s: FloatArray, c: _HeldTerms) -> FloatArray:

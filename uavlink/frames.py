@@ -59,7 +59,7 @@ def enu_from_model(vec: FloatArray) -> FloatArray:
 
 def _axis_quaternion(angle: FloatArray, axis: int) -> FloatArray:
     half = 0.5 * np.asarray(angle, dtype=np.float64)
-    q = np.zeros(half.shape + (4,))
+    q = np.zeros((*half.shape, 4))
     q[..., 0] = np.cos(half)
     q[..., 1 + axis] = np.sin(half)
     return q

@@ -25,8 +25,8 @@ __all__ = [
     "RUN_METADATA",
     "LogMessage",
     "LogWriter",
-    "read_messages",
     "payload_type",
+    "read_messages",
     "read_run_metadata",
     "run_metadata",
     "sim_time_ns",
@@ -48,11 +48,13 @@ class LogWriter:
     the ``uavlink.run`` metadata. ``chunk_size`` bounds what a crash can lose.
     """
 
-    def __init__(self, path: str | Path, *, epoch_ns: int | None = None, chunk_size: int = 256 * 1024) -> None:
+    def __init__(
+        self, path: str | Path, *, epoch_ns: int | None = None, chunk_size: int = 256 * 1024
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.epoch_ns = time.time_ns() if epoch_ns is None else epoch_ns
-        self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"uavlink {__version__}")
         self._schemas: dict[str, int] = {}
@@ -79,7 +81,9 @@ class LogWriter:
             self._channels[topic] = channel_id
         return channel_id
 
-    def write_raw(self, channel_id: int, t_s: float, data: bytes, publish_time_ns: int | None = None) -> None:
+    def write_raw(
+        self, channel_id: int, t_s: float, data: bytes, publish_time_ns: int | None = None
+    ) -> None:
         """One message of simulation time ``t_s`` on a registered channel."""
         log_time = self.epoch_ns + sim_time_ns(t_s)
         seq = self._sequence.get(channel_id, 0)
@@ -102,7 +106,11 @@ class LogWriter:
 
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
         self._writer.add_attachment(
-            create_time=time.time_ns(), log_time=self.epoch_ns, name=name, media_type=media_type, data=data
+            create_time=time.time_ns(),
+            log_time=self.epoch_ns,
+            name=name,
+            media_type=media_type,
+            data=data,
         )
 
     def close(self) -> None:
@@ -120,7 +128,14 @@ class LogWriter:
 
 
 def run_metadata(
-    *, scenario_name: str, scenario_text: str, seed: int, engine: str, swarm: str, epoch_ns: int, **extra: Any
+    *,
+    scenario_name: str,
+    scenario_text: str,
+    seed: int,
+    engine: str,
+    swarm: str,
+    epoch_ns: int,
+    **extra: Any,
 ) -> dict[str, str]:
     """The ``uavlink.run`` metadata record (all values strings, as MCAP requires)."""
     values = {

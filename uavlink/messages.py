@@ -18,8 +18,10 @@ __all__ = [
     "Clock",
     "Control",
     "FormationCommand",
+    "GroundEvent",
     "Link",
     "LinkSample",
+    "LockstepDone",
     "Obstacles",
     "Sphere",
     "State",
@@ -130,11 +132,30 @@ class Obstacles(msgspec.Struct, kw_only=True):
     spheres: list[Sphere]
 
 
-class Clock(msgspec.Struct, kw_only=True):
-    """``clock``: the lockstep tick and its simulation time."""
+class Clock(msgspec.Struct, kw_only=True, omit_defaults=True):
+    """``clock``: the lockstep tick and its simulation time; ``final`` marks the run's end."""
 
     tick: int
     t: float
+    final: bool = False
+
+
+class LockstepDone(msgspec.Struct, kw_only=True):
+    """``lockstep/<role>/<id>``: a participant finished ``tick``; its deadline misses so far."""
+
+    role: str
+    id: int
+    tick: int
+    deadline_misses: int = 0
+
+
+class GroundEvent(msgspec.Struct, kw_only=True):
+    """``ground/event``: what the ground station noticed (a vehicle lost, a command acked)."""
+
+    t: float
+    kind: str
+    sysid: int | None = None
+    detail: str = ""
 
 
 PAYLOAD_TYPES: tuple[type[msgspec.Struct], ...] = (
@@ -145,6 +166,8 @@ PAYLOAD_TYPES: tuple[type[msgspec.Struct], ...] = (
     FormationCommand,
     Obstacles,
     Clock,
+    LockstepDone,
+    GroundEvent,
 )
 
 _encoder = msgspec.json.Encoder()

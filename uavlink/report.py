@@ -74,7 +74,9 @@ def load_run(path: str | Path) -> RunData:
                 st = msgspec.json.decode(msg.data, type=Status)
                 misses[st.sysid] = max(misses.get(st.sysid, 0), st.deadline_misses)
         except msgspec.DecodeError as exc:
-            warnings.append(f"{msg.topic}: undecodable message at log time {msg.log_time_ns}: {exc}")
+            warnings.append(
+                f"{msg.topic}: undecodable message at log time {msg.log_time_ns}: {exc}"
+            )
     if not states:
         raise ValueError("the log has no vehicle state samples")
     ids = sorted(states)
@@ -115,7 +117,10 @@ def _errors(run: RunData) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
         e = run.p[sel] - d[None, :, :]
         centre = e.mean(axis=1)
         shape[sel] = np.linalg.norm(e - centre[:, None, :], axis=2).max(axis=1)
-        p0 = np.asarray(cmd.p0)[None, :] + np.asarray(cmd.v0)[None, :] * (run.t[sel] - cmd.t_start)[:, None]
+        p0 = (
+            np.asarray(cmd.p0)[None, :]
+            + np.asarray(cmd.v0)[None, :] * (run.t[sel] - cmd.t_start)[:, None]
+        )
         tracking[sel] = np.linalg.norm(centre - p0, axis=1)
         active[sel] = idx
     return shape, tracking, active
@@ -171,7 +176,9 @@ def compute_report(run: RunData) -> dict[str, Any]:
         "min_separation_m": min_sep if math.isfinite(min_sep) else None,
         "min_obstacle_clearance_m": clearance,
         "reconfigurations": reconfigurations,
-        "saturation_fraction": run.saturated_samples / run.control_samples if run.control_samples else 0.0,
+        "saturation_fraction": run.saturated_samples / run.control_samples
+        if run.control_samples
+        else 0.0,
         "deadline_misses": run.deadline_misses,
         "warnings": run.warnings,
     }
@@ -244,7 +251,9 @@ def write_plots(run: RunData, directory: str | Path) -> list[Path]:
 def _mark_reconfigurations(ax: Any, run: RunData) -> None:
     for cmd in run.formations:
         ax.axvline(cmd.t_start, color="k", ls=":", lw=0.8)
-        ax.annotate(cmd.name, (cmd.t_start, 1.0), xycoords=("data", "axes fraction"), fontsize=8, va="top")
+        ax.annotate(
+            cmd.name, (cmd.t_start, 1.0), xycoords=("data", "axes fraction"), fontsize=8, va="top"
+        )
 
 
 def _save(fig: Any, path: Path) -> Path:

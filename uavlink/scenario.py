@@ -10,6 +10,7 @@ seed. The format is documented in docs/scenarios.md. Every problem is reported a
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -28,8 +29,8 @@ from uavlink.topology import GRAPH_NAMES, TopologyError, named_graph, validate_a
 
 __all__ = [
     "DEFAULT_SCENARIO",
-    "MAX_VEHICLE_ID",
     "FORMATION_SHAPES",
+    "MAX_VEHICLE_ID",
     "Formation",
     "Obstacle",
     "Reconfiguration",
@@ -183,7 +184,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     resource = resources.files("uavlink").joinpath("scenarios", f"{text_name}.toml")
     if not resource.is_file():
         names = ", ".join(bundled_scenarios())
-        raise ScenarioError(f"{text_name}: no such scenario file or bundled scenario (bundled: {names})")
+        raise ScenarioError(
+            f"{text_name}: no such scenario file or bundled scenario (bundled: {names})"
+        )
     return parse_scenario(resource.read_text("utf-8"), source=f"{text_name} (bundled)")
 
 
@@ -232,7 +235,14 @@ class _Reader:
             raise self.fail(key, f"must not be negative, got {value:g}")
         return value
 
-    def integer(self, data: dict[str, Any], key: str, default: int | None = None, *, minimum: int | None = None) -> int:
+    def integer(
+        self,
+        data: dict[str, Any],
+        key: str,
+        default: int | None = None,
+        *,
+        minimum: int | None = None,
+    ) -> int:
         name = key.rsplit(".", 1)[-1]
         if name not in data:
             if default is None:
@@ -245,7 +255,14 @@ class _Reader:
             raise self.fail(key, f"must be at least {minimum}, got {value}")
         return value
 
-    def string(self, data: dict[str, Any], key: str, default: str | None = None, *, choices: tuple[str, ...] = ()) -> str:
+    def string(
+        self,
+        data: dict[str, Any],
+        key: str,
+        default: str | None = None,
+        *,
+        choices: tuple[str, ...] = (),
+    ) -> str:
         name = key.rsplit(".", 1)[-1]
         if name not in data:
             if default is None:
@@ -258,7 +275,9 @@ class _Reader:
             raise self.fail(key, f"unknown value {value!r} (expected one of: {', '.join(choices)})")
         return value
 
-    def vec3(self, data: dict[str, Any], key: str, default: tuple[float, float, float] | None = None) -> tuple[float, float, float]:
+    def vec3(
+        self, data: dict[str, Any], key: str, default: tuple[float, float, float] | None = None
+    ) -> tuple[float, float, float]:
         name = key.rsplit(".", 1)[-1]
         if name not in data:
             if default is None:
@@ -268,20 +287,29 @@ class _Reader:
         if (
             not isinstance(value, list)
             or len(value) != 3
-            or any(isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) for c in value)
+            or any(
+                isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c)
+                for c in value
+            )
         ):
             raise self.fail(key, f"expected [x, y, z] of three finite numbers, got {value!r}")
         return (float(value[0]), float(value[1]), float(value[2]))
 
-    def known(self, data: dict[str, Any], prefix: str, allowed: set[str] | tuple[str, ...]) -> None:
+    def known(
+        self, data: dict[str, Any], prefix: str, allowed: set[str] | tuple[str, ...] | list[str]
+    ) -> None:
         for key in data:
             if key not in allowed:
                 where = f"{prefix}.{key}" if prefix else key
-                raise self.fail(where, f"unknown key (expected one of: {', '.join(sorted(allowed))})")
+                raise self.fail(
+                    where, f"unknown key (expected one of: {', '.join(sorted(allowed))})"
+                )
 
 
 def _type_name(value: object) -> str:
-    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean"}.get(type(value), type(value).__name__)
+    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean"}.get(
+        type(value), type(value).__name__
+    )
 
 
 _TOP_KEYS = {
@@ -298,10 +326,13 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
     r.known(data, "", _TOP_KEYS)
-    name = r.string(data, "name", Path(source.split(" ")[0]).stem)
+    name = r.string(data, "name", Path(source.split(" ", maxsplit=1)[0]).stem)
     period = r.number(data, "control_period_s", 0.02, positive=True)
     if abs(period * 1000 - round(period * 1000)) > 1e-9 or round(period * 1000) < 1:
-        raise r.fail("control_period_s", f"must be a whole number of milliseconds (DESIGN §3), got {period:g}")
+        raise r.fail(
+            "control_period_s",
+            f"must be a whole number of milliseconds (DESIGN §3), got {period:g}",
+        )
     duration = r.number(data, "duration_s", positive=True)
     if duration < period:
         raise r.fail("duration_s", f"must be at least one control period ({period:g} s)")
@@ -372,14 +403,18 @@ def _parse_vehicles(r: _Reader, value: object) -> tuple[VehicleSpec, ...]:
                 id=vid,
                 position_m=r.vec3(item, f"{key}.position"),
                 speed_mps=r.number(item, f"{key}.speed_mps", positive=True),
-                heading_rad=None if heading is None else math.radians(r.number(item, f"{key}.heading_deg")),
+                heading_rad=None
+                if heading is None
+                else math.radians(r.number(item, f"{key}.heading_deg")),
                 flight_path_rad=math.radians(r.number(item, f"{key}.flight_path_deg", 0.0)),
             )
         )
     return tuple(specs)
 
 
-def _parse_topology(r: _Reader, table: dict[str, Any], vehicles: tuple[VehicleSpec, ...]) -> tuple[NDArray[np.int64], list[str]]:
+def _parse_topology(
+    r: _Reader, table: dict[str, Any], vehicles: tuple[VehicleSpec, ...]
+) -> tuple[NDArray[np.int64], list[str]]:
     r.known(table, "topology", {"graph", "adjacency", "k"})
     n = len(vehicles)
     try:
@@ -387,12 +422,20 @@ def _parse_topology(r: _Reader, table: dict[str, Any], vehicles: tuple[VehicleSp
             if "graph" in table:
                 raise r.fail("topology", "give either graph or adjacency, not both")
             matrix = table["adjacency"]
-            if not isinstance(matrix, list) or len(matrix) != n or any(not isinstance(row, list) or len(row) != n for row in matrix):
-                raise r.fail("topology.adjacency", f"expected a {n}×{n} matrix (one row per vehicle)")
+            if (
+                not isinstance(matrix, list)
+                or len(matrix) != n
+                or any(not isinstance(row, list) or len(row) != n for row in matrix)
+            ):
+                raise r.fail(
+                    "topology.adjacency", f"expected a {n}×{n} matrix (one row per vehicle)"
+                )
         else:
             graph = r.string(table, "topology.graph", "complete", choices=GRAPH_NAMES)
             positions = np.array([v.position_m for v in vehicles])
-            matrix = named_graph(graph, n, k=r.integer(table, "topology.k", 2, minimum=1), positions=positions)
+            matrix = named_graph(
+                graph, n, k=r.integer(table, "topology.k", 2, minimum=1), positions=positions
+            )
         return validate_adjacency(matrix)
     except TopologyError as exc:
         raise r.fail("topology", str(exc)) from None
@@ -430,13 +473,19 @@ def _parse_delay(r: _Reader, table: dict[str, Any], period: float) -> DelayProfi
     trace: tuple[tuple[float, float], ...] = ()
     if kind == "trace":
         raw = table.get("trace")
-        if not isinstance(raw, list) or not raw or any(
-            not isinstance(p, list) or len(p) != 2 or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
-            for p in raw
+        if (
+            not isinstance(raw, list)
+            or not raw
+            or any(
+                not isinstance(p, list)
+                or len(p) != 2
+                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
+                for p in raw
+            )
         ):
             raise r.fail("delay.trace", "expected a non-empty array of [t_s, tau_s] pairs")
         trace = tuple((float(t), float(tau)) for t, tau in raw)
-        if any(b[0] <= a[0] for a, b in zip(trace, trace[1:], strict=False)):
+        if any(b[0] <= a[0] for a, b in itertools.pairwise(trace)):
             raise r.fail("delay.trace", "times must increase")
         if any(tau < 0 for _, tau in trace):
             raise r.fail("delay.trace", "delays must not be negative")
@@ -457,12 +506,16 @@ def _parse_delay(r: _Reader, table: dict[str, Any], period: float) -> DelayProfi
     if profile.min_s > profile.max_s:
         raise r.fail("delay.min_s", "must not exceed delay.max_s")
     if profile.max_delay_s() > 60.0:
-        raise r.fail("delay", f"delays above 60 s are not supported (got up to {profile.max_delay_s():g} s)")
+        raise r.fail(
+            "delay", f"delays above 60 s are not supported (got up to {profile.max_delay_s():g} s)"
+        )
     _ = period
     return profile
 
 
-def _shape_offsets(shape: str, spacing: float, ids: list[int]) -> dict[int, tuple[float, float, float]]:
+def _shape_offsets(
+    shape: str, spacing: float, ids: list[int]
+) -> dict[int, tuple[float, float, float]]:
     n = len(ids)
     k = np.arange(n, dtype=np.float64)
     # Slots are filled centre-out: the first vehicle at the centre (apex), then alternately
@@ -488,7 +541,7 @@ def _shape_offsets(shape: str, spacing: float, ids: list[int]) -> dict[int, tupl
         ang = 2 * math.pi * k / max(n, 1)
         pts = np.stack([radius * np.cos(ang), radius * np.sin(ang), np.zeros(n)], axis=1)
     else:  # triangle: equilateral rows 1, 2, 3, ... behind the leader
-        rows = []
+        rows: list[tuple[float, float]] = []
         row = 0
         while len(rows) < n:
             for c in range(row + 1):
@@ -515,7 +568,10 @@ def _parse_formations(r: _Reader, table: dict[str, Any], ids: list[int]) -> dict
             offsets = {}
             for vid_text in body:
                 if not vid_text.isdigit() or int(vid_text) not in ids:
-                    raise r.fail(f"{key}.{vid_text}", f"not a vehicle id of this scenario (ids: {', '.join(map(str, ids))})")
+                    raise r.fail(
+                        f"{key}.{vid_text}",
+                        f"not a vehicle id of this scenario (ids: {', '.join(map(str, ids))})",
+                    )
                 offsets[int(vid_text)] = r.vec3(body, f"{key}.{vid_text}")
             missing = [i for i in ids if i not in offsets]
             if missing:
@@ -524,13 +580,15 @@ def _parse_formations(r: _Reader, table: dict[str, Any], ids: list[int]) -> dict
     return out
 
 
-def _parse_schedule(r: _Reader, value: object, formations: dict[str, Formation], duration: float) -> tuple[Reconfiguration, ...]:
+def _parse_schedule(
+    r: _Reader, value: object, formations: dict[str, Formation], duration: float
+) -> tuple[Reconfiguration, ...]:
     if value is None:
         first = next(iter(formations))
         return (Reconfiguration(0.0, first),)
     if not isinstance(value, list) or not value:
         raise r.fail("schedule", "expected one or more [[schedule]] tables")
-    items = []
+    items: list[Reconfiguration] = []
     for k, item in enumerate(value):
         key = f"schedule[{k}]"
         if not isinstance(item, dict):
@@ -539,7 +597,10 @@ def _parse_schedule(r: _Reader, value: object, formations: dict[str, Formation],
         t = r.number(item, f"{key}.t_s", non_negative=True)
         fname = r.string(item, f"{key}.formation")
         if fname not in formations:
-            raise r.fail(f"{key}.formation", f"unknown formation {fname!r} (defined: {', '.join(formations)})")
+            raise r.fail(
+                f"{key}.formation",
+                f"unknown formation {fname!r} (defined: {', '.join(formations)})",
+            )
         if items and t <= items[-1].t_s:
             raise r.fail(f"{key}.t_s", "schedule times must increase")
         if t > duration:
@@ -561,5 +622,9 @@ def _parse_obstacles(r: _Reader, value: object) -> tuple[Obstacle, ...]:
         if not isinstance(item, dict):
             raise r.fail(key, "expected a table")
         r.known(item, key, {"centre", "radius_m"})
-        out.append(Obstacle(r.vec3(item, f"{key}.centre"), r.number(item, f"{key}.radius_m", positive=True)))
+        out.append(
+            Obstacle(
+                r.vec3(item, f"{key}.centre"), r.number(item, f"{key}.radius_m", positive=True)
+            )
+        )
     return tuple(out)

@@ -1,0 +1,270 @@
+"""Lockstep and real-time clocks over Zenoh (DESIGN §7).
+
+Protocol, all under ``uavlink/<swarm>/``:
+
+- A participant (vehicle, agent, ground station) declares the liveliness token
+  ``alive/<role>/<id>`` once it is ready, follows ``clock`` ticks in order, and after
+  finishing tick ``k`` publishes ``lockstep/<role>/<id>`` = ``LockstepDone{tick: k}``.
+- The clock owner waits until every expected participant is alive, then publishes
+  ``clock`` = ``{tick, t}`` for k = 0, 1, …; in lockstep it publishes k + 1 only when every
+  live participant has reported k done. A participant whose token disappears is lost: it
+  is reported and no longer waited for, so a dead process never hangs the run. The last
+  tick carries ``final: true``.
+- In real-time mode the clock publishes tick k at ``k Δt / speed`` of wall time, whatever
+  the participants do; a participant that has not reported tick k by then has missed a
+  deadline, which the clock counts.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+
+from uavlink.bus import sim_time_attachment
+from uavlink.keys import key
+from uavlink.messages import Clock, LockstepDone, decode, encode
+
+__all__ = ["ClockStats", "LockstepClock", "Participant", "participant_key"]
+
+log = logging.getLogger("uavlink.lockstep")
+Role = tuple[str, int]
+
+
+def participant_key(swarm: str, role: str, ident: int) -> str:
+    return key(swarm, f"alive/{role}/{ident}")
+
+
+def _parse_alive(swarm: str, key_expr: str) -> Role | None:
+    prefix = key(swarm, "alive/")
+    if not key_expr.startswith(prefix):
+        return None
+    role, _, ident = key_expr[len(prefix) :].partition("/")
+    return (role, int(ident)) if ident.isdigit() else None
+
+
+class Participant:
+    """A process's side of the clock: liveliness, the tick queue and done reports."""
+
+    def __init__(self, session: Any, swarm: str, role: str, ident: int) -> None:
+        self.session = session
+        self.swarm = swarm
+        self.role = role
+        self.ident = ident
+        self._ticks: deque[Clock] = deque()
+        self._cond = threading.Condition()
+        self._done_pub = session.declare_publisher(key(swarm, f"lockstep/{role}/{ident}"))
+        self._sub = session.declare_subscriber(key(swarm, "clock"), self._on_clock)
+        self._token: Any = None
+        self.bad_clock_messages = 0
+        self.last_tick = -1
+        self.last_tick_time = 0.0
+
+    def _on_clock(self, sample: Any) -> None:
+        try:
+            tick = decode(sample.payload.to_bytes(), Clock)
+        except msgspec.MsgspecError:
+            self.bad_clock_messages += 1
+            return
+        with self._cond:
+            self._ticks.append(tick)
+            self._cond.notify_all()
+
+    def ready(self) -> None:
+        """Declare the liveliness token: the clock may count on this participant now."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(participant_key(self.swarm, self.role, self.ident))
+
+    def next_tick(self, timeout_s: float | None = None) -> Clock | None:
+        """The next tick (in order, skipping repeats), or None on timeout."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                while self._ticks:
+                    tick = self._ticks.popleft()
+                    if tick.tick > self.last_tick:
+                        self.last_tick = tick.tick
+                        self.last_tick_time = tick.t
+                        return tick
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+
+    def done(self, tick: int, deadline_misses: int = 0) -> None:
+        msg = LockstepDone(role=self.role, id=self.ident, tick=tick, deadline_misses=deadline_misses)
+        self._done_pub.put(encode(msg), attachment=sim_time_attachment(self.last_tick_time))
+
+    def close(self) -> None:
+        for entity in (self._token, self._sub, self._done_pub):
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except Exception:  # the session may already be closed
+                    log.debug("undeclare failed", exc_info=True)
+        self._token = None
+
+
+@dataclass
+class ClockStats:
+    ticks_published: int = 0
+    deadline_misses: int = 0
+    lost: list[Role] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+class LockstepClock:
+    """The clock owner. ``run()`` publishes ticks 0 … ``ticks`` and returns statistics.
+
+    ``expected`` participants must all be alive before tick 0 (``start_timeout_s``).
+    ``tick_timeout_s`` bounds how long a lockstep tick waits for a live participant that
+    does not answer (counted as a deadline miss, reported, then the clock moves on).
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        *,
+        period_ms: int,
+        ticks: int,
+        expected: Iterable[Role],
+        realtime: bool = False,
+        speed: float = 1.0,
+        start_timeout_s: float = 60.0,
+        tick_timeout_s: float = 10.0,
+        on_tick: Callable[[int, float], None] | None = None,
+        on_lost: Callable[[Role, int], None] | None = None,
+    ) -> None:
+        self.session = session
+        self.swarm = swarm
+        self.period_ms = period_ms
+        self.ticks = ticks
+        self.expected = set(expected)
+        self.realtime = realtime
+        self.speed = speed
+        self.start_timeout_s = start_timeout_s
+        self.tick_timeout_s = tick_timeout_s
+        self.on_tick = on_tick
+        self.on_lost = on_lost
+        self.stats = ClockStats()
+        self._cond = threading.Condition()
+        self._alive: set[Role] = set()
+        self._ever_alive: set[Role] = set()
+        self._done: dict[Role, int] = {}
+        self._misses: dict[Role, int] = {}
+        self._stop = threading.Event()
+        self._pub = session.declare_publisher(key(swarm, "clock"))
+        self._done_sub = session.declare_subscriber(key(swarm, "lockstep/**"), self._on_done)
+        self._alive_sub = session.liveliness().declare_subscriber(
+            key(swarm, "alive/**"), self._on_alive, history=True
+        )
+        self.current_tick = -1
+
+    def _on_done(self, sample: Any) -> None:
+        try:
+            done = decode(sample.payload.to_bytes(), LockstepDone)
+        except msgspec.MsgspecError:
+            return
+        with self._cond:
+            role = (done.role, done.id)
+            self._done[role] = max(self._done.get(role, -1), done.tick)
+            self._misses[role] = done.deadline_misses
+            self._cond.notify_all()
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        role = _parse_alive(self.swarm, str(sample.key_expr))
+        if role is None:
+            return
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(role)
+                self._ever_alive.add(role)
+            else:
+                self._alive.discard(role)
+                if role in self._ever_alive and role not in self.stats.lost:
+                    self.stats.lost.append(role)
+                    log.warning("participant %s %d lost at tick %d", role[0], role[1], self.current_tick)
+                    if self.on_lost is not None:
+                        self.on_lost(role, self.current_tick)
+            self._cond.notify_all()
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_for_participants(self) -> set[Role]:
+        """Block until every expected participant is alive; return the missing ones on timeout."""
+        deadline = time.monotonic() + self.start_timeout_s
+        with self._cond:
+            while not self.expected <= self._alive and not self._stop.is_set():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._cond.wait(min(remaining, 0.5))
+            return self.expected - self._alive
+
+    def _waiting_for(self, tick: int) -> set[Role]:
+        return {r for r in self._alive if r in self.expected and self._done.get(r, -1) < tick}
+
+    def run(self) -> ClockStats:
+        started = time.monotonic()
+        for k in range(self.ticks + 1):
+            if self._stop.is_set():
+                break
+            self.current_tick = k
+            t = k * self.period_ms / 1000.0
+            if self.realtime:
+                due = started + t / self.speed
+                delay = due - time.monotonic()
+                if delay > 0:
+                    self._stop.wait(delay)
+                with self._cond:
+                    late = self._waiting_for(k - 1) if k > 0 else set()
+                self.stats.deadline_misses += len(late)
+            self._pub.put(encode(Clock(tick=k, t=t, final=k == self.ticks)), attachment=sim_time_attachment(t))
+            self.stats.ticks_published += 1
+            if self.on_tick is not None:
+                self.on_tick(k, t)
+            if not self.realtime:
+                self._wait_done(k)
+        if self.realtime and not self._stop.is_set():
+            with self._cond:  # give the last tick one period to finish
+                self._cond.wait_for(lambda: not self._waiting_for(self.ticks), timeout=self.period_ms / 1000.0 / self.speed + 1.0)
+        self.stats.wall_s = time.monotonic() - started
+        return self.stats
+
+    def _wait_done(self, k: int) -> None:
+        deadline = time.monotonic() + self.tick_timeout_s
+        with self._cond:
+            while not self._stop.is_set():
+                waiting = self._waiting_for(k)
+                if not waiting:
+                    return
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    self.stats.deadline_misses += len(waiting)
+                    names = ", ".join(f"{r[0]} {r[1]}" for r in sorted(waiting))
+                    log.warning("tick %d: no answer from %s within %.1f s; moving on", k, names, self.tick_timeout_s)
+                    return
+                self._cond.wait(min(remaining, 0.5))
+
+    def participant_misses(self) -> dict[Role, int]:
+        with self._cond:
+            return dict(self._misses)
+
+    def close(self) -> None:
+        for entity in (self._alive_sub, self._done_sub, self._pub):
+            try:
+                entity.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
