@@ -36,7 +36,13 @@ def ring_scenario(n: int, substeps: int = 2) -> Scenario:
     ]  # fmt: skip
     for i in range(n):
         x, y = -(i // rows) * 120.0, (i % rows) * 120.0
-        lines += ["[[vehicles]]", f"id = {i + 1}", f"position = [{x}, {y}, 3000.0]", "speed_mps = 140.0", "heading_deg = 0.0"]
+        lines += [
+            "[[vehicles]]",
+            f"id = {i + 1}",
+            f"position = [{x}, {y}, 3000.0]",
+            "speed_mps = 140.0",
+            "heading_deg = 0.0",
+        ]
     return parse_scenario("\n".join(lines), source="bench")
 
 

@@ -19,9 +19,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help=f"a bundled scenario name (see `uavlink scenarios`) or a TOML file (default {DEFAULT_SCENARIO})",
     )  # fmt: skip
     parser.add_argument("--engine", choices=ENGINES, default="batch", help="engine (default batch)")
-    parser.add_argument("--log", metavar="PATH", help="MCAP log to write (default logs/<scenario>-<time>.mcap)")
+    parser.add_argument(
+        "--log", metavar="PATH", help="MCAP log to write (default logs/<scenario>-<time>.mcap)"
+    )
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
-    parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="override the scenario's duration (s)"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -32,7 +36,9 @@ def apply_overrides(scenario: Scenario, seed: int | None, duration: float | None
         scenario = scenario.replace(seed=seed)
     if duration is not None:
         if not duration >= scenario.control_period_s:
-            raise UserError(f"--duration must be at least one control period ({scenario.control_period_s:g} s)")
+            raise UserError(
+                f"--duration must be at least one control period ({scenario.control_period_s:g} s)"
+            )
         scenario = scenario.replace(duration_s=duration)
     return scenario
 
