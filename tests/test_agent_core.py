@@ -1,0 +1,89 @@
+"""The agent core, fed what a batch run logged, commands what the batch engine commanded."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from uavlink.agent_core import AgentCore, state_from_pv
+from uavlink.batch import run_batch
+from uavlink.keys import parse_key
+from uavlink.log import read_messages
+from uavlink.messages import FormationCommand, Obstacles
+from uavlink.scenario import load_scenario
+
+
+@pytest.mark.parametrize(("name", "seconds"), [("paper-fig6", 4.0), ("ring12-v-to-line", 3.0)])
+def test_agents_reproduce_the_batch_engines_control(tmp_path: Path, name: str, seconds: float) -> None:
+    sc = load_scenario(name).replace(duration_s=seconds)
+    path = tmp_path / "run.mcap"
+    run_batch(sc, str(path))
+    states: dict[int, dict[int, dict]] = {}
+    controls: dict[int, dict[int, dict]] = {}
+    links: dict[int, dict[int, dict]] = {}
+    commands, obstacles = [], None
+    for msg in read_messages(path):
+        parsed = parse_key(msg.topic)
+        if parsed.kind == "ground/formation":
+            commands.append(msgspec.json.decode(msg.data, type=FormationCommand))
+        elif parsed.kind == "obstacles":
+            obstacles = msgspec.json.decode(msg.data, type=Obstacles)
+        elif parsed.kind in ("state", "control", "link"):
+            body = json.loads(msg.data)
+            {"state": states, "control": controls, "link": links}[parsed.kind].setdefault(parsed.sysid, {})[body["seq"]] = body
+    airframe = sc.airframe
+    agents = {i: AgentCore(sc, i, airframe) for i in sc.vehicle_ids}
+    for agent in agents.values():
+        for cmd in commands:
+            assert agent.add_command(cmd)
+        if obstacles is not None:
+            agent.set_obstacles(obstacles)
+    compared = 0
+    for k in range(sc.ticks):
+        for i, agent in agents.items():
+            needed = agent.plan(k)
+            for sender, s in needed:
+                sample = states[sender][s]
+                agent.add_sample(sender, s, sample["p"], sample["v"])
+            assert agent.missing(needed) == []
+            own = states[i][k]
+            result = agent.step(k, own["p"], own["v"])
+            expected = controls[i][k]
+            np.testing.assert_allclose(result.control.u, expected["u"], rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(
+                [result.control.phi, result.control.L, result.control.T], [expected["phi"], expected["L"], expected["T"]],
+                rtol=1e-9, atol=1e-6,
+            )  # fmt: skip
+            assert result.control.saturation == expected["saturation"]
+            assert msgspec.to_builtins(result.link)["neighbours"] == links[i][k]["neighbours"]
+            compared += 1
+    assert compared == sc.ticks * len(sc.vehicle_ids)
+
+
+def test_state_from_pv_inverts_eqs_1_to_3() -> None:
+    v, chi, gamma = 150.0, 2.0, 0.1
+    vel = [v * np.cos(chi) * np.cos(gamma), v * np.sin(chi) * np.cos(gamma), v * np.sin(gamma)]
+    s = state_from_pv([1.0, 2.0, 3.0], vel)
+    np.testing.assert_allclose(s[0], [1.0, 2.0, 3.0, v, chi, gamma])
+
+
+def test_missing_neighbour_sample_falls_back_to_an_older_one() -> None:
+    sc = load_scenario("paper-fig3")
+    agent = AgentCore(sc, 3, sc.airframe)
+    from uavlink.messages import FormationCommand as Cmd
+
+    offsets = {str(i): [0.0, 0.0, 0.0] for i in sc.vehicle_ids}
+    agent.add_command(Cmd(id=1, name="x", t_start=0.0, offsets=offsets, offsets_frame=offsets, p0=[0.0, 0.0, 3000.0], v0=[160.0, 0, 0]))
+    for k in range(30):
+        needed = agent.plan(k)
+        for sender, s in needed:
+            if not (sender == 1 and s > 3):  # vehicle 1 went silent after its sample 3
+                agent.add_sample(sender, s, [float(s), 0.0, 3000.0], [160.0, 0.0, 0.0])
+        step = agent.step(k, [0.0, 0.0, 3000.0], [160.0, 0.0, 0.0])
+    by_id = {n.id: n for n in step.link.neighbours}
+    assert by_id[1].sample_t == pytest.approx(3 * 0.02)  # the newest it still holds
+    assert by_id[2].sample_t == pytest.approx((29 - 25) * 0.02)
