@@ -394,7 +394,9 @@ def euler_from_quaternion(q: Sequence[float]) -> Vec3:
     return roll, pitch, yaw
 
 
-def lift_from_aoa(alpha_rad: float, altitude_m: float, speed_mps: float, airframe: Airframe) -> float:
+def lift_from_aoa(
+    alpha_rad: float, altitude_m: float, speed_mps: float, airframe: Airframe
+) -> float:
     """``L = q̄ S C_Lα α`` with ``0 ≤ C_L ≤ C_L,max``."""
     cl = _clip(airframe.lift_slope_per_rad * alpha_rad, 0.0, airframe.cl_max)
     return dynamic_pressure(altitude_m, speed_mps) * airframe.wing_area_m2 * cl
