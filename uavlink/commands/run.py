@@ -10,7 +10,7 @@ from pathlib import Path
 from uavlink.errors import UserError
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 
-ENGINES = ("batch",)
+ENGINES = ("swarm", "batch")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -18,7 +18,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "scenario", nargs="?", default=DEFAULT_SCENARIO,
         help=f"a bundled scenario name (see `uavlink scenarios`) or a TOML file (default {DEFAULT_SCENARIO})",
     )  # fmt: skip
-    parser.add_argument("--engine", choices=ENGINES, default="batch", help="engine (default batch)")
+    parser.add_argument(
+        "--engine", choices=ENGINES, default="swarm",
+        help="swarm: one process per vehicle and agent over MAVLink and Zenoh (default); batch: all in one process",
+    )  # fmt: skip
     parser.add_argument(
         "--log", metavar="PATH", help="MCAP log to write (default logs/<scenario>-<time>.mcap)"
     )
@@ -26,6 +29,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration", type=float, metavar="S", help="override the scenario's duration (s)"
     )
+    parser.add_argument("--realtime", action="store_true", help="swarm engine: pace by the wall clock instead of lockstep")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="X", help="with --realtime: X times the wall clock (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -77,13 +82,27 @@ def run(args: argparse.Namespace) -> int:
             t = tick * scenario.control_period_s
             progress.update(task, completed=tick, sim=f"t = {t:6.1f} / {scenario.duration_s:g} s")
 
-        try:
-            result = run_batch(scenario, str(log_path), progress=on_progress)
-        except OSError as exc:
-            raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
+        if args.engine == "batch":
+            try:
+                result = run_batch(scenario, str(log_path), progress=on_progress)
+            except OSError as exc:
+                raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
+            flown = f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time"
+        else:
+            from uavlink.swarm import SwarmOptions, run_swarm
+
+            if not args.speed > 0:
+                raise UserError(f"--speed must be positive, got {args.speed:g}")
+            options = SwarmOptions(scenario_ref=str(args.scenario), realtime=args.realtime, speed=args.speed, seed=args.seed)
+            swarm = run_swarm(scenario, log_path, options, progress=on_progress)
+            flown = (
+                f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time as {2 * len(scenario.vehicles) + 2} processes "
+                f"(swarm {swarm.swarm}; {swarm.clock.deadline_misses} deadline misses"
+                + (f"; lost: {', '.join(swarm.lost)}" if swarm.lost else "") + ")"
+            )
     report = compute_report(load_run(log_path))
     print_summary(report, Console())
-    print(f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time")
+    print(flown)
     print(f"log: {log_path}")
     sys.stdout.flush()
     return 0

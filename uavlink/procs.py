@@ -1,0 +1,109 @@
+"""Child processes and loopback ports for launchers and tests (DESIGN §11).
+
+Children start in their own process group with stderr captured to a file, so a launcher
+can stop a whole subtree (SIGINT, then SIGTERM, then SIGKILL) and show what a failed
+child said.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+__all__ = ["Child", "free_tcp_port", "free_udp_base", "stop_all"]
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def free_udp_base(offsets: Iterable[int], *, start: int = 20000, stop: int = 60000) -> int:
+    """A base B such that every UDP port B + offset is free on 127.0.0.1 (randomised start)."""
+    offsets = list(offsets)
+    span = max(offsets) + 1
+    first = start + (os.getpid() * 97 + time.monotonic_ns() // 1000) % (stop - start - span)
+    for base in range(first, stop - span, span):
+        socks = []
+        try:
+            for off in offsets:
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(sock)
+                sock.bind(("127.0.0.1", base + off))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError("no free UDP port range on 127.0.0.1")
+
+
+class Child:
+    """A ``python -m uavlink.cli ...`` child in its own process group, stderr to a file."""
+
+    def __init__(self, name: str, argv: Sequence[str], log_dir: Path, *, env: dict[str, str] | None = None) -> None:
+        self.name = name
+        self.argv = [sys.executable, "-m", "uavlink.cli", *argv]
+        self.log_path = log_dir / f"{name}.log"
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 (closed in wait())
+        self.proc = subprocess.Popen(
+            self.argv,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, signum: int) -> None:
+        if self.alive():
+            try:
+                os.killpg(self.proc.pid, signum)
+            except ProcessLookupError:
+                pass
+
+    def wait(self, timeout_s: float) -> int | None:
+        try:
+            code = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+        self._log.close()
+        return code
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+
+def stop_all(children: Sequence[Child], *, grace_s: float = 5.0) -> dict[str, int | None]:
+    """SIGINT every child, then SIGTERM, then SIGKILL what is left; exit codes by name."""
+    codes: dict[str, int | None] = {}
+    for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        live = [c for c in children if c.name not in codes or codes[c.name] is None]
+        if not live:
+            break
+        for child in live:
+            child.signal(sig)
+        deadline = time.monotonic() + wait_s
+        for child in live:
+            codes[child.name] = child.wait(max(0.0, deadline - time.monotonic()))
+    return codes

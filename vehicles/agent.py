@@ -1,0 +1,527 @@
+"""``uavlink agent``: one formation agent, the "companion computer" of one vehicle.
+
+It talks MAVLink 2 over UDP to its vehicle (reads its parameters, makes sure it is in
+OFFBOARD, reads its state from LOCAL_POSITION_NED telemetry), exchanges states with the
+other agents over Zenoh, runs the control law (:mod:`uavlink.agent_core`) every clock tick
+and sends the result as SET_ATTITUDE_TARGET. Every MAVLink frame it exchanges with the
+vehicle is teed onto Zenoh (``mavlink/down``, ``mavlink/up``), and frames published on
+its ``mavlink/up`` by someone else (a ground-station bridge) are forwarded to the vehicle.
+See docs/swarm.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Any
+
+import msgspec
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.agent_core import AgentCore
+from uavlink.airframe import Airframe
+from uavlink.bus import (
+    add_zenoh_arguments,
+    open_session,
+    options_from_args,
+    sim_time_attachment,
+)
+from uavlink.errors import UserError
+from uavlink.keys import key, parse_key, vehicle_key
+from uavlink.lockstep import Participant
+from uavlink.mavlink_params import _AIRFRAME_PARAM_IDS
+from uavlink.mavlink_states import CUSTOM_MODE, Mode
+from uavlink.messages import FormationCommand, Obstacles, State, Status, decode, encode
+from uavlink.scenario import Scenario, load_scenario
+
+__all__ = ["AgentConfig", "configure", "main", "run", "run_agent"]
+
+_log = logging.getLogger("uavlink.agent")
+COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+DEFAULT_PORT_BASE = 14560
+ATTITUDE_TYPE_MASK = 0b0000_0111  # ignore body roll/pitch/yaw rates: attitude + thrust
+
+
+@dataclass
+class AgentConfig:
+    sysid: int
+    scenario: Scenario
+    vehicle: tuple[str, int]
+    zenoh: Any
+    tick_timeout_s: float = 2.0
+    setup_timeout_s: float = 60.0
+    lockstep: bool = True
+
+
+@dataclass
+class _Telemetry:
+    """What the agent knows from its vehicle (guarded by the link's lock)."""
+
+    positions: dict[int, tuple[list[float], list[float]]] = field(default_factory=dict)  # time_boot_ms →
+    params: dict[str, float] = field(default_factory=dict)
+    param_count: int | None = None
+    custom_mode: int | None = None
+    heartbeats: int = 0
+    acks: dict[int, int] = field(default_factory=dict)  # command → result
+    last_heard: float = 0.0
+    bad_frames: int = 0
+
+
+class VehicleLink:
+    """The agent's MAVLink side: UDP to the vehicle, codec, tee onto Zenoh."""
+
+    def __init__(self, sysid: int, vehicle: tuple[str, int], session: Any, swarm: str) -> None:
+        self.sysid = sysid
+        self.vehicle = vehicle
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.codec = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMPANION_COMPONENT)
+        self.codec.robust_parsing = True
+        self.cond = threading.Condition()
+        self.telemetry = _Telemetry()
+        self.sim_time_s = 0.0
+        self._down = session.declare_publisher(vehicle_key(swarm, sysid, "mavlink/down"))
+        self._up = session.declare_publisher(vehicle_key(swarm, sysid, "mavlink/up"))
+        self._stop = threading.Event()
+        self._reader = threading.Thread(target=self._read_loop, name="agent-mavlink", daemon=True)
+        self._reader.start()
+
+    # -- sending --------------------------------------------------------------------------
+
+    def send(self, msg: Any) -> None:
+        frame = msg.pack(self.codec)
+        self.sock.sendto(frame, self.vehicle)
+        self._up.put(frame, attachment=sim_time_attachment(self.sim_time_s))
+
+    def forward(self, frame: bytes) -> None:
+        """A frame someone else published on our ``mavlink/up``: pass it to the vehicle."""
+        self.sock.sendto(frame, self.vehicle)
+
+    def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int | None:
+        """COMMAND_LONG and wait for its COMMAND_ACK (result, or None on timeout)."""
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        with self.cond:
+            self.telemetry.acks.pop(command, None)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.send(self.codec.command_long_encode(self.sysid, 1, command, 0, *p))
+            with self.cond:
+                if self.cond.wait_for(lambda: command in self.telemetry.acks, timeout=0.5):
+                    return self.telemetry.acks[command]
+        return None
+
+    # -- receiving ------------------------------------------------------------------------
+
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if addr != self.vehicle:
+                continue
+            try:
+                messages = self.codec.parse_buffer(data) or []
+            except Exception:  # a peer's bad bytes never escape (counted)
+                self.telemetry.bad_frames += 1
+                continue
+            with self.cond:
+                for msg in messages:
+                    self._on_message(msg)
+                self.telemetry.last_heard = time.monotonic()
+                self.cond.notify_all()
+
+    def _on_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.telemetry.bad_frames += 1
+            return
+        if msg.get_srcSystem() != self.sysid:
+            return
+        self._down.put(msg.get_msgbuf(), attachment=sim_time_attachment(self.sim_time_s))
+        tel = self.telemetry
+        if kind == "LOCAL_POSITION_NED":
+            values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            if all(math.isfinite(x) for x in values):
+                tel.positions[msg.time_boot_ms] = ([msg.x, msg.y, -msg.z], [msg.vx, msg.vy, -msg.vz])
+                if len(tel.positions) > 256:
+                    for old in sorted(tel.positions)[:-128]:
+                        del tel.positions[old]
+        elif kind == "HEARTBEAT":
+            tel.custom_mode = msg.custom_mode
+            tel.heartbeats += 1
+        elif kind == "PARAM_VALUE":
+            tel.params[msg.param_id] = float(msg.param_value)
+            tel.param_count = msg.param_count
+        elif kind == "COMMAND_ACK":
+            tel.acks[msg.command] = msg.result
+        elif kind == "STATUSTEXT":
+            _log.info("vehicle %d says: %s", self.sysid, msg.text)
+
+    def wait_position(self, time_ms: int, timeout_s: float) -> tuple[list[float], list[float]] | None:
+        """LOCAL_POSITION_NED stamped ``time_ms`` (asks for it again if it is late)."""
+        deadline = time.monotonic() + timeout_s
+        asked = False
+        with self.cond:
+            while True:
+                found = self.telemetry.positions.get(time_ms)
+                if found is not None:
+                    return found
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                if not asked and remaining < timeout_s - 0.05:
+                    asked = True  # a lost datagram, or the stream is not aligned: request one
+                    self.send(self.codec.command_long_encode(
+                        self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0, 0, 0, 0, 0, 0,
+                    ))  # fmt: skip
+                self.cond.wait(min(remaining, 0.05))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._reader.join(timeout=1.0)
+        self.sock.close()
+
+
+def _read_airframe(link: VehicleLink, timeout_s: float) -> Airframe:
+    """The vehicle's airframe from its parameters (PARAM_REQUEST_LIST, then reads of gaps)."""
+    deadline = time.monotonic() + timeout_s
+    link.send(link.codec.param_request_list_encode(link.sysid, 1))
+    wanted = set(_AIRFRAME_PARAM_IDS.values())
+    while time.monotonic() < deadline:
+        with link.cond:
+            link.cond.wait_for(lambda: wanted <= set(link.telemetry.params), timeout=1.0)
+            missing = wanted - set(link.telemetry.params)
+        if not missing:
+            break
+        for pid in sorted(missing):
+            link.send(link.codec.param_request_read_encode(link.sysid, 1, pid.encode(), -1))
+    else:
+        raise UserError(f"vehicle {link.sysid} did not send its airframe parameters within {timeout_s:g} s")
+    params = link.telemetry.params
+    values = {name: params[pid] for name, pid in _AIRFRAME_PARAM_IDS.items()}
+    return Airframe(**values)
+
+
+class Agent:
+    """The running agent: owns the core, the vehicle link, the Zenoh entities."""
+
+    def __init__(self, config: AgentConfig, session: Any) -> None:
+        self.config = config
+        self.session = session
+        sc = config.scenario
+        self.swarm = config.zenoh.swarm
+        self.sysid = config.sysid
+        self.link = VehicleLink(config.sysid, config.vehicle, session, self.swarm)
+        self.core: AgentCore | None = None
+        self.lock = threading.Condition()
+        self.bad_payloads = 0
+        self.deadline_misses = 0
+        self.errors: list[str] = []
+        self._pending_samples: list[tuple[int, int, list[float], list[float]]] = []
+        self._pending_commands: list[FormationCommand] = []
+        self._obstacles: Obstacles | None = None
+        self._entities: list[Any] = []
+        self._publishers = {
+            kind: session.declare_publisher(vehicle_key(self.swarm, self.sysid, kind))
+            for kind in ("state", "control", "link", "status")
+        }
+        self._entities.append(session.declare_subscriber(key(self.swarm, "vehicle/*/state"), self._on_state))
+        self._entities.append(session.declare_subscriber(key(self.swarm, "ground/formation"), self._on_formation))
+        self._entities.append(session.declare_subscriber(key(self.swarm, "obstacles"), self._on_obstacles))
+        import zenoh
+
+        self._entities.append(
+            session.declare_subscriber(
+                vehicle_key(self.swarm, self.sysid, "mavlink/up"), self._on_mavlink_up, allowed_origin=zenoh.Locality.REMOTE
+            )
+        )
+        self.participant = Participant(session, self.swarm, "agent", self.sysid)
+        self.status_seq = 0
+        self._last_status: tuple[int, str, int] | None = None
+        _ = sc
+
+    # -- Zenoh callbacks (never raise: a peer's bad payload is counted) -------------------
+
+    def _on_state(self, sample: Any) -> None:
+        try:
+            state = decode(sample.payload.to_bytes(), State)
+        except msgspec.MsgspecError:
+            self.bad_payloads += 1
+            return
+        parsed = parse_key(str(sample.key_expr))
+        if parsed is None or parsed.sysid != state.sysid or state.sysid == self.sysid:
+            return
+        if len(state.p) != 3 or len(state.v) != 3 or not all(math.isfinite(x) for x in [*state.p, *state.v]):
+            self.bad_payloads += 1
+            return
+        with self.lock:
+            if self.core is None:
+                self._pending_samples.append((state.sysid, state.seq, state.p, state.v))
+            else:
+                self.core.add_sample(state.sysid, state.seq, state.p, state.v)
+            self.lock.notify_all()
+
+    def _on_formation(self, sample: Any) -> None:
+        try:
+            command = decode(sample.payload.to_bytes(), FormationCommand)
+        except msgspec.MsgspecError:
+            self.bad_payloads += 1
+            return
+        with self.lock:
+            if self.core is None:
+                self._pending_commands.append(command)
+            elif not self.core.add_command(command):
+                self.bad_payloads += 1
+            self.lock.notify_all()
+
+    def _on_obstacles(self, sample: Any) -> None:
+        try:
+            obstacles = decode(sample.payload.to_bytes(), Obstacles)
+        except msgspec.MsgspecError:
+            self.bad_payloads += 1
+            return
+        with self.lock:
+            self._obstacles = obstacles
+            if self.core is not None:
+                self.core.set_obstacles(obstacles)
+
+    def _on_mavlink_up(self, sample: Any) -> None:
+        frame = sample.payload.to_bytes()
+        if 0 < len(frame) <= 280:
+            self.link.forward(frame)
+        else:
+            self.bad_payloads += 1
+
+    # -- setup ----------------------------------------------------------------------------
+
+    def _heartbeat_loop(self, stop: threading.Event) -> None:
+        while not stop.wait(1.0):
+            self.link.send(self.link.codec.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE,
+            ))  # fmt: skip
+
+    def setup(self, stop: threading.Event) -> None:
+        cfg = self.config
+        link = self.link
+        link.send(link.codec.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        deadline = time.monotonic() + cfg.setup_timeout_s
+        with link.cond:
+            while link.telemetry.heartbeats == 0:
+                if time.monotonic() > deadline or stop.is_set():
+                    raise UserError(f"no heartbeat from vehicle {self.sysid} at udp:{cfg.vehicle[0]}:{cfg.vehicle[1]}")
+                link.cond.wait(0.5)
+                link.send(link.codec.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        threading.Thread(target=self._heartbeat_loop, args=(stop,), name="agent-heartbeat", daemon=True).start()
+        airframe = _read_airframe(link, cfg.setup_timeout_s)
+        period_us = cfg.scenario.period_ms * 1000
+        result = link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, period_us)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise UserError(f"vehicle {self.sysid} refused a LOCAL_POSITION_NED interval of {period_us} µs ({result})")
+        core = AgentCore(cfg.scenario, self.sysid, airframe)
+        with self.lock:
+            self.core = core
+            for cmd in self._pending_commands:
+                core.add_command(cmd)
+            for sender, seq, p, v in self._pending_samples:
+                core.add_sample(sender, seq, p, v)
+            self._pending_commands.clear()
+            self._pending_samples.clear()
+            if self._obstacles is not None:
+                core.set_obstacles(self._obstacles)
+        self._query_ground()
+        with self.lock:
+            while not core.commands:
+                if stop.is_set():
+                    return
+                if not self.lock.wait(5.0):
+                    _log.info("agent %d: waiting for the ground station's first formation command", self.sysid)
+                    self._query_ground()
+        _log.info("agent %d ready: vehicle %s, %d neighbours", self.sysid, "OFFBOARD" if self._offboard() else "not OFFBOARD", len(core.senders))
+
+    def _query_ground(self) -> None:
+        for kind, handler in (("ground/formation", self._on_formation), ("obstacles", self._on_obstacles)):
+            try:
+                for reply in self.session.get(key(self.swarm, kind), timeout=2.0):
+                    if reply.ok is not None:
+                        handler(reply.ok)
+            except Exception:  # no queryable yet: the subscription will catch the publication
+                _log.debug("query %s failed", kind, exc_info=True)
+
+    def _offboard(self) -> bool:
+        return self.link.telemetry.custom_mode == CUSTOM_MODE[Mode.OFFBOARD]
+
+    # -- the tick loop --------------------------------------------------------------------
+
+    def _publish(self, kind: str, payload: msgspec.Struct, t: float) -> None:
+        self._publishers[kind].put(encode(payload), attachment=sim_time_attachment(t))
+
+    def _publish_status(self, tick: int, t: float, formation_id: int, force: bool = False) -> None:
+        mode = "OFFBOARD" if self._offboard() else ("CRUISE" if self.link.telemetry.custom_mode is not None else "UNKNOWN")
+        now = (formation_id, mode, len(self.errors))
+        if not force and now == self._last_status and tick % 50:
+            return
+        self._last_status = now
+        status = Status(sysid=self.sysid, seq=self.status_seq, t=t, formation_id=formation_id, mode=mode,
+                        errors=list(self.errors[-5:]), deadline_misses=self.deadline_misses)  # fmt: skip
+        self.status_seq += 1
+        self._publish("status", status, t)
+
+    def run_ticks(self, stop: threading.Event) -> int:
+        core = self.core
+        assert core is not None
+        cfg = self.config
+        link = self.link
+        self.participant.ready()
+        formation_id = 0
+        vehicle_lost = False
+        while not stop.is_set():
+            tick = self.participant.next_tick(timeout_s=0.5)
+            if tick is None:
+                continue
+            k, t = tick.tick, tick.t
+            link.sim_time_s = t
+            own = link.wait_position(round(t * 1000), cfg.tick_timeout_s if not vehicle_lost else 0.05)
+            if own is None:
+                if not vehicle_lost:
+                    vehicle_lost = True
+                    self.errors.append(f"vehicle link lost at t={t:.2f} s")
+                    _log.warning("agent %d: no telemetry from vehicle %d for t = %.2f s: link lost", self.sysid, self.sysid, t)
+                with self.lock:
+                    core.plan(k)
+                self.deadline_misses += 1
+                self._publish_status(k, t, formation_id, force=True)
+                self.participant.done(k, self.deadline_misses)
+                if tick.final:
+                    break
+                continue
+            if vehicle_lost:
+                vehicle_lost = False
+                self.errors.append(f"vehicle link back at t={t:.2f} s")
+            p, v = own
+            self._publish("state", State(sysid=self.sysid, seq=k, t=t, p=p, v=v), t)
+            with self.lock:
+                needed = core.plan(k)
+                deadline = time.monotonic() + cfg.tick_timeout_s
+                while core.missing(needed) and not stop.is_set():
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        self.deadline_misses += 1
+                        break
+                    self.lock.wait(remaining)
+                result = core.step(k, p, v)
+            if result is not None:
+                formation_id = result.formation_id
+                q = [float(x) for x in result.q]
+                link.send(link.codec.set_attitude_target_encode(
+                    round(t * 1000), self.sysid, 1, ATTITUDE_TYPE_MASK, q, 0.0, 0.0, 0.0, result.thrust,
+                ))  # fmt: skip
+                if not self._offboard():
+                    link.send(link.codec.command_long_encode(
+                        self.sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CUSTOM_MODE[Mode.OFFBOARD], 0, 0, 0, 0, 0,
+                    ))  # fmt: skip
+                self._publish("control", result.control, t)
+                self._publish("link", result.link, t)
+            self._publish_status(k, t, formation_id)
+            self.participant.done(k, self.deadline_misses)
+            if tick.final:
+                break
+        return 0
+
+    def close(self) -> None:
+        for entity in self._entities:
+            try:
+                entity.undeclare()
+            except Exception:
+                _log.debug("undeclare failed", exc_info=True)
+        self.participant.close()
+        self.link.close()
+
+
+def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> int:
+    stop = stop or threading.Event()
+    session = open_session(config.zenoh)
+    agent = Agent(config, session)
+    try:
+        agent.setup(stop)
+        if stop.is_set():
+            return 0
+        return agent.run_ticks(stop)
+    finally:
+        _log.info(
+            "agent %d: %d deadline misses, %d bad payloads, %d bad frames",
+            config.sysid, agent.deadline_misses, agent.bad_payloads, agent.link.telemetry.bad_frames,
+        )  # fmt: skip
+        agent.close()
+        session.close()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sysid", type=int, required=True, help="vehicle id (MAVLink system id 1-255)")
+    parser.add_argument("--scenario", required=True, help="scenario name or TOML file (gains, topology, delay, period)")
+    parser.add_argument("--vehicle", metavar="udp:HOST:PORT", help="the vehicle's MAVLink address (default 127.0.0.1:PORT_BASE+N)")
+    parser.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE, help="vehicle port base (default %(default)s)")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--tick-timeout", type=float, default=2.0, metavar="S", help="wall seconds to wait for telemetry or a neighbour sample (default 2)")
+    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--verbose", action="store_true")
+    add_zenoh_arguments(parser)
+
+
+def _config_from_args(args: argparse.Namespace) -> AgentConfig:
+    from vehicles.vehicle import parse_udp
+
+    if not 1 <= args.sysid <= 255:
+        raise UserError(f"--sysid must be 1-255, got {args.sysid}")
+    scenario = load_scenario(args.scenario)
+    if args.seed is not None:
+        scenario = scenario.replace(seed=args.seed)
+    if args.sysid not in scenario.vehicle_ids:
+        raise UserError(f"--sysid {args.sysid}: not a vehicle of scenario {scenario.name} (ids {scenario.vehicle_ids})")
+    if args.tick_timeout <= 0:
+        raise UserError("--tick-timeout must be positive")
+    vehicle = parse_udp(args.vehicle, "--vehicle") if args.vehicle else ("127.0.0.1", args.port_base + args.sysid)
+    return AgentConfig(sysid=args.sysid, scenario=scenario, vehicle=vehicle, zenoh=options_from_args(args), tick_timeout_s=args.tick_timeout)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = _config_from_args(args)
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format=f"agent[{config.sysid}] %(levelname)s %(message)s", stream=sys.stderr)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    return run_agent(config, stop)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="uavlink agent", description=__doc__.splitlines()[0])
+    configure(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except UserError as exc:
+        print(f"uavlink agent: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
