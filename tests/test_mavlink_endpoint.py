@@ -41,7 +41,7 @@ def acks(msgs: list[mavlink.MAVLink_message], cmd: int) -> list[int]:
 
 
 def level_q(pair: Pair) -> tuple[list[float], float]:
-    return bank_setpoint(pair.sim.state[0], 0.0)
+    return bank_setpoint(pair.sim.state, 0.0)
 
 
 # --- state tables -------------------------------------------------------------------------
@@ -181,7 +181,7 @@ def test_param_set_changes_dynamics() -> None:
             p.step()
             p.send(attitude_target(q, thrust))
     assert a.endpoint.mode is Mode.OFFBOARD
-    assert b.sim.state[0, 3] < a.sim.state[0, 3] - 1.0
+    assert b.sim.state[3] < a.sim.state[3] - 1.0
 
 
 def test_mission_timesync_ping() -> None:
@@ -236,7 +236,7 @@ def test_attitude_reports_applied_inputs() -> None:
     """ATTITUDE is the attitude of the applied inputs: reading it back as DESIGN §5 says gives
     the bank that was commanded."""
     pair = Pair()
-    q, thrust = bank_setpoint(pair.sim.state[0], math.radians(30))
+    q, thrust = bank_setpoint(pair.sim.state, math.radians(30))
     pair.send(attitude_target(q, thrust))
     pair.send(command(1, SET_MODE, CUSTOM, 6 << 16))
     pair.step(1)
@@ -275,12 +275,12 @@ def test_acceleration_setpoint_is_flown() -> None:
     )
     pair.send(sp)
     pair.send(command(1, SET_MODE, CUSTOM, 6 << 16))
-    v0 = pair.sim.state[0, 3]
+    v0 = pair.sim.state[3]
     for _ in range(50):
         pair.step()
         pair.send(sp)
-    assert pair.sim.state[0, 3] - v0 == pytest.approx(2.0, rel=0.02)
-    assert pair.sim.state[0, 2] == pytest.approx(3000.0, abs=0.5)
+    assert pair.sim.state[3] - v0 == pytest.approx(2.0, rel=0.02)
+    assert pair.sim.state[2] == pytest.approx(3000.0, abs=0.5)
     bad_mask = mavlink.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0, 0, 0, 0, 0, 0, 0, 2.0, 0.0, 0.0, 0, 0
     )
@@ -337,7 +337,7 @@ def _garbage(rng: random.Random, valid: bytes) -> bytes:
 def test_hostile_bytes_in_memory() -> None:
     rng = random.Random(1)
     pair = Pair()
-    q, thrust = bank_setpoint(pair.sim.state[0], math.radians(20))
+    q, thrust = bank_setpoint(pair.sim.state, math.radians(20))
     valid = pair.client.pack(attitude_target(q, thrust))
     pair.send(valid)
     pair.send(command(1, SET_MODE, CUSTOM, 6 << 16))
@@ -350,7 +350,7 @@ def test_hostile_bytes_in_memory() -> None:
     assert c.errors > 3000
     assert c.internal_errors == 0
     assert pair.endpoint.mode is Mode.OFFBOARD  # the valid setpoints kept it there
-    assert pair.sim.applied[0, 0] == pytest.approx(math.radians(20), abs=0.05)
+    assert pair.sim.applied[0] == pytest.approx(math.radians(20), abs=0.05)
     status = pair.endpoint.message_for("SYS_STATUS")
     assert status.errors_comm == min(c.errors, 65535)
     assert status.drop_rate_comm > 0

@@ -80,7 +80,7 @@ class Pair:
             mode=mode,
             armed=armed,
         )
-        self.sim = VehicleSim(np.array(DEFAULT_STATE), self.settings)
+        self.sim = VehicleSim(DEFAULT_STATE, self.settings)
         self.client = Client(key=client_key)
         self.period_s = period_s
         self.t = 0.0
@@ -177,7 +177,7 @@ class VehicleProcess:
 
     def __init__(self, args: Sequence[str]) -> None:
         self.args = [sys.executable, "-m", "vehicles", "vehicle", *args]
-        self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop)
+        self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop())
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             self.args,

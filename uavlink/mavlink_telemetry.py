@@ -5,26 +5,30 @@ schedules them. Frames follow DESIGN §3: MAVLink NED is ``(x, y, −z)`` of the
 ATTITUDE is the body attitude that the applied inputs ``[φ, L, T]`` imply through
 :func:`uavlink.inversion.attitude_setpoint` (wind axes pitched up by the angle of attack),
 so a client reading ATTITUDE and the inverse mapping of DESIGN §5 gets the inputs back.
+The maths is the scalar one-vehicle form of the core (:mod:`uavlink.single`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 
-import numpy as np
-from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.dynamics import derivative, velocity
-from uavlink.frames import euler_from_quaternion
-from uavlink.inversion import attitude_setpoint
 from uavlink.mavlink_params import VehicleSettings
+from uavlink.single import (
+    Quaternion,
+    Vec3,
+    attitude_setpoint,
+    derivative,
+    euler_from_quaternion,
+    velocity,
+)
 
 __all__ = ["EARTH_RADIUS_M", "Telemetry", "build_message", "global_position", "sys_status_message"]
 
-FloatArray = NDArray[np.float64]
 EARTH_RADIUS_M = 6378137.0
 
 _SENSORS = (
@@ -48,40 +52,36 @@ _SENSORS = (
 class Telemetry:
     """What the vehicle is doing at simulation time ``t_s``.
 
-    ``state`` ``(6,)`` ``[x, y, z, V, χ, γ]``; ``inputs`` ``(3,)`` the ``[φ, L, T]`` actually
-    applied (after the airframe limits); ``target_inputs`` ``(3,)`` what the active mode
-    commanded (before limits), reported as ATTITUDE_TARGET.
+    ``state`` ``[x, y, z, V, χ, γ]``; ``inputs`` the ``[φ, L, T]`` actually applied (after the
+    airframe limits); ``target_inputs`` what the active mode commanded (before limits),
+    reported as ATTITUDE_TARGET. Sequences of floats (the simulation passes tuples).
     """
 
     t_s: float
-    state: FloatArray
-    inputs: FloatArray
-    target_inputs: FloatArray
+    state: Sequence[float]
+    inputs: Sequence[float]
+    target_inputs: Sequence[float]
     settings: VehicleSettings = field(repr=False)
 
     @cached_property
-    def attitude(self) -> FloatArray:
-        """Body quaternion ``(4,)`` (w, x, y, z), body → NED."""
-        q, _ = attitude_setpoint(self.state[None, :], self.inputs[None, :], self.settings.airframe)
-        return np.asarray(q[0])
+    def attitude(self) -> Quaternion:
+        """Body quaternion (w, x, y, z), body → NED."""
+        q, _ = attitude_setpoint(self.state, self.inputs, self.settings.airframe)
+        return q
 
     @cached_property
-    def target(self) -> tuple[FloatArray, float]:
-        q, thrust = attitude_setpoint(
-            self.state[None, :], self.target_inputs[None, :], self.settings.airframe
-        )
-        return np.asarray(q[0]), float(thrust[0])
+    def target(self) -> tuple[Quaternion, float]:
+        return attitude_setpoint(self.state, self.target_inputs, self.settings.airframe)
 
     @cached_property
-    def euler(self) -> tuple[float, float, float]:
-        roll, pitch, yaw = euler_from_quaternion(self.attitude)
-        return float(roll), float(pitch), float(yaw)
+    def euler(self) -> Vec3:
+        return euler_from_quaternion(self.attitude)
 
     @cached_property
-    def body_rates(self) -> tuple[float, float, float]:
+    def body_rates(self) -> Vec3:
         """Approximate body rates (p, q, r) in rad/s from χ̇, γ̇ (Eqs. 5–6), zero roll rate."""
-        d = derivative(self.state[None, :], self.inputs[None, :], self.settings.airframe)[0]
-        chi_dot, gamma_dot = float(d[4]), float(d[5])
+        d = derivative(self.state, self.inputs, self.settings.airframe)
+        chi_dot, gamma_dot = d[4], d[5]
         roll, pitch, _ = self.euler
         p = -math.sin(pitch) * chi_dot
         q = math.cos(roll) * gamma_dot + math.sin(roll) * math.cos(pitch) * chi_dot
@@ -89,16 +89,18 @@ class Telemetry:
         return p, q, r
 
     @cached_property
-    def velocity_ned(self) -> FloatArray:
-        v = velocity(self.state[None, :])[0]
-        return np.array([v[0], v[1], -v[2]])
+    def velocity_ned(self) -> Vec3:
+        v = velocity(self.state)
+        return v[0], v[1], -v[2]
 
     @property
     def time_boot_ms(self) -> int:
         return _clamp_int(round(self.t_s * 1000.0), 0, 2**32 - 1)
 
 
-def global_position(settings: VehicleSettings, state: FloatArray) -> tuple[float, float, float]:
+def global_position(
+    settings: VehicleSettings, state: Sequence[float]
+) -> tuple[float, float, float]:
     """(lat°, lon°, alt m AMSL) of a model-frame position, flat earth around home."""
     lat0 = settings.home_lat_deg
     lat = lat0 + math.degrees(float(state[0]) / EARTH_RADIUS_M)

@@ -188,7 +188,7 @@ def run_vehicle(
         armed=config.armed,
         t_s=t,
     )
-    sim = VehicleSim(np.array(config.initial_state), settings, substeps=config.physics_substeps)
+    sim = VehicleSim(config.initial_state, settings, substeps=config.physics_substeps)
     period = config.control_period_s
     listen = transport.address
     _log.info(
@@ -338,7 +338,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def _scenario_start(name: str, sysid: int) -> tuple[tuple[float, ...], Airframe, float, int]:
     try:
-        from uavlink.scenario import load_scenario  # noqa: PLC0415 (optional, heavy)
+        from uavlink.scenario import load_scenario
     except ImportError as exc:
         raise UserError(
             f"--scenario needs uavlink.scenario, which is not available: {exc}"
