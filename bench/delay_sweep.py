@@ -2,7 +2,8 @@
 
 For each τ and each delay-compensation mode it flies the whole scenario with the batch
 engine and records, over the last 20 s: the largest shape error, the largest tracking
-error and the speed spread. Converged = shape error below 1 m for those 20 s. Prints a
+error and the speed spread. Converged = shape error below 1 m for those 20 s and still
+shrinking (the last 5 s below the first 5 s of the window). Prints a
 table, writes JSON and a PNG (docs/delay-sweep.png by default).
 
     python bench/delay_sweep.py [--taus 0.1,0.25,...] [--out bench/results/delay_sweep.json]
@@ -21,7 +22,7 @@ from uavlink.batch import BatchEngine
 from uavlink.dynamics import velocity
 from uavlink.scenario import load_scenario
 
-DEFAULT_TAUS = "0.1,0.25,0.5,0.75,1.0,1.25,1.5,1.75,2.0,2.5,3.0"
+DEFAULT_TAUS = "0.1,0.25,0.5,0.75,1.0,1.25,1.5,1.75,1.9,2.0,2.25,2.5,2.75,3.0"
 
 
 def fly(tau: float, compensation: str) -> dict:
@@ -51,7 +52,7 @@ def fly(tau: float, compensation: str) -> dict:
         "max_shape_error_m": max(shape) if finite else None,
         "max_tracking_error_m": max(tracking) if finite else None,
         "max_speed_spread_mps": max(spread) if finite else None,
-        "converged": bool(finite and max(shape) < 1.0),
+        "converged": bool(finite and max(shape) < 1.0 and max(shape[-250:]) < max(shape[:250])),
     }
 
 

@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-_ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
+ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
 MODES = ("peer", "client", "router")
 
 
@@ -76,7 +76,7 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
         raise UserError(f"--swarm: {exc}") from None
     for flag, endpoints in (("--zenoh-connect", args.zenoh_connect), ("--zenoh-listen", args.zenoh_listen)):
         for endpoint in endpoints:
-            if not _ENDPOINT_RE.match(endpoint):
+            if not ENDPOINT_RE.match(endpoint):
                 raise UserError(f"{flag} {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
     if args.zenoh_config and not Path(args.zenoh_config).is_file():
         raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
@@ -90,18 +90,25 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
 
 
 def config_dict(options: ZenohOptions) -> dict[str, Any]:
-    """The settings uavlink applies to a Zenoh config (also inspected by the tests)."""
-    connect = list(options.connect)
-    if not connect and not options.listen and options.mode != "router":
-        connect = [DEFAULT_ENDPOINT]
-    return {
+    """The settings uavlink applies to a Zenoh config (also inspected by the tests).
+
+    Endpoints: the command line's; with none given, a ``--zenoh-config`` file's own; with
+    neither, a connection to ``tcp/127.0.0.1:7447``. Multicast scouting is always off.
+    """
+    settings: dict[str, Any] = {
         "mode": options.mode,
-        "connect/endpoints": connect,
-        "listen/endpoints": list(options.listen),
         "scouting/multicast/enabled": False,
         "scouting/multicast/autoconnect": {"router": [], "peer": []},
-        **options.extra,
     }
+    connect = list(options.connect)
+    listen = list(options.listen)
+    if connect or listen or not options.config_file:
+        if not connect and not listen and options.mode != "router":
+            connect = [DEFAULT_ENDPOINT]
+        settings["connect/endpoints"] = connect
+        settings["listen/endpoints"] = listen
+    settings.update(options.extra)
+    return settings
 
 
 def zenoh_config(options: ZenohOptions) -> Any:
@@ -116,8 +123,6 @@ def zenoh_config(options: ZenohOptions) -> Any:
     else:
         config = zenoh.Config()
     for key, value in config_dict(options).items():
-        if key in ("connect/endpoints", "listen/endpoints") and not value and options.config_file:
-            continue  # keep the file's endpoints unless the command line gives some
         config.insert_json5(key, json.dumps(value))
     return config
 

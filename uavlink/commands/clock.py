@@ -1,0 +1,72 @@
+"""``uavlink clock``: the swarm's clock owner, for swarms started process by process."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from types import FrameType
+
+from uavlink.bus import add_zenoh_arguments, open_session, options_from_args
+from uavlink.errors import UserError
+from uavlink.lockstep import LockstepClock
+from uavlink.scenario import load_scenario
+
+
+def _expected(text: str, vehicle_ids: list[int]) -> set[tuple[str, int]]:
+    if text == "auto":
+        return {("vehicle", i) for i in vehicle_ids} | {("agent", i) for i in vehicle_ids} | {("ground", 0)}
+    out = set()
+    for item in text.split(","):
+        role, _, ident = item.partition(":")
+        if not role or not ident.isdigit():
+            raise UserError(f"--expect: expected ROLE:ID[,ROLE:ID...] or auto, got {item!r}")
+        out.add((role, int(ident)))
+    return out
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", required=True, help="scenario name or TOML file (period and duration)")
+    parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration")
+    parser.add_argument("--expect", default="auto", help="participants to wait for: auto (every vehicle, agent and the ground) or ROLE:ID,...")
+    parser.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
+    parser.add_argument("--speed", type=float, default=1.0, help="with --realtime: X times the wall clock")
+    parser.add_argument("--start-timeout", type=float, default=120.0, metavar="S")
+    add_zenoh_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        if not args.duration >= scenario.control_period_s:
+            raise UserError("--duration must be at least one control period")
+        scenario = scenario.replace(duration_s=args.duration)
+    if not args.speed > 0:
+        raise UserError("--speed must be positive")
+    session = open_session(options_from_args(args))
+    clock = LockstepClock(
+        session, args.swarm, period_ms=scenario.period_ms, ticks=scenario.ticks,
+        expected=_expected(args.expect, scenario.vehicle_ids), realtime=args.realtime, speed=args.speed,
+        start_timeout_s=args.start_timeout,
+    )  # fmt: skip
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        clock.stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        missing = clock.wait_for_participants()
+        if missing:
+            names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
+            raise UserError(f"not every participant came up within {args.start_timeout:g} s: missing {names}")
+        stats = clock.run()
+        print(
+            f"clock: {stats.ticks_published} ticks in {stats.wall_s:.1f} s, {stats.deadline_misses} deadline misses"
+            + (f", lost {stats.lost}" if stats.lost else ""),
+            file=sys.stderr,
+        )
+    finally:
+        clock.close()
+        session.close()
+    return 0

@@ -1,0 +1,43 @@
+"""``uavlink router``: a Zenoh router (in Python) that joins processes and machines (DESIGN §6)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from types import FrameType
+
+from uavlink.bus import ZenohOptions, open_session
+from uavlink.errors import UserError
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+        help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)",
+    )  # fmt: skip
+    parser.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="another router to join, repeatable")
+    parser.add_argument("--zenoh-config", metavar="FILE", help="a full Zenoh JSON5 config (TLS, auth, ACL)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from uavlink.bus import ENDPOINT_RE
+
+    listen = tuple(args.zenoh_listen) or ("tcp/127.0.0.1:7447",)
+    for endpoint in (*listen, *args.zenoh_connect):
+        if not ENDPOINT_RE.match(endpoint):
+            raise UserError(f"{endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    session = open_session(
+        ZenohOptions(swarm="router", listen=listen, connect=tuple(args.zenoh_connect), mode="router", config_file=args.zenoh_config)
+    )
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    print(f"zenoh router {session.zid()} listening on {', '.join(listen)}", flush=True)
+    stop.wait()
+    session.close()
+    return 0
