@@ -383,7 +383,7 @@ class _LogFile:
         self.channel_records: dict[int, tuple[str, str, int, dict[str, str]]] = {}
         self.channels: dict[int, ChannelInfo] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
-        self.attachments: list[tuple[int, int]] = []  # record offsets, ends
+        self.attachments: list[tuple[int, int, str]] = []  # record offset, end, name
         self.blocks: list[_Block] = []
         self.chunk_offsets: list[int] = []  # from the summary's chunk indexes
         self.stats_counts: dict[int, int] | None = None
@@ -559,7 +559,8 @@ class _LogFile:
         elif opcode == _OP_METADATA:
             self.metadata.append((body.string(), body.string_map()))
         elif opcode == _OP_ATTACHMENT:
-            self.attachments.append((pos, end))
+            body.take(16)
+            self.attachments.append((pos, end, body.string()))
 
     def attachment(self, pos: int, end: int) -> AttachmentInfo:
         cur = _Cursor(self.buf, pos + 9, end)
@@ -801,7 +802,7 @@ def scan_log(path: str | Path) -> LogScan:
             ) + lf.counts.get(cid, 0)
     scan.start_ns, scan.end_ns = lf.first_ns, lf.last_ns
     scan.metadata = list(lf.metadata)
-    scan.attachments = [lf.attachment(s, e).name for s, e in lf.attachments]
+    scan.attachments = [name for _, _, name in lf.attachments]
     scan.chunks = sum(b.is_chunk for b in lf.blocks)
     scan.chunks_lost = sum(span.where.startswith("chunk") for span in lf.lost)
     scan.lost = list(lf.lost)
@@ -842,7 +843,7 @@ def read_attachments(path: str | Path) -> list[AttachmentInfo]:
     lf, stream, buf = _structure(path)
     try:
         _check_recognised(lf, path)
-        return [lf.attachment(s, e) for s, e in lf.attachments]
+        return [lf.attachment(start, end) for start, end, _ in lf.attachments]
     finally:
         if isinstance(buf, mmap.mmap):
             buf.close()
