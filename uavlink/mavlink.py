@@ -26,8 +26,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink import __version__
@@ -79,8 +77,6 @@ __all__ = [
 
 _log = logging.getLogger("uavlink.mavlink")
 
-FloatArray = NDArray[np.float64]
-
 MAX_DATAGRAM_BYTES = 2048  # larger datagrams are dropped unparsed (a MAVLink 2 frame is ≤ 280 B)
 QUATERNION_NORM_TOLERANCE = 0.1  # |‖q‖ − 1| above this: rejected; below: normalised
 ACCEL_MAX_MPS2 = 100.0  # acceleration setpoints are scaled down to this norm
@@ -131,11 +127,11 @@ class EndpointConfig:
 
 @dataclass(frozen=True, slots=True)
 class AttitudeSetpoint:
-    """A valid SET_ATTITUDE_TARGET: unit body quaternion ``q`` ``(4,)``, thrust in [0, 1]
+    """A valid SET_ATTITUDE_TARGET: unit body quaternion ``q`` (w, x, y, z), thrust in [0, 1]
     (``None`` when the client set the throttle-ignore bit: keep the last thrust)."""
 
     t_s: float
-    q: FloatArray
+    q: tuple[float, float, float, float]
     thrust: float | None
 
 
@@ -145,7 +141,7 @@ class AccelerationSetpoint:
     frame (x north, y east, z up; m/s²) — the ``u`` of Eq. 7 for Eqs. 8–10."""
 
     t_s: float
-    u: FloatArray
+    u: tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -466,11 +462,11 @@ class VehicleEndpoint:
             self.counters.unsupported += 1
             self._warn("unsupported_setpoint", "rate-only attitude targets are not flown")
             return
-        q = np.asarray(msg.q, dtype=np.float64)
-        if not np.all(np.isfinite(q)):
+        w, x, y, z = (float(c) for c in msg.q)  # plain floats: this runs at setpoint rate
+        if not all(map(math.isfinite, (w, x, y, z))):
             self._reject_fields("non-finite attitude quaternion")
             return
-        norm = float(np.linalg.norm(q))
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
             self._reject_fields(f"attitude quaternion of norm {norm:.3g}")
             return
@@ -485,7 +481,9 @@ class VehicleEndpoint:
                 self._warn("clamped", f"thrust {thrust:.3g} clamped to [0, 1]")
                 thrust = min(max(thrust, 0.0), 1.0)
         self._last_setpoint_s = self._now
-        self._events.append(AttitudeSetpoint(self._now, q / norm, thrust))
+        self._events.append(
+            AttitudeSetpoint(self._now, (w / norm, x / norm, y / norm, z / norm), thrust)
+        )
 
     def _on_set_position_target(self, msg: mavlink.MAVLink_message) -> None:
         if not self._for_us(msg):
@@ -499,19 +497,18 @@ class VehicleEndpoint:
             self.counters.unsupported += 1
             self._warn("unsupported_setpoint", "only acceleration-only LOCAL_NED targets are flown")
             return
-        a_ned = np.array([msg.afx, msg.afy, msg.afz], dtype=np.float64)
-        if not np.all(np.isfinite(a_ned)):
+        north, east, down = float(msg.afx), float(msg.afy), float(msg.afz)
+        if not all(map(math.isfinite, (north, east, down))):
             self._reject_fields("non-finite acceleration")
             return
-        norm = float(np.linalg.norm(a_ned))
+        norm = math.sqrt(north * north + east * east + down * down)
         if norm > ACCEL_MAX_MPS2:
             self.counters.clamped += 1
             self._warn("clamped", f"acceleration {norm:.3g} m/s2 scaled down")
-            a_ned *= ACCEL_MAX_MPS2 / norm
+            k = ACCEL_MAX_MPS2 / norm
+            north, east, down = k * north, k * east, k * down
         self._last_setpoint_s = self._now
-        self._events.append(
-            AccelerationSetpoint(self._now, np.array([a_ned[0], a_ned[1], -a_ned[2]]))
-        )
+        self._events.append(AccelerationSetpoint(self._now, (north, east, -down)))
 
     def setpoint_fresh(self, t_s: float) -> bool:
         last = self._last_setpoint_s

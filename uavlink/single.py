@@ -195,16 +195,23 @@ def step(
     half_s = 0.5 * airframe.wing_area_m2
     cd0_over_m = airframe.cd0 / m
 
+    sqrt = math.sqrt
+
     def accel(z: float, vx: float, vy: float, vz: float) -> Vec3:
+        # Conditional expressions instead of min/max (this runs 4 × substeps times a tick);
+        # "not x < bound" keeps NaN propagating as np.maximum does.
         h2 = vx * vx + vy * vy
-        horizontal = math.sqrt(h2)
+        horizontal = sqrt(h2)
         speed2 = h2 + vz * vz
-        speed = max(math.sqrt(speed2), _MIN_SPEED_MPS)
+        speed = sqrt(speed2)
+        speed = speed if not speed < _MIN_SPEED_MPS else _MIN_SPEED_MPS
         inv_speed = 1.0 / speed
-        inv_h = 1.0 / max(horizontal, _MIN_COS_GAMMA * speed)
+        h_min = _MIN_COS_GAMMA * speed
+        inv_h = 1.0 / (horizontal if not horizontal < h_min else h_min)
         cos_chi, sin_chi = vx * inv_h, vy * inv_h
         sin_gamma, cos_gamma = vz * inv_speed, horizontal * inv_speed
-        hz = min(max(z, -1000.0), 11000.0)
+        hz = z if not z < -1000.0 else -1000.0
+        hz = hz if not hz > 11000.0 else 11000.0
         qs = half_s * (_RHO0 * (1.0 - _DENSITY_SLOPE * hz) ** _DENSITY_EXPONENT) * speed2
         a_v = (thrust_over_m - qs * cd0_over_m - induced_over_m / qs) * inv_speed
         n_sin = normal * sin_gamma
@@ -422,14 +429,21 @@ def attitude_setpoint(
 
 def bank_and_aoa(q: Sequence[float], chi: float, gamma: float) -> tuple[float, float]:
     """Bank φ and angle of attack α of body attitude ``q`` relative to the wind axes (χ, γ)
-    (``inversion.bank_and_aoa``; ``q`` need not be normalised)."""
-    b = _matrix(q)
-    w = _matrix(wind_quaternion(chi, gamma, 0.0))
-    # rel = R_windᵀ R_body: rel[i][k] = Σ_j w[j][i] b[j][k]
-    rel_21 = w[0][2] * b[0][1] + w[1][2] * b[1][1] + w[2][2] * b[2][1]
-    rel_11 = w[0][1] * b[0][1] + w[1][1] * b[1][1] + w[2][1] * b[2][1]
-    rel_02 = w[0][0] * b[0][2] + w[1][0] * b[1][2] + w[2][0] * b[2][2]
-    rel_00 = w[0][0] * b[0][0] + w[1][0] * b[1][0] + w[2][0] * b[2][0]
+    (``inversion.bank_and_aoa``; ``q`` need not be normalised).
+
+    ``R_windᵀ R_body`` is evaluated as the matrix of the relative quaternion
+    ``q_wind* ⊗ q / ‖q‖`` (same rotation, a third of the arithmetic of two matrices).
+    """
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    cw, cx, cy, cz = wind_quaternion(chi, gamma, 0.0)
+    rw, rx, ry, rz = quaternion_multiply(
+        (cw, -cx, -cy, -cz), (w / norm, x / norm, y / norm, z / norm)
+    )
+    rel_21 = 2 * (ry * rz + rw * rx)
+    rel_11 = 1 - 2 * (rx * rx + rz * rz)
+    rel_02 = 2 * (rx * rz + rw * ry)
+    rel_00 = 1 - 2 * (ry * ry + rz * rz)
     return math.atan2(rel_21, rel_11), math.atan2(rel_02, rel_00)
 
 

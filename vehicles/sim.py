@@ -95,8 +95,7 @@ class VehicleSim:
             )
             self._accel = None
         elif isinstance(event, AccelerationSetpoint):
-            u = event.u
-            self._accel = (float(u[0]), float(u[1]), float(u[2]))
+            self._accel = event.u
             self._attitude_inputs = None
         elif isinstance(event, ModeChanged):
             if event.mode is Mode.CRUISE:

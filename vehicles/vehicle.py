@@ -232,13 +232,15 @@ def run_vehicle(
     finally:
         c = endpoint.counters
         _log.info(
-            "sysid %d stopped at t=%.2f s: %d datagrams, %d frames, %d errors (%d signature)",
+            "sysid %d stopped at t=%.2f s: %d datagrams, %d frames, %d errors (%d signature),"
+            " %d clock overruns",
             config.sysid,
             t,
             c.datagrams,
             c.frames,
             c.errors,
             c.bad_signature,
+            getattr(clock, "overruns", 0),
         )
         if own_transport:
             transport.close()

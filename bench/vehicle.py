@@ -1,0 +1,640 @@
+"""SITL vehicle benchmark: speed factor, setpoint latency, CPU per vehicle (issue 3).
+
+Every figure is measured on a real ``python -m vehicles vehicle`` subprocess over UDP on
+127.0.0.1, by a client in this process that timestamps what it sends and receives:
+
+speed
+    Highest ``--speed X`` one vehicle sustains in OFFBOARD while the client sends
+    SET_ATTITUDE_TARGET at 50 Hz of *simulation* time (50·X datagrams per wall second) and
+    a 1 Hz heartbeat. Achieved factor = Δ(ATTITUDE.time_boot_ms) / Δ(client wall clock)
+    over the measurement window; X is sustained when the achieved factor is ≥ 98 % of X.
+    The sweep doubles X until it fails, then bisects.
+latency
+    ``--speed 1``, OFFBOARD, ATTITUDE_TARGET streamed every tick (50 Hz, so that the
+    stream schedule does not add up to 100 ms). The client sends setpoints at random
+    intervals (10–30 ms, 50 Hz on average), each with a distinct thrust fraction, and
+    in the same datagram a TIMESYNC request (tc1 = 0, ts1 = setpoint index). Three
+    figures per setpoint:
+
+    * ``intake``: TIMESYNC reply received − datagram sent. The vehicle answers after it
+      has decoded and validated the setpoint and mapped it to (φ, L, T), so this is the
+      round trip of the setpoint path up to "accepted".
+    * ``tick_to_telemetry``: arrival of the first ATTITUDE_TARGET carrying the setpoint's
+      thrust − the wall time at which that tick was due. The tick's due time is exact:
+      SYSTEM_TIME gives the Unix time of simulation time 0 (at 1× wall and simulation
+      time advance together), so ``due = epoch + time_boot_ms``. This is what the vehicle
+      adds: oversleep, physics, telemetry, packing, sending, loopback.
+    * ``end_to_end``: that arrival − the setpoint's send time. It includes the zero-order
+      hold: a setpoint waits for the next control tick (0–20 ms at the default period)
+      by design (DESIGN §7), so its p99 is bounded by the period, not by the vehicle.
+
+    The < 5 ms p99 target is checked against ``tick_to_telemetry`` and ``intake``.
+cpu
+    ``--speed 1``, default streams, a GCS-like client sending only a 1 Hz heartbeat
+    (idle vehicle), and the latency run's 50 Hz setpoints: the child's user + system CPU
+    time (``/proc/PID/stat``) over the window / the window's wall time.
+in-process
+    ``run_vehicle`` with a stepped clock and a null transport: the loop's own ceiling
+    (physics, CRUISE law, endpoint, telemetry packing; no sockets).
+
+    python bench/vehicle.py [--quick] [--out bench/results/vehicle.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import random
+import select
+import signal
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.airframe import load_airframe
+from uavlink.clock import SteppedClock
+from uavlink.single import attitude_setpoint, level_trim
+from vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle
+
+REPO = Path(__file__).resolve().parents[1]
+OFFBOARD = 6 << 16
+TARGETS = {"speed_factor_min": 50.0, "latency_p99_ms_max": 5.0, "cpu_percent_max": 5.0}
+_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+
+
+# --- processes and the client ----------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Vehicle:
+    """A vehicle subprocess in its own process group (stopped with SIGTERM, then SIGKILL)."""
+
+    def __init__(self, speed: float, extra: Sequence[str] = ()) -> None:
+        self.port = _free_port()
+        self.args = [
+            sys.executable,
+            "-m",
+            "vehicles",
+            "vehicle",
+            "--sysid",
+            "1",
+            "--listen",
+            f"udp:127.0.0.1:{self.port}",
+            "--speed",
+            f"{speed:g}",
+            "--peer-timeout",
+            "60",
+            *extra,
+        ]
+        self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop())
+        self.proc = subprocess.Popen(
+            self.args,
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=self._stderr,
+            start_new_session=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
+        self.stderr_text = ""
+
+    def cpu_s(self) -> float:
+        """User + system CPU seconds of the process so far."""
+        with open(f"/proc/{self.proc.pid}/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5.0)
+        self._stderr.seek(0)
+        self.stderr_text = self._stderr.read().decode("utf-8", "replace")
+        self._stderr.close()
+        return int(self.proc.returncode)
+
+    def overruns(self) -> int | None:
+        for line in self.stderr_text.splitlines():
+            if "clock overruns" in line:
+                return int(line.rsplit(",", 1)[1].split()[0])
+        return None
+
+
+@contextlib.contextmanager
+def vehicle(speed: float, extra: Sequence[str] = ()) -> Iterator[Vehicle]:
+    v = Vehicle(speed, extra)
+    ok = False
+    try:
+        yield v
+        ok = True
+    finally:
+        status = v.stop()
+        if not ok or status != 0:
+            print(f"--- vehicle {' '.join(v.args[3:])} exited {status}; stderr:\n{v.stderr_text}")
+
+
+@dataclass
+class Client:
+    """A raw-UDP MAVLink client: pymavlink packs and decodes, the socket is non-blocking."""
+
+    port: int
+    sock: socket.socket = field(init=False)
+    codec: mavlink.MAVLink = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.connect(("127.0.0.1", self.port))
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        self.sock.setblocking(False)
+        self.codec = mavlink.MAVLink(None, 255, 190)
+        self.codec.robust_parsing = True
+
+    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        frame = bytes(msg.pack(self.codec))
+        self.codec.seq = (self.codec.seq + 1) % 256
+        return frame
+
+    def send(self, *msgs: mavlink.MAVLink_message) -> float:
+        data = b"".join(self.pack(m) for m in msgs)
+        t = time.time()
+        with contextlib.suppress(OSError):  # the vehicle may not be listening yet
+            self.sock.send(data)
+        return t
+
+    def heartbeat(self) -> None:
+        self.send(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+            )
+        )
+
+    def receive(self, timeout_s: float) -> list[tuple[float, bytes]]:
+        """Datagrams (arrival Unix time, bytes) within ``timeout_s``."""
+        if timeout_s > 0:
+            ready, _, _ = select.select([self.sock], [], [], timeout_s)
+            if not ready:
+                return []
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(4096)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                continue
+            out.append((time.time(), data))
+
+    def decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        self.codec.buf = bytearray()
+        self.codec.buf_index = 0
+        msgs = self.codec.parse_buffer(data) or []
+        return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+    def wait_for(self, name: str, timeout_s: float = 10.0) -> mavlink.MAVLink_message:
+        deadline = time.monotonic() + timeout_s
+        next_hb = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_hb:
+                self.heartbeat()
+                next_hb = time.monotonic() + 0.5
+            for _, data in self.receive(0.05):
+                for msg in self.decode(data):
+                    if msg.get_type() == name:
+                        return msg
+        raise TimeoutError(f"no {name} from the vehicle on port {self.port}")
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 5.0) -> int:
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for _, data in self.receive(0.05):
+                for msg in self.decode(data):
+                    if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
+                        return int(msg.result)
+        raise TimeoutError(f"no COMMAND_ACK for command {cmd}")
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _msgid(frame: bytes) -> int:
+    """Message id of a MAVLink 2 frame (-1 for anything else)."""
+    if len(frame) < 10 or frame[0] != 0xFD:
+        return -1
+    return frame[7] | frame[8] << 8 | frame[9] << 16
+
+
+def _u32_at_payload_start(frame: bytes) -> int:
+    """First uint32 of the payload (time_boot_ms of ATTITUDE, custom_mode of HEARTBEAT);
+    MAVLink 2 strips trailing zero bytes, so pad."""
+    payload = frame[10 : 10 + frame[1]] + b"\x00\x00\x00\x00"
+    return int(struct.unpack_from("<I", payload)[0])
+
+
+def trim_setpoint(thrust_offset: float = 0.0) -> tuple[list[float], float]:
+    """SET_ATTITUDE_TARGET quaternion and thrust of level flight at the default state."""
+    af = load_airframe()
+    q, thrust = attitude_setpoint(DEFAULT_INIT, level_trim(DEFAULT_INIT, af), af)
+    return list(q), thrust + thrust_offset
+
+
+def _setpoint(q: Sequence[float], thrust: float) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, list(q), 0.0, 0.0, 0.0, thrust)
+
+
+def _go_offboard(client: Client, q: Sequence[float], thrust: float) -> None:
+    client.send(_setpoint(q, thrust))
+    result = client.command(
+        mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD
+    )
+    if result != mavlink.MAV_RESULT_ACCEPTED:
+        raise RuntimeError(f"OFFBOARD refused ({result})")
+
+
+def _percentile(values: Sequence[float], p: float) -> float:
+    ordered = sorted(values)
+    k = (len(ordered) - 1) * p / 100.0
+    lo = int(k)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (k - lo)
+
+
+def _summary_ms(values_s: Sequence[float]) -> dict[str, float]:
+    ms = [1000.0 * v for v in values_s]
+    return {
+        "n": len(ms),
+        "median_ms": round(statistics.median(ms), 3),
+        "p90_ms": round(_percentile(ms, 90), 3),
+        "p99_ms": round(_percentile(ms, 99), 3),
+        "max_ms": round(max(ms), 3),
+    }
+
+
+# --- speed factor ----------------------------------------------------------------------------
+
+
+def speed_trial(speed: float, warmup_s: float, measure_s: float) -> dict[str, Any]:
+    """One vehicle at ``--speed speed`` with 50 Hz (simulation time) setpoints."""
+    q, thrust = trim_setpoint()
+    with vehicle(speed) as v:
+        client = Client(v.port)
+        try:
+            client.wait_for("HEARTBEAT")
+            _go_offboard(client, q, thrust)
+            ring = [client.pack(_setpoint(q, thrust)) for _ in range(256)]
+            rate_hz = 50.0 * speed  # setpoints per wall second
+            t0 = time.time()
+            t_meas, t_end = t0 + warmup_s, t0 + warmup_s + measure_s
+            sent = 0
+            next_hb = t0 + 1.0
+            samples: list[tuple[float, int]] = []
+            modes: list[int] = []
+            cpu0 = None
+            while True:
+                now = time.time()
+                if now >= t_end:
+                    break
+                if cpu0 is None and now >= t_meas:
+                    cpu0 = (v.cpu_s(), now)
+                due = int((now - t0) * rate_hz)
+                burst = min(due - sent, 2000)
+                for _ in range(burst):
+                    with contextlib.suppress(OSError):
+                        client.sock.send(ring[sent % 256])
+                    sent += 1
+                if now >= next_hb:
+                    client.heartbeat()
+                    next_hb += 1.0
+                wait = max(min((sent + 1) / rate_hz + t0 - time.time(), 0.002), 0.0)
+                for t_rx, data in client.receive(wait):
+                    mid = _msgid(data)
+                    if mid == _ATTITUDE and t_rx >= t_meas:
+                        samples.append((t_rx, _u32_at_payload_start(data)))
+                    elif mid == _HEARTBEAT:
+                        modes.append(_u32_at_payload_start(data))
+            cpu1 = (v.cpu_s(), time.time())
+        finally:
+            client.close()
+    if len(samples) < 2 or cpu0 is None:
+        raise RuntimeError(f"speed {speed:g}: no telemetry in the window")
+    (w0, b0), (w1, b1) = samples[0], samples[-1]
+    achieved = (b1 - b0) / 1000.0 / (w1 - w0)
+    cpu_fraction = (cpu1[0] - cpu0[0]) / (cpu1[1] - cpu0[1])
+    return {
+        "speed": speed,
+        "achieved": round(achieved, 2),
+        "ratio": round(achieved / speed, 4),
+        "setpoints_per_wall_s": round(sent / (cpu1[1] - t0), 1),
+        "vehicle_cpu_percent": round(100.0 * cpu_fraction, 1),
+        # CPU seconds per simulated second, and the factor that would take one whole core
+        # (a load-independent figure: on a busy machine the vehicle gets less than a core).
+        "cpu_ms_per_sim_s": round(1000.0 * cpu_fraction / achieved, 2),
+        "one_core_ceiling": round(achieved / cpu_fraction, 1) if cpu_fraction > 0 else None,
+        "overruns": v.overruns(),
+        "stayed_offboard": bool(modes) and modes[-1] == OFFBOARD,
+    }
+
+
+def speed_sweep(
+    start: float, warmup_s: float, measure_s: float, max_speed: float
+) -> tuple[float, list[dict]]:
+    trials: list[dict] = []
+
+    def ok(speed: float) -> bool:
+        trial = speed_trial(speed, warmup_s, measure_s)
+        trial["client_kept_rate"] = trial["setpoints_per_wall_s"] >= 0.98 * 50.0 * speed
+        trial["sustained"] = (
+            trial["ratio"] >= 0.98 and trial["stayed_offboard"] and trial["client_kept_rate"]
+        )
+        trials.append(trial)
+        print(
+            f"  speed {speed:7.1f}x: achieved {trial['achieved']:7.1f}x ({100 * trial['ratio']:5.1f} %),"
+            f" vehicle CPU {trial['vehicle_cpu_percent']:5.1f} %"
+            f" ({trial['cpu_ms_per_sim_s']} ms per simulated s), overruns {trial['overruns']},"
+            f" {'sustained' if trial['sustained'] else 'NOT sustained'}",
+            flush=True,
+        )
+        return bool(trial["sustained"])
+
+    good, bad = 0.0, None
+    speed = start
+    while speed <= max_speed:
+        if ok(speed):
+            good = speed
+            speed *= 2.0
+        else:
+            bad = speed
+            break
+    if bad is not None and good > 0:
+        for _ in range(2):  # bisect the bracket twice
+            mid = round((good + bad) / 2.0)
+            if ok(mid):
+                good = mid
+            else:
+                bad = mid
+    return good, trials
+
+
+# --- latency and CPU at 1x ---------------------------------------------------------------------
+
+
+def latency_run(seconds: float) -> dict[str, Any]:
+    q, _ = trim_setpoint()
+    _, trim = trim_setpoint()
+    thrusts = [round(trim - 0.025 + 0.001 * k, 3) for k in range(50)]  # distinct, cycling
+    rng = random.Random(1)
+    with vehicle(1.0) as v:
+        client = Client(v.port)
+        try:
+            st = client.wait_for("SYSTEM_TIME")
+            epoch = st.time_unix_usec / 1e6 - st.time_boot_ms / 1000.0
+            result = client.command(
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+                20000.0,
+            )
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                raise RuntimeError(f"SET_MESSAGE_INTERVAL refused ({result})")
+            _go_offboard(client, q, thrusts[0])
+            # A second SYSTEM_TIME a little later confirms the epoch (wall and simulation
+            # time advance together at 1x): they must agree to well under a millisecond.
+            pending: dict[int, tuple[float, float]] = {}  # index -> (sent, thrust)
+            intake: list[float] = []
+            tick: list[float] = []
+            e2e: list[float] = []
+            early = 0  # telemetry stamped before the setpoint was sent (would be a bug)
+            epochs = [epoch]
+            i = 0
+            t0 = time.time()
+            next_send = t0 + 0.5
+            next_hb = t0 + 1.0
+            cpu0 = (v.cpu_s(), time.time())
+            order: list[int] = []
+            while time.time() < t0 + seconds or (pending and time.time() < t0 + seconds + 1):
+                now = time.time()
+                if now >= next_send and now < t0 + seconds:
+                    thrust = thrusts[i % len(thrusts)]
+                    sent = client.send(_setpoint(q, thrust), mavlink.MAVLink_timesync_message(0, i))
+                    pending[i] = (sent, thrust)
+                    order.append(i)
+                    i += 1
+                    next_send = sent + rng.uniform(0.010, 0.030)
+                if now >= next_hb:
+                    client.heartbeat()
+                    next_hb += 1.0
+                for t_rx, data in client.receive(max(min(next_send - time.time(), 0.005), 0.0)):
+                    mid = _msgid(data)
+                    if mid not in (
+                        mavlink.MAVLINK_MSG_ID_TIMESYNC,
+                        mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+                        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+                    ):
+                        continue
+                    for msg in client.decode(data):
+                        name = msg.get_type()
+                        if name == "TIMESYNC" and msg.ts1 in pending:
+                            intake.append(t_rx - pending[msg.ts1][0])
+                        elif name == "SYSTEM_TIME":
+                            epochs.append(msg.time_unix_usec / 1e6 - msg.time_boot_ms / 1000.0)
+                        elif name == "ATTITUDE_TARGET":
+                            due = epoch + msg.time_boot_ms / 1000.0
+                            # The oldest pending setpoint this telemetry reflects (later ones
+                            # supersede earlier ones within one tick: those never show).
+                            hits = [k for k in order if abs(pending[k][1] - msg.thrust) < 2e-4]
+                            if not hits:
+                                continue
+                            k = hits[-1]
+                            sent_k = pending[k][0]
+                            if due < sent_k:
+                                early += 1  # caught by the tick's last non-blocking read
+                            tick.append(t_rx - max(due, sent_k))
+                            e2e.append(t_rx - sent_k)
+                            # Everything up to k has been applied or superseded.
+                            cut = order.index(k) + 1
+                            for j in order[:cut]:
+                                pending.pop(j, None)
+                            order = order[cut:]
+            cpu1 = (v.cpu_s(), time.time())
+        finally:
+            client.close()
+    return {
+        "setpoints": i,
+        "reflected": len(tick),
+        "superseded_or_lost": i - len(tick),
+        "early_stamps": early,
+        "epoch_spread_ms": round(1000.0 * (max(epochs) - min(epochs)), 3),
+        "intake": _summary_ms(intake),
+        "tick_to_telemetry": _summary_ms(tick),
+        "end_to_end": _summary_ms(e2e),
+        "vehicle_cpu_percent_50hz_setpoints": round(
+            100.0 * (cpu1[0] - cpu0[0]) / (cpu1[1] - cpu0[1]), 2
+        ),
+    }
+
+
+def cpu_idle_run(seconds: float) -> dict[str, Any]:
+    """Default streams to a heartbeat-only client at 1x."""
+    with vehicle(1.0) as v:
+        client = Client(v.port)
+        try:
+            client.wait_for("HEARTBEAT")
+            frames = 0
+            cpu0 = (v.cpu_s(), time.time())
+            next_hb = time.time()
+            while time.time() < cpu0[1] + seconds:
+                if time.time() >= next_hb:
+                    client.heartbeat()
+                    next_hb += 1.0
+                frames += len(client.receive(0.1))
+            cpu1 = (v.cpu_s(), time.time())
+        finally:
+            client.close()
+    wall = cpu1[1] - cpu0[1]
+    return {
+        "seconds": round(wall, 1),
+        "frames_per_s": round(frames / wall, 1),
+        "vehicle_cpu_percent": round(100.0 * (cpu1[0] - cpu0[0]) / wall, 2),
+    }
+
+
+# --- in process ---------------------------------------------------------------------------------
+
+
+class _NullTransport:
+    address = ("127.0.0.1", 0)
+
+    def __init__(self) -> None:
+        self.frames = 0
+
+    def receive(self, timeout_s: float, limit: int = 256) -> list[tuple[bytes, Any]]:
+        return []
+
+    def add_peer(self, addr: Any) -> None:
+        return None
+
+    def send(self, frames: Sequence[bytes]) -> None:
+        self.frames += len(frames)
+
+    def close(self) -> None:
+        return None
+
+
+def in_process(sim_s: float) -> dict[str, float]:
+    config = VehicleConfig(sysid=1, listen=("127.0.0.1", 0), duration_s=sim_s)
+    transport = _NullTransport()
+    t0 = time.perf_counter()
+    run_vehicle(config, clock=SteppedClock(), transport=transport)  # type: ignore[arg-type]
+    wall = time.perf_counter() - t0
+    ticks = sim_s / config.control_period_s
+    return {"speed_factor": round(sim_s / wall, 1), "us_per_tick": round(1e6 * wall / ticks, 1)}
+
+
+# --- main ---------------------------------------------------------------------------------------
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(REPO / "bench/results/vehicle.json"))
+    parser.add_argument("--quick", action="store_true", help="short windows (a smoke run)")
+    parser.add_argument("--start-speed", type=float, default=25.0)
+    parser.add_argument("--max-speed", type=float, default=1600.0)
+    args = parser.parse_args(argv)
+    warmup, measure = (0.5, 1.5) if args.quick else (1.0, 4.0)
+    latency_s, idle_s = (5.0, 5.0) if args.quick else (30.0, 20.0)
+
+    print("in-process loop (stepped clock, no sockets):", flush=True)
+    proc = in_process(100.0 if args.quick else 400.0)
+    print(f"  {proc['speed_factor']}x, {proc['us_per_tick']} us per 20 ms tick", flush=True)
+
+    print("speed factor with 50 Hz (simulation time) setpoints:", flush=True)
+    best, trials = speed_sweep(args.start_speed, warmup, measure, args.max_speed)
+    print(f"  highest sustained: {best:g}x", flush=True)
+
+    print(f"latency at 1x ({latency_s:g} s of setpoints):", flush=True)
+    lat = latency_run(latency_s)
+    for key in ("intake", "tick_to_telemetry", "end_to_end"):
+        s = lat[key]
+        print(
+            f"  {key:18s} median {s['median_ms']:6.2f} ms  p90 {s['p90_ms']:6.2f}"
+            f"  p99 {s['p99_ms']:6.2f}  max {s['max_ms']:6.2f}  (n={s['n']})",
+            flush=True,
+        )
+    print(
+        f"  {lat['reflected']} of {lat['setpoints']} setpoints seen in ATTITUDE_TARGET"
+        f" (others superseded within a tick), early stamps {lat['early_stamps']},"
+        f" epoch spread {lat['epoch_spread_ms']} ms",
+        flush=True,
+    )
+
+    print(f"CPU at 1x ({idle_s:g} s, default streams, heartbeat-only client):", flush=True)
+    idle = cpu_idle_run(idle_s)
+    print(
+        f"  {idle['vehicle_cpu_percent']} % of one core ({idle['frames_per_s']} frames/s);"
+        f" with 50 Hz setpoints and ATTITUDE_TARGET at 50 Hz:"
+        f" {lat['vehicle_cpu_percent_50hz_setpoints']} %",
+        flush=True,
+    )
+
+    p99 = max(lat["tick_to_telemetry"]["p99_ms"], lat["intake"]["p99_ms"])
+    result = {
+        "benchmark": "vehicle",
+        "machine": {
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "load_avg_1min_at_end": round(os.getloadavg()[0], 2),
+        },
+        "quick": args.quick,
+        "in_process": proc,
+        "speed": {
+            "highest_sustained": best,
+            "criterion": "achieved >= 98 % of --speed",
+            "trials": trials,
+        },
+        "latency_1x": lat,
+        "cpu_1x": {
+            "idle_default_streams": idle,
+            "with_50hz_setpoints": lat["vehicle_cpu_percent_50hz_setpoints"],
+        },
+        "targets": TARGETS,
+        "met": {
+            "speed_factor": best >= TARGETS["speed_factor_min"],
+            "latency_p99": p99 < TARGETS["latency_p99_ms_max"],
+            "cpu": idle["vehicle_cpu_percent"] < TARGETS["cpu_percent_max"],
+        },
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    print(f"wrote {out}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
