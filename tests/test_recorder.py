@@ -1,0 +1,378 @@
+"""`uavlink record` as a real process on a real Zenoh router (loopback, test-local port).
+
+Each test gets its own router on a free port and its own swarm name; the recorder runs in
+its own process group and is stopped with SIGINT/SIGTERM (or killed, for the crash test).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pytest
+import zenoh
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from pymavlink.dialects.v20 import common as mavlink
+
+from ground.recorder import MAVLINK_ENCODING, dialect_files
+from uavlink.bus import ZenohOptions, sim_time_attachment, zenoh_config
+from uavlink.log import read_messages, read_run_metadata, scan_log
+from uavlink.messages import (
+    Clock,
+    Control,
+    FormationCommand,
+    GroundEvent,
+    Link,
+    LinkSample,
+    LockstepDone,
+    Obstacles,
+    Sphere,
+    State,
+    Status,
+    encode,
+)
+from uavlink.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    """A Zenoh router listening on a free loopback port; its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    session = zenoh.open(
+        zenoh_config(ZenohOptions(swarm="router", mode="router", listen=(endpoint,)))
+    )
+    yield endpoint
+    session.close()
+
+
+@pytest.fixture
+def swarm() -> str:
+    return f"rec{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def client(router: str, swarm: str) -> Iterator[Any]:
+    session = zenoh.open(zenoh_config(ZenohOptions(swarm=swarm, mode="client", connect=(router,))))
+    yield session
+    session.close()
+
+
+class RecorderProcess:
+    """A `python -m ground record` child in its own process group."""
+
+    def __init__(self, tmp_path: Path, router: str, swarm: str, *extra: str) -> None:
+        self.log = tmp_path / "run.mcap"
+        self.stdout_path, self.stderr_path = tmp_path / "rec.out", tmp_path / "rec.err"
+        self._out, self._err = open(self.stdout_path, "w"), open(self.stderr_path, "w")  # noqa: SIM115
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "ground", "record", "--swarm", swarm, "--zenoh-mode", "client",
+             "--zenoh-connect", router, "--log", str(self.log), *extra],
+            cwd=REPO, stdout=self._out, stderr=self._err, start_new_session=True,
+        )  # fmt: skip
+
+    def wait_ready(self, session: Any, swarm: str, timeout: float = 20.0) -> None:
+        """Wait for the recorder's liveliness token (declared once it subscribes)."""
+        deadline = time.monotonic() + timeout
+        token = f"uavlink/{swarm}/alive/recorder/0"
+        while time.monotonic() < deadline:
+            assert self.proc.poll() is None, f"recorder exited early:\n{self.stderr()}"
+            if any(reply.ok is not None for reply in session.liveliness().get(token, timeout=1.0)):
+                return
+            time.sleep(0.05)
+        pytest.fail(f"no liveliness token {token} after {timeout} s:\n{self.stderr()}")
+
+    def stop(self, signum: int = signal.SIGINT, timeout: float = 20.0) -> int:
+        os.killpg(self.proc.pid, signum)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"recorder ignored signal {signum}:\n{self.stderr()}")
+
+    def stderr(self) -> str:
+        self._err.flush()
+        return self.stderr_path.read_text()
+
+    def stdout(self) -> str:
+        self._out.flush()
+        return self.stdout_path.read_text()
+
+    def cleanup(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
+        self._out.close()
+        self._err.close()
+        err = self.stderr_path.read_text()
+        if err:
+            print(f"--- recorder stderr ---\n{err}")  # shown by pytest when a test fails
+
+
+@pytest.fixture
+def start_recorder(tmp_path: Path, router: str, swarm: str, client: Any) -> Iterator[Any]:
+    started: list[RecorderProcess] = []
+
+    def start(*extra: str) -> RecorderProcess:
+        rec = RecorderProcess(tmp_path, router, swarm, *extra)
+        started.append(rec)
+        rec.wait_ready(client, swarm)
+        return rec
+
+    yield start
+    for rec in started:
+        rec.cleanup()
+
+
+def _heartbeat(sysid: int, seq: int) -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    mav.seq = seq % 256
+    msg = mav.heartbeat_encode(
+        mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE
+    )
+    return bytes(msg.pack(mav))
+
+
+def _payloads(swarm: str, t: float) -> dict[str, bytes]:
+    """One JSON payload of every type, by key."""
+    p = f"uavlink/{swarm}"
+    vec = [1.0, 2.0, 3.0]
+    return {
+        f"{p}/vehicle/1/state": encode(State(sysid=1, seq=0, t=t, p=vec, v=[160.0, 0.0, 0.0])),
+        f"{p}/vehicle/1/control": encode(
+            Control(
+                sysid=1,
+                seq=0,
+                t=t,
+                formation_id=1,
+                u=vec,
+                u_G=vec,
+                u_O=vec,
+                u_R=vec,
+                u_achieved=vec,
+                phi=0.1,
+                L=9000.0,
+                T=300.0,
+                saturation=0,
+                saturated=[],
+            )
+        ),
+        f"{p}/vehicle/1/link": encode(
+            Link(
+                sysid=1,
+                seq=0,
+                t=t,
+                neighbours=[
+                    LinkSample(
+                        id=2, sample_t=t - 0.1, delay_s=0.1, tau_s=0.1, lost=0, dropped=False
+                    )
+                ],
+            )
+        ),
+        f"{p}/vehicle/1/status": encode(
+            Status(sysid=1, seq=0, t=t, formation_id=1, mode="OFFBOARD")
+        ),
+        f"{p}/ground/formation": encode(
+            FormationCommand(
+                id=1,
+                name="triangle",
+                t_start=t,
+                offsets={"1": vec},
+                offsets_frame={"1": vec},
+                p0=vec,
+                v0=[160.0, 0.0, 0.0],
+            )
+        ),
+        f"{p}/obstacles": encode(Obstacles(t=t, spheres=[Sphere(c=vec, r=50.0)])),
+        f"{p}/lockstep/agent/1": encode(LockstepDone(role="agent", id=1, tick=3)),
+        f"{p}/ground/event": encode(GroundEvent(t=t, kind="lost", sysid=2)),
+    }
+
+
+def _put(session: Any, key: str, payload: bytes, t: float | None) -> None:
+    attachment = sim_time_attachment(t) if t is not None else None
+    session.put(
+        key, payload, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+
+
+def test_records_every_kind_with_schemas_times_metadata_and_dialect(
+    start_recorder: Any, client: Any, swarm: str
+) -> None:
+    scenario = load_scenario("paper-fig3")
+    rec = start_recorder("--scenario", "paper-fig3", "--seed", "7")
+    p = f"uavlink/{swarm}"
+    before_ns = time.time_ns()
+    sent: dict[str, tuple[bytes, float | None]] = {}
+    for key, payload in _payloads(swarm, 1.25).items():
+        _put(client, key, payload, 1.25)
+        sent[key] = (payload, 1.25)
+    _put(client, f"{p}/clock", encode(Clock(tick=20, t=2.0)), 2.0)
+    for direction, t in (("down", 2.5), ("up", 2.75)):
+        frame = _heartbeat(3, 5)
+        _put(client, f"{p}/vehicle/3/mavlink/{direction}", frame, t)
+        sent[f"{p}/vehicle/3/mavlink/{direction}"] = (frame, t)
+    # Fallbacks without an attachment: the payload's t, then the last clock time (2.0 s).
+    no_att = encode(State(sysid=2, seq=0, t=3.5, p=[0.0, 0.0, 0.0], v=[1.0, 0.0, 0.0]))
+    _put(client, f"{p}/vehicle/2/state", no_att, None)
+    _put(client, f"{p}/vehicle/2/mavlink/down", _heartbeat(2, 0), None)
+    _put(client, f"{p}/vehicle/2/custom", b'{"hello": [1, 2]}', 4.0)
+    _put(client, f"{p}/blob", b"\x00\xffnot json", 4.5)
+    time.sleep(0.5)
+    assert rec.stop(signal.SIGINT) == 0, rec.stderr()
+    after_ns = time.time_ns()
+    assert "recorded 15 messages on 15 topics" in rec.stdout(), rec.stdout() + rec.stderr()
+
+    with open(rec.log, "rb") as f:  # the official reader: summary and indexes present
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == 15
+        records = {c.topic: (s, c, m) for s, c, m in reader.iter_messages()}
+        attachments = {a.name: a for a in reader.iter_attachments()}
+    metadata = read_run_metadata(rec.log)
+    epoch = int(metadata["epoch_ns"])
+    assert metadata["scenario"] == "paper-fig3"
+    assert metadata["scenario_text"] == scenario.text
+    assert (metadata["seed"], metadata["engine"], metadata["swarm"]) == ("7", "swarm", swarm)
+    assert metadata["software_version"] and before_ns - 60e9 < epoch < before_ns
+
+    for key, (payload, t) in sent.items():
+        schema, channel, message = records[key]
+        assert message.data == payload
+        assert message.log_time == epoch + round(t * 1e9)
+        assert before_ns <= message.publish_time <= after_ns
+        if "/mavlink/" in key:
+            assert channel.message_encoding == MAVLINK_ENCODING and schema is None
+            assert channel.metadata["dialect_attachment"] == "mavlink/common.xml"
+            decoded = mavlink.MAVLink(None).parse_buffer(message.data)
+            assert [m.get_type() for m in decoded] == ["HEARTBEAT"]
+            assert decoded[0].get_srcSystem() == 3
+        else:
+            assert channel.message_encoding == "json"
+            assert schema.encoding == "jsonschema" and schema.name.startswith("uavlink.")
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+    assert records[f"{p}/vehicle/1/state"][0].name == "uavlink.State"
+    assert records[f"{p}/lockstep/agent/1"][0].name == "uavlink.LockstepDone"
+    bad_state = {"sysid": 1, "seq": 0, "t": 1.0, "p": [1.0, 2.0], "v": "fast"}
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad_state, json.loads(records[f"{p}/vehicle/1/state"][0].data))
+
+    assert records[f"{p}/vehicle/2/state"][2].log_time == epoch + 3_500_000_000
+    assert records[f"{p}/vehicle/2/mavlink/down"][2].log_time == epoch + 2_000_000_000
+    custom_schema, custom, _ = records[f"{p}/vehicle/2/custom"]
+    assert custom.message_encoding == "json" and custom_schema.name == "uavlink.AnyJSON"
+    blob_schema, blob, blob_msg = records[f"{p}/blob"]
+    assert blob.message_encoding == "raw" and blob_schema is None
+    assert blob_msg.data == b"\x00\xffnot json"
+
+    expected_files = dict(dialect_files("common"))
+    assert set(expected_files) == {"common.xml", "standard.xml", "minimal.xml"}
+    for name, data in expected_files.items():
+        assert attachments[f"mavlink/{name}"].data == data
+        assert attachments[f"mavlink/{name}"].media_type == "application/xml"
+    assert scan_log(rec.log).complete
+
+
+def test_the_attached_dialect_is_the_one_the_vehicles_speak() -> None:
+    from uavlink import mavlink as endpoint
+
+    assert endpoint.mavlink.__name__ == "pymavlink.dialects.v20.common"
+
+
+def test_burst_of_20000_states_loses_nothing(start_recorder: Any, client: Any, swarm: str) -> None:
+    rec = start_recorder("--quiet")
+    key = f"uavlink/{swarm}/vehicle/1/state"
+    pub = client.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    n = 20_000
+    start = time.perf_counter()
+    for i in range(n):
+        t = i * 0.01
+        pub.put(encode(State(sysid=1, seq=i, t=t, p=[t, 0.0, 3000.0], v=[160.0, 0.0, 0.0])),
+                attachment=sim_time_attachment(t))  # fmt: skip
+    published_s = time.perf_counter() - start
+    time.sleep(1.0)
+    assert rec.stop(signal.SIGTERM) == 0, rec.stderr()
+    assert rec.stdout() == ""  # --quiet
+    messages = list(read_messages(rec.log, [key]))
+    assert [m.sequence for m in messages] == list(range(n))
+    assert [json.loads(m.data)["seq"] for m in messages] == list(range(n))
+    span_s = (messages[-1].publish_time_ns - messages[0].publish_time_ns) / 1e9
+    print(
+        f"published {n} in {published_s:.2f} s; recorded over {span_s:.2f} s ({n / span_s:.0f} msg/s)"
+    )
+
+
+def test_final_clock_tick_closes_the_log(start_recorder: Any, client: Any, swarm: str) -> None:
+    rec = start_recorder("--stop-at-final")
+    for tick in range(5):
+        _put(client, f"uavlink/{swarm}/clock", encode(Clock(tick=tick, t=tick * 0.1)), tick * 0.1)
+    _put(client, f"uavlink/{swarm}/clock", encode(Clock(tick=5, t=0.5, final=True)), 0.5)
+    try:
+        assert rec.proc.wait(15) == 0, rec.stderr()
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the final tick did not stop the recorder:\n{rec.stderr()}")
+    assert "final clock tick" in rec.stdout()
+    scan = scan_log(rec.log)
+    assert scan.complete and scan.message_counts == {f"uavlink/{swarm}/clock": 6}
+
+
+def test_sigkill_loses_about_a_second_at_most(start_recorder: Any, client: Any, swarm: str) -> None:
+    rec = start_recorder()
+    key = f"uavlink/{swarm}/vehicle/4/state"
+    pub = client.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    rate_hz, sent_at = 1000, []
+    start = time.monotonic()
+    seq = 0
+    while time.monotonic() - start < 3.5:  # paced stream: 1000 samples/s for 3.5 s
+        while seq < (time.monotonic() - start) * rate_hz:
+            t = seq / rate_hz
+            pub.put(encode(State(sysid=4, seq=seq, t=t, p=[0.0, 0.0, 0.0], v=[0.0, 0.0, 0.0])),
+                    attachment=sim_time_attachment(t))  # fmt: skip
+            sent_at.append(time.monotonic())
+            seq += 1
+        time.sleep(0.001)
+    killed_at = time.monotonic()
+    assert rec.stop(signal.SIGKILL) == -signal.SIGKILL
+
+    scan = scan_log(rec.log)
+    assert not scan.complete and scan.lost_after_ns is not None
+    assert any("did not close the file" in p or "ends inside" in p for p in scan.problems), (
+        scan.problems
+    )
+    messages = list(read_messages(rec.log, [key]))
+    seqs = [m.sequence for m in messages]
+    assert seqs == list(range(len(seqs)))  # a prefix: every intact chunk, nothing skipped
+    assert [json.loads(m.data)["seq"] for m in messages] == seqs
+    lost_s = killed_at - sent_at[len(seqs) - 1] if seqs else float("inf")
+    print(f"SIGKILL: {len(sent_at)} published, {len(seqs)} on disk, {lost_s:.2f} s lost")
+    assert lost_s < 1.6, f"lost the last {lost_s:.2f} s ({len(sent_at) - len(seqs)} samples)"
+
+    # mcap's own stream reader reads the same up to the last complete chunk.
+    count = 0
+    with open(rec.log, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                count += type(record).__name__ == "Message"
+        except McapError:
+            pass  # the file just ends: no footer
+    assert count == len(seqs)
