@@ -403,3 +403,68 @@ def test_signing() -> None:
         assert ack_for(signed, arm).result == mavlink.MAV_RESULT_ACCEPTED
         for c in (signed, unsigned, wrong):
             c.close()
+
+
+def _fit_slope(samples: list[tuple[float, float]]) -> float:
+    """Least-squares slope of simulation time against wall time."""
+    n = len(samples)
+    mw = sum(w for w, _ in samples) / n
+    ms = sum(s for _, s in samples) / n
+    cov = sum((w - mw) * (s - ms) for w, s in samples)
+    var = sum((w - mw) ** 2 for w, _ in samples)
+    return cov / var
+
+
+@pytest.mark.slow
+def test_pacing_1x_and_20x() -> None:
+    """Simulation time (ATTITUDE.time_boot_ms) against this test's wall clock over 30 s:
+    --speed 1 tracks the wall clock within 1 % throughout, --speed 20 runs 20 times faster
+    (both vehicles run at once, so the test takes ~35 s)."""
+    speeds = (1.0, 20.0)
+    ports = [free_udp_port() for _ in speeds]
+    vehicles = [
+        running_vehicle(
+            *("--sysid", "1", "--listen", f"udp:127.0.0.1:{port}", "--speed", f"{speed:g}"),
+            *("--peer-timeout", "60"),
+        )
+        for port, speed in zip(ports, speeds, strict=True)
+    ]
+    for v in vehicles:
+        v.__enter__()
+    try:
+        conns = [connect(port) for port in ports]
+        samples: list[list[tuple[float, float]]] = [[] for _ in speeds]
+        t0 = time.monotonic()
+        next_hb = t0
+        while (now := time.monotonic()) < t0 + 31.0:
+            if now >= next_hb:
+                for conn in conns:
+                    conn.mav.heartbeat_send(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                    )
+                next_hb += 1.0
+            for conn, out in zip(conns, samples, strict=True):
+                while (msg := conn.recv_match(type="ATTITUDE", blocking=False)) is not None:
+                    if now >= t0 + 1.0:  # first drain what queued up while connecting
+                        out.append((time.monotonic(), msg.time_boot_ms / 1000.0))
+            time.sleep(0.002)
+        for conn in conns:
+            conn.close()
+    finally:
+        for v in vehicles:
+            v.__exit__(None, None, None)
+    for speed, out in zip(speeds, samples, strict=True):
+        (w0, s0), (w1, s1) = out[0], out[-1]
+        wall = w1 - w0
+        factor = (s1 - s0) / wall
+        slope = _fit_slope(out)
+        print(f"speed {speed:g}: {s1 - s0:.3f} s simulated in {wall:.3f} s, factor {factor:.4f}")
+        assert wall > 29.5
+        assert len(out) > 10 * 29 * min(speed, 5.0)  # ATTITUDE at 10 Hz (of simulation time)
+        assert factor == pytest.approx(speed, rel=0.01)
+        assert slope == pytest.approx(speed, rel=0.01)
+        if speed == 1.0:
+            # Tracking all along, not only on average: every sample within 1 % of the elapsed
+            # wall time (+ 50 ms for the 20 ms tick, the 10 Hz stream phase and delivery).
+            worst = max(abs((s - s0) - (w - w0)) - 0.01 * (w - w0) for w, s in out)
+            assert worst < 0.05, f"simulation time strayed {worst:.3f} s beyond 1 %"
