@@ -3,7 +3,7 @@
 For each τ and each delay-compensation mode it flies the whole scenario with the batch
 engine and records, over the last 20 s: the largest shape error, the largest tracking
 error and the speed spread. Converged = shape error below 1 m for those 20 s and still
-shrinking (the last 5 s below the first 5 s of the window). Prints a
+shrinking (the last 5 s below the first 5 s of the window, or below a micrometre). Prints a
 table, writes JSON and a PNG (docs/delay-sweep.png by default).
 
     python bench/delay_sweep.py [--taus 0.1,0.25,...] [--out bench/results/delay_sweep.json]
@@ -52,7 +52,9 @@ def fly(tau: float, compensation: str) -> dict:
         "max_shape_error_m": max(shape) if finite else None,
         "max_tracking_error_m": max(tracking) if finite else None,
         "max_speed_spread_mps": max(spread) if finite else None,
-        "converged": bool(finite and max(shape) < 1.0 and max(shape[-250:]) < max(shape[:250])),
+        "converged": bool(
+            finite and max(shape) < 1.0 and (max(shape[-250:]) < 1e-6 or max(shape[-250:]) < max(shape[:250]))
+        ),
     }
 
 
