@@ -317,7 +317,15 @@ _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x01, 0x02, 0x03,
 _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_ATTACHMENT = 0x06, 0x07, 0x08, 0x09
 _OP_METADATA, _OP_STATISTICS, _OP_DATA_END = 0x0C, 0x0B, 0x0F
 _KNOWN_OPCODES = frozenset(range(0x01, 0x10))
-_RECORD_NAMES = {_OP_CHUNK: "chunk", _OP_ATTACHMENT: "attachment", _OP_METADATA: "metadata"}
+_RECORD_NAMES = {
+    _OP_CHUNK: "chunk",
+    _OP_MESSAGE_INDEX: "message index",
+    _OP_MESSAGE: "message",
+    _OP_ATTACHMENT: "attachment",
+    _OP_METADATA: "metadata record",
+    _OP_SCHEMA: "schema record",
+    _OP_CHANNEL: "channel record",
+}
 _FOOTER_RECORD = 1 + 8 + 20
 _MAX_CHUNK_BYTES = 1 << 30
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time

@@ -1,0 +1,237 @@
+"""The tolerant reader on damaged logs: truncated, corrupted, summary-less, not MCAP at all.
+
+A good log is written with :class:`LogWriter` (small chunks, so damage hits one of many);
+each test damages a copy and checks what :func:`read_messages` yields and what
+:func:`scan_log` says was lost.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+
+from uavlink.batch import run_batch
+from uavlink.log import (
+    LogError,
+    LogWriter,
+    read_messages,
+    read_run_metadata,
+    run_metadata,
+    scan_log,
+)
+from uavlink.messages import State
+from uavlink.report import load_run
+from uavlink.scenario import load_scenario
+
+EPOCH = 1_700_000_000_000_000_000
+TICKS = 2000  # 0.01 s apart, 3 vehicles: 6000 messages, ~40 chunks
+
+
+def _write_log(path: Path) -> None:
+    with LogWriter(path, epoch_ns=EPOCH, chunk_size=8 * 1024) as log:
+        log.metadata("uavlink.run", run_metadata(
+            scenario_name="test", scenario_text="", seed=1, engine="batch", swarm="d", epoch_ns=EPOCH,
+        ))  # fmt: skip
+        for k in range(TICKS):
+            t = k * 0.01
+            for sysid in (1, 2, 3):
+                state = State(sysid=sysid, seq=k, t=t, p=[t, float(sysid), 0.0], v=[1.0, 0.0, 0.0])
+                log.write(f"uavlink/d/vehicle/{sysid}/state", state, t)
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory: pytest.TempPathFactory) -> tuple[bytes, list[tuple[str, int, bytes]]]:
+    path = tmp_path_factory.mktemp("damage") / "good.mcap"
+    _write_log(path)
+    messages = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path)]
+    return path.read_bytes(), messages
+
+
+def _chunks(data: bytes) -> list[tuple[int, int]]:
+    """(offset, length) of every chunk, from the good file's summary."""
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert summary is not None
+    return [(c.chunk_start_offset, c.chunk_length) for c in summary.chunk_indexes]
+
+
+def _damaged(tmp_path: Path, data: bytes) -> Path:
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(data)
+    return path
+
+
+def test_good_log_reads_like_the_mcap_reader(good: tuple[bytes, list], tmp_path: Path) -> None:
+    data, messages = good
+    path = _damaged(tmp_path, data)
+    with open(path, "rb") as f:
+        theirs = [
+            (c.topic, m.log_time, m.data)
+            for _, c, m in make_reader(f).iter_messages(log_time_order=True)
+        ]
+    assert messages == theirs and len(messages) == 3 * TICKS
+    scan = scan_log(path)
+    assert scan.complete and scan.ok and scan.problems == []
+    assert scan.messages == 3 * TICKS and scan.chunks == len(_chunks(data)) > 20
+    assert scan.start_ns == EPOCH and scan.end_ns == EPOCH + round((TICKS - 1) * 0.01 * 1e9)
+    assert set(scan.message_counts.values()) == {TICKS}
+    assert scan.channels["uavlink/d/vehicle/1/state"].schema_name == "uavlink.State"
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.55, 0.9])
+def test_truncated_log_yields_every_complete_chunk(
+    good: tuple[bytes, list], tmp_path: Path, fraction: float
+) -> None:
+    data, messages = good
+    chunks = _chunks(data)
+    offset, length = chunks[int(len(chunks) * fraction)]
+    cut = offset + length // 2  # inside a chunk, as when a writer is killed mid-write
+    path = _damaged(tmp_path, data[:cut])
+    with open(path, "rb") as f, pytest.raises(Exception):  # noqa: B017, PT011 (mcap's reader gives up)
+        list(make_reader(f).iter_messages())
+    problems: list[str] = []
+    got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path, problems=problems)]
+    complete = [(o, n) for o, n in _chunks(data) if o + n <= cut]
+    assert len(got) > 0 and got == messages[: len(got)]  # a prefix, in order
+    assert len(got) >= len(complete) * 3 * 10  # every complete chunk (≥ 10 ticks each)
+    scan = scan_log(path)
+    assert not scan.complete and scan.problems == problems
+    assert scan.lost_after_ns == got[-1][1]
+    assert len(problems) == 1 and f"the file ends inside a chunk at byte {offset}" in problems[0]
+    t_last = (got[-1][1] - EPOCH) / 1e9
+    assert f"messages logged after t={t_last:.3f} s are lost" in problems[0]
+    assert len(got) == _stream_count(data[:offset])  # exactly the chunks before the cut
+
+
+def _stream_count(data: bytes) -> int:
+    """Messages mcap's own stream reader finds in a file that ends at a record boundary."""
+    count = 0
+    with contextlib.suppress(McapError):
+        for record in StreamReader(io.BytesIO(data)).records:
+            count += isinstance(record, Message)
+    return count
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.42, 0.77, 0.999])
+def test_truncated_anywhere_says_so(
+    good: tuple[bytes, list], tmp_path: Path, fraction: float
+) -> None:
+    data, messages = good
+    path = _damaged(tmp_path, data[: int(len(data) * fraction)])
+    scan = scan_log(path)
+    got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path)]
+    assert got == messages[: len(got)] and scan.messages == len(got)
+    assert not scan.complete and scan.problems
+    if len(got) < len(messages):
+        assert scan.lost_after_ns == got[-1][1]
+    assert read_run_metadata(path)["scenario"] == "test"
+
+
+def test_corrupt_chunk_is_reported_and_the_rest_reads(
+    good: tuple[bytes, list], tmp_path: Path
+) -> None:
+    data, messages = good
+    chunks = _chunks(data)
+    offset, length = chunks[len(chunks) // 2]
+    damaged = bytearray(data)
+    damaged[offset + length - 40] ^= 0x5A  # inside the chunk's compressed records
+    path = _damaged(tmp_path, bytes(damaged))
+    scan = scan_log(path)
+    assert scan.chunks_lost == 1 and len(scan.problems) == 1, scan.problems
+    assert f"chunk at byte {offset}" in scan.problems[0] and "unreadable" in scan.problems[0]
+    lost = scan.lost[0]
+    assert lost.messages is not None and lost.messages > 0
+    assert scan.messages + scan.messages_lost == len(messages)
+    in_chunk = set()
+    with contextlib.suppress(McapError):  # the chunk's bytes alone: no footer
+        chunk_bytes = io.BytesIO(data[offset : offset + length])
+        for record in StreamReader(chunk_bytes, skip_magic=True).records:
+            in_chunk.add((record.log_time, record.data))
+    assert len(in_chunk) == lost.messages
+    got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path)]
+    assert got == [m for m in messages if (m[1], m[2]) not in in_chunk]
+
+
+def test_smashed_record_header_resyncs_to_the_next_chunk(
+    good: tuple[bytes, list], tmp_path: Path
+) -> None:
+    data, messages = good
+    chunks = _chunks(data)
+    offset, _ = chunks[5]
+    damaged = bytearray(data)
+    damaged[offset : offset + 24] = b"\xee" * 24  # opcode, length and start time destroyed
+    path = _damaged(tmp_path, bytes(damaged))
+    scan = scan_log(path)
+    assert any(f"bytes {offset}–" in p and "reading resumed" in p for p in scan.problems), (
+        scan.problems
+    )
+    assert any("the summary lists 6000 messages" in p for p in scan.problems), scan.problems
+    got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path)]
+    assert set(got) < set(messages) and got == sorted(got, key=lambda m: m[1])
+    assert scan.messages == len(got) == len(messages) - scan.messages_lost
+
+
+def test_missing_summary_reads_everything(good: tuple[bytes, list], tmp_path: Path) -> None:
+    data, messages = good
+    last_offset, last_length = _chunks(data)[-1]
+    path = _damaged(tmp_path, data[: last_offset + last_length])  # chunks, no indexes/summary
+    problems: list[str] = []
+    got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path, problems=problems)]
+    assert got == messages
+    assert len(problems) == 1 and "did not close the file" in problems[0]
+
+
+def test_not_an_mcap_file(tmp_path: Path) -> None:
+    for content in (b"", b"hello, world\n" * 100):
+        path = _damaged(tmp_path, content)
+        with pytest.raises(LogError, match="not an MCAP log"):
+            list(read_messages(path))
+        with pytest.raises(LogError):
+            scan_log(path)
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    cut=st.floats(0.0, 1.0),
+    flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 255)), max_size=6),
+)
+def test_any_damage_never_raises_and_never_invents_messages(
+    good: tuple[bytes, list], tmp_path: Path, cut: float, flips: list[tuple[float, int]]
+) -> None:
+    data, messages = good
+    damaged = bytearray(data[: int(len(data) * cut)])
+    for where, mask in flips:
+        if damaged:
+            damaged[min(int(where * len(damaged)), len(damaged) - 1)] ^= mask
+    path = _damaged(tmp_path, bytes(damaged))
+    try:
+        scan = scan_log(path)
+        got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path)]
+    except LogError:
+        return
+    assert set(got) <= set(messages)
+    assert scan.messages == len(got)
+    if len(got) < len(messages):
+        assert scan.problems, "messages went missing without a word"
+
+
+def test_report_loads_a_truncated_batch_log(tmp_path: Path) -> None:
+    path = tmp_path / "short.mcap"
+    run_batch(load_scenario("paper-fig3").replace(duration_s=20.0), str(path))
+    full = load_run(path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    half = load_run(path)
+    assert 0 < len(half.t) < len(full.t)
+    assert (half.t == full.t[: len(half.t)]).all()
+    assert half.metadata["scenario"] == "paper-fig3"
