@@ -347,8 +347,8 @@ def record(config: RecorderConfig, *, ready: threading.Event | None = None) -> R
             recorder.stop(signal.Signals(signum).name)
 
         if threading.current_thread() is threading.main_thread():
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                previous[signum] = signal.signal(signum, on_signal)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, on_signal)
         try:
             recorder.start()
             if ready is not None:
@@ -357,8 +357,8 @@ def record(config: RecorderConfig, *, ready: threading.Event | None = None) -> R
                 pass
             return recorder.close()
         finally:
-            for signum, handler in previous.items():
-                signal.signal(signum, handler)
+            for number, handler in previous.items():
+                signal.signal(number, handler)
     finally:
         session.close()
 
