@@ -1,0 +1,258 @@
+"""The ground station's view of the swarm, without I/O: what it knows and how it shows it.
+
+:class:`SwarmView` is fed decoded payloads (``state``, ``status``, ``link``, formation
+commands, liveliness changes) and returns the :class:`~uavlink.messages.GroundEvent`
+records they imply (acks, lost vehicles); :meth:`SwarmView.render` draws the live monitor
+(rich). The station (:mod:`ground.station`) owns the sockets, the lock and the clock; this
+module only keeps books, so a test can drive it with plain values (see docs/ground.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+from rich.console import Group, RenderableType
+from rich.table import Table
+from rich.text import Text
+
+from uavlink.messages import FormationCommand, GroundEvent, Link, State, Status
+
+__all__ = [
+    "VEHICLE_ROLES",
+    "SwarmView",
+    "VehicleView",
+    "command_detail",
+    "valid_command",
+    "valid_state",
+]
+
+# Liveliness roles whose disappearance means a vehicle is lost (alive/<role>/<id>).
+VEHICLE_ROLES = ("agent", "vehicle")
+_RECENT_EVENTS = 5
+
+
+def command_detail(command: FormationCommand) -> str:
+    """``formation <id> <name>``: the detail text of ``command`` and ``ack`` events."""
+    return f"formation {command.id} {command.name}"
+
+
+def _finite_vec3(value: Sequence[float]) -> bool:
+    return len(value) == 3 and all(math.isfinite(x) for x in value)
+
+
+def valid_state(state: State) -> bool:
+    """Shape and finiteness checks the schema cannot express (``p``, ``v``: 3 finite floats)."""
+    return _finite_vec3(state.p) and _finite_vec3(state.v) and math.isfinite(state.t)
+
+
+def valid_command(command: FormationCommand) -> bool:
+    """A formation command the station can hold and evaluate (ids > 0, 3-vectors, sysid keys)."""
+    vectors = [command.p0, command.v0, *command.offsets.values(), *command.offsets_frame.values()]
+    return (
+        command.id > 0
+        and math.isfinite(command.t_start)
+        and all(_finite_vec3(v) for v in vectors)
+        and all(k.isdigit() for k in command.offsets)
+    )
+
+
+@dataclass
+class VehicleView:
+    """What the station last heard about one vehicle (model frame, SI units)."""
+
+    sysid: int
+    t: float | None = None  # time of the last state
+    p: tuple[float, float, float] | None = None
+    v: tuple[float, float, float] | None = None
+    mode: str | None = None
+    errors: list[str] = field(default_factory=list)
+    formation_id: int = 0
+    acked_id: int = 0
+    link_delay_s: float | None = None
+    alive: dict[str, bool] = field(default_factory=dict)  # role -> token present (once seen)
+
+    @property
+    def lost_roles(self) -> list[str]:
+        return [role for role in VEHICLE_ROLES if self.alive.get(role) is False]
+
+    @property
+    def speed_mps(self) -> float | None:
+        return None if self.v is None else math.hypot(*self.v)
+
+    @property
+    def condition(self) -> str:
+        """``lost`` (a token gone), ``degraded`` (mode not OFFBOARD or errors), ``ok``, ``—``."""
+        if self.lost_roles:
+            return "lost"
+        if self.mode is None:
+            return "—"
+        if self.mode != "OFFBOARD" or self.errors:
+            return "degraded"
+        return "ok"
+
+
+class SwarmView:
+    """The station's books: commands by id, vehicles by sysid, recent events, bad payloads.
+
+    Not thread-safe on its own; the station calls it under one lock.
+    """
+
+    def __init__(self, vehicle_ids: Iterable[int], *, title: str = "") -> None:
+        self.title = title
+        self.vehicles: dict[int, VehicleView] = {i: VehicleView(i) for i in vehicle_ids}
+        self.commands: dict[int, FormationCommand] = {}
+        self.t = 0.0
+        self.tick: int | None = None
+        self.final = False
+        self.events: deque[GroundEvent] = deque(maxlen=_RECENT_EVENTS)
+        self.bad_payloads: Counter[str] = Counter()
+        self.pending_commands = 0
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    def vehicle(self, sysid: int) -> VehicleView:
+        if sysid not in self.vehicles:
+            self.vehicles[sysid] = VehicleView(sysid)
+        return self.vehicles[sysid]
+
+    def bad(self, kind: str) -> None:
+        """Count a peer's payload that did not decode or validate (never an exception)."""
+        self.bad_payloads[kind] += 1
+
+    def event(self, kind: str, sysid: int | None = None, detail: str = "") -> GroundEvent:
+        """Record an event at the current simulation time and return it for publication."""
+        ev = GroundEvent(t=self.t, kind=kind, sysid=sysid, detail=detail)
+        self.events.append(ev)
+        return ev
+
+    def add_command(self, command: FormationCommand) -> str:
+        """Hold ``command``: ``"new"``, ``"same"`` (already held, identical) or ``"conflict"``."""
+        held = self.commands.get(command.id)
+        if held is None:
+            self.commands[command.id] = command
+            return "new"
+        return "same" if held == command else "conflict"
+
+    def on_state(self, state: State) -> None:
+        vehicle = self.vehicle(state.sysid)
+        vehicle.t = state.t
+        vehicle.p = (state.p[0], state.p[1], state.p[2])
+        vehicle.v = (state.v[0], state.v[1], state.v[2])
+
+    def on_status(self, status: Status) -> list[GroundEvent]:
+        """Mode and errors; an ``ack`` event when ``formation_id`` first reaches a new id."""
+        vehicle = self.vehicle(status.sysid)
+        vehicle.mode = status.mode
+        vehicle.errors = list(status.errors)
+        vehicle.formation_id = status.formation_id
+        if status.formation_id <= vehicle.acked_id:
+            return []
+        vehicle.acked_id = status.formation_id
+        command = self.commands.get(status.formation_id)
+        detail = command_detail(command) if command else f"formation {status.formation_id} ?"
+        return [self.event("ack", status.sysid, detail)]
+
+    def on_link(self, link: Link) -> None:
+        delays = [
+            n.delay_s for n in link.neighbours if n.delay_s is not None and math.isfinite(n.delay_s)
+        ]
+        self.vehicle(link.sysid).link_delay_s = max(delays) if delays else None
+
+    def on_alive(self, role: str, sysid: int, alive: bool) -> list[GroundEvent]:
+        """A liveliness token ``alive/<role>/<sysid>`` appeared or went away."""
+        if role not in VEHICLE_ROLES:
+            return []
+        vehicle = self.vehicle(sysid)
+        before = vehicle.alive.get(role)
+        if alive and before is not True:
+            vehicle.alive[role] = True
+            return [self.event("joined", sysid, f"{role} joined")]
+        if not alive and before is True:
+            vehicle.alive[role] = False
+            return [self.event("lost", sysid, f"{role} lost")]
+        return []
+
+    # -- derived ---------------------------------------------------------------------------
+
+    def active_command(self, t: float) -> FormationCommand | None:
+        """The command in force at ``t``: the latest ``t_start <= t`` (then the highest id)."""
+        started = [c for c in self.commands.values() if c.t_start <= t + 1e-9]
+        return max(started, key=lambda c: (c.t_start, c.id), default=None)
+
+    def formation_error(self, sysid: int) -> float | None:
+        """``|p_i − (p_0(t) + d_i)|`` (m) at the vehicle's last state, for the active command."""
+        vehicle = self.vehicles.get(sysid)
+        if vehicle is None or vehicle.p is None or vehicle.t is None:
+            return None
+        command = self.active_command(vehicle.t)
+        offset = None if command is None else command.offsets.get(str(sysid))
+        if command is None or offset is None:
+            return None
+        dt = vehicle.t - command.t_start
+        slot = [command.p0[a] + command.v0[a] * dt + offset[a] for a in range(3)]
+        return math.dist(vehicle.p, slot)
+
+    # -- rendering ---------------------------------------------------------------------------
+
+    def render(self) -> RenderableType:
+        """The live monitor: a header (time, active formation, recent events) and a table."""
+        active = self.active_command(self.t)
+        clock = (
+            "waiting for the clock"
+            if self.tick is None
+            else f"t = {self.t:.2f} s (tick {self.tick})"
+        )
+        header = Text.assemble(
+            (self.title + "  ", "bold"),
+            clock,
+            "  formation: ",
+            ("—" if active is None else f"{active.id} {active.name}", "bold cyan"),
+            f"  commands: {len(self.commands)} issued, {self.pending_commands} scheduled",
+        )
+        if self.final:
+            header.append("  (final tick)", style="bold")
+        bad = sum(self.bad_payloads.values())
+        if bad:
+            header.append(f"  bad payloads: {bad}", style="yellow")
+        table = Table(show_edge=False, expand=False)
+        for name, justify in (
+            ("UAV", "right"), ("position x, y, z (m)", "right"), ("speed (m/s)", "right"),
+            ("formation err (m)", "right"), ("link delay (s)", "right"), ("mode", "left"),
+            ("formation", "right"), ("state", "left"),
+        ):  # fmt: skip
+            table.add_column(name, justify=justify)  # type: ignore[arg-type]
+        for sysid in sorted(self.vehicles):
+            table.add_row(*self._row(self.vehicles[sysid]))
+        lines: list[RenderableType] = [header, table]
+        for ev in self.events:
+            who = "" if ev.sysid is None else f" UAV {ev.sysid}"
+            style = "red" if ev.kind in ("lost", "conflict") else ""
+            lines.append(Text(f"  {ev.t:8.2f} s  {ev.kind}{who}: {ev.detail}", style=style))
+        return Group(*lines)
+
+    def _row(self, vehicle: VehicleView) -> list[str | Text]:
+        def num(x: float | None, digits: int) -> str:
+            return "—" if x is None else f"{x:.{digits}f}"
+
+        position = "—" if vehicle.p is None else ", ".join(f"{x:.1f}" for x in vehicle.p)
+        condition = vehicle.condition
+        if condition == "lost":
+            state = Text("lost (" + ", ".join(vehicle.lost_roles) + ")", style="bold red")
+        elif condition == "degraded":
+            why = "; ".join(vehicle.errors[-1:]) or f"mode {vehicle.mode}"
+            state = Text(f"degraded: {why}", style="yellow")
+        else:
+            state = Text(condition, style="green" if condition == "ok" else "dim")
+        return [
+            str(vehicle.sysid),
+            position,
+            num(vehicle.speed_mps, 2),
+            num(self.formation_error(vehicle.sysid), 2),
+            num(vehicle.link_delay_s, 3),
+            vehicle.mode or "—",
+            str(vehicle.formation_id) if vehicle.formation_id else "—",
+            state,
+        ]
