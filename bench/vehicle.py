@@ -6,7 +6,7 @@ Every figure is measured on a real ``python -m vehicles vehicle`` subprocess ove
 speed
     Highest ``--speed X`` one vehicle sustains in OFFBOARD while the client sends
     SET_ATTITUDE_TARGET at 50 Hz of *simulation* time (50·X datagrams per wall second) and
-    a 1 Hz heartbeat. Achieved factor = Δ(ATTITUDE.time_boot_ms) / Δ(client wall clock)
+    a 1 Hz heartbeat (``--setpoint-timeout 5``, see speed_trial). Achieved factor = Δ(ATTITUDE.time_boot_ms) / Δ(client wall clock)
     over the measurement window; X is sustained when the achieved factor is ≥ 98 % of X.
     The sweep doubles X until it fails, then bisects.
 latency
@@ -302,7 +302,10 @@ def _summary_ms(values_s: Sequence[float]) -> dict[str, float]:
 def speed_trial(speed: float, warmup_s: float, measure_s: float) -> dict[str, Any]:
     """One vehicle at ``--speed speed`` with 50 Hz (simulation time) setpoints."""
     q, thrust = trim_setpoint()
-    with vehicle(speed) as v:
+    # The OFFBOARD timeout is in simulation time: the default 1 s is 10 ms of wall time at
+    # 100x, less than a scheduling hiccup of this client on a busy machine. 5 s still fails
+    # the trial if setpoints stop.
+    with vehicle(speed, ["--setpoint-timeout", "5"]) as v:
         client = Client(v.port)
         try:
             client.wait_for("HEARTBEAT")
