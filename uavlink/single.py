@@ -3,11 +3,13 @@ and :mod:`uavlink.frames` for *one* vehicle, with the :mod:`math` module.
 
 The vectorised core is built for ``(N, …)`` arrays; at N = 1 each call pays numpy's
 per-call overhead (a few hundred µs per RK4 step or inversion), which limits a SITL
-vehicle process to ~18× real time. These functions compute exactly the same expressions,
-in the same order, on Python floats — a process flying one vehicle (``vehicles/sim.py``)
-or an agent controlling one uses them instead. ``tests/test_single.py`` checks them
-against the vectorised versions (agreement to ~1e-12 relative, identical saturation
-flags); a change to the maths must be made in both places.
+vehicle process to ~18× real time. These functions compute the same expressions, in the
+same order (except :func:`bank_and_aoa`, which composes quaternions instead of multiplying
+two matrices), on Python floats: 10–30× faster at N = 1 (RK4 step with 2 sub-steps
+~20 µs, inversion ~10 µs). A process flying one vehicle (``vehicles/sim.py``) or an agent
+controlling one uses them instead. ``tests/test_single.py`` checks them against the
+vectorised versions over random states and inputs (agreement within 1e-9 relative,
+identical saturation flags); a change to the maths must be made in both places.
 
 Conventions are those of the core: a state is ``(x, y, z, V, χ, γ)`` (metres, m/s,
 radians; x north, y east, z up), inputs are ``(φ, L, T)`` (rad, N, N), vectors are in the
