@@ -217,13 +217,18 @@ class SwarmView:
         bad = sum(self.bad_payloads.values())
         if bad:
             header.append(f"  bad payloads: {bad}", style="yellow")
-        table = Table(show_edge=False, expand=False)
+        table = Table(show_edge=False, expand=False, padding=(0, 1), pad_edge=False)
         for name, justify in (
-            ("UAV", "right"), ("position x, y, z (m)", "right"), ("speed (m/s)", "right"),
-            ("formation err (m)", "right"), ("link delay (s)", "right"), ("mode", "left"),
-            ("formation", "right"), ("state", "left"),
+            ("UAV", "right"), ("x, y, z m", "right"), ("|v| m/s", "right"),
+            ("err m", "right"), ("delay s", "right"), ("mode", "left"),
+            ("fid", "right"), ("state", "left"),
         ):  # fmt: skip
-            table.add_column(name, justify=justify)  # type: ignore[arg-type]
+            table.add_column(
+                name,
+                justify=justify,
+                no_wrap=name != "state",
+                min_width=12 if name == "state" else None,
+            )  # type: ignore[arg-type]
         for sysid in sorted(self.vehicles):
             table.add_row(*self._row(self.vehicles[sysid]))
         lines: list[RenderableType] = [header, table]
@@ -237,20 +242,20 @@ class SwarmView:
         def num(x: float | None, digits: int) -> str:
             return "—" if x is None else f"{x:.{digits}f}"
 
-        position = "—" if vehicle.p is None else ", ".join(f"{x:.1f}" for x in vehicle.p)
+        position = "—" if vehicle.p is None else ", ".join(f"{x:.0f}" for x in vehicle.p)
         condition = vehicle.condition
         if condition == "lost":
             state = Text("lost (" + ", ".join(vehicle.lost_roles) + ")", style="bold red")
         elif condition == "degraded":
-            why = "; ".join(vehicle.errors[-1:]) or f"mode {vehicle.mode}"
-            state = Text(f"degraded: {why}", style="yellow")
+            why = "; ".join(vehicle.errors[-1:]) or vehicle.mode
+            state = Text(f"degraded ({why})", style="yellow")
         else:
             state = Text(condition, style="green" if condition == "ok" else "dim")
         return [
             str(vehicle.sysid),
             position,
-            num(vehicle.speed_mps, 2),
-            num(self.formation_error(vehicle.sysid), 2),
+            num(vehicle.speed_mps, 1),
+            num(self.formation_error(vehicle.sysid), 1),
             num(vehicle.link_delay_s, 3),
             vehicle.mode or "—",
             str(vehicle.formation_id) if vehicle.formation_id else "—",

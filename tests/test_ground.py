@@ -154,9 +154,9 @@ def test_swarm_view_formation_error_acks_and_conditions() -> None:
     console.print(view.render())
     text = console.export_text()
     assert "lost (agent)" in text
-    assert "degraded: mode CRUISE" in text
+    assert "degraded (CRUISE)" in text
     assert "formation 2 line" in text
-    assert "5.00" in text  # UAV 2's formation error
+    assert " 5.0 " in text  # UAV 2's formation error
     console.file.close()
 
 
