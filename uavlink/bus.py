@@ -4,6 +4,8 @@ Every process that opens a session takes ``--swarm``, ``--zenoh-connect``,
 ``--zenoh-listen`` (repeatable), ``--zenoh-mode`` and ``--zenoh-config FILE``. Multicast
 scouting is always off; with no endpoint given a process connects to
 ``tcp/127.0.0.1:7447`` (a router, e.g. ``uavlink router``, or ``uavlink run``'s own).
+The default mode is ``client``: with Zenoh 1.10, two ``peer`` sessions that only connect
+to a router (and listen on nothing) do not see each other's liveliness tokens.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ __all__ = [
     "DEFAULT_ENDPOINT",
     "ZenohOptions",
     "add_zenoh_arguments",
+    "declare_publisher",
     "attachment_sim_time_ns",
     "config_dict",
     "open_session",
@@ -42,7 +45,7 @@ class ZenohOptions:
     swarm: str
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
-    mode: str = "peer"
+    mode: str = "client"
     config_file: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -64,7 +67,10 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, swarm_default: str |
     )  # fmt: skip
     group.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})")
     group.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on, repeatable")
-    group.add_argument("--zenoh-mode", choices=MODES, default="peer", help="Zenoh mode (default peer)")
+    group.add_argument(
+        "--zenoh-mode", choices=MODES, default="client",
+        help="Zenoh mode (default client: join a router, e.g. `uavlink router` or `uavlink run`'s own)",
+    )  # fmt: skip
     group.add_argument("--zenoh-config", metavar="FILE", help="a full Zenoh JSON5 config (TLS, auth, ACL); the options above apply on top")
 
 
@@ -156,3 +162,11 @@ def attachment_sim_time_ns(sample: Any) -> int | None:
     if len(raw) != 8:
         return None
     return int.from_bytes(raw, "little", signed=True)
+
+
+def declare_publisher(session: Any, key_expr: str) -> Any:
+    """A reliable publisher that blocks instead of dropping under congestion: a recorded
+    run must have no gaps (Zenoh's default for ``put`` is to drop)."""
+    import zenoh
+
+    return session.declare_publisher(key_expr, congestion_control=zenoh.CongestionControl.BLOCK)

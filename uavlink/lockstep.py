@@ -27,7 +27,7 @@ from typing import Any
 
 import msgspec
 
-from uavlink.bus import sim_time_attachment
+from uavlink.bus import declare_publisher, sim_time_attachment
 from uavlink.keys import key
 from uavlink.messages import Clock, LockstepDone, decode, encode
 
@@ -59,12 +59,13 @@ class Participant:
         self.ident = ident
         self._ticks: deque[Clock] = deque()
         self._cond = threading.Condition()
-        self._done_pub = session.declare_publisher(key(swarm, f"lockstep/{role}/{ident}"))
+        self._done_pub = declare_publisher(session, key(swarm, f"lockstep/{role}/{ident}"))
         self._sub = session.declare_subscriber(key(swarm, "clock"), self._on_clock)
         self._token: Any = None
         self.bad_clock_messages = 0
         self.last_tick = -1
         self.last_tick_time = 0.0
+        self.on_tick: Callable[[Clock], None] | None = None  # called from Zenoh's thread
 
     def _on_clock(self, sample: Any) -> None:
         try:
@@ -75,6 +76,8 @@ class Participant:
         with self._cond:
             self._ticks.append(tick)
             self._cond.notify_all()
+        if self.on_tick is not None:
+            self.on_tick(tick)
 
     def ready(self) -> None:
         """Declare the liveliness token: the clock may count on this participant now."""
@@ -160,12 +163,13 @@ class LockstepClock:
         self._done: dict[Role, int] = {}
         self._misses: dict[Role, int] = {}
         self._stop = threading.Event()
-        self._pub = session.declare_publisher(key(swarm, "clock"))
+        self._pub = declare_publisher(session, key(swarm, "clock"))
         self._done_sub = session.declare_subscriber(key(swarm, "lockstep/**"), self._on_done)
         self._alive_sub = session.liveliness().declare_subscriber(
             key(swarm, "alive/**"), self._on_alive, history=True
         )
         self.current_tick = -1
+        self._finished = False
 
     def _on_done(self, sample: Any) -> None:
         try:
@@ -190,6 +194,8 @@ class LockstepClock:
                 self._ever_alive.add(role)
             else:
                 self._alive.discard(role)
+                if self._finished:  # participants leaving after the last tick are not lost
+                    return
                 if role in self._ever_alive and role not in self.stats.lost:
                     self.stats.lost.append(role)
                     log.warning("participant %s %d lost at tick %d", role[0], role[1], self.current_tick)
@@ -231,6 +237,9 @@ class LockstepClock:
                 with self._cond:
                     late = self._waiting_for(k - 1) if k > 0 else set()
                 self.stats.deadline_misses += len(late)
+            if k == self.ticks:
+                with self._cond:  # from the final tick on, leaving is not being lost
+                    self._finished = True
             self._pub.put(encode(Clock(tick=k, t=t, final=k == self.ticks)), attachment=sim_time_attachment(t))
             self.stats.ticks_published += 1
             if self.on_tick is not None:

@@ -133,6 +133,7 @@ class AttitudeSetpoint:
     t_s: float
     q: tuple[float, float, float, float]
     thrust: float | None
+    stamp_ms: int | None = None  # the message's time_boot_ms (lockstep matches it to ticks)
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,7 +241,9 @@ class VehicleEndpoint:
         self._events: list[Event] = []
         self._next_due: dict[str, float] = dict.fromkeys(DEFAULT_STREAM_RATES_HZ, t_s)
         self._param_queue: list[int] = []
-        self._last_setpoint_s: float | None = None
+        # A vehicle started in OFFBOARD (a swarm run) holds its start state as the setpoint:
+        # its agent has one setpoint timeout, from the start, to send the first one.
+        self._last_setpoint_s: float | None = t_s if mode is Mode.OFFBOARD else None
         self._warned_at: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
         self._telemetry: Telemetry | None = None
@@ -482,7 +485,9 @@ class VehicleEndpoint:
                 thrust = min(max(thrust, 0.0), 1.0)
         self._last_setpoint_s = self._now
         self._events.append(
-            AttitudeSetpoint(self._now, (w / norm, x / norm, y / norm, z / norm), thrust)
+            AttitudeSetpoint(
+                self._now, (w / norm, x / norm, y / norm, z / norm), thrust, int(msg.time_boot_ms)
+            )
         )
 
     def _on_set_position_target(self, msg: mavlink.MAVLink_message) -> None:

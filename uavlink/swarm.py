@@ -102,7 +102,7 @@ def run_swarm(scenario: Scenario, log_path: Path, options: SwarmOptions, *, prog
             children.append(Child(f"agent-{sysid}", [
                 "agent", "--sysid", str(sysid), "--port-base", str(port_base), *common, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
-        children.append(Child("ground", ["ground", *common, "--quiet", *zenoh_args], proc_dir))
+        children.append(Child("ground", ["ground", "--scenario", options.scenario_ref, "--quiet", *zenoh_args], proc_dir))
         expected = {("vehicle", i) for i in scenario.vehicle_ids} | {("agent", i) for i in scenario.vehicle_ids} | {("ground", 0)}
         lost: list[str] = []
         clock = LockstepClock(

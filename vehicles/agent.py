@@ -31,6 +31,7 @@ from uavlink.agent_core import AgentCore
 from uavlink.airframe import Airframe
 from uavlink.bus import (
     add_zenoh_arguments,
+    declare_publisher,
     open_session,
     options_from_args,
     sim_time_attachment,
@@ -90,8 +91,8 @@ class VehicleLink:
         self.cond = threading.Condition()
         self.telemetry = _Telemetry()
         self.sim_time_s = 0.0
-        self._down = session.declare_publisher(vehicle_key(swarm, sysid, "mavlink/down"))
-        self._up = session.declare_publisher(vehicle_key(swarm, sysid, "mavlink/up"))
+        self._down = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/down"))
+        self._up = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/up"))
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name="agent-mavlink", daemon=True)
         self._reader.start()
@@ -179,6 +180,8 @@ class VehicleLink:
                 found = self.telemetry.positions.get(time_ms)
                 if found is not None:
                     return found
+                if any(t > time_ms for t in self.telemetry.positions):
+                    return None  # the vehicle has moved past t (it was not waiting for us)
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return None
@@ -236,7 +239,7 @@ class Agent:
         self._obstacles: Obstacles | None = None
         self._entities: list[Any] = []
         self._publishers = {
-            kind: session.declare_publisher(vehicle_key(self.swarm, self.sysid, kind))
+            kind: declare_publisher(session, vehicle_key(self.swarm, self.sysid, kind))
             for kind in ("state", "control", "link", "status")
         }
         self._entities.append(session.declare_subscriber(key(self.swarm, "vehicle/*/state"), self._on_state))
@@ -317,14 +320,17 @@ class Agent:
     def setup(self, stop: threading.Event) -> None:
         cfg = self.config
         link = self.link
-        link.send(link.codec.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
         deadline = time.monotonic() + cfg.setup_timeout_s
         with link.cond:
             while link.telemetry.heartbeats == 0:
                 if time.monotonic() > deadline or stop.is_set():
                     raise UserError(f"no heartbeat from vehicle {self.sysid} at udp:{cfg.vehicle[0]}:{cfg.vehicle[1]}")
-                link.cond.wait(0.5)
+                # Ask for one: a lockstep vehicle waiting for tick 0 streams nothing yet.
                 link.send(link.codec.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+                link.send(link.codec.command_long_encode(
+                    self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0,
+                ))  # fmt: skip
+                link.cond.wait(0.5)
         threading.Thread(target=self._heartbeat_loop, args=(stop,), name="agent-heartbeat", daemon=True).start()
         airframe = _read_airframe(link, cfg.setup_timeout_s)
         period_us = cfg.scenario.period_ms * 1000
@@ -353,9 +359,14 @@ class Agent:
         _log.info("agent %d ready: vehicle %s, %d neighbours", self.sysid, "OFFBOARD" if self._offboard() else "not OFFBOARD", len(core.senders))
 
     def _query_ground(self) -> None:
+        import zenoh
+
         for kind, handler in (("ground/formation", self._on_formation), ("obstacles", self._on_obstacles)):
             try:
-                for reply in self.session.get(key(self.swarm, kind), timeout=2.0):
+                # Every reply to ground/formation has the same key: no consolidation, or
+                # Zenoh would keep only one of them.
+                replies = self.session.get(key(self.swarm, kind), timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
+                for reply in replies:
                     if reply.ok is not None:
                         handler(reply.ok)
             except Exception:  # no queryable yet: the subscription will catch the publication

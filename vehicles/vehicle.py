@@ -25,10 +25,12 @@ import numpy as np
 
 from uavlink.airframe import Airframe, airframe_presets
 from uavlink.clock import Clock, RealTimeClock
+from uavlink.bus import add_zenoh_arguments, options_from_args
 from uavlink.errors import UserError
-from uavlink.mavlink import EndpointConfig, VehicleEndpoint
+from uavlink.mavlink import AttitudeSetpoint, EndpointConfig, VehicleEndpoint
 from uavlink.mavlink_params import VehicleSettings
 from uavlink.mavlink_states import Mode
+from vehicles.lockstep_clock import LockstepVehicleClock, open_lockstep_clock
 from vehicles.sim import VehicleSim
 
 __all__ = [
@@ -103,6 +105,8 @@ class UdpTransport:
                 f"cannot listen on udp:{listen[0]}:{listen[1]}: {exc.strerror or exc}"
             ) from exc
         self.sock.setblocking(False)
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
         self.outs = list(outs)
         self.peer_timeout_s = peer_timeout_s
         self.peers: dict[Address, float] = {}
@@ -116,8 +120,13 @@ class UdpTransport:
     def receive(self, timeout_s: float, limit: int = 256) -> list[tuple[bytes, Address]]:
         """Datagrams that arrive within ``timeout_s`` (at most ``limit``)."""
         if timeout_s > 0:
-            ready, _, _ = select.select([self.sock], [], [], timeout_s)
-            if not ready:
+            ready, _, _ = select.select([self.sock, self._wake_r], [], [], timeout_s)
+            if self._wake_r in ready:
+                try:
+                    self._wake_r.recv(4096)
+                except BlockingIOError:
+                    pass
+            if self.sock not in ready:
                 return []
         out: list[tuple[bytes, Address]] = []
         while len(out) < limit:
@@ -129,6 +138,13 @@ class UdpTransport:
                 continue
             out.append((data, (str(addr[0]), int(addr[1]))))
         return out
+
+    def wake(self) -> None:
+        """Interrupt a ``receive`` wait from another thread (a lockstep tick arrived)."""
+        try:
+            self._wake_w.send(b"\0")
+        except (BlockingIOError, OSError):
+            pass
 
     def add_peer(self, addr: Address) -> None:
         if addr not in self.peers:
@@ -152,6 +168,8 @@ class UdpTransport:
 
     def close(self) -> None:
         self.sock.close()
+        self._wake_r.close()
+        self._wake_w.close()
 
 
 class StopFlag:
@@ -203,19 +221,31 @@ def run_vehicle(
     )
     sim.update_control(endpoint.mode, endpoint.armed)
     transport.send(endpoint.tick(t, sim.telemetry(t)))
+    # The newest SET_ATTITUDE_TARGET time_boot_ms: a lockstep clock waits for the one of t_k.
+    last_stamp_ms = [-1]
+    if isinstance(clock, LockstepVehicleClock):
+        clock.bind(
+            lambda t_ms: endpoint.mode is not Mode.OFFBOARD or last_stamp_ms[0] >= t_ms,
+            transport.wake,
+        )
+        clock.participant.ready()
+    t0 = t
+    period_ms = round(period * 1000)
     tick = 0
     try:
         while not stop.requested:
             if config.duration_s is not None and t >= config.duration_s - 1e-9:
                 break
             tick += 1
-            t_next = t + period
+            t_next = t0 + tick * period_ms / 1000.0  # by tick count: no accumulated rounding
             while True:
                 wait = clock.time_until(t_next)
                 for data, addr in transport.receive(wait):
                     if endpoint.receive(data, min(clock.now(), t_next)) > 0:
                         transport.add_peer(addr)
                     for event in endpoint.next_events():
+                        if isinstance(event, AttitudeSetpoint) and event.stamp_ms is not None:
+                            last_stamp_ms[0] = max(last_stamp_ms[0], event.stamp_ms)
                         sim.handle(event)
                     transport.send(endpoint.data_to_send())
                 if wait <= 0 or stop.requested:
@@ -333,6 +363,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration", type=float, metavar="S", help="stop after this many simulation seconds"
     )
+    parser.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="follow the swarm clock's ticks over Zenoh instead of the wall clock (DESIGN §7)",
+    )
+    add_zenoh_arguments(parser)
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only")
     verbosity.add_argument("--verbose", "-v", action="store_true", help="debug output")
@@ -448,11 +484,19 @@ def _setup_logging(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """``configure``'d arguments → run the vehicle (UserError for bad input)."""
     config = config_from_args(args)
+    zenoh_options = options_from_args(args)
     _setup_logging(args)
     stop = StopFlag()
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    return run_vehicle(config, stop=stop)
+    if not args.lockstep:
+        return run_vehicle(config, stop=stop)
+    clock, session = open_lockstep_clock(zenoh_options, config.sysid, round(config.control_period_s * 1000))
+    try:
+        return run_vehicle(config, clock=clock, stop=stop)
+    finally:
+        clock.participant.close()
+        session.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

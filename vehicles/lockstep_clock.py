@@ -1,0 +1,87 @@
+"""The vehicle loop's clock in a lockstep swarm (DESIGN §7), over :mod:`uavlink.lockstep`.
+
+``time_until(t_{k+1})`` answers "not yet" until the swarm clock has granted tick k and,
+while the vehicle is in OFFBOARD, until the agent's setpoint for t_k (SET_ATTITUDE_TARGET
+with ``time_boot_ms`` = t_k) has arrived — so the vehicle advances from t_k with the
+setpoint computed from its own t_k telemetry. Past ``setpoint_wait_s`` of wall time it
+advances with the last setpoint (a counted deadline miss); after three misses in a row
+it stops waiting until its agent speaks again (a dead agent must not slow the swarm; the
+vehicle's own failsafe then falls back to CRUISE). ``tick_done`` reports the tick.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+from uavlink.lockstep import Participant
+
+__all__ = ["LockstepVehicleClock"]
+
+_log = logging.getLogger("uavlink.vehicle")
+_POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-up
+
+
+class LockstepVehicleClock:
+    def __init__(self, participant: Participant, period_ms: int, *, setpoint_wait_s: float = 2.0) -> None:
+        self.participant = participant
+        self.period_ms = period_ms
+        self.setpoint_wait_s = setpoint_wait_s
+        self._t = 0.0
+        self._granted = -1
+        self._granted_at = 0.0
+        self._setpoint_ready: Callable[[int], bool] = lambda _ms: True
+        self.deadline_misses = 0
+        self._consecutive_misses = 0
+        self.final_done = False
+        self.overruns = 0
+
+    def bind(self, setpoint_ready: Callable[[int], bool], wake: Callable[[], None]) -> None:
+        """``setpoint_ready(t_ms)``: may the vehicle leave t_ms; ``wake()``: interrupt its I/O wait."""
+        self._setpoint_ready = setpoint_ready
+        self.participant.on_tick = lambda _tick: wake()
+
+    def now(self) -> float:
+        return self._t
+
+    def _tick_of(self, t_next: float) -> int:
+        return round(t_next * 1000.0 / self.period_ms) - 1
+
+    def time_until(self, t: float) -> float:
+        k = self._tick_of(t)
+        while self._granted < k:
+            tick = self.participant.next_tick(timeout_s=0.0)
+            if tick is None:
+                return _POLL_S
+            self._granted = tick.tick
+            self._granted_at = time.monotonic()
+            if tick.tick > k:  # the clock moved on without us (we were stuck): catch up
+                _log.warning("lockstep: tick %d granted while at tick %d", tick.tick, k)
+        t_ms = k * self.period_ms
+        if self._setpoint_ready(t_ms):
+            self._consecutive_misses = 0
+            return 0.0
+        if self._consecutive_misses >= 3:
+            return 0.0  # the agent is gone; fly on (the setpoint failsafe will act)
+        waited = time.monotonic() - self._granted_at
+        if waited < self.setpoint_wait_s:
+            return min(_POLL_S, self.setpoint_wait_s - waited)
+        self.deadline_misses += 1
+        self._consecutive_misses += 1
+        _log.warning("lockstep: no setpoint for t = %.3f s within %.1f s; flying the last one", t_ms / 1000, self.setpoint_wait_s)
+        return 0.0
+
+    def tick_done(self, t: float) -> None:
+        self._t = t
+        self.participant.done(self._tick_of(t), self.deadline_misses)
+
+
+def open_lockstep_clock(options: Any, sysid: int, period_ms: int) -> tuple[LockstepVehicleClock, Any]:
+    """A session, a ready participant and the clock; the caller closes the session."""
+    from uavlink.bus import open_session
+
+    session = open_session(options)
+    participant = Participant(session, options.swarm, "vehicle", sysid)
+    return LockstepVehicleClock(participant, period_ms), session
