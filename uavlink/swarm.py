@@ -26,10 +26,24 @@ from uavlink.lockstep import ClockStats, LockstepClock
 from uavlink.procs import Child, free_tcp_port, free_udp_base, stop_all
 from uavlink.scenario import Scenario
 
-__all__ = ["SwarmOptions", "SwarmResult", "run_swarm"]
+__all__ = ["SwarmHandles", "SwarmOptions", "SwarmResult", "run_swarm"]
 
 log = logging.getLogger("uavlink.swarm")
 ProgressFn = Callable[[int, int], None]
+
+
+@dataclass
+class SwarmHandles:
+    """What a run's hook (tests: fault injection) gets at every tick."""
+
+    swarm: str
+    port_base: int
+    zenoh_endpoint: str
+    children: dict[str, Child]
+    session: Any
+
+
+TickHook = Callable[[int, SwarmHandles], None]
 
 
 @dataclass(frozen=True)
@@ -52,6 +66,7 @@ class SwarmResult:
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     process_logs: Path | None = None
     lost: list[str] = field(default_factory=list)
+    recorder_died: bool = False
 
 
 def _router_session(port: int) -> Any:
@@ -71,7 +86,14 @@ def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[C
     return False
 
 
-def run_swarm(scenario: Scenario, log_path: Path, options: SwarmOptions, *, progress: ProgressFn | None = None) -> SwarmResult:
+def run_swarm(
+    scenario: Scenario,
+    log_path: Path,
+    options: SwarmOptions,
+    *,
+    progress: ProgressFn | None = None,
+    hook: TickHook | None = None,
+) -> SwarmResult:
     """Fly ``scenario`` as separate processes; the recorder writes ``log_path``."""
     bad_ids = [i for i in scenario.vehicle_ids if not 1 <= i <= 255]
     if bad_ids:
@@ -92,24 +114,32 @@ def run_swarm(scenario: Scenario, log_path: Path, options: SwarmOptions, *, prog
         children.append(recorder)
         if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
             raise UserError(f"the recorder did not start:\n{recorder.tail()}")
-        lockstep = [] if options.realtime else ["--lockstep"]
+        realtime = ["--realtime"] if options.realtime else []
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"vehicle-{sysid}", [
                 "vehicle", "--sysid", str(sysid), "--port-base", str(port_base), "--mode", "OFFBOARD", *common,
-                *lockstep, "--quiet", *zenoh_args,
+                "--lockstep", "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"agent-{sysid}", [
-                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *common, "--quiet", *zenoh_args,
+                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *common, *realtime, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         children.append(Child("ground", ["ground", "--scenario", options.scenario_ref, "--quiet", *zenoh_args], proc_dir))
         expected = {("vehicle", i) for i in scenario.vehicle_ids} | {("agent", i) for i in scenario.vehicle_ids} | {("ground", 0)}
         lost: list[str] = []
+        handles = SwarmHandles(swarm, port_base, endpoint, {c.name: c for c in children}, session)
+
+        def on_tick(k: int, t: float) -> None:
+            if progress is not None:
+                progress(k, scenario.ticks)
+            if hook is not None:
+                hook(k, handles)
+
         clock = LockstepClock(
             session, swarm, period_ms=scenario.period_ms, ticks=scenario.ticks, expected=expected,
             realtime=options.realtime, speed=options.speed, start_timeout_s=options.start_timeout_s,
             tick_timeout_s=options.tick_timeout_s,
-            on_tick=(lambda k, t: progress(k, scenario.ticks)) if progress else None,
+            on_tick=on_tick,
             on_lost=lambda role, tick: lost.append(f"{role[0]} {role[1]} at tick {tick}"),
         )  # fmt: skip
         missing = clock.wait_for_participants()
@@ -120,11 +150,12 @@ def run_swarm(scenario: Scenario, log_path: Path, options: SwarmOptions, *, prog
             raise UserError(f"the swarm did not come up within {options.start_timeout_s:g} s: missing {names}{detail}")
         stats = clock.run()
         time.sleep(0.3)  # let the last samples reach the recorder
+        recorder_died = not recorder.alive()
         codes = stop_all([c for c in children if c is not recorder])
         codes.update(stop_all([recorder], grace_s=15.0))
         return SwarmResult(
             ticks=stats.ticks_published - 1, wall_s=time.monotonic() - started, clock=stats, swarm=swarm,
-            exit_codes=codes, process_logs=proc_dir, lost=lost,
+            exit_codes=codes, process_logs=proc_dir, lost=lost, recorder_died=recorder_died,
         )  # fmt: skip
     finally:
         if clock is not None:

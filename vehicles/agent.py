@@ -60,7 +60,7 @@ class AgentConfig:
     zenoh: Any
     tick_timeout_s: float = 2.0
     setup_timeout_s: float = 60.0
-    lockstep: bool = True
+    realtime: bool = False  # real-time swarm: never wait for a neighbour sample
 
 
 @dataclass
@@ -253,6 +253,13 @@ class Agent:
             )
         )
         self.participant = Participant(session, self.swarm, "agent", self.sysid)
+        # Neighbours not worth waiting for: their agent's token is gone, or they missed
+        # three ticks in a row (cleared by their next sample).
+        self._gone: set[int] = set()
+        self._stale: dict[int, int] = {}
+        self._entities.append(
+            session.liveliness().declare_subscriber(key(self.swarm, "alive/agent/*"), self._on_alive, history=True)
+        )
         self.status_seq = 0
         self._last_status: tuple[int, str, int] | None = None
         _ = sc
@@ -276,6 +283,20 @@ class Agent:
                 self._pending_samples.append((state.sysid, state.seq, state.p, state.v))
             else:
                 self.core.add_sample(state.sysid, state.seq, state.p, state.v)
+            self._stale.pop(state.sysid, None)
+            self.lock.notify_all()
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        ident = str(sample.key_expr).rsplit("/", 1)[-1]
+        if not ident.isdigit():
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._gone.add(int(ident))
+            else:
+                self._gone.discard(int(ident))
             self.lock.notify_all()
 
     def _on_formation(self, sample: Any) -> None:
@@ -426,13 +447,8 @@ class Agent:
             self._publish("state", State(sysid=self.sysid, seq=k, t=t, p=p, v=v), t)
             with self.lock:
                 needed = core.plan(k)
-                deadline = time.monotonic() + cfg.tick_timeout_s
-                while core.missing(needed) and not stop.is_set():
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        self.deadline_misses += 1
-                        break
-                    self.lock.wait(remaining)
+                if not cfg.realtime:  # lockstep: wait for the samples by timestamp (DESIGN §7)
+                    self._wait_samples(core, needed, stop)
                 result = core.step(k, p, v)
             if result is not None:
                 formation_id = result.formation_id
@@ -452,6 +468,25 @@ class Agent:
             if tick.final:
                 break
         return 0
+
+    def _wait_samples(self, core: AgentCore, needed: list[tuple[int, int]], stop: threading.Event) -> None:
+        """Wait (lock held) for the neighbour samples ``needed``, except from neighbours that
+        are gone or stale; a timeout is a deadline miss and marks the laggards stale."""
+        deadline = time.monotonic() + self.config.tick_timeout_s
+        while not stop.is_set():
+            missing = [(j, s) for j, s in core.missing(needed) if j not in self._gone and self._stale.get(j, 0) < 3]
+            if not missing:
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.deadline_misses += 1
+                for j, _ in missing:
+                    self._stale[j] = self._stale.get(j, 0) + 1
+                    if self._stale[j] == 3:
+                        self.errors.append(f"neighbour {j} silent")
+                        _log.warning("agent %d: neighbour %d is silent; not waiting for it", self.sysid, j)
+                return
+            self.lock.wait(remaining)
 
     def close(self) -> None:
         for entity in self._entities:
@@ -488,6 +523,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE, help="vehicle port base (default %(default)s)")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--tick-timeout", type=float, default=2.0, metavar="S", help="wall seconds to wait for telemetry or a neighbour sample (default 2)")
+    parser.add_argument("--realtime", action="store_true", help="real-time swarm: use the neighbour samples that have arrived, never wait for one")
     parser.add_argument("--quiet", action="store_true")
     parser.add_argument("--verbose", action="store_true")
     add_zenoh_arguments(parser)
@@ -506,7 +542,10 @@ def _config_from_args(args: argparse.Namespace) -> AgentConfig:
     if args.tick_timeout <= 0:
         raise UserError("--tick-timeout must be positive")
     vehicle = parse_udp(args.vehicle, "--vehicle") if args.vehicle else ("127.0.0.1", args.port_base + args.sysid)
-    return AgentConfig(sysid=args.sysid, scenario=scenario, vehicle=vehicle, zenoh=options_from_args(args), tick_timeout_s=args.tick_timeout)
+    return AgentConfig(
+        sysid=args.sysid, scenario=scenario, vehicle=vehicle, zenoh=options_from_args(args),
+        tick_timeout_s=args.tick_timeout, realtime=args.realtime,
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     for warning in scenario.warnings:
         err.print(f"[yellow]warning:[/yellow] {scenario.source}: {warning}")
     log_path = Path(args.log) if args.log else default_log_path(scenario)
+    status = 0
     if log_path.exists() and log_path.is_dir():
         raise UserError(f"--log {log_path}: is a directory")
     try:
@@ -95,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
                 raise UserError(f"--speed must be positive, got {args.speed:g}")
             options = SwarmOptions(scenario_ref=str(args.scenario), realtime=args.realtime, speed=args.speed, seed=args.seed)
             swarm = run_swarm(scenario, log_path, options, progress=on_progress)
+            if swarm.recorder_died:
+                err.print(f"[red]error:[/red] the recorder died during the run: {log_path} holds what it wrote before")
+                status = 1
             flown = (
                 f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time as {2 * len(scenario.vehicles) + 2} processes "
                 f"(swarm {swarm.swarm}; {swarm.clock.deadline_misses} deadline misses"
@@ -105,4 +109,4 @@ def run(args: argparse.Namespace) -> int:
     print(flown)
     print(f"log: {log_path}")
     sys.stdout.flush()
-    return 0
+    return status
