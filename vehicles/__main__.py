@@ -1,7 +1,8 @@
 """``python -m vehicles [vehicle] ARGS``: start a vehicle-side process.
 
-The first argument names the process (only ``vehicle`` so far; the formation ``agent``
-joins later); without one, ``vehicle`` is assumed so ``python -m vehicles --sysid 1`` works.
+The first argument names the process, ``vehicle`` (the SITL vehicle) or ``agent`` (its
+formation agent); without one, ``vehicle`` is assumed so ``python -m vehicles --sysid 1``
+works.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-PROCESSES = {"vehicle": "vehicles.vehicle"}
+PROCESSES = {"vehicle": "vehicles.vehicle", "agent": "vehicles.agent"}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -426,7 +426,11 @@ class Agent:
                 continue
             k, t = tick.tick, tick.t
             link.sim_time_s = t
-            own = link.wait_position(round(t * 1000), cfg.tick_timeout_s if not vehicle_lost else 0.05)
+            if not vehicle_lost:
+                wait_s = cfg.tick_timeout_s
+            else:  # a lost vehicle that is silent is not waited for at all
+                wait_s = 0.05 if time.monotonic() - link.telemetry.last_heard < 1.0 else 0.0
+            own = link.wait_position(round(t * 1000), wait_s)
             if own is None:
                 if not vehicle_lost:
                     vehicle_lost = True
@@ -445,6 +449,9 @@ class Agent:
                 self.errors.append(f"vehicle link back at t={t:.2f} s")
             p, v = own
             self._publish("state", State(sysid=self.sysid, seq=k, t=t, p=p, v=v), t)
+            if tick.final:  # the end state, as the batch engine logs it: nothing to command
+                self.participant.done(k, self.deadline_misses)
+                break
             with self.lock:
                 needed = core.plan(k)
                 if not cfg.realtime:  # lockstep: wait for the samples by timestamp (DESIGN §7)

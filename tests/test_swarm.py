@@ -1,0 +1,217 @@
+"""The swarm engine end to end: separate processes over MAVLink/UDP and Zenoh (issue 4).
+
+Every test launches real vehicles, agents, a ground station and a recorder through
+``uavlink.swarm.run_swarm`` (ports and swarm names allocated per run) and checks the MCAP
+log the recorder wrote.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.keys import parse_key
+from uavlink.log import read_messages
+from uavlink.mavlink_states import CUSTOM_MODE, Mode
+from uavlink.report import compute_report, load_run
+from uavlink.scenario import load_scenario
+from uavlink.swarm import SwarmHandles, SwarmOptions, run_swarm
+
+pytestmark = pytest.mark.slow
+
+SAFETY_DISTANCE_M = 20.0
+
+
+def _fly(tmp_path: Path, name: str, duration: float | None = None, hook=None, **options) -> tuple[Path, object]:
+    sc = load_scenario("paper-fig3")
+    if duration is not None:
+        sc = sc.replace(duration_s=duration)
+    path = tmp_path / f"{name}.mcap"
+    result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3", **options), hook=hook)
+    return path, result
+
+
+def _by_kind(path: Path) -> dict[tuple[int | None, str], list]:
+    out: dict[tuple[int | None, str], list] = defaultdict(list)
+    for msg in read_messages(path):
+        parsed = parse_key(msg.topic)
+        if parsed is not None:
+            out[(parsed.sysid, parsed.kind)].append(msg)
+    return out
+
+
+@pytest.fixture(scope="module")
+def swarm_fig3(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    """The default job: `uavlink run paper-fig3` (swarm, lockstep), the whole 200 s."""
+    return _fly(tmp_path_factory.mktemp("swarm"), "paper-fig3")
+
+
+def test_swarm_fig3_meets_the_paper_and_agrees_with_batch(swarm_fig3, fig3_log: Path) -> None:
+    path, result = swarm_fig3
+    assert result.clock.deadline_misses == 0
+    assert result.lost == []
+    report = compute_report(load_run(path))
+    assert report["engine"] == "swarm"
+    final = report["final"]
+    for speed in final["speed_mps"].values():
+        assert speed == pytest.approx(160.0, abs=0.5)
+    assert final["pair_distance_m"]["1-2"] == pytest.approx(100.0, abs=1.0)
+    assert final["pair_distance_m"]["1-3"] == pytest.approx(100.0, abs=1.0)
+    assert final["pair_distance_m"]["2-3"] == pytest.approx(200.0, abs=1.0)
+    assert final["shape_error_m"] < 1.0
+    triangle, line = report["reconfigurations"]
+    assert triangle["t_s"] + triangle["settle_time_s"] < line["t_s"]
+    assert report["min_separation_m"] > SAFETY_DISTANCE_M
+    swarm_run, batch_run = load_run(path), load_run(fig3_log)
+    assert swarm_run.t[-1] == batch_run.t[-1]
+    gap = np.linalg.norm(swarm_run.p[-1] - batch_run.p[-1], axis=1)
+    assert gap.max() < 5.0  # MAVLink's float32 telemetry is the only difference (docs/swarm.md)
+
+
+def test_swarm_log_holds_every_vehicle_channel_without_gaps(swarm_fig3) -> None:
+    path, _ = swarm_fig3
+    kinds = _by_kind(path)
+    ticks = load_scenario("paper-fig3").ticks
+    for sysid in (1, 2, 3):
+        for kind in ("state", "control", "link", "status", "mavlink/down", "mavlink/up"):
+            assert kinds[(sysid, kind)], (sysid, kind)
+        seqs = [json.loads(m.data)["seq"] for m in kinds[(sysid, "state")]]
+        assert seqs == list(range(ticks + 1))  # nothing published was lost
+        # raw frames are MAVLink 2 of the vehicle (down) and of its agent (up)
+        codec = mavlink.MAVLink(None)
+        down = codec.parse_buffer(kinds[(sysid, "mavlink/down")][0].data)
+        assert down and down[0].get_srcSystem() == sysid
+        up = codec.parse_buffer(kinds[(sysid, "mavlink/up")][-1].data)
+        assert up and up[0].get_srcComponent() == mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    assert kinds[(None, "ground/formation")]
+    assert kinds[(None, "obstacles")]
+    acks = [json.loads(m.data) for m in kinds[(None, "ground/event")]]
+    assert {(a["kind"], a["sysid"]) for a in acks} >= {("ack", 1), ("ack", 2), ("ack", 3)}
+
+
+def _payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
+    """state and control payloads per (vehicle, kind): topics differ by the swarm name."""
+    out: dict[tuple[int | None, str], list[bytes]] = defaultdict(list)
+    for msg in read_messages(path):
+        parsed = parse_key(msg.topic)
+        if parsed is not None and parsed.kind in ("state", "control"):
+            out[(parsed.sysid, parsed.kind)].append(msg.data)
+    return out
+
+
+def test_two_lockstep_runs_are_byte_identical(tmp_path: Path) -> None:
+    a_path, _ = _fly(tmp_path, "a", duration=3.0)
+    b_path, _ = _fly(tmp_path, "b", duration=3.0)
+    a, b = _payloads(a_path), _payloads(b_path)
+    assert len(a) == 6
+    assert a.keys() == b.keys()
+    for channel in a:
+        assert len(a[channel]) == (151 if channel[1] == "state" else 150)
+        assert a[channel] == b[channel], channel
+
+
+def _heartbeat_of(port: int, sysid: int, timeout_s: float = 5.0) -> int | None:
+    """custom_mode of a vehicle's HEARTBEAT, asked for with REQUEST_MESSAGE (pymavlink)."""
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, dialect="common")
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            conn.mav.command_long_send(sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0)
+            msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if msg is not None and msg.get_srcSystem() == sysid:
+                return int(msg.custom_mode)
+        return None
+    finally:
+        conn.close()
+
+
+def test_killing_an_agent_drops_its_vehicle_to_cruise_and_the_run_goes_on(tmp_path: Path) -> None:
+    seen: dict[str, int | None] = {}
+
+    def hook(tick: int, h: SwarmHandles) -> None:
+        if tick == 150:
+            h.children["agent-2"].signal(signal.SIGKILL)
+        if tick == 400:  # 5 s later: past the vehicle's 1 s setpoint timeout
+            seen["mode"] = _heartbeat_of(h.port_base + 2, 2)
+
+    path, result = _fly(tmp_path, "kill-agent", duration=10.0, hook=hook)
+    assert seen["mode"] == CUSTOM_MODE[Mode.CRUISE]
+    assert any(entry.startswith("agent 2") for entry in result.lost)
+    kinds = _by_kind(path)
+    events = [json.loads(m.data) for m in kinds[(None, "ground/event")]]
+    assert any(e["kind"] == "lost" and e["sysid"] == 2 for e in events)
+    ticks = load_scenario("paper-fig3").replace(duration_s=10.0).ticks
+    for sysid in (1, 3):  # the others flew to the end, nothing missing
+        seqs = [json.loads(m.data)["seq"] for m in kinds[(sysid, "state")]]
+        assert seqs == list(range(ticks + 1))
+    report = compute_report(load_run(path))  # the log reads; vehicle 2's states stop at its agent
+    assert report["duration_s"] > 0
+    last = [json.loads(m.data) for m in kinds[(1, "state")]][-1]
+    assert np.linalg.norm(last["v"]) > 60.0
+
+
+def test_sigkill_of_the_recorder_leaves_a_readable_log(tmp_path: Path) -> None:
+    killed_at_ns: list[int] = []
+
+    def hook(tick: int, h: SwarmHandles) -> None:
+        if tick == 250:
+            killed_at_ns.append(time.time_ns())
+            h.children["recorder"].signal(signal.SIGKILL)
+
+    path, result = _fly(tmp_path, "kill-recorder", duration=8.0, hook=hook)
+    assert result.recorder_died
+    problems: list[str] = []
+    messages = list(read_messages(path, problems=problems))
+    states = [json.loads(m.data) for m in messages if m.topic.endswith("/vehicle/1/state")]
+    assert states, "nothing readable"
+    assert problems  # it says what was lost
+    assert states[-1]["t"] <= 5.0 + 0.02  # killed at t = 5 s
+    # publish_time is the recorder's wall clock: it lost at most about the last second
+    newest_ns = max(m.publish_time_ns for m in messages)
+    assert killed_at_ns[0] - newest_ns < 1.6e9
+    assert [s["seq"] for s in states] == list(range(len(states)))
+    # mcap's own stream reader gets exactly as far
+    channels: dict[int, str] = {}
+    count = 0
+    with open(path, "rb") as stream:
+        try:
+            for record in StreamReader(stream, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message) and channels.get(record.channel_id, "").endswith("/vehicle/1/state"):
+                    count += 1
+        except Exception:  # the file ends inside a chunk: that is the point
+            pass
+    assert count == len(states)
+
+
+def test_stopping_a_vehicle_makes_its_agent_report_a_lost_link(tmp_path: Path) -> None:
+    def hook(tick: int, h: SwarmHandles) -> None:
+        if tick == 100:
+            h.children["vehicle-3"].signal(signal.SIGTERM)
+
+    path, result = _fly(tmp_path, "stop-vehicle", duration=5.0, hook=hook)
+    assert result.exit_codes["agent-3"] == 0  # it did not crash
+    statuses = [json.loads(m.data) for m in _by_kind(path)[(3, "status")]]
+    assert any("vehicle link lost" in " ".join(s["errors"]) for s in statuses)
+    assert any(r.startswith("vehicle 3") for r in result.lost)
+
+
+def test_realtime_run_publishes_every_tick_and_counts_deadline_misses(tmp_path: Path) -> None:
+    path, result = _fly(tmp_path, "realtime", duration=4.0, realtime=True, speed=5.0)
+    assert result.clock.ticks_published == 201
+    assert result.clock.deadline_misses >= 0
+    for sysid in (1, 2, 3):  # real time: late ticks are counted, but no tick is skipped
+        seqs = [json.loads(m.data)["seq"] for m in _by_kind(path)[(sysid, "state")]]
+        assert seqs == list(range(201))
