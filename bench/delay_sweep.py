@@ -53,7 +53,9 @@ def fly(tau: float, compensation: str) -> dict:
         "max_tracking_error_m": max(tracking) if finite else None,
         "max_speed_spread_mps": max(spread) if finite else None,
         "converged": bool(
-            finite and max(shape) < 1.0 and (max(shape[-250:]) < 1e-6 or max(shape[-250:]) < max(shape[:250]))
+            finite
+            and max(shape) < 1.0
+            and (max(shape[-250:]) < 1e-6 or max(shape[-250:]) < max(shape[:250]))
         ),
     }
 
@@ -66,7 +68,9 @@ def main() -> int:
     args = parser.parse_args()
     taus = [float(x) for x in args.taus.split(",")]
     rows = []
-    print(f"{'tau (s)':>8} {'mode':>10} {'shape err (m)':>14} {'track err (m)':>14} {'dV (m/s)':>9}  converged")
+    print(
+        f"{'tau (s)':>8} {'mode':>10} {'shape err (m)':>14} {'track err (m)':>14} {'dV (m/s)':>9}  converged"
+    )
     for compensation in ("reference", "none"):
         for tau in taus:
             row = fly(tau, compensation)
@@ -77,7 +81,11 @@ def main() -> int:
             )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"benchmark": "delay_sweep", "scenario": "paper-fig3", "results": rows}, indent=2))
+    out.write_text(
+        json.dumps(
+            {"benchmark": "delay_sweep", "scenario": "paper-fig3", "results": rows}, indent=2
+        )
+    )
     print(f"wrote {out}")
 
     import matplotlib
@@ -89,7 +97,12 @@ def main() -> int:
     for compensation, marker in (("reference", "o"), ("none", "s")):
         sel = [r for r in rows if r["compensation"] == compensation]
         ys = [r["max_shape_error_m"] if r["max_shape_error_m"] is not None else np.nan for r in sel]
-        ax.semilogy([r["tau_s"] for r in sel], np.maximum(ys, 1e-9), marker=marker, label=f"compensation = {compensation}")
+        ax.semilogy(
+            [r["tau_s"] for r in sel],
+            np.maximum(ys, 1e-9),
+            marker=marker,
+            label=f"compensation = {compensation}",
+        )
     ax.axhline(1.0, color="k", ls=":", lw=0.8)
     ax.set_xlabel("constant link delay τ (s)")
     ax.set_ylabel("max shape error, last 20 s (m)")

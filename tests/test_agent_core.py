@@ -18,7 +18,9 @@ from uavlink.scenario import load_scenario
 
 
 @pytest.mark.parametrize(("name", "seconds"), [("paper-fig6", 4.0), ("ring12-v-to-line", 3.0)])
-def test_agents_reproduce_the_batch_engines_control(tmp_path: Path, name: str, seconds: float) -> None:
+def test_agents_reproduce_the_batch_engines_control(
+    tmp_path: Path, name: str, seconds: float
+) -> None:
     sc = load_scenario(name).replace(duration_s=seconds)
     path = tmp_path / "run.mcap"
     run_batch(sc, str(path))
@@ -34,7 +36,9 @@ def test_agents_reproduce_the_batch_engines_control(tmp_path: Path, name: str, s
             obstacles = msgspec.json.decode(msg.data, type=Obstacles)
         elif parsed.kind in ("state", "control", "link"):
             body = json.loads(msg.data)
-            {"state": states, "control": controls, "link": links}[parsed.kind].setdefault(parsed.sysid, {})[body["seq"]] = body
+            {"state": states, "control": controls, "link": links}[parsed.kind].setdefault(
+                parsed.sysid, {}
+            )[body["seq"]] = body
     airframe = sc.airframe
     agents = {i: AgentCore(sc, i, airframe) for i in sc.vehicle_ids}
     for agent in agents.values():
@@ -77,7 +81,17 @@ def test_missing_neighbour_sample_falls_back_to_an_older_one() -> None:
     from uavlink.messages import FormationCommand as Cmd
 
     offsets = {str(i): [0.0, 0.0, 0.0] for i in sc.vehicle_ids}
-    agent.add_command(Cmd(id=1, name="x", t_start=0.0, offsets=offsets, offsets_frame=offsets, p0=[0.0, 0.0, 3000.0], v0=[160.0, 0, 0]))
+    agent.add_command(
+        Cmd(
+            id=1,
+            name="x",
+            t_start=0.0,
+            offsets=offsets,
+            offsets_frame=offsets,
+            p0=[0.0, 0.0, 3000.0],
+            v0=[160.0, 0, 0],
+        )
+    )
     for k in range(30):
         needed = agent.plan(k)
         for sender, s in needed:

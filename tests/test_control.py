@@ -191,7 +191,7 @@ def test_batched_law_equals_each_agent_alone() -> None:
     adjacency[idx, (idx + 1) % n] = adjacency[(idx + 1) % n, idx] = 1
     adjacency[0, 4] = adjacency[4, 0] = 1
     p = rng.normal(0, 200, (n, 3))
-    v = [*rng.normal(0, 20, (n, 3)), 150.0, 0, 0]
+    v = rng.normal(0, 20, (n, 3)) + np.array([150.0, 0.0, 0.0])
     offsets = rng.normal(0, 50, (n, 3))
     obstacles = (np.array([[100.0, 50.0, 0.0]]), np.array([60.0]))
     gains = Gains(k_goal=0.1)

@@ -48,7 +48,7 @@ def test_default_session_config_is_loopback_without_multicast(command: str) -> N
     parser = argparse.ArgumentParser()
     module.configure(parser)
     required = {"agent": ["--sysid", "1", "--scenario", "paper-fig3"], "clock": ["--scenario", "paper-fig3"],
-                "ground": ["--scenario", "paper-fig3"], "record": ["--log", "x.mcap"]}  # fmt: skip
+                "ground": ["--scenario", "paper-fig3"], "record": ["--log", "x.mcap"], "vehicle": ["--sysid", "1"]}  # fmt: skip
     try:
         args = parser.parse_args(required.get(command, []))
     except SystemExit:  # pragma: no cover - a command with other required options
@@ -57,7 +57,9 @@ def test_default_session_config_is_loopback_without_multicast(command: str) -> N
     settings = config_dict(options)
     assert settings["scouting/multicast/enabled"] is False
     assert settings["connect/endpoints"] or settings["listen/endpoints"]
-    assert all(LOOPBACK.match(e) for e in settings["connect/endpoints"] + settings["listen/endpoints"])
+    assert all(
+        LOOPBACK.match(e) for e in settings["connect/endpoints"] + settings["listen/endpoints"]
+    )
     config = zenoh_config(options)  # the real zenoh.Config the process opens
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
     assert all(LOOPBACK.match(e) for e in json.loads(config.get_json("connect/endpoints")))
@@ -65,23 +67,37 @@ def test_default_session_config_is_loopback_without_multicast(command: str) -> N
 
 def test_user_config_file_cannot_turn_multicast_back_on(tmp_path: Path) -> None:
     path = tmp_path / "z.json5"
-    path.write_text('{ scouting: { multicast: { enabled: true } }, connect: { endpoints: ["tcp/127.0.0.1:7999"] } }')
+    path.write_text(
+        '{ scouting: { multicast: { enabled: true } }, connect: { endpoints: ["tcp/127.0.0.1:7999"] } }'
+    )
     config = zenoh_config(ZenohOptions(swarm="x", config_file=str(path)))
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7999"]
 
 
 def test_bad_zenoh_options_are_user_errors() -> None:
-    ns = argparse.Namespace(swarm="ok", zenoh_connect=["127.0.0.1:7447"], zenoh_listen=[], zenoh_mode="peer", zenoh_config=None)
+    ns = argparse.Namespace(
+        swarm="ok",
+        zenoh_connect=["127.0.0.1:7447"],
+        zenoh_listen=[],
+        zenoh_mode="peer",
+        zenoh_config=None,
+    )
     with pytest.raises(UserError, match="PROTOCOL/ADDRESS"):
         options_from_args(ns)
-    ns = argparse.Namespace(swarm="a/b", zenoh_connect=[], zenoh_listen=[], zenoh_mode="peer", zenoh_config=None)
+    ns = argparse.Namespace(
+        swarm="a/b", zenoh_connect=[], zenoh_listen=[], zenoh_mode="peer", zenoh_config=None
+    )
     with pytest.raises(UserError, match="swarm"):
         options_from_args(ns)
 
 
 def test_sessions_are_only_opened_through_bus() -> None:
-    offenders = [str(p.relative_to(ROOT)) for p in SOURCES if "zenoh.open(" in p.read_text() and p.name != "bus.py"]
+    offenders = [
+        str(p.relative_to(ROOT))
+        for p in SOURCES
+        if "zenoh.open(" in p.read_text() and p.name != "bus.py"
+    ]
     assert offenders == []
 
 

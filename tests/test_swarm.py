@@ -32,7 +32,9 @@ pytestmark = pytest.mark.slow
 SAFETY_DISTANCE_M = 20.0
 
 
-def _fly(tmp_path: Path, name: str, duration: float | None = None, hook=None, **options) -> tuple[Path, object]:
+def _fly(
+    tmp_path: Path, name: str, duration: float | None = None, hook=None, **options
+) -> tuple[Path, object]:
     sc = load_scenario("paper-fig3")
     if duration is not None:
         sc = sc.replace(duration_s=duration)
@@ -122,12 +124,16 @@ def test_two_lockstep_runs_are_byte_identical(tmp_path: Path) -> None:
 
 def _heartbeat_of(port: int, sysid: int, timeout_s: float = 5.0) -> int | None:
     """custom_mode of a vehicle's HEARTBEAT, asked for with REQUEST_MESSAGE (pymavlink)."""
-    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, dialect="common")
+    conn = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=250, dialect="common"
+    )
     try:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            conn.mav.command_long_send(sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0)
+            conn.mav.command_long_send(
+                sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0
+            )
             msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
             if msg is not None and msg.get_srcSystem() == sysid:
                 return int(msg.custom_mode)
@@ -189,7 +195,9 @@ def test_sigkill_of_the_recorder_leaves_a_readable_log(tmp_path: Path) -> None:
             for record in StreamReader(stream, skip_magic=False).records:
                 if isinstance(record, Channel):
                     channels[record.id] = record.topic
-                elif isinstance(record, Message) and channels.get(record.channel_id, "").endswith("/vehicle/1/state"):
+                elif isinstance(record, Message) and channels.get(record.channel_id, "").endswith(
+                    "/vehicle/1/state"
+                ):
                     count += 1
         except Exception:  # the file ends inside a chunk: that is the point
             pass

@@ -31,7 +31,18 @@ def state_from_pv(p: list[float], v: list[float]) -> FloatArray:
     """``(1, 6)`` model state ``[x, y, z, V, χ, γ]`` from position and velocity (Eqs. 1–3)."""
     vx, vy, vz = v
     horizontal = math.hypot(vx, vy)
-    return np.array([[p[0], p[1], p[2], math.hypot(horizontal, vz), math.atan2(vy, vx), math.atan2(vz, horizontal)]])
+    return np.array(
+        [
+            [
+                p[0],
+                p[1],
+                p[2],
+                math.hypot(horizontal, vz),
+                math.atan2(vy, vx),
+                math.atan2(vz, horizontal),
+            ]
+        ]
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,8 +85,12 @@ class AgentCore:
         self.keys = link_keys(np.full(len(senders), sysid), np.array(self.senders, dtype=np.int64))
         self.delays = LinkDelays(scenario.delay, self.keys, scenario.seed, self.dt)
         lookback = int(np.ceil(max(scenario.delay.max_delay_s(), self.dt) / self.dt)) + 1
-        self.history_ticks = lookback + (64 if scenario.delay.loss > 0 else 1)  # as the batch engine
-        self._samples: dict[int, dict[int, tuple[list[float], list[float]]]] = {j: {} for j in self.senders}
+        self.history_ticks = lookback + (
+            64 if scenario.delay.loss > 0 else 1
+        )  # as the batch engine
+        self._samples: dict[int, dict[int, tuple[list[float], list[float]]]] = {
+            j: {} for j in self.senders
+        }
         self.commands: dict[int, FormationCommand] = {}
         self.obstacle_c = np.zeros((0, 3))
         self.obstacle_r = np.zeros(0)
@@ -101,7 +116,9 @@ class AgentCore:
         return True
 
     def set_obstacles(self, obstacles: Obstacles) -> None:
-        self.obstacle_c = np.array([s.c for s in obstacles.spheres], dtype=np.float64).reshape(-1, 3)
+        self.obstacle_c = np.array([s.c for s in obstacles.spheres], dtype=np.float64).reshape(
+            -1, 3
+        )
         self.obstacle_r = np.array([s.r for s in obstacles.spheres], dtype=np.float64)
 
     def active_command(self, t: float) -> FormationCommand | None:
@@ -123,7 +140,9 @@ class AgentCore:
         for store in self._samples.values():  # forget what can no longer be chosen
             for old in [s for s in store if s < self.oldest_tick(tick)]:
                 del store[old]
-        return [(j, int(s)) for j, s in zip(self.senders, choice.sample_tick, strict=True) if s >= 0]
+        return [
+            (j, int(s)) for j, s in zip(self.senders, choice.sample_tick, strict=True) if s >= 0
+        ]
 
     def missing(self, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
         return [(j, s) for j, s in needed if s not in self._samples[j]]
@@ -202,4 +221,12 @@ class AgentCore:
                 )
             )
         link = Link(sysid=self.sysid, seq=tick, t=t, neighbours=entries)
-        return AgentStep(q=q[0], thrust=float(thrust[0]), inversion=inv, output=out, control=control, link=link, formation_id=command.id)
+        return AgentStep(
+            q=q[0],
+            thrust=float(thrust[0]),
+            inversion=inv,
+            output=out,
+            control=control,
+            link=link,
+            formation_id=command.id,
+        )

@@ -24,13 +24,13 @@ __all__ = [
     "DEFAULT_ENDPOINT",
     "ZenohOptions",
     "add_zenoh_arguments",
-    "declare_publisher",
     "attachment_sim_time_ns",
     "config_dict",
+    "declare_publisher",
     "open_session",
-    "zenoh_config",
     "options_from_args",
     "sim_time_attachment",
+    "zenoh_config",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -59,19 +59,37 @@ class ZenohOptions:
         return args
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser, *, swarm_default: str | None = "default") -> None:
+def add_zenoh_arguments(
+    parser: argparse.ArgumentParser, *, swarm_default: str | None = "default"
+) -> None:
     group = parser.add_argument_group("Zenoh (DESIGN §6)")
     group.add_argument(
         "--swarm", default=swarm_default, required=swarm_default is None,
         help="swarm name: every key lives under uavlink/<swarm>/ (default %(default)s)",
     )  # fmt: skip
-    group.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})")
-    group.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on, repeatable")
+    group.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})",
+    )
+    group.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, repeatable",
+    )
     group.add_argument(
         "--zenoh-mode", choices=MODES, default="client",
         help="Zenoh mode (default client: join a router, e.g. `uavlink router` or `uavlink run`'s own)",
     )  # fmt: skip
-    group.add_argument("--zenoh-config", metavar="FILE", help="a full Zenoh JSON5 config (TLS, auth, ACL); the options above apply on top")
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="a full Zenoh JSON5 config (TLS, auth, ACL); the options above apply on top",
+    )
 
 
 def options_from_args(args: argparse.Namespace) -> ZenohOptions:
@@ -80,10 +98,15 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
         swarm_prefix(args.swarm)
     except ValueError as exc:
         raise UserError(f"--swarm: {exc}") from None
-    for flag, endpoints in (("--zenoh-connect", args.zenoh_connect), ("--zenoh-listen", args.zenoh_listen)):
+    for flag, endpoints in (
+        ("--zenoh-connect", args.zenoh_connect),
+        ("--zenoh-listen", args.zenoh_listen),
+    ):
         for endpoint in endpoints:
             if not ENDPOINT_RE.match(endpoint):
-                raise UserError(f"{flag} {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+                raise UserError(
+                    f"{flag} {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
+                )
     if args.zenoh_config and not Path(args.zenoh_config).is_file():
         raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
     return ZenohOptions(
@@ -140,7 +163,9 @@ def open_session(options: ZenohOptions) -> Any:
     try:
         return zenoh.open(zenoh_config(options))
     except zenoh.ZError as exc:
-        raise UserError(f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}") from None
+        raise UserError(
+            f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}"
+        ) from None
 
 
 # -- simulation time on every sample ----------------------------------------------------

@@ -23,10 +23,16 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("uavlink.commands.scenarios", "list the bundled scenarios"),
     "report": ("uavlink.commands.report", "metrics and figures of a run, from its MCAP log"),
     "vehicle": ("vehicles.vehicle", "one SITL vehicle behind a MAVLink 2 endpoint"),
-    "ground": ("ground.station", "the ground station: schedule, obstacles, live monitor; `formation NAME` commands one"),
+    "ground": (
+        "ground.station",
+        "the ground station: schedule, obstacles, live monitor; `formation NAME` commands one",
+    ),
     "record": ("ground.recorder", "record every sample of a live swarm to an MCAP log"),
     "agent": ("vehicles.agent", "one formation agent (the companion computer of one vehicle)"),
-    "clock": ("uavlink.commands.clock", "the swarm's clock (lockstep or real time), for swarms started by hand"),
+    "clock": (
+        "uavlink.commands.clock",
+        "the swarm's clock (lockstep or real time), for swarms started by hand",
+    ),
     "router": ("uavlink.commands.router", "a Zenoh router that joins processes and machines"),
 }
 

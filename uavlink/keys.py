@@ -5,7 +5,15 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-__all__ = ["KIND_TYPES", "ParsedKey", "key", "kind_type_name", "parse_key", "swarm_prefix", "vehicle_key"]
+__all__ = [
+    "KIND_TYPES",
+    "ParsedKey",
+    "key",
+    "kind_type_name",
+    "parse_key",
+    "swarm_prefix",
+    "vehicle_key",
+]
 
 _SWARM_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 _KEY_RE = re.compile(r"^uavlink/(?P<swarm>[^/]+)/(?:vehicle/(?P<sysid>\d+)/)?(?P<kind>.+)$")

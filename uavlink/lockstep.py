@@ -82,7 +82,9 @@ class Participant:
     def ready(self) -> None:
         """Declare the liveliness token: the clock may count on this participant now."""
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(participant_key(self.swarm, self.role, self.ident))
+            self._token = self.session.liveliness().declare_token(
+                participant_key(self.swarm, self.role, self.ident)
+            )
 
     def next_tick(self, timeout_s: float | None = None) -> Clock | None:
         """The next tick (in order, skipping repeats), or None on timeout."""
@@ -101,7 +103,9 @@ class Participant:
                 self._cond.wait(remaining)
 
     def done(self, tick: int, deadline_misses: int = 0) -> None:
-        msg = LockstepDone(role=self.role, id=self.ident, tick=tick, deadline_misses=deadline_misses)
+        msg = LockstepDone(
+            role=self.role, id=self.ident, tick=tick, deadline_misses=deadline_misses
+        )
         self._done_pub.put(encode(msg), attachment=sim_time_attachment(self.last_tick_time))
 
     def close(self) -> None:
@@ -198,7 +202,9 @@ class LockstepClock:
                     return
                 if role in self._ever_alive and role not in self.stats.lost:
                     self.stats.lost.append(role)
-                    log.warning("participant %s %d lost at tick %d", role[0], role[1], self.current_tick)
+                    log.warning(
+                        "participant %s %d lost at tick %d", role[0], role[1], self.current_tick
+                    )
                     if self.on_lost is not None:
                         self.on_lost(role, self.current_tick)
             self._cond.notify_all()
@@ -240,7 +246,9 @@ class LockstepClock:
             if k == self.ticks:
                 with self._cond:  # from the final tick on, leaving is not being lost
                     self._finished = True
-            self._pub.put(encode(Clock(tick=k, t=t, final=k == self.ticks)), attachment=sim_time_attachment(t))
+            self._pub.put(
+                encode(Clock(tick=k, t=t, final=k == self.ticks)), attachment=sim_time_attachment(t)
+            )
             self.stats.ticks_published += 1
             if self.on_tick is not None:
                 self.on_tick(k, t)
@@ -248,7 +256,10 @@ class LockstepClock:
                 self._wait_done(k)
         if self.realtime and not self._stop.is_set():
             with self._cond:  # give the last tick one period to finish
-                self._cond.wait_for(lambda: not self._waiting_for(self.ticks), timeout=self.period_ms / 1000.0 / self.speed + 1.0)
+                self._cond.wait_for(
+                    lambda: not self._waiting_for(self.ticks),
+                    timeout=self.period_ms / 1000.0 / self.speed + 1.0,
+                )
         self.stats.wall_s = time.monotonic() - started
         return self.stats
 
@@ -263,7 +274,12 @@ class LockstepClock:
                 if remaining <= 0:
                     self.stats.deadline_misses += len(waiting)
                     names = ", ".join(f"{r[0]} {r[1]}" for r in sorted(waiting))
-                    log.warning("tick %d: no answer from %s within %.1f s; moving on", k, names, self.tick_timeout_s)
+                    log.warning(
+                        "tick %d: no answer from %s within %.1f s; moving on",
+                        k,
+                        names,
+                        self.tick_timeout_s,
+                    )
                     return
                 self._cond.wait(min(remaining, 0.5))
 

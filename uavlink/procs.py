@@ -7,6 +7,7 @@ child said.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -50,7 +51,9 @@ def free_udp_base(offsets: Iterable[int], *, start: int = 20000, stop: int = 600
 class Child:
     """A ``python -m uavlink.cli ...`` child in its own process group, stderr to a file."""
 
-    def __init__(self, name: str, argv: Sequence[str], log_dir: Path, *, env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, name: str, argv: Sequence[str], log_dir: Path, *, env: dict[str, str] | None = None
+    ) -> None:
         self.name = name
         self.argv = [sys.executable, "-m", "uavlink.cli", *argv]
         self.log_path = log_dir / f"{name}.log"
@@ -73,10 +76,8 @@ class Child:
 
     def signal(self, signum: int) -> None:
         if self.alive():
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, signum)
-            except ProcessLookupError:
-                pass
 
     def wait(self, timeout_s: float) -> int | None:
         try:

@@ -97,20 +97,39 @@ def run_swarm(
     """Fly ``scenario`` as separate processes; the recorder writes ``log_path``."""
     bad_ids = [i for i in scenario.vehicle_ids if not 1 <= i <= 255]
     if bad_ids:
-        raise UserError(f"{scenario.source}: the swarm engine needs MAVLink system ids 1-255 (got {bad_ids[:5]})")
+        raise UserError(
+            f"{scenario.source}: the swarm engine needs MAVLink system ids 1-255 (got {bad_ids[:5]})"
+        )
     swarm = f"run-{secrets.token_hex(4)}"
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     port_base = free_udp_base(scenario.vehicle_ids)
     proc_dir = Path(tempfile.mkdtemp(prefix=f"uavlink-{swarm}-"))
     zenoh_args = ["--swarm", swarm, "--zenoh-mode", "client", "--zenoh-connect", endpoint]
-    common = ["--scenario", options.scenario_ref, *(["--seed", str(options.seed)] if options.seed is not None else [])]
+    common = [
+        "--scenario",
+        options.scenario_ref,
+        *(["--seed", str(options.seed)] if options.seed is not None else []),
+    ]
     session = _router_session(port)
     children: list[Child] = []
     clock: LockstepClock | None = None
     started = time.monotonic()
     try:
-        recorder = Child("recorder", ["record", "--log", str(log_path), *common, "--engine", "swarm", "--quiet", *zenoh_args], proc_dir)
+        recorder = Child(
+            "recorder",
+            [
+                "record",
+                "--log",
+                str(log_path),
+                *common,
+                "--engine",
+                "swarm",
+                "--quiet",
+                *zenoh_args,
+            ],
+            proc_dir,
+        )
         children.append(recorder)
         if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
             raise UserError(f"the recorder did not start:\n{recorder.tail()}")
@@ -124,8 +143,18 @@ def run_swarm(
             children.append(Child(f"agent-{sysid}", [
                 "agent", "--sysid", str(sysid), "--port-base", str(port_base), *common, *realtime, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
-        children.append(Child("ground", ["ground", "--scenario", options.scenario_ref, "--quiet", *zenoh_args], proc_dir))
-        expected = {("vehicle", i) for i in scenario.vehicle_ids} | {("agent", i) for i in scenario.vehicle_ids} | {("ground", 0)}
+        children.append(
+            Child(
+                "ground",
+                ["ground", "--scenario", options.scenario_ref, "--quiet", *zenoh_args],
+                proc_dir,
+            )
+        )
+        expected = (
+            {("vehicle", i) for i in scenario.vehicle_ids}
+            | {("agent", i) for i in scenario.vehicle_ids}
+            | {("ground", 0)}
+        )
         lost: list[str] = []
         handles = SwarmHandles(swarm, port_base, endpoint, {c.name: c for c in children}, session)
 
@@ -145,9 +174,13 @@ def run_swarm(
         missing = clock.wait_for_participants()
         if missing:
             dead = [c for c in children if not c.alive()]
-            detail = "".join(f"\n--- {c.name} (exit {c.proc.returncode}):\n{c.tail()}" for c in dead)
+            detail = "".join(
+                f"\n--- {c.name} (exit {c.proc.returncode}):\n{c.tail()}" for c in dead
+            )
             names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
-            raise UserError(f"the swarm did not come up within {options.start_timeout_s:g} s: missing {names}{detail}")
+            raise UserError(
+                f"the swarm did not come up within {options.start_timeout_s:g} s: missing {names}{detail}"
+            )
         stats = clock.run()
         time.sleep(0.3)  # let the last samples reach the recorder
         recorder_died = not recorder.alive()

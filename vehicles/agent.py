@@ -67,7 +67,9 @@ class AgentConfig:
 class _Telemetry:
     """What the agent knows from its vehicle (guarded by the link's lock)."""
 
-    positions: dict[int, tuple[list[float], list[float]]] = field(default_factory=dict)  # time_boot_ms →
+    positions: dict[int, tuple[list[float], list[float]]] = field(
+        default_factory=dict
+    )  # time_boot_ms →
     params: dict[str, float] = field(default_factory=dict)
     param_count: int | None = None
     custom_mode: int | None = None
@@ -156,7 +158,10 @@ class VehicleLink:
         if kind == "LOCAL_POSITION_NED":
             values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
             if all(math.isfinite(x) for x in values):
-                tel.positions[msg.time_boot_ms] = ([msg.x, msg.y, -msg.z], [msg.vx, msg.vy, -msg.vz])
+                tel.positions[msg.time_boot_ms] = (
+                    [msg.x, msg.y, -msg.z],
+                    [msg.vx, msg.vy, -msg.vz],
+                )
                 if len(tel.positions) > 256:
                     for old in sorted(tel.positions)[:-128]:
                         del tel.positions[old]
@@ -171,7 +176,9 @@ class VehicleLink:
         elif kind == "STATUSTEXT":
             _log.info("vehicle %d says: %s", self.sysid, msg.text)
 
-    def wait_position(self, time_ms: int, timeout_s: float) -> tuple[list[float], list[float]] | None:
+    def wait_position(
+        self, time_ms: int, timeout_s: float
+    ) -> tuple[list[float], list[float]] | None:
         """LOCAL_POSITION_NED stamped ``time_ms`` (asks for it again if it is late)."""
         deadline = time.monotonic() + timeout_s
         asked = False
@@ -213,7 +220,9 @@ def _read_airframe(link: VehicleLink, timeout_s: float) -> Airframe:
         for pid in sorted(missing):
             link.send(link.codec.param_request_read_encode(link.sysid, 1, pid.encode(), -1))
     else:
-        raise UserError(f"vehicle {link.sysid} did not send its airframe parameters within {timeout_s:g} s")
+        raise UserError(
+            f"vehicle {link.sysid} did not send its airframe parameters within {timeout_s:g} s"
+        )
     params = link.telemetry.params
     values = {name: params[pid] for name, pid in _AIRFRAME_PARAM_IDS.items()}
     return Airframe(**values)
@@ -242,14 +251,22 @@ class Agent:
             kind: declare_publisher(session, vehicle_key(self.swarm, self.sysid, kind))
             for kind in ("state", "control", "link", "status")
         }
-        self._entities.append(session.declare_subscriber(key(self.swarm, "vehicle/*/state"), self._on_state))
-        self._entities.append(session.declare_subscriber(key(self.swarm, "ground/formation"), self._on_formation))
-        self._entities.append(session.declare_subscriber(key(self.swarm, "obstacles"), self._on_obstacles))
+        self._entities.append(
+            session.declare_subscriber(key(self.swarm, "vehicle/*/state"), self._on_state)
+        )
+        self._entities.append(
+            session.declare_subscriber(key(self.swarm, "ground/formation"), self._on_formation)
+        )
+        self._entities.append(
+            session.declare_subscriber(key(self.swarm, "obstacles"), self._on_obstacles)
+        )
         import zenoh
 
         self._entities.append(
             session.declare_subscriber(
-                vehicle_key(self.swarm, self.sysid, "mavlink/up"), self._on_mavlink_up, allowed_origin=zenoh.Locality.REMOTE
+                vehicle_key(self.swarm, self.sysid, "mavlink/up"),
+                self._on_mavlink_up,
+                allowed_origin=zenoh.Locality.REMOTE,
             )
         )
         self.participant = Participant(session, self.swarm, "agent", self.sysid)
@@ -258,7 +275,9 @@ class Agent:
         self._gone: set[int] = set()
         self._stale: dict[int, int] = {}
         self._entities.append(
-            session.liveliness().declare_subscriber(key(self.swarm, "alive/agent/*"), self._on_alive, history=True)
+            session.liveliness().declare_subscriber(
+                key(self.swarm, "alive/agent/*"), self._on_alive, history=True
+            )
         )
         self.status_seq = 0
         self._last_status: tuple[int, str, int] | None = None
@@ -275,7 +294,11 @@ class Agent:
         parsed = parse_key(str(sample.key_expr))
         if parsed is None or parsed.sysid != state.sysid or state.sysid == self.sysid:
             return
-        if len(state.p) != 3 or len(state.v) != 3 or not all(math.isfinite(x) for x in [*state.p, *state.v]):
+        if (
+            len(state.p) != 3
+            or len(state.v) != 3
+            or not all(math.isfinite(x) for x in [*state.p, *state.v])
+        ):
             self.bad_payloads += 1
             return
         with self.lock:
@@ -345,19 +368,33 @@ class Agent:
         with link.cond:
             while link.telemetry.heartbeats == 0:
                 if time.monotonic() > deadline or stop.is_set():
-                    raise UserError(f"no heartbeat from vehicle {self.sysid} at udp:{cfg.vehicle[0]}:{cfg.vehicle[1]}")
+                    raise UserError(
+                        f"no heartbeat from vehicle {self.sysid} at udp:{cfg.vehicle[0]}:{cfg.vehicle[1]}"
+                    )
                 # Ask for one: a lockstep vehicle waiting for tick 0 streams nothing yet.
-                link.send(link.codec.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+                link.send(
+                    link.codec.heartbeat_encode(
+                        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                    )
+                )
                 link.send(link.codec.command_long_encode(
                     self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0,
                 ))  # fmt: skip
                 link.cond.wait(0.5)
-        threading.Thread(target=self._heartbeat_loop, args=(stop,), name="agent-heartbeat", daemon=True).start()
+        threading.Thread(
+            target=self._heartbeat_loop, args=(stop,), name="agent-heartbeat", daemon=True
+        ).start()
         airframe = _read_airframe(link, cfg.setup_timeout_s)
         period_us = cfg.scenario.period_ms * 1000
-        result = link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, period_us)
+        result = link.command(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            period_us,
+        )
         if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise UserError(f"vehicle {self.sysid} refused a LOCAL_POSITION_NED interval of {period_us} µs ({result})")
+            raise UserError(
+                f"vehicle {self.sysid} refused a LOCAL_POSITION_NED interval of {period_us} µs ({result})"
+            )
         core = AgentCore(cfg.scenario, self.sysid, airframe)
         with self.lock:
             self.core = core
@@ -375,18 +412,31 @@ class Agent:
                 if stop.is_set():
                     return
                 if not self.lock.wait(5.0):
-                    _log.info("agent %d: waiting for the ground station's first formation command", self.sysid)
+                    _log.info(
+                        "agent %d: waiting for the ground station's first formation command",
+                        self.sysid,
+                    )
                     self._query_ground()
-        _log.info("agent %d ready: vehicle %s, %d neighbours", self.sysid, "OFFBOARD" if self._offboard() else "not OFFBOARD", len(core.senders))
+        _log.info(
+            "agent %d ready: vehicle %s, %d neighbours",
+            self.sysid,
+            "OFFBOARD" if self._offboard() else "not OFFBOARD",
+            len(core.senders),
+        )
 
     def _query_ground(self) -> None:
         import zenoh
 
-        for kind, handler in (("ground/formation", self._on_formation), ("obstacles", self._on_obstacles)):
+        for kind, handler in (
+            ("ground/formation", self._on_formation),
+            ("obstacles", self._on_obstacles),
+        ):
             try:
                 # Every reply to ground/formation has the same key: no consolidation, or
                 # Zenoh would keep only one of them.
-                replies = self.session.get(key(self.swarm, kind), timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
+                replies = self.session.get(
+                    key(self.swarm, kind), timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE
+                )
                 for reply in replies:
                     if reply.ok is not None:
                         handler(reply.ok)
@@ -402,7 +452,11 @@ class Agent:
         self._publishers[kind].put(encode(payload), attachment=sim_time_attachment(t))
 
     def _publish_status(self, tick: int, t: float, formation_id: int, force: bool = False) -> None:
-        mode = "OFFBOARD" if self._offboard() else ("CRUISE" if self.link.telemetry.custom_mode is not None else "UNKNOWN")
+        mode = (
+            "OFFBOARD"
+            if self._offboard()
+            else ("CRUISE" if self.link.telemetry.custom_mode is not None else "UNKNOWN")
+        )
         now = (formation_id, mode, len(self.errors))
         if not force and now == self._last_status and tick % 50:
             return
@@ -435,7 +489,12 @@ class Agent:
                 if not vehicle_lost:
                     vehicle_lost = True
                     self.errors.append(f"vehicle link lost at t={t:.2f} s")
-                    _log.warning("agent %d: no telemetry from vehicle %d for t = %.2f s: link lost", self.sysid, self.sysid, t)
+                    _log.warning(
+                        "agent %d: no telemetry from vehicle %d for t = %.2f s: link lost",
+                        self.sysid,
+                        self.sysid,
+                        t,
+                    )
                 with self.lock:
                     core.plan(k)
                 self.deadline_misses += 1
@@ -476,12 +535,18 @@ class Agent:
                 break
         return 0
 
-    def _wait_samples(self, core: AgentCore, needed: list[tuple[int, int]], stop: threading.Event) -> None:
+    def _wait_samples(
+        self, core: AgentCore, needed: list[tuple[int, int]], stop: threading.Event
+    ) -> None:
         """Wait (lock held) for the neighbour samples ``needed``, except from neighbours that
         are gone or stale; a timeout is a deadline miss and marks the laggards stale."""
         deadline = time.monotonic() + self.config.tick_timeout_s
         while not stop.is_set():
-            missing = [(j, s) for j, s in core.missing(needed) if j not in self._gone and self._stale.get(j, 0) < 3]
+            missing = [
+                (j, s)
+                for j, s in core.missing(needed)
+                if j not in self._gone and self._stale.get(j, 0) < 3
+            ]
             if not missing:
                 return
             remaining = deadline - time.monotonic()
@@ -491,7 +556,9 @@ class Agent:
                     self._stale[j] = self._stale.get(j, 0) + 1
                     if self._stale[j] == 3:
                         self.errors.append(f"neighbour {j} silent")
-                        _log.warning("agent %d: neighbour %d is silent; not waiting for it", self.sysid, j)
+                        _log.warning(
+                            "agent %d: neighbour %d is silent; not waiting for it", self.sysid, j
+                        )
                 return
             self.lock.wait(remaining)
 
@@ -524,13 +591,38 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> int:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sysid", type=int, required=True, help="vehicle id (MAVLink system id 1-255)")
-    parser.add_argument("--scenario", required=True, help="scenario name or TOML file (gains, topology, delay, period)")
-    parser.add_argument("--vehicle", metavar="udp:HOST:PORT", help="the vehicle's MAVLink address (default 127.0.0.1:PORT_BASE+N)")
-    parser.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE, help="vehicle port base (default %(default)s)")
+    parser.add_argument(
+        "--sysid", type=int, required=True, help="vehicle id (MAVLink system id 1-255)"
+    )
+    parser.add_argument(
+        "--scenario",
+        required=True,
+        help="scenario name or TOML file (gains, topology, delay, period)",
+    )
+    parser.add_argument(
+        "--vehicle",
+        metavar="udp:HOST:PORT",
+        help="the vehicle's MAVLink address (default 127.0.0.1:PORT_BASE+N)",
+    )
+    parser.add_argument(
+        "--port-base",
+        type=int,
+        default=DEFAULT_PORT_BASE,
+        help="vehicle port base (default %(default)s)",
+    )
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
-    parser.add_argument("--tick-timeout", type=float, default=2.0, metavar="S", help="wall seconds to wait for telemetry or a neighbour sample (default 2)")
-    parser.add_argument("--realtime", action="store_true", help="real-time swarm: use the neighbour samples that have arrived, never wait for one")
+    parser.add_argument(
+        "--tick-timeout",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="wall seconds to wait for telemetry or a neighbour sample (default 2)",
+    )
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help="real-time swarm: use the neighbour samples that have arrived, never wait for one",
+    )
     parser.add_argument("--quiet", action="store_true")
     parser.add_argument("--verbose", action="store_true")
     add_zenoh_arguments(parser)
@@ -545,10 +637,16 @@ def _config_from_args(args: argparse.Namespace) -> AgentConfig:
     if args.seed is not None:
         scenario = scenario.replace(seed=args.seed)
     if args.sysid not in scenario.vehicle_ids:
-        raise UserError(f"--sysid {args.sysid}: not a vehicle of scenario {scenario.name} (ids {scenario.vehicle_ids})")
+        raise UserError(
+            f"--sysid {args.sysid}: not a vehicle of scenario {scenario.name} (ids {scenario.vehicle_ids})"
+        )
     if args.tick_timeout <= 0:
         raise UserError("--tick-timeout must be positive")
-    vehicle = parse_udp(args.vehicle, "--vehicle") if args.vehicle else ("127.0.0.1", args.port_base + args.sysid)
+    vehicle = (
+        parse_udp(args.vehicle, "--vehicle")
+        if args.vehicle
+        else ("127.0.0.1", args.port_base + args.sysid)
+    )
     return AgentConfig(
         sysid=args.sysid, scenario=scenario, vehicle=vehicle, zenoh=options_from_args(args),
         tick_timeout_s=args.tick_timeout, realtime=args.realtime,
@@ -558,7 +656,9 @@ def _config_from_args(args: argparse.Namespace) -> AgentConfig:
 def run(args: argparse.Namespace) -> int:
     config = _config_from_args(args)
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
-    logging.basicConfig(level=level, format=f"agent[{config.sysid}] %(levelname)s %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=level, format=f"agent[{config.sysid}] %(levelname)s %(message)s", stream=sys.stderr
+    )
     stop = threading.Event()
 
     def _stop(signum: int, frame: FrameType | None) -> None:

@@ -25,7 +25,9 @@ _POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-
 
 
 class LockstepVehicleClock:
-    def __init__(self, participant: Participant, period_ms: int, *, setpoint_wait_s: float = 2.0) -> None:
+    def __init__(
+        self, participant: Participant, period_ms: int, *, setpoint_wait_s: float = 2.0
+    ) -> None:
         self.participant = participant
         self.period_ms = period_ms
         self.setpoint_wait_s = setpoint_wait_s
@@ -70,7 +72,11 @@ class LockstepVehicleClock:
             return min(_POLL_S, self.setpoint_wait_s - waited)
         self.deadline_misses += 1
         self._consecutive_misses += 1
-        _log.warning("lockstep: no setpoint for t = %.3f s within %.1f s; flying the last one", t_ms / 1000, self.setpoint_wait_s)
+        _log.warning(
+            "lockstep: no setpoint for t = %.3f s within %.1f s; flying the last one",
+            t_ms / 1000,
+            self.setpoint_wait_s,
+        )
         return 0.0
 
     def tick_done(self, t: float) -> None:
@@ -78,7 +84,9 @@ class LockstepVehicleClock:
         self.participant.done(self._tick_of(t), self.deadline_misses)
 
 
-def open_lockstep_clock(options: Any, sysid: int, period_ms: int) -> tuple[LockstepVehicleClock, Any]:
+def open_lockstep_clock(
+    options: Any, sysid: int, period_ms: int
+) -> tuple[LockstepVehicleClock, Any]:
     """A session, a ready participant and the clock; the caller closes the session."""
     from uavlink.bus import open_session
 

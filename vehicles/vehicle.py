@@ -9,6 +9,7 @@ tick → send``; a lockstep clock can drive it unchanged (DESIGN §7). See docs/
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import math
@@ -24,8 +25,8 @@ from types import FrameType
 import numpy as np
 
 from uavlink.airframe import Airframe, airframe_presets
-from uavlink.clock import Clock, RealTimeClock
 from uavlink.bus import add_zenoh_arguments, options_from_args
+from uavlink.clock import Clock, RealTimeClock
 from uavlink.errors import UserError
 from uavlink.mavlink import AttitudeSetpoint, EndpointConfig, VehicleEndpoint
 from uavlink.mavlink_params import VehicleSettings
@@ -122,10 +123,8 @@ class UdpTransport:
         if timeout_s > 0:
             ready, _, _ = select.select([self.sock, self._wake_r], [], [], timeout_s)
             if self._wake_r in ready:
-                try:
+                with contextlib.suppress(BlockingIOError):
                     self._wake_r.recv(4096)
-                except BlockingIOError:
-                    pass
             if self.sock not in ready:
                 return []
         out: list[tuple[bytes, Address]] = []
@@ -141,10 +140,8 @@ class UdpTransport:
 
     def wake(self) -> None:
         """Interrupt a ``receive`` wait from another thread (a lockstep tick arrived)."""
-        try:
+        with contextlib.suppress(BlockingIOError, OSError):
             self._wake_w.send(b"\0")
-        except (BlockingIOError, OSError):
-            pass
 
     def add_peer(self, addr: Address) -> None:
         if addr not in self.peers:
@@ -491,7 +488,9 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop)
     if not args.lockstep:
         return run_vehicle(config, stop=stop)
-    clock, session = open_lockstep_clock(zenoh_options, config.sysid, round(config.control_period_s * 1000))
+    clock, session = open_lockstep_clock(
+        zenoh_options, config.sysid, round(config.control_period_s * 1000)
+    )
     try:
         return run_vehicle(config, clock=clock, stop=stop)
     finally:

@@ -15,7 +15,11 @@ from uavlink.scenario import load_scenario
 
 def _expected(text: str, vehicle_ids: list[int]) -> set[tuple[str, int]]:
     if text == "auto":
-        return {("vehicle", i) for i in vehicle_ids} | {("agent", i) for i in vehicle_ids} | {("ground", 0)}
+        return (
+            {("vehicle", i) for i in vehicle_ids}
+            | {("agent", i) for i in vehicle_ids}
+            | {("ground", 0)}
+        )
     out = set()
     for item in text.split(","):
         role, _, ident = item.partition(":")
@@ -26,11 +30,23 @@ def _expected(text: str, vehicle_ids: list[int]) -> set[tuple[str, int]]:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", required=True, help="scenario name or TOML file (period and duration)")
-    parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration")
-    parser.add_argument("--expect", default="auto", help="participants to wait for: auto (every vehicle, agent and the ground) or ROLE:ID,...")
-    parser.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
-    parser.add_argument("--speed", type=float, default=1.0, help="with --realtime: X times the wall clock")
+    parser.add_argument(
+        "--scenario", required=True, help="scenario name or TOML file (period and duration)"
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="override the scenario's duration"
+    )
+    parser.add_argument(
+        "--expect",
+        default="auto",
+        help="participants to wait for: auto (every vehicle, agent and the ground) or ROLE:ID,...",
+    )
+    parser.add_argument(
+        "--realtime", action="store_true", help="pace by the wall clock instead of lockstep"
+    )
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="with --realtime: X times the wall clock"
+    )
     parser.add_argument("--start-timeout", type=float, default=120.0, metavar="S")
     add_zenoh_arguments(parser)
 
@@ -59,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
         missing = clock.wait_for_participants()
         if missing:
             names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
-            raise UserError(f"not every participant came up within {args.start_timeout:g} s: missing {names}")
+            raise UserError(
+                f"not every participant came up within {args.start_timeout:g} s: missing {names}"
+            )
         stats = clock.run()
         print(
             f"clock: {stats.ticks_published} ticks in {stats.wall_s:.1f} s, {stats.deadline_misses} deadline misses"

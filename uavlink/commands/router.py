@@ -16,8 +16,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
         help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)",
     )  # fmt: skip
-    parser.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="another router to join, repeatable")
-    parser.add_argument("--zenoh-config", metavar="FILE", help="a full Zenoh JSON5 config (TLS, auth, ACL)")
+    parser.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="another router to join, repeatable",
+    )
+    parser.add_argument(
+        "--zenoh-config", metavar="FILE", help="a full Zenoh JSON5 config (TLS, auth, ACL)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,7 +36,13 @@ def run(args: argparse.Namespace) -> int:
         if not ENDPOINT_RE.match(endpoint):
             raise UserError(f"{endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
     session = open_session(
-        ZenohOptions(swarm="router", listen=listen, connect=tuple(args.zenoh_connect), mode="router", config_file=args.zenoh_config)
+        ZenohOptions(
+            swarm="router",
+            listen=listen,
+            connect=tuple(args.zenoh_connect),
+            mode="router",
+            config_file=args.zenoh_config,
+        )
     )
     stop = threading.Event()
 

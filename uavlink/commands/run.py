@@ -29,8 +29,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration", type=float, metavar="S", help="override the scenario's duration (s)"
     )
-    parser.add_argument("--realtime", action="store_true", help="swarm engine: pace by the wall clock instead of lockstep")
-    parser.add_argument("--speed", type=float, default=1.0, metavar="X", help="with --realtime: X times the wall clock (default 1)")
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help="swarm engine: pace by the wall clock instead of lockstep",
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="with --realtime: X times the wall clock (default 1)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -94,15 +104,23 @@ def run(args: argparse.Namespace) -> int:
 
             if not args.speed > 0:
                 raise UserError(f"--speed must be positive, got {args.speed:g}")
-            options = SwarmOptions(scenario_ref=str(args.scenario), realtime=args.realtime, speed=args.speed, seed=args.seed)
+            options = SwarmOptions(
+                scenario_ref=str(args.scenario),
+                realtime=args.realtime,
+                speed=args.speed,
+                seed=args.seed,
+            )
             swarm = run_swarm(scenario, log_path, options, progress=on_progress)
             if swarm.recorder_died:
-                err.print(f"[red]error:[/red] the recorder died during the run: {log_path} holds what it wrote before")
+                err.print(
+                    f"[red]error:[/red] the recorder died during the run: {log_path} holds what it wrote before"
+                )
                 status = 1
             flown = (
                 f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time as {2 * len(scenario.vehicles) + 2} processes "
                 f"(swarm {swarm.swarm}; {swarm.clock.deadline_misses} deadline misses"
-                + (f"; lost: {', '.join(swarm.lost)}" if swarm.lost else "") + ")"
+                + (f"; lost: {', '.join(swarm.lost)}" if swarm.lost else "")
+                + ")"
             )
     report = compute_report(load_run(log_path))
     print_summary(report, Console())
