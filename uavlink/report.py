@@ -41,6 +41,7 @@ class RunData:
     saturated_samples: int = 0
     deadline_misses: int = 0
     warnings: list[str] = field(default_factory=list)
+    damage: list[str] = field(default_factory=list)  # what a damaged log lost (log.read_messages)
 
 
 def load_run(path: str | Path) -> RunData:
@@ -52,7 +53,8 @@ def load_run(path: str | Path) -> RunData:
     controls = saturated = 0
     misses: dict[int, int] = {}
     warnings: list[str] = []
-    for msg in read_messages(path):
+    damage: list[str] = []
+    for msg in read_messages(path, problems=damage):
         parsed = parse_key(msg.topic)
         if parsed is None:
             continue
@@ -98,6 +100,7 @@ def load_run(path: str | Path) -> RunData:
         saturated_samples=saturated,
         deadline_misses=sum(misses.values()),
         warnings=warnings,
+        damage=damage,
     )
 
 
@@ -181,6 +184,7 @@ def compute_report(run: RunData) -> dict[str, Any]:
         else 0.0,
         "deadline_misses": run.deadline_misses,
         "warnings": run.warnings,
+        "damage": run.damage,
     }
 
 

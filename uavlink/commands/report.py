@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from uavlink.errors import UserError
+from uavlink.log import LogError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -24,6 +25,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{path}: no such log file")
     try:
         data = load_run(path)
+    except LogError as exc:  # its message names the file
+        raise UserError(str(exc)) from None
     except ValueError as exc:
         raise UserError(f"{path}: {exc}") from None
     except Exception as exc:  # a damaged file: say so in one line, never a traceback
@@ -39,4 +42,8 @@ def run(args: argparse.Namespace) -> int:
     if args.plots:
         for written in write_plots(data, args.plots):
             print(f"wrote {written}", file=sys.stderr)
+    if data.damage:  # the report above covers what was intact; say what was not
+        for problem in data.damage:
+            print(f"uavlink report: {path}: {problem}", file=sys.stderr)
+        return 1
     return 0

@@ -56,3 +56,5 @@ def print_summary(report: dict[str, Any], console: Console | None = None) -> Non
     console.print(facts)
     for warning in report.get("warnings", []):
         console.print(f"[yellow]warning:[/yellow] {warning}")
+    for problem in report.get("damage", []):
+        console.print(f"[red]damaged log:[/red] {problem}")
