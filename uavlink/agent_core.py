@@ -15,10 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from uavlink import single
 from uavlink.airframe import Airframe
 from uavlink.control import ControlOutput, NeighbourSamples, formation_law
 from uavlink.delay import LinkDelays, SampleChoice, choose_samples, link_keys
-from uavlink.inversion import Inversion, Saturation, attitude_setpoint, invert
+from uavlink.inversion import Saturation
 from uavlink.messages import Control, FormationCommand, Link, LinkSample, Obstacles
 from uavlink.scenario import Scenario
 
@@ -49,9 +50,9 @@ def state_from_pv(p: list[float], v: list[float]) -> FloatArray:
 class AgentStep:
     """One tick's result: the setpoint (``q``, thrust fraction) and the payloads to publish."""
 
-    q: FloatArray
+    q: tuple[float, float, float, float]
     thrust: float
-    inversion: Inversion
+    inversion: single.Inversion
     output: ControlOutput
     control: Control
     link: Link
@@ -193,13 +194,15 @@ class AgentCore:
             own_p, own_v, offsets[self.sysid][None, :], p0, v0, self.u0, neighbours, self.scenario.gains,
             self.obstacle_c, self.obstacle_r,
         )  # fmt: skip
-        inv = invert(out.u, state, self.airframe)
-        q, thrust = attitude_setpoint(state, inv.inputs, self.airframe)
-        mask = int(inv.saturation[0] | out.limited[0])
-        phi, lift, thr = (float(x) for x in inv.inputs[0])
+        # One vehicle: the scalar kernels of uavlink.single (same maths, ~30x cheaper at N = 1).
+        own_state = [float(x) for x in state[0]]
+        inv = single.invert([float(x) for x in out.u[0]], own_state, self.airframe)
+        q, thrust = single.attitude_setpoint(own_state, inv.inputs, self.airframe)
+        mask = int(inv.saturation | out.limited[0])
+        phi, lift, thr = (float(x) for x in inv.inputs)
         control = Control(
             sysid=self.sysid, seq=tick, t=t, formation_id=command.id, u=out.u[0].tolist(), u_G=out.u_G[0].tolist(),
-            u_O=out.u_O[0].tolist(), u_R=out.u_R[0].tolist(), u_achieved=inv.achieved[0].tolist(), phi=phi, L=lift,
+            u_O=out.u_O[0].tolist(), u_R=out.u_R[0].tolist(), u_achieved=list(inv.achieved), phi=phi, L=lift,
             T=thr, saturation=mask, saturated=Saturation.names(mask),
         )  # fmt: skip
         entries = []
@@ -222,8 +225,8 @@ class AgentCore:
             )
         link = Link(sysid=self.sysid, seq=tick, t=t, neighbours=entries)
         return AgentStep(
-            q=q[0],
-            thrust=float(thrust[0]),
+            q=q,
+            thrust=thrust,
             inversion=inv,
             output=out,
             control=control,
