@@ -28,12 +28,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "the ground station: schedule, obstacles, live monitor; `formation NAME` commands one",
     ),
     "record": ("ground.recorder", "record every sample of a live swarm to an MCAP log"),
+    "replay": (
+        "ground.replay",
+        "republish a log on Zenoh (and its MAVLink on UDP) with the original timing",
+    ),
     "agent": ("vehicles.agent", "one formation agent (the companion computer of one vehicle)"),
     "clock": (
         "uavlink.commands.clock",
         "the swarm's clock (lockstep or real time), for swarms started by hand",
     ),
     "router": ("uavlink.commands.router", "a Zenoh router that joins processes and machines"),
+    "verify": (
+        "uavlink.commands.verify",
+        "re-run the control law on a log; report where it diverges",
+    ),
 }
 
 

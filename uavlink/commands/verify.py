@@ -1,0 +1,105 @@
+"""``uavlink verify LOG [--scenario FILE] [--json]``: re-run the control law on a log.
+
+Exit status: 0 every recorded control came out again (or, with ``--scenario``, the
+comparison was made on an intact log); 1 a divergence, or data lost from the log (what
+was intact is still verified and reported); 2 a usage error (missing file, not a log).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from uavlink.errors import UserError
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", help="an MCAP log written by uavlink run or uavlink record")
+    parser.add_argument("--scenario", metavar="FILE",
+                        help="recompute with this scenario's gains and law; report how the commands differ")  # fmt: skip
+    parser.add_argument("--threshold", type=float, default=0.01, metavar="MPS2",
+                        help="with --scenario: report the first time |Δu| exceeds this (default %(default)s m/s²)")  # fmt: skip
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def _t(value: float | None) -> str:
+    return "never" if value is None else f"t = {value:.3f} s"
+
+
+def run(args: argparse.Namespace) -> int:
+    from uavlink.scenario import load_scenario
+    from uavlink.verify import VerifyError, compare_scenario, load_inputs, verify_log
+
+    path = Path(args.log)
+    if not path.is_file():
+        raise UserError(f"{path}: no such log file")
+    if not math.isfinite(args.threshold) or args.threshold < 0:
+        raise UserError(f"--threshold: expected a finite number >= 0, got {args.threshold}")
+    other = load_scenario(args.scenario) if args.scenario else None
+    try:
+        inputs = load_inputs(path)
+        if other is not None:
+            comparison = compare_scenario(path, other, args.threshold, inputs)
+        else:
+            result = verify_log(path, inputs)
+    except VerifyError as exc:
+        raise UserError(str(exc)) from None
+    out = sys.stdout
+    if other is not None:
+        if args.json:
+            json.dump(comparison.to_json(), out, indent=2)
+            out.write("\n")
+        else:
+            out.write(f"{path}: {comparison.engine} log of {comparison.scenario}, "
+                      f"recomputed with {comparison.other} over {comparison.ticks} ticks\n")  # fmt: skip
+            for d in sorted(comparison.vehicles.values(), key=lambda v: v.sysid):
+                out.write(
+                    f"  vehicle {d.sysid}: max |Δu| {d.max_du:.6g} m/s² ({_t(d.max_du_t)}), "
+                    f"RMS {d.rms_du:.6g} m/s², first above {comparison.threshold:g} m/s²: "
+                    f"{_t(d.first_above_t)}, saturation changed at {d.saturation_changes} ticks\n"
+                )
+            _print_lost(comparison.lost, comparison.unverifiable)
+        return 1 if comparison.lost else 0
+    if args.json:
+        json.dump(result.to_json(), out, indent=2)
+        out.write("\n")
+    else:
+        status = (
+            "DIVERGES"
+            if result.divergent
+            else "exact"
+            if result.inversion_rtol is None
+            else "reproduced"
+        )
+        out.write(f"{path}: {result.engine} log of {result.scenario}: {status}: "
+                  f"{result.matched} of {result.compared} recorded controls reproduced "
+                  f"over {result.ticks} ticks\n")  # fmt: skip
+        if result.first is not None:
+            out.write(f"  first divergence: {result.first.describe()}\n")
+            for sysid, first in sorted(result.first_per_vehicle.items()):
+                if first is not result.first:
+                    out.write(f"  first for vehicle {sysid}: {first.describe()}\n")
+        if result.inversion_rtol is not None:
+            out.write(f"  phi, L, T, u_achieved within a relative {result.inversion_rtol:g} "
+                      f"(largest {result.max_inversion_rel_diff:.3g}); everything else bit for bit\n")  # fmt: skip
+        _print_lost(result.lost, result.unverifiable)
+    if result.compared == 0 and not result.lost:
+        print(f"uavlink verify: {path}: no control to verify", file=sys.stderr)
+        return 1
+    return 0 if result.ok else 1
+
+
+def _print_lost(lost: list[str], unverifiable: int) -> None:
+    if not lost:
+        return
+    print("the log is damaged; only what was intact was verified:", file=sys.stderr)
+    for line in lost:
+        print(f"  lost: {line}", file=sys.stderr)
+    if unverifiable:
+        print(
+            f"  {unverifiable} recorded controls could not be checked (inputs lost)",
+            file=sys.stderr,
+        )
