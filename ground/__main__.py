@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from uavlink.errors import UserError
 
 # first argv word -> module with configure(parser) / run(args)
-PROCESSES = {"record": "ground.recorder", "station": "ground.station"}
+PROCESSES = {"record": "ground.recorder", "station": "ground.station", "replay": "ground.replay"}
 DEFAULT = "station"
 
 
