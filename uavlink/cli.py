@@ -28,7 +28,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "the ground station: schedule, obstacles, live monitor; `formation NAME` commands one",
     ),
     "record": ("ground.recorder", "record every sample of a live swarm to an MCAP log"),
-    "replay": ("ground.replay", "republish a log on Zenoh (MAVLink on UDP), original timing"),
     "replay": (
         "ground.replay",
         "republish a log on Zenoh (and its MAVLink on UDP) with the original timing",
