@@ -38,9 +38,19 @@ from uavlink.bus import (
     options_from_args,
 )
 from uavlink.errors import UserError
+from uavlink.foxglove import FoxgloveWriter, MavlinkJsonWriter, is_derived_topic
 from uavlink.keys import key, kind_type_name, parse_key, swarm_prefix
 from uavlink.log import RUN_METADATA, LogWriter, run_metadata
-from uavlink.messages import PAYLOAD_TYPES, Clock, schema_bytes, schema_name
+from uavlink.messages import (
+    PAYLOAD_TYPES,
+    Clock,
+    Control,
+    FormationCommand,
+    Obstacles,
+    State,
+    schema_bytes,
+    schema_name,
+)
 from uavlink.scenario import Scenario, load_scenario
 
 __all__ = [
@@ -74,6 +84,10 @@ class _TimeOnly(msgspec.Struct):
 
 _time_decoder = msgspec.json.Decoder(_TimeOnly)
 _clock_decoder = msgspec.json.Decoder(Clock)
+_state_decoder = msgspec.json.Decoder(State)
+_control_decoder = msgspec.json.Decoder(Control)
+_obstacles_decoder = msgspec.json.Decoder(Obstacles)
+_formation_decoder = msgspec.json.Decoder(FormationCommand)
 
 
 def dialect_files(dialect: str = MAVLINK_DIALECT) -> list[tuple[str, bytes]]:
@@ -146,6 +160,10 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._subscriber: Any = None
         self._token: Any = None
+        # Derived channels (docs/foxglove.md): Foxglove frames and decoded MAVLink.
+        self.foxglove = FoxgloveWriter(self.log, config.zenoh.swarm)
+        self.mavlink_json = MavlinkJsonWriter(self.log)
+        self.derived_skipped = 0
         self._write_header()
 
     def _write_header(self) -> None:
@@ -210,6 +228,7 @@ class Recorder:
                 entity.undeclare()
         self.summary.stopped_by = self._stop_reason
         if self.summary.error is None:
+            self.foxglove.finish()
             self.log.metadata(
                 RECORDING_METADATA,
                 {
@@ -302,7 +321,12 @@ class Recorder:
         received_ns = time.time_ns()
         topic = str(sample.key_expr)
         payload = sample.payload.to_bytes()
-        channel = self._channels.get(topic) or self._channel(topic, payload)
+        channel = self._channels.get(topic)
+        if channel is None:
+            if is_derived_topic(topic):  # written by this recorder from the samples below
+                self.derived_skipped += 1
+                return
+            channel = self._channel(topic, payload)
         sim_ns = attachment_sim_time_ns(sample)
         if channel.kind == "clock":
             self._on_clock(payload, sim_ns)
@@ -312,6 +336,31 @@ class Recorder:
         self.summary.messages += 1
         topics = self.summary.topics
         topics[topic] = topics.get(topic, 0) + 1
+        self._derive(topic, channel.kind, payload, self.epoch_ns + sim_ns, received_ns)
+
+    def _derive(
+        self, topic: str, kind: str, payload: bytes, log_time_ns: int, received_ns: int
+    ) -> None:
+        """Feed the derived channels: Foxglove frames from state/control/obstacles/formation,
+        decoded JSON from raw MAVLink. A payload that does not decode derives nothing."""
+        try:
+            if kind == "state":
+                s = _state_decoder.decode(payload)
+                self.foxglove.state(s.sysid, s.t, s.p, s.v)
+            elif kind in ("mavlink/down", "mavlink/up"):
+                self.mavlink_json.frame(topic, payload, log_time_ns, received_ns)
+            elif kind == "control":
+                c = _control_decoder.decode(payload)
+                self.foxglove.control(c.sysid, c.phi)
+            elif kind == "obstacles":
+                obstacles = _obstacles_decoder.decode(payload)
+                self.foxglove.obstacles([(o.c, o.r) for o in obstacles.spheres])
+            elif kind == "ground/formation":
+                f = _formation_decoder.decode(payload)
+                offsets = {int(i): d for i, d in f.offsets.items() if i.isdigit()}
+                self.foxglove.formation(f.t_start, f.p0, f.v0, offsets)
+        except (msgspec.DecodeError, msgspec.ValidationError, IndexError, ValueError):
+            pass
 
     def _fallback_time_ns(self, channel: _Channel, payload: bytes, received_ns: int) -> int:
         """No attachment: the payload's ``t``, else the last clock time, else wall clock."""

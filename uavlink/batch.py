@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from uavlink.control import ControlOutput, NeighbourSamples, formation_law
 from uavlink.delay import DelayBuffer, LinkDelays, choose_samples, link_keys
 from uavlink.dynamics import step, velocity
+from uavlink.foxglove import FoxgloveWriter
 from uavlink.inversion import Saturation, invert
 from uavlink.keys import key, vehicle_key
 from uavlink.log import LogWriter, run_metadata
@@ -120,12 +121,14 @@ class BatchEngine:
         if self.log is not None and self.tick == 0:
             spheres = [Sphere(c=list(o.centre_m), r=o.radius_m) for o in self.scenario.obstacles]
             self.log.write(key(self.swarm, "obstacles"), Obstacles(t=0.0, spheres=spheres), 0.0)
+            self._foxglove().obstacles([(s.c, s.r) for s in spheres])
         while self.tick < total:
             self.advance(min(50, total - self.tick))
             if progress is not None:
                 progress(self.tick, total)
         if self.log is not None:
             self._log_state(self.tick, self.tick * self.dt, velocity(self.state))
+            self._foxglove().finish()
         return BatchResult(
             final_state=self.state,
             ticks=total,
@@ -178,13 +181,35 @@ class BatchEngine:
 
     # -- logging (per-vehicle payloads; only with a log) ------------------------------------
 
+    def _foxglove(self) -> FoxgloveWriter:
+        """The log's Foxglove channels (docs/foxglove.md), made on first use."""
+        assert self.log is not None
+        writer: FoxgloveWriter | None = getattr(self, "_foxglove_writer", None)
+        if writer is None:
+            writer = FoxgloveWriter(self.log, self.swarm)
+            self._foxglove_writer = writer
+            self._foxglove_formation = -1
+        return writer
+
     def _log_state(self, k: int, t: float, vel: FloatArray) -> None:
         assert self.log is not None
         pos = self.state[:, :3].tolist()
         vl = vel.tolist()
+        fox = self._foxglove()
+        if self.formation_index != self._foxglove_formation:  # commanded after the last tick
+            self._foxglove_formation = self.formation_index
+            item = self.scenario.schedule[self.formation_index]
+            p0, v0 = self.scenario.reference(item.t_s)
+            fox.formation(
+                item.t_s,
+                p0.tolist(),
+                v0.tolist(),
+                dict(zip(self.ids.tolist(), self.offsets.tolist(), strict=True)),
+            )
         for i, sysid in enumerate(self.ids.tolist()):
             msg = State(sysid=sysid, seq=k, t=t, p=pos[i], v=vl[i])
             self.log.write(vehicle_key(self.swarm, sysid, "state"), msg, t)
+            fox.state(sysid, t, pos[i], vl[i])
 
     def _log_control(
         self,

@@ -1,0 +1,589 @@
+"""Foxglove channels of a log (DESIGN §8) and decoded per-message MAVLink JSON channels.
+
+Pure builders turn vehicle states (model frame: x north, y east, z up, DESIGN §3) into
+Foxglove's own message types, in ENU (x east, y north, z up) with timestamps
+``{sec, nsec}`` taken from the log time:
+
+- ``foxglove.FrameTransforms`` on ``uavlink/<swarm>/foxglove/tf``: ``world`` → ``uav<id>``
+  per vehicle (ENU translation; body attitude from heading χ, flight-path angle γ and,
+  when a ``control`` sample gave it, bank φ; body axes x forward, y left, z up);
+- ``foxglove.SceneUpdate`` on ``uavlink/<swarm>/foxglove/scene``: vehicles (entity
+  ``uav<id>``, a heading arrow and a label, locked to their frame), obstacles as spheres
+  (``obstacle/<n>``), formation slots ``p_0(t) + d_i`` (``slot/uav<id>``) and trails
+  (``trail/uav<id>``, a line strip of the last positions);
+- ``foxglove.LocationFix`` on ``uavlink/<swarm>/vehicle/<id>/fix``: latitude, longitude,
+  altitude from the vehicle's home (its ``HOME_*`` parameter defaults), flat earth as the
+  vehicle's GLOBAL_POSITION_INT.
+
+The schemas are Foxglove's published JSON Schemas, shipped verbatim in
+``uavlink/data/foxglove`` (see its README). :class:`FoxgloveWriter` decimates (10 Hz by
+default) and writes whole frames: every SceneUpdate holds the whole scene, so a seek in
+Foxglove shows everything. :class:`MavlinkJsonWriter` writes each raw MAVLink frame of a
+``mavlink/down|up`` channel again as JSON on ``.../mavlink/<dir>/<MESSAGE>``, with a
+JSON Schema generated from the pymavlink dialect.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from uavlink.frames import quaternion_from_euler, quaternion_multiply
+from uavlink.keys import key, parse_key, vehicle_key
+from uavlink.log import LogWriter
+from uavlink.mavlink_params import VehicleSettings
+from uavlink.mavlink_telemetry import EARTH_RADIUS_M
+
+__all__ = [
+    "FRAME_TRANSFORMS",
+    "HOME",
+    "LOCATION_FIX",
+    "MAVLINK_SCHEMA_PREFIX",
+    "SCENE_UPDATE",
+    "WORLD_FRAME",
+    "FoxgloveWriter",
+    "Home",
+    "MavlinkJsonWriter",
+    "VehicleSample",
+    "attitude_enu",
+    "fix_topic",
+    "frame_transforms",
+    "heading_and_flight_path",
+    "is_derived_topic",
+    "location",
+    "location_fix",
+    "mavlink_json_schema",
+    "scene_topic",
+    "scene_update",
+    "schema_data",
+    "tf_topic",
+    "timestamp",
+    "vehicle_frame",
+]
+
+FRAME_TRANSFORMS = "foxglove.FrameTransforms"
+SCENE_UPDATE = "foxglove.SceneUpdate"
+LOCATION_FIX = "foxglove.LocationFix"
+_SCHEMA_FILES = {
+    FRAME_TRANSFORMS: "FrameTransforms.json",
+    SCENE_UPDATE: "SceneUpdate.json",
+    LOCATION_FIX: "LocationFix.json",
+}
+MAVLINK_SCHEMA_PREFIX = "uavlink.mavlink."
+WORLD_FRAME = "world"
+Vec3 = Sequence[float]
+
+
+@dataclass(frozen=True, slots=True)
+class Home:
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+def _vehicle_home() -> Home:
+    defaults: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(VehicleSettings)}
+    return Home(
+        float(defaults["home_lat_deg"]),
+        float(defaults["home_lon_deg"]),
+        float(defaults["home_alt_m"]),
+    )
+
+
+HOME = _vehicle_home()  # the vehicle's HOME_LAT_DEG / HOME_LON_DEG / HOME_ALT_M defaults
+
+
+@cache
+def schema_data(name: str) -> bytes:
+    """The shipped, verbatim JSON Schema of a Foxglove schema name (``foxglove.X``)."""
+    file = _SCHEMA_FILES[name]
+    return resources.files("uavlink").joinpath("data", "foxglove", file).read_bytes()
+
+
+def tf_topic(swarm: str) -> str:
+    return key(swarm, "foxglove/tf")
+
+
+def scene_topic(swarm: str) -> str:
+    return key(swarm, "foxglove/scene")
+
+
+def fix_topic(swarm: str, sysid: int) -> str:
+    return vehicle_key(swarm, sysid, "fix")
+
+
+def vehicle_frame(sysid: int) -> str:
+    return f"uav{sysid}"
+
+
+def is_derived_topic(topic: str) -> bool:
+    """Topics the log writers derive themselves (Foxglove, fixes, decoded MAVLink)."""
+    parsed = parse_key(topic)
+    if parsed is None:
+        return False
+    kind = parsed.kind
+    if parsed.sysid is None:
+        return kind in ("foxglove/tf", "foxglove/scene")
+    return kind == "fix" or kind.startswith(("mavlink/down/", "mavlink/up/"))
+
+
+# -- pure builders ----------------------------------------------------------------------
+
+
+def timestamp(log_time_ns: int) -> dict[str, int]:
+    """Foxglove ``time`` of a log time (ns)."""
+    sec, nsec = divmod(int(log_time_ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def heading_and_flight_path(v: Vec3) -> tuple[float, float]:
+    """χ (from north, positive east) and γ (positive up) of a model-frame velocity."""
+    vx, vy, vz = (float(c) for c in v)
+    return math.atan2(vy, vx), math.atan2(vz, math.hypot(vx, vy))
+
+
+# ENU ← NED: swap x/y, flip z (a rotation of π about (1, 1, 0)/√2); FRD ← FLU: π about x.
+_Q_ENU_NED = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
+_Q_FRD_FLU = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, float, float, float]:
+    """Body (x forward, y left, z up) → ENU attitude as Foxglove's ``(x, y, z, w)``.
+
+    The aircraft's attitude in NED is yaw χ, pitch γ, roll φ (the wind axes, DESIGN §3);
+    this re-expresses it between the ENU world and a forward-left-up body frame.
+    """
+    q_ned = quaternion_from_euler(np.array(phi), np.array(gamma), np.array(chi))
+    q = quaternion_multiply(quaternion_multiply(_Q_ENU_NED, q_ned), _Q_FRD_FLU)
+    if q[0] < 0:
+        q = -q
+    w, x, y, z = (float(c) for c in q)
+    return x, y, z, w
+
+
+def _enu(p: Vec3) -> dict[str, float]:
+    return {"x": float(p[1]), "y": float(p[0]), "z": float(p[2])}
+
+
+def location(p: Vec3, home: Home = HOME) -> tuple[float, float, float]:
+    """(lat°, lon°, alt m) of a model-frame position: the vehicle's flat-earth formula."""
+    lat = home.lat_deg + math.degrees(float(p[0]) / EARTH_RADIUS_M)
+    cos_lat = max(math.cos(math.radians(home.lat_deg)), 1e-6)
+    lon = home.lon_deg + math.degrees(float(p[1]) / (EARTH_RADIUS_M * cos_lat))
+    lon = (lon + 180.0) % 360.0 - 180.0
+    return lat, lon, home.alt_m + float(p[2])
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSample:
+    """One vehicle at one time: model-frame ``p``, ``v``; ``phi`` the bank if known."""
+
+    sysid: int
+    t: float
+    p: tuple[float, float, float]
+    v: tuple[float, float, float]
+    phi: float | None = None
+
+    def rotation(self) -> dict[str, float]:
+        chi, gamma = heading_and_flight_path(self.v)
+        x, y, z, w = attitude_enu(chi, gamma, self.phi or 0.0)
+        return {"x": x, "y": y, "z": z, "w": w}
+
+
+_PALETTE = (
+    (0.12, 0.47, 0.71),
+    (1.00, 0.50, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.84, 0.15, 0.16),
+    (0.58, 0.40, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.47, 0.76),
+    (0.50, 0.50, 0.50),
+    (0.74, 0.74, 0.13),
+    (0.09, 0.75, 0.81),
+)
+
+
+def _color(sysid: int, alpha: float = 1.0) -> dict[str, float]:
+    r, g, b = _PALETTE[(sysid - 1) % len(_PALETTE)]
+    return {"r": r, "g": g, "b": b, "a": alpha}
+
+
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_ORIGIN = {"x": 0.0, "y": 0.0, "z": 0.0}
+
+
+def frame_transforms(vehicles: Sequence[VehicleSample], log_time_ns: int) -> dict[str, Any]:
+    """``foxglove.FrameTransforms``: ``world`` → ``uav<id>`` for each vehicle."""
+    ts = timestamp(log_time_ns)
+    return {
+        "transforms": [
+            {
+                "timestamp": ts,
+                "parent_frame_id": WORLD_FRAME,
+                "child_frame_id": vehicle_frame(s.sysid),
+                "translation": _enu(s.p),
+                "rotation": s.rotation(),
+            }
+            for s in vehicles
+        ]
+    }
+
+
+def location_fix(s: VehicleSample, log_time_ns: int, home: Home = HOME) -> dict[str, Any]:
+    """``foxglove.LocationFix`` of one vehicle (no covariance: type UNKNOWN)."""
+    lat, lon, alt = location(s.p, home)
+    chi, _ = heading_and_flight_path(s.v)
+    return {
+        "timestamp": timestamp(log_time_ns),
+        "frame_id": vehicle_frame(s.sysid),
+        "latitude": lat,
+        "longitude": lon,
+        "altitude": alt,
+        "position_covariance": [0.0] * 9,
+        "position_covariance_type": 0,
+        "heading": chi % (2.0 * math.pi),
+        "velocity": _enu(s.v),
+        "color": _color(s.sysid),
+    }
+
+
+def _entity(ts: dict[str, int], frame_id: str, entity_id: str, **prims: Any) -> dict[str, Any]:
+    entity: dict[str, Any] = {
+        "timestamp": ts,
+        "frame_id": frame_id,
+        "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": frame_id != WORLD_FRAME,
+        "metadata": [],
+    }
+    for name in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"):
+        entity[name] = prims.get(name, [])
+    entity["models"] = []
+    return entity
+
+
+def _pose(position: dict[str, float]) -> dict[str, Any]:
+    return {"position": position, "orientation": dict(_IDENTITY)}
+
+
+def scene_update(
+    vehicles: Sequence[VehicleSample],
+    log_time_ns: int,
+    *,
+    obstacles: Sequence[tuple[Vec3, float]] = (),
+    slots: Mapping[int, Vec3] | None = None,
+    trails: Mapping[int, Sequence[Vec3]] | None = None,
+    size_m: float = 20.0,
+) -> dict[str, Any]:
+    """``foxglove.SceneUpdate`` of the whole scene (model-frame inputs, ENU output).
+
+    ``size_m`` scales the vehicle arrows and slot markers.
+    """
+    ts = timestamp(log_time_ns)
+    entities = []
+    for s in vehicles:
+        frame = vehicle_frame(s.sysid)
+        arrow = {
+            "pose": _pose(dict(_ORIGIN)),
+            "shaft_length": size_m,
+            "shaft_diameter": 0.15 * size_m,
+            "head_length": 0.4 * size_m,
+            "head_diameter": 0.35 * size_m,
+            "color": _color(s.sysid),
+        }
+        label = {
+            "pose": _pose({"x": 0.0, "y": 0.0, "z": 0.75 * size_m}),
+            "billboard": True,
+            "font_size": 14.0,
+            "scale_invariant": True,
+            "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0},
+            "text": frame,
+        }
+        entities.append(_entity(ts, frame, frame, arrows=[arrow], texts=[label]))
+    for n, (centre, radius) in enumerate(obstacles, start=1):
+        d = 2.0 * float(radius)
+        sphere = {
+            "pose": _pose(_enu(centre)),
+            "size": {"x": d, "y": d, "z": d},
+            "color": {"r": 0.85, "g": 0.1, "b": 0.1, "a": 0.35},
+        }
+        entities.append(_entity(ts, WORLD_FRAME, f"obstacle/{n}", spheres=[sphere]))
+    for sysid, slot in sorted((slots or {}).items()):
+        marker = {
+            "pose": _pose(_enu(slot)),
+            "size": {"x": 0.5 * size_m, "y": 0.5 * size_m, "z": 0.5 * size_m},
+            "color": _color(sysid, 0.3),
+        }
+        entities.append(_entity(ts, WORLD_FRAME, f"slot/{vehicle_frame(sysid)}", cubes=[marker]))
+    for sysid, points in sorted((trails or {}).items()):
+        if len(points) < 2:
+            continue
+        line = {
+            "type": 0,  # LINE_STRIP
+            "pose": _pose(dict(_ORIGIN)),
+            "thickness": 2.0,
+            "scale_invariant": True,
+            "points": [_enu(p) for p in points],
+            "color": _color(sysid, 0.8),
+            "colors": [],
+            "indices": [],
+        }
+        entities.append(_entity(ts, WORLD_FRAME, f"trail/{vehicle_frame(sysid)}", lines=[line]))
+    return {"deletions": [], "entities": entities}
+
+
+# -- writing into a log -----------------------------------------------------------------
+
+_json = msgspec.json.Encoder()  # NaN/inf become null; never raises on floats
+
+
+@dataclass(frozen=True, slots=True)
+class _Formation:
+    t_start: float
+    p0: tuple[float, float, float]
+    v0: tuple[float, float, float]
+    offsets: dict[int, tuple[float, float, float]]
+
+
+def _vec(v: Sequence[float]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+class FoxgloveWriter:
+    """Decimated Foxglove frames of one swarm, written into a :class:`LogWriter`.
+
+    Feed it what the log records: :meth:`state` per vehicle sample (in time order, as a
+    lockstep swarm or the batch engine produces them), :meth:`control` (bank),
+    :meth:`obstacles`, :meth:`formation`; call :meth:`finish` before closing the log.
+    A frame for time ``T`` (the newest sample time, on or after a ``1/rate_hz`` grid
+    point) is written when the first later sample arrives, from the newest sample of
+    every vehicle; :meth:`finish` writes the last state. Trails keep one point per
+    ``trail_interval_s`` (the last ``trail_length``) plus the current position.
+    """
+
+    def __init__(
+        self,
+        log: LogWriter,
+        swarm: str,
+        *,
+        rate_hz: float = 10.0,
+        trail_interval_s: float = 1.0,
+        trail_length: int = 60,
+        home: Home = HOME,
+    ) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        self.log, self.swarm, self.rate_hz, self.home = log, swarm, rate_hz, home
+        self.frames = 0
+        self._latest: dict[int, VehicleSample] = {}
+        self._phi: dict[int, float] = {}
+        self._trails: dict[int, deque[tuple[float, float, float]]] = {}
+        self._trail_length = trail_length
+        self._trail_interval_s = trail_interval_s
+        self._trail_due = 0.0
+        self._obstacles: list[tuple[Vec3, float]] = []
+        self._formations: list[_Formation] = []
+        self._frame_t: float | None = None  # newest sample time
+        self._next_grid = 0.0
+        self._written_t: float | None = None
+        self._channels: dict[str, int] = {}
+
+    # inputs ----------------------------------------------------------------------------
+    def obstacles(self, spheres: Sequence[tuple[Vec3, float]]) -> None:
+        self._obstacles = [(_vec(c), float(r)) for c, r in spheres]
+
+    def formation(self, t_start: float, p0: Vec3, v0: Vec3, offsets: Mapping[int, Vec3]) -> None:
+        """A commanded formation: slots ``p0 + v0 (t − t_start) + d_i`` from ``t_start``."""
+        item = _Formation(
+            float(t_start), _vec(p0), _vec(v0), {int(i): _vec(d) for i, d in offsets.items()}
+        )
+        self._formations.append(item)
+        self._formations.sort(key=lambda f: f.t_start)
+
+    def control(self, sysid: int, phi: float) -> None:
+        self._phi[sysid] = float(phi)
+
+    def state(self, sysid: int, t: float, p: Vec3, v: Vec3) -> None:
+        if self._frame_t is not None and t > self._frame_t + 1e-9:
+            self._maybe_write()
+        self._latest[sysid] = VehicleSample(sysid, float(t), _vec(p), _vec(v))
+        self._frame_t = t if self._frame_t is None else max(self._frame_t, t)
+
+    def finish(self) -> None:
+        """Write the frame of the newest samples if it was not written yet."""
+        if self._frame_t is not None and self._written_t != self._frame_t:
+            self._write(self._frame_t)
+
+    # output ----------------------------------------------------------------------------
+    def _maybe_write(self) -> None:
+        assert self._frame_t is not None
+        if self._frame_t + 1e-9 >= self._next_grid:
+            self._write(self._frame_t)
+            self._next_grid = (math.floor(self._frame_t * self.rate_hz + 1e-6) + 1) / self.rate_hz
+
+    def _slots(self, t: float) -> dict[int, tuple[float, float, float]]:
+        active = [f for f in self._formations if f.t_start <= t + 1e-9]
+        if not active:
+            return {}
+        f = active[-1]
+        dt = t - f.t_start
+        ref = [f.p0[k] + f.v0[k] * dt for k in range(3)]
+        return {i: (ref[0] + d[0], ref[1] + d[1], ref[2] + d[2]) for i, d in f.offsets.items()}
+
+    def _channel(self, topic: str, schema: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self.log.schema(schema, "jsonschema", schema_data(schema))
+            cid = self.log.register_channel(topic, "json", sid)
+            self._channels[topic] = cid
+        return cid
+
+    def _put(self, topic: str, schema: str, log_time_ns: int, message: dict[str, Any]) -> None:
+        cid = self._channel(topic, schema)
+        self.log.write_message(cid, log_time_ns, log_time_ns, _json.encode(message))
+
+    def _write(self, t: float) -> None:
+        vehicles = [
+            dataclasses.replace(s, phi=self._phi.get(s.sysid))
+            for _, s in sorted(self._latest.items())
+        ]
+        sample_trail = t + 1e-9 >= self._trail_due
+        if sample_trail:
+            self._trail_due = t + self._trail_interval_s
+        trails: dict[int, list[tuple[float, float, float]]] = {}
+        for s in vehicles:
+            trail = self._trails.setdefault(s.sysid, deque(maxlen=self._trail_length))
+            if sample_trail:
+                trail.append(s.p)
+            trails[s.sysid] = [*trail, s.p] if trail and trail[-1] != s.p else list(trail)
+        log_time_ns = self.log.epoch_ns + round(t * 1e9)
+        self._put(
+            tf_topic(self.swarm),
+            FRAME_TRANSFORMS,
+            log_time_ns,
+            frame_transforms(vehicles, log_time_ns),
+        )
+        scene = scene_update(
+            vehicles,
+            log_time_ns,
+            obstacles=self._obstacles,
+            slots=self._slots(t),
+            trails=trails,
+        )
+        self._put(scene_topic(self.swarm), SCENE_UPDATE, log_time_ns, scene)
+        for s in vehicles:
+            fix = location_fix(s, log_time_ns, self.home)
+            self._put(fix_topic(self.swarm, s.sysid), LOCATION_FIX, log_time_ns, fix)
+        self._written_t = t
+        self.frames += 1
+
+
+# -- decoded MAVLink ----------------------------------------------------------------------
+
+_INT_RANGES = {
+    "int8_t": (-(2**7), 2**7 - 1),
+    "uint8_t": (0, 2**8 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+}
+
+
+def _field_schema(ftype: str) -> dict[str, Any]:
+    if ftype in ("float", "double"):
+        return {"type": ["number", "null"]}  # NaN (MAVLink's "unknown") is written as null
+    if ftype == "char":
+        return {"type": "string"}
+    low, high = _INT_RANGES[ftype]
+    return {"type": "integer", "minimum": low, "maximum": high}
+
+
+def mavlink_json_schema(message_type: Any) -> dict[str, Any]:
+    """JSON Schema (draft 2020-12) of ``msg.to_dict()`` for a pymavlink message class."""
+    name = message_type.msgname
+    units = getattr(message_type, "fieldunits_by_name", {}) or {}
+    enums = getattr(message_type, "fieldenums_by_name", {}) or {}
+    props: dict[str, Any] = {"mavpackettype": {"type": "string", "const": name}}
+    for fname, ftype, length in zip(
+        message_type.fieldnames, message_type.fieldtypes, message_type.array_lengths, strict=True
+    ):
+        item = _field_schema(ftype)
+        if length and ftype != "char":
+            prop: dict[str, Any] = {
+                "type": "array",
+                "items": item,
+                "minItems": length,
+                "maxItems": length,
+            }
+        else:
+            prop = item
+        notes = [f"MAVLink {ftype}" + (f"[{length}]" if length else "")]
+        if fname in units:
+            notes.append(f"unit {units[fname]}")
+        if fname in enums:
+            notes.append(f"enum {enums[fname]}")
+        prop["description"] = ", ".join(notes)
+        props[fname] = prop
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"{MAVLINK_SCHEMA_PREFIX}{name}",
+        "description": f"MAVLink message {name} (id {message_type.id}) as pymavlink's to_dict()",
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+        "additionalProperties": False,
+    }
+
+
+_MAVLINK_SCHEMAS: dict[str, bytes] = {}
+
+
+def _mavlink_schema_bytes(message_type: Any) -> bytes:
+    name = str(message_type.msgname)
+    data = _MAVLINK_SCHEMAS.get(name)
+    if data is None:
+        data = _MAVLINK_SCHEMAS[name] = msgspec.json.encode(mavlink_json_schema(message_type))
+    return data
+
+
+class MavlinkJsonWriter:
+    """Decodes raw MAVLink 2 frames and writes each on ``<raw topic>/<MESSAGE>`` as JSON."""
+
+    def __init__(self, log: LogWriter) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.log = log
+        self._codec = mavlink.MAVLink(None)
+        self._channels: dict[tuple[str, str], int] = {}
+        self.undecodable = 0
+
+    def frame(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> str | None:
+        """Write one frame's decoded message; its type name, or None if it does not decode."""
+        try:
+            msg = self._codec.decode(bytearray(data))
+        except Exception:  # a damaged or unknown frame: the raw channel still has it
+            self.undecodable += 1
+            return None
+        name = msg.get_type()
+        cid = self._channels.get((topic, name))
+        if cid is None:
+            schema = self.log.schema(
+                f"{MAVLINK_SCHEMA_PREFIX}{name}", "jsonschema", _mavlink_schema_bytes(type(msg))
+            )
+            cid = self.log.register_channel(f"{topic}/{name}", "json", schema)
+            self._channels[(topic, name)] = cid
+        self.log.write_message(cid, log_time_ns, publish_time_ns, _json.encode(msg.to_dict()))
+        return str(name)
