@@ -38,6 +38,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "the swarm's clock (lockstep or real time), for swarms started by hand",
     ),
     "router": ("uavlink.commands.router", "a Zenoh router that joins processes and machines"),
+    "log": ("uavlink.commands.log", "look into a log: `log info|cat|export LOG`"),
     "verify": (
         "uavlink.commands.verify",
         "re-run the control law on a log; report where it diverges",
