@@ -517,9 +517,10 @@ def mavlink_json_schema(message_type: Any) -> dict[str, Any]:
     units = getattr(message_type, "fieldunits_by_name", {}) or {}
     enums = getattr(message_type, "fieldenums_by_name", {}) or {}
     props: dict[str, Any] = {"mavpackettype": {"type": "string", "const": name}}
-    for fname, ftype, length in zip(
-        message_type.fieldnames, message_type.fieldtypes, message_type.array_lengths, strict=True
-    ):
+    # fieldtypes follow fieldnames (declaration order), array_lengths the wire order.
+    lengths = dict(zip(message_type.ordered_fieldnames, message_type.array_lengths, strict=True))
+    for fname, ftype in zip(message_type.fieldnames, message_type.fieldtypes, strict=True):
+        length = lengths[fname]
         item = _field_schema(ftype)
         if length and ftype != "char":
             prop: dict[str, Any] = {
