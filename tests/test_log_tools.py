@@ -1,0 +1,162 @@
+"""`uavlink log info|cat|export` on a batch log, a recorded log and a truncated copy."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from test_foxglove import make_recorded_log
+
+from uavlink.batch import run_batch
+from uavlink.cli import main
+from uavlink.log import read_messages, scan_log
+from uavlink.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def batch_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("logtools") / "batch.mcap"
+    run_batch(load_scenario("paper-fig3").replace(duration_s=4.0), str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def truncated_log(batch_log: Path) -> Path:
+    data = batch_log.read_bytes()
+    path = batch_log.with_name("truncated.mcap")
+    path.write_bytes(data[: len(data) * 6 // 10])
+    return path
+
+
+def _counts(path: Path) -> Counter[str]:
+    return Counter(m.topic for m in read_messages(path))
+
+
+def _info_counts(out: str) -> dict[str, int]:
+    rows = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[0].startswith("uavlink/") and parts[3].isdigit():
+            rows[parts[0]] = int(parts[3])
+    return rows
+
+
+def test_info_lists_channels_with_the_readers_counts(
+    batch_log: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["log", "info", str(batch_log)]) == 0
+    out = capsys.readouterr().out
+    assert _info_counts(out) == dict(_counts(batch_log))
+    assert re.search(r"uavlink/batch/foxglove/tf +foxglove.FrameTransforms +json +41\n", out)
+    assert "time span: 0.000 to 4.000 s (simulation time)" in out
+    assert "engine: batch" in out and "problems: none" in out
+
+
+def test_info_on_a_truncated_log_says_what_was_lost(
+    truncated_log: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["log", "info", str(truncated_log)]) == 1
+    out = capsys.readouterr().out
+    assert _info_counts(out) == dict(_counts(truncated_log))  # what is intact
+    assert "DAMAGED" in out
+    assert "are lost" in out and "could be read" in out
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavlink.cli", "log", "info", str(truncated_log)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_missing_or_not_mcap_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["log", "info", str(tmp_path / "none.mcap")]) == 2
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"this is not an MCAP file at all" * 10)
+    assert main(["log", "info", str(junk)]) == 2
+    assert main(["log", "cat", str(junk)]) == 2
+    err = capsys.readouterr().err
+    assert "no such file" in err and "not an MCAP log" in err
+
+
+def test_cat_filters_topics_in_log_time_order(
+    batch_log: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    glob = "*/vehicle/[12]/state"
+    assert main(["log", "cat", str(batch_log), "--topics", glob, "--topics", "*/obstacles", "--json"]) == 0  # fmt: skip
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    counts = _counts(batch_log)
+    expected = counts["uavlink/batch/vehicle/1/state"] + counts["uavlink/batch/vehicle/2/state"] + 1
+    assert len(lines) == expected
+    assert {line["topic"] for line in lines} == {
+        "uavlink/batch/vehicle/1/state",
+        "uavlink/batch/vehicle/2/state",
+        "uavlink/batch/obstacles",
+    }
+    times = [line["log_time_ns"] for line in lines]
+    assert times == sorted(times)
+    state = next(line for line in lines if line["topic"].endswith("/2/state"))
+    assert state["data"]["sysid"] == 2 and state["t"] == state["data"]["t"]
+    assert main(["log", "cat", str(batch_log), "--topics", "*/vehicle/3/control"]) == 0
+    plain = capsys.readouterr().out.splitlines()
+    assert len(plain) == counts["uavlink/batch/vehicle/3/control"]
+    assert plain[0].startswith("0.000 uavlink/batch/vehicle/3/control {")
+
+
+def test_cat_on_a_truncated_log_prints_what_is_intact_and_exits_1(
+    truncated_log: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["log", "cat", str(truncated_log), "--json"]) == 1
+    captured = capsys.readouterr()
+    assert len(captured.out.splitlines()) == sum(_counts(truncated_log).values())
+    assert "the log is damaged" in captured.err and "are lost" in captured.err
+
+
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_export_writes_one_csv_per_topic(
+    batch_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "csv"
+    assert main(["log", "export", str(batch_log), "--csv", str(out)]) == 0
+    counts = _counts(batch_log)
+    files = {p.name: p for p in out.glob("*.csv")}
+    expected = {t.replace("/", ".") + ".csv": n for t, n in counts.items() if not t.endswith("foxglove/scene")}  # fmt: skip
+    assert {name: len(_csv_rows(p)) for name, p in files.items()} == expected
+    rows = _csv_rows(files["uavlink.batch.vehicle.1.state.csv"])
+    assert list(rows[0])[:10] == ["log_time_ns", "t", "sysid", "seq", "p_0", "p_1", "p_2", "v_0", "v_1", "v_2"]  # fmt: skip
+    first = json.loads(next(read_messages(batch_log, ["uavlink/batch/vehicle/1/state"])).data)
+    assert float(rows[0]["p_1"]) == first["p"][1]
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_export_and_cat_decode_raw_mavlink(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = tmp_path / "rec.mcap"
+    sent = make_recorded_log(log)
+    assert main(["log", "export", str(log), "--csv", str(tmp_path / "csv")]) == 0
+    for topic, n in sent.items():  # one CSV per vehicle, direction and MAVLink message type
+        rows = _csv_rows(tmp_path / "csv" / (topic.replace("/", ".") + ".csv"))
+        assert len(rows) == n
+    lpn = _csv_rows(tmp_path / "csv" / "uavlink.fx.vehicle.2.mavlink.down.LOCAL_POSITION_NED.csv")
+    assert float(lpn[0]["y"]) == 2.0 and lpn[0]["time_boot_ms"] == "0"
+    capsys.readouterr()
+    assert main(["log", "cat", str(log), "--topics", "*/vehicle/1/mavlink/up", "--json"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(lines) == sent["uavlink/fx/vehicle/1/mavlink/up/COMMAND_LONG"]
+    assert (
+        lines[0]["data"]["mavpackettype"] == "COMMAND_LONG" and lines[0]["data"]["command"] == 511
+    )
+    scan = scan_log(log)
+    assert scan.complete
