@@ -57,6 +57,7 @@ __all__ = [
     "ReplaySummary",
     "configure",
     "inspect_log",
+    "is_derived",
     "parse_mavlink_target",
     "remap_topic",
     "replay",
@@ -87,6 +88,13 @@ def topic_selected(topic: str, patterns: Sequence[str]) -> bool:
         return True
     short = _PREFIX_RE.sub("", topic, count=1)
     return any(fnmatch.fnmatchcase(short, p) or fnmatch.fnmatchcase(topic, p) for p in patterns)
+
+
+def is_derived(kind: str, schema: str) -> bool:
+    """A channel the log writer derives from other samples (Foxglove views, decoded MAVLink
+    JSON): not a Zenoh sample, so not republished unless ``--topics`` asks for it (a
+    recorder re-recording the replay derives its own)."""
+    return schema.startswith("foxglove.") or kind.startswith(("mavlink/down/", "mavlink/up/"))
 
 
 def parse_mavlink_target(text: str) -> tuple[str, int]:
@@ -569,7 +577,7 @@ def _route(
         and not (is_clock and ticks is not None)  # --clock publishes its own ticks
         and (
             topic_selected(msg.topic, config.topics)
-            if not msg.schema.startswith("foxglove.")
+            if not is_derived(parsed.kind, msg.schema)
             else bool(config.topics) and topic_selected(msg.topic, config.topics)
         )
     )

@@ -1,0 +1,533 @@
+"""`uavlink replay` (issue 5): timing, selection, remapping, --clock, --mavlink, damaged logs.
+
+The pure parts (pacing, clock ticks, topic selection) are tested in-process. The rest
+replays a real swarm log (paper-fig3 flown for 6 s by ``run_swarm``) as a subprocess onto
+a test-local Zenoh router (loopback, free port, unique swarm names), counted by a
+subscriber in the test, re-recorded by a real ``uavlink record``, or listened to by
+pymavlink on a free UDP port. Every child runs in its own process group, is stopped with
+SIGINT, then SIGTERM, then SIGKILL, and its output is printed when a test fails.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections import Counter, defaultdict
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from ground.replay import (
+    ClockTicks,
+    Pacer,
+    is_derived,
+    main,
+    parse_mavlink_target,
+    remap_topic,
+    topic_selected,
+)
+from uavlink.batch import run_batch
+from uavlink.bus import ZenohOptions, attachment_sim_time_ns, sim_time_attachment, zenoh_config
+from uavlink.errors import UserError
+from uavlink.keys import parse_key
+from uavlink.log import read_messages, read_run_metadata
+from uavlink.messages import Clock, encode
+from uavlink.procs import free_tcp_port, free_udp_base
+from uavlink.scenario import load_scenario
+from uavlink.swarm import SwarmOptions, run_swarm
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# -- pure parts ---------------------------------------------------------------------------
+def test_pacer_spaces_samples_by_log_time_over_the_rate_and_pauses() -> None:
+    pacer = Pacer(2.0)
+    assert pacer.delay(10_000_000_000, now=100.0) == 0.0  # the first sets the origin
+    assert pacer.delay(11_000_000_000, now=100.0) == pytest.approx(0.5)
+    assert pacer.delay(14_000_000_000, now=101.0) == pytest.approx(1.0)
+    pacer.pause(now=101.0)
+    pacer.resume(now=104.0)  # three seconds paused: everything later by three seconds
+    assert pacer.delay(14_000_000_000, now=104.0) == pytest.approx(1.0)
+    pacer.set_rate(4.0, now=105.0)  # re-anchored at the last sample
+    assert pacer.delay(18_000_000_000, now=105.0) == pytest.approx(1.0)
+    pacer.restart()
+    assert pacer.delay(0, now=200.0) == 0.0
+    fastest = Pacer(None)
+    assert fastest.delay(0, 0.0) == fastest.delay(10**12, 0.0) == 0.0
+
+
+def test_clock_ticks_from_a_recorded_clock_and_derived_from_states() -> None:
+    epoch = 5_000_000_000
+    recorded = ClockTicks(recorded=True, epoch_ns=epoch)
+    tick0 = encode(Clock(tick=0, t=0.0))
+    assert recorded.feed("uavlink/s/vehicle/1/state", epoch, b"{}") is None
+    assert json.loads(recorded.feed("uavlink/s/clock", epoch, tick0) or b"") == {
+        "tick": 0,
+        "t": 0.0,
+    }
+    assert recorded.feed("uavlink/s/clock", epoch, tick0) is None  # a repeated tick: once
+    final = encode(Clock(tick=1, t=0.02, final=True))
+    assert json.loads(recorded.feed("uavlink/s/clock", epoch + 20_000_000, final) or b"") == {
+        "tick": 1, "t": 0.02, "final": True,
+    }  # fmt: skip
+    derived = ClockTicks(recorded=False, epoch_ns=epoch)
+    out = [
+        derived.feed(topic, epoch + ns, b"{}")
+        for topic, ns in [
+            ("uavlink/s/vehicle/1/state", 0), ("uavlink/s/vehicle/2/state", 0),
+            ("uavlink/s/vehicle/1/control", 0), ("uavlink/s/vehicle/1/state", 20_000_000),
+            ("uavlink/s/vehicle/2/state", 20_000_000), ("uavlink/s/vehicle/1/state", 40_000_000),
+        ]
+    ]  # fmt: skip
+    ticks = [json.loads(p) for p in out if p is not None]
+    assert ticks == [{"tick": 0, "t": 0.0}, {"tick": 1, "t": 0.02}, {"tick": 2, "t": 0.04}]
+    assert [p is not None for p in out] == [True, False, False, True, False, True]
+
+
+def test_topic_selection_and_remapping() -> None:
+    topic = "uavlink/run-1/vehicle/2/state"
+    assert topic_selected(topic, [])
+    assert topic_selected(topic, ["vehicle/*/state"])
+    assert topic_selected(topic, ["uavlink/run-1/vehicle/2/*"])
+    assert not topic_selected(topic, ["vehicle/*/control", "clock"])
+    assert not topic_selected("uavlink/run-1/vehicle/2/mavlink/down", ["vehicle/*/state"])
+    assert remap_topic(topic, "other") == "uavlink/other/vehicle/2/state"
+    assert remap_topic(topic, None) == topic
+    assert remap_topic("uavlink/run-1/uavlink/run-1/x", "b") == "uavlink/b/uavlink/run-1/x"
+    assert is_derived("foxglove/scene", "foxglove.SceneUpdate")
+    assert is_derived("mavlink/down/HEARTBEAT", "uavlink.mavlink.HEARTBEAT")
+    assert not is_derived("mavlink/down", "")
+    assert not is_derived("state", "uavlink.State")
+
+
+def test_mavlink_targets_parse_and_default_to_loopback() -> None:
+    assert parse_mavlink_target("udp:127.0.0.1:14550") == ("127.0.0.1", 14550)
+    assert parse_mavlink_target("udp::14551") == ("127.0.0.1", 14551)
+    assert parse_mavlink_target("udp:14552") == ("127.0.0.1", 14552)
+    for bad in ("tcp:127.0.0.1:5760", "udp:127.0.0.1:x", "udp:127.0.0.1:70000"):
+        with pytest.raises(UserError, match="udp:HOST:PORT"):
+            parse_mavlink_target(bad)
+
+
+def test_sim_time_attachment_round_trips_log_times() -> None:
+    """replay sends sim_time_attachment(ns / 1e9): exact for any run shorter than days."""
+    for ns in (0, 20_000_000, 123_456_789_012, 86_400_000_000_007):
+        assert int.from_bytes(sim_time_attachment(ns / 1e9), "little", signed=True) == ns
+
+
+def test_bad_command_lines_are_one_line_errors(tmp_path: Path, capsys) -> None:
+    small = tmp_path / "small.mcap"
+    run_batch(load_scenario("paper-fig3").replace(duration_s=1.0), str(small))
+    for argv, words in [
+        ([str(small), "--start", "5"], "after the log's end"),
+        ([str(small), "--start", "0.5", "--end", "0.2"], "must come after --start"),
+        ([str(small), "--rate", "-1"], "--rate must be a positive"),
+        ([str(small), "--topics", "nothing/*"], "matches no topic"),
+        ([str(small), "--no-zenoh"], "needs --mavlink"),
+        ([str(tmp_path / "missing.mcap")], "no such file"),
+    ]:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert words in err and len(err.strip().splitlines()) == 1, err
+    with pytest.raises(SystemExit):
+        main([str(small), "--max", "--rate", "2"])  # mutually exclusive
+
+
+# -- processes ----------------------------------------------------------------------------
+class Proc:
+    """A child in its own process group; stdout and stderr to files, shown on failure."""
+
+    def __init__(self, name: str, argv: list[str], folder: Path) -> None:
+        self.name = name
+        self.out_path, self.err_path = folder / f"{name}.out", folder / f"{name}.err"
+        self._out, self._err = open(self.out_path, "w"), open(self.err_path, "w")  # noqa: SIM115
+        self.proc = subprocess.Popen(
+            [sys.executable, *argv], cwd=REPO, stdin=subprocess.DEVNULL, stdout=self._out,
+            stderr=self._err, start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )  # fmt: skip
+
+    def wait(self, timeout: float) -> int:
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{self.name} still running after {timeout} s:\n{self.output()}")
+
+    def stop(self, timeout: float = 20.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL; the exit status."""
+        for sig, wait_s in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if self.proc.poll() is not None:
+                break
+            try:
+                os.killpg(self.proc.pid, sig)
+                self.proc.wait(wait_s)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                continue
+        return self.proc.poll()
+
+    def stdout(self) -> str:
+        self._out.flush()
+        return self.out_path.read_text()
+
+    def stderr(self) -> str:
+        self._err.flush()
+        return self.err_path.read_text()
+
+    def output(self) -> str:
+        return f"--- {self.name} stdout ---\n{self.stdout()}--- {self.name} stderr ---\n{self.stderr()}"
+
+    def close(self) -> None:
+        self.stop(timeout=5.0)
+        print(self.output())  # shown by pytest when the test fails
+        self._out.close()
+        self._err.close()
+
+
+@pytest.fixture(scope="session")
+def swarm_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """paper-fig3 flown by the swarm engine for 6 s: every topic a swarm records."""
+    path = tmp_path_factory.mktemp("replay") / "swarm.mcap"
+    sc = load_scenario("paper-fig3").replace(duration_s=6.0)
+    result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3"))
+    assert result.lost == [], result.lost
+    return path
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = zenoh.open(
+        zenoh_config(ZenohOptions(swarm="router", mode="router", listen=(endpoint,)))
+    )
+    yield endpoint
+    session.close()
+
+
+@pytest.fixture
+def client(router: str) -> Iterator[Any]:
+    session = zenoh.open(zenoh_config(ZenohOptions(swarm="x", mode="client", connect=(router,))))
+    yield session
+    session.close()
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Any]:
+    started: list[Proc] = []
+
+    def start(name: str, *argv: str) -> Proc:
+        proc = Proc(name, list(argv), tmp_path)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.close()
+
+
+def _swarm_name() -> str:
+    return f"rp{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+class Collector:
+    """Every sample under ``uavlink/<swarm>/**``: (key, payload, attachment sim time ns)."""
+
+    def __init__(self, session: Any, swarm: str) -> None:
+        self.samples: list[tuple[str, bytes, int | None]] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(f"uavlink/{swarm}/**", self._on_sample)
+
+    def _on_sample(self, sample: Any) -> None:
+        item = (str(sample.key_expr), sample.payload.to_bytes(), attachment_sim_time_ns(sample))
+        with self._lock:
+            self.samples.append(item)
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self.samples)
+
+    def settle(
+        self, quiet_s: float = 0.5, timeout_s: float = 20.0
+    ) -> list[tuple[str, bytes, int | None]]:
+        """Wait until nothing arrived for ``quiet_s``; the samples."""
+        deadline = time.monotonic() + timeout_s
+        last, since = -1, time.monotonic()
+        while time.monotonic() < deadline:
+            n = self.count()
+            if n != last:
+                last, since = n, time.monotonic()
+            elif time.monotonic() - since >= quiet_s:
+                break
+            time.sleep(0.05)
+        self._sub.undeclare()
+        with self._lock:
+            return list(self.samples)
+
+
+def _replay_args(log: Path, router: str, swarm: str, *extra: str) -> list[str]:
+    return ["-m", "uavlink.cli", "replay", str(log), "--swarm", swarm, "--zenoh-connect", router, *extra]  # fmt: skip
+
+
+def _log_samples(path: Path) -> list[tuple[str, bytes, int]]:
+    """(kind with vehicle, payload, sim time ns) of every recorded Zenoh sample of a log, in
+    order (not the channels the recorder derives: Foxglove views, decoded MAVLink)."""
+    epoch = int(read_run_metadata(path)["epoch_ns"])
+    out = []
+    for msg in read_messages(path):
+        parsed = parse_key(msg.topic)
+        assert parsed is not None
+        if is_derived(parsed.kind, msg.schema):
+            continue
+        short = f"vehicle/{parsed.sysid}/{parsed.kind}" if parsed.sysid else parsed.kind
+        out.append((short, msg.data, msg.log_time_ns - epoch))
+    return out
+
+
+def _short(key: str) -> str:
+    return key.split("/", 2)[2]
+
+
+def _replay_to_collector(
+    client: Any, procs: Any, log: Path, router: str, *extra: str
+) -> tuple[Proc, list[tuple[str, bytes, int | None]]]:
+    swarm = _swarm_name()
+    collector = Collector(client, swarm)
+    proc = procs("replay", *_replay_args(log, router, swarm, *extra))
+    code = proc.wait(60)
+    assert code == 0, proc.output()
+    return proc, [(_short(k), p, t) for k, p, t in collector.settle()]
+
+
+# -- onto Zenoh -----------------------------------------------------------------------------
+@pytest.mark.slow
+def test_rerecorded_replay_has_the_same_state_payloads_in_order(
+    swarm_log: Path, router: str, client: Any, procs: Any, tmp_path: Path
+) -> None:
+    swarm = _swarm_name()
+    copy = tmp_path / "rerecorded.mcap"
+    recorder = procs("recorder", "-m", "ground", "record", "--swarm", swarm, "--zenoh-connect", router, "--log", str(copy))  # fmt: skip
+    token = f"uavlink/{swarm}/alive/recorder/0"
+    deadline = time.monotonic() + 30
+    while not any(r.ok is not None for r in client.liveliness().get(token, timeout=1.0)):
+        assert time.monotonic() < deadline and recorder.proc.poll() is None, recorder.output()
+        time.sleep(0.1)
+    replay = procs("replay", *_replay_args(swarm_log, router, swarm, "--rate", "20"))
+    assert replay.wait(60) == 0, replay.output()
+    time.sleep(0.5)
+    assert recorder.stop() == 0, recorder.output()
+    original, again = _log_samples(swarm_log), _log_samples(copy)
+    assert read_run_metadata(copy)["swarm"] == swarm
+
+    def per_vehicle(samples: list, kind: str) -> dict[str, list]:
+        out: dict[str, list] = defaultdict(list)
+        for short, payload, t_ns in samples:
+            if short.endswith(f"/{kind}") and short.startswith("vehicle/"):
+                out[short].append((payload, t_ns))
+        return out
+
+    states = per_vehicle(original, "state")
+    assert len(states) == 3 and all(len(v) == 301 for v in states.values())
+    assert per_vehicle(again, "state") == states  # payloads, order and simulation times
+    assert per_vehicle(again, "mavlink/down") == per_vehicle(original, "mavlink/down")
+    assert Counter(s for s, _, _ in again) == Counter(s for s, _, _ in original)
+    # paced at 20x: the recorder received the 6 s of the log over about 0.3 s of wall time
+    received = [m.publish_time_ns for m in read_messages(copy) if m.topic.endswith("/state")]
+    wall = (max(received) - min(received)) / 1e9
+    assert 6.0 / 20 * 0.95 <= wall < 3.0, wall
+    assert "replayed" in replay.stdout() and "stopped: end of the log" in replay.stdout()
+
+
+@pytest.mark.slow
+def test_start_skips_what_came_before(
+    swarm_log: Path, router: str, client: Any, procs: Any
+) -> None:
+    _, got = _replay_to_collector(client, procs, swarm_log, router, "--max", "--start", "4")
+    log = _log_samples(swarm_log)
+    start = log[0][2] + 4_000_000_000
+    expected = [(s, p, t) for s, p, t in log if t >= start]
+    assert got == expected
+    assert len(expected) < len(log) / 2
+
+
+@pytest.mark.slow
+def test_end_stops_where_asked(swarm_log: Path, router: str, client: Any, procs: Any) -> None:
+    _, got = _replay_to_collector(client, procs, swarm_log, router, "--max", "--end", "1.5")
+    log = _log_samples(swarm_log)
+    end = log[0][2] + 1_500_000_000
+    assert got == [(s, p, t) for s, p, t in log if t <= end]
+    assert sum(s == "vehicle/2/state" for s, _, _ in got) == 76  # t = 0, 0.02, ... 1.5
+
+
+@pytest.mark.slow
+def test_topics_select_by_short_and_full_name(
+    swarm_log: Path, router: str, client: Any, procs: Any
+) -> None:
+    old = read_run_metadata(swarm_log)["swarm"]
+    _, got = _replay_to_collector(
+        client, procs, swarm_log, router, "--max",
+        "--topics", "vehicle/*/state", "--topics", f"uavlink/{old}/obstacles",
+    )  # fmt: skip
+    log = _log_samples(swarm_log)
+    assert got == [(s, p, t) for s, p, t in log if s.endswith("/state") or s == "obstacles"]
+    assert {s for s, _, _ in got} == {"vehicle/1/state", "vehicle/2/state", "vehicle/3/state", "obstacles"}  # fmt: skip
+
+
+@pytest.mark.slow
+def test_loop_starts_again_until_stopped(
+    swarm_log: Path, router: str, client: Any, procs: Any
+) -> None:
+    swarm = _swarm_name()
+    collector = Collector(client, swarm)
+    proc = procs("replay", *_replay_args(swarm_log, router, swarm, "--rate", "10", "--end", "1", "--loop", "--topics", "vehicle/1/state"))  # fmt: skip
+    deadline = time.monotonic() + 30
+    while collector.count() < 3 * 51 + 10:  # more than three passes of t = 0 ... 1 s
+        assert time.monotonic() < deadline and proc.proc.poll() is None, proc.output()
+        time.sleep(0.05)
+    assert proc.stop() == 0, proc.output()
+    got = [p for _, p, _ in collector.settle()]
+    one_pass = [p for s, p, t in _log_samples(swarm_log) if s == "vehicle/1/state" and t <= 1e9]
+    assert len(one_pass) == 51
+    assert got[: 3 * 51] == one_pass * 3
+    assert "stopped: SIGINT" in proc.stdout(), proc.output()
+
+
+@pytest.mark.slow
+def test_clock_follows_the_log_time(
+    swarm_log: Path, router: str, client: Any, procs: Any, tmp_path: Path
+) -> None:
+    # A swarm log: one tick per recorded tick, with the recorded final flag.
+    _, got = _replay_to_collector(client, procs, swarm_log, router, "--max", "--clock", "--topics", "vehicle/1/state")  # fmt: skip
+    clock = [(json.loads(p), t) for s, p, t in got if s == "clock"]
+    assert [c["tick"] for c, _ in clock] == list(range(301))
+    assert all(t == round(c["t"] * 1e9) for c, t in clock)
+    assert clock[-1][0].get("final") is True and clock[150][0]["t"] == pytest.approx(3.0)
+    order = [s for s, _, _ in got]
+    assert order[:4] == ["clock", "vehicle/1/state", "clock", "vehicle/1/state"]
+    # A batch log has no clock: ticks derived from the state times.
+    batch = tmp_path / "batch.mcap"
+    run_batch(load_scenario("paper-fig3").replace(duration_s=1.0), str(batch))
+    _, got = _replay_to_collector(client, procs, batch, router, "--max", "--clock", "--topics", "obstacles")  # fmt: skip
+    clock = [json.loads(p) for s, p, _ in got if s == "clock"]
+    assert clock == [{"tick": k, "t": pytest.approx(k * 0.02)} for k in range(51)]
+
+
+# -- to a ground station ----------------------------------------------------------------------
+@pytest.mark.slow
+def test_pymavlink_listener_sees_every_vehicle_at_the_scaled_rate(
+    swarm_log: Path, router: str, procs: Any
+) -> None:
+    codec = mavlink.MAVLink(None)
+    in_log: Counter[tuple[int, str]] = Counter()
+    lpn_times: list[int] = []
+    for msg in read_messages(swarm_log):
+        if msg.topic.endswith("/mavlink/down"):
+            for frame in codec.parse_buffer(msg.data) or []:
+                in_log[(frame.get_srcSystem(), frame.get_type())] += 1
+                if frame.get_type() == "LOCAL_POSITION_NED" and frame.get_srcSystem() == 1:
+                    lpn_times.append(msg.log_time_ns)
+    port = free_udp_base([0])
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    try:
+        rate = 4.0
+        proc = procs("replay", *_replay_args(swarm_log, router, _swarm_name(), "--rate", str(rate), "--mavlink", f"udp:127.0.0.1:{port}"))  # fmt: skip
+        got: Counter[tuple[int, str]] = Counter()
+        arrivals: list[float] = []
+        quiet_since = None
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            msg = conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None or msg.get_type() == "BAD_DATA":
+                if proc.proc.poll() is not None:
+                    quiet_since = quiet_since or time.monotonic()
+                    if time.monotonic() - quiet_since > 0.5:
+                        break
+                continue
+            got[(msg.get_srcSystem(), msg.get_type())] += 1
+            if msg.get_type() == "LOCAL_POSITION_NED" and msg.get_srcSystem() == 1:
+                arrivals.append(time.monotonic())
+        assert proc.wait(10) == 0, proc.output()
+        assert {address[0] for address in conn.clients} == {"127.0.0.1"}  # the sender's address
+    finally:
+        conn.close()
+    for sysid in (1, 2, 3):
+        for kind in ("HEARTBEAT", "LOCAL_POSITION_NED"):
+            assert in_log[(sysid, kind)] > 0
+            assert got[(sysid, kind)] == in_log[(sysid, kind)], (sysid, kind)
+    assert got == in_log  # every recorded frame arrived, nothing else
+    log_span = (lpn_times[-1] - lpn_times[0]) / 1e9
+    span = arrivals[-1] - arrivals[0]
+    assert log_span / rate * 0.6 <= span <= log_span / rate * 1.5 + 1.0, (span, log_span)
+
+
+# -- damaged input ----------------------------------------------------------------------------
+def _chunks(path: Path) -> list[Any]:
+    """The chunk index of a closed log, in file order."""
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) >= 3
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+@pytest.mark.slow
+def test_truncated_log_replays_what_is_intact_and_exits_1(
+    swarm_log: Path, router: str, client: Any, procs: Any, tmp_path: Path
+) -> None:
+    chunks = _chunks(swarm_log)
+    middle = chunks[len(chunks) // 2]  # cut the file in the middle of its middle chunk
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(swarm_log.read_bytes()[: middle.chunk_start_offset + middle.chunk_length // 2])
+    intact = _log_samples(cut)
+    assert len(_log_samples(swarm_log)) / 4 < len(intact) < len(_log_samples(swarm_log))
+    swarm = _swarm_name()
+    collector = Collector(client, swarm)
+    proc = procs("replay", *_replay_args(cut, router, swarm, "--max"))
+    assert proc.wait(60) == 1, proc.output()
+    assert [(_short(k), p, t) for k, p, t in collector.settle()] == intact
+    err = proc.stderr()
+    assert "lost" in err and "after t=" in err and "Traceback" not in err, err
+    assert "the file ends inside a" in err and "replaying what is intact" in err, err
+
+
+@pytest.mark.slow
+def test_corrupted_chunk_is_reported_and_the_rest_replayed(
+    swarm_log: Path, router: str, client: Any, procs: Any, tmp_path: Path
+) -> None:
+    chunks = _chunks(swarm_log)
+    victim = chunks[len(chunks) // 2]
+    data = bytearray(swarm_log.read_bytes())
+    middle = victim.chunk_start_offset + victim.chunk_length // 2
+    data[middle : middle + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    intact = _log_samples(bad)
+    assert len(intact) < len(_log_samples(swarm_log))
+    swarm = _swarm_name()
+    collector = Collector(client, swarm)
+    proc = procs("replay", *_replay_args(bad, router, swarm, "--max"))
+    assert proc.wait(60) == 1, proc.output()
+    assert [(_short(k), p, t) for k, p, t in collector.settle()] == intact
+    err = proc.stderr()
+    assert "unreadable" in err and "messages lost" in err and "Traceback" not in err, err
+
+
+def test_not_an_mcap_file_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("these are not the logs you are looking for\n" * 100)
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavlink.cli", "replay", str(text), "--no-zenoh", "--mavlink", "udp::9"],
+        cwd=REPO, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"uavlink replay: error: {text}: not an MCAP log (no MCAP magic, no intact chunk)"
+    ]
