@@ -21,26 +21,30 @@ import argparse
 import logging
 import math
 import signal
+import socket
 import sys
 import threading
+import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Hashable, Iterable
 from dataclasses import dataclass
 from types import FrameType
 from typing import Any
 
 import msgspec
 
+from ground.bridge import Bridge, parse_udp_address
 from ground.monitor import SwarmView, command_detail, valid_command, valid_state
 from uavlink.bus import (
     ZenohOptions,
     add_zenoh_arguments,
+    declare_publisher,
     open_session,
     options_from_args,
     sim_time_attachment,
 )
 from uavlink.errors import UserError
-from uavlink.keys import key, parse_key
+from uavlink.keys import key, parse_key, vehicle_key
 from uavlink.lockstep import Participant
 from uavlink.messages import (
     Clock,
@@ -59,11 +63,13 @@ from uavlink.scenario import Scenario, load_scenario
 __all__ = [
     "DEFAULT_LEAD_S",
     "FormationRequest",
+    "GcsBridge",
     "StationConfig",
     "build_command",
     "configure",
     "obstacles_payload",
     "run",
+    "run_bridge",
     "run_station",
     "scheduled_commands",
     "send_formation",
@@ -130,6 +136,8 @@ class StationConfig:
     lead_s: float = DEFAULT_LEAD_S
     lockstep: bool = True
     monitor: bool = False  # rich Live on stderr; otherwise one line per event
+    gcs: tuple[str, ...] = ()  # --gcs udp:HOST:PORT: ground stations the bridge sends to
+    gcs_listen: str | None = None  # --gcs-listen udp:HOST:PORT (default udp:127.0.0.1:0)
 
 
 class GroundStation:
@@ -365,11 +373,20 @@ def run_station(config: StationConfig, stop: threading.Event | None = None) -> i
     """Run the station until the clock's final tick or ``stop`` (SIGINT/SIGTERM set it)."""
     stop = stop or threading.Event()
     _install_stop_signals(stop)
+    gcs_bridge = (config.gcs or config.gcs_listen) and _bridge_from(config.gcs, config.gcs_listen)
     session = open_session(config.zenoh)
     station: GroundStation | None = None
+    bridge: GcsBridge | None = None
     live = None
     try:
         station = GroundStation(session, config, on_event=None if config.monitor else _print_event)
+        if gcs_bridge:
+            view = station.view
+            bridge = GcsBridge(
+                session, config.zenoh.swarm, gcs_bridge[0], gcs_bridge[1],
+                config.scenario.vehicle_ids, sim_time=lambda: view.t,
+            )  # fmt: skip
+            _announce(bridge)
         if config.monitor:
             from rich.console import Console
             from rich.live import Live
@@ -391,8 +408,179 @@ def run_station(config: StationConfig, stop: threading.Event | None = None) -> i
     finally:
         if live is not None:
             live.stop()
+        if bridge is not None:
+            bridge.close()
         if station is not None:
             station.close()
+        session.close()
+
+
+# -- the GCS bridge (I/O around ground.bridge.Bridge; docs/bridge.md) ------------------------
+
+
+def _udp_address(text: str, option: str) -> tuple[str, int]:
+    try:
+        return parse_udp_address(text)
+    except ValueError as exc:
+        raise UserError(f"{option}: {exc}") from None
+
+
+class GcsBridge:
+    """One UDP socket for every ground station; Zenoh ``mavlink/down`` in, ``mavlink/up`` out.
+
+    Zenoh delivers vehicle frames on its own threads (:meth:`_on_down` sends them on the
+    socket); a reader thread routes what the GCS peers send. ``sim_time`` stamps the
+    published frames; without it the bridge follows the swarm's ``clock``.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        listen: tuple[str, int] = ("127.0.0.1", 0),
+        gcs: Iterable[tuple[str, int]] = (),
+        vehicles: Iterable[int] = (),
+        sim_time: Callable[[], float] | None = None,
+    ) -> None:
+        self.session = session
+        self.swarm = swarm
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(listen)
+        except OSError as exc:
+            self.sock.close()
+            raise UserError(f"--gcs-listen udp:{listen[0]}:{listen[1]}: {exc.strerror}") from None
+        self.sock.settimeout(0.2)
+        self.gcs = [self._resolve(a) for a in gcs]
+        self.bridge = Bridge(vehicles, self.gcs)
+        self.lock = threading.Lock()
+        self._t = 0.0
+        self._sim_time = sim_time or (lambda: self._t)
+        self._pubs: dict[int, Any] = {}
+        self._stop = threading.Event()
+        self._entities: list[Any] = [
+            session.declare_subscriber(key(swarm, "vehicle/*/mavlink/down"), self._on_down)
+        ]
+        if sim_time is None:
+            self._entities.append(session.declare_subscriber(key(swarm, "clock"), self._on_clock))
+        self._reader = threading.Thread(target=self._read_loop, name="gcs-bridge", daemon=True)
+        self._reader.start()
+
+    @staticmethod
+    def _resolve(address: tuple[str, int]) -> tuple[str, int]:
+        try:
+            info = socket.getaddrinfo(address[0], address[1], socket.AF_INET, socket.SOCK_DGRAM)
+        except OSError as exc:
+            raise UserError(f"--gcs udp:{address[0]}:{address[1]}: {exc}") from None
+        host, port = info[0][4][:2]
+        return str(host), int(port)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        host, port = self.sock.getsockname()[:2]
+        return str(host), int(port)
+
+    def _on_clock(self, sample: Any) -> None:
+        try:
+            self._t = decode(sample.payload.to_bytes(), Clock).t
+        except msgspec.MsgspecError:
+            return
+
+    def _on_down(self, sample: Any) -> None:
+        parsed = parse_key(str(sample.key_expr))
+        if parsed is None or parsed.sysid is None:
+            return
+        frame = sample.payload.to_bytes()
+        with self.lock:
+            peers = self.bridge.from_vehicle(parsed.sysid, frame, time.monotonic())
+        self._send(frame, peers)
+
+    def _send(self, frame: bytes, peers: list[Hashable] | tuple[Hashable, ...]) -> None:
+        for peer in peers:
+            try:
+                self.sock.sendto(frame, peer)  # type: ignore[call-overload]
+            except OSError:  # a GCS that went away; UDP has nothing to retry
+                _log.debug("sendto %s failed", peer, exc_info=True)
+
+    def _publisher(self, sysid: int) -> Any:
+        pub = self._pubs.get(sysid)
+        if pub is None:
+            pub = declare_publisher(self.session, vehicle_key(self.swarm, sysid, "mavlink/up"))
+            self._pubs[sysid] = pub
+            self._entities.append(pub)
+        return pub
+
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                continue
+            with self.lock:
+                routes = self.bridge.from_gcs(addr[:2], data, time.monotonic())
+            for route in routes:
+                for sysid in route.vehicles:
+                    self._publisher(sysid).put(
+                        route.frame, attachment=sim_time_attachment(self._sim_time())
+                    )
+                self._send(route.frame, route.peers)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._reader.join(timeout=2.0)
+        for entity in reversed(self._entities):
+            try:
+                entity.undeclare()
+            except Exception:  # the session may be closing already
+                _log.debug("undeclare failed", exc_info=True)
+        self.sock.close()
+
+
+def _bridge_from(
+    config_gcs: tuple[str, ...], listen: str | None
+) -> tuple[tuple[str, int], list[tuple[str, int]]]:
+    address = _udp_address(listen, "--gcs-listen") if listen else ("127.0.0.1", 0)
+    return address, [_udp_address(a, "--gcs") for a in config_gcs]
+
+
+def _announce(bridge: GcsBridge) -> None:
+    host, port = bridge.address
+    to = ", ".join(f"udp:{h}:{p}" for h, p in bridge.gcs) or "the GCS peers that send to it"
+    print(f"ground: GCS bridge on udp:{host}:{port} -> {to}", file=sys.stderr, flush=True)
+
+
+def run_bridge(
+    zenoh: ZenohOptions,
+    gcs: tuple[str, ...],
+    listen: str | None = None,
+    vehicles: Iterable[int] = (),
+    stop: threading.Event | None = None,
+) -> int:
+    """Only the bridge (``uavlink ground --bridge-only``): until SIGINT/SIGTERM or ``stop``."""
+    stop = stop or threading.Event()
+    _install_stop_signals(stop)
+    address, targets = _bridge_from(gcs, listen)
+    session = open_session(zenoh)
+    bridge: GcsBridge | None = None
+    try:
+        bridge = GcsBridge(session, zenoh.swarm, address, targets, vehicles)
+        _announce(bridge)
+        while not stop.wait(0.2):
+            pass
+        c = bridge.bridge.counters
+        print(
+            f"ground: GCS bridge: {c.frames_down} frames to the GCS, {c.frames_up} from it, "
+            f"{c.bad_datagrams} bad datagrams, {c.unknown_target} for unknown systems",
+            file=sys.stderr,
+        )
+        return 0
+    finally:
+        if bridge is not None:
+            bridge.close()
         session.close()
 
 
@@ -523,6 +711,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     _add_shared(parser)
     parser.add_argument("--no-lockstep", dest="lockstep", action="store_false",
                         help="follow the clock's ticks without being a lockstep participant")  # fmt: skip
+    bridge = parser.add_argument_group("GCS bridge (docs/bridge.md)")
+    bridge.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
+                        help="send the swarm's MAVLink to this ground station, repeatable (e.g. udp:127.0.0.1:14550)")  # fmt: skip
+    bridge.add_argument("--gcs-listen", metavar="udp:HOST:PORT",
+                        help="the bridge's UDP port; GCS peers that send to it are learned (default udp:127.0.0.1:0)")  # fmt: skip
+    bridge.add_argument("--bridge-only", action="store_true",
+                        help="run only the GCS bridge (no schedule, no lockstep; --scenario optional)")  # fmt: skip
     sub = parser.add_subparsers(dest="ground_action", metavar="ACTION")
     one_shot = sub.add_parser("formation", help="command formation NAME on a running swarm and exit",
                               description="Command formation NAME on a running swarm: learn the sim time from the clock, pick the next id, publish, wait for the station to adopt it.")  # fmt: skip
@@ -565,6 +760,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     zenoh_options = options_from_args(args)
+    if getattr(args, "bridge_only", False) and getattr(args, "ground_action", None) is None:
+        if not args.gcs and not args.gcs_listen:
+            raise UserError(
+                "--bridge-only needs --gcs udp:HOST:PORT and/or --gcs-listen udp:HOST:PORT"
+            )
+        ids = load_scenario(args.scenario).vehicle_ids if args.scenario else []
+        logging.basicConfig(level=logging.WARNING, format="ground: %(message)s", stream=sys.stderr)
+        return run_bridge(zenoh_options, tuple(args.gcs), args.gcs_listen, ids)
     if args.scenario is None:
         raise UserError("--scenario NAME_OR_PATH is required")
     lead = _check_seconds(args.lead, "--lead")
@@ -586,4 +789,9 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     logging.basicConfig(level=logging.WARNING, format="ground: %(message)s", stream=sys.stderr)
     monitor = not args.quiet and sys.stderr.isatty()
-    return run_station(StationConfig(scenario, zenoh_options, lead, args.lockstep, monitor))
+    gcs = tuple(getattr(args, "gcs", ()))
+    gcs_listen = getattr(args, "gcs_listen", None)
+    _bridge_from(gcs, gcs_listen)  # bad addresses: one line before anything starts
+    return run_station(
+        StationConfig(scenario, zenoh_options, lead, args.lockstep, monitor, gcs, gcs_listen)
+    )

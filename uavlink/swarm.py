@@ -55,6 +55,7 @@ class SwarmOptions:
     start_timeout_s: float = 90.0
     tick_timeout_s: float = 10.0
     keep_logs: bool = False
+    gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
 
 
 @dataclass
@@ -146,7 +147,14 @@ def run_swarm(
         children.append(
             Child(
                 "ground",
-                ["ground", "--scenario", options.scenario_ref, "--quiet", *zenoh_args],
+                [
+                    "ground",
+                    "--scenario",
+                    options.scenario_ref,
+                    "--quiet",
+                    *(arg for address in options.gcs for arg in ("--gcs", address)),
+                    *zenoh_args,
+                ],
                 proc_dir,
             )
         )
