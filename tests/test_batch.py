@@ -70,7 +70,7 @@ def test_log_layout_schemas_and_metadata(fig3_log: Path) -> None:
             schema = summary.schemas[ch.schema_id]
             assert ch.message_encoding == "json"
             assert schema.encoding == "jsonschema"
-            assert schema.name.startswith("uavlink.")
+            assert schema.name.startswith(("uavlink.", "foxglove."))  # docs/foxglove.md
     for sysid in (1, 2, 3):
         for kind in ("state", "control", "link"):
             assert f"uavlink/batch/vehicle/{sysid}/{kind}" in topics

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ground.recorder import MAVLINK_ENCODING, dialect_files
 from uavlink.bus import ZenohOptions, sim_time_attachment, zenoh_config
+from uavlink.foxglove import is_derived_topic
 from uavlink.log import read_messages, read_run_metadata, scan_log
 from uavlink.messages import (
     Clock,
@@ -246,7 +247,13 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        assert summary.statistics.message_count == 15
+        stats = summary.statistics
+        derived = sum(  # Foxglove frames and decoded MAVLink (docs/foxglove.md)
+            stats.channel_message_counts.get(c.id, 0)
+            for c in summary.channels.values()
+            if is_derived_topic(c.topic)
+        )
+        assert stats.message_count - derived == 15 and derived > 0
         records = {c.topic: (s, c, m) for s, c, m in reader.iter_messages()}
         attachments = {a.name: a for a in reader.iter_attachments()}
     metadata = read_run_metadata(rec.log)
@@ -368,11 +375,14 @@ def test_sigkill_loses_about_a_second_at_most(start_recorder: Any, client: Any, 
     assert lost_s < 1.6, f"lost the last {lost_s:.2f} s ({len(sent_at) - len(seqs)} samples)"
 
     # mcap's own stream reader reads the same up to the last complete chunk.
-    count = 0
+    count, topics = 0, {}
     with open(rec.log, "rb") as f:
         try:
             for record in StreamReader(f).records:
-                count += type(record).__name__ == "Message"
+                if type(record).__name__ == "Channel":
+                    topics[record.id] = record.topic
+                elif type(record).__name__ == "Message":  # not the derived Foxglove channels
+                    count += topics.get(record.channel_id) == key
         except McapError:
             pass  # the file just ends: no footer
     assert count == len(seqs)
