@@ -83,7 +83,7 @@ def _report_problems(problems: list[str]) -> int:
 
 def _info(path: Path) -> int:
     scan = scan_log(path)
-    epoch = scan_log_epoch(scan)
+    epoch = _scan_epoch(scan)
     state = "complete" if scan.complete else "DAMAGED or not closed"
     print(f"log: {path} ({scan.size_bytes} bytes, {scan.chunks} chunks, {state})")
     if scan.start_ns is not None and scan.end_ns is not None:
@@ -129,7 +129,7 @@ def _info(path: Path) -> int:
     return 0
 
 
-def scan_log_epoch(scan: Any) -> int | None:
+def _scan_epoch(scan: Any) -> int | None:
     for name, values in scan.metadata:
         if name == RUN_METADATA and values.get("epoch_ns", "").isdigit():
             return int(values["epoch_ns"])
