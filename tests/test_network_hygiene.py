@@ -48,7 +48,7 @@ def test_default_session_config_is_loopback_without_multicast(command: str) -> N
     parser = argparse.ArgumentParser()
     module.configure(parser)
     required = {"agent": ["--sysid", "1", "--scenario", "paper-fig3"], "clock": ["--scenario", "paper-fig3"],
-                "ground": ["--scenario", "paper-fig3"], "record": ["--log", "x.mcap"], "vehicle": ["--sysid", "1"]}  # fmt: skip
+                "ground": ["--scenario", "paper-fig3"], "record": ["--log", "x.mcap"], "vehicle": ["--sysid", "1"], "replay": ["x.mcap", "--swarm", "replayed"]}  # fmt: skip
     try:
         args = parser.parse_args(required.get(command, []))
     except SystemExit:  # pragma: no cover - a command with other required options
