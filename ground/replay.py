@@ -399,9 +399,10 @@ class _Progress:
         self._next = now + 0.2
         rate = "max" if pacer.rate is None else f"×{pacer.rate:g}"
         state = "  [bold yellow]paused[/] (space: resume)" if pacer.paused_at is not None else ""
+        frames = f", {summary.mavlink_frames:,} MAVLink frames" if summary.mavlink_frames else ""
         self._live.update(
             f"[bold]replay[/] t = {t_s:8.2f} / {self._end_s:.2f} s  {rate}  "
-            f"{summary.published:,} messages{state}",
+            f"{summary.published:,} messages{frames}{state}",
             refresh=True,
         )
 

@@ -10,6 +10,7 @@ SIGINT, then SIGTERM, then SIGKILL, and its output is printed when a test fails.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -531,3 +532,53 @@ def test_not_an_mcap_file_is_one_line_and_exit_2(tmp_path: Path) -> None:
     assert proc.stderr.strip().splitlines() == [
         f"uavlink replay: error: {text}: not an MCAP log (no MCAP magic, no intact chunk)"
     ]
+
+
+@pytest.mark.slow
+def test_keyboard_pauses_and_the_terminal_is_restored(swarm_log: Path) -> None:
+    import pty
+    import select
+    import termios
+
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uavlink.cli", "replay", str(swarm_log), "--no-zenoh",
+         "--mavlink", f"udp:127.0.0.1:{free_udp_base([0])}", "--rate", "1", "--end", "2"],
+        cwd=REPO, stdin=slave, stdout=slave, stderr=slave, start_new_session=True,
+    )  # fmt: skip
+    output = b""
+
+    def pump(seconds: float) -> None:
+        nonlocal output
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if select.select([master], [], [], 0.05)[0]:
+                with contextlib.suppress(OSError):
+                    output += os.read(master, 4096)
+
+    try:
+        deadline = time.monotonic() + 30
+        while b"replay" not in output:  # the progress line: keys are read from now on
+            assert time.monotonic() < deadline and proc.poll() is None, output
+            pump(0.05)
+        started = time.monotonic()
+        os.write(master, b" ")
+        pump(1.5)
+        assert proc.poll() is None, output
+        os.write(master, b"p")
+        while proc.poll() is None and time.monotonic() < deadline:
+            pump(0.1)
+        wall = time.monotonic() - started
+        pump(0.2)
+        assert proc.wait(5) == 0, output
+        assert termios.tcgetattr(slave) == before  # cbreak mode undone
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+        os.close(master)
+        os.close(slave)
+    text = output.decode(errors="replace")
+    assert "paused" in text and "stopped: end of the log" in text, text
+    assert wall >= 1.5 + 1.5, wall  # about 1.8 s of log left to play, plus 1.5 s paused
