@@ -463,13 +463,14 @@ def _udp_sockets(targets: Sequence[tuple[str, int]]) -> list[tuple[socket.socket
     out = []
     for host, port in targets:
         try:
-            address = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+            info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
         except OSError as exc:
             raise UserError(f"--mavlink udp:{host}:{port}: {exc}") from None
+        address = (str(info[0]), int(info[1]))
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if _is_loopback(address[0]):
             sock.bind(("127.0.0.1", 0))  # loopback: never an address beyond this machine
-        out.append((sock, (str(address[0]), int(address[1]))))
+        out.append((sock, address))
     return out
 
 
