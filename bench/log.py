@@ -80,15 +80,16 @@ def recorder_throughput(messages: int, tmp: Path) -> dict:
             "recorded_rate": per_vehicle * 12 / total_s, "lost": lost, "channels_with_gaps": gaps}  # fmt: skip
 
 
-def replay_max(log: Path) -> dict:
-    count = sum(1 for _ in read_messages(log))
-    span_s = load_scenario("paper-fig3").duration_s
-    started = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "uavlink.cli", "replay", str(log), "--max", "--quiet", "--swarm", "bench-replay"],
-                          check=False, capture_output=True, text=True, timeout=600)  # fmt: skip
-    wall = time.perf_counter() - started
-    return {"exit": proc.returncode, "messages": count, "wall_s": wall, "messages_per_s": count / wall,
-            "realtime_factor": span_s / wall, "stderr": proc.stderr[-500:]}  # fmt: skip
+def replay_max(tmp: Path) -> dict:
+    """bench/replay.py's figures (it hosts its own router and counts what arrives)."""
+    out = tmp / "replay.json"
+    proc = subprocess.run(
+        [sys.executable, str(Path(__file__).with_name("replay.py")), "--repeat", "3", "--out", str(out)],
+        check=False, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        return {"exit": proc.returncode, "stderr": proc.stderr[-800:]}
+    return {"exit": 0, **json.loads(out.read_text())}
 
 
 def report_time(tmp: Path) -> dict:
@@ -128,12 +129,11 @@ def main() -> int:
             print(f"recorder: {rec['messages']:,} messages, published at {rec['publish_rate']:,.0f}/s, "
                   f"recorded at {rec['recorded_rate']:,.0f}/s end to end, lost {rec['lost']}, channels with gaps {rec['channels_with_gaps']}")  # fmt: skip
         if "replay" not in skip:
-            log = tmp / "paper-fig3.mcap"
-            run_batch(load_scenario("paper-fig3"), str(log))
-            rep = replay_max(log)
+            rep = replay_max(tmp)
             result["replay"] = rep
-            print(f"replay --max: {rep['messages']:,} messages in {rep['wall_s']:.2f} s = {rep['messages_per_s']:,.0f}/s, "
-                  f"{rep['realtime_factor']:.0f}x real time (exit {rep['exit']})")  # fmt: skip
+            print(f"replay --max: see bench/replay.py output: exit {rep['exit']}")
+            for row in rep.get("results", rep.get("logs", [])) if isinstance(rep, dict) else []:
+                print(f"  {row}")
         if "report" not in skip:
             r = report_time(tmp)
             result["report"] = r

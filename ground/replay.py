@@ -45,6 +45,7 @@ from uavlink.bus import (
     sim_time_attachment,
 )
 from uavlink.errors import UserError
+from uavlink.foxglove import is_derived_topic
 from uavlink.keys import parse_key, swarm_prefix
 from uavlink.log import LogError, LogMessage, read_messages, read_run_metadata, scan_log
 from uavlink.messages import Clock, encode
@@ -57,7 +58,6 @@ __all__ = [
     "ReplaySummary",
     "configure",
     "inspect_log",
-    "is_derived",
     "parse_mavlink_target",
     "remap_topic",
     "replay",
@@ -88,13 +88,6 @@ def topic_selected(topic: str, patterns: Sequence[str]) -> bool:
         return True
     short = _PREFIX_RE.sub("", topic, count=1)
     return any(fnmatch.fnmatchcase(short, p) or fnmatch.fnmatchcase(topic, p) for p in patterns)
-
-
-def is_derived(kind: str, schema: str) -> bool:
-    """A channel the log writer derives from other samples (Foxglove views, decoded MAVLink
-    JSON): not a Zenoh sample, so not republished unless ``--topics`` asks for it (a
-    recorder re-recording the replay derives its own)."""
-    return schema.startswith("foxglove.") or kind.startswith(("mavlink/down/", "mavlink/up/"))
 
 
 def parse_mavlink_target(text: str) -> tuple[str, int]:
@@ -579,7 +572,9 @@ def _route(
         and not (is_clock and ticks is not None)  # --clock publishes its own ticks
         and (
             topic_selected(msg.topic, config.topics)
-            if not is_derived(parsed.kind, msg.schema)
+            if not is_derived_topic(
+                msg.topic
+            )  # the writer derives these (Foxglove, decoded MAVLink)
             else bool(config.topics) and topic_selected(msg.topic, config.topics)
         )
     )

@@ -33,7 +33,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from ground.replay import (
     ClockTicks,
     Pacer,
-    is_derived,
     main,
     parse_mavlink_target,
     remap_topic,
@@ -42,6 +41,7 @@ from ground.replay import (
 from uavlink.batch import run_batch
 from uavlink.bus import ZenohOptions, attachment_sim_time_ns, sim_time_attachment, zenoh_config
 from uavlink.errors import UserError
+from uavlink.foxglove import is_derived_topic
 from uavlink.keys import parse_key
 from uavlink.log import read_messages, read_run_metadata
 from uavlink.messages import Clock, encode
@@ -107,10 +107,10 @@ def test_topic_selection_and_remapping() -> None:
     assert remap_topic(topic, "other") == "uavlink/other/vehicle/2/state"
     assert remap_topic(topic, None) == topic
     assert remap_topic("uavlink/run-1/uavlink/run-1/x", "b") == "uavlink/b/uavlink/run-1/x"
-    assert is_derived("foxglove/scene", "foxglove.SceneUpdate")
-    assert is_derived("mavlink/down/HEARTBEAT", "uavlink.mavlink.HEARTBEAT")
-    assert not is_derived("mavlink/down", "")
-    assert not is_derived("state", "uavlink.State")
+    assert is_derived_topic("uavlink/s/foxglove/scene")
+    assert is_derived_topic("uavlink/s/vehicle/1/mavlink/down/HEARTBEAT")
+    assert not is_derived_topic("uavlink/s/vehicle/1/mavlink/down")
+    assert not is_derived_topic("uavlink/s/vehicle/1/state")
 
 
 def test_mavlink_targets_parse_and_default_to_loopback() -> None:
@@ -287,7 +287,7 @@ def _log_samples(path: Path) -> list[tuple[str, bytes, int]]:
     for msg in read_messages(path):
         parsed = parse_key(msg.topic)
         assert parsed is not None
-        if is_derived(parsed.kind, msg.schema):
+        if is_derived_topic(msg.topic):
             continue
         short = f"vehicle/{parsed.sysid}/{parsed.kind}" if parsed.sysid else parsed.kind
         out.append((short, msg.data, msg.log_time_ns - epoch))
