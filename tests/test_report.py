@@ -1,0 +1,142 @@
+"""The report (DESIGN §10) on a hand-made log with known answers, plots, and damaged logs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from uavlink.log import LogWriter, run_metadata
+from uavlink.messages import Control, FormationCommand, Obstacles, Sphere, State
+from uavlink.report import compute_report, load_run, write_plots
+
+
+def _write_known_log(path: Path) -> None:
+    """Two vehicles flying east at 100 m/s; vehicle 2 converges onto its slot at t = 3 s."""
+    with LogWriter(path, epoch_ns=1_000_000_000) as log:
+        log.metadata(
+            "uavlink.run",
+            run_metadata(
+                scenario_name="known",
+                scenario_text="",
+                seed=7,
+                engine="batch",
+                swarm="k",
+                epoch_ns=log.epoch_ns,
+            ),
+        )
+        offsets = {"1": [0.0, -50.0, 0.0], "2": [0.0, 50.0, 0.0]}
+        log.write(
+            "uavlink/k/ground/formation",
+            FormationCommand(
+                id=1,
+                name="pair",
+                t_start=0.0,
+                offsets=offsets,
+                offsets_frame=offsets,
+                p0=[0.0, 0.0, 1000.0],
+                v0=[0.0, 100.0, 0.0],
+            ),
+            0.0,
+        )
+        log.write(
+            "uavlink/k/obstacles",
+            Obstacles(t=0.0, spheres=[Sphere(c=[0.0, 1000.0, 1100.0], r=40.0)]),
+            0.0,
+        )
+        for k in range(11):  # t = 0 … 5 s every 0.5 s
+            t = k * 0.5
+            y0 = 100.0 * t
+            err = (
+                max(0.0, 3.0 - t) * 10.0
+            )  # vehicle 2 is 30 m off at t = 0, on its slot from t = 3 s
+            states = {1: [0.0, y0 - 50.0, 1000.0], 2: [err, y0 + 50.0, 1000.0]}
+            for sysid, p in states.items():
+                log.write(
+                    f"uavlink/k/vehicle/{sysid}/state",
+                    State(sysid=sysid, seq=k, t=t, p=p, v=[0.0, 100.0, 0.0]),
+                    t,
+                )
+                mask = 1 if (sysid == 2 and k < 4) else 0
+                log.write(f"uavlink/k/vehicle/{sysid}/control", Control(sysid=sysid, seq=k, t=t, formation_id=1, u=[0.0] * 3, u_G=[0.0] * 3, u_O=[0.0] * 3, u_R=[0.0] * 3, u_achieved=[0.0] * 3, phi=0.0, L=0.0, T=0.0, saturation=mask, saturated=[]), t)  # fmt: skip
+
+
+def test_report_of_a_known_log(tmp_path: Path) -> None:
+    path = tmp_path / "known.mcap"
+    _write_known_log(path)
+    report = compute_report(load_run(path))
+    assert report["scenario"] == "known"
+    assert report["seed"] == 7
+    assert report["vehicles"] == [1, 2]
+    assert report["duration_s"] == pytest.approx(5.0)
+    final = report["final"]
+    assert final["speed_mps"] == {"1": pytest.approx(100.0), "2": pytest.approx(100.0)}
+    assert final["pair_distance_m"]["1-2"] == pytest.approx(100.0)
+    assert final["shape_error_m"] == pytest.approx(0.0, abs=1e-12)
+    assert final["tracking_error_m"] == pytest.approx(0.0, abs=1e-12)
+    # at t = 0 vehicle 2 is 30 m off: e_i − mean = ±15 m (shape); settles when it drops below 1 m
+    (rec,) = report["reconfigurations"]
+    assert rec["formation"] == "pair"
+    assert rec["settle_time_s"] == pytest.approx(3.0)  # error 5 m at 2.5 s, 0 from 3.0 s on
+    assert report["min_separation_m"] == pytest.approx(100.0)
+    # the sphere's centre is 100 m above the track at y = 1000 m (t = 10 s is beyond the log);
+    # closest approach in the log: vehicle 2 at t = 5 s, (0, 550, 1000) → distance to centre
+    expected_clearance = ((0 - 0) ** 2 + (550 - 1000) ** 2 + (1000 - 1100) ** 2) ** 0.5 - 40.0
+    assert report["min_obstacle_clearance_m"] == pytest.approx(expected_clearance)
+    assert report["saturation_fraction"] == pytest.approx(4 / 22)
+    assert report["damage"] == []
+
+
+def test_plots_are_written(tmp_path: Path) -> None:
+    path = tmp_path / "known.mcap"
+    _write_known_log(path)
+    written = write_plots(load_run(path), tmp_path / "plots")
+    assert sorted(p.name for p in written) == ["distances.png", "speeds.png", "trajectories.png"]
+    for png in written:
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert png.stat().st_size > 10_000
+
+
+def test_report_cli_on_a_damaged_log_reports_what_is_intact_and_exits_1(
+    fig3_log: Path, tmp_path: Path
+) -> None:
+    damaged = tmp_path / "cut.mcap"
+    data = fig3_log.read_bytes()
+    damaged.write_bytes(data[: len(data) // 2])
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavlink.cli", "report", str(damaged), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["damage"]
+    assert "lost" in proc.stderr
+    assert 0 < report["duration_s"] < 200.0
+
+
+def test_report_cli_bad_files(tmp_path: Path) -> None:
+    missing = subprocess.run(
+        [sys.executable, "-m", "uavlink.cli", "report", str(tmp_path / "nope.mcap")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert missing.returncode == 2
+    assert missing.stderr.count("\n") == 1
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a log at all" * 10)
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavlink.cli", "report", str(junk)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "not an MCAP log" in proc.stderr
+    assert "Traceback" not in proc.stderr
