@@ -73,7 +73,8 @@ def recorder_throughput(messages: int, tmp: Path) -> dict:
         router.close()
     seqs: dict[str, list[int]] = {}
     for msg in read_messages(log_path):
-        seqs.setdefault(msg.topic, []).append(json.loads(msg.data)["seq"])
+        if msg.topic.endswith("/state"):  # the recorder also derives Foxglove channels from them
+            seqs.setdefault(msg.topic, []).append(json.loads(msg.data)["seq"])
     lost = sum(per_vehicle - len(v) for v in seqs.values()) + per_vehicle * (12 - len(seqs))
     gaps = sum(1 for v in seqs.values() if v != list(range(per_vehicle)))
     return {"messages": per_vehicle * 12, "publish_s": published_s, "publish_rate": per_vehicle * 12 / published_s,
