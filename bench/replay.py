@@ -29,8 +29,9 @@ from typing import Any
 
 import zenoh
 
-from ground.replay import ReplayConfig, inspect_log, is_derived, replay
+from ground.replay import ReplayConfig, inspect_log, replay
 from uavlink.bus import ZenohOptions, open_session
+from uavlink.foxglove import is_derived_topic
 from uavlink.keys import parse_key
 from uavlink.log import read_messages
 from uavlink.procs import free_tcp_port
@@ -43,7 +44,7 @@ def _replayable(log: Path) -> int:
     count = 0
     for msg in read_messages(log):
         parsed = parse_key(msg.topic)
-        if parsed is not None and not is_derived(parsed.kind, msg.schema):
+        if parsed is not None and not is_derived_topic(msg.topic):
             count += 1
     return count
 
