@@ -134,11 +134,14 @@ def run_swarm(
         children.append(recorder)
         if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
             raise UserError(f"the recorder did not start:\n{recorder.tail()}")
-        realtime = ["--realtime"] if options.realtime else []
+        # Real time: nobody waits for anybody beyond a tick's wall budget (DESIGN §7).
+        tick_wall_s = scenario.period_ms / 1000.0 / options.speed
+        realtime = ["--realtime", "--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
+        setpoint_wait = ["--setpoint-wait", "0"] if options.realtime else []
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"vehicle-{sysid}", [
                 "vehicle", "--sysid", str(sysid), "--port-base", str(port_base), "--mode", "OFFBOARD", *common,
-                "--lockstep", "--quiet", *zenoh_args,
+                "--lockstep", *setpoint_wait, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"agent-{sysid}", [

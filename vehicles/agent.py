@@ -200,6 +200,20 @@ class VehicleLink:
                     ))  # fmt: skip
                 self.cond.wait(min(remaining, 0.05))
 
+    def newest_position(
+        self, max_age_s: float = 1.0
+    ) -> tuple[int, list[float], list[float]] | None:
+        """The newest LOCAL_POSITION_NED (time_boot_ms, p, v) if the vehicle spoke lately."""
+        with self.cond:
+            if (
+                not self.telemetry.positions
+                or time.monotonic() - self.telemetry.last_heard > max_age_s
+            ):
+                return None
+            newest = max(self.telemetry.positions)
+            p, v = self.telemetry.positions[newest]
+            return newest, p, v
+
     def close(self) -> None:
         self._stop.set()
         self._reader.join(timeout=1.0)
@@ -485,6 +499,11 @@ class Agent:
             else:  # a lost vehicle that is silent is not waited for at all
                 wait_s = 0.05 if time.monotonic() - link.telemetry.last_heard < 1.0 else 0.0
             own = link.wait_position(round(t * 1000), wait_s)
+            t_state = t
+            if own is None and cfg.realtime:  # real time: a late sample is not a lost link
+                newest = link.newest_position()
+                if newest is not None:
+                    t_state, own = newest[0] / 1000.0, (newest[1], newest[2])
             if own is None:
                 if not vehicle_lost:
                     vehicle_lost = True
@@ -507,7 +526,7 @@ class Agent:
                 vehicle_lost = False
                 self.errors.append(f"vehicle link back at t={t:.2f} s")
             p, v = own
-            self._publish("state", State(sysid=self.sysid, seq=k, t=t, p=p, v=v), t)
+            self._publish("state", State(sysid=self.sysid, seq=k, t=t_state, p=p, v=v), t)
             if tick.final:  # the end state, as the batch engine logs it: nothing to command
                 self.participant.done(k, self.deadline_misses)
                 break

@@ -6,7 +6,9 @@ with ``time_boot_ms`` = t_k) has arrived — so the vehicle advances from t_k wi
 setpoint computed from its own t_k telemetry. Past ``setpoint_wait_s`` of wall time it
 advances with the last setpoint (a counted deadline miss); after three misses in a row
 it stops waiting until its agent speaks again (a dead agent must not slow the swarm; the
-vehicle's own failsafe then falls back to CRUISE). ``tick_done`` reports the tick.
+vehicle's own failsafe then falls back to CRUISE). With ``setpoint_wait_s = 0`` (a
+real-time swarm) it never waits: the real MAVLink latency adds to the emulated delays.
+``tick_done`` reports the tick.
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ class LockstepVehicleClock:
             if tick.tick > k:  # the clock moved on without us (we were stuck): catch up
                 _log.warning("lockstep: tick %d granted while at tick %d", tick.tick, k)
         t_ms = k * self.period_ms
+        if self.setpoint_wait_s <= 0:  # a real-time swarm: fly whatever setpoint has arrived
+            return 0.0
         if self._setpoint_ready(t_ms):
             self._consecutive_misses = 0
             return 0.0
@@ -85,11 +89,11 @@ class LockstepVehicleClock:
 
 
 def open_lockstep_clock(
-    options: Any, sysid: int, period_ms: int
+    options: Any, sysid: int, period_ms: int, setpoint_wait_s: float = 2.0
 ) -> tuple[LockstepVehicleClock, Any]:
     """A session, a ready participant and the clock; the caller closes the session."""
     from uavlink.bus import open_session
 
     session = open_session(options)
     participant = Participant(session, options.swarm, "vehicle", sysid)
-    return LockstepVehicleClock(participant, period_ms), session
+    return LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait_s), session

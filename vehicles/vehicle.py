@@ -365,6 +365,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="follow the swarm clock's ticks over Zenoh instead of the wall clock (DESIGN §7)",
     )
+    parser.add_argument(
+        "--setpoint-wait",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="with --lockstep, in OFFBOARD: wall seconds to wait for the setpoint of each tick"
+        " (default 2; 0 = never wait, for real-time swarms)",
+    )
     add_zenoh_arguments(parser)
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only")
@@ -488,8 +496,10 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop)
     if not args.lockstep:
         return run_vehicle(config, stop=stop)
+    if not args.setpoint_wait >= 0:
+        raise UserError(f"--setpoint-wait must not be negative, got {args.setpoint_wait:g}")
     clock, session = open_lockstep_clock(
-        zenoh_options, config.sysid, round(config.control_period_s * 1000)
+        zenoh_options, config.sysid, round(config.control_period_s * 1000), args.setpoint_wait
     )
     try:
         return run_vehicle(config, clock=clock, stop=stop)
