@@ -90,6 +90,10 @@ _obstacles_decoder = msgspec.json.Decoder(Obstacles)
 _formation_decoder = msgspec.json.Decoder(FormationCommand)
 
 
+# How long a stopping recorder keeps writing a backlog (samples queued before the stop).
+_STOP_DRAIN_MAX_S = 120.0
+
+
 def dialect_files(dialect: str = MAVLINK_DIALECT) -> list[tuple[str, bytes]]:
     """``(file name, XML)`` of a pymavlink v2.0 dialect and everything it includes."""
     folder = resources.files("pymavlink").joinpath("dialects", "v20")
@@ -272,15 +276,16 @@ class Recorder:
                     if stop_deadline is not None and now >= stop_deadline:
                         return  # samples keep coming after the stop: end anyway
                     if stop_deadline is None and self._stop.is_set():
-                        stop_deadline = now + 2.0
+                        stop_deadline = now + _STOP_DRAIN_MAX_S
                 continue
             now = monotonic()
             if unflushed and now >= next_flush:
                 self.log.flush()
                 unflushed, next_flush = False, now + interval
             if self._stop.is_set():
-                # Drain what is still in flight: stop after 0.2 s without samples (at most 2 s).
-                stop_deadline = now + 2.0 if stop_deadline is None else stop_deadline
+                # Drain everything queued and in flight: stop after 0.2 s without samples
+                # (a backlog is written out, never dropped; at most _STOP_DRAIN_MAX_S).
+                stop_deadline = now + _STOP_DRAIN_MAX_S if stop_deadline is None else stop_deadline
                 quiet_since = now if quiet_since is None else quiet_since
                 if now - quiet_since >= 0.2 or now >= stop_deadline:
                     return

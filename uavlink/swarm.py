@@ -196,7 +196,7 @@ def run_swarm(
         time.sleep(0.3)  # let the last samples reach the recorder
         recorder_died = not recorder.alive()
         codes = stop_all([c for c in children if c is not recorder])
-        codes.update(stop_all([recorder], grace_s=15.0))
+        codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
         return SwarmResult(
             ticks=stats.ticks_published - 1, wall_s=time.monotonic() - started, clock=stats, swarm=swarm,
             exit_codes=codes, process_logs=proc_dir, lost=lost, recorder_died=recorder_died,
@@ -206,7 +206,7 @@ def run_swarm(
             clock.stop()
         # Whatever happened (Ctrl-C, a failure): the recorder last, so the log closes cleanly.
         stop_all([c for c in children if c.name != "recorder"])
-        stop_all([c for c in children if c.name == "recorder"], grace_s=15.0)
+        stop_all([c for c in children if c.name == "recorder"], grace_s=130.0)
         if clock is not None:
             clock.close()
         session.close()
