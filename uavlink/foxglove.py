@@ -35,9 +35,8 @@ from importlib import resources
 from typing import Any
 
 import msgspec
-import numpy as np
 
-from uavlink.frames import quaternion_from_euler, quaternion_multiply
+from uavlink import single
 from uavlink.keys import key, parse_key, vehicle_key
 from uavlink.log import LogWriter
 from uavlink.mavlink_params import VehicleSettings
@@ -152,21 +151,23 @@ def heading_and_flight_path(v: Vec3) -> tuple[float, float]:
 
 
 # ENU ← NED: swap x/y, flip z (a rotation of π about (1, 1, 0)/√2); FRD ← FLU: π about x.
-_Q_ENU_NED = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
-_Q_FRD_FLU = np.array([0.0, 1.0, 0.0, 0.0])
+_Q_ENU_NED = (0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0)
+_Q_FRD_FLU = (0.0, 1.0, 0.0, 0.0)
 
 
 def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, float, float, float]:
     """Body (x forward, y left, z up) → ENU attitude as Foxglove's ``(x, y, z, w)``.
 
     The aircraft's attitude in NED is yaw χ, pitch γ, roll φ (the wind axes, DESIGN §3);
-    this re-expresses it between the ENU world and a forward-left-up body frame.
+    this re-expresses it between the ENU world and a forward-left-up body frame. Scalar
+    quaternion maths (:mod:`uavlink.single`): it runs for every vehicle of every frame.
     """
-    q_ned = quaternion_from_euler(np.array(phi), np.array(gamma), np.array(chi))
-    q = quaternion_multiply(quaternion_multiply(_Q_ENU_NED, q_ned), _Q_FRD_FLU)
-    if q[0] < 0:
-        q = -q
-    w, x, y, z = (float(c) for c in q)
+    q_ned = single.wind_quaternion(chi, gamma, phi)
+    w, x, y, z = single.quaternion_multiply(
+        single.quaternion_multiply(_Q_ENU_NED, q_ned), _Q_FRD_FLU
+    )
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
     return x, y, z, w
 
 
