@@ -151,6 +151,7 @@ def heading_and_flight_path(v: Vec3) -> tuple[float, float]:
 
 
 # ENU ← NED: swap x/y, flip z (a rotation of π about (1, 1, 0)/√2); FRD ← FLU: π about x.
+SCENE_EVERY = 5  # scene updates at a fifth of the frame rate (2 Hz at the default 10 Hz)
 _Q_ENU_NED = (0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0)
 _Q_FRD_FLU = (0.0, 1.0, 0.0, 0.0)
 
@@ -474,14 +475,18 @@ class FoxgloveWriter:
             log_time_ns,
             frame_transforms(vehicles, log_time_ns),
         )
-        scene = scene_update(
-            vehicles,
-            log_time_ns,
-            obstacles=self._obstacles,
-            slots=self._slots(t),
-            trails=trails,
-        )
-        self._put(scene_topic(self.swarm), SCENE_UPDATE, log_time_ns, scene)
+        # The scene (obstacles, slots, trails; vehicles are frame-locked to their tf frames,
+        # so they move at the full rate) is redrawn every SCENE_EVERY frames: it is the
+        # costly message, and world-fixed things change slowly.
+        if self.frames % SCENE_EVERY == 0:
+            scene = scene_update(
+                vehicles,
+                log_time_ns,
+                obstacles=self._obstacles,
+                slots=self._slots(t),
+                trails=trails,
+            )
+            self._put(scene_topic(self.swarm), SCENE_UPDATE, log_time_ns, scene)
         for s in vehicles:
             fix = location_fix(s, log_time_ns, self.home)
             self._put(fix_topic(self.swarm, s.sysid), LOCATION_FIX, log_time_ns, fix)
