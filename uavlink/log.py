@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgspec
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from uavlink import __version__
@@ -76,6 +77,11 @@ def end_chunk(writer: Writer) -> None:
     writer._Writer__flush()  # type: ignore[attr-defined]
 
 
+# Message record: opcode, content length, channel id, sequence, log time, publish time.
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_OPCODE_MESSAGE = 0x05
+
+
 class LogWriter:
     """Writes one run's MCAP file. Channels are registered on first use of a topic.
 
@@ -98,6 +104,7 @@ class LogWriter:
         self._sequence: dict[int, int] = {}
         self.message_count = 0
         self._closed = False
+        self._fast = self._fast_path()
 
     def schema(self, name: str, encoding: str, data: bytes) -> int:
         """Id of a schema, registered on first use of ``name``."""
@@ -145,6 +152,10 @@ class LogWriter:
         """One message with absolute times (ns) on a registered channel."""
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + 1
+        self.message_count += 1
+        if self._fast is not None:
+            self._fast(channel_id, log_time_ns, publish_time_ns, data, seq)
+            return
         self._writer.add_message(
             channel_id=channel_id,
             log_time=log_time_ns,
@@ -152,7 +163,51 @@ class LogWriter:
             publish_time=publish_time_ns,
             sequence=seq,
         )
-        self.message_count += 1
+
+    def _fast_path(self) -> Any:
+        """``Writer.add_message`` without its per-field record building, or None.
+
+        The mcap writer builds every Message record field by field (about 9 µs a message
+        in Python); this packs the record header with one ``struct`` call into the open
+        chunk and keeps the writer's statistics, message indexes and chunking exactly as
+        ``add_message`` does. It uses the writer's private state (checked against mcap
+        1.6): if that is not there, messages go through ``add_message``.
+        """
+        writer = self._writer
+        stats = getattr(writer, "_Writer__statistics", None)
+        builder = getattr(writer, "_Writer__chunk_builder", None)
+        finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
+        if stats is None or builder is None or finalize is None:
+            return None
+        if not hasattr(builder, "record_writer") or not hasattr(builder.record_writer, "_buffer"):
+            return None
+        header = _MESSAGE_HEADER.pack
+        counts = stats.channel_message_counts
+
+        def add(channel_id: int, log_time: int, publish_time: int, data: bytes, seq: int) -> None:
+            if stats.message_count == 0 or log_time < stats.message_start_time:
+                stats.message_start_time = log_time
+            stats.message_end_time = max(stats.message_end_time, log_time)
+            counts[channel_id] += 1
+            stats.message_count += 1
+            if builder.num_messages == 0 or log_time < builder.message_start_time:
+                builder.message_start_time = log_time
+            builder.message_end_time = max(builder.message_end_time, log_time)
+            index = builder.message_indices.get(channel_id)
+            if index is None:
+                index = builder.message_indices[channel_id] = MessageIndex(
+                    channel_id=channel_id, records=[]
+                )
+            buffer = builder.record_writer._buffer
+            index.records.append((log_time, buffer.tell()))
+            builder.num_messages += 1
+            buffer.write(
+                header(_OPCODE_MESSAGE, 22 + len(data), channel_id, seq, log_time, publish_time)
+            )
+            buffer.write(data)
+            finalize()
+
+        return add
 
     def write_raw(
         self, channel_id: int, t_s: float, data: bytes, publish_time_ns: int | None = None
