@@ -489,16 +489,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m ground record", description="record a live swarm to MCAP"
+    from uavlink.cli import process_main
+
+    return process_main(
+        "python -m ground record", "record a live swarm to MCAP", configure, run, argv
     )
-    configure(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except UserError as exc:
-        print(f"record: error: {exc}", file=sys.stderr)
-        return exc.exit_status
 
 
 if __name__ == "__main__":

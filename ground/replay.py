@@ -741,13 +741,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ground replay", description=__doc__)
-    configure(parser)
-    try:
-        return run(parser.parse_args(argv))
-    except UserError as exc:
-        print(f"replay: error: {exc}", file=sys.stderr)
-        return exc.exit_status
+    from uavlink.cli import process_main
+
+    return process_main("python -m ground replay", __doc__ or "", configure, run, argv)
 
 
 if __name__ == "__main__":

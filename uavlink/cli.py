@@ -10,12 +10,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from uavlink import __version__
 from uavlink.errors import UserError
 
-__all__ = ["COMMANDS", "main"]
+__all__ = ["COMMANDS", "main", "process_main"]
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -58,6 +58,25 @@ def _build_parser(selected: str | None) -> argparse.ArgumentParser:
         if name == selected:
             importlib.import_module(module_name).configure(sub_parser)
     return parser
+
+
+def process_main(
+    prog: str,
+    description: str,
+    configure: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace], int],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """``main(argv) -> int`` of a process module (``python -m vehicles``, ``python -m ground``):
+    parse, run, and turn a :class:`UserError` into one line and its exit status."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    configure(parser)
+    args = parser.parse_args(argv)
+    try:
+        return int(run(args))
+    except UserError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return exc.exit_status
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -689,14 +689,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="uavlink agent", description=__doc__.splitlines()[0])
-    configure(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except UserError as exc:
-        print(f"uavlink agent: error: {exc}", file=sys.stderr)
-        return 2
+    from uavlink.cli import process_main
+
+    return process_main("uavlink agent", __doc__.splitlines()[0], configure, run, argv)
 
 
 if __name__ == "__main__":

@@ -509,17 +509,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m vehicles vehicle",
-        description="one SITL vehicle behind a MAVLink 2 endpoint",
+    from uavlink.cli import process_main
+
+    return process_main(
+        "python -m vehicles vehicle",
+        "one SITL vehicle behind a MAVLink 2 endpoint",
+        configure,
+        run,
+        argv,
     )
-    configure(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except UserError as exc:
-        print(f"vehicle: error: {exc}", file=sys.stderr)
-        return exc.exit_status
 
 
 if __name__ == "__main__":
