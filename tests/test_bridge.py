@@ -256,8 +256,8 @@ def test_live_swarm_through_the_bridge(tmp_path: Path) -> None:
                 "ground", "--bridge-only", "--gcs", f"udp:127.0.0.1:{remote_client.port}",
                 "--swarm", handles.swarm, "--zenoh-connect", handles.zenoh_endpoint,
             ], log_dir))  # fmt: skip
-        if tick % 50 == 0 and threads[0].is_alive():
-            time.sleep(0.05)  # leave the GCS exchange some wall time per simulated second
+        if tick == 100:  # hold the clock (vehicles and agents keep serving MAVLink) until
+            threads[0].join(timeout=120.0)  # the GCS exchange is over, however loaded the machine
 
     sc = load_scenario("paper-fig3").replace(duration_s=20.0)
     try:

@@ -409,6 +409,16 @@ class Agent:
             raise UserError(
                 f"vehicle {self.sysid} refused a LOCAL_POSITION_NED interval of {period_us} µs ({result})"
             )
+        # The start state: a vehicle waiting for tick 0 streams nothing, so ask for it.
+        start = link.wait_position(0, 0.0)
+        deadline = time.monotonic() + cfg.setup_timeout_s
+        while start is None and time.monotonic() < deadline and not stop.is_set():
+            link.send(link.codec.command_long_encode(
+                self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0, 0, 0, 0, 0, 0,
+            ))  # fmt: skip
+            with link.cond:
+                link.cond.wait_for(lambda: bool(link.telemetry.positions), timeout=0.5)
+                start = next(iter(link.telemetry.positions.values()), None)
         core = AgentCore(cfg.scenario, self.sysid, airframe)
         with self.lock:
             self.core = core
