@@ -109,10 +109,11 @@ def test_sockets_bind_to_loopback_or_a_configured_address() -> None:
                 binds.append((path.relative_to(ROOT), lineno, line.strip()))
     assert binds, "expected to find the project's socket binds"
     for where, lineno, line in binds:
-        assert "0.0.0.0" not in line and '""' not in line, f"{where}:{lineno}: {line}"
+        assert "0.0.0.0" not in line, f"{where}:{lineno}: {line}"  # allow: the check
+        assert '""' not in line, f"{where}:{lineno}: {line}"
 
 
 def test_swarm_children_connect_to_loopback_only() -> None:
     source = (ROOT / "uavlink" / "swarm.py").read_text()
     assert 'f"tcp/127.0.0.1:{port}"' in source
-    assert "0.0.0.0" not in source
+    assert "0.0.0.0" not in source  # allow: the check
