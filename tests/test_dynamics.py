@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from maths_helpers import random_states
 
 from uavlink.airframe import Airframe, airframe_presets, load_airframe
 from uavlink.dynamics import G, air_density, derivative, drag, level_trim, limit_inputs, step
@@ -110,10 +111,7 @@ def test_airframe_presets_validate() -> None:
 def test_step_is_batched_like_one_by_one() -> None:
     rng = np.random.default_rng(3)
     n = 16
-    state = np.column_stack([
-        rng.uniform(-1e3, 1e3, n), rng.uniform(-1e3, 1e3, n), rng.uniform(2e3, 4e3, n),
-        rng.uniform(90, 190, n), rng.uniform(-3, 3, n), rng.uniform(-0.2, 0.2, n),
-    ])  # fmt: skip
+    state = random_states(rng, n)
     inputs = np.column_stack(
         [rng.uniform(-1, 1, n), rng.uniform(2e3, 1e4, n), rng.uniform(0, 5e3, n)]
     )
@@ -128,10 +126,7 @@ def test_cartesian_integrator_matches_rk4_of_eqs_1_to_6() -> None:
     """step() integrates Eqs. 1–6 in Cartesian form; RK4 on the angle form agrees."""
     rng = np.random.default_rng(11)
     n = 20
-    state = np.column_stack([
-        rng.uniform(-1e3, 1e3, n), rng.uniform(-1e3, 1e3, n), rng.uniform(2e3, 4e3, n),
-        rng.uniform(90, 190, n), rng.uniform(-3, 3, n), rng.uniform(-0.3, 0.3, n),
-    ])  # fmt: skip
+    state = random_states(rng, n, gamma_max=0.3)
     inputs = np.column_stack(
         [rng.uniform(-1, 1, n), rng.uniform(2e3, 1.5e4, n), rng.uniform(0, 5e3, n)]
     )

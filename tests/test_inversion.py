@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from maths_helpers import random_states
 
 from uavlink.airframe import load_airframe
 from uavlink.dynamics import CHI, GAMMA, G, V, derivative, drag
@@ -163,10 +164,7 @@ def test_attitude_reports_bank_as_roll_and_heading_as_yaw() -> None:
 def test_inversion_is_batched_like_one_by_one() -> None:
     rng = np.random.default_rng(5)
     n = 32
-    s = np.column_stack([
-        rng.uniform(-1e3, 1e3, n), rng.uniform(-1e3, 1e3, n), rng.uniform(2e3, 4e3, n),
-        rng.uniform(90, 190, n), rng.uniform(-3, 3, n), rng.uniform(-0.2, 0.2, n),
-    ])  # fmt: skip
+    s = random_states(rng, n)
     u = rng.normal(0, 30, (n, 3))
     batched = invert(u, s, AF)
     for i in range(n):

@@ -26,6 +26,7 @@ from uavlink.inversion import attitude_setpoint
 from uavlink.mavlink import EndpointConfig, VehicleEndpoint
 from uavlink.mavlink_params import VehicleSettings
 from uavlink.mavlink_states import Mode
+from uavlink.procs import free_udp_base
 from vehicles.sim import VehicleSim
 
 REPO = Path(__file__).resolve().parents[1]
@@ -155,21 +156,7 @@ def free_udp_port() -> int:
 
 def free_port_base(count: int) -> int:
     """A base such that base+1 .. base+count are free UDP ports on loopback right now."""
-    for _ in range(50):
-        base = free_udp_port() - 1
-        socks = []
-        try:
-            for i in range(1, count + 1):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
+    return free_udp_base(range(1, count + 1))
 
 
 class VehicleProcess:
