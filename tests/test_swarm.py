@@ -216,10 +216,9 @@ def test_stopping_a_vehicle_makes_its_agent_report_a_lost_link(tmp_path: Path) -
     assert any(r.startswith("vehicle 3") for r in result.lost)
 
 
-def test_realtime_run_publishes_every_tick_and_counts_deadline_misses(tmp_path: Path) -> None:
+def test_realtime_run_publishes_every_tick_and_loses_no_state(tmp_path: Path) -> None:
     path, result = _fly(tmp_path, "realtime", duration=4.0, realtime=True, speed=5.0)
     assert result.clock.ticks_published == 201
-    assert result.clock.deadline_misses >= 0
     for sysid in (1, 2, 3):  # real time: late ticks are counted, but no tick is skipped
         seqs = [json.loads(m.data)["seq"] for m in _by_kind(path)[(sysid, "state")]]
         assert seqs == list(range(201))
