@@ -17,6 +17,7 @@ import platform
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from uavlink.batch import BatchEngine
@@ -46,14 +47,31 @@ def ring_scenario(n: int, substeps: int = 2) -> Scenario:
     return parse_scenario("\n".join(lines), source="bench")
 
 
-def vectorised(n: int, seconds: float) -> tuple[float, int]:
+def vectorised(n: int, seconds: float, windows: int = 5) -> tuple[float, float, int]:
+    """Median and best vehicle-steps/s over ``windows`` windows of ``seconds / windows``.
+
+    Windows, because this machine's two virtual cores are shared with the host: a single
+    average mixes in whatever time was stolen meanwhile (reported by :func:`steal`)."""
     engine = BatchEngine(ring_scenario(n))
-    engine.advance(30)  # past the first delayed samples, warm caches
-    ticks, started = 0, time.perf_counter()
-    while time.perf_counter() - started < seconds or ticks < 3:
-        engine.advance(5)
-        ticks += 5
-    return n * ticks / (time.perf_counter() - started), ticks
+    engine.advance(30)  # past the first delayed samples; compiles (or loads) the kernel
+    rates, ticks = [], 0
+    for _ in range(windows):
+        done, started = 0, time.perf_counter()
+        while time.perf_counter() - started < seconds / windows or done < 3:
+            engine.advance(5)
+            done += 5
+        rates.append(n * done / (time.perf_counter() - started))
+        ticks += done
+    return float(np.median(rates)), max(rates), ticks
+
+
+def steal() -> tuple[int, int]:
+    """(steal, total) CPU jiffies from /proc/stat: time the host took from this VM."""
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return (fields[7] if len(fields) > 7 else 0), sum(fields)
 
 
 def per_vehicle_loop(n: int, seconds: float) -> tuple[float, int]:
@@ -90,18 +108,26 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="bench/results/batch.json")
     parser.add_argument("--sizes", default="3,100,1000,10000")
-    parser.add_argument("--seconds", type=float, default=3.0, help="measuring time per figure")
+    parser.add_argument("--seconds", type=float, default=5.0, help="measuring time per figure")
     args = parser.parse_args()
     rows = []
-    print(f"{'N':>7} {'vectorised steps/s':>20} {'per-vehicle loop':>18} {'speed-up':>9}")
+    print(
+        f"{'N':>7} {'batch engine steps/s':>21} {'(best window)':>14} {'per-vehicle loop':>17} {'speed-up':>9}"
+    )
+    steal0 = steal()
     for n in (int(s) for s in args.sizes.split(",")):
-        fast, ticks = vectorised(n, args.seconds)
+        fast, best, ticks = vectorised(n, args.seconds)
         slow, steps = per_vehicle_loop(n, min(args.seconds, 2.0))
-        rows.append({"n": n, "vectorised_vehicle_steps_per_s": fast, "ticks": ticks,
-                     "per_vehicle_loop_vehicle_steps_per_s": slow, "loop_steps": steps, "speedup": fast / slow})  # fmt: skip
-        print(f"{n:>7} {fast:>20,.0f} {slow:>18,.0f} {fast / slow:>8.1f}x")
+        rows.append({"n": n, "vectorised_vehicle_steps_per_s": fast, "best_window_vehicle_steps_per_s": best,
+                     "ticks": ticks, "per_vehicle_loop_vehicle_steps_per_s": slow, "loop_steps": steps,
+                     "speedup": fast / slow})  # fmt: skip
+        print(f"{n:>7} {fast:>21,.0f} {best:>14,.0f} {slow:>17,.0f} {fast / slow:>8.0f}x")
+    steal1 = steal()
+    stolen = (steal1[0] - steal0[0]) / max(1, steal1[1] - steal0[1])
+    print(f"CPU time stolen by the host during the run: {stolen:.1%}")
     result = {
         "benchmark": "batch", "unit": "vehicle control ticks per second (2 RK4 sub-steps each)",
+        "figure": "median of 5 windows", "cpu_stolen_fraction": stolen, "numba_threads": numba.get_num_threads(),
         "target_at_10000": 1_000_000, "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
         "numpy": np.__version__, "processor": platform.machine()}, "results": rows,
     }  # fmt: skip

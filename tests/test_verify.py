@@ -11,7 +11,7 @@ from uavlink.batch import run_batch
 from uavlink.cli import main
 from uavlink.keys import parse_key
 from uavlink.log import LogWriter, read_messages, read_metadata, scan_log
-from uavlink.scenario import load_scenario
+from uavlink.scenario import load_scenario, parse_scenario
 from uavlink.verify import compare_scenario, verify_log
 
 SECONDS = 6.0
@@ -20,7 +20,10 @@ SECONDS = 6.0
 @pytest.fixture(scope="module")
 def batch_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("verify") / "fig3.mcap"
-    run_batch(load_scenario("paper-fig3").replace(duration_s=SECONDS), str(path))
+    # paper-fig3 with its line commanded at 3 s: the log holds a reconfiguration.
+    text = load_scenario("paper-fig3").text.replace("t_s = 120.0", "t_s = 3.0")
+    assert "t_s = 3.0" in text
+    run_batch(parse_scenario(text, "fig3-short").replace(duration_s=SECONDS), str(path))
     return path
 
 

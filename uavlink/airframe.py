@@ -7,9 +7,9 @@ import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
-from typing import Any
+from typing import Any, Protocol
 
-__all__ = ["Airframe", "airframe_presets", "load_airframe"]
+__all__ = ["Airframe", "AirframeParams", "airframe_presets", "load_airframe"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,6 +55,37 @@ class Airframe:
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls) if f.name != "description")
+
+
+class AirframeParams(Protocol):
+    """The numeric parameters the scalar kernels (:mod:`uavlink.single`) read: an
+    :class:`Airframe`, or the plain tuple :class:`uavlink.kernels.AirframeConstants` that
+    compiled code takes."""
+
+    @property
+    def mass_kg(self) -> float: ...
+    @property
+    def wing_area_m2(self) -> float: ...
+    @property
+    def lift_slope_per_rad(self) -> float: ...
+    @property
+    def cl_max(self) -> float: ...
+    @property
+    def cd0(self) -> float: ...
+    @property
+    def induced_drag_k(self) -> float: ...
+    @property
+    def thrust_max_n(self) -> float: ...
+    @property
+    def bank_max_rad(self) -> float: ...
+    @property
+    def load_factor_max(self) -> float: ...
+    @property
+    def speed_min_mps(self) -> float: ...
+    @property
+    def speed_max_mps(self) -> float: ...
+    @property
+    def flight_path_max_rad(self) -> float: ...
 
 
 def airframe_presets() -> dict[str, Airframe]:

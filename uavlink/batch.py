@@ -16,11 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uavlink.control import ControlOutput, NeighbourSamples, formation_law
+from uavlink.control import row_norm
 from uavlink.delay import DelayBuffer, LinkDelays, choose_samples, link_keys
-from uavlink.dynamics import step, velocity
 from uavlink.foxglove import FoxgloveWriter
-from uavlink.inversion import Saturation, invert
+from uavlink.inversion import Saturation
 from uavlink.keys import key, vehicle_key
 from uavlink.log import LogWriter, run_metadata
 from uavlink.messages import Control, FormationCommand, Link, LinkSample, Obstacles, Sphere, State
@@ -56,7 +55,7 @@ class BatchEngine:
         sc = scenario
         self.ids = np.array(sc.vehicle_ids, dtype=np.int64)
         n = len(self.ids)
-        self.state = sc.initial_states()
+        self.state = np.ascontiguousarray(sc.initial_states(), dtype=np.float64)
         self.dt = sc.period_ms / 1000.0
         if sc.gains.collision_scope == "all":
             full = np.ones((n, n), dtype=np.int64) - np.eye(n, dtype=np.int64)
@@ -77,8 +76,27 @@ class BatchEngine:
         )
         self.obstacle_r = np.array([o.radius_m for o in sc.obstacles], dtype=np.float64)
         self.formation_index = -1
+        self._command_t0 = 0.0
+        self._command_p0, self._command_v0 = sc.reference(0.0)
         self.offsets = np.zeros((n, 3))
         self.desired_m = np.zeros(len(self.receiver))
+        # The compiled tick (uavlink.kernels; numba is imported here, not at CLI start-up).
+        # Links are sorted by receiver (topology.links is row-major): vehicle i's are
+        # _link_start[i]:_link_start[i + 1].
+        from uavlink import kernels
+
+        self._kernels = kernels
+        self._link_start = np.searchsorted(self.receiver, np.arange(n + 1)).astype(np.int64)
+        self._link_offsets = np.zeros((len(self.receiver), 3))
+        self._law = kernels.LawConstants.of(sc.gains)
+        self._airframe = kernels.AirframeConstants.of(sc.airframe)
+        self._law_out = np.zeros((n, 4, 3))  # u, u_G, u_O, u_R per vehicle
+        self._inputs = np.zeros((n, 3))
+        self._achieved = np.zeros((n, 3))
+        self._flags = np.zeros(n, dtype=np.int64)
+        self._vel = np.zeros((n, 3))
+        self._trig = np.zeros((n, 4))  # single.axes_trig of the state (kernels.control_tick)
+        self._vel_of: FloatArray | None = None  # the state self._vel belongs to
         self.u0 = np.zeros(3)
         self.tick = 0
         self.saturated_samples = 0
@@ -94,12 +112,18 @@ class BatchEngine:
             return
         self.formation_index = due
         item = sc.schedule[due]
-        self.offsets = sc.formation_offsets(item.formation)
-        self.desired_m = np.linalg.norm(
-            self.offsets[self.receiver] - self.offsets[self.sender], axis=1
-        )
+        self.offsets = np.ascontiguousarray(sc.formation_offsets(item.formation), dtype=np.float64)
+        self._link_offsets = self.offsets[self.sender]
+        # d_ij as formation_law computes it when not given (so uavlink verify, which leaves
+        # it to the law, reproduces u bit for bit).
+        self.desired_m = row_norm(self._link_offsets - self.offsets[self.receiver])
+        # The command carries p_0 at its start time; p_0(t) is extrapolated from it, as an
+        # agent does (agent_core), not from the scenario's t = 0 (which differs in the
+        # last bits once t_start > 0).
+        self._command_t0 = item.t_s
+        self._command_p0, self._command_v0 = sc.reference(item.t_s)
         if self.log is not None:
-            p0, v0 = sc.reference(item.t_s)
+            p0, v0 = self._command_p0, self._command_v0
             frame = sc.formations[item.formation].offsets_m
             cmd = FormationCommand(
                 id=due + 1,
@@ -127,7 +151,7 @@ class BatchEngine:
             if progress is not None:
                 progress(self.tick, total)
         if self.log is not None:
-            self._log_state(self.tick, self.tick * self.dt, velocity(self.state))
+            self._log_state(self.tick, self.tick * self.dt, self._velocity())
             self._foxglove().finish()
         return BatchResult(
             final_state=self.state,
@@ -144,7 +168,7 @@ class BatchEngine:
         for _ in range(ticks):
             k = self.tick
             t = k * sc.period_ms / 1000.0
-            vel = velocity(self.state)
+            vel = self._velocity()
             self.buffer.push(k, np.concatenate([self.state[:, :3], vel], axis=1))
             if log is not None:
                 self._log_state(k, t, vel)
@@ -153,31 +177,36 @@ class BatchEngine:
             choice = choose_samples(
                 k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest
             )
-            samples = self.buffer.gather(choice.sample_tick, self.sender)
-            has = (choice.sample_tick >= 0).astype(np.float64)
-            neighbours = NeighbourSamples(
-                receiver=self.receiver,
-                p=samples[:, :3],
-                v=samples[:, 3:],
-                offsets=self.offsets[self.sender],
-                consensus=self.consensus_w * has,
-                collision=self.collision_w * has,
-                age_s=((k - choice.sample_tick) * self.dt).astype(np.float64),
-                desired_m=self.desired_m,
-            )
-            p0, v0 = sc.reference(t)
-            out = formation_law(
-                self.state[:, :3], vel, self.offsets, p0, v0, self.u0, neighbours, sc.gains,
-                self.obstacle_c, self.obstacle_r,
+            v0 = self._command_v0
+            p0 = self._command_p0 + v0 * (t - self._command_t0)  # as AgentCore.step
+            # Fresh arrays: callers may hold the old ones.
+            new_state, new_vel = np.empty_like(self.state), np.empty_like(vel)
+            new_trig = np.empty_like(self._trig)
+            self._kernels.control_tick(
+                self.state, vel, self._trig, self.offsets, p0, v0, self.u0, self._link_start, self.sender,
+                self.buffer.data, choice.sample_tick, k, self.dt, self._link_offsets,
+                self.consensus_w, self.collision_w, self.desired_m, self._law, self.obstacle_c,
+                self.obstacle_r, self._airframe, sc.physics_substeps, self._law_out,
+                self._inputs, self._achieved, self._flags, new_state, new_vel, new_trig,
             )  # fmt: skip
-            inv = invert(out.u, self.state, sc.airframe)
-            flags = inv.saturation | out.limited
+            flags = self._flags
             self.saturated_samples += int(np.count_nonzero(flags))
             if log is not None:
-                self._log_control(k, t, out, inv.inputs, inv.achieved, flags)
+                self._log_control(k, t, self._law_out, self._inputs, self._achieved, flags)
                 self._log_links(k, t, tau, choice.sample_tick, choice.lost)
-            self.state = step(self.state, inv.inputs, self.dt, sc.airframe, sc.physics_substeps)
+            self.state = new_state
+            self._vel, self._trig, self._vel_of = new_vel, new_trig, new_state
             self.tick = k + 1
+
+    def _velocity(self) -> FloatArray:
+        """Eqs. 1–3 of the current state (the kernel's by-product, or computed afresh if
+        ``state`` was replaced from outside)."""
+        if self._vel_of is not self.state:
+            self._vel = np.empty((len(self.state), 3))
+            self._trig = np.empty((len(self.state), 4))
+            self._kernels.velocities(self.state, self._vel, self._trig)
+            self._vel_of = self.state
+        return self._vel
 
     # -- logging (per-vehicle payloads; only with a log) ------------------------------------
 
@@ -215,15 +244,13 @@ class BatchEngine:
         self,
         k: int,
         t: float,
-        out: ControlOutput,
+        law_out: FloatArray,
         inputs: FloatArray,
         achieved: FloatArray,
         flags: NDArray[np.int64],
     ) -> None:
         assert self.log is not None
-        u, u_g, u_o, u_r = (
-            np.asarray(getattr(out, name)).tolist() for name in ("u", "u_G", "u_O", "u_R")
-        )
+        u, u_g, u_o, u_r = (law_out[:, part].tolist() for part in range(4))
         ach = achieved.tolist()
         inp = inputs.tolist()
         fid = self.formation_index + 1

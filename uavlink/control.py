@@ -8,6 +8,7 @@ Interpretations of the paper are in docs/paper-notes.md and referenced by sectio
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ __all__ = [
     "formation_law",
     "limit_norm",
     "obstacle_field",
+    "row_norm",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -93,7 +95,7 @@ def formation_frame(v0: FloatArray) -> FloatArray:
 
 def limit_norm(vec: FloatArray, limit: float) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Scale rows of ``vec`` to a norm of at most ``limit``; also return which rows were."""
-    norm = _row_norm(vec)
+    norm = row_norm(vec)
     over = norm > limit
     scale = np.where(over, limit / np.where(over, norm, 1.0), 1.0)
     return vec * scale[:, None], over
@@ -123,8 +125,10 @@ def obstacle_field(
     e_g = to_goal / np.maximum(rho_g, _MIN_DISTANCE_M)[:, None]
     active = rho <= gains.rho0_m
     inv = np.where(active, 1.0 / rho - 1.0 / gains.rho0_m, 0.0)  # (N, M)
-    rg_n = rho_g[:, None] ** gains.n
-    rg_n1 = np.where(rho_g > _MIN_DISTANCE_M, rho_g, _MIN_DISTANCE_M)[:, None] ** (gains.n - 1.0)
+    rg_n = _power(rho_g, gains.n)[:, None]
+    rg_n1 = _power(np.where(rho_g > _MIN_DISTANCE_M, rho_g, _MIN_DISTANCE_M), gains.n - 1.0)[
+        :, None
+    ]
     rep1 = (gains.eta * inv * rg_n / rho**2)[..., None] * e
     rep2 = (0.5 * gains.n * gains.eta * inv**2 * rg_n1)[..., None] * e_g[:, None, :]
     return np.asarray((rep1 + rep2).sum(axis=1))
@@ -185,11 +189,11 @@ def formation_law(
 
     # Eq. 21 (corrected, DESIGN §4): −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
     rel = their_p - p[recv]
-    rho = np.maximum(_row_norm(rel), _MIN_DISTANCE_M)
+    rho = np.maximum(row_norm(rel), _MIN_DISTANCE_M)
     d_ij = (
         neighbours.desired_m
         if neighbours.desired_m is not None
-        else _row_norm(neighbours.offsets - offsets[recv])
+        else row_norm(neighbours.offsets - offsets[recv])
     )
     coeff = np.where(
         rho < gains.sigma_m, -gains.k1 * (rho - d_ij) * (rho - gains.sigma_m) / (rho * rho), 0.0
@@ -211,8 +215,19 @@ def formation_law(
     return ControlOutput(u=nav + collision + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
 
 
-def _row_norm(vec: FloatArray) -> FloatArray:
-    return np.sqrt(np.einsum("ij,ij->i", vec, vec))
+def _power(x: FloatArray, exponent: float) -> FloatArray:
+    """``x ** exponent`` by the C library's ``pow``, value by value: numpy's own (SIMD) power
+    and its ``sqrt``/``square`` shortcuts differ in the last bits from what the compiled law
+    of uavlink.kernels computes. Two values per vehicle, so the loop costs little."""
+    return np.fromiter((math.pow(value, exponent) for value in x.tolist()), np.float64, len(x))
+
+
+def row_norm(vec: FloatArray) -> FloatArray:
+    """Euclidean norm of each row of ``vec`` ``(N, 3)``, as the law computes distances."""
+    # Written out (not einsum, whose summation order is its own) so that the compiled
+    # per-vehicle law of uavlink.kernels can reproduce it bit for bit.
+    x, y, z = vec[:, 0], vec[:, 1], vec[:, 2]
+    return np.sqrt(x * x + y * y + z * z)
 
 
 def _sum_per_receiver(values: FloatArray, receiver: IntArray, n: int) -> FloatArray:

@@ -199,6 +199,11 @@ class DelayBuffer:
         self.newest = -1
 
     @property
+    def data(self) -> FloatArray:
+        """The ring ``(history, N, 6)``: tick ``s``'s samples are row ``s mod history``."""
+        return self._data
+
+    @property
     def oldest(self) -> int:
         return max(0, self.newest - self._history + 1)
 

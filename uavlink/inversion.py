@@ -103,6 +103,10 @@ def acceleration(state: FloatArray, inputs: FloatArray, airframe: Airframe) -> F
     return accel
 
 
+def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
 def invert(u: FloatArray, state: FloatArray, airframe: Airframe) -> Inversion:
     """Eqs. 8–10: inputs ``[φ, L, T]`` that realise the acceleration ``u`` ``(N, 3)``.
 
@@ -117,9 +121,11 @@ def invert(u: FloatArray, state: FloatArray, airframe: Airframe) -> Inversion:
     e_v, e_chi, e_gamma = wind_axes(state[:, CHI], gamma)
     a = u.copy()
     a[:, 2] += G  # a = u + g ẑ
-    a_v = np.einsum("ij,ij->i", a, e_v)
-    a_chi = np.einsum("ij,ij->i", a, e_chi)
-    a_gamma = np.einsum("ij,ij->i", a, e_gamma)
+    # Dot products written out in the scalar kernels' order (uavlink.single.invert): einsum
+    # sums in its own order, which can flip the sign of a zero a_χ and so of φ = ±π.
+    a_v = _dot(a, e_v)
+    a_chi = _dot(a, e_chi)
+    a_gamma = _dot(a, e_gamma)
     flags = np.zeros(len(u), dtype=np.int64)
     tau = ENVELOPE_TIME_CONSTANT_S
 

@@ -23,7 +23,7 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
-from uavlink.airframe import Airframe
+from uavlink.airframe import AirframeParams
 from uavlink.dynamics import (
     _ISA_EXPONENT,
     _LAPSE_K_PER_M,
@@ -45,6 +45,7 @@ __all__ = [
     "air_density",
     "aoa_from_lift",
     "attitude_setpoint",
+    "axes_trig",
     "bank_and_aoa",
     "derivative",
     "drag",
@@ -52,13 +53,16 @@ __all__ = [
     "euler_from_quaternion",
     "inputs_from_attitude_setpoint",
     "invert",
+    "invert_from_trig",
     "level_trim",
     "lift_from_aoa",
     "lift_max",
     "limit_inputs",
     "quaternion_multiply",
     "step",
+    "step_from_velocity",
     "velocity",
+    "velocity_from_trig",
     "wind_quaternion",
     "wrap_angle",
 ]
@@ -67,6 +71,7 @@ State = tuple[float, float, float, float, float, float]
 Inputs = tuple[float, float, float]
 Vec3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
+Trig = tuple[float, float, float, float]  # cos χ, sin χ, cos γ, sin γ
 
 _DENSITY_SLOPE = _LAPSE_K_PER_M / _T0_K
 _DENSITY_EXPONENT = _ISA_EXPONENT - 1.0
@@ -80,6 +85,13 @@ _LIFT_CL_MAX = int(Saturation.LIFT_CL_MAX)
 _LOAD_FACTOR = int(Saturation.LOAD_FACTOR)
 _THRUST_MAX = int(Saturation.THRUST_MAX)
 _THRUST_MIN = int(Saturation.THRUST_MIN)
+
+
+def _hypot(x: float, y: float) -> float:
+    """``√(x² + y²)``: CPython's ``math.hypot`` is its own (more exact) algorithm, which
+    compiled code (uavlink.kernels) does not reproduce; this form it does, bit for bit.
+    No overflow concern at flight magnitudes."""
+    return math.sqrt(x * x + y * y)
 
 
 def _clip(value: float, low: float, high: float) -> float:
@@ -101,19 +113,19 @@ def dynamic_pressure(altitude_m: float, speed_mps: float) -> float:
     return 0.5 * air_density(altitude_m) * speed_mps * speed_mps
 
 
-def drag(altitude_m: float, speed_mps: float, lift_n: float, airframe: Airframe) -> float:
+def drag(altitude_m: float, speed_mps: float, lift_n: float, airframe: AirframeParams) -> float:
     """Drag polar ``D = q̄ S (C_D0 + K C_L²)`` with ``C_L = L / (q̄ S)``, in N."""
     qs = dynamic_pressure(altitude_m, max(speed_mps, _MIN_SPEED_MPS)) * airframe.wing_area_m2
     return qs * airframe.cd0 + airframe.induced_drag_k * lift_n * lift_n / qs
 
 
-def lift_max(altitude_m: float, speed_mps: float, airframe: Airframe) -> float:
+def lift_max(altitude_m: float, speed_mps: float, airframe: AirframeParams) -> float:
     """Largest lift the airframe can make: min(q̄ S C_L,max, n_max m g), in N."""
     aero = dynamic_pressure(altitude_m, speed_mps) * airframe.wing_area_m2 * airframe.cl_max
     return min(aero, airframe.load_factor_max * airframe.mass_kg * G)
 
 
-def level_trim(state: Sequence[float], airframe: Airframe) -> Inputs:
+def level_trim(state: Sequence[float], airframe: AirframeParams) -> Inputs:
     """Inputs ``(0, m g cos γ, D + m g sin γ)`` that hold the current V, χ, γ."""
     m = airframe.mass_kg
     gamma = state[5]
@@ -122,7 +134,9 @@ def level_trim(state: Sequence[float], airframe: Airframe) -> Inputs:
     return 0.0, lift, _clip(thrust, 0.0, airframe.thrust_max_n)
 
 
-def limit_inputs(state: Sequence[float], inputs: Sequence[float], airframe: Airframe) -> Inputs:
+def limit_inputs(
+    state: Sequence[float], inputs: Sequence[float], airframe: AirframeParams
+) -> Inputs:
     """Clamp ``(φ, L, T)`` to what the airframe can do at ``state``; a non-finite input
     becomes the level-flight trim's value (``dynamics.limit_inputs``)."""
     phi, lift, thrust = inputs[0], inputs[1], inputs[2]
@@ -139,7 +153,7 @@ def limit_inputs(state: Sequence[float], inputs: Sequence[float], airframe: Airf
     )
 
 
-def derivative(state: Sequence[float], inputs: Sequence[float], airframe: Airframe) -> State:
+def derivative(state: Sequence[float], inputs: Sequence[float], airframe: AirframeParams) -> State:
     """Right-hand side of Eqs. 1–6 for held inputs (``dynamics.derivative``)."""
     speed = max(state[3], _MIN_SPEED_MPS)
     chi, gamma = state[4], state[5]
@@ -161,22 +175,30 @@ def derivative(state: Sequence[float], inputs: Sequence[float], airframe: Airfra
     )
 
 
+def axes_trig(state: Sequence[float]) -> Trig:
+    """``(cos χ, sin χ, cos γ, sin γ)`` of a state: all the trigonometry that the velocity
+    and the wind axes need. The ``*_from_trig`` forms below take it, so that a caller that
+    needs several of them (the batch engine) computes it once."""
+    chi, gamma = state[4], state[5]
+    return math.cos(chi), math.sin(chi), math.cos(gamma), math.sin(gamma)
+
+
 def velocity(state: Sequence[float]) -> Vec3:
     """Inertial velocity from ``(V, χ, γ)`` (Eqs. 1–3)."""
-    speed, chi, gamma = state[3], state[4], state[5]
-    cos_gamma = math.cos(gamma)
-    return (
-        speed * math.cos(chi) * cos_gamma,
-        speed * math.sin(chi) * cos_gamma,
-        speed * math.sin(gamma),
-    )
+    return velocity_from_trig(state[3], axes_trig(state))
+
+
+def velocity_from_trig(speed: float, trig: Trig) -> Vec3:
+    """Eqs. 1–3 from the speed and :func:`axes_trig`."""
+    cos_chi, sin_chi, cos_gamma, sin_gamma = trig
+    return (speed * cos_chi * cos_gamma, speed * sin_chi * cos_gamma, speed * sin_gamma)
 
 
 def step(
     state: Sequence[float],
     inputs: Sequence[float],
     dt_s: float,
-    airframe: Airframe,
+    airframe: AirframeParams,
     substeps: int = 1,
 ) -> State:
     """Advance by ``dt_s`` with inputs held, RK4 in ``substeps`` (``dynamics.step``).
@@ -186,6 +208,18 @@ def step(
     with the wind axes taken from ``v`` by square roots; ``(V, χ, γ)`` are recovered at the
     end (χ from atan2, in (−π, π]).
     """
+    return step_from_velocity(state, velocity(state), inputs, dt_s, airframe, substeps)
+
+
+def step_from_velocity(
+    state: Sequence[float],
+    vel: Sequence[float],
+    inputs: Sequence[float],
+    dt_s: float,
+    airframe: AirframeParams,
+    substeps: int = 1,
+) -> State:
+    """:func:`step` given ``vel = velocity(state)``, already computed."""
     if substeps < 1:
         raise ValueError("substeps must be >= 1")
     phi, lift, thrust = limit_inputs(state, inputs, airframe)
@@ -227,7 +261,7 @@ def step(
     half = 0.5 * h
     sixth = h / 6.0
     x, y, z = state[0], state[1], state[2]
-    vx, vy, vz = velocity(state)
+    vx, vy, vz = vel[0], vel[1], vel[2]
     for _ in range(substeps):
         a1x, a1y, a1z = accel(z, vx, vy, vz)
         v2x, v2y, v2z = vx + half * a1x, vy + half * a1y, vz + half * a1z
@@ -242,12 +276,12 @@ def step(
         vx = vx + sixth * (a1x + 2.0 * (a2x + a3x) + a4x)
         vy = vy + sixth * (a1y + 2.0 * (a2y + a3y) + a4y)
         vz = vz + sixth * (a1z + 2.0 * (a2z + a3z) + a4z)
-    horizontal = math.hypot(vx, vy)
+    horizontal = _hypot(vx, vy)
     return (
         x,
         y,
         z,
-        math.hypot(horizontal, vz),
+        _hypot(horizontal, vz),
         math.atan2(vy, vx),
         math.atan2(vz, horizontal),
     )
@@ -265,18 +299,24 @@ class Inversion(NamedTuple):
     achieved: Vec3
 
 
-def _wind_axes(chi: float, gamma: float) -> tuple[Vec3, Vec3, Vec3]:
-    cc, sc = math.cos(chi), math.sin(chi)
-    cg, sg = math.cos(gamma), math.sin(gamma)
+def _wind_axes(trig: Trig) -> tuple[Vec3, Vec3, Vec3]:
+    cc, sc, cg, sg = trig
     return (cc * cg, sc * cg, sg), (-sc, cc, 0.0), (-cc * sg, -sc * sg, cg)
 
 
-def acceleration(state: Sequence[float], inputs: Sequence[float], airframe: Airframe) -> Vec3:
+def acceleration(state: Sequence[float], inputs: Sequence[float], airframe: AirframeParams) -> Vec3:
     """Inertial acceleration ``p̈`` that inputs ``(φ, L, T)`` give (Eqs. 1–6, 7)."""
-    e_v, e_chi, e_gamma = _wind_axes(state[4], state[5])
-    m = airframe.mass_kg
+    e_v, e_chi, e_gamma = _wind_axes(axes_trig(state))
+    drag_n = drag(state[2], state[3], inputs[1], airframe)
+    return _acceleration(e_v, e_chi, e_gamma, inputs, drag_n, airframe.mass_kg)
+
+
+def _acceleration(
+    e_v: Vec3, e_chi: Vec3, e_gamma: Vec3, inputs: Sequence[float], drag_n: float, m: float
+) -> Vec3:
+    """Eq. 7 in the wind axes, given the drag of the lift ``inputs[1]``."""
     phi, lift, thrust = inputs[0], inputs[1], inputs[2]
-    along = (thrust - drag(state[2], state[3], lift, airframe)) / m
+    along = (thrust - drag_n) / m
     side = lift / m * math.sin(phi)
     normal = lift / m * math.cos(phi)
     return (
@@ -286,16 +326,23 @@ def acceleration(state: Sequence[float], inputs: Sequence[float], airframe: Airf
     )
 
 
-def invert(u: Sequence[float], state: Sequence[float], airframe: Airframe) -> Inversion:
+def invert(u: Sequence[float], state: Sequence[float], airframe: AirframeParams) -> Inversion:
     """Eqs. 8–10: inputs ``(φ, L, T)`` that realise the acceleration ``u`` (``inversion.invert``).
 
     Same limits in the same order, with the same flags: speed envelope, flight-path
     envelope (soft, time constant ``ENVELOPE_TIME_CONSTANT_S``), bank, lift (C_L,max /
     load factor), thrust.
     """
+    return invert_from_trig(u, state, axes_trig(state), airframe)
+
+
+def invert_from_trig(
+    u: Sequence[float], state: Sequence[float], trig: Trig, airframe: AirframeParams
+) -> Inversion:
+    """:func:`invert` given ``trig = axes_trig(state)``, already computed."""
     m = airframe.mass_kg
     speed, gamma, z = state[3], state[5], state[2]
-    e_v, e_chi, e_gamma = _wind_axes(state[4], gamma)
+    e_v, e_chi, e_gamma = _wind_axes(trig)
     a0, a1, a2 = u[0], u[1], u[2] + G  # a = u + g ẑ
     a_v = a0 * e_v[0] + a1 * e_v[1] + a2 * e_v[2]
     a_chi = a0 * e_chi[0] + a1 * e_chi[1] + a2 * e_chi[2]
@@ -327,7 +374,7 @@ def invert(u: Sequence[float], state: Sequence[float], airframe: Airframe) -> In
 
     # Eqs. 8–9 (atan2/hypot form), lift projected onto a clamped bank plane.
     phi = math.atan2(a_chi, a_gamma)
-    lift = m * math.hypot(a_chi, a_gamma)
+    lift = m * _hypot(a_chi, a_gamma)
     bank_max = airframe.bank_max_rad
     if abs(phi) > bank_max:
         phi = _clip(phi, -bank_max, bank_max)
@@ -342,7 +389,8 @@ def invert(u: Sequence[float], state: Sequence[float], airframe: Airframe) -> In
         lift = l_max
 
     # Eq. 10, with the drag of the lift actually commanded.
-    thrust = m * a_v + drag(z, speed, lift, airframe)
+    drag_n = drag(z, speed, lift, airframe)
+    thrust = m * a_v + drag_n
     if thrust > airframe.thrust_max_n:
         flags |= _THRUST_MAX
     if thrust < 0.0:
@@ -350,7 +398,8 @@ def invert(u: Sequence[float], state: Sequence[float], airframe: Airframe) -> In
     thrust = _clip(thrust, 0.0, airframe.thrust_max_n)
 
     inputs = (phi, lift, thrust)
-    return Inversion(inputs, flags, acceleration(state, inputs, airframe))
+    # The achieved acceleration (what acceleration() gives) from the axes and drag above.
+    return Inversion(inputs, flags, _acceleration(e_v, e_chi, e_gamma, inputs, drag_n, m))
 
 
 # --- attitude setpoint mapping (DESIGN §5) ---------------------------------------------------
@@ -404,21 +453,23 @@ def euler_from_quaternion(q: Sequence[float]) -> Vec3:
 
 
 def lift_from_aoa(
-    alpha_rad: float, altitude_m: float, speed_mps: float, airframe: Airframe
+    alpha_rad: float, altitude_m: float, speed_mps: float, airframe: AirframeParams
 ) -> float:
     """``L = q̄ S C_Lα α`` with ``0 ≤ C_L ≤ C_L,max``."""
     cl = _clip(airframe.lift_slope_per_rad * alpha_rad, 0.0, airframe.cl_max)
     return dynamic_pressure(altitude_m, speed_mps) * airframe.wing_area_m2 * cl
 
 
-def aoa_from_lift(lift_n: float, altitude_m: float, speed_mps: float, airframe: Airframe) -> float:
+def aoa_from_lift(
+    lift_n: float, altitude_m: float, speed_mps: float, airframe: AirframeParams
+) -> float:
     """``α = L / (q̄ S C_Lα)``, the inverse of :func:`lift_from_aoa` below ``C_L,max``."""
     qs = dynamic_pressure(altitude_m, max(speed_mps, 1.0)) * airframe.wing_area_m2
     return lift_n / (qs * airframe.lift_slope_per_rad)
 
 
 def attitude_setpoint(
-    state: Sequence[float], inputs: Sequence[float], airframe: Airframe
+    state: Sequence[float], inputs: Sequence[float], airframe: AirframeParams
 ) -> tuple[Quaternion, float]:
     """``(φ, L, T)`` → (body quaternion, thrust fraction) for SET_ATTITUDE_TARGET:
     ``q = q(χ, γ, φ) ⊗ q_y(α)`` (``inversion.attitude_setpoint``)."""
@@ -450,7 +501,7 @@ def bank_and_aoa(q: Sequence[float], chi: float, gamma: float) -> tuple[float, f
 
 
 def inputs_from_attitude_setpoint(
-    state: Sequence[float], q: Sequence[float], thrust_fraction: float, airframe: Airframe
+    state: Sequence[float], q: Sequence[float], thrust_fraction: float, airframe: AirframeParams
 ) -> Inputs:
     """The vehicle's side of DESIGN §5: (``q``, thrust ∈ [0, 1]) → ``(φ, L, T)`` (unclamped φ)."""
     phi, alpha = bank_and_aoa(q, state[4], state[5])

@@ -16,7 +16,9 @@ What "exact" means per engine (docs/verify.md):
   batch engine inverts from its integrator state ``(V, χ, γ)``, which the log does not
   carry; rebuilding it from the logged velocity (``hypot``/``atan2``) differs in the last
   bits. They are compared to a relative tolerance of :data:`BATCH_INVERSION_RTOL` of the
-  field's magnitude, and the largest difference seen is reported.
+  field's magnitude, but at least of its natural scale (g for ``u_achieved``, whose terms
+  of order g cancel in cruise; 1 rad for ``phi``; the weight for ``L`` and ``T``), and the
+  largest difference seen is reported.
 
 With another scenario (``--scenario FILE``) the same inputs go through that scenario's
 gains, law, delays and airframe (with the log's seed and vehicle ids) and the commanded
@@ -38,6 +40,7 @@ import numpy as np
 
 from uavlink.agent_core import AgentCore
 from uavlink.airframe import Airframe
+from uavlink.dynamics import G
 from uavlink.keys import parse_key
 from uavlink.log import LogError, read_messages, read_run_metadata, scan_log
 from uavlink.messages import FormationCommand, Obstacles, encode
@@ -344,10 +347,14 @@ def _replay(inputs: LogInputs, scenario: Scenario, airframe: Airframe) -> Any:
 
 
 def _compare_fields(
-    recorded: dict[str, Any], recomputed: dict[str, Any], rtol: float | None
+    recorded: dict[str, Any],
+    recomputed: dict[str, Any],
+    rtol: float | None,
+    floors: dict[str, float] | None = None,
 ) -> tuple[tuple[str, int | None, Any, Any] | None, float]:
     """First differing field (name, component, recorded, recomputed) and the largest
-    relative inversion-field difference seen (when those are compared to ``rtol``)."""
+    relative inversion-field difference seen (when those are compared to ``rtol``, relative
+    to the field's magnitude but at least ``floors[name]``)."""
     worst = 0.0
     names = [n for n in FIELD_ORDER if n in recorded or n in recomputed]
     names += [n for n in recorded if n not in names]
@@ -356,7 +363,7 @@ def _compare_fields(
         if a == b and type(a) is type(b):
             continue
         if rtol is not None and name in INVERSION_FIELDS:
-            rel = _relative_difference(a, b)
+            rel = _relative_difference(a, b, (floors or {}).get(name, 0.0))
             if rel is not None:
                 worst = max(worst, rel)
                 if rel <= rtol:
@@ -369,8 +376,9 @@ def _compare_fields(
     return None, worst
 
 
-def _relative_difference(a: Any, b: Any) -> float | None:
-    """``|a − b| / max(|a|, 1e-300)`` for numbers, or per vector (by the norm) for 3-lists."""
+def _relative_difference(a: Any, b: Any, floor: float = 0.0) -> float | None:
+    """``|a − b| / max(|a|, floor, 1e-300)`` for numbers, or per vector (by the norm) for
+    3-lists."""
     try:
         x = np.asarray(a, dtype=np.float64)
         y = np.asarray(b, dtype=np.float64)
@@ -378,7 +386,7 @@ def _relative_difference(a: Any, b: Any) -> float | None:
         return None
     if x.shape != y.shape or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         return None
-    scale = max(float(np.linalg.norm(x)), 1e-300)
+    scale = max(float(np.linalg.norm(x)), floor, 1e-300)
     return float(np.linalg.norm(x - y)) / scale
 
 
@@ -398,7 +406,8 @@ def verify_log(path: str | Path, inputs: LogInputs | None = None) -> VerifyResul
         result.inversion_rtol = BATCH_INVERSION_RTOL
         result.notes.append(
             f"{inputs.engine} log: u, u_G, u_O, u_R, ids and flags compared bit for bit; "
-            f"phi, L, T, u_achieved to a relative {BATCH_INVERSION_RTOL:g} "
+            f"phi, L, T, u_achieved to a relative {BATCH_INVERSION_RTOL:g} (of the value, at "
+            "least of g, 1 rad or the weight) "
             "(the engine inverts from its integrator state (V, chi, gamma), which the log "
             "does not carry; rebuilding it from p, v differs in the last bits)"
         )
@@ -406,6 +415,11 @@ def verify_log(path: str | Path, inputs: LogInputs | None = None) -> VerifyResul
     if unknown:
         result.notes.append(f"vehicles {unknown} are in the log but not in its scenario")
     period = sc.period_ms / 1000.0
+    # Scales below which an inversion field's difference counts against the scale, not the
+    # value: u_achieved is a sum of terms of order g (one is −g ẑ) that cancel in cruise;
+    # L and T are of the order of the weight; φ is an angle.
+    weight = sc.airframe.mass_kg * G
+    floors = {"u_achieved": G, "phi": 1.0, "L": weight, "T": weight}
     ticks = set()
     for rec in _replay(inputs, sc, airframe):
         ticks.add(rec.tick)
@@ -425,7 +439,7 @@ def verify_log(path: str | Path, inputs: LogInputs | None = None) -> VerifyResul
             result.unverifiable += 1
             continue
         result.compared += 1
-        diff, worst = _compare_fields(recorded, rec.control, result.inversion_rtol)
+        diff, worst = _compare_fields(recorded, rec.control, result.inversion_rtol, floors)
         result.max_inversion_rel_diff = max(result.max_inversion_rel_diff, worst)
         if diff is None:
             result.matched += 1

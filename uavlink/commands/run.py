@@ -94,6 +94,12 @@ def run(args: argparse.Namespace) -> int:
             progress.update(task, completed=tick, sim=f"t = {t:6.1f} / {scenario.duration_s:g} s")
 
         if args.engine == "batch":
+            from uavlink import kernels
+
+            if not kernels.is_cached() and not args.quiet:
+                err.print(
+                    "compiling the batch engine (once per install or change of its maths, about 10 s)"
+                )
             try:
                 result = run_batch(scenario, str(log_path), progress=on_progress)
             except OSError as exc:
