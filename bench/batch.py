@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from machine import cpu_steal, stolen_fraction
 
 from uavlink.batch import BatchEngine
 from uavlink.control import NeighbourSamples, formation_law
@@ -51,7 +52,7 @@ def vectorised(n: int, seconds: float, windows: int = 5) -> tuple[float, float, 
     """Median and best vehicle-steps/s over ``windows`` windows of ``seconds / windows``.
 
     Windows, because this machine's two virtual cores are shared with the host: a single
-    average mixes in whatever time was stolen meanwhile (reported by :func:`steal`)."""
+    average mixes in whatever time was stolen meanwhile (reported from ``/proc/stat``)."""
     engine = BatchEngine(ring_scenario(n))
     engine.advance(30)  # past the first delayed samples; compiles (or loads) the kernel
     rates, ticks = [], 0
@@ -63,15 +64,6 @@ def vectorised(n: int, seconds: float, windows: int = 5) -> tuple[float, float, 
         rates.append(n * done / (time.perf_counter() - started))
         ticks += done
     return float(np.median(rates)), max(rates), ticks
-
-
-def steal() -> tuple[int, int]:
-    """(steal, total) CPU jiffies from /proc/stat: time the host took from this VM."""
-    try:
-        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
-    except (OSError, ValueError):
-        return 0, 0
-    return (fields[7] if len(fields) > 7 else 0), sum(fields)
 
 
 def per_vehicle_loop(n: int, seconds: float) -> tuple[float, int]:
@@ -114,7 +106,7 @@ def main() -> int:
     print(
         f"{'N':>7} {'batch engine steps/s':>21} {'(best window)':>14} {'per-vehicle loop':>17} {'speed-up':>9}"
     )
-    steal0 = steal()
+    steal0 = cpu_steal()
     for n in (int(s) for s in args.sizes.split(",")):
         fast, best, ticks = vectorised(n, args.seconds)
         slow, steps = per_vehicle_loop(n, min(args.seconds, 2.0))
@@ -122,8 +114,8 @@ def main() -> int:
                      "ticks": ticks, "per_vehicle_loop_vehicle_steps_per_s": slow, "loop_steps": steps,
                      "speedup": fast / slow})  # fmt: skip
         print(f"{n:>7} {fast:>21,.0f} {best:>14,.0f} {slow:>17,.0f} {fast / slow:>8.0f}x")
-    steal1 = steal()
-    stolen = (steal1[0] - steal0[0]) / max(1, steal1[1] - steal0[1])
+    steal1 = cpu_steal()
+    stolen = stolen_fraction(steal0, steal1)
     print(f"CPU time stolen by the host during the run: {stolen:.1%}")
     result = {
         "benchmark": "batch", "unit": "vehicle control ticks per second (2 RK4 sub-steps each)",

@@ -1,9 +1,12 @@
 """Log benchmarks: recorder throughput without loss, replay --max, report on a long log.
 
 1. Recorder: a real `uavlink record` process behind a Zenoh router; this process
-   publishes `state` samples for 12 vehicles as fast as its blocking publishers allow;
-   the figure is messages per second from the first publication until the recorder has
-   written the last one, and loss is checked from the recorded sequence numbers.
+   publishes `state` samples for 12 vehicles (loss is checked from the recorded sequence
+   numbers). Burst: as fast as its blocking publishers allow; the figure is messages per
+   second from the first publication until the recorder took the last one (its receive
+   time, the log's publish_time). Sustained: paced at each of several rates for some
+   seconds; a rate is sustained if nothing is lost and the recorder's backlog when
+   publishing ends is under 0.1 s.
 2. Replay: `uavlink replay LOG --max` of a `paper-fig3` batch log (messages/s and the
    real-time factor).
 3. Report: `uavlink report --json` on a 10-minute, 12-vehicle batch log.
@@ -22,16 +25,21 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import cpu_steal, stolen_fraction
+
 from uavlink.batch import run_batch
 from uavlink.bus import ZenohOptions, declare_publisher, open_session, sim_time_attachment
 from uavlink.keys import vehicle_key
-from uavlink.log import read_messages
+from uavlink.log import read_messages, read_metadata
 from uavlink.messages import State, encode
 from uavlink.procs import Child, free_tcp_port
 from uavlink.scenario import load_scenario
 
 
-def recorder_throughput(messages: int, tmp: Path) -> dict:
+def recorder_throughput(messages: int, tmp: Path, rate: float | None = None) -> dict:
+    """Publish ``messages`` states of 12 vehicles back to back (``rate`` None: as fast as
+    the blocking publishers go) or paced at ``rate`` messages/s; then stop the recorder
+    and check, from the log, that every sequence number is there."""
     port = free_tcp_port()
     router = open_session(
         ZenohOptions(swarm="bench", listen=(f"tcp/127.0.0.1:{port}",), mode="router")
@@ -49,36 +57,68 @@ def recorder_throughput(messages: int, tmp: Path) -> dict:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"recorder did not start:\n{recorder.tail()}")
         pubs = [declare_publisher(client, vehicle_key(swarm, i, "state")) for i in range(1, 13)]
-        payloads = []
         per_vehicle = messages // 12
+        # Encoded beforehand: the figure is the recorder's, and the publisher shares the
+        # two cores with it.
+        payloads = [
+            [
+                (encode(State(sysid=i, seq=seq, t=seq * 0.02, p=[1.0 * seq, 2.0, 3000.0], v=[150.0, 0.0, 0.0])),
+                 sim_time_attachment(seq * 0.02))
+                for i in range(1, 13)
+            ]
+            for seq in range(per_vehicle)
+        ]  # fmt: skip
+        steal0 = cpu_steal()
         started = time.perf_counter()
-        for seq in range(per_vehicle):
-            t = seq * 0.02
-            for i, pub in enumerate(pubs, 1):
-                pub.put(
-                    encode(
-                        State(
-                            sysid=i, seq=seq, t=t, p=[1.0 * seq, 2.0, 3000.0], v=[150.0, 0.0, 0.0]
-                        )
-                    ),
-                    attachment=sim_time_attachment(t),
-                )
+        for seq, batch in enumerate(payloads):
+            if rate is not None:  # pace: seq's 12 messages are due at 12 seq / rate
+                ahead = started + 12 * seq / rate - time.perf_counter()
+                if ahead > 0.001:
+                    time.sleep(ahead)  # sleeping, not spinning: the recorder needs the CPU
+            for pub, (payload, attachment) in zip(pubs, batch, strict=True):
+                pub.put(payload, attachment=attachment)
         published_s = time.perf_counter() - started
+        last_published_ns = time.time_ns()
+        stolen = stolen_fraction(steal0, cpu_steal())
         del payloads
         recorder.signal(signal.SIGINT)
         recorder.wait(120)
-        total_s = time.perf_counter() - started  # includes the recorder draining and closing
     finally:
         client.close()
         router.close()
     seqs: dict[str, list[int]] = {}
+    last_written_ns = 0
     for msg in read_messages(log_path):
         if msg.topic.endswith("/state"):  # the recorder also derives Foxglove channels from them
             seqs.setdefault(msg.topic, []).append(json.loads(msg.data)["seq"])
+            # publish_time is the recorder's wall clock when its writer took the sample.
+            last_written_ns = max(last_written_ns, msg.publish_time_ns)
     lost = sum(per_vehicle - len(v) for v in seqs.values()) + per_vehicle * (12 - len(seqs))
     gaps = sum(1 for v in seqs.values() if v != list(range(per_vehicle)))
-    return {"messages": per_vehicle * 12, "publish_s": published_s, "publish_rate": per_vehicle * 12 / published_s,
-            "recorded_rate": per_vehicle * 12 / total_s, "lost": lost, "channels_with_gaps": gaps}  # fmt: skip
+    n = per_vehicle * 12
+    writer_cpu_s = float(
+        read_metadata(log_path).get("uavlink.recording", {}).get("writer_cpu_s", "nan")
+    )
+    lag_s = (last_written_ns - last_published_ns) / 1e9  # backlog left when publishing ended
+    return {"messages": n, "target_rate": rate, "publish_s": published_s, "publish_rate": n / published_s,
+            "recorded_rate": n / (published_s + max(lag_s, 0.0)), "lag_s": lag_s, "lost": lost,
+            "channels_with_gaps": gaps, "cpu_stolen_fraction": stolen,
+            "writer_cpu_us_per_message": 1e6 * writer_cpu_s / n}  # fmt: skip
+
+
+def sustained(rates: list[float], seconds: float, tmp: Path) -> list[dict]:
+    """For each rate, publish for ``seconds`` at that rate: sustained if nothing is lost
+    and the recorder's backlog at the end is under a tenth of a second."""
+    rows = []
+    for rate in rates:
+        row = recorder_throughput(int(rate * seconds) // 12 * 12, tmp, rate)
+        row["sustained"] = (
+            row["lost"] == 0 and row["lag_s"] < 0.1 and row["publish_rate"] > 0.98 * rate
+        )
+        rows.append(row)
+        print(f"  {rate:>8,.0f}/s for {seconds:g} s: published at {row['publish_rate']:,.0f}/s, backlog "
+              f"at the end {row['lag_s']:.2f} s, lost {row['lost']}, host took {row['cpu_stolen_fraction']:.0%} of the CPU -> {'sustained' if row['sustained'] else 'not sustained'}")  # fmt: skip
+    return rows
 
 
 def replay_max(tmp: Path) -> dict:
@@ -114,7 +154,11 @@ def report_time(tmp: Path) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--messages", type=int, default=200_000)
+    parser.add_argument("--messages", type=int, default=200_000, help="burst size")
+    parser.add_argument(
+        "--rates", default="40000,50000,60000,70000,80000,90000", help="paced rates"
+    )
+    parser.add_argument("--seconds", type=float, default=6.0, help="paced run length")
     parser.add_argument("--out", default="bench/results/log.json")
     parser.add_argument(
         "--skip", default="", help="comma list of parts to skip: recorder,replay,report"
@@ -127,8 +171,22 @@ def main() -> int:
         if "recorder" not in skip:
             rec = recorder_throughput(args.messages, tmp)
             result["recorder"] = rec
-            print(f"recorder: {rec['messages']:,} messages, published at {rec['publish_rate']:,.0f}/s, "
-                  f"recorded at {rec['recorded_rate']:,.0f}/s end to end, lost {rec['lost']}, channels with gaps {rec['channels_with_gaps']}")  # fmt: skip
+            print(
+                f"recorder, burst: {rec['messages']:,} messages published back to back at {rec['publish_rate']:,.0f}/s, "
+                f"recorded at {rec['recorded_rate']:,.0f}/s end to end, lost {rec['lost']}, channels with gaps {rec['channels_with_gaps']}, host took {rec['cpu_stolen_fraction']:.0%} of the CPU"
+            )
+            print(f"recorder, CPU: its writer thread spent {rec['writer_cpu_us_per_message']:.1f} µs per message "
+                  f"(one core: {1e6 / rec['writer_cpu_us_per_message']:,.0f} messages/s)")  # fmt: skip
+            print(f"recorder, sustained (paced publisher, {args.seconds:g} s per rate):")
+            rates = [float(r) for r in args.rates.split(",")]
+            result["recorder_sustained"] = rows = sustained(rates, args.seconds, tmp)
+            best = 0.0  # the highest rate such that it and every lower one were sustained
+            for r in sorted(rows, key=lambda r: r["target_rate"]):
+                if not r["sustained"]:
+                    break
+                best = r["target_rate"]
+            result["recorder_sustained_max"] = best
+            print(f"  highest rate sustained (with every lower one): {best:,.0f} messages/s")
         if "replay" not in skip:
             rep = replay_max(tmp)
             result["replay"] = rep

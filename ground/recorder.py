@@ -47,7 +47,6 @@ from uavlink.messages import (
     Control,
     FormationCommand,
     Obstacles,
-    State,
     schema_bytes,
     schema_name,
 )
@@ -84,11 +83,15 @@ class _TimeOnly(msgspec.Struct):
 
 _time_decoder = msgspec.json.Decoder(_TimeOnly)
 _clock_decoder = msgspec.json.Decoder(Clock)
-_state_decoder = msgspec.json.Decoder(State)
 _control_decoder = msgspec.json.Decoder(Control)
 _obstacles_decoder = msgspec.json.Decoder(Obstacles)
 _formation_decoder = msgspec.json.Decoder(FormationCommand)
 
+
+# The kinds whose samples feed the derived channels (Recorder._derive).
+_DERIVING_KINDS = frozenset(
+    ("state", "control", "obstacles", "ground/formation", "mavlink/down", "mavlink/up")
+)
 
 # How long a stopping recorder keeps writing a backlog (samples queued before the stop).
 _STOP_DRAIN_MAX_S = 120.0
@@ -131,6 +134,7 @@ class RecordSummary:
     bytes: int = 0
     stopped_by: str = ""
     error: str | None = None
+    writer_cpu_s: float = 0.0  # CPU time of the writer thread (its load: per message)
 
     def line(self) -> str:
         size = f"{self.bytes / 1e6:.1f} MB" if self.bytes >= 1e5 else f"{self.bytes} bytes"
@@ -141,6 +145,8 @@ class RecordSummary:
 class _Channel:
     id: int
     kind: str
+    sysid: int | None = None
+    messages: int = 0
 
 
 class Recorder:
@@ -231,6 +237,8 @@ class Recorder:
             if entity is not None:
                 entity.undeclare()
         self.summary.stopped_by = self._stop_reason
+        for topic, channel in self._channels.items():
+            self.summary.topics[topic] = channel.messages
         if self.summary.error is None:
             self.foxglove.finish()
             self.log.metadata(
@@ -240,6 +248,7 @@ class Recorder:
                     "topics": str(len(self.summary.topics)),
                     "stopped_by": self._stop_reason,
                     "end_wall_ns": str(time.time_ns()),
+                    "writer_cpu_s": f"{self.summary.writer_cpu_s:.3f}",
                 },
             )
         self.log.close()
@@ -248,11 +257,14 @@ class Recorder:
 
     # -- the writer thread ------------------------------------------------------------
     def _run(self) -> None:
+        started = time.thread_time()
         try:
             self._drain()
         except Exception as exc:  # a full disk, a closed file: stop and say so
             self.summary.error = f"{type(exc).__name__}: {exc}"
             self.stop(f"error: {self.summary.error}")
+        finally:
+            self.summary.writer_cpu_s = time.thread_time() - started
 
     def _drain(self) -> None:
         recv = self._subscriber.try_recv
@@ -318,11 +330,12 @@ class Recorder:
                     cid = log.register_channel(topic, "json", schema)
                 except msgspec.DecodeError:
                     cid = log.register_channel(topic, RAW_ENCODING, 0)
-        channel = _Channel(cid, kind)
+        channel = _Channel(cid, kind, parsed.sysid if parsed is not None else None)
         self._channels[topic] = channel
         return channel
 
     def _write(self, sample: Any) -> None:
+        # The hot path: one call per recorded sample.
         received_ns = time.time_ns()
         topic = str(sample.key_expr)
         payload = sample.payload.to_bytes()
@@ -332,26 +345,35 @@ class Recorder:
                 self.derived_skipped += 1
                 return
             channel = self._channel(topic, payload)
+            self.summary.topics[topic] = 0
         sim_ns = attachment_sim_time_ns(sample)
-        if channel.kind == "clock":
+        kind = channel.kind
+        if kind == "clock":
             self._on_clock(payload, sim_ns)
         if sim_ns is None:
             sim_ns = self._fallback_time_ns(channel, payload, received_ns)
-        self.log.write_message(channel.id, self.epoch_ns + sim_ns, received_ns, payload)
+        log_time_ns = self.epoch_ns + sim_ns
+        self.log.write_message(channel.id, log_time_ns, received_ns, payload)
         self.summary.messages += 1
-        topics = self.summary.topics
-        topics[topic] = topics.get(topic, 0) + 1
-        self._derive(topic, channel.kind, payload, self.epoch_ns + sim_ns, received_ns)
+        channel.messages += 1
+        if kind in _DERIVING_KINDS:
+            self._derive(topic, kind, channel.sysid, payload, log_time_ns, received_ns)
 
     def _derive(
-        self, topic: str, kind: str, payload: bytes, log_time_ns: int, received_ns: int
+        self,
+        topic: str,
+        kind: str,
+        sysid: int | None,
+        payload: bytes,
+        log_time_ns: int,
+        received_ns: int,
     ) -> None:
         """Feed the derived channels: Foxglove frames from state/control/obstacles/formation,
         decoded JSON from raw MAVLink. A payload that does not decode derives nothing."""
         try:
             if kind == "state":
-                s = _state_decoder.decode(payload)
-                self.foxglove.state(s.sysid, s.t, s.p, s.v)
+                if sysid is not None:
+                    self.foxglove.state_payload(sysid, (log_time_ns - self.epoch_ns) / 1e9, payload)
             elif kind in ("mavlink/down", "mavlink/up"):
                 self.mavlink_json.frame(topic, payload, log_time_ns, received_ns)
             elif kind == "control":

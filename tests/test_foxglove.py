@@ -203,7 +203,7 @@ def test_batch_log_foxglove_messages_validate_against_their_own_schemas(batch_lo
     ids = {e["id"] for e in scene["entities"]}
     assert {"uav1", "uav2", "uav3", "slot/uav1", "trail/uav1"} <= ids
     assert sum(i.startswith("obstacle/") for i in ids) == len(load_scenario("paper-fig6").obstacles)
-    assert len(msgs["uavlink/batch/vehicle/2/fix"]) == 31
+    assert len(msgs["uavlink/batch/vehicle/2/fix"]) == 7  # with the scene: 2 Hz over 0..3 s
 
 
 def test_batch_frames_match_the_logged_states(batch_log: Path) -> None:

@@ -29,7 +29,7 @@ import dataclasses
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
 from typing import Any
@@ -41,6 +41,7 @@ from uavlink.keys import key, parse_key, vehicle_key
 from uavlink.log import LogWriter
 from uavlink.mavlink_params import VehicleSettings
 from uavlink.mavlink_telemetry import EARTH_RADIUS_M
+from uavlink.messages import State
 
 __all__ = [
     "FRAME_TRANSFORMS",
@@ -120,6 +121,7 @@ def fix_topic(swarm: str, sysid: int) -> str:
     return vehicle_key(swarm, sysid, "fix")
 
 
+@cache
 def vehicle_frame(sysid: int) -> str:
     return f"uav{sysid}"
 
@@ -151,9 +153,9 @@ def heading_and_flight_path(v: Vec3) -> tuple[float, float]:
 
 
 # ENU ← NED: swap x/y, flip z (a rotation of π about (1, 1, 0)/√2); FRD ← FLU: π about x.
+_SIZE_M = 20.0  # vehicle arrows and slot markers in the log writers' scenes
 SCENE_EVERY = 5  # scene updates at a fifth of the frame rate (2 Hz at the default 10 Hz)
-_Q_ENU_NED = (0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0)
-_Q_FRD_FLU = (0.0, 1.0, 0.0, 0.0)
+_SQRT_HALF = math.sqrt(0.5)
 
 
 def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, float, float, float]:
@@ -163,10 +165,11 @@ def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, flo
     this re-expresses it between the ENU world and a forward-left-up body frame. Scalar
     quaternion maths (:mod:`uavlink.single`): it runs for every vehicle of every frame.
     """
-    q_ned = single.wind_quaternion(chi, gamma, phi)
-    w, x, y, z = single.quaternion_multiply(
-        single.quaternion_multiply(_Q_ENU_NED, q_ned), _Q_FRD_FLU
-    )
+    w, x, y, z = single.wind_quaternion(chi, gamma, phi)
+    # q_ENU_NED ⊗ q ⊗ q_FRD_FLU with q_ENU_NED = (0, s, s, 0), s = √½, and q_FRD_FLU =
+    # (0, 1, 0, 0), multiplied out (this runs for every vehicle of every frame).
+    s = _SQRT_HALF
+    w, x, y, z = -s * (w + z), -s * (x + y), s * (y - x), s * (z - w)
     if w < 0:
         w, x, y, z = -w, -x, -y, -z
     return x, y, z, w
@@ -187,17 +190,25 @@ def location(p: Vec3, home: Home = HOME) -> tuple[float, float, float]:
 
 @dataclass(frozen=True, slots=True)
 class VehicleSample:
-    """One vehicle at one time: model-frame ``p``, ``v``; ``phi`` the bank if known."""
+    """One vehicle at one time: model-frame ``p``, ``v``; ``phi`` the bank if known.
+
+    ``chi`` and ``gamma`` (heading and flight path of ``v``) are computed once, here."""
 
     sysid: int
     t: float
     p: tuple[float, float, float]
     v: tuple[float, float, float]
     phi: float | None = None
+    chi: float = field(init=False)
+    gamma: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        chi, gamma = heading_and_flight_path(self.v)
+        object.__setattr__(self, "chi", chi)
+        object.__setattr__(self, "gamma", gamma)
 
     def rotation(self) -> dict[str, float]:
-        chi, gamma = heading_and_flight_path(self.v)
-        x, y, z, w = attitude_enu(chi, gamma, self.phi or 0.0)
+        x, y, z, w = attitude_enu(self.chi, self.gamma, self.phi or 0.0)
         return {"x": x, "y": y, "z": z, "w": w}
 
 
@@ -215,7 +226,9 @@ _PALETTE = (
 )
 
 
+@cache
 def _color(sysid: int, alpha: float = 1.0) -> dict[str, float]:
+    # Cached: the same (never mutated) dict goes into every message that uses it.
     r, g, b = _PALETTE[(sysid - 1) % len(_PALETTE)]
     return {"r": r, "g": g, "b": b, "a": alpha}
 
@@ -241,19 +254,24 @@ def frame_transforms(vehicles: Sequence[VehicleSample], log_time_ns: int) -> dic
     }
 
 
-def location_fix(s: VehicleSample, log_time_ns: int, home: Home = HOME) -> dict[str, Any]:
-    """``foxglove.LocationFix`` of one vehicle (no covariance: type UNKNOWN)."""
+_NO_COVARIANCE = (0.0,) * 9
+
+
+def location_fix(
+    s: VehicleSample, log_time_ns: int, home: Home = HOME, ts: dict[str, int] | None = None
+) -> dict[str, Any]:
+    """``foxglove.LocationFix`` of one vehicle (no covariance: type UNKNOWN); ``ts`` is
+    ``timestamp(log_time_ns)`` if the caller has it."""
     lat, lon, alt = location(s.p, home)
-    chi, _ = heading_and_flight_path(s.v)
     return {
-        "timestamp": timestamp(log_time_ns),
+        "timestamp": ts or timestamp(log_time_ns),
         "frame_id": vehicle_frame(s.sysid),
         "latitude": lat,
         "longitude": lon,
         "altitude": alt,
-        "position_covariance": [0.0] * 9,
+        "position_covariance": _NO_COVARIANCE,
         "position_covariance_type": 0,
-        "heading": chi % (2.0 * math.pi),
+        "heading": s.chi % (2.0 * math.pi),
         "velocity": _enu(s.v),
         "color": _color(s.sysid),
     }
@@ -278,6 +296,71 @@ def _pose(position: dict[str, float]) -> dict[str, Any]:
     return {"position": position, "orientation": dict(_IDENTITY)}
 
 
+def _vehicle_entity(ts: dict[str, int], sysid: int, size_m: float) -> dict[str, Any]:
+    """The vehicle's arrow and label, locked to its frame ``uav<id>``."""
+    frame = vehicle_frame(sysid)
+    arrow = {
+        "pose": _pose(dict(_ORIGIN)),
+        "shaft_length": size_m,
+        "shaft_diameter": 0.15 * size_m,
+        "head_length": 0.4 * size_m,
+        "head_diameter": 0.35 * size_m,
+        "color": _color(sysid),
+    }
+    label = {
+        "pose": _pose({"x": 0.0, "y": 0.0, "z": 0.75 * size_m}),
+        "billboard": True,
+        "font_size": 14.0,
+        "scale_invariant": True,
+        "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0},
+        "text": frame,
+    }
+    return _entity(ts, frame, frame, arrows=[arrow], texts=[label])
+
+
+def _obstacle_entity(ts: dict[str, int], n: int, centre: Vec3, radius: float) -> dict[str, Any]:
+    d = 2.0 * float(radius)
+    sphere = {
+        "pose": _pose(_enu(centre)),
+        "size": {"x": d, "y": d, "z": d},
+        "color": {"r": 0.85, "g": 0.1, "b": 0.1, "a": 0.35},
+    }
+    return _entity(ts, WORLD_FRAME, f"obstacle/{n}", spheres=[sphere])
+
+
+def _slot_entity(ts: dict[str, int], sysid: int, slot: Vec3, size_m: float) -> dict[str, Any]:
+    marker = {
+        "pose": _pose(_enu(slot)),
+        "size": {"x": 0.5 * size_m, "y": 0.5 * size_m, "z": 0.5 * size_m},
+        "color": _color(sysid, 0.3),
+    }
+    return _entity(ts, WORLD_FRAME, f"slot/{vehicle_frame(sysid)}", cubes=[marker])
+
+
+def _trail_entity(ts: dict[str, int], sysid: int, points: Any) -> dict[str, Any]:
+    line = {
+        "type": 0,  # LINE_STRIP
+        "pose": _pose(dict(_ORIGIN)),
+        "thickness": 2.0,
+        "scale_invariant": True,
+        "points": points,
+        "color": _color(sysid, 0.8),
+        "colors": [],
+        "indices": [],
+    }
+    return _entity(ts, WORLD_FRAME, f"trail/{vehicle_frame(sysid)}", lines=[line])
+
+
+def _untimed(entity: dict[str, Any]) -> bytes:
+    """An entity's JSON without its ``timestamp`` (its first key), for :func:`_stamped`."""
+    return _json.encode({k: v for k, v in entity.items() if k != "timestamp"})
+
+
+def _stamped(ts_json: bytes, untimed: bytes) -> bytes:
+    """The entity's JSON with ``timestamp`` first, as :func:`_entity` orders it."""
+    return b'{"timestamp":' + ts_json + b"," + untimed[1:]
+
+
 def scene_update(
     vehicles: Sequence[VehicleSample],
     log_time_ns: int,
@@ -285,68 +368,32 @@ def scene_update(
     obstacles: Sequence[tuple[Vec3, float]] = (),
     slots: Mapping[int, Vec3] | None = None,
     trails: Mapping[int, Sequence[Vec3]] | None = None,
+    encoded_trails: Mapping[int, msgspec.Raw] | None = None,
     size_m: float = 20.0,
 ) -> dict[str, Any]:
     """``foxglove.SceneUpdate`` of the whole scene (model-frame inputs, ENU output).
 
-    ``size_m`` scales the vehicle arrows and slot markers.
+    ``trails`` are model-frame points per vehicle; ``encoded_trails`` the same already
+    encoded as a JSON array of ENU points of at least two (what :class:`FoxgloveWriter`
+    keeps, so that a scene does not re-encode every trail point). ``size_m`` scales the
+    vehicle arrows and slot markers.
     """
     ts = timestamp(log_time_ns)
-    entities = []
-    for s in vehicles:
-        frame = vehicle_frame(s.sysid)
-        arrow = {
-            "pose": _pose(dict(_ORIGIN)),
-            "shaft_length": size_m,
-            "shaft_diameter": 0.15 * size_m,
-            "head_length": 0.4 * size_m,
-            "head_diameter": 0.35 * size_m,
-            "color": _color(s.sysid),
-        }
-        label = {
-            "pose": _pose({"x": 0.0, "y": 0.0, "z": 0.75 * size_m}),
-            "billboard": True,
-            "font_size": 14.0,
-            "scale_invariant": True,
-            "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0},
-            "text": frame,
-        }
-        entities.append(_entity(ts, frame, frame, arrows=[arrow], texts=[label]))
-    for n, (centre, radius) in enumerate(obstacles, start=1):
-        d = 2.0 * float(radius)
-        sphere = {
-            "pose": _pose(_enu(centre)),
-            "size": {"x": d, "y": d, "z": d},
-            "color": {"r": 0.85, "g": 0.1, "b": 0.1, "a": 0.35},
-        }
-        entities.append(_entity(ts, WORLD_FRAME, f"obstacle/{n}", spheres=[sphere]))
-    for sysid, slot in sorted((slots or {}).items()):
-        marker = {
-            "pose": _pose(_enu(slot)),
-            "size": {"x": 0.5 * size_m, "y": 0.5 * size_m, "z": 0.5 * size_m},
-            "color": _color(sysid, 0.3),
-        }
-        entities.append(_entity(ts, WORLD_FRAME, f"slot/{vehicle_frame(sysid)}", cubes=[marker]))
-    for sysid, points in sorted((trails or {}).items()):
-        if len(points) < 2:
-            continue
-        line = {
-            "type": 0,  # LINE_STRIP
-            "pose": _pose(dict(_ORIGIN)),
-            "thickness": 2.0,
-            "scale_invariant": True,
-            "points": [_enu(p) for p in points],
-            "color": _color(sysid, 0.8),
-            "colors": [],
-            "indices": [],
-        }
-        entities.append(_entity(ts, WORLD_FRAME, f"trail/{vehicle_frame(sysid)}", lines=[line]))
+    entities = [_vehicle_entity(ts, s.sysid, size_m) for s in vehicles]
+    entities += [_obstacle_entity(ts, n, c, r) for n, (c, r) in enumerate(obstacles, start=1)]
+    entities += [_slot_entity(ts, i, slot, size_m) for i, slot in sorted((slots or {}).items())]
+    lines: dict[int, Any] = {i: [_enu(p) for p in pts] for i, pts in (trails or {}).items()}
+    lines.update(encoded_trails or {})
+    for sysid, points in sorted(lines.items()):
+        if isinstance(points, msgspec.Raw) or len(points) >= 2:
+            entities.append(_trail_entity(ts, sysid, points))
     return {"deletions": [], "entities": entities}
 
 
 # -- writing into a log -----------------------------------------------------------------
 
 _json = msgspec.json.Encoder()  # NaN/inf become null; never raises on floats
+_state_decoder = msgspec.json.Decoder(State)
 
 
 @dataclass(frozen=True, slots=True)
@@ -359,6 +406,28 @@ class _Formation:
 
 def _vec(v: Sequence[float]) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+class _Trail:
+    """The last ``length`` trail points of one vehicle, kept with their JSON encoding."""
+
+    def __init__(self, length: int) -> None:
+        self.points: deque[tuple[float, float, float]] = deque(maxlen=length)
+        self._encoded: deque[bytes] = deque(maxlen=length)
+
+    def append(self, p: tuple[float, float, float]) -> None:
+        self.points.append(p)
+        self._encoded.append(_json.encode(_enu(p)))
+
+    def encoded(self, current: tuple[float, float, float]) -> msgspec.Raw | None:
+        """The JSON array of the ENU points plus ``current`` (if it is not the last one);
+        None below two points."""
+        parts = list(self._encoded)
+        if self.points and self.points[-1] != current:
+            parts.append(_json.encode(_enu(current)))
+        if len(parts) < 2:
+            return None
+        return msgspec.Raw(b"[" + b",".join(parts) + b"]")
 
 
 class FoxgloveWriter:
@@ -387,9 +456,10 @@ class FoxgloveWriter:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         self.log, self.swarm, self.rate_hz, self.home = log, swarm, rate_hz, home
         self.frames = 0
-        self._latest: dict[int, VehicleSample] = {}
+        self._latest: dict[int, tuple[float, Vec3, Vec3]] = {}  # sysid → (t, p, v)
+        self._pending: dict[int, tuple[float, bytes]] = {}  # sysid → (t, state JSON)
         self._phi: dict[int, float] = {}
-        self._trails: dict[int, deque[tuple[float, float, float]]] = {}
+        self._trails: dict[int, _Trail] = {}
         self._trail_length = trail_length
         self._trail_interval_s = trail_interval_s
         self._trail_due = 0.0
@@ -399,10 +469,14 @@ class FoxgloveWriter:
         self._next_grid = 0.0
         self._written_t: float | None = None
         self._channels: dict[str, int] = {}
+        self._fix_topics: dict[int, str] = {}
+        self._static: list[bytes] = []  # untimed JSON of the vehicle and obstacle entities
+        self._static_key: tuple[int, ...] | None = None  # the vehicles they were made for
 
     # inputs ----------------------------------------------------------------------------
     def obstacles(self, spheres: Sequence[tuple[Vec3, float]]) -> None:
         self._obstacles = [(_vec(c), float(r)) for c, r in spheres]
+        self._static_key = None  # the scene's cached entities include the obstacles
 
     def formation(self, t_start: float, p0: Vec3, v0: Vec3, offsets: Mapping[int, Vec3]) -> None:
         """A commanded formation: slots ``p0 + v0 (t − t_start) + d_i`` from ``t_start``."""
@@ -416,10 +490,38 @@ class FoxgloveWriter:
         self._phi[sysid] = float(phi)
 
     def state(self, sysid: int, t: float, p: Vec3, v: Vec3) -> None:
-        if self._frame_t is not None and t > self._frame_t + 1e-9:
-            self._maybe_write()
-        self._latest[sysid] = VehicleSample(sysid, float(t), _vec(p), _vec(v))
-        self._frame_t = t if self._frame_t is None else max(self._frame_t, t)
+        self._advance(t)
+        self._latest[sysid] = (t, p, v)
+        self._pending.pop(sysid, None)
+
+    def state_payload(self, sysid: int, t: float, payload: bytes) -> None:
+        """:meth:`state` from the JSON of a ``state`` message, decoded only if a frame
+        uses it: the recorder calls this for every sample, and most are superseded by the
+        vehicle's next one before a frame is written. A payload that does not decode to a
+        state leaves the vehicle's previous sample in the frames."""
+        self._advance(t)
+        self._pending[sysid] = (t, payload)
+
+    def _advance(self, t: float) -> None:
+        # Runs for every state sample: the frame of the samples so far is written when
+        # the first later one arrives; VehicleSamples are built only then.
+        frame_t = self._frame_t
+        if frame_t is None:
+            self._frame_t = t
+        elif t > frame_t:
+            if t > frame_t + 1e-9:
+                self._maybe_write()
+            self._frame_t = t
+
+    def _decode_pending(self) -> None:
+        for sysid, (t, payload) in self._pending.items():
+            try:
+                s = _state_decoder.decode(payload)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                continue
+            if len(s.p) == 3 and len(s.v) == 3:
+                self._latest[sysid] = (t, s.p, s.v)
+        self._pending.clear()
 
     def finish(self) -> None:
         """Write the frame of the newest samples if it was not written yet."""
@@ -450,24 +552,57 @@ class FoxgloveWriter:
             self._channels[topic] = cid
         return cid
 
+    def _fix_topic(self, sysid: int) -> str:
+        topic = self._fix_topics.get(sysid)
+        if topic is None:
+            topic = self._fix_topics[sysid] = fix_topic(self.swarm, sysid)
+        return topic
+
     def _put(self, topic: str, schema: str, log_time_ns: int, message: dict[str, Any]) -> None:
-        cid = self._channel(topic, schema)
-        self.log.write_message(cid, log_time_ns, log_time_ns, _json.encode(message))
+        self._put_bytes(topic, schema, log_time_ns, _json.encode(message))
+
+    def _put_bytes(self, topic: str, schema: str, log_time_ns: int, data: bytes) -> None:
+        self.log.write_message(self._channel(topic, schema), log_time_ns, log_time_ns, data)
+
+    def _scene(self, t: float, vehicles: Sequence[VehicleSample], log_time_ns: int) -> bytes:
+        """:func:`scene_update`'s JSON for this frame. The vehicle and obstacle entities
+        only change with the set of vehicles or obstacles: their JSON is kept, and only
+        the timestamp is spliced in."""
+        ts = timestamp(log_time_ns)
+        key = tuple(s.sysid for s in vehicles)
+        if self._static_key != key:
+            untimed = [_vehicle_entity(ts, i, _SIZE_M) for i in key]
+            untimed += [
+                _obstacle_entity(ts, n, c, r) for n, (c, r) in enumerate(self._obstacles, start=1)
+            ]
+            self._static, self._static_key = [_untimed(e) for e in untimed], key
+        ts_json = _json.encode(ts)
+        parts = [_stamped(ts_json, u) for u in self._static]
+        slots = self._slots(t)
+        parts += [_json.encode(_slot_entity(ts, i, slots[i], _SIZE_M)) for i in sorted(slots)]
+        for s in vehicles:
+            raw = self._trails[s.sysid].encoded(s.p)
+            if raw is not None:
+                parts.append(_json.encode(_trail_entity(ts, s.sysid, raw)))
+        return b'{"deletions":[],"entities":[' + b",".join(parts) + b"]}"
 
     def _write(self, t: float) -> None:
+        if self._pending:
+            self._decode_pending()
+        phis = self._phi
         vehicles = [
-            dataclasses.replace(s, phi=self._phi.get(s.sysid))
-            for _, s in sorted(self._latest.items())
+            VehicleSample(sysid, float(ts), _vec(p), _vec(v), phis.get(sysid))
+            for sysid, (ts, p, v) in sorted(self._latest.items())
         ]
         sample_trail = t + 1e-9 >= self._trail_due
         if sample_trail:
             self._trail_due = t + self._trail_interval_s
-        trails: dict[int, list[tuple[float, float, float]]] = {}
         for s in vehicles:
-            trail = self._trails.setdefault(s.sysid, deque(maxlen=self._trail_length))
+            trail = self._trails.get(s.sysid)
+            if trail is None:
+                trail = self._trails[s.sysid] = _Trail(self._trail_length)
             if sample_trail:
                 trail.append(s.p)
-            trails[s.sysid] = [*trail, s.p] if trail and trail[-1] != s.p else list(trail)
         log_time_ns = self.log.epoch_ns + round(t * 1e9)
         self._put(
             tf_topic(self.swarm),
@@ -479,17 +614,18 @@ class FoxgloveWriter:
         # so they move at the full rate) is redrawn every SCENE_EVERY frames: it is the
         # costly message, and world-fixed things change slowly.
         if self.frames % SCENE_EVERY == 0:
-            scene = scene_update(
-                vehicles,
+            self._put_bytes(
+                scene_topic(self.swarm),
+                SCENE_UPDATE,
                 log_time_ns,
-                obstacles=self._obstacles,
-                slots=self._slots(t),
-                trails=trails,
+                self._scene(t, vehicles, log_time_ns),
             )
-            self._put(scene_topic(self.swarm), SCENE_UPDATE, log_time_ns, scene)
-        for s in vehicles:
-            fix = location_fix(s, log_time_ns, self.home)
-            self._put(fix_topic(self.swarm, s.sysid), LOCATION_FIX, log_time_ns, fix)
+            # Fixes at the scene's rate too (2 Hz, a GNSS receiver's): the map needs no more,
+            # and twelve messages a frame were a third of a frame's cost.
+            ts = timestamp(log_time_ns)
+            for s in vehicles:
+                fix = location_fix(s, log_time_ns, self.home, ts)
+                self._put(self._fix_topic(s.sysid), LOCATION_FIX, log_time_ns, fix)
         self._written_t = t
         self.frames += 1
 

@@ -13,6 +13,7 @@ still reads; :func:`scan_log` says plainly what was lost (see ``docs/logs.md``).
 from __future__ import annotations
 
 import heapq
+import itertools
 import json
 import mmap
 import struct
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgspec
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
@@ -79,6 +81,22 @@ def end_chunk(writer: Writer) -> None:
 
 # Message record: opcode, content length, channel id, sequence, log time, publish time.
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+
+
+class _PackedMessageIndex(MessageIndex):
+    """A MessageIndex record that writes its entries with one ``struct`` call (mcap's
+    writes two fields per entry, a few µs per message at the end of each chunk). Same
+    bytes."""
+
+    def write(self, stream: Any) -> None:
+        n = len(self.records)
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write(_INDEX_HEADER.pack(self.channel_id, 16 * n))
+        stream.write(struct.pack(f"<{2 * n}Q", *itertools.chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
+_INDEX_HEADER = struct.Struct("<HI")
 _OPCODE_MESSAGE = 0x05
 
 
@@ -181,21 +199,26 @@ class LogWriter:
             return None
         if not hasattr(builder, "record_writer") or not hasattr(builder.record_writer, "_buffer"):
             return None
+        chunk_size = getattr(writer, "_Writer__chunk_size", None)
+        if not isinstance(chunk_size, int):
+            return None
         header = _MESSAGE_HEADER.pack
         counts = stats.channel_message_counts
 
         def add(channel_id: int, log_time: int, publish_time: int, data: bytes, seq: int) -> None:
             if stats.message_count == 0 or log_time < stats.message_start_time:
                 stats.message_start_time = log_time
-            stats.message_end_time = max(stats.message_end_time, log_time)
+            if log_time > stats.message_end_time:  # noqa: PLR1730 (cheaper than max() here)
+                stats.message_end_time = log_time
             counts[channel_id] += 1
             stats.message_count += 1
             if builder.num_messages == 0 or log_time < builder.message_start_time:
                 builder.message_start_time = log_time
-            builder.message_end_time = max(builder.message_end_time, log_time)
+            if log_time > builder.message_end_time:  # noqa: PLR1730
+                builder.message_end_time = log_time
             index = builder.message_indices.get(channel_id)
             if index is None:
-                index = builder.message_indices[channel_id] = MessageIndex(
+                index = builder.message_indices[channel_id] = _PackedMessageIndex(
                     channel_id=channel_id, records=[]
                 )
             buffer = builder.record_writer._buffer
@@ -205,7 +228,8 @@ class LogWriter:
                 header(_OPCODE_MESSAGE, 22 + len(data), channel_id, seq, log_time, publish_time)
             )
             buffer.write(data)
-            finalize()
+            if buffer.tell() > chunk_size:  # the writer's own test (__maybe_finalize_chunk)
+                finalize()
 
         return add
 
