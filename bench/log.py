@@ -190,9 +190,11 @@ def main() -> int:
         if "replay" not in skip:
             rep = replay_max(tmp)
             result["replay"] = rep
-            print(f"replay --max: see bench/replay.py output: exit {rep['exit']}")
-            for row in rep.get("results", rep.get("logs", [])) if isinstance(rep, dict) else []:
-                print(f"  {row}")
+            print(f"replay --max (bench/replay.py, exit {rep['exit']}):")
+            for row in rep.get("rows", []):
+                print(f"  {row['log']}: {row['messages']:,} messages, loop {row['messages_per_s']:,.0f}/s = "
+                      f"{row['realtime_factor']:.0f}x real time; whole command {row['command_realtime_factor']:.0f}x; "
+                      f"lost {sum(row['lost'])}")  # fmt: skip
         if "report" not in skip:
             r = report_time(tmp)
             result["report"] = r

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -322,3 +323,37 @@ def test_location_is_the_vehicles_global_position() -> None:
     assert (HOME.lat_deg, HOME.lon_deg, HOME.alt_m) == (47.397742, 8.545594, 0.0)
     for p in ((0.0, 0.0, 0.0), (1234.5, -678.9, 3000.0), (-5e4, 9e4, 12.0)):
         assert location(p) == global_position(settings, [*p, 0.0, 0.0, 0.0])
+
+
+def test_layout_file_refers_to_topics_and_fields_of_a_batch_log(batch_log: Path) -> None:
+    """docs/foxglove-layout.json (not loadable here: no display) at least names what a
+    batch log has: every 3-D topic is a channel, and every plot path is a topic plus a
+    field path that resolves in that topic's messages. Topic names are of the unquoted
+    form of Foxglove's message-path grammar ([a-zA-Z0-9_/-]+)."""
+    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text())
+    panels = layout["configById"]
+    topics = set(scan_log(batch_log).channels)
+    samples = {m.topic: json.loads(m.data) for m in read_messages(batch_log)}
+    three_d = [p for name, p in panels.items() if name.startswith("3D!")]
+    assert three_d
+    for panel in three_d:
+        assert set(panel["topics"]) <= topics
+    paths = [
+        p["value"] for name, cfg in panels.items() if name.startswith("Plot!") for p in cfg["paths"]
+    ]
+    assert paths
+    for path in paths:
+        topic, _, field_path = path.partition(".")
+        assert re.fullmatch(r"[a-zA-Z0-9_/-]+", topic), path
+        assert topic in topics, path
+        value: object = samples[topic]
+        for name, index in re.findall(r"([a-zA-Z_]\w*)(?:\[(\d+)\])?", field_path):
+            assert isinstance(value, dict) and name in value, path
+            value = value[name]
+            if index:
+                assert isinstance(value, list), path
+                value = value[int(index)]
+        assert isinstance(value, (int, float)), path
+    assert {p["first"] for p in (layout["layout"]["first"], layout["layout"]["second"])} <= set(
+        panels
+    )
