@@ -90,16 +90,14 @@ def test_compiled_law_is_the_numpy_law_bit_for_bit(
         ),
         gains, x["centres"], x["radii"],
     )  # fmt: skip
-    start = np.searchsorted(recv, np.arange(n + 1))
+    inputs = kernels.LawInputs(
+        x["offsets"], x["p0"], x["v0"], x["u0"], np.searchsorted(recv, np.arange(n + 1)), send,
+        st, x["offsets"][send], x["consensus"], x["collision"], x["desired"], x["ring"],
+        x["tick"], dt, x["centres"], x["radii"],
+    )  # fmt: skip
     out = np.zeros((n, 4, 3))
-    flags = [
-        kernels.vehicle_law(
-            i, x["p"], x["v"], x["offsets"], x["p0"], x["v0"], x["u0"], start, send, x["ring"],
-            st, x["tick"], dt, x["offsets"][send], x["consensus"], x["collision"], x["desired"],
-            kernels.LawConstants.of(gains), x["centres"], x["radii"], out[i],
-        )
-        for i in range(n)
-    ]  # fmt: skip
+    law = kernels.LawConstants.of(gains)
+    flags = [kernels.vehicle_law(i, x["p"], x["v"], inputs, law, out[i]) for i in range(n)]
     for part, name in enumerate(("u", "u_G", "u_O", "u_R")):
         # tobytes: the sign of a zero counts too (it reaches the log's JSON).
         assert out[:, part].tobytes() == np.asarray(getattr(expected, name)).tobytes(), name
@@ -107,41 +105,48 @@ def test_compiled_law_is_the_numpy_law_bit_for_bit(
 
 
 def test_compiled_inversion_and_rk4_are_the_interpreted_scalar_kernels() -> None:
+    """All vehicles in one parallel call (rows written by different threads)."""
     rng = np.random.default_rng(11)
     n = 400
     airframe = load_airframe()
     state = random_states(rng, n, gamma_max=0.5)
     vel, trig = np.zeros((n, 3)), np.zeros((n, 4))
     kernels.velocities(state, vel, trig)
-    # A law with every gain at zero but the feed-forward gives u = u0: choose u per
-    # vehicle through u0 by flying one vehicle at a time, with accelerations that
-    # saturate some limits (|u| up to 60 m/s²).
-    law = kernels.LawConstants.of(Gains(alpha=0.0, gamma=0.0, k1=0.0, accel_limit_mps2=1e9))
-    no_links, no_ticks = np.zeros(2, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    empty3, empty = np.zeros((0, 3)), np.zeros(0)
+    # Navigation only (α = 1, γ = 0, p_0 = 0, no links): u_i = −(p_i − d_i), so offsets
+    # d_i = p_i + a_i command about a_i, up to 60 m/s², saturating some limits.
+    offsets = state[:, :3] + rng.normal(0.0, 20.0, (n, 3))
+    law = kernels.LawConstants.of(Gains(alpha=1.0, gamma=0.0, k1=0.0, accel_limit_mps2=1e9))
+    no_ticks, empty3, empty = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0)
+    inputs = kernels.LawInputs(
+        offsets, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(n + 1, dtype=np.int64),
+        no_ticks, no_ticks, empty3, empty, empty, empty, np.zeros((1, n, 6)), 0, 0.02, empty3,
+        empty,
+    )  # fmt: skip
+    out = kernels.TickOutputs(
+        law=np.zeros((n, 4, 3)), inputs=np.zeros((n, 3)), achieved=np.zeros((n, 3)),
+        flags=np.zeros(n, dtype=np.int64), state=np.zeros((n, 6)), vel=np.zeros((n, 3)),
+        trig=np.zeros((n, 4)),
+    )  # fmt: skip
+    kernels.control_tick(
+        state, vel, trig, inputs, law, kernels.airframe_constants(airframe), 2, out
+    )
+    saturated = 0
     for i in range(n):
-        u = rng.normal(0.0, 20.0, 3)
-        one = state[i : i + 1]
-        law_out, inputs, achieved = np.zeros((1, 4, 3)), np.zeros((1, 3)), np.zeros((1, 3))
-        flags, new_state, new_vel = np.zeros(1, dtype=np.int64), np.zeros((1, 6)), np.zeros((1, 3))
-        new_trig = np.zeros((1, 4))
-        kernels.control_tick(
-            one, vel[i : i + 1], trig[i : i + 1], np.zeros((1, 3)), np.zeros(3), np.zeros(3), u, no_links,
-            no_ticks, np.zeros((1, 1, 6)), no_ticks, 0, 0.02, empty3, empty, empty, empty, law,
-            empty3, empty, kernels.AirframeConstants.of(airframe), 2, law_out, inputs, achieved,
-            flags, new_state, new_vel, new_trig,
-        )  # fmt: skip
-        assert law_out[0, 0].tolist() == u.tolist()
-        inv = single.invert(u.tolist(), one[0].tolist(), airframe)
-        assert inputs[0].tolist() == list(inv.inputs)
-        assert achieved[0].tolist() == list(inv.achieved)
-        assert int(flags[0]) == inv.saturation
-        stepped = single.step(one[0].tolist(), inv.inputs, 0.02, airframe, 2)
-        assert new_state[0].tolist() == list(stepped)
-        assert new_vel[0].tolist() == list(single.velocity(stepped))
-        assert new_trig[0].tolist() == list(single.axes_trig(stepped))
-        assert vel[i].tolist() == list(single.velocity(one[0].tolist()))
-        assert trig[i].tolist() == list(single.axes_trig(one[0].tolist()))
+        own = state[i].tolist()
+        assert vel[i].tolist() == list(single.velocity(own))
+        assert trig[i].tolist() == list(single.axes_trig(own))
+        u = out.law[i, 0].tolist()
+        np.testing.assert_allclose(u, offsets[i] - state[i, :3], rtol=1e-9, atol=1e-9)
+        inv = single.invert(u, own, airframe)
+        assert out.inputs[i].tolist() == list(inv.inputs)
+        assert out.achieved[i].tolist() == list(inv.achieved)
+        assert int(out.flags[i]) == inv.saturation
+        saturated += inv.saturation != 0
+        stepped = single.step(own, inv.inputs, 0.02, airframe, 2)
+        assert out.state[i].tolist() == list(stepped)
+        assert out.vel[i].tolist() == list(single.velocity(stepped))
+        assert out.trig[i].tolist() == list(single.axes_trig(stepped))
+    assert 0 < saturated < n  # both branches of the limits were exercised
 
 
 def test_engine_flies_what_the_vectorised_core_flies() -> None:

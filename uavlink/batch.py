@@ -89,11 +89,12 @@ class BatchEngine:
         self._link_start = np.searchsorted(self.receiver, np.arange(n + 1)).astype(np.int64)
         self._link_offsets = np.zeros((len(self.receiver), 3))
         self._law = kernels.LawConstants.of(sc.gains)
-        self._airframe = kernels.AirframeConstants.of(sc.airframe)
-        self._law_out = np.zeros((n, 4, 3))  # u, u_G, u_O, u_R per vehicle
-        self._inputs = np.zeros((n, 3))
-        self._achieved = np.zeros((n, 3))
-        self._flags = np.zeros(n, dtype=np.int64)
+        self._airframe = kernels.airframe_constants(sc.airframe)
+        self._out = kernels.TickOutputs(
+            law=np.zeros((n, 4, 3)), inputs=np.zeros((n, 3)), achieved=np.zeros((n, 3)),
+            flags=np.zeros(n, dtype=np.int64), state=np.zeros((n, 6)), vel=np.zeros((n, 3)),
+            trig=np.zeros((n, 4)),
+        )  # fmt: skip
         self._vel = np.zeros((n, 3))
         self._trig = np.zeros((n, 4))  # single.axes_trig of the state (kernels.control_tick)
         self._vel_of: FloatArray | None = None  # the state self._vel belongs to
@@ -179,23 +180,27 @@ class BatchEngine:
             )
             v0 = self._command_v0
             p0 = self._command_p0 + v0 * (t - self._command_t0)  # as AgentCore.step
-            # Fresh arrays: callers may hold the old ones.
-            new_state, new_vel = np.empty_like(self.state), np.empty_like(vel)
-            new_trig = np.empty_like(self._trig)
-            self._kernels.control_tick(
-                self.state, vel, self._trig, self.offsets, p0, v0, self.u0, self._link_start, self.sender,
-                self.buffer.data, choice.sample_tick, k, self.dt, self._link_offsets,
-                self.consensus_w, self.collision_w, self.desired_m, self._law, self.obstacle_c,
-                self.obstacle_r, self._airframe, sc.physics_substeps, self._law_out,
-                self._inputs, self._achieved, self._flags, new_state, new_vel, new_trig,
+            inputs = self._kernels.LawInputs(
+                self.offsets, p0, v0, self.u0, self._link_start, self.sender, choice.sample_tick,
+                self._link_offsets, self.consensus_w, self.collision_w, self.desired_m,
+                self.buffer.data, k, self.dt, self.obstacle_c, self.obstacle_r,
             )  # fmt: skip
-            flags = self._flags
-            self.saturated_samples += int(np.count_nonzero(flags))
+            # The stepped state in fresh arrays: callers may hold the old ones.
+            out = self._out._replace(
+                state=np.empty_like(self.state),
+                vel=np.empty_like(vel),
+                trig=np.empty_like(self._trig),
+            )
+            self._kernels.control_tick(
+                self.state, vel, self._trig, inputs, self._law, self._airframe,
+                sc.physics_substeps, out,
+            )  # fmt: skip
+            self.saturated_samples += int(np.count_nonzero(out.flags))
             if log is not None:
-                self._log_control(k, t, self._law_out, self._inputs, self._achieved, flags)
+                self._log_control(k, t, out.law, out.inputs, out.achieved, out.flags)
                 self._log_links(k, t, tau, choice.sample_tick, choice.lost)
-            self.state = new_state
-            self._vel, self._trig, self._vel_of = new_vel, new_trig, new_state
+            self.state = out.state
+            self._vel, self._trig, self._vel_of = out.vel, out.trig, out.state
             self.tick = k + 1
 
     def _velocity(self) -> FloatArray:

@@ -20,11 +20,12 @@ cached next to the module). The batch engine imports it when it starts.
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import math
 import os
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numba
 import numpy as np
@@ -32,14 +33,16 @@ from numba.extending import register_jitable
 from numpy.typing import NDArray
 
 from uavlink import single
-from uavlink.airframe import Airframe
+from uavlink.airframe import Airframe, AirframeParams
 from uavlink.control import _MIN_DISTANCE_M, Gains
 from uavlink.inversion import Saturation
 
 __all__ = [
     "CACHE_DIR",
-    "AirframeConstants",
     "LawConstants",
+    "LawInputs",
+    "TickOutputs",
+    "airframe_constants",
     "control_tick",
     "is_cached",
     "vehicle_law",
@@ -94,25 +97,18 @@ _saved_cache_dir = _config.CACHE_DIR
 _config.CACHE_DIR = CACHE_DIR
 
 
-class AirframeConstants(NamedTuple):
-    """The numeric fields of :class:`~uavlink.airframe.Airframe`, as compiled code takes them."""
+# The numeric fields of Airframe as a plain named tuple, which compiled code takes (it
+# cannot read a dataclass); uavlink.single reads either through AirframeParams.
+_namedtuple: Any = collections.namedtuple  # its fields come from Airframe, not a literal
+_AirframeTuple = _namedtuple("AirframeConstants", Airframe.field_names())
 
-    mass_kg: float
-    wing_area_m2: float
-    lift_slope_per_rad: float
-    cl_max: float
-    cd0: float
-    induced_drag_k: float
-    thrust_max_n: float
-    bank_max_rad: float
-    load_factor_max: float
-    speed_min_mps: float
-    speed_max_mps: float
-    flight_path_max_rad: float
 
-    @classmethod
-    def of(cls, airframe: Airframe) -> AirframeConstants:
-        return cls(*(float(getattr(airframe, name)) for name in cls._fields))
+def airframe_constants(airframe: Airframe) -> AirframeParams:
+    """``airframe``'s numbers as the named tuple :func:`control_tick` takes."""
+    return cast(
+        AirframeParams,
+        _AirframeTuple(*(float(getattr(airframe, name)) for name in Airframe.field_names())),
+    )
 
 
 class LawConstants(NamedTuple):
@@ -140,6 +136,51 @@ class LawConstants(NamedTuple):
         )  # fmt: skip
 
 
+class LawInputs(NamedTuple):
+    """What the law reads in a tick besides the vehicles' own ``p`` and ``v``.
+
+    ``offsets`` ``(N, 3)``: ``d_i``; ``p0``, ``v0``, ``u0`` ``(3,)``: the reference.
+    Links, sorted by receiver (vehicle ``i``'s are ``start[i]:start[i + 1]``): ``sender``,
+    ``sample_tick`` (the tick of the sample used, −1: none yet), ``link_offsets`` (the
+    sender's ``d_j``), ``consensus_w``, ``collision_w`` (weights before the no-sample
+    rule), ``desired_m`` (``d_ij``). ``ring`` ``(H, N, 6)``: every vehicle's ``[p, v]`` of
+    tick ``s`` at row ``s mod H`` (:class:`uavlink.delay.DelayBuffer`). A sample's age is
+    ``(tick − s) dt_s``. ``obstacle_c`` ``(M, 3)``, ``obstacle_r`` ``(M,)``.
+    """
+
+    offsets: FloatArray
+    p0: FloatArray
+    v0: FloatArray
+    u0: FloatArray
+    start: IntArray
+    sender: IntArray
+    sample_tick: IntArray
+    link_offsets: FloatArray
+    consensus_w: FloatArray
+    collision_w: FloatArray
+    desired_m: FloatArray
+    ring: FloatArray
+    tick: int
+    dt_s: float
+    obstacle_c: FloatArray
+    obstacle_r: FloatArray
+
+
+class TickOutputs(NamedTuple):
+    """Where :func:`control_tick` writes, row ``i`` for vehicle ``i``: ``law`` ``(N, 4, 3)``
+    (u, u_G, u_O, u_R), ``inputs`` ``(N, 3)`` ``[φ, L, T]``, ``achieved`` ``(N, 3)``,
+    ``flags`` ``(N,)``, and the stepped ``state`` ``(N, 6)`` with its ``vel`` ``(N, 3)`` and
+    ``trig`` ``(N, 4)``."""
+
+    law: FloatArray
+    inputs: FloatArray
+    achieved: FloatArray
+    flags: IntArray
+    state: FloatArray
+    vel: FloatArray
+    trig: FloatArray
+
+
 @numba.njit(cache=True)
 def _norm(x: float, y: float, z: float) -> float:
     return math.sqrt(x * x + y * y + z * z)
@@ -147,35 +188,14 @@ def _norm(x: float, y: float, z: float) -> float:
 
 @numba.njit(cache=True)
 def vehicle_law(
-    i: int,
-    p: FloatArray,
-    v: FloatArray,
-    offsets: FloatArray,
-    p0: FloatArray,
-    v0: FloatArray,
-    u0: FloatArray,
-    start: IntArray,
-    sender: IntArray,
-    ring: FloatArray,
-    sample_tick: IntArray,
-    tick: int,
-    dt_s: float,
-    link_offsets: FloatArray,
-    consensus_w: FloatArray,
-    collision_w: FloatArray,
-    desired_m: FloatArray,
-    law: LawConstants,
-    obstacle_c: FloatArray,
-    obstacle_r: FloatArray,
-    out: FloatArray,
+    i: int, p: FloatArray, v: FloatArray, x: LawInputs, law: LawConstants, out: FloatArray
 ) -> int:
-    """Eq. 11 for vehicle ``i``, whose position is ``p[i, :3]`` (see :func:`uavlink.control.formation_law`, whose operation
-    order this follows term by term). Its links are ``start[i]:start[i + 1]`` of the link
-    arrays; link ``e`` uses the sample of tick ``sample_tick[e]`` (−1: none yet, weight 0)
-    of vehicle ``sender[e]``, read from ``ring`` ``(H, N, 6)`` (``[p, v]`` of tick ``s`` at
-    row ``s mod H``, :class:`uavlink.delay.DelayBuffer`); its age is ``(tick − s) dt_s``.
-    Writes ``u, u_G, u_O, u_R`` into ``out`` ``(4, 3)``; returns the
-    :data:`Saturation.ACCEL_NORM` flag or 0."""
+    """Eq. 11 for vehicle ``i``, whose position is ``p[i, :3]`` (see
+    :func:`uavlink.control.formation_law`, whose operation order this follows term by
+    term), from ``x`` (:class:`LawInputs`). Writes ``u, u_G, u_O, u_R`` into ``out``
+    ``(4, 3)``; returns the :data:`Saturation.ACCEL_NORM` flag or 0."""
+    offsets, p0, v0, u0, ring = x.offsets, x.p0, x.v0, x.u0, x.ring
+    link_offsets, obstacle_c, obstacle_r = x.link_offsets, x.obstacle_c, x.obstacle_r
     px, py, pz = p[i, 0], p[i, 1], p[i, 2]
     vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
     ox, oy, oz = offsets[i, 0], offsets[i, 1], offsets[i, 2]
@@ -185,15 +205,15 @@ def vehicle_law(
     kx = ky = kz = 0.0  # Eq. 21 collision sum
     gamma = law.gamma
     history = ring.shape[0]
-    for e in range(start[i], start[i + 1]):
-        s = sample_tick[e]
+    for e in range(x.start[i], x.start[i + 1]):
+        s = x.sample_tick[e]
         has = 1.0 if s >= 0 else 0.0
-        slot, j = max(s, 0) % history, sender[e]
+        slot, j = max(s, 0) % history, x.sender[e]
         tx, ty, tz = ring[slot, j, 0], ring[slot, j, 1], ring[slot, j, 2]
         if law.compensate:
-            age = (tick - s) * dt_s
+            age = (x.tick - s) * x.dt_s
             tx, ty, tz = tx + age * v0[0], ty + age * v0[1], tz + age * v0[2]
-        w = consensus_w[e] * has
+        w = x.consensus_w[e] * has
         cx += w * ((tx - link_offsets[e, 0]) - rx + gamma * (ring[slot, j, 3] - vx))
         cy += w * ((ty - link_offsets[e, 1]) - ry + gamma * (ring[slot, j, 4] - vy))
         cz += w * ((tz - link_offsets[e, 2]) - rz + gamma * (ring[slot, j, 5] - vz))
@@ -201,8 +221,8 @@ def vehicle_law(
         rho = max(_norm(ex, ey, ez), _MIN_DISTANCE_M)
         coeff = 0.0
         if rho < law.sigma_m:
-            coeff = -law.k1 * (rho - desired_m[e]) * (rho - law.sigma_m) / (rho * rho)
-        wc = (collision_w[e] * has) * coeff
+            coeff = -law.k1 * (rho - x.desired_m[e]) * (rho - law.sigma_m) / (rho * rho)
+        wc = (x.collision_w[e] * has) * coeff
         kx += wc * ex
         ky += wc * ey
         kz += wc * ez
@@ -256,46 +276,24 @@ def control_tick(
     state: FloatArray,
     vel: FloatArray,
     trig: FloatArray,
-    offsets: FloatArray,
-    p0: FloatArray,
-    v0: FloatArray,
-    u0: FloatArray,
-    start: IntArray,
-    sender: IntArray,
-    ring: FloatArray,
-    sample_tick: IntArray,
-    tick: int,
-    dt_s: float,
-    link_offsets: FloatArray,
-    consensus_w: FloatArray,
-    collision_w: FloatArray,
-    desired_m: FloatArray,
+    x: LawInputs,
     law: LawConstants,
-    obstacle_c: FloatArray,
-    obstacle_r: FloatArray,
-    airframe: AirframeConstants,
+    airframe: AirframeParams,
     substeps: int,
-    law_out: FloatArray,
-    inputs: FloatArray,
-    achieved: FloatArray,
-    flags: IntArray,
-    new_state: FloatArray,
-    new_vel: FloatArray,
-    new_trig: FloatArray,
+    out: TickOutputs,
 ) -> None:
-    """One control tick of every vehicle: law (``law_out`` ``(N, 4, 3)`` = u, u_G, u_O,
-    u_R), inversion (``inputs`` ``(N, 3)``, ``achieved``, ``flags``) and RK4 over ``dt_s``
-    (``new_state`` ``(N, 6)``). ``vel`` and ``trig`` ``(N, 4)`` are
+    """One control tick of every vehicle: law, inversion and RK4 over ``x.dt_s``, into
+    ``out`` (:class:`TickOutputs`). ``vel`` and ``trig`` ``(N, 4)`` are
     :func:`~uavlink.single.velocity` and :func:`~uavlink.single.axes_trig` of ``state``
-    (what :func:`velocities` gives); ``new_vel`` and ``new_trig`` receive those of
-    ``new_state``, so each tick evaluates the trigonometry of the wind axes once. Vehicles
-    run in parallel; each writes only its own rows."""
+    (what :func:`velocities` gives); ``out.vel`` and ``out.trig`` receive those of
+    ``out.state``, so each tick evaluates the trigonometry of the wind axes once.
+    ``airframe`` is an :func:`airframe_constants`. Vehicles run in parallel; each writes
+    only its own rows."""
+    # The output arrays as locals: parfors mishandle writes through a tuple's attributes.
+    law_out, inputs, achieved, flags, new_state, new_vel, new_trig = out
+    dt_s = x.dt_s
     for i in numba.prange(state.shape[0]):
-        limited = vehicle_law(
-            i, state, vel, offsets, p0, v0, u0, start, sender, ring, sample_tick, tick, dt_s,
-            link_offsets, consensus_w, collision_w, desired_m, law, obstacle_c, obstacle_r,
-            law_out[i],
-        )  # fmt: skip
+        limited = vehicle_law(i, state, vel, x, law, law_out[i])
         s = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5])
         u = (law_out[i, 0, 0], law_out[i, 0, 1], law_out[i, 0, 2])
         inv = single.invert_from_trig(
