@@ -8,7 +8,12 @@ changes no arithmetic); and an engine run flies what the vectorised core flies.
 
 from __future__ import annotations
 
+import os
+import time
+from pathlib import Path
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from maths_helpers import random_states
@@ -181,3 +186,23 @@ def test_engine_flies_what_the_vectorised_core_flies() -> None:
     # The scalar and vectorised maths agree to ~1e-9 relative per step (test_single).
     np.testing.assert_allclose(engine.state[:, :3], state[:, :3], rtol=0, atol=1e-5)
     np.testing.assert_allclose(engine.state[:, 3:], state[:, 3:], rtol=1e-9, atol=1e-9)
+
+
+def test_cache_folders_of_other_versions_are_pruned_after_a_week(tmp_path: Path) -> None:
+    keep, recent, stale = (tmp_path / f"numba-{c * 16}" for c in "abc")
+    for folder in (keep, recent, stale):
+        (folder / "x").mkdir(parents=True)
+    week_ago = time.time() - 8 * 86400
+    os.utime(stale, (week_ago, week_ago))
+    os.utime(keep, (week_ago, week_ago))  # the current one stays, however old
+    kernels._prune_stale_caches(str(keep))
+    assert sorted(p.name for p in tmp_path.iterdir()) == [keep.name, recent.name]
+
+
+def test_cache_folder_follows_uavlink_cache_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("UAVLINK_CACHE_DIR", str(tmp_path))
+    folder = Path(kernels._cache_dir())
+    assert folder.parent == tmp_path
+    assert folder.name == Path(kernels.CACHE_DIR).name  # same sources, same version folder

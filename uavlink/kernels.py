@@ -82,6 +82,26 @@ def _cache_dir() -> str:
 
 
 CACHE_DIR = _cache_dir()
+_STALE_AFTER_S = 7 * 86400.0
+
+
+def _prune_stale_caches(keep: str) -> None:
+    """Remove the cache folders of other source versions unused for a week (each version
+    of uavlink, or each edit of the compiled sources, makes a new one)."""
+    import shutil
+    import time
+
+    now = time.time()
+    for folder in Path(keep).parent.glob("numba-*"):
+        try:
+            if str(folder) != keep and now - folder.stat().st_mtime > _STALE_AFTER_S:
+                shutil.rmtree(folder, ignore_errors=True)
+        except OSError:
+            continue
+
+
+if not os.path.isdir(CACHE_DIR):  # a new version: the first run compiles anyway
+    _prune_stale_caches(CACHE_DIR)
 
 
 def is_cached() -> bool:
