@@ -11,15 +11,13 @@ loop), which is what a per-vehicle implementation pays. Prints a table, writes J
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
-from pathlib import Path
 
 import numba
 import numpy as np
-from machine import cpu_steal, stolen_fraction
+from benchlib import cpu_steal, stolen_fraction, write_result
 
 from uavlink.batch import BatchEngine
 from uavlink.control import NeighbourSamples, formation_law
@@ -123,10 +121,7 @@ def main() -> int:
         "target_at_10000": 1_000_000, "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
         "numpy": np.__version__, "processor": platform.machine()}, "results": rows,
     }  # fmt: skip
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+    write_result(args.out, result)
     return 0
 
 

@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from machine import cpu_steal, stolen_fraction
+from benchlib import cpu_steal, stolen_fraction, write_result
 
 from uavlink.batch import run_batch
 from uavlink.bus import ZenohOptions, declare_publisher, open_session, sim_time_attachment
@@ -201,10 +201,7 @@ def main() -> int:
             print(
                 f"report: 10-minute 12-vehicle log ({r['messages']:,} messages, {r['log_bytes'] / 1e6:.0f} MB) in {r['report_s']:.1f} s (exit {r['exit']})"
             )
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+    write_result(args.out, result)
     return 0
 
 

@@ -18,7 +18,6 @@ Prints figures and writes JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import subprocess
 import sys
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from benchlib import write_result
 
 from ground.replay import ReplayConfig, inspect_log, replay
 from uavlink.bus import ZenohOptions, open_session
@@ -151,10 +151,7 @@ def main() -> int:
     finally:
         router.close()
     result = {"benchmark": "replay", "target_realtime_factor": 100, "rows": rows}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+    write_result(args.out, result)
     return 0
 
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import platform
 import random
@@ -62,6 +61,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from benchlib import write_result
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.airframe import load_airframe
@@ -632,10 +632,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "cpu": idle["vehicle_cpu_percent"] < TARGETS["cpu_percent_max"],
         },
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    print(f"wrote {out}", flush=True)
+    write_result(args.out, result)
     return 0
 
 

@@ -1,10 +1,12 @@
-"""What the benchmarks report about the machine they ran on."""
+"""What the benchmarks share: the host's CPU steal, and writing their JSON results."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
-__all__ = ["cpu_steal", "stolen_fraction"]
+__all__ = ["cpu_steal", "stolen_fraction", "write_result"]
 
 
 def cpu_steal() -> tuple[int, int]:
@@ -23,3 +25,11 @@ def cpu_steal() -> tuple[int, int]:
 def stolen_fraction(before: tuple[int, int], after: tuple[int, int]) -> float:
     """The share of CPU time the host took between two :func:`cpu_steal` readings."""
     return (after[0] - before[0]) / max(1, after[1] - before[1])
+
+
+def write_result(path: str | Path, result: dict[str, Any]) -> None:
+    """Write a benchmark's figures as JSON (creating the folder) and say where."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    print(f"wrote {out}", flush=True)
