@@ -10,10 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
-from vehicle_helpers import Client, Pair, attitude_target, bank_setpoint, command
+from vehicle_helpers import Client, Pair, attitude_target, bank_setpoint, command, mangled_datagram
 
 from uavlink.clock import RealTimeClock, SteppedClock
-from uavlink.mavlink import MAX_DATAGRAM_BYTES
 from uavlink.mavlink_params import PARAM_IDS
 from uavlink.mavlink_states import (
     ARMING_TABLE,
@@ -317,23 +316,6 @@ def test_near_unit_quaternion_is_normalised() -> None:
 # --- hostile input and signing ---------------------------------------------------------
 
 
-def _garbage(rng: random.Random, valid: bytes) -> bytes:
-    kind = rng.randrange(6)
-    if kind == 0:
-        return rng.randbytes(rng.randrange(1, 300))
-    if kind == 1:
-        return valid[: rng.randrange(1, len(valid))]
-    if kind == 2:
-        b = bytearray(valid)
-        b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
-        return bytes(b)
-    if kind == 3:
-        return rng.randbytes(MAX_DATAGRAM_BYTES + rng.randrange(1, 5000))
-    if kind == 4:
-        return bytes([0xFD]) + rng.randbytes(rng.randrange(0, 40))
-    return b""
-
-
 def test_hostile_bytes_in_memory() -> None:
     rng = random.Random(1)
     pair = Pair()
@@ -342,7 +324,7 @@ def test_hostile_bytes_in_memory() -> None:
     pair.send(valid)
     pair.send(command(1, SET_MODE, CUSTOM, 6 << 16))
     for i in range(5000):
-        pair.send(_garbage(rng, valid))
+        pair.send(mangled_datagram(rng, valid))
         if i % 50 == 0:
             pair.send(attitude_target(q, thrust))
             pair.step()

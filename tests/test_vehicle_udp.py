@@ -20,6 +20,7 @@ from vehicle_helpers import (
     connect,
     free_port_base,
     free_udp_port,
+    mangled_datagram,
     running_vehicle,
     state_from_position,
     wait_for,
@@ -287,17 +288,10 @@ def test_three_vehicles_and_two_clients() -> None:
 
 
 def _hostile_datagram(rng: random.Random, client: Client, valid: bytes) -> bytes:
-    kind = rng.randrange(9)
-    if kind == 0:
-        return rng.randbytes(rng.randrange(1, 400))
-    if kind == 1:
-        return valid[: rng.randrange(1, len(valid))]
-    if kind == 2:
-        b = bytearray(valid)
-        b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
-        return bytes(b)
-    if kind == 3:
-        return rng.randbytes(rng.randrange(2100, 3000))
+    """Broken bytes (half the time), or well-formed frames a vehicle must refuse."""
+    kind = rng.randrange(8)
+    if kind < 4:
+        return mangled_datagram(rng, valid)
     if kind == 4:
         nan = rng.choice([math.nan, math.inf, -math.inf])
         return client.pack(
@@ -311,11 +305,9 @@ def _hostile_datagram(rng: random.Random, client: Client, valid: bytes) -> bytes
         return client.pack(
             mavlink.MAVLink_command_long_message(9, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)
         )  # wrong target
-    if kind == 7:
-        return client.pack(
-            mavlink.MAVLink_command_long_message(1, 1, 511, 0, math.nan, math.nan, 0, 0, 0, 0, 0)
-        )
-    return valid + rng.randbytes(rng.randrange(1, 30))  # trailing junk
+    return client.pack(
+        mavlink.MAVLink_command_long_message(1, 1, 511, 0, math.nan, math.nan, 0, 0, 0, 0, 0)
+    )
 
 
 def test_hostile_input() -> None:

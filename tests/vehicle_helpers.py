@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -23,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.airframe import load_airframe
 from uavlink.dynamics import G, drag
 from uavlink.inversion import attitude_setpoint
-from uavlink.mavlink import EndpointConfig, VehicleEndpoint
+from uavlink.mavlink import MAX_DATAGRAM_BYTES, EndpointConfig, VehicleEndpoint
 from uavlink.mavlink_params import VehicleSettings
 from uavlink.mavlink_states import Mode
 from uavlink.procs import free_udp_base
@@ -254,3 +255,25 @@ def state_from_position(msg: mavlink.MAVLink_message) -> list[float]:
         math.atan2(vy, vx),
         math.asin(max(min(vz_up / speed, 1.0), -1.0)),
     ]
+
+
+def mangled_datagram(rng: random.Random, valid: bytes) -> bytes:
+    """A broken variant of the valid MAVLink frame ``valid``: random bytes, truncated, one
+    bit flipped, longer than any datagram the vehicle parses, a lone start byte with junk,
+    trailing junk, or empty."""
+    kind = rng.randrange(7)
+    if kind == 0:
+        return rng.randbytes(rng.randrange(1, 400))
+    if kind == 1:
+        return valid[: rng.randrange(1, len(valid))]
+    if kind == 2:
+        b = bytearray(valid)
+        b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+        return bytes(b)
+    if kind == 3:
+        return rng.randbytes(MAX_DATAGRAM_BYTES + rng.randrange(1, 1000))
+    if kind == 4:
+        return bytes([0xFD]) + rng.randbytes(rng.randrange(0, 40))
+    if kind == 5:
+        return valid + rng.randbytes(rng.randrange(1, 30))
+    return b""
