@@ -1,4 +1,4 @@
-"""Helpers shared by the maths tests: random states within the paper's envelope."""
+"""Helpers shared by the tests: random states within the paper's envelope, line fits."""
 
 from __future__ import annotations
 
@@ -11,3 +11,17 @@ def random_states(rng: np.random.Generator, n: int, gamma_max: float = 0.2) -> n
         rng.uniform(-1e3, 1e3, n), rng.uniform(-1e3, 1e3, n), rng.uniform(2e3, 4e3, n),
         rng.uniform(90, 190, n), rng.uniform(-3, 3, n), rng.uniform(-gamma_max, gamma_max, n),
     ])  # fmt: skip
+
+
+def fit_slope(samples: list[tuple[float, float]]) -> float:
+    """Least-squares slope of ``y`` against ``x`` over ``(x, y)`` samples.
+
+    Pacing checks use it rather than first-to-last spans: one late first or last delivery
+    shifts a span by its whole delay, but moves a fit over hundreds of samples very little.
+    """
+    n = len(samples)
+    mx = sum(x for x, _ in samples) / n
+    my = sum(y for _, y in samples) / n
+    cov = sum((x - mx) * (y - my) for x, y in samples)
+    var = sum((x - mx) ** 2 for x, _ in samples)
+    return cov / var

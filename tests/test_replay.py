@@ -26,6 +26,7 @@ from typing import Any
 
 import pytest
 import zenoh
+from maths_helpers import fit_slope
 from mcap.reader import make_reader
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
@@ -341,10 +342,19 @@ def test_rerecorded_replay_has_the_same_state_payloads_in_order(
     assert per_vehicle(again, "state") == states  # payloads, order and simulation times
     assert per_vehicle(again, "mavlink/down") == per_vehicle(original, "mavlink/down")
     assert Counter(s for s, _, _ in again) == Counter(s for s, _, _ in original)
-    # paced at 20x: the recorder received the 6 s of the log over about 0.3 s of wall time
-    received = [m.publish_time_ns for m in read_messages(copy) if m.topic.endswith("/state")]
-    wall = (max(received) - min(received)) / 1e9
-    assert 6.0 / 20 * 0.95 <= wall < 3.0, wall
+    # Paced at 20x: the recorder's receive time advances 1/20 s per second of the log. A fit
+    # over all 903 samples, not the first-to-last span, which shrinks by however late the
+    # first delivery was (CI once saw 0.283 s for 0.300 s). Deliveries jitter by ±10 ms over
+    # a 0.3 s run; with both cores busy elsewhere fits of 0.044-0.048 were seen. --rate 10 would
+    # give 0.1; --max, at hundreds of times real time, under 0.01.
+    received = [
+        (m.log_time_ns / 1e9, m.publish_time_ns / 1e9)
+        for m in read_messages(copy)
+        if m.topic.endswith("/state")
+    ]
+    assert len(received) == 903
+    slope = fit_slope(received)
+    assert 0.75 / 20 <= slope <= 1.6 / 20, slope
     assert "replayed" in replay.stdout() and "stopped: end of the log" in replay.stdout()
 
 
@@ -465,9 +475,10 @@ def test_pymavlink_listener_sees_every_vehicle_at_the_scaled_rate(
             assert in_log[(sysid, kind)] > 0
             assert got[(sysid, kind)] == in_log[(sysid, kind)], (sysid, kind)
     assert got == in_log  # every recorded frame arrived, nothing else
-    log_span = (lpn_times[-1] - lpn_times[0]) / 1e9
-    span = arrivals[-1] - arrivals[0]
-    assert log_span / rate * 0.6 <= span <= log_span / rate * 1.5 + 1.0, (span, log_span)
+    # at the log's rate scaled by --rate: arrival time advances 1/rate s per second of the log
+    assert len(arrivals) == len(lpn_times)
+    slope = fit_slope([(t / 1e9, a) for t, a in zip(lpn_times, arrivals, strict=True)])
+    assert 0.85 / rate <= slope <= 1.5 / rate, slope
 
 
 # -- damaged input ----------------------------------------------------------------------------

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from maths_helpers import fit_slope
 from pymavlink.dialects.v20 import common as mavlink
 from vehicle_helpers import (
     REPO,
@@ -397,16 +398,6 @@ def test_signing() -> None:
             c.close()
 
 
-def _fit_slope(samples: list[tuple[float, float]]) -> float:
-    """Least-squares slope of simulation time against wall time."""
-    n = len(samples)
-    mw = sum(w for w, _ in samples) / n
-    ms = sum(s for _, s in samples) / n
-    cov = sum((w - mw) * (s - ms) for w, s in samples)
-    var = sum((w - mw) ** 2 for w, _ in samples)
-    return cov / var
-
-
 @pytest.mark.slow
 def test_pacing_1x_and_20x() -> None:
     """Simulation time (ATTITUDE.time_boot_ms) against this test's wall clock over 30 s:
@@ -449,7 +440,7 @@ def test_pacing_1x_and_20x() -> None:
         (w0, s0), (w1, s1) = out[0], out[-1]
         wall = w1 - w0
         factor = (s1 - s0) / wall
-        slope = _fit_slope(out)
+        slope = fit_slope(out)
         print(f"speed {speed:g}: {s1 - s0:.3f} s simulated in {wall:.3f} s, factor {factor:.4f}")
         assert wall > 29.5
         assert len(out) > 10 * 29 * min(speed, 5.0)  # ATTITUDE at 10 Hz (of simulation time)
