@@ -1,12 +1,16 @@
-"""Shared fixtures: bundled scenario logs flown once per session, temporary log paths."""
+"""Shared fixtures: bundled scenario logs flown once per session, a loopback Zenoh router."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from uavlink.batch import run_batch
+from uavlink.bus import ZenohOptions, zenoh_config
+from uavlink.procs import free_tcp_port
 from uavlink.report import compute_report, load_run
 from uavlink.scenario import load_scenario
 
@@ -34,3 +38,14 @@ def fig6_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def fig6_report(fig6_log: Path) -> dict:
     return compute_report(load_run(fig6_log))
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    """A Zenoh router listening on a free loopback port (no scouting); its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = zenoh.open(
+        zenoh_config(ZenohOptions(swarm="router", mode="router", listen=(endpoint,)))
+    )
+    yield endpoint
+    session.close()

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -48,23 +47,6 @@ from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    """A Zenoh router listening on a free loopback port; its endpoint."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    session = zenoh.open(
-        zenoh_config(ZenohOptions(swarm="router", mode="router", listen=(endpoint,)))
-    )
-    yield endpoint
-    session.close()
 
 
 @pytest.fixture

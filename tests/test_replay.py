@@ -46,7 +46,7 @@ from uavlink.foxglove import is_derived_topic
 from uavlink.keys import parse_key
 from uavlink.log import read_messages, read_run_metadata
 from uavlink.messages import Clock, encode
-from uavlink.procs import free_tcp_port, free_udp_base
+from uavlink.procs import free_udp_base
 from uavlink.scenario import load_scenario
 from uavlink.swarm import SwarmOptions, run_swarm
 
@@ -204,16 +204,6 @@ def swarm_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3"))
     assert result.lost == [], result.lost
     return path
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    session = zenoh.open(
-        zenoh_config(ZenohOptions(swarm="router", mode="router", listen=(endpoint,)))
-    )
-    yield endpoint
-    session.close()
 
 
 @pytest.fixture

@@ -255,15 +255,20 @@ class LockstepClock:
             if not self.realtime:
                 self._wait_done(k)
         if self.realtime and not self._stop.is_set():
-            with self._cond:  # give the last tick one period to finish
+            # The last tick has no next tick to be late for: who has not finished it within a
+            # period is late (counted as at every tick), and is then waited for like a lockstep
+            # tick, so that a swarm behind the wall clock still logs its final samples.
+            with self._cond:
                 self._cond.wait_for(
                     lambda: not self._waiting_for(self.ticks),
-                    timeout=self.period_ms / 1000.0 / self.speed + 1.0,
+                    timeout=self.period_ms / 1000.0 / self.speed,
                 )
+                self.stats.deadline_misses += len(self._waiting_for(self.ticks))
+            self._wait_done(self.ticks, count_misses=False)
         self.stats.wall_s = time.monotonic() - started
         return self.stats
 
-    def _wait_done(self, k: int) -> None:
+    def _wait_done(self, k: int, count_misses: bool = True) -> None:
         deadline = time.monotonic() + self.tick_timeout_s
         with self._cond:
             while not self._stop.is_set():
@@ -272,7 +277,8 @@ class LockstepClock:
                     return
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    self.stats.deadline_misses += len(waiting)
+                    if count_misses:
+                        self.stats.deadline_misses += len(waiting)
                     names = ", ".join(f"{r[0]} {r[1]}" for r in sorted(waiting))
                     log.warning(
                         "tick %d: no answer from %s within %.1f s; moving on",
