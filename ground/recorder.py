@@ -34,6 +34,7 @@ from uavlink.bus import (
     ZenohOptions,
     add_zenoh_arguments,
     attachment_sim_time_ns,
+    close_session,
     open_session,
     options_from_args,
 )
@@ -436,7 +437,7 @@ def record(config: RecorderConfig, *, ready: threading.Event | None = None) -> R
             for number, handler in previous.items():
                 signal.signal(number, handler)
     finally:
-        session.close()
+        close_session(session)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

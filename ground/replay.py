@@ -39,6 +39,7 @@ import msgspec
 from uavlink.bus import (
     ZenohOptions,
     add_zenoh_arguments,
+    close_session,
     declare_publisher,
     open_session,
     options_from_args,
@@ -448,7 +449,7 @@ def replay(
         for sock, _ in sockets:
             sock.close()
         if session is not None:
-            session.close()
+            close_session(session)  # the last samples leave before the process does
     return summary
 
 

@@ -38,6 +38,7 @@ from ground.monitor import SwarmView, command_detail, valid_command, valid_state
 from uavlink.bus import (
     ZenohOptions,
     add_zenoh_arguments,
+    close_session,
     declare_publisher,
     open_session,
     options_from_args,
@@ -412,7 +413,7 @@ def run_station(config: StationConfig, stop: threading.Event | None = None) -> i
             bridge.close()
         if station is not None:
             station.close()
-        session.close()
+        close_session(session)
 
 
 # -- the GCS bridge (I/O around ground.bridge.Bridge; docs/bridge.md) ------------------------
@@ -581,7 +582,7 @@ def run_bridge(
     finally:
         if bridge is not None:
             bridge.close()
-        session.close()
+        close_session(session)
 
 
 # -- the one-shot command --------------------------------------------------------------------
@@ -690,7 +691,7 @@ def send_formation(request: FormationRequest, out: Callable[[str], None] = print
     finally:
         for entity in subs:
             entity.undeclare()
-        session.close()
+        close_session(session)
 
 
 # -- command line -------------------------------------------------------------------------------

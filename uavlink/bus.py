@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,11 +21,14 @@ from typing import Any
 from uavlink.errors import UserError
 from uavlink.keys import swarm_prefix
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "DEFAULT_ENDPOINT",
     "ZenohOptions",
     "add_zenoh_arguments",
     "attachment_sim_time_ns",
+    "close_session",
     "config_dict",
     "declare_publisher",
     "open_session",
@@ -166,6 +170,26 @@ def open_session(options: ZenohOptions) -> Any:
         raise UserError(
             f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}"
         ) from None
+
+
+def close_session(session: Any, flush_timeout_s: float = 5.0) -> None:
+    """Close a session once what it published has left this process.
+
+    ``put`` returns when a sample is queued, and ``close`` does not wait for the queue:
+    a process that publishes fast and exits (a replay, a final status) could lose its
+    last samples when its transmit thread was starved of CPU (a replay's tail went
+    missing on a loaded machine). A query is queued behind them on the same link and is
+    answered by the router only after it has routed them, so its final reply is a
+    barrier. Nobody answers the key; in peer mode without a router this is a no-op.
+    """
+    import zenoh
+
+    try:
+        for _ in session.get(f"uavlink/_flush/{session.zid()}", timeout=flush_timeout_s):
+            pass  # ends with the final reply (or the timeout)
+    except zenoh.ZError:
+        log.debug("flush query failed", exc_info=True)  # closed already: nothing queued
+    session.close()
 
 
 # -- simulation time on every sample ----------------------------------------------------

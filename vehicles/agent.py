@@ -31,6 +31,7 @@ from uavlink.agent_core import AgentCore
 from uavlink.airframe import Airframe
 from uavlink.bus import (
     add_zenoh_arguments,
+    close_session,
     declare_publisher,
     open_session,
     options_from_args,
@@ -616,7 +617,7 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> int:
             config.sysid, agent.deadline_misses, agent.bad_payloads, agent.link.telemetry.bad_frames,
         )  # fmt: skip
         agent.close()
-        session.close()
+        close_session(session)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

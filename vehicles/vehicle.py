@@ -25,7 +25,7 @@ from types import FrameType
 import numpy as np
 
 from uavlink.airframe import Airframe, airframe_presets
-from uavlink.bus import add_zenoh_arguments, options_from_args
+from uavlink.bus import add_zenoh_arguments, close_session, options_from_args
 from uavlink.clock import Clock, RealTimeClock
 from uavlink.errors import UserError
 from uavlink.mavlink import AttitudeSetpoint, EndpointConfig, VehicleEndpoint
@@ -505,7 +505,7 @@ def run(args: argparse.Namespace) -> int:
         return run_vehicle(config, clock=clock, stop=stop)
     finally:
         clock.participant.close()
-        session.close()
+        close_session(session)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

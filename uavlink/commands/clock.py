@@ -7,7 +7,7 @@ import signal
 import sys
 from types import FrameType
 
-from uavlink.bus import add_zenoh_arguments, open_session, options_from_args
+from uavlink.bus import add_zenoh_arguments, close_session, open_session, options_from_args
 from uavlink.errors import UserError
 from uavlink.lockstep import LockstepClock
 from uavlink.scenario import load_scenario
@@ -86,5 +86,5 @@ def run(args: argparse.Namespace) -> int:
         )
     finally:
         clock.close()
-        session.close()
+        close_session(session)
     return 0
