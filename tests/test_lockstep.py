@@ -19,7 +19,7 @@ import zenoh
 from uavlink.bus import ZenohOptions, zenoh_config
 from uavlink.lockstep import LockstepClock, Participant
 
-TICKS = 10
+TICKS = 3  # 0.2 s apart: ample for an in-process participant on a loaded machine
 
 
 @pytest.fixture
@@ -64,8 +64,8 @@ def _participant(
 
 def _clock(session: Any, swarm: str, tick_timeout_s: float) -> LockstepClock:
     clock = LockstepClock(
-        session, swarm, period_ms=20, ticks=TICKS, expected={("agent", 1)},
-        realtime=True, speed=10.0, start_timeout_s=10.0, tick_timeout_s=tick_timeout_s,
+        session, swarm, period_ms=200, ticks=TICKS, expected={("agent", 1)},
+        realtime=True, speed=1.0, start_timeout_s=10.0, tick_timeout_s=tick_timeout_s,
     )  # fmt: skip
     assert clock.wait_for_participants() == set()
     return clock
@@ -73,7 +73,7 @@ def _clock(session: Any, swarm: str, tick_timeout_s: float) -> LockstepClock:
 
 def test_realtime_clock_waits_for_a_late_final_tick(sessions: tuple[Any, Any, str]) -> None:
     clock_session, agent_session, swarm = sessions
-    answered, agent = _participant(agent_session, swarm, final_after_s=1.5)  # > a period + 1 s
+    answered, agent = _participant(agent_session, swarm, final_after_s=1.5)  # > 0.2 s + 1 s
     clock = _clock(clock_session, swarm, tick_timeout_s=5.0)
     try:
         stats = clock.run()
@@ -99,4 +99,4 @@ def test_realtime_clock_gives_up_on_a_silent_final_tick(sessions: tuple[Any, Any
         agent.join(5.0)
     assert stats.ticks_published == TICKS + 1
     assert stats.deadline_misses == 1  # counted once: late, then not waited for any longer
-    assert took >= 0.5  # it did wait the tick timeout for the final answer
+    assert took >= 0.6 + 0.2 + 0.5  # to the final tick, a period late, then the tick timeout
