@@ -15,11 +15,14 @@ with ``--stop-at-final``, a ``clock`` tick with ``final: true``) close the log c
 from __future__ import annotations
 
 import argparse
+import json
+import logging
 import re
 import signal
 import sys
 import threading
 import time
+from collections import Counter, OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -41,13 +44,16 @@ from uavlink.bus import (
 from uavlink.errors import UserError
 from uavlink.foxglove import FoxgloveWriter, MavlinkJsonWriter, is_derived_topic
 from uavlink.keys import key, kind_type_name, parse_key, swarm_prefix
+from uavlink.lockstep import ClockFilter
 from uavlink.log import RUN_METADATA, LogWriter, run_metadata
 from uavlink.messages import (
+    LIMIT,
     PAYLOAD_TYPES,
     Clock,
     Control,
     FormationCommand,
     Obstacles,
+    decode,
     schema_bytes,
     schema_name,
 )
@@ -74,8 +80,13 @@ MAVLINK_ENCODING = "mavlink2"  # one raw MAVLink 2 frame per message (docs/logs.
 RAW_ENCODING = "raw"  # payloads of unknown kinds that are not JSON
 ANY_JSON_SCHEMA = "uavlink.AnyJSON"  # payloads of unknown kinds that are JSON
 RECORDING_METADATA = "uavlink.recording"
+CLOCK_METADATA = "uavlink.clock"  # the clock's ClockStats, from its clock/stats sample
 _ANY_JSON = b'{"$schema": "https://json-schema.org/draft/2020-12/schema", "description": "payload of a key kind uavlink does not know: any JSON value"}'
 _TYPES = {t.__name__: t for t in PAYLOAD_TYPES}
+_log = logging.getLogger("uavlink.recorder")
+
+
+INVALID_PREFIX = "_invalid/"  # topic prefix of payloads that fail their kind's schema
 
 
 class _TimeOnly(msgspec.Struct):
@@ -83,16 +94,18 @@ class _TimeOnly(msgspec.Struct):
 
 
 _time_decoder = msgspec.json.Decoder(_TimeOnly)
-_clock_decoder = msgspec.json.Decoder(Clock)
-_control_decoder = msgspec.json.Decoder(Control)
-_obstacles_decoder = msgspec.json.Decoder(Obstacles)
-_formation_decoder = msgspec.json.Decoder(FormationCommand)
+# A simulation time the log can hold: |t| <= LIMIT s (int64 nanoseconds from the epoch).
+_MAX_SIM_NS = round(LIMIT * 1e9)
 
 
 # The kinds whose samples feed the derived channels (Recorder._derive).
 _DERIVING_KINDS = frozenset(
     ("state", "control", "obstacles", "ground/formation", "mavlink/down", "mavlink/up")
 )
+
+# Flush markers: a session id (hex), and how many publishers' last markers are kept.
+_ZID_RE = re.compile(r"^[0-9a-f]{1,64}$")
+_MAX_MARKERS = 4096
 
 # How long a stopping recorder keeps writing a backlog (samples queued before the stop).
 _STOP_DRAIN_MAX_S = 120.0
@@ -136,10 +149,31 @@ class RecordSummary:
     stopped_by: str = ""
     error: str | None = None
     writer_cpu_s: float = 0.0  # CPU time of the writer thread (its load: per message)
+    # Peer input the recorder could not interpret (docs/logs.md "Bad input"), by key kind:
+    # payloads failing their kind's schema (kept raw on ``_invalid/<topic>``), and samples
+    # whose handling raised (counted, the writer goes on).
+    invalid: Counter[str] = field(default_factory=Counter)
+    failed: int = 0
+    markers: int = 0  # flush markers of closing publishers (not recorded)
+    bad_times: int = 0  # attachment or payload time unusable: fell back to the clock/wall
+    clock: dict[str, str] = field(default_factory=dict)  # the clock's final statistics
 
     def line(self) -> str:
         size = f"{self.bytes / 1e6:.1f} MB" if self.bytes >= 1e5 else f"{self.bytes} bytes"
-        return f"recorded {self.messages} messages on {len(self.topics)} topics, {size}, to {self.path} ({self.stopped_by})"
+        bad = ""
+        invalid = sum(self.invalid.values())
+        if invalid or self.failed:
+            bad = f"; bad input: {invalid} invalid payloads kept raw, {self.failed} failed"
+        return f"recorded {self.messages} messages on {len(self.topics)} topics, {size}, to {self.path} ({self.stopped_by}){bad}"
+
+    def bad_input(self) -> dict[str, str]:
+        """The counters as ``uavlink.recording`` metadata values."""
+        return {
+            "invalid": str(sum(self.invalid.values())),
+            "invalid_by_kind": json.dumps(dict(sorted(self.invalid.items()))),
+            "failed": str(self.failed),
+            "bad_times": str(self.bad_times),
+        }
 
 
 @dataclass(slots=True)
@@ -148,6 +182,7 @@ class _Channel:
     kind: str
     sysid: int | None = None
     messages: int = 0
+    payload_type: type[msgspec.Struct] | None = None
 
 
 class Recorder:
@@ -166,6 +201,14 @@ class Recorder:
         self.summary = RecordSummary(path=config.log_path)
         self._channels: dict[str, _Channel] = {}
         self._last_clock_ns: int | None = None
+        self._clock_filter = ClockFilter(join_late=True)
+        # Flush markers (uavlink.bus.wait_recorded): publisher zid -> the last nonce written.
+        prefix = swarm_prefix(config.zenoh.swarm)
+        self._marker_prefix = f"{prefix}/_flush/"
+        self._recorded_prefix = f"{prefix}/_recorded/"
+        self._flushed: OrderedDict[str, bytes] = OrderedDict()
+        self._flushed_lock = threading.Lock()
+        self._queryable: Any = None
         self._stop = threading.Event()
         self._stop_reason = ""
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
@@ -214,6 +257,9 @@ class Recorder:
         self._subscriber = self.session.declare_subscriber(
             f"{swarm_prefix(swarm)}/**", zenoh.handlers.FifoChannel(self.config.queue_capacity)
         )
+        self._queryable = self.session.declare_queryable(
+            f"{self._recorded_prefix}*", self._answer_recorded
+        )
         self._thread.start()
         self._token = self.session.liveliness().declare_token(key(swarm, "alive/recorder/0"))
 
@@ -234,7 +280,7 @@ class Recorder:
         self.stop("closed")
         if self._thread.is_alive():
             self._thread.join()
-        for entity in (self._token, self._subscriber):
+        for entity in (self._token, self._queryable, self._subscriber):
             if entity is not None:
                 entity.undeclare()
         self.summary.stopped_by = self._stop_reason
@@ -250,8 +296,12 @@ class Recorder:
                     "stopped_by": self._stop_reason,
                     "end_wall_ns": str(time.time_ns()),
                     "writer_cpu_s": f"{self.summary.writer_cpu_s:.3f}",
+                    "bad_clock_messages": str(self._clock_filter.bad),
+                    **self.summary.bad_input(),
                 },
             )
+            if self.summary.clock:
+                self.log.metadata(CLOCK_METADATA, self.summary.clock)
         self.log.close()
         self.summary.bytes = self.config.log_path.stat().st_size
         return self.summary
@@ -329,28 +379,61 @@ class Recorder:
                     msgspec.json.decode(payload)
                     schema = log.schema(ANY_JSON_SCHEMA, "jsonschema", _ANY_JSON)
                     cid = log.register_channel(topic, "json", schema)
-                except msgspec.DecodeError:
+                except (msgspec.DecodeError, RecursionError):
                     cid = log.register_channel(topic, RAW_ENCODING, 0)
         channel = _Channel(cid, kind, parsed.sysid if parsed is not None else None)
+        if kind not in ("mavlink/down", "mavlink/up"):
+            type_name = kind_type_name(kind)
+            channel.payload_type = _TYPES.get(type_name) if type_name is not None else None
         self._channels[topic] = channel
         return channel
 
     def _write(self, sample: Any) -> None:
+        """Record one sample; a peer's sample can never raise out of here (it is counted)."""
+        try:
+            self._write_sample(sample)
+        except (MemoryError, OSError):
+            raise  # the disk or the machine, not the payload: stop and say so
+        except Exception:
+            self.summary.failed += 1
+            if self.summary.failed == 1:
+                _log.warning(
+                    "a sample could not be recorded (further ones only counted)", exc_info=True
+                )
+
+    def _write_sample(self, sample: Any) -> None:
         # The hot path: one call per recorded sample.
         received_ns = time.time_ns()
         topic = str(sample.key_expr)
         payload = sample.payload.to_bytes()
         channel = self._channels.get(topic)
         if channel is None:
+            if topic.startswith(self._marker_prefix):
+                self._on_marker(topic.removeprefix(self._marker_prefix), payload)
+                return
             if is_derived_topic(topic):  # written by this recorder from the samples below
                 self.derived_skipped += 1
                 return
             channel = self._channel(topic, payload)
             self.summary.topics[topic] = 0
         sim_ns = attachment_sim_time_ns(sample)
+        if sim_ns is not None and not -_MAX_SIM_NS <= sim_ns <= _MAX_SIM_NS:
+            self.summary.bad_times += 1
+            sim_ns = None
         kind = channel.kind
-        if kind == "clock":
-            self._on_clock(payload, sim_ns)
+        if channel.payload_type is not None:
+            try:
+                msg = decode(payload, channel.payload_type)
+            except msgspec.MsgspecError:
+                msg = None
+            sysid = getattr(msg, "sysid", channel.sysid)
+            if msg is None or (channel.sysid is not None and sysid != channel.sysid):
+                self._write_invalid(topic, kind, payload, sim_ns, received_ns)
+                return
+            if kind == "clock":
+                self._on_clock(msg, sim_ns)  # type: ignore[arg-type]
+            elif kind == "clock/stats":
+                self.summary.clock = {k: str(v) for k, v in msgspec.structs.asdict(msg).items()}
         if sim_ns is None:
             sim_ns = self._fallback_time_ns(channel, payload, received_ns)
         log_time_ns = self.epoch_ns + sim_ns
@@ -359,6 +442,49 @@ class Recorder:
         channel.messages += 1
         if kind in _DERIVING_KINDS:
             self._derive(topic, kind, channel.sysid, payload, log_time_ns, received_ns)
+
+    def _on_marker(self, zid: str, nonce: bytes) -> None:
+        """A publisher's flush marker: everything it sent before is written now."""
+        if not (_ZID_RE.match(zid) and len(nonce) <= 64):
+            self.summary.invalid["_flush"] += 1
+            return
+        self.summary.markers += 1
+        with self._flushed_lock:
+            flushed = self._flushed
+            flushed[zid] = nonce
+            flushed.move_to_end(zid)
+            while len(flushed) > _MAX_MARKERS:  # bounded whatever peers send
+                flushed.popitem(last=False)
+
+    def _answer_recorded(self, query: Any) -> None:
+        zid = str(query.key_expr).removeprefix(self._recorded_prefix)
+        with self._flushed_lock:
+            nonce = self._flushed.get(zid)
+        if nonce is not None:
+            query.reply(query.key_expr, nonce)
+
+    def _write_invalid(
+        self, topic: str, kind: str, payload: bytes, sim_ns: int | None, received_ns: int
+    ) -> None:
+        """A payload failing its kind's schema (or naming another vehicle than its key):
+        kept as raw bytes on ``_invalid/<topic>``, so the typed channel stays valid."""
+        self.summary.invalid[kind] += 1
+        raw_topic = INVALID_PREFIX + topic
+        channel = self._channels.get(raw_topic)
+        if channel is None:
+            metadata = {"topic": topic, "reason": f"payload fails the schema of {kind!r}"}
+            cid = self.log.register_channel(raw_topic, RAW_ENCODING, 0, metadata)
+            channel = self._channels[raw_topic] = _Channel(cid, "")
+            self.summary.topics[raw_topic] = 0
+        if sim_ns is None:
+            sim_ns = (
+                self._last_clock_ns
+                if self._last_clock_ns is not None
+                else received_ns - self.epoch_ns
+            )
+        self.log.write_message(channel.id, self.epoch_ns + sim_ns, received_ns, payload)
+        self.summary.messages += 1
+        channel.messages += 1
 
     def _derive(
         self,
@@ -378,16 +504,16 @@ class Recorder:
             elif kind in ("mavlink/down", "mavlink/up"):
                 self.mavlink_json.frame(topic, payload, log_time_ns, received_ns)
             elif kind == "control":
-                c = _control_decoder.decode(payload)
+                c = decode(payload, Control)
                 self.foxglove.control(c.sysid, c.phi)
             elif kind == "obstacles":
-                obstacles = _obstacles_decoder.decode(payload)
+                obstacles = decode(payload, Obstacles)
                 self.foxglove.obstacles([(o.c, o.r) for o in obstacles.spheres])
             elif kind == "ground/formation":
-                f = _formation_decoder.decode(payload)
+                f = decode(payload, FormationCommand)
                 offsets = {int(i): d for i, d in f.offsets.items() if i.isdigit()}
                 self.foxglove.formation(f.t_start, f.p0, f.v0, offsets)
-        except (msgspec.DecodeError, msgspec.ValidationError, IndexError, ValueError):
+        except (msgspec.MsgspecError, IndexError, ValueError, OverflowError):
             pass
 
     def _fallback_time_ns(self, channel: _Channel, payload: bytes, received_ns: int) -> int:
@@ -395,18 +521,20 @@ class Recorder:
         if not channel.kind.startswith("mavlink/"):
             try:
                 t = _time_decoder.decode(payload).t
-            except (msgspec.DecodeError, msgspec.ValidationError):
+            except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
                 t = None
-            if t is not None:
+            if t is not None and -LIMIT <= t <= LIMIT:  # (NaN fails too)
                 return round(t * 1e9)
+            if t is not None:
+                self.summary.bad_times += 1
         if self._last_clock_ns is not None:
             return self._last_clock_ns
         return received_ns - self.epoch_ns
 
-    def _on_clock(self, payload: bytes, sim_ns: int | None) -> None:
-        try:
-            tick = _clock_decoder.decode(payload)
-        except (msgspec.DecodeError, msgspec.ValidationError):
+    def _on_clock(self, tick: Clock, sim_ns: int | None) -> None:
+        """A valid ``clock`` payload: the time of samples without one, and ``--stop-at-final``;
+        only from a tick that follows the last (a forged tick is recorded, not obeyed)."""
+        if not self._clock_filter.accept(tick):
             return
         self._last_clock_ns = sim_ns if sim_ns is not None else round(tick.t * 1e9)
         if tick.final and self.config.stop_at_final:

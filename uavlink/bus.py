@@ -14,6 +14,9 @@ import argparse
 import json
 import logging
 import re
+import secrets
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,9 +34,12 @@ __all__ = [
     "close_session",
     "config_dict",
     "declare_publisher",
+    "flush_marker_key",
     "open_session",
     "options_from_args",
+    "recorded_key",
     "sim_time_attachment",
+    "wait_recorded",
     "zenoh_config",
 ]
 
@@ -165,30 +171,95 @@ def open_session(options: ZenohOptions) -> Any:
     import zenoh
 
     try:
-        return zenoh.open(zenoh_config(options))
+        return _remember_swarm(zenoh.open(zenoh_config(options)), options.swarm)
     except zenoh.ZError as exc:
         raise UserError(
             f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}"
         ) from None
 
 
-def close_session(session: Any, flush_timeout_s: float = 5.0) -> None:
-    """Close a session once what it published has left this process.
+# -- nothing lost on close (docs/logs.md "Nothing lost on close") --------------------------
+# Zenoh orders the samples of one session on one link (same priority), but not a query behind
+# them, and ``close`` does not wait for the transmit queue. So the end-to-end guarantee for
+# what gets logged is a marker: a closing publisher puts ``_flush/<zid>`` = a fresh nonce
+# behind what it published (the recorder receives it after all of them, in order), and
+# polls the recorder's queryable ``_recorded/<zid>`` until it answers that nonce, i.e. has
+# written everything before it. Bounded: no recorder, or a recorder gone, ends the wait.
 
-    ``put`` returns when a sample is queued, and ``close`` does not wait for the queue:
-    a process that publishes fast and exits (a replay, a final status) could lose its
-    last samples when its transmit thread was starved of CPU (a replay's tail went
-    missing on a loaded machine). A query is queued behind them on the same link and is
-    answered by the router only after it has routed them, so its final reply is a
-    barrier. Nobody answers the key; in peer mode without a router this is a no-op.
+_session_swarms: dict[str, str] = {}  # zid of a session opened by open_session -> its swarm
+_swarms_lock = threading.Lock()
+
+
+def _remember_swarm(session: Any, swarm: str) -> Any:
+    with _swarms_lock:
+        _session_swarms[str(session.zid())] = swarm
+    return session
+
+
+def flush_marker_key(swarm: str, zid: str) -> str:
+    return f"{swarm_prefix(swarm)}/_flush/{zid}"
+
+
+def recorded_key(swarm: str, zid: str) -> str:
+    return f"{swarm_prefix(swarm)}/_recorded/{zid}"
+
+
+def _recorders(session: Any, swarm: str) -> int:
+    replies = session.liveliness().get(f"{swarm_prefix(swarm)}/alive/recorder/*", timeout=2.0)
+    return sum(reply.ok is not None for reply in replies)
+
+
+def wait_recorded(session: Any, swarm: str, timeout_s: float = 10.0) -> bool:
+    """Wait until every running recorder of ``swarm`` has written what ``session`` published
+    so far (True), or ``timeout_s`` passed or the recorders went away (False). No recorder
+    running: True at once."""
+    import zenoh
+
+    if _recorders(session, swarm) == 0:
+        return True
+    zid = str(session.zid())
+    nonce = secrets.token_hex(8)
+    session.put(
+        flush_marker_key(swarm, zid), nonce, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    deadline = time.monotonic() + timeout_s
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            break
+        replies = session.get(recorded_key(swarm, zid), timeout=min(1.0, remaining))
+        acks = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+        if acks and all(ack == nonce.encode() for ack in acks):
+            return True
+        if not acks and _recorders(session, swarm) == 0:
+            return False  # the recorder has gone: nobody to wait for
+        time.sleep(0.02)
+    log.warning("the recorder did not confirm this process's last samples within %.0f s", timeout_s)
+    return False
+
+
+def close_session(session: Any, flush_timeout_s: float = 10.0) -> None:
+    """Close a session once a running recorder has written what it published.
+
+    ``put`` returns when a sample is queued and ``close`` does not wait for the queue, so a
+    process that publishes and exits could lose its tail. A session opened by
+    :func:`open_session` knows its swarm: :func:`wait_recorded` (bounded by
+    ``flush_timeout_s``) makes sure the swarm's recorder has what it sent. Other
+    subscribers get what Zenoh gives them: reliable, blocking publishers (:func:`declare_publisher`).
     """
     import zenoh
 
     try:
-        for _ in session.get(f"uavlink/_flush/{session.zid()}", timeout=flush_timeout_s):
-            pass  # ends with the final reply (or the timeout)
-    except zenoh.ZError:
-        log.debug("flush query failed", exc_info=True)  # closed already: nothing queued
+        zid = str(session.zid())
+    except zenoh.ZError:  # closed already
+        zid = ""
+    with _swarms_lock:
+        swarm = _session_swarms.pop(zid, None)
+    if swarm is not None and not session.is_closed():
+        try:
+            wait_recorded(session, swarm, flush_timeout_s)
+        except zenoh.ZError:
+            log.debug("flush marker failed", exc_info=True)  # closed already: nothing queued
     session.close()
 
 
@@ -208,7 +279,7 @@ def attachment_sim_time_ns(sample: Any) -> int | None:
     if attachment is None:
         return None
     raw = attachment.to_bytes()
-    if len(raw) != 8:
+    if len(raw) != 8:  # (a peer's attachment of any other size: not a time)
         return None
     return int.from_bytes(raw, "little", signed=True)
 
@@ -218,4 +289,8 @@ def declare_publisher(session: Any, key_expr: str) -> Any:
     run must have no gaps (Zenoh's default for ``put`` is to drop)."""
     import zenoh
 
-    return session.declare_publisher(key_expr, congestion_control=zenoh.CongestionControl.BLOCK)
+    return session.declare_publisher(
+        key_expr,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )

@@ -55,6 +55,7 @@ KIND_TYPES: dict[str, str | None] = {
     "ground/event": "GroundEvent",
     "obstacles": "Obstacles",
     "clock": "Clock",
+    "clock/stats": "ClockSummary",
 }
 
 

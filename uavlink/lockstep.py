@@ -13,6 +13,15 @@ Protocol, all under ``uavlink/<swarm>/``:
 - In real-time mode the clock publishes tick k at ``k Δt / speed`` of wall time, whatever
   the participants do; a participant that has not reported tick k by then has missed a
   deadline, which the clock counts.
+
+Peer input is validated (docs/swarm.md "Bad input"): a participant takes a ``clock`` tick
+only if it is the next one (``last + 1``; an identical repeat is ignored) with a consistent
+``t`` (``tick × period`` when the period is known, else later than the last), and counts the
+rest in ``bad_clock_messages``. The clock counts a ``clock`` sample from any other session
+(``bad_clock_messages``) and takes a ``LockstepDone`` only from an expected participant, on
+its own key, for a tick already published; the rest is counted in ``bad_done_messages``. At
+the end of a run it publishes its statistics on ``clock/stats`` (the recorder writes them to
+the log's ``uavlink.clock`` metadata) and waits, bounded, until the recorder has them.
 """
 
 from __future__ import annotations
@@ -27,11 +36,11 @@ from typing import Any
 
 import msgspec
 
-from uavlink.bus import declare_publisher, sim_time_attachment
+from uavlink.bus import declare_publisher, sim_time_attachment, wait_recorded
 from uavlink.keys import key
-from uavlink.messages import Clock, LockstepDone, decode, encode
+from uavlink.messages import Clock, ClockSummary, LockstepDone, decode, encode
 
-__all__ = ["ClockStats", "LockstepClock", "Participant", "participant_key"]
+__all__ = ["ClockFilter", "ClockStats", "LockstepClock", "Participant", "participant_key"]
 
 log = logging.getLogger("uavlink.lockstep")
 Role = tuple[str, int]
@@ -49,10 +58,70 @@ def _parse_alive(swarm: str, key_expr: str) -> Role | None:
     return (role, int(ident)) if ident.isdigit() else None
 
 
-class Participant:
-    """A process's side of the clock: liveliness, the tick queue and done reports."""
+class ClockFilter:
+    """Which ``clock`` ticks to believe: the next one in order, at a consistent time.
 
-    def __init__(self, session: Any, swarm: str, role: str, ident: int) -> None:
+    ``period_s`` (when known): a tick's ``t`` must be ``tick × period_s``; without it, ``t``
+    must be later than the last tick's. The first tick must be 0, unless ``join_late`` (a
+    process that may start mid-run: any first tick; and three consecutive ticks that follow
+    one another re-synchronise it, so a forged first tick cannot lock it out for good).
+    An identical repeat of the last tick is ignored; everything else refused is counted.
+    """
+
+    _RESYNC = 3
+
+    def __init__(self, period_s: float | None = None, *, join_late: bool = False) -> None:
+        self.period_s = period_s
+        self.join_late = join_late
+        self.last: Clock | None = None
+        self.bad = 0
+        self._chain: list[Clock] = []  # join_late: refused ticks that follow one another
+
+    def _time_ok(self, tick: Clock, last: Clock | None) -> bool:
+        if self.period_s is not None:
+            return abs(tick.t - tick.tick * self.period_s) <= 1e-6 * max(1.0, abs(tick.t))
+        return last is None or tick.t > last.t
+
+    def accept(self, tick: Clock) -> bool:
+        last = self.last
+        if last is not None and tick == last:
+            return False  # a repeat
+        expected = 0 if last is None else last.tick + 1
+        in_order = tick.tick == expected or (last is None and self.join_late)
+        if in_order and self._time_ok(tick, last):
+            self.last = tick
+            self._chain.clear()
+            return True
+        self.bad += 1
+        if self.join_late and self._time_ok(tick, None):
+            chain = self._chain
+            if chain and not (tick.tick == chain[-1].tick + 1 and tick.t > chain[-1].t):
+                chain.clear()
+            chain.append(tick)
+            if len(chain) >= self._RESYNC:
+                self.last = tick
+                chain.clear()
+                return True
+        return False
+
+
+class Participant:
+    """A process's side of the clock: liveliness, the tick queue and done reports.
+
+    ``period_s``: the tick period, when the participant knows it (ticks at another time are
+    refused); ``join_late``: the participant may start after tick 0 (see :class:`ClockFilter`).
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        role: str,
+        ident: int,
+        *,
+        period_s: float | None = None,
+        join_late: bool = False,
+    ) -> None:
         self.session = session
         self.swarm = swarm
         self.role = role
@@ -62,7 +131,9 @@ class Participant:
         self._done_pub = declare_publisher(session, key(swarm, f"lockstep/{role}/{ident}"))
         self._sub = session.declare_subscriber(key(swarm, "clock"), self._on_clock)
         self._token: Any = None
-        self.bad_clock_messages = 0
+        self._filter = ClockFilter(period_s, join_late=join_late)
+        self._bad_decode = 0
+        self.bad_clock_messages = 0  # ticks that did not decode or were refused
         self.last_tick = -1
         self.last_tick_time = 0.0
         self.on_tick: Callable[[Clock], None] | None = None  # called from Zenoh's thread
@@ -71,9 +142,15 @@ class Participant:
         try:
             tick = decode(sample.payload.to_bytes(), Clock)
         except msgspec.MsgspecError:
-            self.bad_clock_messages += 1
+            with self._cond:
+                self._bad_decode += 1
+                self.bad_clock_messages = self._bad_decode + self._filter.bad
             return
         with self._cond:
+            accepted = self._filter.accept(tick)
+            self.bad_clock_messages = self._bad_decode + self._filter.bad
+            if not accepted:
+                return
             self._ticks.append(tick)
             self._cond.notify_all()
         if self.on_tick is not None:
@@ -124,6 +201,21 @@ class ClockStats:
     deadline_misses: int = 0
     lost: list[Role] = field(default_factory=list)
     wall_s: float = 0.0
+    # Peer input refused (docs/swarm.md "Bad input"): ``clock`` samples from another session,
+    # and ``lockstep`` reports that did not decode, came from no expected participant, on
+    # another participant's key, or for a tick not yet published.
+    bad_clock_messages: int = 0
+    bad_done_messages: int = 0
+
+    def summary(self) -> ClockSummary:
+        return ClockSummary(
+            ticks_published=self.ticks_published,
+            deadline_misses=self.deadline_misses,
+            lost=[f"{role} {ident}" for role, ident in self.lost],
+            bad_clock_messages=self.bad_clock_messages,
+            bad_done_messages=self.bad_done_messages,
+            wall_s=max(0.0, self.wall_s),
+        )
 
 
 class LockstepClock:
@@ -167,21 +259,46 @@ class LockstepClock:
         self._done: dict[Role, int] = {}
         self._misses: dict[Role, int] = {}
         self._stop = threading.Event()
+        import zenoh
+
         self._pub = declare_publisher(session, key(swarm, "clock"))
+        self._stats_pub = declare_publisher(session, key(swarm, "clock/stats"))
         self._done_sub = session.declare_subscriber(key(swarm, "lockstep/**"), self._on_done)
+        # There is one clock: a tick from any other session is forged (or a second clock).
+        self._forged_sub = session.declare_subscriber(
+            key(swarm, "clock"), self._on_forged_clock, allowed_origin=zenoh.Locality.REMOTE
+        )
         self._alive_sub = session.liveliness().declare_subscriber(
             key(swarm, "alive/**"), self._on_alive, history=True
         )
         self.current_tick = -1
         self._finished = False
 
+    def _on_forged_clock(self, sample: Any) -> None:
+        with self._cond:
+            self.stats.bad_clock_messages += 1
+            first = self.stats.bad_clock_messages == 1
+        if first:
+            log.warning("a clock tick from another session (ignored; further ones only counted)")
+
     def _on_done(self, sample: Any) -> None:
         try:
             done = decode(sample.payload.to_bytes(), LockstepDone)
         except msgspec.MsgspecError:
-            return
+            done = None
         with self._cond:
-            role = (done.role, done.id)
+            role = (done.role, done.id) if done is not None else None
+            if (
+                done is None
+                or role not in self.expected
+                or str(sample.key_expr) != key(self.swarm, f"lockstep/{done.role}/{done.id}")
+                or done.tick > self.current_tick
+            ):
+                self.stats.bad_done_messages += 1
+                if self.stats.bad_done_messages == 1:
+                    log.warning("a bad lockstep report (ignored; further ones only counted)")
+                return
+            assert role is not None
             self._done[role] = max(self._done.get(role, -1), done.tick)
             self._misses[role] = done.deadline_misses
             self._cond.notify_all()
@@ -266,7 +383,18 @@ class LockstepClock:
                 self.stats.deadline_misses += len(self._waiting_for(self.ticks))
             self._wait_done(self.ticks, count_misses=False)
         self.stats.wall_s = time.monotonic() - started
+        if not self._stop.is_set():
+            self.publish_stats()
         return self.stats
+
+    def publish_stats(self, timeout_s: float = 10.0) -> bool:
+        """Publish the statistics on ``clock/stats`` and wait (bounded) until a running
+        recorder has written them; False if one did not within ``timeout_s``."""
+        with self._cond:
+            summary = self.stats.summary()
+        t = max(0, self.current_tick) * self.period_ms / 1000.0
+        self._stats_pub.put(encode(summary), attachment=sim_time_attachment(t))
+        return wait_recorded(self.session, self.swarm, timeout_s)
 
     def _wait_done(self, k: int, count_misses: bool = True) -> None:
         deadline = time.monotonic() + self.tick_timeout_s
@@ -294,7 +422,13 @@ class LockstepClock:
             return dict(self._misses)
 
     def close(self) -> None:
-        for entity in (self._alive_sub, self._done_sub, self._pub):
+        for entity in (
+            self._alive_sub,
+            self._forged_sub,
+            self._done_sub,
+            self._stats_pub,
+            self._pub,
+        ):
             try:
                 entity.undeclare()
             except Exception:

@@ -9,13 +9,15 @@ the determinism tests rely on.
 from __future__ import annotations
 
 import json
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import msgspec
+from msgspec import Meta
 
 __all__ = [
     "PAYLOAD_TYPES",
     "Clock",
+    "ClockSummary",
     "Control",
     "FormationCommand",
     "GroundEvent",
@@ -33,16 +35,33 @@ __all__ = [
     "schema_name",
 ]
 
-Vec3 = list[float]
 T = TypeVar("T", bound=msgspec.Struct)
+
+# -- constraints checked by decode (a peer's payload is validated at the edge) ----------------
+# Bounds are far outside any flight (a billion metres, seconds or m/s) but keep every value
+# finite and every time convertible to int64 nanoseconds; JSON has no NaN, and a number that
+# overflows a float (1e400) decodes as inf, which the bounds reject. Encoding is unchanged.
+LIMIT = 1e9
+MAX_VEHICLE_ID = (1 << 20) - 1  # = uavlink.scenario.MAX_VEHICLE_ID (the batch engine's range)
+MAX_COUNT = (1 << 53) - 1  # seq, tick, counters: exact in a float, far beyond any run
+Finite = Annotated[float, Meta(ge=-LIMIT, le=LIMIT)]
+NonNegative = Annotated[float, Meta(ge=0.0, le=LIMIT)]
+Time = Annotated[float, Meta(ge=-LIMIT, le=LIMIT)]
+SysId = Annotated[int, Meta(ge=1, le=MAX_VEHICLE_ID)]
+Count = Annotated[int, Meta(ge=0, le=MAX_COUNT)]
+Vec3 = Annotated[list[Finite], Meta(min_length=3, max_length=3)]
+ShortText = Annotated[str, Meta(max_length=256)]
+Text = Annotated[str, Meta(max_length=4096)]
+SysIdKey = Annotated[str, Meta(pattern=r"^[1-9][0-9]{0,6}$")]
+Offsets = Annotated[dict[SysIdKey, Vec3], Meta(max_length=MAX_VEHICLE_ID)]
 
 
 class State(msgspec.Struct, kw_only=True):
     """``vehicle/<id>/state``: the state agents exchange (model frame, DESIGN §3)."""
 
-    sysid: int
-    seq: int
-    t: float
+    sysid: SysId
+    seq: Count
+    t: Time
     p: Vec3
     v: Vec3
 
@@ -55,52 +74,52 @@ class Control(msgspec.Struct, kw_only=True):
     :class:`uavlink.inversion.Saturation` mask and ``saturated`` its flag names.
     """
 
-    sysid: int
-    seq: int
-    t: float
-    formation_id: int
+    sysid: SysId
+    seq: Count
+    t: Time
+    formation_id: Count
     u: Vec3
     u_G: Vec3
     u_O: Vec3
     u_R: Vec3
     u_achieved: Vec3
-    phi: float
-    L: float
-    T: float
-    saturation: int
-    saturated: list[str]
+    phi: Finite
+    L: Finite
+    T: Finite
+    saturation: Count
+    saturated: Annotated[list[ShortText], Meta(max_length=64)]
 
 
 class LinkSample(msgspec.Struct, kw_only=True):
     """One incoming link: the sample used (None before any), delay used, target τ, losses."""
 
-    id: int
-    sample_t: float | None
-    delay_s: float | None
-    tau_s: float
-    lost: int
+    id: SysId
+    sample_t: Time | None
+    delay_s: Finite | None
+    tau_s: Finite
+    lost: Count
     dropped: bool
 
 
 class Link(msgspec.Struct, kw_only=True):
     """``vehicle/<id>/link``: per neighbour, what the receiver used this tick."""
 
-    sysid: int
-    seq: int
-    t: float
-    neighbours: list[LinkSample]
+    sysid: SysId
+    seq: Count
+    t: Time
+    neighbours: Annotated[list[LinkSample], Meta(max_length=MAX_VEHICLE_ID)]
 
 
 class Status(msgspec.Struct, kw_only=True):
     """``vehicle/<id>/status``: the agent's view (active formation, mode, errors)."""
 
-    sysid: int
-    seq: int
-    t: float
-    formation_id: int
-    mode: str
-    errors: list[str] = []
-    deadline_misses: int = 0
+    sysid: SysId
+    seq: Count
+    t: Time
+    formation_id: Count
+    mode: ShortText
+    errors: Annotated[list[Text], Meta(max_length=256)] = []
+    deadline_misses: Count = 0
 
 
 class FormationCommand(msgspec.Struct, kw_only=True):
@@ -111,51 +130,63 @@ class FormationCommand(msgspec.Struct, kw_only=True):
     ``p_0(t_start)`` and ``v0`` the constant reference velocity.
     """
 
-    id: int
-    name: str
-    t_start: float
-    offsets: dict[str, Vec3]
-    offsets_frame: dict[str, Vec3]
+    id: Count
+    name: ShortText
+    t_start: Time
+    offsets: Offsets
+    offsets_frame: Offsets
     p0: Vec3
     v0: Vec3
 
 
 class Sphere(msgspec.Struct, kw_only=True):
     c: Vec3
-    r: float
+    r: NonNegative
 
 
 class Obstacles(msgspec.Struct, kw_only=True):
     """``obstacles``: bounding spheres (Section 3.2)."""
 
-    t: float
-    spheres: list[Sphere]
+    t: Time
+    spheres: Annotated[list[Sphere], Meta(max_length=1 << 16)]
 
 
 class Clock(msgspec.Struct, kw_only=True, omit_defaults=True):
     """``clock``: the lockstep tick and its simulation time; ``final`` marks the run's end."""
 
-    tick: int
-    t: float
+    tick: Count
+    t: Time
     final: bool = False
 
 
 class LockstepDone(msgspec.Struct, kw_only=True):
     """``lockstep/<role>/<id>``: a participant finished ``tick``; its deadline misses so far."""
 
-    role: str
-    id: int
-    tick: int
-    deadline_misses: int = 0
+    role: Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_-]{0,31}$")]
+    id: Count
+    tick: Count
+    deadline_misses: Count = 0
+
+
+class ClockSummary(msgspec.Struct, kw_only=True):
+    """``clock/stats``: the clock's statistics at the end of a run (``ClockStats``), which the
+    recorder writes to the log's ``uavlink.clock`` metadata."""
+
+    ticks_published: Count
+    deadline_misses: Count
+    lost: Annotated[list[ShortText], Meta(max_length=4096)] = []
+    bad_clock_messages: Count = 0
+    bad_done_messages: Count = 0
+    wall_s: NonNegative = 0.0
 
 
 class GroundEvent(msgspec.Struct, kw_only=True):
     """``ground/event``: what the ground station noticed (a vehicle lost, a command acked)."""
 
-    t: float
-    kind: str
-    sysid: int | None = None
-    detail: str = ""
+    t: Time
+    kind: ShortText
+    sysid: SysId | None = None
+    detail: Text = ""
 
 
 PAYLOAD_TYPES: tuple[type[msgspec.Struct], ...] = (
@@ -168,6 +199,7 @@ PAYLOAD_TYPES: tuple[type[msgspec.Struct], ...] = (
     Clock,
     LockstepDone,
     GroundEvent,
+    ClockSummary,
 )
 
 _encoder = msgspec.json.Encoder()
@@ -197,5 +229,12 @@ def encode(payload: msgspec.Struct) -> bytes:
 
 
 def decode(data: bytes, payload_type: type[T]) -> T:
-    """Decode and validate; raises ``msgspec.ValidationError``/``DecodeError`` on bad input."""
-    return msgspec.json.decode(data, type=payload_type)
+    """Decode and validate; raises ``msgspec.ValidationError``/``DecodeError`` on bad input.
+
+    A payload nested too deeply for the decoder (msgspec raises ``RecursionError``) is a
+    ``DecodeError`` too, so ``except msgspec.MsgspecError`` covers every bad payload.
+    """
+    try:
+        return msgspec.json.decode(data, type=payload_type)
+    except RecursionError:
+        raise msgspec.DecodeError("JSON is nested too deeply") from None
