@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -14,9 +15,13 @@ from uavlink.messages import Control, FormationCommand, Obstacles, Sphere, State
 from uavlink.report import compute_report, load_run, write_plots
 
 
-def _write_known_log(path: Path) -> None:
-    """Two vehicles flying east at 100 m/s; vehicle 2 converges onto its slot at t = 3 s."""
+def _write_known_log(path: Path, extra: Callable[[LogWriter], None] | None = None) -> None:
+    """Two vehicles flying east at 100 m/s; vehicle 2 converges onto its slot at t = 3 s.
+
+    ``extra`` adds messages (a hostile peer's) before the well-formed ones."""
     with LogWriter(path, epoch_ns=1_000_000_000) as log:
+        if extra is not None:
+            extra(log)
         log.metadata(
             "uavlink.run",
             run_metadata(
@@ -140,3 +145,88 @@ def test_report_cli_bad_files(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert "not an MCAP log" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+# -- hostile logs: whatever a peer put on the bus, the report survives (docs/logs.md) ------
+
+_NESTED = b'{"a":' * 3000 + b"1" + b"}" * 3000  # deeper than msgspec decodes (RecursionError)
+
+
+def _hostile(log: LogWriter, case: str) -> None:
+    """Add one kind of peer input to a known log (on top of its well-formed messages)."""
+    state_cid = log.channel("uavlink/k/vehicle/1/state", State)
+    if case == "unknown ids":
+        for sysid in (0, 4, 99, 255, 256, 100000):
+            for k in range(3):
+                log.write(f"uavlink/k/vehicle/{sysid}/state", State(sysid=sysid, seq=k, t=k * 0.5, p=[1.0, 2.0, 3.0], v=[0.0] * 3), k * 0.5)  # fmt: skip
+    elif case == "garbage":
+        for i in range(2000):
+            log.write_raw(state_cid, 1.0, b"\xff\x00garbage %d" % i)
+    elif case == "wrong types":
+        for _ in range(300):
+            log.write_raw(
+                state_cid, 1.0, b'{"sysid": "one", "seq": [], "t": {}, "p": 1, "v": null}'
+            )
+    elif case == "nested JSON":
+        log.write_raw(state_cid, 1.0, _NESTED)
+        log.write_raw(log.channel("uavlink/k/vehicle/1/control", Control), 1.0, _NESTED)
+        log.write_raw(log.channel("uavlink/k/ground/formation", FormationCommand), 1.0, _NESTED)
+    elif case == "huge numbers":
+        for text in (b"1e308", b"-1e308", b"1e400"):
+            log.write_raw(state_cid, 2.25, b'{"sysid":1,"seq":99,"t":2.25,"p":[%s,0,0],"v":[0,0,0]}' % text)  # fmt: skip
+        log.write_raw(state_cid, 2.25, b'{"sysid":1,"seq":99,"t":1e308,"p":[0,0,0],"v":[0,0,0]}')
+    elif case == "another vehicle's topic":
+        log.write("uavlink/k/vehicle/1/state", State(sysid=2, seq=4, t=2.25, p=[9e5] * 3, v=[0.0] * 3), 2.25)  # fmt: skip
+    elif case == "formation missing a vehicle":
+        offsets = {"1": [0.0, -50.0, 0.0]}
+        log.write("uavlink/k/ground/formation", FormationCommand(id=9, name="forged", t_start=1.0, offsets=offsets, offsets_frame=offsets, p0=[0.0] * 3, v0=[0.0] * 3), 1.0)  # fmt: skip
+    elif case == "kept raw by the recorder":
+        cid = log.register_channel("_invalid/uavlink/k/vehicle/1/state", "raw")
+        for _ in range(50):
+            log.write_raw(cid, 1.0, b"\x00" * 10)
+    else:
+        raise AssertionError(case)
+
+
+HOSTILE_CASES = [
+    "unknown ids",
+    "garbage",
+    "wrong types",
+    "nested JSON",
+    "huge numbers",
+    "another vehicle's topic",
+    "formation missing a vehicle",
+    "kept raw by the recorder",
+]
+
+
+@pytest.mark.parametrize("case", HOSTILE_CASES)
+def test_report_survives_a_hostile_log_and_reports_the_real_run(tmp_path: Path, case: str) -> None:
+    clean = tmp_path / "clean.mcap"
+    _write_known_log(clean)
+    expected = compute_report(load_run(clean))
+    path = tmp_path / "hostile.mcap"
+    _write_known_log(path, extra=lambda log: _hostile(log, case))
+    run = load_run(path)
+    report = compute_report(run)
+    assert report["vehicles"] == [1, 2]
+    for name in ("final", "reconfigurations", "min_separation_m", "duration_s"):
+        assert report[name] == expected[name], name
+    assert run.warnings  # what was left out is said
+    assert len(run.warnings) <= 5 + 4  # capped: a few examples, then a count per kind
+    assert any(w.endswith("left out") for w in run.warnings)
+
+
+def test_report_json_caps_the_warnings_of_a_log_full_of_garbage(tmp_path: Path) -> None:
+    path = tmp_path / "garbage.mcap"
+    _write_known_log(path, extra=lambda log: _hostile(log, "garbage"))
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavlink.cli", "report", str(path), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    warnings = json.loads(proc.stdout)["warnings"]
+    assert len(warnings) <= 6
+    assert "2000 undecodable messages on state left out" in warnings

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,12 +15,27 @@ from numpy.typing import NDArray
 
 from uavlink.keys import parse_key
 from uavlink.log import read_messages, read_run_metadata
-from uavlink.messages import Control, FormationCommand, Obstacles, State, Status
+from uavlink.messages import Control, FormationCommand, Obstacles, State, Status, decode
 
 __all__ = ["SETTLE_THRESHOLD_M", "RunData", "compute_report", "load_run", "write_plots"]
 
 FloatArray = NDArray[np.float64]
 SETTLE_THRESHOLD_M = 1.0  # DESIGN §10: settled once the shape error stays below 1 m
+WARNING_EXAMPLES = 5  # undecodable messages quoted in the warnings (the rest are counted)
+INVALID_PREFIX = "_invalid/"  # ground.recorder.INVALID_PREFIX: payloads kept raw
+
+
+def _scenario_ids(metadata: dict[str, str]) -> set[int] | None:
+    """The vehicle ids of the scenario in the log's metadata (None if it names none)."""
+    text = metadata.get("scenario_text", "")
+    if not text:
+        return None
+    from uavlink.scenario import parse_scenario
+
+    try:
+        return set(parse_scenario(text, "the log's scenario").vehicle_ids)
+    except Exception:  # a scenario this version cannot parse: fall back on the states
+        return None
 
 
 @dataclass
@@ -45,8 +61,15 @@ class RunData:
 
 
 def load_run(path: str | Path) -> RunData:
-    """Read states, formation commands, obstacles, controls and statuses from a log."""
+    """Read states, formation commands, obstacles, controls and statuses from a log.
+
+    Survives any log (docs/logs.md "Bad input"): a message that does not decode or names
+    another vehicle than its topic, a state of a vehicle the scenario does not fly, a
+    formation without an offset for every vehicle, a payload the recorder kept raw — each
+    is left out and counted in ``warnings`` (the first few quoted, then counts per kind).
+    """
     metadata = read_run_metadata(path)
+    known = _scenario_ids(metadata)
     states: dict[int, dict[int, tuple[float, list[float], list[float]]]] = {}
     formations: dict[int, FormationCommand] = {}
     obstacles: list[tuple[FloatArray, float]] = []
@@ -54,37 +77,68 @@ def load_run(path: str | Path) -> RunData:
     misses: dict[int, int] = {}
     warnings: list[str] = []
     damage: list[str] = []
+    skipped: Counter[str] = Counter()  # "<reason> on <kind>" -> messages left out
+
+    def skip(reason: str, kind: str, example: str) -> None:
+        label = f"{reason} on {kind}"
+        skipped[label] += 1
+        if sum(skipped.values()) <= WARNING_EXAMPLES:
+            warnings.append(example)
+
     for msg in read_messages(path, problems=damage):
         parsed = parse_key(msg.topic)
         if parsed is None:
+            if msg.topic.startswith(INVALID_PREFIX):
+                inner = parse_key(msg.topic.removeprefix(INVALID_PREFIX))
+                kind = inner.kind if inner is not None else "?"
+                skip("invalid payload kept raw by the recorder", kind, f"{msg.topic}: kept raw")
             continue
         try:
             if parsed.kind == "state":
-                s = msgspec.json.decode(msg.data, type=State)
-                states.setdefault(s.sysid, {})[round(s.t * 1000)] = (s.t, s.p, s.v)
+                s = decode(msg.data, State)
+                if s.sysid != parsed.sysid:
+                    skip("states naming another vehicle than their topic", "state",
+                         f"{msg.topic}: a state of vehicle {s.sysid}")  # fmt: skip
+                    continue
+                states.setdefault(s.sysid, {}).setdefault(round(s.t * 1000), (s.t, s.p, s.v))
             elif parsed.kind == "control":
-                c = msgspec.json.decode(msg.data, type=Control)
+                c = decode(msg.data, Control)
                 controls += 1
                 saturated += c.saturation != 0
             elif parsed.kind == "ground/formation":
-                f = msgspec.json.decode(msg.data, type=FormationCommand)
+                f = decode(msg.data, FormationCommand)
                 formations[f.id] = f
             elif parsed.kind == "obstacles":
-                o = msgspec.json.decode(msg.data, type=Obstacles)
+                o = decode(msg.data, Obstacles)
                 obstacles = [(np.array(sp.c, dtype=np.float64), sp.r) for sp in o.spheres]
             elif parsed.kind == "status":
-                st = msgspec.json.decode(msg.data, type=Status)
-                misses[st.sysid] = max(misses.get(st.sysid, 0), st.deadline_misses)
+                st = decode(msg.data, Status)
+                if st.sysid == parsed.sysid and (known is None or st.sysid in known):
+                    misses[st.sysid] = max(misses.get(st.sysid, 0), st.deadline_misses)
         except msgspec.DecodeError as exc:
-            warnings.append(
-                f"{msg.topic}: undecodable message at log time {msg.log_time_ns}: {exc}"
-            )
+            skip("undecodable messages", parsed.kind, f"{msg.topic}: undecodable message at log time {msg.log_time_ns}: {exc}")  # fmt: skip
+    if known is None and formations:  # no scenario: the vehicles the formations place
+        known = {int(i) for f in formations.values() for i in f.offsets}
+    for ident in sorted(states):
+        if known is not None and ident not in known:
+            for _ in states.pop(ident):
+                skip("states of no vehicle of the scenario", "state",
+                     f"states of vehicle {ident}, which the scenario does not fly")  # fmt: skip
     if not states:
         raise ValueError("the log has no vehicle state samples")
     ids = sorted(states)
     common = sorted(set.intersection(*(set(s) for s in states.values())))
     if not common:
         raise ValueError("the vehicles' state samples share no common time")
+    complete = {}
+    for ident, f in formations.items():
+        if all(str(i) in f.offsets for i in ids):
+            complete[ident] = f
+        else:
+            skip("formations without an offset for every vehicle", "ground/formation",
+                 f"formation {f.id} {f.name}: no offset for some of vehicles {ids}")  # fmt: skip
+    for label, count in sorted(skipped.items()):
+        warnings.append(f"{count} {label} left out")
     t = np.array([states[ids[0]][ms][0] for ms in common])
     p = np.array([[states[i][ms][1] for i in ids] for ms in common], dtype=np.float64)
     v = np.array([[states[i][ms][2] for i in ids] for ms in common], dtype=np.float64)
@@ -94,7 +148,7 @@ def load_run(path: str | Path) -> RunData:
         t=t,
         p=p,
         v=v,
-        formations=sorted(formations.values(), key=lambda f: f.t_start),
+        formations=sorted(complete.values(), key=lambda f: f.t_start),
         obstacles=obstacles,
         control_samples=controls,
         saturated_samples=saturated,
