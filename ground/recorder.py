@@ -537,7 +537,7 @@ class Recorder:
         if not self._clock_filter.accept(tick):
             return
         self._last_clock_ns = sim_ns if sim_ns is not None else round(tick.t * 1e9)
-        if tick.final and self.config.stop_at_final:
+        if tick.final and self.config.stop_at_final and not self._clock_filter.joined:
             self.stop("final clock tick")
 
 

@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ground.recorder import MAVLINK_ENCODING, dialect_files
 from uavlink.bus import ZenohOptions, sim_time_attachment, zenoh_config
 from uavlink.foxglove import is_derived_topic
-from uavlink.log import read_messages, read_run_metadata, scan_log
+from uavlink.log import read_messages, read_metadata, read_run_metadata, scan_log
 from uavlink.messages import (
     Clock,
     Control,
@@ -368,3 +368,86 @@ def test_sigkill_loses_about_a_second_at_most(start_recorder: Any, client: Any, 
         except McapError:
             pass  # the file just ends: no footer
     assert count == len(seqs)
+
+
+# -- a peer's bad input: recorded what can be, counted, never the end of the log ----------
+
+NESTED_18KB = b"[" * 9000 + b"]" * 9000
+
+
+def _hostile_samples(swarm: str) -> list[tuple[str, bytes, bytes | None]]:
+    """(key, payload, attachment) a hostile peer sends: none of it may stop the recorder."""
+    p = f"uavlink/{swarm}"
+    good_state = encode(State(sysid=1, seq=5, t=0.5, p=[1.0, 2.0, 3.0], v=[0.0, 0.0, 0.0]))
+    out: list[tuple[str, bytes, bytes | None]] = [
+        (f"{p}/vehicle/1/state", NESTED_18KB, None),  # msgspec: RecursionError
+        (f"{p}/vehicle/1/state", b'{"sysid":1,"seq":1,"t":1e308,"p":[0,0,0],"v":[0,0,0]}', None),
+        (
+            f"{p}/vehicle/1/state",
+            b'{"sysid":1,"seq":1,"t":1e400,"p":[1e308,0,0],"v":[0,0,0]}',
+            None,
+        ),
+        (f"{p}/vehicle/1/state", b'{"t": NaN}', None),
+        (f"{p}/vehicle/1/state", b'{"sysid":"one","seq":[],"t":{},"p":1}', None),
+        (f"{p}/vehicle/1/state", good_state, b"\x01\x02\x03"),  # attachment of a bad length
+        (f"{p}/vehicle/1/state", good_state, b"\xff" * 1_000_000),  # a huge attachment
+        (f"{p}/vehicle/1/state", good_state, (-(2**63)).to_bytes(8, "little", signed=True)),
+        (f"{p}/vehicle/1/state", good_state, (2**63 - 1).to_bytes(8, "little", signed=True)),
+        (f"{p}/vehicle/2/state", good_state, None),  # sysid 1 on vehicle 2's key
+        (f"{p}/weird/kind", NESTED_18KB, None),  # an unknown kind, first payload nested JSON
+        (f"{p}/weird/bytes", b"\x00\xff" * 100, None),
+        (f"{p}/clock", encode(Clock(tick=10**6, t=1e5, final=True)), None),  # forged final
+        (f"{p}/clock", b'{"tick":-1,"t":0}', None),
+        (f"{p}/lockstep/agent/1", NESTED_18KB, None),
+        (
+            f"{p}/ground/formation",
+            b'{"id":1,"name":"x","t_start":-5,"offsets":{"x":[1,2,3]},"offsets_frame":{},"p0":[0,0,0],"v0":[0,0,0]}',
+            None,
+        ),
+    ]
+    for sysid in (0, 4, 99, 255, 256, 100000):
+        state = State(sysid=sysid, seq=0, t=0.5, p=[0.0, 0.0, 0.0], v=[0.0, 0.0, 0.0])
+        out.append((f"{p}/vehicle/{sysid}/state", encode(state), None))
+    for kind in ("state", "control", "link", "status", "clock", "obstacles", "ground/event"):
+        key = f"{p}/vehicle/1/{kind}" if kind in ("state", "control", "link", "status") else f"{p}/{kind}"  # fmt: skip
+        out.append((key, b"\x00garbage\xff", None))
+    return out
+
+
+def test_a_hostile_peer_never_ends_the_log(start_recorder: Any, client: Any, swarm: str) -> None:
+    from uavlink.bus import wait_recorded
+
+    rec = start_recorder("--stop-at-final")
+    p = f"uavlink/{swarm}"
+    for tick in range(3):
+        _put(client, f"{p}/clock", encode(Clock(tick=tick, t=tick * 0.1)), tick * 0.1)
+    hostile = _hostile_samples(swarm)
+    for key, payload, attachment in hostile:
+        client.put(key, payload, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+    after = encode(State(sysid=1, seq=6, t=0.6, p=[1.0, 2.0, 3.0], v=[0.0, 0.0, 0.0]))
+    _put(client, f"{p}/vehicle/1/state", after, 0.6)
+    assert wait_recorded(client, swarm, timeout_s=60.0), rec.stderr()  # it wrote all of it
+    assert rec.proc.poll() is None, rec.stderr()  # alive, and not stopped by the forged final
+    assert rec.stop() == 0, rec.stderr()
+    assert "Traceback" not in rec.stderr()
+    line = rec.stdout()
+    assert "bad input:" in line and "invalid payloads kept raw" in line, line
+    recording = read_metadata(rec.log)["uavlink.recording"]
+    assert int(recording["invalid"]) >= 10
+    by_kind = json.loads(recording["invalid_by_kind"])
+    assert by_kind["state"] >= 6 and by_kind["clock"] >= 2, by_kind
+    assert int(recording["bad_clock_messages"]) >= 1  # the forged tick, recorded, not obeyed
+    assert int(recording["bad_times"]) >= 1
+    # Every message on a typed channel validates against its channel's schema; what did not
+    # is kept raw on _invalid/<topic>; the sample after the attack is there.
+    with open(rec.log, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            if schema is not None and schema.name.startswith("uavlink.") and schema.name != "uavlink.AnyJSON":  # fmt: skip
+                jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            if channel.topic.startswith("_invalid/"):
+                assert channel.message_encoding == "raw"
+    states = [json.loads(m.data) for m in read_messages(rec.log, [f"{p}/vehicle/1/state"])]
+    assert states[-1]["seq"] == 6
+    raw = list(read_messages(rec.log, [f"_invalid/{p}/vehicle/1/state"]))
+    assert NESTED_18KB in [m.data for m in raw]

@@ -75,6 +75,7 @@ class ClockFilter:
         self.join_late = join_late
         self.last: Clock | None = None
         self.bad = 0
+        self.joined = False  # the last tick was taken as a (re)start, not as the next one
         self._chain: list[Clock] = []  # join_late: refused ticks that follow one another
 
     def _time_ok(self, tick: Clock, last: Clock | None) -> bool:
@@ -90,6 +91,7 @@ class ClockFilter:
         in_order = tick.tick == expected or (last is None and self.join_late)
         if in_order and self._time_ok(tick, last):
             self.last = tick
+            self.joined = last is None and tick.tick != 0
             self._chain.clear()
             return True
         self.bad += 1
@@ -100,6 +102,7 @@ class ClockFilter:
             chain.append(tick)
             if len(chain) >= self._RESYNC:
                 self.last = tick
+                self.joined = True
                 chain.clear()
                 return True
         return False
