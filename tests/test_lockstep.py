@@ -100,3 +100,127 @@ def test_realtime_clock_gives_up_on_a_silent_final_tick(sessions: tuple[Any, Any
     assert stats.ticks_published == TICKS + 1
     assert stats.deadline_misses == 1  # counted once: late, then not waited for any longer
     assert took >= 0.6 + 0.2 + 0.5  # to the final tick, a period late, then the tick timeout
+
+
+# -- forged clock traffic (docs/swarm.md "Bad input") -------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("ticks", "accepted", "bad"),
+    [
+        ([(0, 0.0), (1, 0.2), (2, 0.4)], [0, 1, 2], 0),
+        ([(0, 0.0), (0, 0.0), (1, 0.2)], [0, 1], 0),  # an identical repeat: ignored, not bad
+        ([(0, 0.0), (1000000, 200000.0), (1, 0.2)], [0, 1], 1),  # a forged jump ahead
+        ([(0, 0.0), (1, 99.0), (1, 0.2)], [0, 1], 1),  # the next tick at the wrong time
+        ([(0, 0.0), (1, 0.2), (0, 0.0), (2, 0.4)], [0, 1, 2], 1),  # an old tick
+        ([(5, 1.0), (0, 0.0)], [0], 1),  # not joining late: the first tick is 0
+    ],
+)
+def test_clock_filter_takes_only_the_next_tick(
+    ticks: list[tuple[int, float]], accepted: list[int], bad: int
+) -> None:
+    from uavlink.lockstep import ClockFilter
+    from uavlink.messages import Clock
+
+    f = ClockFilter(0.2)
+    taken = [k for k, t in ticks if f.accept(Clock(tick=k, t=t))]
+    assert taken == accepted
+    assert f.bad == bad
+
+
+def test_clock_filter_joining_late_resynchronises_after_a_forged_first_tick() -> None:
+    from uavlink.lockstep import ClockFilter
+    from uavlink.messages import Clock
+
+    f = ClockFilter(join_late=True)  # no period known: times must only increase
+    assert f.accept(Clock(tick=10**6, t=1e5, final=True))  # forged, and first: taken…
+    assert f.joined  # …as a join, which --stop-at-final does not obey
+    taken = [k for k in range(5) if f.accept(Clock(tick=k, t=k * 0.1))]
+    assert taken == [2, 3, 4]  # three real ticks in a row re-synchronise it
+    assert not f.accept(Clock(tick=7, t=0.7)) and f.bad == 3
+
+
+def test_forged_ticks_and_dones_are_refused_and_counted(router: str) -> None:
+    from uavlink.messages import Clock, LockstepDone, encode
+
+    swarm = f"ls-{uuid.uuid4().hex[:8]}"
+    opened = [
+        zenoh.open(zenoh_config(ZenohOptions(swarm=swarm, mode="client", connect=(router,))))
+        for _ in range(3)
+    ]
+    clock_session, agent_session, hostile = opened
+    participant = Participant(agent_session, swarm, "agent", 1, period_s=0.2)
+    seen: list[tuple[int, float]] = []
+    at_five, resume = threading.Event(), threading.Event()
+
+    def agent() -> None:
+        participant.ready()
+        while True:
+            tick = participant.next_tick(timeout_s=30.0)
+            if tick is None:
+                return
+            seen.append((tick.tick, tick.t))
+            if tick.tick == 5:
+                at_five.set()
+                resume.wait(30.0)
+            participant.done(tick.tick)
+            if tick.final:
+                return
+
+    ticks = 10
+    clock = LockstepClock(
+        clock_session, swarm, period_ms=200, ticks=ticks, expected={("agent", 1)},
+        start_timeout_s=20.0, tick_timeout_s=60.0,
+    )  # fmt: skip
+    result: list[Any] = []
+    agent_thread = threading.Thread(target=agent, daemon=True)
+    clock_thread = threading.Thread(target=lambda: result.append(clock.run()), daemon=True)
+    try:
+        agent_thread.start()
+        assert clock.wait_for_participants() == set()
+        clock_thread.start()
+        assert at_five.wait(30.0), seen
+        p = f"uavlink/{swarm}"
+        forged_dones = [
+            (f"{p}/lockstep/agent/1", encode(LockstepDone(role="agent", id=1, tick=10**6))),
+            (f"{p}/lockstep/agent/2", encode(LockstepDone(role="agent", id=2, tick=5))),
+            (f"{p}/lockstep/agent/7", encode(LockstepDone(role="agent", id=1, tick=5))),
+            (f"{p}/lockstep/agent/1", b'{"role":"agent","id":1,"tick":' + b"[" * 5000),
+        ]
+        forged_ticks = [
+            encode(Clock(tick=10**6, t=2e5)),
+            encode(Clock(tick=6, t=99.0)),
+            encode(Clock(tick=4, t=0.8)),
+            b'{"tick":6,"t":1e400}',
+            b"\xff\x00",
+        ]
+        for key_expr, payload in forged_dones:
+            hostile.put(key_expr, payload)
+        for payload in forged_ticks:
+            hostile.put(f"{p}/clock", payload)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not (
+            clock.stats.bad_done_messages >= len(forged_dones)
+            and clock.stats.bad_clock_messages >= len(forged_ticks)
+            and participant.bad_clock_messages >= len(forged_ticks)
+        ):
+            time.sleep(0.05)
+        assert clock.stats.bad_done_messages == len(forged_dones)
+        assert clock.stats.bad_clock_messages == len(forged_ticks)
+        assert participant.bad_clock_messages == len(forged_ticks)
+        assert clock.current_tick == 5  # no forged done let it move on
+        resume.set()
+        clock_thread.join(60.0)
+        agent_thread.join(30.0)
+    finally:
+        resume.set()
+        clock.stop()
+        clock.close()
+        participant.close()
+        for session in opened:
+            session.close()
+    (stats,) = result
+    assert stats.ticks_published == ticks + 1
+    assert [k for k, _ in seen] == list(range(ticks + 1))  # every real tick, in order, no other
+    assert all(t == pytest.approx(k * 0.2) for k, t in seen)
+    assert stats.summary().bad_done_messages == len(forged_dones)

@@ -94,17 +94,17 @@ class ClockFilter:
             self.joined = last is None and tick.tick != 0
             self._chain.clear()
             return True
-        self.bad += 1
         if self.join_late and self._time_ok(tick, None):
             chain = self._chain
             if chain and not (tick.tick == chain[-1].tick + 1 and tick.t > chain[-1].t):
                 chain.clear()
             chain.append(tick)
-            if len(chain) >= self._RESYNC:
+            if len(chain) >= self._RESYNC:  # (the ticks before it stay counted as bad)
                 self.last = tick
                 self.joined = True
                 chain.clear()
                 return True
+        self.bad += 1
         return False
 
 
