@@ -48,14 +48,16 @@ def valid_state(state: State) -> bool:
     return _finite_vec3(state.p) and _finite_vec3(state.v) and math.isfinite(state.t)
 
 
-def valid_command(command: FormationCommand) -> bool:
-    """A formation command the station can hold and evaluate (ids > 0, 3-vectors, sysid keys)."""
+def valid_command(command: FormationCommand, vehicle_ids: Iterable[int] | None = None) -> bool:
+    """A formation command the station can hold and evaluate (ids > 0, 3-vectors, sysid keys;
+    with ``vehicle_ids``, an offset for exactly those vehicles)."""
     vectors = [command.p0, command.v0, *command.offsets.values(), *command.offsets_frame.values()]
     return (
         command.id > 0
         and math.isfinite(command.t_start)
         and all(_finite_vec3(v) for v in vectors)
         and all(k.isdigit() for k in command.offsets)
+        and (vehicle_ids is None or set(command.offsets) == {str(i) for i in vehicle_ids})
     )
 
 
@@ -103,6 +105,8 @@ class SwarmView:
     def __init__(self, vehicle_ids: Iterable[int], *, title: str = "") -> None:
         self.title = title
         self.vehicles: dict[int, VehicleView] = {i: VehicleView(i) for i in vehicle_ids}
+        self.known_ids = frozenset(self.vehicles)  # the scenario's: other ids are refused
+        self._last_seq: dict[tuple[str, int], int] = {}
         self.commands: dict[int, FormationCommand] = {}
         self.t = 0.0
         self.tick: int | None = None
@@ -121,6 +125,21 @@ class SwarmView:
     def bad(self, kind: str) -> None:
         """Count a peer's payload that did not decode or validate (never an exception)."""
         self.bad_payloads[kind] += 1
+
+    def in_sequence(self, kind: str, sysid: int, seq: int) -> bool:
+        """A ``kind`` sample of ``sysid`` numbered ``seq``: from a vehicle of the scenario and
+        newer than the last one taken (a duplicate or older ``seq`` is refused)."""
+        if sysid not in self.known_ids:
+            return False
+        last = self._last_seq.get((kind, sysid), -1)
+        if seq <= last:
+            return False
+        self._last_seq[(kind, sysid)] = seq
+        return True
+
+    def bad_input_detail(self) -> str:
+        """``state 3, clock 1``: the counts of refused input by kind ("" if none)."""
+        return ", ".join(f"{kind} {n}" for kind, n in sorted(self.bad_payloads.items()) if n)
 
     def event(self, kind: str, sysid: int | None = None, detail: str = "") -> GroundEvent:
         """Record an event at the current simulation time and return it for publication."""
@@ -163,7 +182,7 @@ class SwarmView:
 
     def on_alive(self, role: str, sysid: int, alive: bool) -> list[GroundEvent]:
         """A liveliness token ``alive/<role>/<sysid>`` appeared or went away."""
-        if role not in VEHICLE_ROLES:
+        if role not in VEHICLE_ROLES or sysid not in self.known_ids:
             return []
         vehicle = self.vehicle(sysid)
         before = vehicle.alive.get(role)

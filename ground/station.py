@@ -188,7 +188,12 @@ class GroundStation:
                 key(swarm, "alive/**"), self._on_alive, history=True
             ),
         ]
-        self.participant = Participant(session, swarm, ROLE, IDENT)
+        # Ticks at the scenario's period, from 0 (in lockstep the clock waits for this
+        # station; without it, the station may join a run already going).
+        self.participant = Participant(
+            session, swarm, ROLE, IDENT,
+            period_s=config.scenario.period_ms / 1000.0, join_late=not config.lockstep,
+        )  # fmt: skip
 
     # -- Zenoh callbacks (peer input: bad payloads are counted, never raised) -----------
 
@@ -214,7 +219,11 @@ class GroundStation:
         if msg is None:
             return
         with self.lock:
-            if msg.sysid != parsed.sysid or (isinstance(msg, State) and not valid_state(msg)):
+            if (
+                msg.sysid != parsed.sysid
+                or (isinstance(msg, State) and not valid_state(msg))
+                or not self.view.in_sequence(parsed.kind, msg.sysid, msg.seq)
+            ):
                 self._count_bad(parsed.kind)
             elif isinstance(msg, State):
                 self.view.on_state(msg)
@@ -228,7 +237,7 @@ class GroundStation:
         if command is None:
             return
         with self.lock:
-            if not valid_command(command):
+            if not valid_command(command, self.view.known_ids):
                 self._count_bad("ground/formation")
                 return
             self._adopt(command)
@@ -337,10 +346,31 @@ class GroundStation:
             self._on_tick(tick)
             if tick.final:
                 break
+        self.report_bad_input()
+
+    def bad_input(self) -> dict[str, int]:
+        """Peer input refused so far, by key kind (``clock``: the participant's count)."""
+        with self.lock:
+            self._note_bad_clock()
+            return {kind: n for kind, n in sorted(self.view.bad_payloads.items()) if n}
+
+    def _note_bad_clock(self) -> None:
+        if self.participant.bad_clock_messages:
+            self.view.bad_payloads["clock"] = self.participant.bad_clock_messages
+
+    def report_bad_input(self) -> None:
+        """A ``bad_input`` ground/event with the counts, if anything was refused."""
+        if not self.bad_input():
+            return
+        with self.lock:
+            detail = "ignored " + self.view.bad_input_detail()
+            self._queue_events([self.view.event("bad_input", None, detail)])
+        self.flush()
 
     def _on_tick(self, tick: Clock) -> None:
         with self.lock:
             self.view.t, self.view.tick, self.view.final = tick.t, tick.tick, tick.final
+            self._note_bad_clock()
         self.issue_due(tick.t)
         if self.config.lockstep:
             self.participant.done(tick.tick)
@@ -409,6 +439,8 @@ def run_station(config: StationConfig, stop: threading.Event | None = None) -> i
     finally:
         if live is not None:
             live.stop()
+            if station is not None and station.bad_input():
+                print(f"ground: bad input {station.bad_input()}", file=sys.stderr, flush=True)
         if bridge is not None:
             bridge.close()
         if station is not None:

@@ -464,6 +464,48 @@ def test_garbage_payloads_are_survived(bus: Bus, station: Station) -> None:
     assert "ignoring a bad payload on status" in station.stderr()
 
 
+def test_hostile_input_is_refused_and_counted(bus: Bus, station: Station) -> None:
+    """Forged ticks, duplicate and unknown states, malformed formations: refused, counted
+    (reported at the final tick, see test_final_tick_stops_the_station), never obeyed."""
+    hostile = zenoh.open(_config("client", connect=bus.endpoint))
+    try:
+        t = bus.tick * PERIOD_S
+        next_tick = bus.tick + 1
+        for payload in (
+            encode(Clock(tick=10**6, t=10**6 * PERIOD_S, final=True)),  # a forged jump
+            encode(Clock(tick=next_tick, t=99.0)),  # the next tick at the wrong time
+            b'{"tick": 1e400, "t": 0}',
+            b"[" * 9000 + b"]" * 9000,  # nested JSON
+        ):
+            hostile.put(bus.key("clock"), payload)
+        state = State(sysid=1, seq=500, t=t, p=[1.0, 2.0, 3.0], v=[0.0, 0.0, 0.0])
+        offsets = {str(i): [0.0, 0.0, 0.0] for i in (1, 2, 99)}
+        for kind, payload in (
+            ("vehicle/1/state", encode(state)),
+            ("vehicle/1/state", encode(state)),  # a duplicate seq
+            ("vehicle/1/state", encode(State(sysid=1, seq=499, t=t, p=[0.0] * 3, v=[0.0] * 3))),
+            ("vehicle/1/state", b'{"sysid":1,"seq":501,"t":0,"p":[1e308,0,0],"v":[0,0,0]}'),
+            ("vehicle/100000/state", encode(State(sysid=100000, seq=0, t=t, p=[0.0] * 3, v=[0.0] * 3))),
+            ("vehicle/0/state", b'{"sysid":0,"seq":0,"t":0,"p":[0,0,0],"v":[0,0,0]}'),
+            ("vehicle/9/status", encode(Status(sysid=9, seq=0, t=t, formation_id=2, mode="X"))),
+            ("ground/formation", b'{"id":50,"name":"x","t_start":-5,"offsets":{"x":[1,2,3]},"offsets_frame":{},"p0":[0,0,0],"v0":[0,0,0]}'),
+            ("ground/formation", encode(FormationCommand(id=51, name="odd", t_start=t, offsets=offsets, offsets_frame=offsets, p0=[0.0] * 3, v0=[0.0] * 3))),
+            ("ground/formation", b"[" * 9000 + b"]" * 9000),
+        ):  # fmt: skip
+            hostile.put(bus.key(kind), payload, attachment=sim_time_attachment(t))  # (stamped)
+        token = hostile.liveliness().declare_token(bus.key("alive/agent/100000"))
+        bus.step()  # the station follows the real clock, not the forged one
+        bus.step()
+        token.undeclare()
+    finally:
+        hostile.close()
+    assert station.proc.poll() is None, station.stderr()
+    assert "Traceback" not in station.stderr()
+    held = [c.id for c in bus.query("ground/formation", FormationCommand)]
+    assert 50 not in held and 51 not in held
+    assert bus.events_of("joined", 100000) == []
+
+
 def test_vanished_tokens_are_lost_events(bus: Bus, station: Station) -> None:
     agent_side = zenoh.open(_config("client", connect=bus.endpoint))
     try:
@@ -533,6 +575,13 @@ def test_final_tick_stops_the_station(bus: Bus, station: Station) -> None:
     assert station.proc.wait(10.0) == 0, station.stderr()
     assert "Traceback" not in station.stderr()
     assert bus.unstamped == 0
+    # What the station refused is reported: a bad_input event (and its line on stderr).
+    assert bus.wait(lambda: bus.events_of("bad_input"))
+    (event,) = bus.events_of("bad_input")
+    counts = dict(part.rsplit(" ", 1) for part in event.detail.removeprefix("ignored ").split(", "))
+    assert int(counts["clock"]) >= 4 and int(counts["state"]) >= 5, counts
+    assert int(counts["ground/formation"]) >= 3 and int(counts["status"]) >= 1, counts
+    assert "bad_input: ignored clock" in station.stderr()
 
 
 def test_bad_input_exits_2_with_one_line(bus: Bus, scenario_path: Path) -> None:
