@@ -291,6 +291,8 @@ class LockstepClock:
             done = None
         with self._cond:
             role = (done.role, done.id) if done is not None else None
+            if done is not None and self._finished and role in self.expected:
+                return  # after the final tick (a vehicle reports the step it still takes)
             if (
                 done is None
                 or role not in self.expected
