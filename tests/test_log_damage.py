@@ -235,3 +235,63 @@ def test_report_loads_a_truncated_batch_log(tmp_path: Path) -> None:
     assert 0 < len(half.t) < len(full.t)
     assert (half.t == full.t[: len(half.t)]).all()
     assert half.metadata["scenario"] == "paper-fig3"
+
+
+# -- hostile payloads: a log holding whatever a peer sent reads, reports and verifies -------
+
+_NESTED = b"[" * 9000 + b"]" * 9000
+_HOSTILE = [
+    _NESTED,
+    b'{"sysid": 1, "seq": 1e400, "t": 0, "p": [0, 0, 0], "v": [0, 0, 0]}',
+    b'{"sysid": 1, "seq": 3, "t": 1e308, "p": [1e308, 0, 0], "v": [0, 0, 0]}',
+    b'{"sysid": 1, "seq": 3, "p": [0, 0], "v": "x"}',
+    b'{"sysid": 0, "seq": -1}',
+    b'{"id": "x", "offsets": {"x": [1, 2, 3]}}',
+    b'{"t": 0, "spheres": [{"c": [0, 0], "r": -1}]}',
+    b"null",
+    b"\xff\x00",
+]
+
+
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    payloads=st.lists(
+        st.tuples(
+            st.sampled_from(["vehicle/1/state", "vehicle/2/control", "ground/formation", "obstacles", "vehicle/100000/state", "vehicle/0/state"]),
+            st.one_of(st.sampled_from(_HOSTILE), st.binary(max_size=40)),
+        ),
+        min_size=1,
+        max_size=6,
+    )
+)  # fmt: skip
+def test_hostile_payloads_never_break_the_readers(
+    tmp_path: Path, payloads: list[tuple[str, bytes]]
+) -> None:
+    from uavlink.messages import Control, FormationCommand, Obstacles
+    from uavlink.report import compute_report
+    from uavlink.verify import load_inputs
+
+    scenario = load_scenario("paper-fig3")
+    path = tmp_path / "hostile.mcap"
+    types = {"state": State, "control": Control, "ground/formation": FormationCommand, "obstacles": Obstacles}  # fmt: skip
+    with LogWriter(path, epoch_ns=EPOCH, chunk_size=8 * 1024) as log:
+        log.metadata("uavlink.run", run_metadata(
+            scenario_name=scenario.name, scenario_text=scenario.text, seed=1, engine="batch", swarm="d", epoch_ns=EPOCH,
+        ))  # fmt: skip
+        for n, (kind, data) in enumerate(payloads):
+            topic = f"uavlink/d/{kind}"
+            cid = log.channel(topic, types[kind.rsplit("/", 1)[-1] if kind.startswith("vehicle/") else kind])  # fmt: skip
+            log.write_raw(cid, n * 0.01, data)
+        for k in range(20):
+            for sysid in scenario.vehicle_ids:
+                t = k * 0.02
+                state = State(sysid=sysid, seq=k, t=t, p=[t, float(sysid), 0.0], v=[1.0, 0.0, 0.0])
+                log.write(f"uavlink/d/vehicle/{sysid}/state", state, t)
+    run = load_run(path)
+    assert run.ids == scenario.vehicle_ids
+    assert len(run.t) == 20
+    compute_report(run)
+    inputs = load_inputs(path)  # uavlink verify's reader: counts what it cannot decode
+    assert sorted(inputs.states) == scenario.vehicle_ids

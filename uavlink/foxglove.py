@@ -517,8 +517,8 @@ class FoxgloveWriter:
         for sysid, (t, payload) in self._pending.items():
             try:
                 s = _state_decoder.decode(payload)
-            except (msgspec.DecodeError, msgspec.ValidationError):
-                continue
+            except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+                continue  # (a peer's payload nested too deeply: msgspec's RecursionError)
             if len(s.p) == 3 and len(s.v) == 3:
                 self._latest[sysid] = (t, s.p, s.v)
         self._pending.clear()

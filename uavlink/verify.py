@@ -267,8 +267,8 @@ def load_inputs(path: str | Path) -> LogInputs:
                     states[parsed.sysid].setdefault(int(seq), (p, v))
                 else:
                     controls[parsed.sysid].setdefault(int(seq), body)
-            except (ValueError, KeyError, TypeError, msgspec.MsgspecError):
-                bad += 1
+            except (ValueError, KeyError, TypeError, OverflowError, RecursionError, msgspec.MsgspecError):  # fmt: skip
+                bad += 1  # a peer's payload: nested too deeply, 1e400, wrong types, …
     except LogError as exc:
         raise VerifyError(str(exc)) from None
     scan = scan_log(path)
