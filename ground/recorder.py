@@ -10,6 +10,12 @@ Crash tolerance: the open chunk is ended and the file flushed at least once per
 ``--flush-interval`` (1 s), so a killed recorder loses at most about the last second; the
 tolerant reader (:func:`uavlink.log.read_messages`) reads such a file. SIGINT/SIGTERM (and,
 with ``--stop-at-final``, a ``clock`` tick with ``final: true``) close the log cleanly.
+
+Bad input (docs/logs.md "Bad input"): no sample can raise out of the writer thread. A
+payload failing its kind's schema is kept raw on ``_invalid/<topic>``; the counts are in
+the summary line and the ``uavlink.recording`` metadata. Flush markers
+(``_flush/<zid>``, :func:`uavlink.bus.wait_recorded`) are acknowledged on the queryable
+``_recorded/<zid>`` once everything before them is written, and are not recorded.
 """
 
 from __future__ import annotations
