@@ -245,7 +245,8 @@ def close_session(session: Any, flush_timeout_s: float = 10.0) -> None:
     process that publishes and exits could lose its tail. A session opened by
     :func:`open_session` knows its swarm: :func:`wait_recorded` (bounded by
     ``flush_timeout_s``) makes sure the swarm's recorder has what it sent. Other
-    subscribers get what Zenoh gives them: reliable, blocking publishers (:func:`declare_publisher`).
+    subscribers get what Zenoh gives them: reliable, blocking publishers (:func:`declare_publisher`),
+    and, best effort, a query on ``uavlink/_flush/<zid>`` (answered by nobody) before closing.
     """
     import zenoh
 
@@ -255,11 +256,16 @@ def close_session(session: Any, flush_timeout_s: float = 10.0) -> None:
         zid = ""
     with _swarms_lock:
         swarm = _session_swarms.pop(zid, None)
-    if swarm is not None and not session.is_closed():
-        try:
+    try:
+        if swarm is not None and not session.is_closed():
             wait_recorded(session, swarm, flush_timeout_s)
-        except zenoh.ZError:
-            log.debug("flush marker failed", exc_info=True)  # closed already: nothing queued
+        # Best effort for subscribers other than the recorder (a replay's GCS bridge, a
+        # monitor): a query that the router answers once it has routed it, which in
+        # practice is behind the samples queued before it (Zenoh does not promise that).
+        for _ in session.get(f"uavlink/_flush/{zid}", timeout=min(flush_timeout_s, 5.0)):
+            pass
+    except zenoh.ZError:
+        log.debug("flush failed", exc_info=True)  # closed already: nothing queued
     session.close()
 
 
