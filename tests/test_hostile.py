@@ -77,6 +77,7 @@ class Attacker:
             encode(Clock(tick=10**6, t=10**6 * self.period_s)),  # a jump ahead
             encode(Clock(tick=k + 1, t=-1.0)),  # the next tick, going back in time
             encode(Clock(tick=k, t=t + 0.5)),  # this tick at another time
+            encode(Clock(tick=k + 1, t=99.0)),  # the next tick, later, at the wrong time
             b'{"tick": 1e400, "t": 0}',
             b'{"tick": -1, "t": NaN}',
             NESTED,
@@ -183,6 +184,7 @@ def test_every_process_survives_and_the_clock_keeps_its_pace(runs: dict[str, Any
     assert result.lost == [] and not result.recorder_died
     assert result.ticks == runs["ticks"]  # every tick, none skipped by a forged report
     assert result.clock.ticks_published == runs["ticks"] + 1
+    assert result.clock.deadline_misses == 0  # every real report taken, the final one too
 
 
 def test_the_clock_counts_forged_ticks_and_reports_and_the_log_says_so(

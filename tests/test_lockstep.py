@@ -140,6 +140,16 @@ def test_clock_filter_joining_late_resynchronises_after_a_forged_first_tick() ->
     assert not f.accept(Clock(tick=7, t=0.7)) and f.bad == 3
 
 
+def test_clock_filter_infers_the_period_when_not_told() -> None:
+    from uavlink.lockstep import ClockFilter
+    from uavlink.messages import Clock
+
+    f = ClockFilter()
+    assert f.accept(Clock(tick=0, t=0.0)) and f.accept(Clock(tick=1, t=0.02))
+    assert not f.accept(Clock(tick=2, t=99.0))  # later, but not at 2 × 0.02 s
+    assert f.accept(Clock(tick=2, t=0.04)) and f.bad == 1
+
+
 def test_forged_ticks_and_dones_are_refused_and_counted(router: str) -> None:
     from uavlink.messages import Clock, LockstepDone, encode
 
@@ -221,6 +231,7 @@ def test_forged_ticks_and_dones_are_refused_and_counted(router: str) -> None:
             session.close()
     (stats,) = result
     assert stats.ticks_published == ticks + 1
+    assert stats.deadline_misses == 0  # the real final report was taken (no 60 s timeout)
     assert [k for k, _ in seen] == list(range(ticks + 1))  # every real tick, in order, no other
     assert all(t == pytest.approx(k * 0.2) for k, t in seen)
     assert stats.summary().bad_done_messages == len(forged_dones)

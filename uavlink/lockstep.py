@@ -61,8 +61,9 @@ def _parse_alive(swarm: str, key_expr: str) -> Role | None:
 class ClockFilter:
     """Which ``clock`` ticks to believe: the next one in order, at a consistent time.
 
-    ``period_s`` (when known): a tick's ``t`` must be ``tick × period_s``; without it, ``t``
-    must be later than the last tick's. The first tick must be 0, unless ``join_late`` (a
+    ``period_s`` (when known): a tick's ``t`` must be ``tick × period_s``; without it, the
+    period is inferred from the last tick taken (``t / tick``, from tick 1 on), and before
+    that ``t`` must be later than the last tick's. The first tick must be 0, unless ``join_late`` (a
     process that may start mid-run: any first tick; and three consecutive ticks that follow
     one another re-synchronise it, so a forged first tick cannot lock it out for good).
     An identical repeat of the last tick is ignored; everything else refused is counted.
@@ -79,8 +80,11 @@ class ClockFilter:
         self._chain: list[Clock] = []  # join_late: refused ticks that follow one another
 
     def _time_ok(self, tick: Clock, last: Clock | None) -> bool:
-        if self.period_s is not None:
-            return abs(tick.t - tick.tick * self.period_s) <= 1e-6 * max(1.0, abs(tick.t))
+        period = self.period_s
+        if period is None and last is not None and last.tick > 0 and last.t > 0:
+            period = last.t / last.tick  # the clock's t is tick × period: infer it
+        if period is not None:
+            return abs(tick.t - tick.tick * period) <= 1e-6 * max(1.0, abs(tick.t))
         return last is None or tick.t > last.t
 
     def accept(self, tick: Clock) -> bool:
@@ -291,8 +295,13 @@ class LockstepClock:
             done = None
         with self._cond:
             role = (done.role, done.id) if done is not None else None
-            if done is not None and self._finished and role in self.expected:
-                return  # after the final tick (a vehicle reports the step it still takes)
+            if (
+                done is not None
+                and self._finished
+                and role in self.expected
+                and done.tick > self.current_tick
+            ):
+                return  # beyond the final tick (a vehicle reports the step it still takes)
             if (
                 done is None
                 or role not in self.expected
