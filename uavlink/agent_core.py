@@ -20,12 +20,99 @@ from uavlink.airframe import Airframe
 from uavlink.control import ControlOutput, NeighbourSamples, formation_law
 from uavlink.delay import LinkDelays, SampleChoice, choose_samples, link_keys
 from uavlink.inversion import Saturation
-from uavlink.messages import Control, FormationCommand, Link, LinkSample, Obstacles
+from uavlink.messages import Control, FormationCommand, Link, LinkSample, Obstacles, State
 from uavlink.scenario import Scenario
 
-__all__ = ["AgentCore", "AgentStep", "state_from_pv"]
+__all__ = [
+    "MAX_COMMANDS",
+    "MAX_POSITION_M",
+    "MAX_SPEED_MPS",
+    "AgentCore",
+    "AgentStep",
+    "check_command",
+    "check_obstacles",
+    "check_state",
+    "state_from_pv",
+]
 
 FloatArray = NDArray[np.float64]
+
+# What a peer's payload may hold (validated at the edge, docs/swarm.md "Bad input"): far
+# beyond any scenario, small enough that the control law's arithmetic stays finite.
+MAX_POSITION_M = 1e7
+MAX_SPEED_MPS = 1e4
+MAX_FORMATION_ID = 2**31 - 1
+MAX_COMMANDS = 256  # distinct formation ids an agent keeps
+MAX_SPHERES = 4096
+MAX_NAME = 256
+
+
+def _vec3(value: object, bound: float) -> bool:
+    """A list of three finite floats within ``±bound``."""
+    return (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(isinstance(x, float | int) and math.isfinite(x) and abs(x) <= bound for x in value)
+    )
+
+
+def check_state(state: State, scenario: Scenario) -> str | None:
+    """Why a neighbour's ``State`` is unusable (None: it is well-formed for ``scenario``)."""
+    if state.sysid not in scenario.vehicle_ids:
+        return f"unknown vehicle id {state.sysid}"
+    if not 0 <= state.seq <= scenario.ticks:
+        return f"seq {state.seq} outside 0..{scenario.ticks}"
+    if not (math.isfinite(state.t) and abs(state.t) <= MAX_POSITION_M):
+        return "non-finite t"
+    if not _vec3(state.p, MAX_POSITION_M) or not _vec3(state.v, MAX_SPEED_MPS):
+        return "p/v not three finite numbers in range"
+    return None
+
+
+def _offsets_problem(offsets: dict[str, list[float]], ids: set[int], what: str) -> str | None:
+    for k, value in offsets.items():
+        if not (k.isascii() and k.isdigit() and len(k) <= 10 and int(k) in ids):
+            return f"{what} key {k[:20]!r} is not a vehicle id of the scenario"
+        if not _vec3(value, MAX_POSITION_M):
+            return f"{what}[{k}] is not three finite numbers in range"
+    return None
+
+
+def check_command(command: FormationCommand, scenario: Scenario) -> str | None:
+    """Why a ``FormationCommand`` is unusable (None: well-formed for ``scenario``).
+
+    Offsets keyed by ids of the scenario only, three finite numbers each; a finite,
+    non-negative ``t_start`` (one in the past is obeyed from now on, as the ground station
+    does with a late command); ``p0``/``v0`` finite; an id within 0..2³¹−1.
+    """
+    if not 0 <= command.id <= MAX_FORMATION_ID:
+        return f"formation id {command.id} outside 0..{MAX_FORMATION_ID}"
+    if len(command.name) > MAX_NAME:
+        return "name too long"
+    if not (math.isfinite(command.t_start) and 0.0 <= command.t_start <= MAX_POSITION_M):
+        return f"t_start {command.t_start!r} not a finite time >= 0"
+    ids = set(scenario.vehicle_ids)
+    for what, offsets in (("offsets", command.offsets), ("offsets_frame", command.offsets_frame)):
+        problem = _offsets_problem(offsets, ids, what)
+        if problem is not None:
+            return problem
+    if not _vec3(command.p0, MAX_POSITION_M) or not _vec3(command.v0, MAX_SPEED_MPS):
+        return "p0/v0 not three finite numbers in range"
+    return None
+
+
+def check_obstacles(obstacles: Obstacles) -> str | None:
+    """Why an ``Obstacles`` payload is unusable: non-finite centres or radii, r <= 0."""
+    if not math.isfinite(obstacles.t):
+        return "non-finite t"
+    if len(obstacles.spheres) > MAX_SPHERES:
+        return f"more than {MAX_SPHERES} spheres"
+    for sphere in obstacles.spheres:
+        if not _vec3(sphere.c, MAX_POSITION_M):
+            return "a sphere centre is not three finite numbers in range"
+        if not (math.isfinite(sphere.r) and 0.0 < sphere.r <= MAX_POSITION_M):
+            return f"a sphere radius {sphere.r!r} is not a positive finite number"
+    return None
 
 
 def state_from_pv(p: list[float], v: list[float]) -> FloatArray:
@@ -101,26 +188,36 @@ class AgentCore:
     # -- inputs ---------------------------------------------------------------------------
 
     def add_sample(self, sender: int, tick: int, p: list[float], v: list[float]) -> bool:
-        """Store a neighbour's state sample; False if it is not a neighbour's."""
+        """Store a neighbour's state sample; False if it is not a neighbour's, or if a sample
+        of that tick is stored already (the first one stays: the delay rule picks by tick)."""
         store = self._samples.get(sender)
-        if store is None:
+        if store is None or tick in store:
             return False
         store[tick] = (p, v)
         return True
 
     def add_command(self, command: FormationCommand) -> bool:
-        """Store a formation command; False if it lacks an offset for a vehicle we need."""
+        """Store a formation command; False if it is malformed (:func:`check_command`), lacks
+        an offset for a vehicle we need, or would be one distinct id too many."""
+        if check_command(command, self.scenario) is not None:
+            return False
         needed = [self.sysid, *self.senders]
         if any(str(i) not in command.offsets for i in needed):
+            return False
+        if command.id not in self.commands and len(self.commands) >= MAX_COMMANDS:
             return False
         self.commands[command.id] = command
         return True
 
-    def set_obstacles(self, obstacles: Obstacles) -> None:
+    def set_obstacles(self, obstacles: Obstacles) -> bool:
+        """Use these obstacles from now on; False (and ignored) if malformed."""
+        if check_obstacles(obstacles) is not None:
+            return False
         self.obstacle_c = np.array([s.c for s in obstacles.spheres], dtype=np.float64).reshape(
             -1, 3
         )
         self.obstacle_r = np.array([s.r for s in obstacles.spheres], dtype=np.float64)
+        return True
 
     def active_command(self, t: float) -> FormationCommand | None:
         """The command with the latest start at or before ``t`` (ties: the higher id)."""
@@ -132,8 +229,15 @@ class AgentCore:
     def oldest_tick(self, tick: int) -> int:
         return max(0, tick - self.history_ticks + 1)
 
+    @property
+    def next_tick(self) -> int:
+        """The tick :meth:`plan` expects next (ticks come in order, from 0)."""
+        return self.delays.tick + 1
+
     def plan(self, tick: int) -> list[tuple[int, int]]:
-        """Advance the delays to ``tick``; return the (sender, sample tick) pairs needed."""
+        """Advance the delays to ``tick``; return the (sender, sample tick) pairs needed.
+
+        ValueError unless ``tick`` is :attr:`next_tick` (the agent checks ticks first)."""
         tau = np.maximum(self.delays.advance(tick), self.dt)
         seed, loss = self.scenario.seed, self.scenario.delay.loss
         choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, self.oldest_tick(tick))

@@ -101,6 +101,7 @@ class Status(msgspec.Struct, kw_only=True):
     mode: str
     errors: list[str] = []
     deadline_misses: int = 0
+    bad_input: dict[str, int] = {}  # a peer's input dropped, per kind (docs/swarm.md)
 
 
 class FormationCommand(msgspec.Struct, kw_only=True):

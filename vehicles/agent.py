@@ -3,10 +3,12 @@
 It talks MAVLink 2 over UDP to its vehicle (reads its parameters, makes sure it is in
 OFFBOARD, reads its state from LOCAL_POSITION_NED telemetry), exchanges states with the
 other agents over Zenoh, runs the control law (:mod:`uavlink.agent_core`) every clock tick
-and sends the result as SET_ATTITUDE_TARGET. Every MAVLink frame it exchanges with the
-vehicle is teed onto Zenoh (``mavlink/down``, ``mavlink/up``), and frames published on
-its ``mavlink/up`` by someone else (a ground-station bridge) are forwarded to the vehicle.
-See docs/swarm.md.
+and sends the result as SET_ATTITUDE_TARGET. The vehicle itself tees the MAVLink it
+exchanges with the agent onto Zenoh (``mavlink/down``, ``mavlink/up``: it stays in the log
+when its agent dies); frames published on its ``mavlink/up`` by someone else (a
+ground-station bridge) are forwarded to the vehicle. Whatever a peer sends over Zenoh is
+validated at the edge, dropped and counted per kind in the ``status`` payload
+(``bad_input``). See docs/swarm.md.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 import msgspec
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.agent_core import AgentCore
+from uavlink.agent_core import AgentCore, check_command, check_obstacles, check_state
 from uavlink.airframe import Airframe
 from uavlink.bus import (
     add_zenoh_arguments,
@@ -51,6 +53,17 @@ _log = logging.getLogger("uavlink.agent")
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 DEFAULT_PORT_BASE = 14560
 ATTITUDE_TYPE_MASK = 0b0000_0111  # ignore body roll/pitch/yaw rates: attitude + thrust
+MAX_FRAME = 280  # the longest MAVLink 2 frame (signed, 255-byte payload)
+MAX_PENDING = 4096  # samples/commands held before the agent's core exists
+
+
+def frame_source(frame: bytes) -> tuple[int, int] | None:
+    """(system, component) in a MAVLink 1/2 frame's header, None if it has none."""
+    if len(frame) >= 7 and frame[0] == 0xFD:
+        return frame[5], frame[6]
+    if len(frame) >= 5 and frame[0] == 0xFE:
+        return frame[3], frame[4]
+    return None
 
 
 @dataclass
@@ -81,9 +94,14 @@ class _Telemetry:
 
 
 class VehicleLink:
-    """The agent's MAVLink side: UDP to the vehicle, codec, tee onto Zenoh."""
+    """The agent's MAVLink side: UDP to the vehicle and its codec.
 
-    def __init__(self, sysid: int, vehicle: tuple[str, int], session: Any, swarm: str) -> None:
+    Every frame it sends carries the next sequence number. Sends (from the tick loop, the
+    heartbeat thread, Zenoh callbacks) are serialised by one lock; after :meth:`close`
+    they are no-ops, so a late sender never writes to a closed socket.
+    """
+
+    def __init__(self, sysid: int, vehicle: tuple[str, int]) -> None:
         self.sysid = sysid
         self.vehicle = vehicle
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -93,9 +111,9 @@ class VehicleLink:
         self.codec.robust_parsing = True
         self.cond = threading.Condition()
         self.telemetry = _Telemetry()
-        self.sim_time_s = 0.0
-        self._down = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/down"))
-        self._up = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/up"))
+        self.send_errors = 0
+        self._send_lock = threading.Lock()
+        self._closed = False
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name="agent-mavlink", daemon=True)
         self._reader.start()
@@ -103,13 +121,25 @@ class VehicleLink:
     # -- sending --------------------------------------------------------------------------
 
     def send(self, msg: Any) -> None:
-        frame = msg.pack(self.codec)
-        self.sock.sendto(frame, self.vehicle)
-        self._up.put(frame, attachment=sim_time_attachment(self.sim_time_s))
+        """Pack ``msg`` with the next sequence number and send it (a no-op once closed)."""
+        with self._send_lock:
+            if self._closed:
+                return
+            frame = msg.pack(self.codec)
+            self.codec.seq = (self.codec.seq + 1) % 256
+            self._sendto(frame)
 
     def forward(self, frame: bytes) -> None:
         """A frame someone else published on our ``mavlink/up``: pass it to the vehicle."""
-        self.sock.sendto(frame, self.vehicle)
+        with self._send_lock:
+            if not self._closed:
+                self._sendto(frame)
+
+    def _sendto(self, frame: bytes) -> None:
+        try:
+            self.sock.sendto(frame, self.vehicle)
+        except OSError:  # e.g. ICMP port unreachable: the vehicle is gone (counted)
+            self.send_errors += 1
 
     def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int | None:
         """COMMAND_LONG and wait for its COMMAND_ACK (result, or None on timeout)."""
@@ -154,7 +184,6 @@ class VehicleLink:
             return
         if msg.get_srcSystem() != self.sysid:
             return
-        self._down.put(msg.get_msgbuf(), attachment=sim_time_attachment(self.sim_time_s))
         tel = self.telemetry
         if kind == "LOCAL_POSITION_NED":
             values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
@@ -216,9 +245,12 @@ class VehicleLink:
             return newest, p, v
 
     def close(self) -> None:
+        """Stop the reader, then close the socket; later sends are no-ops."""
         self._stop.set()
-        self._reader.join(timeout=1.0)
-        self.sock.close()
+        self._reader.join(timeout=5.0)
+        with self._send_lock:
+            self._closed = True
+            self.sock.close()
 
 
 def _read_airframe(link: VehicleLink, timeout_s: float) -> Airframe:
@@ -252,10 +284,15 @@ class Agent:
         sc = config.scenario
         self.swarm = config.zenoh.swarm
         self.sysid = config.sysid
-        self.link = VehicleLink(config.sysid, config.vehicle, session, self.swarm)
+        self.link = VehicleLink(config.sysid, config.vehicle)
         self.core: AgentCore | None = None
         self.lock = threading.Condition()
-        self.bad_payloads = 0
+        # A peer's bad input, dropped and counted per kind (reported in the status payload).
+        self.bad_input: dict[str, int] = {}
+        self._count_lock = threading.Lock()
+        self._newest_seq: dict[int, int] = {}  # per neighbour: its states come in seq order
+        self._heartbeat_stop = threading.Event()
+        self._heartbeat: threading.Thread | None = None
         self.deadline_misses = 0
         self.errors: list[str] = []
         self._pending_samples: list[tuple[int, int, list[float], list[float]]] = []
@@ -295,29 +332,74 @@ class Agent:
             )
         )
         self.status_seq = 0
-        self._last_status: tuple[int, str, int] | None = None
+        self._last_status: tuple[Any, ...] | None = None
+        self._expected_tick = 0
         _ = sc
 
-    # -- Zenoh callbacks (never raise: a peer's bad payload is counted) -------------------
+    # -- bad input ------------------------------------------------------------------------
+
+    def _bad(self, kind: str, why: str) -> None:
+        """Count one dropped input of ``kind`` (a Zenoh key's kind, or ``clock``)."""
+        with self._count_lock:
+            n = self.bad_input.get(kind, 0) + 1
+            self.bad_input[kind] = n
+        if n == 1 or n % 1000 == 0:  # say it once, then every thousandth
+            _log.warning("agent %d: dropped bad %s input (%d so far): %s", self.sysid, kind, n, why)
+
+    def bad_input_counts(self) -> dict[str, int]:
+        """Per kind, the inputs dropped so far; ``clock`` includes the Participant's count
+        of undecodable or rejected clock messages, ``vehicle`` the vehicle's bad frames."""
+        with self._count_lock:
+            counts = dict(self.bad_input)
+        clock = counts.get("clock", 0) + int(getattr(self.participant, "bad_clock_messages", 0))
+        if clock:
+            counts["clock"] = clock
+        if self.link.telemetry.bad_frames:
+            counts["vehicle"] = self.link.telemetry.bad_frames
+        return dict(sorted(counts.items()))
+
+    @property
+    def bad_payloads(self) -> int:
+        return sum(self.bad_input_counts().values())
+
+    # -- Zenoh callbacks (never raise: a peer's bad payload is dropped and counted) -------
+
+    def _guarded(self, kind: str, handler: Any, sample: Any) -> None:
+        try:
+            handler(sample)
+        except Exception as exc:  # a payload that got past validation: still never fatal
+            _log.debug("agent %d: %s handler failed", self.sysid, kind, exc_info=True)
+            self._bad(kind, f"{type(exc).__name__}: {exc}")
 
     def _on_state(self, sample: Any) -> None:
+        self._guarded("state", self._take_state, sample)
+
+    def _take_state(self, sample: Any) -> None:
         try:
             state = decode(sample.payload.to_bytes(), State)
-        except msgspec.MsgspecError:
-            self.bad_payloads += 1
+        except msgspec.MsgspecError as exc:
+            self._bad("state", str(exc))
             return
         parsed = parse_key(str(sample.key_expr))
-        if parsed is None or parsed.sysid != state.sysid or state.sysid == self.sysid:
+        if parsed is None or parsed.sysid != state.sysid:
+            self._bad("state", f"sysid {state.sysid} on key {str(sample.key_expr)[:80]}")
             return
-        if (
-            len(state.p) != 3
-            or len(state.v) != 3
-            or not all(math.isfinite(x) for x in [*state.p, *state.v])
-        ):
-            self.bad_payloads += 1
+        if state.sysid == self.sysid:
+            return  # our own publication
+        problem = check_state(state, self.config.scenario)
+        if problem is not None:
+            self._bad("state", problem)
             return
         with self.lock:
+            newest = self._newest_seq.get(state.sysid, -1)
+            if state.seq <= newest:  # a repeat or an older one: the first sample stays
+                self._bad("state", f"seq {state.seq} of {state.sysid} after seq {newest}")
+                return
+            self._newest_seq[state.sysid] = state.seq
             if self.core is None:
+                if len(self._pending_samples) >= MAX_PENDING:
+                    self._bad("state", "too many samples before the agent is ready")
+                    return
                 self._pending_samples.append((state.sysid, state.seq, state.p, state.v))
             else:
                 self.core.add_sample(state.sysid, state.seq, state.p, state.v)
@@ -338,23 +420,40 @@ class Agent:
             self.lock.notify_all()
 
     def _on_formation(self, sample: Any) -> None:
+        self._guarded("formation", self._take_formation, sample)
+
+    def _take_formation(self, sample: Any) -> None:
         try:
             command = decode(sample.payload.to_bytes(), FormationCommand)
-        except msgspec.MsgspecError:
-            self.bad_payloads += 1
+        except msgspec.MsgspecError as exc:
+            self._bad("formation", str(exc))
+            return
+        problem = check_command(command, self.config.scenario)
+        if problem is not None:
+            self._bad("formation", problem)
             return
         with self.lock:
             if self.core is None:
+                if len(self._pending_commands) >= MAX_PENDING:
+                    self._bad("formation", "too many commands before the agent is ready")
+                    return
                 self._pending_commands.append(command)
             elif not self.core.add_command(command):
-                self.bad_payloads += 1
+                self._bad("formation", f"command {command.id} lacks offsets this agent needs")
             self.lock.notify_all()
 
     def _on_obstacles(self, sample: Any) -> None:
+        self._guarded("obstacles", self._take_obstacles, sample)
+
+    def _take_obstacles(self, sample: Any) -> None:
         try:
             obstacles = decode(sample.payload.to_bytes(), Obstacles)
-        except msgspec.MsgspecError:
-            self.bad_payloads += 1
+        except msgspec.MsgspecError as exc:
+            self._bad("obstacles", str(exc))
+            return
+        problem = check_obstacles(obstacles)
+        if problem is not None:
+            self._bad("obstacles", problem)
             return
         with self.lock:
             self._obstacles = obstacles
@@ -362,16 +461,22 @@ class Agent:
                 self.core.set_obstacles(obstacles)
 
     def _on_mavlink_up(self, sample: Any) -> None:
+        self._guarded("mavlink/up", self._take_mavlink_up, sample)
+
+    def _take_mavlink_up(self, sample: Any) -> None:
         frame = sample.payload.to_bytes()
-        if 0 < len(frame) <= 280:
-            self.link.forward(frame)
-        else:
-            self.bad_payloads += 1
+        source = frame_source(frame)
+        if source is None or not 0 < len(frame) <= MAX_FRAME:
+            self._bad("mavlink/up", f"not a MAVLink frame ({len(frame)} bytes)")
+            return
+        if source == (self.sysid, COMPANION_COMPONENT):
+            return  # our own frame, teed back by the vehicle: never sent twice
+        self.link.forward(frame)
 
     # -- setup ----------------------------------------------------------------------------
 
     def _heartbeat_loop(self, stop: threading.Event) -> None:
-        while not stop.wait(1.0):
+        while not self._heartbeat_stop.wait(1.0) and not stop.is_set():
             self.link.send(self.link.codec.heartbeat_encode(
                 mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE,
             ))  # fmt: skip
@@ -396,9 +501,10 @@ class Agent:
                     self.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0,
                 ))  # fmt: skip
                 link.cond.wait(0.5)
-        threading.Thread(
+        self._heartbeat = threading.Thread(
             target=self._heartbeat_loop, args=(stop,), name="agent-heartbeat", daemon=True
-        ).start()
+        )
+        self._heartbeat.start()
         airframe = _read_airframe(link, cfg.setup_timeout_s)
         period_us = cfg.scenario.period_ms * 1000
         result = link.command(
@@ -424,7 +530,8 @@ class Agent:
         with self.lock:
             self.core = core
             for cmd in self._pending_commands:
-                core.add_command(cmd)
+                if not core.add_command(cmd):
+                    self._bad("formation", f"command {cmd.id} lacks offsets this agent needs")
             for sender, seq, p, v in self._pending_samples:
                 core.add_sample(sender, seq, p, v)
             self._pending_commands.clear()
@@ -482,12 +589,14 @@ class Agent:
             if self._offboard()
             else ("CRUISE" if self.link.telemetry.custom_mode is not None else "UNKNOWN")
         )
-        now = (formation_id, mode, len(self.errors))
+        bad_input = self.bad_input_counts()
+        now = (formation_id, mode, len(self.errors), tuple(bad_input.items()))
         if not force and now == self._last_status and tick % 50:
-            return
+            return  # unchanged: once a second at the default period
         self._last_status = now
         status = Status(sysid=self.sysid, seq=self.status_seq, t=t, formation_id=formation_id, mode=mode,
-                        errors=list(self.errors[-5:]), deadline_misses=self.deadline_misses)  # fmt: skip
+                        errors=list(self.errors[-5:]), deadline_misses=self.deadline_misses,
+                        bad_input=bad_input)  # fmt: skip
         self.status_seq += 1
         self._publish("status", status, t)
 
@@ -503,8 +612,9 @@ class Agent:
             tick = self.participant.next_tick(timeout_s=0.5)
             if tick is None:
                 continue
+            if not self._tick_is_next(tick):
+                continue
             k, t = tick.tick, tick.t
-            link.sim_time_s = t
             if not vehicle_lost:
                 wait_s = cfg.tick_timeout_s
             else:  # a lost vehicle that is silent is not waited for at all
@@ -565,6 +675,24 @@ class Agent:
                 break
         return 0
 
+    def _tick_is_next(self, tick: Any) -> bool:
+        """Ticks come in order from 0 at ``k Δt``; anything else is a forged or corrupt clock
+        message: counted, ignored, and the Participant rewound to wait for the real next tick.
+        """
+        period_ms = self.config.scenario.period_ms
+        expected = self._expected_tick
+        if (
+            tick.tick == expected
+            and math.isfinite(tick.t)
+            and abs(tick.t * 1000 - expected * period_ms) < 1e-3
+        ):
+            self._expected_tick += 1
+            return True
+        self._bad("clock", f"tick {tick.tick} at t = {tick.t!r} while expecting tick {expected}")
+        if hasattr(self.participant, "last_tick"):
+            self.participant.last_tick = expected - 1
+        return False
+
     def _wait_samples(
         self, core: AgentCore, needed: list[tuple[int, int]], stop: threading.Event
     ) -> None:
@@ -593,11 +721,15 @@ class Agent:
             self.lock.wait(remaining)
 
     def close(self) -> None:
+        """Stop the senders (heartbeat thread, Zenoh callbacks), then close the link."""
+        self._heartbeat_stop.set()
         for entity in self._entities:
             try:
                 entity.undeclare()
             except Exception:
                 _log.debug("undeclare failed", exc_info=True)
+        if self._heartbeat is not None:
+            self._heartbeat.join(timeout=5.0)
         self.participant.close()
         self.link.close()
 
@@ -613,8 +745,8 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> int:
         return agent.run_ticks(stop)
     finally:
         _log.info(
-            "agent %d: %d deadline misses, %d bad payloads, %d bad frames",
-            config.sysid, agent.deadline_misses, agent.bad_payloads, agent.link.telemetry.bad_frames,
+            "agent %d: %d deadline misses, bad input %s",
+            config.sysid, agent.deadline_misses, agent.bad_input_counts() or "none",
         )  # fmt: skip
         agent.close()
         close_session(session)

@@ -9,18 +9,27 @@ it stops waiting until its agent speaks again (a dead agent must not slow the sw
 vehicle's own failsafe then falls back to CRUISE). With ``setpoint_wait_s = 0`` (a
 real-time swarm) it never waits: the real MAVLink latency adds to the emulated delays.
 ``tick_done`` reports the tick.
+
+:class:`MavlinkTee` puts the vehicle's own MAVLink on the same session: every frame it
+sends on ``vehicle/<id>/mavlink/down`` and every frame its agent sent it on
+``vehicle/<id>/mavlink/up``, stamped with the simulation time, so the log keeps the
+vehicle (and its CRUISE fallback) when the agent is gone.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.bus import declare_publisher, sim_time_attachment
+from uavlink.keys import vehicle_key
 from uavlink.lockstep import Participant
 
-__all__ = ["LockstepVehicleClock"]
+__all__ = ["LockstepVehicleClock", "MavlinkTee", "open_lockstep_clock"]
 
 _log = logging.getLogger("uavlink.vehicle")
 _POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-up
@@ -97,3 +106,46 @@ def open_lockstep_clock(
     session = open_session(options)
     participant = Participant(session, options.swarm, "vehicle", sysid)
     return LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait_s), session
+
+
+class MavlinkTee:
+    """The vehicle's MAVLink onto Zenoh: frames sent (``mavlink/down``) and its agent's
+    frames received (``mavlink/up``; frames of anyone else reach the vehicle through the
+    agent from a bridge that published them on ``mavlink/up`` already)."""
+
+    def __init__(self, session: Any, swarm: str, sysid: int) -> None:
+        self.agent = (sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self._down = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/down"))
+        self._up = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/up"))
+        self.errors = 0
+
+    def sent(self, frames: Sequence[bytes], t: float) -> None:
+        if frames:
+            attachment = sim_time_attachment(t)
+            for frame in frames:
+                self._put(self._down, frame, attachment)
+
+    def received(self, datagram: bytes, t: float) -> None:
+        """A datagram the endpoint took: teed if it is its agent's frame."""
+        if len(datagram) >= 7 and datagram[0] == 0xFD:
+            source = (datagram[5], datagram[6])
+        elif len(datagram) >= 5 and datagram[0] == 0xFE:
+            source = (datagram[3], datagram[4])
+        else:
+            return
+        if source == self.agent:
+            self._put(self._up, datagram, sim_time_attachment(t))
+
+    def _put(self, publisher: Any, frame: bytes, attachment: bytes) -> None:
+        try:
+            publisher.put(frame, attachment=attachment)
+        except Exception:  # the session is closing: the log loses a frame, the flight goes on
+            self.errors += 1
+            _log.debug("mavlink tee put failed", exc_info=True)
+
+    def close(self) -> None:
+        for publisher in (self._down, self._up):
+            try:
+                publisher.undeclare()
+            except Exception:
+                _log.debug("undeclare failed", exc_info=True)

@@ -31,7 +31,7 @@ from uavlink.errors import UserError
 from uavlink.mavlink import AttitudeSetpoint, EndpointConfig, VehicleEndpoint
 from uavlink.mavlink_params import VehicleSettings
 from uavlink.mavlink_states import Mode
-from vehicles.lockstep_clock import LockstepVehicleClock, open_lockstep_clock
+from vehicles.lockstep_clock import LockstepVehicleClock, MavlinkTee, open_lockstep_clock
 from vehicles.sim import VehicleSim
 
 __all__ = [
@@ -184,8 +184,11 @@ def run_vehicle(
     transport: UdpTransport | None = None,
     stop: StopFlag | None = None,
     unix_epoch_s: float | None = None,
+    tee: MavlinkTee | None = None,
 ) -> int:
-    """Fly one vehicle until stopped (SIGINT/SIGTERM) or ``config.duration_s`` has passed."""
+    """Fly one vehicle until stopped (SIGINT/SIGTERM) or ``config.duration_s`` has passed.
+
+    ``tee`` (a lockstep vehicle's): its frames also go onto Zenoh, for the log."""
     settings = config.settings or VehicleSettings(airframe=airframe_presets()["default"])
     clock = clock or RealTimeClock(config.speed)
     stop = stop or StopFlag()
@@ -217,7 +220,13 @@ def run_vehicle(
         config.speed,
     )
     sim.update_control(endpoint.mode, endpoint.armed)
-    transport.send(endpoint.tick(t, sim.telemetry(t)))
+
+    def send(frames: list[bytes], t_s: float) -> None:
+        transport.send(frames)
+        if tee is not None:
+            tee.sent(frames, t_s)
+
+    send(endpoint.tick(t, sim.telemetry(t)), t)
     # The newest SET_ATTITUDE_TARGET time_boot_ms: a lockstep clock waits for the one of t_k.
     last_stamp_ms = [-1]
     if isinstance(clock, LockstepVehicleClock):
@@ -238,13 +247,16 @@ def run_vehicle(
             while True:
                 wait = clock.time_until(t_next)
                 for data, addr in transport.receive(wait):
-                    if endpoint.receive(data, min(clock.now(), t_next)) > 0:
+                    t_rx = min(clock.now(), t_next)
+                    if endpoint.receive(data, t_rx) > 0:
                         transport.add_peer(addr)
+                        if tee is not None:
+                            tee.received(data, t_rx)
                     for event in endpoint.next_events():
                         if isinstance(event, AttitudeSetpoint) and event.stamp_ms is not None:
                             last_stamp_ms[0] = max(last_stamp_ms[0], event.stamp_ms)
                         sim.handle(event)
-                    transport.send(endpoint.data_to_send())
+                    send(endpoint.data_to_send(), t_rx)
                 if wait <= 0 or stop.requested:
                     break
             # Zero-order hold over [t, t_next] of what the setpoints received until now ask for.
@@ -254,7 +266,7 @@ def run_vehicle(
             frames = endpoint.tick(t, sim.telemetry(t))
             for event in endpoint.next_events():  # a failsafe changes the mode in tick()
                 sim.handle(event)
-            transport.send(frames)
+            send(frames, t)
             clock.tick_done(t)
     finally:
         c = endpoint.counters
@@ -501,9 +513,11 @@ def run(args: argparse.Namespace) -> int:
     clock, session = open_lockstep_clock(
         zenoh_options, config.sysid, round(config.control_period_s * 1000), args.setpoint_wait
     )
+    tee = MavlinkTee(session, zenoh_options.swarm, config.sysid)
     try:
-        return run_vehicle(config, clock=clock, stop=stop)
+        return run_vehicle(config, clock=clock, stop=stop, tee=tee)
     finally:
+        tee.close()
         clock.participant.close()
         close_session(session)
 
