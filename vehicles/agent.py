@@ -384,12 +384,12 @@ class Agent:
         if parsed is None or parsed.sysid != state.sysid:
             self._bad("state", f"sysid {state.sysid} on key {str(sample.key_expr)[:80]}")
             return
-        if state.sysid == self.sysid:
-            return  # our own publication
         problem = check_state(state, self.config.scenario)
         if problem is not None:
             self._bad("state", problem)
             return
+        if state.sysid == self.sysid:
+            return  # our own publication
         with self.lock:
             newest = self._newest_seq.get(state.sysid, -1)
             if state.seq <= newest:  # a repeat or an older one: the first sample stays

@@ -272,7 +272,7 @@ def run_vehicle(
         c = endpoint.counters
         _log.info(
             "sysid %d stopped at t=%.2f s: %d datagrams, %d frames, %d errors (%d signature),"
-            " %d clock overruns",
+            " %d clock overruns, %d bad clock messages",
             config.sysid,
             t,
             c.datagrams,
@@ -280,6 +280,8 @@ def run_vehicle(
             c.errors,
             c.bad_signature,
             getattr(clock, "overruns", 0),
+            getattr(clock, "bad_clock_messages", 0)
+            + getattr(getattr(clock, "participant", None), "bad_clock_messages", 0),
         )
         if own_transport:
             transport.close()
