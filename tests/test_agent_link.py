@@ -1,0 +1,106 @@
+"""The agent's MAVLink link to its vehicle: every frame carries the next sequence number
+(pymavlink's own loss counter reads zero), and closing it while other threads still send
+is safe (sends after close are no-ops, never ``OSError: Bad file descriptor``)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.procs import free_udp_base
+from vehicles.agent import VehicleLink
+
+
+def _heartbeat(link: VehicleLink) -> mavlink.MAVLink_message:
+    return link.codec.heartbeat_encode(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+    )
+
+
+def _receive(gcs: mavutil.mavfile, count: int) -> int:
+    received = 0
+    deadline = time.monotonic() + 30
+    while received < count and time.monotonic() < deadline:
+        if gcs.recv_match(blocking=True, timeout=1.0) is not None:
+            received += 1
+    return received
+
+
+def test_agent_frames_carry_incrementing_sequence_numbers() -> None:
+    port = free_udp_base([0])
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    link = VehicleLink(7, ("127.0.0.1", port))
+    # Bursts small enough for the receive buffer, past one wrap of the 8-bit sequence; two
+    # threads at once, as the tick loop and the heartbeat thread send.
+    bursts, per_thread, threads = 8, 20, 2
+    try:
+        for _ in range(bursts):
+            workers = [
+                threading.Thread(
+                    target=lambda: [link.send(_heartbeat(link)) for _ in range(per_thread)]
+                )
+                for _ in range(threads)
+            ]
+            for w in workers:
+                w.start()
+            for w in workers:
+                w.join(timeout=30)
+            assert _receive(gcs, per_thread * threads) == per_thread * threads
+        link.send(
+            link.codec.command_long_encode(7, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0)
+        )  # fmt: skip
+        assert _receive(gcs, 1) == 1
+        assert gcs.mav_count == bursts * per_thread * threads + 1
+        assert gcs.mav_loss == 0  # pymavlink counts a jump in seq as lost frames
+        assert gcs.packet_loss() == 0.0
+    finally:
+        link.close()
+        gcs.close()
+
+
+def test_closing_the_link_while_threads_send_is_safe() -> None:
+    port = free_udp_base([0])
+    sink = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    errors: list[BaseException] = []
+    closed = threading.Event()
+    after_close = [0] * 4
+    for _ in range(20):  # every round: senders before, during and well after the close
+        link = VehicleLink(7, ("127.0.0.1", port))
+        frame = _heartbeat(link).pack(mavlink.MAVLink(None, 255, 190))
+        closed.clear()
+        started = threading.Barrier(len(after_close) + 1)
+
+        def hammer(
+            i: int,
+            link: VehicleLink = link,
+            frame: bytes = frame,
+            started: threading.Barrier = started,
+        ) -> None:
+            try:
+                started.wait()
+                while after_close[i] < 50:
+                    if i % 2:
+                        link.forward(frame)  # a Zenoh callback forwarding a GCS frame
+                    else:
+                        link.send(_heartbeat(link))  # the heartbeat thread, the tick loop
+                    if closed.is_set():
+                        after_close[i] += 1
+            except BaseException as exc:  # what the test is about
+                errors.append(exc)
+
+        workers = [threading.Thread(target=hammer, args=(i,)) for i in range(len(after_close))]
+        for w in workers:
+            w.start()
+        started.wait()
+        link.close()
+        closed.set()
+        for w in workers:
+            w.join(timeout=30)
+        assert not any(w.is_alive() for w in workers)
+        assert errors == []
+        assert all(n == 50 for n in after_close)  # each sent 50 times after close, quietly
+        after_close[:] = [0] * len(after_close)
+    sink.close()
