@@ -136,6 +136,20 @@ def test_heartbeat_params_and_commands(vehicle_port: int) -> None:
     conn.close()
 
 
+def test_vehicle_frames_carry_incrementing_sequence_numbers(vehicle_port: int) -> None:
+    conn = connect(vehicle_port)
+    try:  # a buffer for ~20 s of telemetry: a slow reader here is no loss on the wire
+        conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        conn.mav_loss, conn.mav_count, conn.last_seq = 0, 0, {}
+        deadline = time.monotonic() + 30
+        while conn.mav_count < 600 and time.monotonic() < deadline:
+            conn.recv_match(blocking=True, timeout=1.0)
+        assert conn.mav_count >= 600  # past two wraps of the 8-bit sequence
+        assert conn.mav_loss == 0  # pymavlink's own count of jumps in seq
+    finally:
+        conn.close()
+
+
 def test_param_set_echo_and_effect(vehicle_port: int) -> None:
     """Doubling C_D0 makes the CRUISE autopilot hold speed with more thrust (VFR_HUD throttle)."""
     conn = connect(vehicle_port)
