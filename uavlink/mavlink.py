@@ -72,6 +72,7 @@ __all__ = [
     "ModeChanged",
     "SettingsChanged",
     "VehicleEndpoint",
+    "frame_source",
     "signing_timestamp",
 ]
 
@@ -83,6 +84,16 @@ ACCEL_MAX_MPS2 = 100.0  # acceleration setpoints are scaled down to this norm
 WARNING_INTERVAL_S = 5.0  # at most one STATUSTEXT/log line per kind of problem per interval
 PARAM_VALUES_PER_TICK = 20
 _SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
+
+
+def frame_source(frame: bytes) -> tuple[int, int] | None:
+    """(system, component) from a MAVLink 2 or 1 frame's header; None if it has none."""
+    if len(frame) >= 7 and frame[0] == 0xFD:
+        return frame[5], frame[6]
+    if len(frame) >= 5 and frame[0] == 0xFE:
+        return frame[3], frame[4]
+    return None
+
 
 _MSG_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_STREAM_RATES_HZ}
 _MSG_NAMES = {v: k for k, v in _MSG_IDS.items()}

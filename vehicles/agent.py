@@ -42,6 +42,7 @@ from uavlink.bus import (
 from uavlink.errors import UserError
 from uavlink.keys import key, parse_key, vehicle_key
 from uavlink.lockstep import Participant
+from uavlink.mavlink import frame_source
 from uavlink.mavlink_params import _AIRFRAME_PARAM_IDS
 from uavlink.mavlink_states import CUSTOM_MODE, Mode
 from uavlink.messages import FormationCommand, Obstacles, State, Status, decode, encode
@@ -55,15 +56,6 @@ DEFAULT_PORT_BASE = 14560
 ATTITUDE_TYPE_MASK = 0b0000_0111  # ignore body roll/pitch/yaw rates: attitude + thrust
 MAX_FRAME = 280  # the longest MAVLink 2 frame (signed, 255-byte payload)
 MAX_PENDING = 4096  # samples/commands held before the agent's core exists
-
-
-def frame_source(frame: bytes) -> tuple[int, int] | None:
-    """(system, component) in a MAVLink 1/2 frame's header, None if it has none."""
-    if len(frame) >= 7 and frame[0] == 0xFD:
-        return frame[5], frame[6]
-    if len(frame) >= 5 and frame[0] == 0xFE:
-        return frame[3], frame[4]
-    return None
 
 
 @dataclass

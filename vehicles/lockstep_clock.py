@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.bus import declare_publisher, sim_time_attachment
 from uavlink.keys import vehicle_key
 from uavlink.lockstep import Participant
+from uavlink.mavlink import frame_source
 
 __all__ = ["LockstepVehicleClock", "MavlinkTee", "open_lockstep_clock"]
 
@@ -139,13 +140,7 @@ class MavlinkTee:
 
     def received(self, datagram: bytes, t: float) -> None:
         """A datagram the endpoint took: teed if it is its agent's frame."""
-        if len(datagram) >= 7 and datagram[0] == 0xFD:
-            source = (datagram[5], datagram[6])
-        elif len(datagram) >= 5 and datagram[0] == 0xFE:
-            source = (datagram[3], datagram[4])
-        else:
-            return
-        if source == self.agent:
+        if frame_source(datagram) == self.agent:
             self._put(self._up, datagram, sim_time_attachment(t))
 
     def _put(self, publisher: Any, frame: bytes, attachment: bytes) -> None:
