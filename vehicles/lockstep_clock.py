@@ -124,7 +124,8 @@ def open_lockstep_clock(
 class MavlinkTee:
     """The vehicle's MAVLink onto Zenoh: frames sent (``mavlink/down``) and its agent's
     frames received (``mavlink/up``; frames of anyone else reach the vehicle through the
-    agent from a bridge that published them on ``mavlink/up`` already)."""
+    agent from a bridge that published them on ``mavlink/up`` already). Its publishers
+    live as long as the session: ``close_session`` sends their tail before closing."""
 
     def __init__(self, session: Any, swarm: str, sysid: int) -> None:
         self.agent = (sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
@@ -149,10 +150,3 @@ class MavlinkTee:
         except Exception:  # the session is closing: the log loses a frame, the flight goes on
             self.errors += 1
             _log.debug("mavlink tee put failed", exc_info=True)
-
-    def close(self) -> None:
-        for publisher in (self._down, self._up):
-            try:
-                publisher.undeclare()
-            except Exception:
-                _log.debug("undeclare failed", exc_info=True)

@@ -519,7 +519,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         return run_vehicle(config, clock=clock, stop=stop, tee=tee)
     finally:
-        tee.close()
         clock.participant.close()
         close_session(session)
 
