@@ -120,6 +120,8 @@ class Status(msgspec.Struct, kw_only=True):
     mode: ShortText
     errors: Annotated[list[Text], Meta(max_length=256)] = []
     deadline_misses: Count = 0
+    # a peer's input dropped, per kind (docs/swarm.md)
+    bad_input: Annotated[dict[ShortText, Count], Meta(max_length=64)] = {}
 
 
 class FormationCommand(msgspec.Struct, kw_only=True):

@@ -9,18 +9,28 @@ it stops waiting until its agent speaks again (a dead agent must not slow the sw
 vehicle's own failsafe then falls back to CRUISE). With ``setpoint_wait_s = 0`` (a
 real-time swarm) it never waits: the real MAVLink latency adds to the emulated delays.
 ``tick_done`` reports the tick.
+
+:class:`MavlinkTee` puts the vehicle's own MAVLink on the same session: every frame it
+sends on ``vehicle/<id>/mavlink/down`` and every frame its agent sent it on
+``vehicle/<id>/mavlink/up``, stamped with the simulation time, so the log keeps the
+vehicle (and its CRUISE fallback) when the agent is gone.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
-from uavlink.lockstep import Participant
+from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["LockstepVehicleClock"]
+from uavlink.bus import declare_publisher, sim_time_attachment
+from uavlink.keys import vehicle_key
+from uavlink.lockstep import Participant
+from uavlink.mavlink import frame_source
+
+__all__ = ["LockstepVehicleClock", "MavlinkTee", "open_lockstep_clock"]
 
 _log = logging.getLogger("uavlink.vehicle")
 _POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-up
@@ -41,6 +51,7 @@ class LockstepVehicleClock:
         self._consecutive_misses = 0
         self.final_done = False
         self.overruns = 0
+        self.bad_clock_messages = 0  # ticks out of order (the Participant counts the rest)
 
     def bind(self, setpoint_ready: Callable[[int], bool], wake: Callable[[], None]) -> None:
         """``setpoint_ready(t_ms)``: may the vehicle leave t_ms; ``wake()``: interrupt its I/O wait."""
@@ -59,10 +70,21 @@ class LockstepVehicleClock:
             tick = self.participant.next_tick(timeout_s=0.0)
             if tick is None:
                 return _POLL_S
+            if tick.tick != self._granted + 1:
+                # The clock grants every tick in order: a jump is a forged or corrupt
+                # message. Counted, ignored, and the Participant rewound to the real next one.
+                self.bad_clock_messages += 1
+                if self.bad_clock_messages == 1 or self.bad_clock_messages % 1000 == 0:
+                    _log.warning(
+                        "lockstep: ignored clock tick %d while expecting tick %d (%d so far)",
+                        tick.tick,
+                        self._granted + 1,
+                        self.bad_clock_messages,
+                    )
+                self.participant.last_tick = self._granted
+                continue
             self._granted = tick.tick
             self._granted_at = time.monotonic()
-            if tick.tick > k:  # the clock moved on without us (we were stuck): catch up
-                _log.warning("lockstep: tick %d granted while at tick %d", tick.tick, k)
         t_ms = k * self.period_ms
         if self.setpoint_wait_s <= 0:  # a real-time swarm: fly whatever setpoint has arrived
             return 0.0
@@ -97,3 +119,34 @@ def open_lockstep_clock(
     session = open_session(options)
     participant = Participant(session, options.swarm, "vehicle", sysid)
     return LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait_s), session
+
+
+class MavlinkTee:
+    """The vehicle's MAVLink onto Zenoh: frames sent (``mavlink/down``) and its agent's
+    frames received (``mavlink/up``; frames of anyone else reach the vehicle through the
+    agent from a bridge that published them on ``mavlink/up`` already). Its publishers
+    live as long as the session: ``close_session`` sends their tail before closing."""
+
+    def __init__(self, session: Any, swarm: str, sysid: int) -> None:
+        self.agent = (sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self._down = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/down"))
+        self._up = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/up"))
+        self.errors = 0
+
+    def sent(self, frames: Sequence[bytes], t: float) -> None:
+        if frames:
+            attachment = sim_time_attachment(t)
+            for frame in frames:
+                self._put(self._down, frame, attachment)
+
+    def received(self, datagram: bytes, t: float) -> None:
+        """A datagram the endpoint took: teed if it is its agent's frame."""
+        if frame_source(datagram) == self.agent:
+            self._put(self._up, datagram, sim_time_attachment(t))
+
+    def _put(self, publisher: Any, frame: bytes, attachment: bytes) -> None:
+        try:
+            publisher.put(frame, attachment=attachment)
+        except Exception:  # the session is closing: the log loses a frame, the flight goes on
+            self.errors += 1
+            _log.debug("mavlink tee put failed", exc_info=True)
