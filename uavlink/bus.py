@@ -165,11 +165,15 @@ def open_session(options: ZenohOptions) -> Any:
     import zenoh
 
     try:
-        return zenoh.open(zenoh_config(options))
+        session = zenoh.open(zenoh_config(options))
     except zenoh.ZError as exc:
         raise UserError(
             f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}"
         ) from None
+    from uavlink.lifeline import watch  # stop with the launcher, and with the router
+
+    watch(session, options.mode)
+    return session
 
 
 def close_session(session: Any, flush_timeout_s: float = 5.0) -> None:

@@ -2,12 +2,16 @@
 
 Children start in their own process group with stderr captured to a file, so a launcher
 can stop a whole subtree (SIGINT, then SIGTERM, then SIGKILL) and show what a failed
-child said.
+child said. They die with their launcher: on Linux the kernel sends them SIGTERM when it
+dies (``PR_SET_PDEATHSIG``), and :mod:`uavlink.lifeline` covers the moment before that
+was set (and systems without it) by watching ``os.getppid()``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import os
 import signal
 import socket
@@ -16,6 +20,9 @@ import sys
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
+
+from uavlink.lifeline import PARENT_ENV
 
 __all__ = ["Child", "free_tcp_port", "free_udp_base", "stop_all"]
 
@@ -48,6 +55,30 @@ def free_udp_base(offsets: Iterable[int], *, start: int = 20000, stop: int = 600
     raise RuntimeError("no free UDP port range on 127.0.0.1")
 
 
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _load_prctl() -> Any:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _load_prctl()  # resolved here: between fork and exec only the call itself runs
+
+
+def _die_with_parent() -> None:
+    """``preexec_fn``: ask the kernel for SIGTERM when the parent dies (Linux; else a no-op).
+
+    The "parent" is the thread that started the child: start children from a thread that
+    outlives them (a launcher starts and stops them from the same thread)."""
+    if _PRCTL is not None:
+        _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
 class Child:
     """A ``python -m uavlink.cli ...`` child in its own process group, stderr to a file."""
 
@@ -64,7 +95,10 @@ class Child:
             stdout=self._log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
-            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+            preexec_fn=_die_with_parent,  # noqa: PLW1509 (one foreign call, no Python locks)
+            env=dict(
+                os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())}, **(env or {})
+            ),
         )
 
     @property

@@ -5,14 +5,24 @@ meet), allocates the vehicles' UDP ports and a unique swarm name, starts the rec
 one vehicle and one agent per scenario vehicle and the ground station, then runs the
 clock (lockstep by default, real time on request) in this process. On completion, on
 Ctrl-C or when something fails it stops every child (no orphans) and closes the log.
+
+A watcher thread polls the children (every :data:`WATCH_S`): a child that exits during
+start-up, or a recorder or ground station that exits mid-run, ends the run at once with
+its last output; a vehicle or agent that exits mid-run is a lost participant (the others
+fly on, docs/swarm.md "Faults") and makes the run unclean. The children's output folder
+is removed after a clean run and kept (``SwarmResult.process_logs``) after any other.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import secrets
+import shutil
+import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,15 +36,23 @@ from uavlink.lockstep import ClockStats, LockstepClock
 from uavlink.procs import Child, free_tcp_port, free_udp_base, stop_all
 from uavlink.scenario import Scenario
 
-__all__ = ["SwarmHandles", "SwarmOptions", "SwarmResult", "run_swarm"]
+__all__ = ["SwarmError", "SwarmHandles", "SwarmOptions", "SwarmResult", "run_swarm"]
 
 log = logging.getLogger("uavlink.swarm")
 ProgressFn = Callable[[int, int], None]
+WATCH_S = 0.2  # how often the launcher looks for children that exited
+
+
+class SwarmError(UserError):
+    """The swarm could not start (a child exited, or did not come up): exit status 1."""
+
+    exit_status = 1
 
 
 @dataclass
 class SwarmHandles:
-    """What a run's hook (tests: fault injection) gets at every tick."""
+    """What a run's hook (tests: fault injection) gets at every tick, and once with tick -1
+    when every child has been started (before the swarm is up)."""
 
     swarm: str
     port_base: int
@@ -65,9 +83,17 @@ class SwarmResult:
     clock: ClockStats
     swarm: str
     exit_codes: dict[str, int | None] = field(default_factory=dict)
-    process_logs: Path | None = None
-    lost: list[str] = field(default_factory=list)
+    process_logs: Path | None = None  # the children's output, kept unless the run was clean
+    lost: list[str] = field(default_factory=list)  # "agent 2 at tick 150 (exit -9)"
     recorder_died: bool = False
+    failure: str | None = None  # why the run ended early: "recorder exited (-9) at tick 250"
+    failure_tail: str = ""  # the last lines that child wrote
+    failed: dict[str, int | None] = field(default_factory=dict)  # children that did not exit 0
+
+    @property
+    def clean(self) -> bool:
+        """Every tick flown, nobody lost, every child exited 0."""
+        return not self.lost and self.failure is None and not self.failed
 
 
 def _router_session(port: int) -> Any:
@@ -87,6 +113,72 @@ def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[C
     return False
 
 
+def _role_of(child: Child) -> tuple[str, int] | None:
+    """``("vehicle", 2)`` for ``vehicle-2``; None for the recorder and the ground station."""
+    role, _, ident = child.name.partition("-")
+    return (role, int(ident)) if role in ("vehicle", "agent") and ident.isdigit() else None
+
+
+def _exited(child: Child) -> str:
+    return f"{child.name} exited ({child.proc.returncode})"
+
+
+class _Watcher:
+    """Polls the children; ends start-up, or the run, when one must not have exited."""
+
+    def __init__(self, children: list[Child], current_tick: Callable[[], int]) -> None:
+        self.children = children
+        self.current_tick = current_tick
+        self.phase = "start"  # "start", "run" (from tick 0), "end" (after the final tick)
+        self.failure: Child | None = None
+        self.failure_tick = -1
+        self.exited_at: dict[str, int] = {}  # vehicles and agents that exited mid-run
+        self.on_failure: Callable[[], None] = lambda: None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, name="swarm-watch", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _poll(self) -> None:
+        seen: set[str] = set()
+        while not self._stop.wait(WATCH_S):
+            if self.phase == "end":
+                return
+            for child in self.children:
+                if child.name in seen or child.alive():
+                    continue
+                seen.add(child.name)
+                tick = self.current_tick()
+                if self.phase == "run" and _role_of(child) is not None:
+                    self.exited_at[child.name] = tick
+                    log.warning("%s at tick %d; the others fly on", _exited(child), tick)
+                    continue
+                if self.failure is None:
+                    self.failure, self.failure_tick = child, tick
+                    self.on_failure()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+
+def _vehicle_args(scenario: Scenario, options: SwarmOptions) -> dict[int, list[str]]:
+    """Per vehicle, what it needs beyond ``--scenario``: a seed override moves the headings
+    the scenario draws from its seed, and a vehicle takes no ``--seed``, so it gets its
+    initial state spelled out (``--init``, as the agents compute it from the seed)."""
+    if options.seed is None:
+        return {i: [] for i in scenario.vehicle_ids}
+    out = {}
+    for sysid, (x, y, z, v, chi, gamma) in zip(
+        scenario.vehicle_ids, scenario.initial_states(), strict=True
+    ):
+        values = (x, y, z, v, math.degrees(chi), math.degrees(gamma))
+        out[sysid] = ["--init", ",".join(repr(float(value)) for value in values)]
+    return out
+
+
 def run_swarm(
     scenario: Scenario,
     log_path: Path,
@@ -95,7 +187,13 @@ def run_swarm(
     progress: ProgressFn | None = None,
     hook: TickHook | None = None,
 ) -> SwarmResult:
-    """Fly ``scenario`` as separate processes; the recorder writes ``log_path``."""
+    """Fly ``scenario`` as separate processes; the recorder writes ``log_path``.
+
+    Raises :class:`SwarmError` when the swarm does not come up (a child exited during
+    start-up: its last output is in the message). Returns a :class:`SwarmResult` otherwise,
+    also when the run ended early because the recorder or the ground station exited
+    (``failure``) or lost participants (``lost``).
+    """
     bad_ids = [i for i in scenario.vehicle_ids if not 1 <= i <= 255]
     if bad_ids:
         raise UserError(
@@ -107,14 +205,15 @@ def run_swarm(
     port_base = free_udp_base(scenario.vehicle_ids)
     proc_dir = Path(tempfile.mkdtemp(prefix=f"uavlink-{swarm}-"))
     zenoh_args = ["--swarm", swarm, "--zenoh-mode", "client", "--zenoh-connect", endpoint]
-    common = [
-        "--scenario",
-        options.scenario_ref,
-        *(["--seed", str(options.seed)] if options.seed is not None else []),
-    ]
+    scenario_args = ["--scenario", options.scenario_ref]
+    # Only the recorder (metadata) and the agents (delays) take a seed; vehicles get --init.
+    seeded = [*scenario_args, *(["--seed", str(options.seed)] if options.seed is not None else [])]
+    vehicle_args = _vehicle_args(scenario, options)
     session = _router_session(port)
     children: list[Child] = []
     clock: LockstepClock | None = None
+    watcher: _Watcher | None = None
+    clean = False
     started = time.monotonic()
     try:
         recorder = Child(
@@ -123,7 +222,7 @@ def run_swarm(
                 "record",
                 "--log",
                 str(log_path),
-                *common,
+                *seeded,
                 "--engine",
                 "swarm",
                 "--quiet",
@@ -133,27 +232,29 @@ def run_swarm(
         )
         children.append(recorder)
         if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
-            raise UserError(f"the recorder did not start:\n{recorder.tail()}")
+            state = _exited(recorder) if not recorder.alive() else "recorder did not start"
+            raise SwarmError(
+                f"the swarm did not start: {state}:\n{recorder.tail()}\nprocess logs: {proc_dir}"
+            )
         # Real time: nobody waits for anybody beyond a tick's wall budget (DESIGN §7).
         tick_wall_s = scenario.period_ms / 1000.0 / options.speed
         realtime = ["--realtime", "--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
         setpoint_wait = ["--setpoint-wait", "0"] if options.realtime else []
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"vehicle-{sysid}", [
-                "vehicle", "--sysid", str(sysid), "--port-base", str(port_base), "--mode", "OFFBOARD", *common,
-                "--lockstep", *setpoint_wait, "--quiet", *zenoh_args,
+                "vehicle", "--sysid", str(sysid), "--port-base", str(port_base), "--mode", "OFFBOARD",
+                *scenario_args, *vehicle_args[sysid], "--lockstep", *setpoint_wait, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"agent-{sysid}", [
-                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *common, *realtime, "--quiet", *zenoh_args,
+                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *seeded, *realtime, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         children.append(
             Child(
                 "ground",
                 [
                     "ground",
-                    "--scenario",
-                    options.scenario_ref,
+                    *scenario_args,
                     "--quiet",
                     *(arg for address in options.gcs for arg in ("--gcs", address)),
                     *zenoh_args,
@@ -166,8 +267,11 @@ def run_swarm(
             | {("agent", i) for i in scenario.vehicle_ids}
             | {("ground", 0)}
         )
-        lost: list[str] = []
+        lost_at: dict[tuple[str, int], int] = {}
         handles = SwarmHandles(swarm, port_base, endpoint, {c.name: c for c in children}, session)
+
+        def on_lost(role: tuple[str, int], tick: int) -> None:
+            lost_at.setdefault(role, tick)
 
         def on_tick(k: int, t: float) -> None:
             if progress is not None:
@@ -180,28 +284,61 @@ def run_swarm(
             realtime=options.realtime, speed=options.speed, start_timeout_s=options.start_timeout_s,
             tick_timeout_s=options.tick_timeout_s,
             on_tick=on_tick,
-            on_lost=lambda role, tick: lost.append(f"{role[0]} {role[1]} at tick {tick}"),
+            on_lost=on_lost,
         )  # fmt: skip
+        the_clock = clock
+        watcher = _Watcher(children, lambda: the_clock.current_tick)
+        watcher.on_failure = clock.stop
+        watcher.start()
+        if hook is not None:
+            hook(-1, handles)
         missing = clock.wait_for_participants()
-        if missing:
+        if watcher.failure is not None or missing:
             dead = [c for c in children if not c.alive()]
-            detail = "".join(
-                f"\n--- {c.name} (exit {c.proc.returncode}):\n{c.tail()}" for c in dead
-            )
-            names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
-            raise UserError(
-                f"the swarm did not come up within {options.start_timeout_s:g} s: missing {names}{detail}"
-            )
+            detail = "".join(f"\n--- {_exited(c)}:\n{c.tail()}" for c in dead)
+            if watcher.failure is not None:
+                what = f"{_exited(watcher.failure)} during start-up"
+            else:
+                names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
+                what = f"not up within {options.start_timeout_s:g} s: missing {names}"
+            raise SwarmError(f"the swarm did not start: {what}{detail}\nprocess logs: {proc_dir}")
+        watcher.phase = "run"
         stats = clock.run()
-        time.sleep(0.3)  # let the last samples reach the recorder
+        watcher.phase = "end"
+        watcher.stop()
+        ended_early = watcher.failure
+        if ended_early is None:
+            time.sleep(0.3)  # let the last samples reach the recorder
         recorder_died = not recorder.alive()
         codes = stop_all([c for c in children if c is not recorder])
         codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
-        return SwarmResult(
+        for name, tick in watcher.exited_at.items():
+            role = _role_of(handles.children[name])
+            if role is not None:
+                lost_at.setdefault(role, tick)
+        lost = [
+            f"{role} {ident} at tick {tick}"
+            + (f" (exit {codes.get(f'{role}-{ident}')})" if codes.get(f"{role}-{ident}") else "")
+            for (role, ident), tick in sorted(lost_at.items(), key=lambda item: item[1])
+        ]
+        failure = failure_tail = None
+        if ended_early is not None:
+            failure = f"{_exited(ended_early)} at tick {watcher.failure_tick}"
+            failure_tail = ended_early.tail()
+        result = SwarmResult(
             ticks=stats.ticks_published - 1, wall_s=time.monotonic() - started, clock=stats, swarm=swarm,
             exit_codes=codes, process_logs=proc_dir, lost=lost, recorder_died=recorder_died,
+            failure=failure, failure_tail=failure_tail or "",
+            failed={name: code for name, code in codes.items() if code != 0},
         )  # fmt: skip
+        clean = result.clean
+        if clean:
+            result.process_logs = None
+        return result
     finally:
+        if watcher is not None:
+            watcher.phase = "end"
+            watcher.stop()
         if clock is not None:
             clock.stop()
         # Whatever happened (Ctrl-C, a failure): the recorder last, so the log closes cleanly.
@@ -210,5 +347,10 @@ def run_swarm(
         if clock is not None:
             clock.close()
         session.close()
-        summary = {c.name: c.proc.returncode for c in children}
-        (proc_dir / "exit-codes.json").write_text(json.dumps(summary))
+        if clean:
+            shutil.rmtree(proc_dir, ignore_errors=True)
+        else:
+            summary = {c.name: c.proc.returncode for c in children}
+            (proc_dir / "exit-codes.json").write_text(json.dumps(summary))
+            if sys.exc_info()[0] is KeyboardInterrupt:
+                print(f"process logs: {proc_dir}", file=sys.stderr)
