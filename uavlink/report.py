@@ -42,6 +42,7 @@ class RunData:
     deadline_misses: int = 0
     warnings: list[str] = field(default_factory=list)
     damage: list[str] = field(default_factory=list)  # what a damaged log lost (log.read_messages)
+    t_span: tuple[float, float] | None = None  # first and last state time of any vehicle
 
 
 def load_run(path: str | Path) -> RunData:
@@ -101,7 +102,16 @@ def load_run(path: str | Path) -> RunData:
         deadline_misses=sum(misses.values()),
         warnings=warnings,
         damage=damage,
+        t_span=_t_span(states),
     )
+
+
+def _t_span(
+    states: dict[int, dict[int, tuple[float, list[float], list[float]]]],
+) -> tuple[float, float]:
+    """The run's extent: a vehicle lost mid-run ends the common grid ``t``, not the run."""
+    times = [sample[0] for samples in states.values() for sample in samples.values()]
+    return min(times), max(times)
 
 
 def _errors(run: RunData) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
@@ -159,6 +169,7 @@ def compute_report(run: RunData) -> dict[str, Any]:
         c = float((np.linalg.norm(run.p - centre[None, None, :], axis=2) - radius).min())
         clearance = c if clearance is None else min(clearance, c)
     meta = run.metadata
+    span = run.t_span or (float(run.t[0]), float(run.t[-1]))
     reconfigurations = [
         {"t_s": cmd.t_start, "formation": cmd.name, "settle_time_s": _settle_time(run, shape, idx)}
         for idx, cmd in enumerate(run.formations)
@@ -167,9 +178,11 @@ def compute_report(run: RunData) -> dict[str, Any]:
         "scenario": meta.get("scenario", ""),
         "engine": meta.get("engine", ""),
         "seed": int(meta.get("seed", "0") or 0),
-        "duration_s": float(run.t[-1] - run.t[0]),
+        "duration_s": float(span[1] - span[0]),
+        "t_end_s": float(span[1]),  # the last state of any vehicle
         "vehicles": run.ids,
         "final": {
+            "t_s": float(run.t[-1]),  # the last time every vehicle has a state at
             "formation": run.formations[-1].name if run.formations else "",
             "speed_mps": {str(i): float(v) for i, v in zip(run.ids, final_v, strict=True)},
             "pair_distance_m": pairs,

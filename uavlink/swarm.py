@@ -126,9 +126,12 @@ def _exited(child: Child) -> str:
 class _Watcher:
     """Polls the children; ends start-up, or the run, when one must not have exited."""
 
-    def __init__(self, children: list[Child], current_tick: Callable[[], int]) -> None:
+    def __init__(
+        self, children: list[Child], current_tick: Callable[[], int], final_tick: int
+    ) -> None:
         self.children = children
         self.current_tick = current_tick
+        self.final_tick = final_tick
         self.phase = "start"  # "start", "run" (from tick 0), "end" (after the final tick)
         self.failure: Child | None = None
         self.failure_tick = -1
@@ -150,6 +153,8 @@ class _Watcher:
                     continue
                 seen.add(child.name)
                 tick = self.current_tick()
+                if tick >= self.final_tick:  # the final tick is out: everybody may leave
+                    return
                 if self.phase == "run" and _role_of(child) is not None:
                     self.exited_at[child.name] = tick
                     log.warning("%s at tick %d; the others fly on", _exited(child), tick)
@@ -287,7 +292,7 @@ def run_swarm(
             on_lost=on_lost,
         )  # fmt: skip
         the_clock = clock
-        watcher = _Watcher(children, lambda: the_clock.current_tick)
+        watcher = _Watcher(children, lambda: the_clock.current_tick, scenario.ticks)
         watcher.on_failure = clock.stop
         watcher.start()
         if hook is not None:
@@ -309,9 +314,9 @@ def run_swarm(
         ended_early = watcher.failure
         if ended_early is None:
             time.sleep(0.3)  # let the last samples reach the recorder
-        recorder_died = not recorder.alive()
         codes = stop_all([c for c in children if c is not recorder])
         codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
+        recorder_died = ended_early is recorder or codes.get("recorder") != 0
         for name, tick in watcher.exited_at.items():
             role = _role_of(handles.children[name])
             if role is not None:

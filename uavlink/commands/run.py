@@ -1,11 +1,18 @@
-"""``uavlink run [SCENARIO]``: fly a scenario, record it to MCAP, print a summary and the log."""
+"""``uavlink run [SCENARIO]``: fly a scenario, record it to MCAP, print a summary and the log.
+
+Exit status (docs/swarm.md "Exit status"): 0 a clean run; 1 the run was not clean (a
+participant lost, the recorder or ground station died, a child failed to start or did not
+exit 0, the log unreadable); 2 a usage error; 130 interrupted.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from uavlink.errors import UserError
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
@@ -42,6 +49,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="with --realtime: X times the wall clock (default 1)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print the run's summary as one JSON document on stdout instead of text",
+    )
+    parser.epilog = (
+        "exit status: 0 a clean run; 1 a participant was lost, the recorder or ground station"
+        " died, a process failed to start or to exit cleanly, or the log is unreadable;"
+        " 2 a usage error; 130 interrupted"
+    )
 
 
 def apply_overrides(scenario: Scenario, seed: int | None, duration: float | None) -> Scenario:
@@ -72,17 +89,21 @@ def run(args: argparse.Namespace) -> int:
     from uavlink.report import compute_report, load_run
 
     scenario = apply_overrides(load_scenario(args.scenario), args.seed, args.duration)
+    as_json = bool(getattr(args, "json", False))
     err = Console(stderr=True)
     for warning in scenario.warnings:
         err.print(f"[yellow]warning:[/yellow] {scenario.source}: {warning}")
     log_path = Path(args.log) if args.log else default_log_path(scenario)
-    status = 0
     if log_path.exists() and log_path.is_dir():
         raise UserError(f"--log {log_path}: is a directory")
     try:
         log_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--log {log_path}: {exc.strerror}") from None
+    if args.engine == "swarm" and not args.speed > 0:
+        raise UserError(f"--speed must be positive, got {args.speed:g}")
+    problems: list[str] = []  # what makes the exit status 1, one line each
+    summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
         TimeElapsedColumn(), console=err, disable=args.quiet or not err.is_terminal, transient=True,
@@ -105,11 +126,10 @@ def run(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
             flown = f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time"
+            summary.update(ticks=result.ticks, wall_s=result.wall_s, processes={}, lost=[])
         else:
             from uavlink.swarm import SwarmOptions, run_swarm
 
-            if not args.speed > 0:
-                raise UserError(f"--speed must be positive, got {args.speed:g}")
             options = SwarmOptions(
                 scenario_ref=str(args.scenario),
                 realtime=args.realtime,
@@ -117,20 +137,63 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
             )
             swarm = run_swarm(scenario, log_path, options, progress=on_progress)
+            if swarm.failure is not None:
+                problems.append(f"the run ended early: {swarm.failure}\n{swarm.failure_tail}")
             if swarm.recorder_died:
-                err.print(
-                    f"[red]error:[/red] the recorder died during the run: {log_path} holds what it wrote before"
+                problems.append(f"the recorder died: {log_path} holds what it wrote before")
+            if swarm.lost:
+                problems.append(f"lost participants: {', '.join(swarm.lost)}")
+            stray = {
+                name: code
+                for name, code in swarm.failed.items()
+                if not any(entry.startswith(name.replace("-", " ") + " ") for entry in swarm.lost)
+                and not (swarm.failure or "").startswith(f"{name} ")
+            }
+            if stray:
+                problems.append(
+                    "processes that did not exit 0: "
+                    + ", ".join(f"{name} ({code})" for name, code in stray.items())
                 )
-                status = 1
             flown = (
-                f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time as {2 * len(scenario.vehicles) + 2} processes "
-                f"(swarm {swarm.swarm}; {swarm.clock.deadline_misses} deadline misses"
+                f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time as "
+                f"{2 * len(scenario.vehicles) + 2} processes (swarm {swarm.swarm}; "
+                f"{swarm.clock.deadline_misses} late answers at the clock"
                 + (f"; lost: {', '.join(swarm.lost)}" if swarm.lost else "")
                 + ")"
             )
-    report = compute_report(load_run(log_path))
-    print_summary(report, Console())
-    print(flown)
-    print(f"log: {log_path}")
+            summary.update(
+                swarm=swarm.swarm,
+                ticks=swarm.ticks,
+                wall_s=round(swarm.wall_s, 3),
+                processes=swarm.exit_codes,
+                lost=swarm.lost,
+                clock_late_answers=swarm.clock.deadline_misses,
+                failure=swarm.failure,
+                process_logs=None if swarm.process_logs is None else str(swarm.process_logs),
+            )
+    report: dict[str, Any] | None = None
+    try:
+        report = compute_report(load_run(log_path))
+    except (OSError, ValueError) as exc:  # nothing flown was logged (the recorder died early)
+        problems.append(f"no report: {log_path}: {exc}")
+    status = 1 if problems else 0
+    summary.update(
+        report=report,
+        deadline_misses=None if report is None else report["deadline_misses"],
+        log=str(log_path),
+        problems=problems,
+        exit_status=status,
+    )
+    if as_json:
+        print(json.dumps(summary, indent=2))
+    else:
+        if report is not None:
+            print_summary(report, Console())
+        print(flown)
+        print(f"log: {log_path}")
     sys.stdout.flush()
+    for problem in problems:  # plain text: a child's output may hold anything
+        print(f"uavlink run: error: {problem}", file=sys.stderr)
+    if summary.get("process_logs"):
+        print(f"uavlink run: process logs kept in {summary['process_logs']}", file=sys.stderr)
     return status
