@@ -1,0 +1,435 @@
+"""The launcher's process lifecycle (issue 9): `uavlink run` as a user runs it.
+
+Real launchers, real children, real Zenoh routers: a seed override that reaches only the
+processes taking one, children that die at start-up or mid-run, a killed launcher, a
+killed router, the exit status, ``--json``, the process folder, and a summary that tells
+the truth and stays short.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from rich.console import Console
+
+from uavlink.batch import run_batch
+from uavlink.bus import ZenohOptions, zenoh_config
+from uavlink.commands.summary import print_summary
+from uavlink.keys import key
+from uavlink.log import LogWriter, run_metadata
+from uavlink.messages import State, Status
+from uavlink.procs import free_tcp_port, free_udp_base
+from uavlink.report import compute_report, load_run
+from uavlink.scenario import load_scenario
+from uavlink.swarm import SwarmError, SwarmHandles, SwarmOptions, run_swarm
+
+CLI = [sys.executable, "-m", "uavlink.cli"]
+
+
+# --- processes, seen from outside -------------------------------------------------------
+
+
+def _children_of(pid: int) -> dict[int, list[str]]:
+    """Live (not zombie) processes whose parent is ``pid``: their argv."""
+    out: dict[int, list[str]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2 :].split()
+        if fields[0] != "Z" and int(fields[1]) == pid:
+            out[int(entry)] = [a.decode(errors="replace") for a in argv if a]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+def _wait_for(predicate, timeout_s: float, what: str, poll_s: float = 0.1):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll_s)
+    raise AssertionError(f"not within {timeout_s:g} s: {what}")
+
+
+def _kill_all(pids) -> None:
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(pid, signal.SIGKILL)
+
+
+def _option(argv: list[str], flag: str) -> str:
+    return argv[argv.index(flag) + 1]
+
+
+def _launcher_children(launcher: subprocess.Popen, count: int) -> dict[int, list[str]]:
+    def all_there() -> dict[int, list[str]] | None:
+        if launcher.poll() is not None:
+            raise AssertionError(f"the launcher exited ({launcher.returncode}) too early")
+        kids = _children_of(launcher.pid)
+        return kids if len(kids) == count else None
+
+    return _wait_for(all_there, 120.0, f"{count} children of the launcher")
+
+
+@contextlib.contextmanager
+def _client(endpoint: str) -> Iterator[object]:
+    session = zenoh.open(zenoh_config(ZenohOptions(swarm="t", mode="client", connect=(endpoint,))))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def _wait_tick(endpoint: str, swarm: str, tick: int, timeout_s: float = 120.0) -> None:
+    """Block until the swarm's clock has published ``tick`` (seen on its router)."""
+    seen = threading.Event()
+
+    def on_clock(sample) -> None:
+        if json.loads(sample.payload.to_bytes())["tick"] >= tick:
+            seen.set()
+
+    with _client(endpoint) as session:
+        sub = session.declare_subscriber(key(swarm, "clock"), on_clock)
+        assert seen.wait(timeout_s), f"tick {tick} not seen"
+        sub.undeclare()
+
+
+def _launch(tmp_path: Path, *args: str) -> tuple[subprocess.Popen, Path, Path]:
+    out, err = tmp_path / "stdout", tmp_path / "stderr"
+    with out.open("wb") as stdout, err.open("wb") as stderr:
+        proc = subprocess.Popen(
+            [*CLI, "run", *args, "--quiet", "--json", "--log", str(tmp_path / "run.mcap")],
+            stdin=subprocess.DEVNULL,
+            stdout=stdout,
+            stderr=stderr,
+            start_new_session=True,
+        )
+    return proc, out, err
+
+
+# --- --seed -----------------------------------------------------------------------------
+
+
+def test_run_with_a_seed_flies_and_matches_the_batch_engine(tmp_path: Path) -> None:
+    """`uavlink run paper-fig3 --seed 3` (README): vehicles took `--seed` and exited 2, and
+    the launcher waited out its 90 s start timeout. Now: a clean run, seed 3 in the log,
+    headings drawn from seed 3 as in the batch engine, the process folder removed."""
+    log_path = tmp_path / "seeded.mcap"
+    proc = subprocess.run(
+        [
+            *CLI,
+            "run",
+            "paper-fig3",
+            "--seed",
+            "3",
+            "--duration",
+            "1",
+            "--quiet",
+            "--json",
+            "--log",
+            str(log_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=80,  # less than the old start timeout: waiting it out fails here
+    )
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["exit_status"] == 0
+    assert summary["report"]["seed"] == 3
+    assert summary["lost"] == [] and summary["problems"] == []
+    assert summary["ticks"] == 50
+    assert set(summary["processes"].values()) == {0}
+    assert summary["process_logs"] is None
+    after = {p.name for p in Path("/tmp").glob(f"uavlink-{summary['swarm']}-*")}
+    assert after == set(), "the process folder of a clean run is removed"
+    batch_path = tmp_path / "batch.mcap"
+    run_batch(load_scenario("paper-fig3").replace(seed=3, duration_s=1.0), str(batch_path))
+    swarm_run, batch_run = load_run(log_path), load_run(batch_path)
+    assert np.abs(swarm_run.p[0] - batch_run.p[0]).max() < 1e-6  # same seeded start
+    assert np.abs(swarm_run.p[-1] - batch_run.p[-1]).max() < 5.0  # float32 MAVLink only
+
+
+# --- children that exit -----------------------------------------------------------------
+
+
+def _fly(tmp_path: Path, duration: float, hook, **options) -> object:
+    sc = load_scenario("paper-fig3").replace(duration_s=duration)
+    return run_swarm(
+        sc, tmp_path / "run.mcap", SwarmOptions(scenario_ref="paper-fig3", **options), hook=hook
+    )
+
+
+def test_a_child_that_dies_during_start_up_ends_the_start_at_once(tmp_path: Path) -> None:
+    """A child that exits before tick 0 ends the start (not the start timeout, here 10
+    minutes): the error names it and its exit, shows its output, keeps the folder."""
+
+    def hook(tick: int, h: SwarmHandles) -> None:
+        if tick == -1:  # every child started, the swarm not up yet
+            h.children["vehicle-2"].signal(signal.SIGKILL)
+
+    outcome: dict[str, object] = {}
+
+    def fly() -> None:
+        try:
+            outcome["result"] = _fly(tmp_path, 2.0, hook, start_timeout_s=600.0)
+        except BaseException as exc:  # handed to the test thread
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=fly)
+    thread.start()
+    thread.join(timeout=120.0)
+    assert not thread.is_alive(), "the launcher waited for a child that had exited"
+    error = outcome.get("error")
+    assert isinstance(error, SwarmError), outcome
+    assert error.exit_status == 1
+    message = str(error)
+    assert "vehicle-2 exited (-9) during start-up" in message
+    folder = Path(message.rsplit("process logs: ", 1)[1].strip())
+    assert (folder / "vehicle-2.log").exists() and (folder / "exit-codes.json").exists()
+
+
+def test_a_dead_ground_station_ends_the_run_and_is_reported(tmp_path: Path) -> None:
+    def hook(tick: int, h: SwarmHandles) -> None:
+        if tick == 50:
+            h.children["ground"].signal(signal.SIGKILL)
+
+    result = _fly(tmp_path, 30.0, hook)
+    assert result.failure is not None and result.failure.startswith("ground exited (-9) at tick")
+    assert result.ticks < 1500  # it ended early, not after 30 s of flight
+    assert not result.clean
+    assert result.process_logs is not None and (result.process_logs / "ground.log").exists()
+
+
+def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Path) -> None:
+    """kill -9 of an agent mid-run: the others fly to the end (docs/swarm.md "Faults"),
+    and `uavlink run` reports it and exits 1 (it exited 0 and said nothing)."""
+    launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "8")
+    try:
+        kids = _launcher_children(launcher, 8)
+        (agent,) = [p for p, a in kids.items() if "agent" in a and _option(a, "--sysid") == "2"]
+        argv = kids[agent]
+        _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 100)
+        os.kill(agent, signal.SIGKILL)
+        launcher.wait(timeout=180)
+    finally:
+        _kill_all([launcher.pid, *_children_of(launcher.pid)])
+    stderr = err.read_text()
+    assert launcher.returncode == 1, stderr
+    summary = json.loads(out.read_text())
+    assert summary["exit_status"] == 1
+    assert summary["ticks"] == 400  # the others flew on to the end
+    assert summary["processes"]["agent-2"] == -9
+    assert [entry.split(" at ")[0] for entry in summary["lost"]] == ["agent 2"]
+    assert "(exit -9)" in summary["lost"][0]
+    assert "lost participants: agent 2" in stderr
+    folder = Path(summary["process_logs"])
+    assert f"process logs kept in {folder}" in stderr
+    assert (folder / "agent-2.log").exists()
+
+
+def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
+    launcher, _, _ = _launch(tmp_path, "paper-fig3", "--duration", "120")
+    kids: dict[int, list[str]] = {}
+    try:
+        kids = _launcher_children(launcher, 8)
+        os.kill(launcher.pid, signal.SIGKILL)
+        launcher.wait(timeout=10)
+        _wait_for(
+            lambda: not any(_alive(p) for p in kids),
+            30.0,
+            f"children of the killed launcher to exit: {[p for p in kids if _alive(p)]}",
+        )
+    finally:
+        _kill_all(kids)
+
+
+def _hand_started(args: list[str], log: Path) -> subprocess.Popen:
+    """A process started as a user would (no launcher, no lifeline variable)."""
+    env = {k: v for k, v in os.environ.items() if k != "UAVLINK_PARENT_PID"}
+    with log.open("wb") as stderr:
+        return subprocess.Popen(
+            [*CLI, *args],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+            start_new_session=True,
+            env=env,
+        )
+
+
+def test_processes_started_by_hand_exit_when_their_router_dies(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    swarm = f"hand-{os.getpid()}-{time.monotonic_ns() % 10**6}"
+    zargs = ["--swarm", swarm, "--zenoh-connect", endpoint]
+    base = str(free_udp_base([1]))
+    router = _hand_started(["router", "--zenoh-listen", endpoint], tmp_path / "router.log")
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        with _client_when_up(endpoint, router) as session:
+            procs["vehicle"] = _hand_started(
+                [
+                    "vehicle",
+                    "--sysid",
+                    "1",
+                    "--port-base",
+                    base,
+                    "--scenario",
+                    "paper-fig3",
+                    "--mode",
+                    "OFFBOARD",
+                    "--lockstep",
+                    "--quiet",
+                    *zargs,
+                ],
+                tmp_path / "vehicle.log",
+            )
+            procs["agent"] = _hand_started(
+                [
+                    "agent",
+                    "--sysid",
+                    "1",
+                    "--port-base",
+                    base,
+                    "--scenario",
+                    "paper-fig3",
+                    "--quiet",
+                    *zargs,
+                ],
+                tmp_path / "agent.log",
+            )
+            procs["ground"] = _hand_started(
+                ["ground", "--scenario", "paper-fig3", "--quiet", *zargs], tmp_path / "ground.log"
+            )
+
+            def tokens() -> bool:
+                for name, proc in procs.items():
+                    assert proc.poll() is None, (name, (tmp_path / f"{name}.log").read_text())
+                replies = session.liveliness().get(key(swarm, "alive/**"), timeout=1.0)
+                return len([r for r in replies if r.ok is not None]) >= 3
+
+            _wait_for(tokens, 90.0, "vehicle, agent and ground alive on the router")
+        router.kill()  # kill -9: no goodbye to anybody
+        router.wait(timeout=10)
+        _wait_for(
+            lambda: all(p.poll() is not None for p in procs.values()),
+            60.0,
+            f"the router's clients to exit: {[n for n, p in procs.items() if p.poll() is None]}",
+        )
+        for name in procs:
+            assert "no Zenoh router for" in (tmp_path / f"{name}.log").read_text(), name
+    finally:
+        _kill_all([router.pid, *(p.pid for p in procs.values())])
+        for proc in [router, *procs.values()]:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=5)
+
+
+@contextlib.contextmanager
+def _client_when_up(endpoint: str, router: subprocess.Popen) -> Iterator[object]:
+    def up():
+        assert router.poll() is None, "the router exited"
+        try:
+            return zenoh.open(
+                zenoh_config(ZenohOptions(swarm="t", mode="client", connect=(endpoint,)))
+            )
+        except zenoh.ZError:
+            return None
+
+    session = _wait_for(up, 60.0, "the router to listen", poll_s=0.3)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+# --- the summary --------------------------------------------------------------------------
+
+
+def _write_log_with_a_lost_vehicle(path: Path) -> None:
+    """Vehicle 2 logs states until t = 2 s, vehicle 1 to t = 6 s; agent 1 reports 7 misses."""
+    with LogWriter(path, epoch_ns=1_000_000_000) as log:
+        log.metadata(
+            "uavlink.run",
+            run_metadata(
+                scenario_name="lost", scenario_text="", seed=1, engine="swarm", swarm="k",
+                epoch_ns=log.epoch_ns,
+            ),
+        )  # fmt: skip
+        for k in range(13):
+            t = k * 0.5
+            for sysid in (1, 2):
+                if sysid == 2 and t > 2.0:
+                    continue
+                state = State(
+                    sysid=sysid, seq=k, t=t, p=[0.0, 100.0 * t, 50.0 * sysid], v=[0, 100, 0]
+                )
+                log.write(f"uavlink/k/vehicle/{sysid}/state", state, t)  # fmt: skip
+            status = Status(sysid=1, seq=k, t=t, formation_id=0, mode="OFFBOARD", deadline_misses=min(k, 7))  # fmt: skip
+            log.write("uavlink/k/vehicle/1/status", status, t)
+
+
+def test_summary_duration_is_the_run_not_the_last_common_sample(tmp_path: Path) -> None:
+    """A vehicle lost at t = 2 s of a 6 s run: the summary said "duration = 2.0 s"."""
+    path = tmp_path / "lost.mcap"
+    _write_log_with_a_lost_vehicle(path)
+    report = compute_report(load_run(path))
+    assert report["duration_s"] == pytest.approx(6.0)
+    assert report["final"]["t_s"] == pytest.approx(2.0)
+    assert report["deadline_misses"] == 7
+    buffer = io.StringIO()
+    print_summary(report, Console(file=buffer, width=120))
+    text = buffer.getvalue()
+    assert "duration=6.0 s" in text
+    assert "final figures at t = 2.0 s" in text
+    assert "agent deadline misses" in text
+
+
+def test_summary_of_a_large_swarm_is_short() -> None:
+    ids = list(range(1, 101))
+    speeds = {str(i): 100.0 + (i == 57) * 40.0 for i in ids}
+    pairs = {f"{a}-{b}": float(a + b) for a in ids for b in ids if a < b}
+    pairs["13-14"] = 3.5
+    report = {
+        "scenario": "big", "engine": "swarm", "seed": 0, "duration_s": 10.0, "t_end_s": 10.0,
+        "final": {"t_s": 10.0, "formation": "grid", "speed_mps": speeds, "pair_distance_m": pairs,
+                  "shape_error_m": 0.1, "tracking_error_m": 0.2},
+        "min_separation_m": 3.5, "min_obstacle_clearance_m": None, "saturation_fraction": 0.0,
+        "deadline_misses": 0, "reconfigurations": [], "warnings": [f"w{i}" for i in range(50)],
+        "damage": [],
+    }  # fmt: skip
+    buffer = io.StringIO()
+    print_summary(report, Console(file=buffer, width=120))
+    lines = buffer.getvalue().splitlines()
+    text = "\n".join(lines)
+    assert len(lines) < 45, text
+    assert "median of 100" in text and "median of 4950" in text
+    assert "UAV 57" in text and "140.00" in text  # the odd one out
+    assert "closest 13-14" in text and "3.50" in text
+    assert "… and 45 more" in text
