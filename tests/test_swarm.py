@@ -154,6 +154,8 @@ def test_killing_an_agent_drops_its_vehicle_to_cruise_and_the_run_goes_on(tmp_pa
     path, result = _fly(tmp_path, "kill-agent", duration=10.0, hook=hook)
     assert seen["mode"] == CUSTOM_MODE[Mode.CRUISE]
     assert any(entry.startswith("agent 2") for entry in result.lost)
+    assert result.failure is None and result.ticks == 500  # the others flew to the end
+    assert result.exit_codes["agent-2"] == -9 and not result.clean
     kinds = _by_kind(path)
     events = [json.loads(m.data) for m in kinds[(None, "ground/event")]]
     assert any(e["kind"] == "lost" and e["sysid"] == 2 for e in events)
@@ -175,8 +177,12 @@ def test_sigkill_of_the_recorder_leaves_a_readable_log(tmp_path: Path) -> None:
             killed_at_ns.append(time.time_ns())
             h.children["recorder"].signal(signal.SIGKILL)
 
-    path, result = _fly(tmp_path, "kill-recorder", duration=8.0, hook=hook)
+    path, result = _fly(tmp_path, "kill-recorder", duration=30.0, hook=hook)
     assert result.recorder_died
+    # a run nobody records ends at once (it flew on for the whole duration)
+    assert result.failure is not None and result.failure.startswith("recorder exited (-9)")
+    assert result.ticks < 1500
+    assert result.process_logs is not None and not result.clean
     problems: list[str] = []
     messages = list(read_messages(path, problems=problems))
     states = [json.loads(m.data) for m in messages if m.topic.endswith("/vehicle/1/state")]
