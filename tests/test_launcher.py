@@ -270,6 +270,48 @@ def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
         _kill_all(kids)
 
 
+def test_a_child_whose_launcher_died_before_it_was_watched_stops(tmp_path: Path) -> None:
+    """The race PR_SET_PDEATHSIG leaves open: the launcher died between fork and prctl, so
+    the child's parent is not the launcher it was told of. It stops by itself."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    log = tmp_path / "router.log"
+    with log.open("wb") as stderr:
+        proc = subprocess.Popen(
+            [*CLI, "router", "--zenoh-listen", endpoint],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+            start_new_session=True,
+            env=dict(os.environ, UAVLINK_PARENT_PID="1"),  # a launcher that is not its parent
+        )
+    try:
+        assert proc.wait(timeout=60) == 0
+    finally:
+        _kill_all([proc.pid])
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=5)
+    assert "the launcher (pid 1) is gone; stopping" in log.read_text()
+
+
+def test_ctrl_c_stops_the_run_with_130_and_keeps_the_process_logs(tmp_path: Path) -> None:
+    launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "120")
+    kids: dict[int, list[str]] = {}
+    try:
+        kids = _launcher_children(launcher, 8)
+        argv = next(iter(kids.values()))
+        _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 20)
+        os.kill(launcher.pid, signal.SIGINT)
+        assert launcher.wait(timeout=180) == 130
+        assert not any(_alive(p) for p in kids)
+    finally:
+        _kill_all([launcher.pid, *kids])
+    stderr = err.read_text()
+    assert "interrupted" in stderr
+    (line,) = [x for x in stderr.splitlines() if x.startswith("process logs: ")]
+    assert (Path(line.split(": ", 1)[1]) / "exit-codes.json").exists()
+    assert out.read_text() == ""
+
+
 def _hand_started(args: list[str], log: Path) -> subprocess.Popen:
     """A process started as a user would (no launcher, no lifeline variable)."""
     env = {k: v for k, v in os.environ.items() if k != "UAVLINK_PARENT_PID"}
