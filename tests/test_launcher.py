@@ -29,7 +29,7 @@ from uavlink.batch import run_batch
 from uavlink.bus import ZenohOptions, zenoh_config
 from uavlink.commands.summary import print_summary
 from uavlink.keys import key
-from uavlink.log import LogWriter, run_metadata
+from uavlink.log import LogWriter, read_run_metadata, run_metadata
 from uavlink.messages import State, Status
 from uavlink.procs import free_tcp_port, free_udp_base
 from uavlink.report import compute_report, load_run
@@ -136,6 +136,7 @@ def _launch(tmp_path: Path, *args: str) -> tuple[subprocess.Popen, Path, Path]:
 # --- --seed -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_run_with_a_seed_flies_and_matches_the_batch_engine(tmp_path: Path) -> None:
     """`uavlink run paper-fig3 --seed 3` (README): vehicles took `--seed` and exited 2, and
     the launcher waited out its 90 s start timeout. Now: a clean run, seed 3 in the log,
@@ -186,6 +187,7 @@ def _fly(tmp_path: Path, duration: float, hook, **options) -> object:
     )
 
 
+@pytest.mark.slow
 def test_a_child_that_dies_during_start_up_ends_the_start_at_once(tmp_path: Path) -> None:
     """A child that exits before tick 0 ends the start (not the start timeout, here 10
     minutes): the error names it and its exit, shows its output, keeps the folder."""
@@ -215,6 +217,7 @@ def test_a_child_that_dies_during_start_up_ends_the_start_at_once(tmp_path: Path
     assert (folder / "vehicle-2.log").exists() and (folder / "exit-codes.json").exists()
 
 
+@pytest.mark.slow
 def test_a_dead_ground_station_ends_the_run_and_is_reported(tmp_path: Path) -> None:
     def hook(tick: int, h: SwarmHandles) -> None:
         if tick == 50:
@@ -227,6 +230,7 @@ def test_a_dead_ground_station_ends_the_run_and_is_reported(tmp_path: Path) -> N
     assert result.process_logs is not None and (result.process_logs / "ground.log").exists()
 
 
+@pytest.mark.slow
 def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Path) -> None:
     """kill -9 of an agent mid-run: the others fly to the end (docs/swarm.md "Faults"),
     and `uavlink run` reports it and exits 1 (it exited 0 and said nothing)."""
@@ -254,6 +258,7 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
     assert (folder / "agent-2.log").exists()
 
 
+@pytest.mark.slow
 def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
     launcher, _, _ = _launch(tmp_path, "paper-fig3", "--duration", "120")
     kids: dict[int, list[str]] = {}
@@ -270,6 +275,7 @@ def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
         _kill_all(kids)
 
 
+@pytest.mark.slow
 def test_a_child_whose_launcher_died_before_it_was_watched_stops(tmp_path: Path) -> None:
     """The race PR_SET_PDEATHSIG leaves open: the launcher died between fork and prctl, so
     the child's parent is not the launcher it was told of. It stops by itself."""
@@ -293,6 +299,7 @@ def test_a_child_whose_launcher_died_before_it_was_watched_stops(tmp_path: Path)
     assert "the launcher (pid 1) is gone; stopping" in log.read_text()
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_run_with_130_and_keeps_the_process_logs(tmp_path: Path) -> None:
     launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "120")
     kids: dict[int, list[str]] = {}
@@ -326,6 +333,7 @@ def _hand_started(args: list[str], log: Path) -> subprocess.Popen:
         )
 
 
+@pytest.mark.slow
 def test_processes_started_by_hand_exit_when_their_router_dies(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     swarm = f"hand-{os.getpid()}-{time.monotonic_ns() % 10**6}"
@@ -366,6 +374,10 @@ def test_processes_started_by_hand_exit_when_their_router_dies(tmp_path: Path) -
                 ],
                 tmp_path / "agent.log",
             )
+            procs["recorder"] = _hand_started(
+                ["record", "--log", str(tmp_path / "hand.mcap"), "--quiet", *zargs],
+                tmp_path / "recorder.log",
+            )
             procs["ground"] = _hand_started(
                 ["ground", "--scenario", "paper-fig3", "--quiet", *zargs], tmp_path / "ground.log"
             )
@@ -374,9 +386,9 @@ def test_processes_started_by_hand_exit_when_their_router_dies(tmp_path: Path) -
                 for name, proc in procs.items():
                     assert proc.poll() is None, (name, (tmp_path / f"{name}.log").read_text())
                 replies = session.liveliness().get(key(swarm, "alive/**"), timeout=1.0)
-                return len([r for r in replies if r.ok is not None]) >= 3
+                return len([r for r in replies if r.ok is not None]) >= 4
 
-            _wait_for(tokens, 90.0, "vehicle, agent and ground alive on the router")
+            _wait_for(tokens, 90.0, "vehicle, agent, recorder and ground alive on the router")
         router.kill()  # kill -9: no goodbye to anybody
         router.wait(timeout=10)
         _wait_for(
@@ -386,6 +398,8 @@ def test_processes_started_by_hand_exit_when_their_router_dies(tmp_path: Path) -
         )
         for name in procs:
             assert "no Zenoh router for" in (tmp_path / f"{name}.log").read_text(), name
+        assert procs["recorder"].returncode == 0  # its normal stop: the log closed
+        assert read_run_metadata(tmp_path / "hand.mcap")
     finally:
         _kill_all([router.pid, *(p.pid for p in procs.values())])
         for proc in [router, *procs.values()]:

@@ -314,7 +314,7 @@ def run_swarm(
         ended_early = watcher.failure
         if ended_early is None:
             time.sleep(0.3)  # let the last samples reach the recorder
-        codes = stop_all([c for c in children if c is not recorder])
+        codes = stop_all([c for c in children if c is not recorder], grace_s=15.0)
         codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
         recorder_died = ended_early is recorder or codes.get("recorder") != 0
         for name, tick in watcher.exited_at.items():
