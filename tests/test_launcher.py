@@ -228,6 +228,7 @@ def test_a_dead_ground_station_ends_the_run_and_is_reported(tmp_path: Path) -> N
     assert result.ticks < 1500  # it ended early, not after 30 s of flight
     assert not result.clean
     assert result.process_logs is not None and (result.process_logs / "ground.log").exists()
+    assert "ground" in result.tails  # its last output, for the error message
 
 
 @pytest.mark.slow
@@ -253,6 +254,7 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
     assert [entry.split(" at ")[0] for entry in summary["lost"]] == ["agent 2"]
     assert "(exit -9)" in summary["lost"][0]
     assert "lost participants: agent 2" in stderr
+    assert "--- agent-2 (exit -9), its last output:" in stderr
     folder = Path(summary["process_logs"])
     assert f"process logs kept in {folder}" in stderr
     assert (folder / "agent-2.log").exists()

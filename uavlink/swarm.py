@@ -89,6 +89,7 @@ class SwarmResult:
     failure: str | None = None  # why the run ended early: "recorder exited (-9) at tick 250"
     failure_tail: str = ""  # the last lines that child wrote
     failed: dict[str, int | None] = field(default_factory=dict)  # children that did not exit 0
+    tails: dict[str, str] = field(default_factory=dict)  # their last output lines, by name
 
     @property
     def clean(self) -> bool:
@@ -335,6 +336,7 @@ def run_swarm(
             exit_codes=codes, process_logs=proc_dir, lost=lost, recorder_died=recorder_died,
             failure=failure, failure_tail=failure_tail or "",
             failed={name: code for name, code in codes.items() if code != 0},
+            tails={c.name: c.tail() for c in children if codes.get(c.name) != 0},
         )  # fmt: skip
         clean = result.clean
         if clean:

@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     if args.engine == "swarm" and not args.speed > 0:
         raise UserError(f"--speed must be positive, got {args.speed:g}")
     problems: list[str] = []  # what makes the exit status 1, one line each
+    tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
@@ -137,8 +138,9 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
             )
             swarm = run_swarm(scenario, log_path, options, progress=on_progress)
+            tails = swarm.tails
             if swarm.failure is not None:
-                problems.append(f"the run ended early: {swarm.failure}\n{swarm.failure_tail}")
+                problems.append(f"the run ended early: {swarm.failure}")
             if swarm.recorder_died:
                 problems.append(f"the recorder died: {log_path} holds what it wrote before")
             if swarm.lost:
@@ -194,6 +196,11 @@ def run(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     for problem in problems:  # plain text: a child's output may hold anything
         print(f"uavlink run: error: {problem}", file=sys.stderr)
+    for name, tail in tails.items():
+        print(
+            f"--- {name} (exit {summary['processes'].get(name)}), its last output:", file=sys.stderr
+        )
+        print(tail or "(nothing)", file=sys.stderr)
     if summary.get("process_logs"):
         print(f"uavlink run: process logs kept in {summary['process_logs']}", file=sys.stderr)
     return status
