@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -215,6 +216,7 @@ def test_a_child_that_dies_during_start_up_ends_the_start_at_once(tmp_path: Path
     assert "vehicle-2 exited (-9) during start-up" in message
     folder = Path(message.rsplit("process logs: ", 1)[1].strip())
     assert (folder / "vehicle-2.log").exists() and (folder / "exit-codes.json").exists()
+    shutil.rmtree(folder)
 
 
 @pytest.mark.slow
@@ -229,6 +231,7 @@ def test_a_dead_ground_station_ends_the_run_and_is_reported(tmp_path: Path) -> N
     assert not result.clean
     assert result.process_logs is not None and (result.process_logs / "ground.log").exists()
     assert "ground" in result.tails  # its last output, for the error message
+    shutil.rmtree(result.process_logs)
 
 
 @pytest.mark.slow
@@ -258,6 +261,7 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
     folder = Path(summary["process_logs"])
     assert f"process logs kept in {folder}" in stderr
     assert (folder / "agent-2.log").exists()
+    shutil.rmtree(folder)
 
 
 @pytest.mark.slow
@@ -275,6 +279,9 @@ def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
         )
     finally:
         _kill_all(kids)
+        for argv in list(kids.values())[:1]:
+            for folder in Path("/tmp").glob(f"uavlink-{_option(argv, '--swarm')}-*"):
+                shutil.rmtree(folder, ignore_errors=True)  # nobody left to remove it
 
 
 @pytest.mark.slow
@@ -317,7 +324,9 @@ def test_ctrl_c_stops_the_run_with_130_and_keeps_the_process_logs(tmp_path: Path
     stderr = err.read_text()
     assert "interrupted" in stderr
     (line,) = [x for x in stderr.splitlines() if x.startswith("process logs: ")]
-    assert (Path(line.split(": ", 1)[1]) / "exit-codes.json").exists()
+    folder = Path(line.split(": ", 1)[1])
+    assert (folder / "exit-codes.json").exists()
+    shutil.rmtree(folder)
     assert out.read_text() == ""
 
 

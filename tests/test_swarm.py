@@ -8,6 +8,7 @@ log the recorder wrote.
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import time
 from collections import defaultdict
@@ -40,6 +41,8 @@ def _fly(
         sc = sc.replace(duration_s=duration)
     path = tmp_path / f"{name}.mcap"
     result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3", **options), hook=hook)
+    if result.process_logs is not None:  # kept after a fault; the tests read the log only
+        shutil.rmtree(result.process_logs, ignore_errors=True)
     return path, result
 
 
