@@ -171,11 +171,15 @@ def open_session(options: ZenohOptions) -> Any:
     import zenoh
 
     try:
-        return _remember_swarm(zenoh.open(zenoh_config(options)), options.swarm)
+        session = _remember_swarm(zenoh.open(zenoh_config(options)), options.swarm)
     except zenoh.ZError as exc:
         raise UserError(
             f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}"
         ) from None
+    from uavlink.lifeline import watch  # stop with the launcher, and with the router
+
+    watch(session, options.mode)
+    return session
 
 
 # -- nothing lost on close (docs/logs.md "Nothing lost on close") --------------------------
