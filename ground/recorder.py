@@ -38,6 +38,7 @@ from uavlink.bus import (
     open_session,
     options_from_args,
 )
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
 from uavlink.errors import UserError
 from uavlink.foxglove import FoxgloveWriter, MavlinkJsonWriter, is_derived_topic
 from uavlink.keys import key, kind_type_name, parse_key, swarm_prefix
@@ -447,8 +448,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--scenario",
-        metavar="NAME_OR_PATH",
-        help="the scenario being flown (for the uavlink.run metadata)",
+        metavar=SCENARIO_METAVAR,
+        help=f"the scenario being flown, {SCENARIO_HELP} (for the uavlink.run metadata)",
     )
     parser.add_argument("--seed", type=int, help="the run's seed (default: the scenario's, else 0)")
     parser.add_argument(

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import fnmatch
 import ipaddress
 import math
@@ -37,6 +38,7 @@ from typing import Any
 import msgspec
 
 from uavlink.bus import (
+    DEFAULT_ENDPOINT,
     ZenohOptions,
     add_zenoh_arguments,
     close_session,
@@ -50,6 +52,7 @@ from uavlink.foxglove import is_derived_topic
 from uavlink.keys import parse_key, swarm_prefix
 from uavlink.log import LogError, LogMessage, read_messages, read_run_metadata, scan_log
 from uavlink.messages import Clock, encode
+from uavlink.procs import free_tcp_port
 
 __all__ = [
     "ClockTicks",
@@ -218,10 +221,9 @@ def inspect_log(path: Path) -> LogOverview:
 
     Raises :class:`UserError` for a missing file, a folder, or a file that is not MCAP.
     """
-    if not path.exists():
-        raise UserError(f"{path}: no such file")
-    if path.is_dir():
-        raise UserError(f"{path}: is a directory, not an MCAP log")
+    from uavlink.cli import existing_file
+
+    existing_file(path)
     try:
         metadata = read_run_metadata(path)
         overview = _from_summary(path) or _from_scan(path)
@@ -289,6 +291,9 @@ class ReplayConfig:
     mavlink: tuple[tuple[str, int], ...] = ()
     quiet: bool = False
     keyboard: bool = True  # pause/resume when stdin is a terminal
+    # no endpoint was given: if no router answers on the default one, publish as a loopback
+    # peer instead of failing (a replay to a MAVLink port works on its own)
+    peer_fallback: bool = False
 
 
 @dataclass
@@ -423,7 +428,7 @@ def replay(
     summary = ReplaySummary(problems=list(overview.problems), data_lost=overview.data_lost)
     if config.swarm is not None:
         summary.prefix = swarm_prefix(config.swarm)
-    session = open_session(config.zenoh) if config.zenoh is not None else None
+    session = open_replay_session(config)
     sockets = _udp_sockets(config.mavlink)
     previous: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():
@@ -451,6 +456,30 @@ def replay(
         if session is not None:
             close_session(session)  # the last samples leave before the process does
     return summary
+
+
+def open_replay_session(config: ReplayConfig) -> Any:
+    """The replay's Zenoh session (``None`` with ``--no-zenoh``).
+
+    With no endpoint given and no router on :data:`DEFAULT_ENDPOINT`, a peer session that
+    listens on a free loopback port, said in one line on stderr: a replay to ``--mavlink``
+    needs no router, and a Zenoh subscriber can still connect to the printed endpoint.
+    """
+    if config.zenoh is None:
+        return None
+    try:
+        return open_session(config.zenoh)
+    except UserError:
+        if not config.peer_fallback:
+            raise
+    listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+    print(
+        f"uavlink replay: no Zenoh router at {DEFAULT_ENDPOINT}; publishing as a Zenoh peer"
+        f" listening on {listen} (start `uavlink router` or pass --zenoh-connect to reach a swarm)",
+        file=sys.stderr,
+    )
+    peer = dataclasses.replace(config.zenoh, mode="peer", connect=(), listen=(listen,))
+    return open_session(peer)
 
 
 def _udp_sockets(targets: Sequence[tuple[str, int]]) -> list[tuple[socket.socket, tuple[str, int]]]:
@@ -637,9 +666,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", metavar="LOG", help="an MCAP log of uavlink (either engine)")
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument(
-        "--rate", type=float, default=1.0, metavar="R",
-        help="R times the recorded speed (default %(default)s)",
+        "--speed", type=float, default=1.0, metavar="X",
+        help="X times the recorded speed (default 1)",
     )  # fmt: skip
+    timing.add_argument(  # the old spelling of --speed
+        "--rate", dest="speed", type=float, help=argparse.SUPPRESS
+    )
     timing.add_argument("--max", action="store_true", help="as fast as possible")
     parser.add_argument(
         "--start", type=float, default=0.0, metavar="S",
@@ -681,8 +713,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[ReplayConfig, LogOvervie
             raise UserError(f"{flag} must be a number of seconds ≥ 0, got {value:g}")
     if args.end is not None and args.end <= args.start:
         raise UserError(f"--end ({args.end:g} s) must come after --start ({args.start:g} s)")
-    if not args.max and not (math.isfinite(args.rate) and args.rate > 0):
-        raise UserError(f"--rate must be a positive number, got {args.rate:g}")
+    if not args.max and not (math.isfinite(args.speed) and args.speed > 0):
+        raise UserError(f"--speed must be a positive number, got {args.speed:g}")
     targets = tuple(parse_mavlink_target(text) for text in args.mavlink)
     if args.no_zenoh and not targets:
         raise UserError("--no-zenoh needs --mavlink udp:HOST:PORT: there would be nothing to do")
@@ -703,7 +735,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[ReplayConfig, LogOvervie
         log_path=path,
         zenoh=None if args.no_zenoh else options,
         swarm=given_swarm,
-        rate=None if args.max else args.rate,
+        rate=None if args.max else args.speed,
         start_s=args.start,
         end_s=args.end,
         loop=args.loop,
@@ -711,6 +743,12 @@ def config_from_args(args: argparse.Namespace) -> tuple[ReplayConfig, LogOvervie
         clock=args.clock,
         mavlink=targets,
         quiet=args.quiet,
+        peer_fallback=(
+            not args.zenoh_connect
+            and not args.zenoh_listen
+            and not args.zenoh_config
+            and args.zenoh_mode == "client"
+        ),
     )
     return config, overview
 

@@ -18,6 +18,7 @@ The protocol is written down in docs/ground.md.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import signal
@@ -44,6 +45,7 @@ from uavlink.bus import (
     options_from_args,
     sim_time_attachment,
 )
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument, exit_status_epilog
 from uavlink.errors import UserError
 from uavlink.keys import key, parse_key, vehicle_key
 from uavlink.lockstep import Participant
@@ -597,6 +599,7 @@ class FormationRequest:
     in_s: float | None = None  # start this long after the current sim time
     lead_s: float = DEFAULT_LEAD_S  # used when neither is given
     timeout_s: float = 5.0
+    as_json: bool = False  # --json: the adopted command as one JSON object
 
 
 def _matches(ev: GroundEvent, ident: int) -> bool:
@@ -684,9 +687,16 @@ def send_formation(request: FormationRequest, out: Callable[[str], None] = print
             )
         if answer.kind != "command":
             raise UserError(f"{command_detail(command)} not adopted: {answer.detail}")
-        out(
-            f"{command_detail(command)} from t = {t_start:.3f} s (sim time now {now:.3f} s): adopted by the ground station"
-        )
+        if request.as_json:
+            out(
+                json.dumps(
+                    {"adopted": True, "sim_time": now, "command": msgspec.to_builtins(command)}
+                )
+            )
+        else:
+            out(
+                f"{command_detail(command)} from t = {t_start:.3f} s (sim time now {now:.3f} s): adopted by the ground station"
+            )
         return 0
     finally:
         for entity in subs:
@@ -697,12 +707,23 @@ def send_formation(request: FormationRequest, out: Callable[[str], None] = print
 # -- command line -------------------------------------------------------------------------------
 
 
-def _add_shared(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--scenario", metavar="NAME_OR_PATH", help="bundled scenario name or TOML file (required)"
-    )
+FORMATION_EXIT_STATUS = (
+    "0  the ground station adopted the command",
+    "2  usage error (a bad option, an unknown formation); or no clock tick, no station"
+    " answer within --timeout, or the station did not adopt the command",
+)
+
+
+def _add_shared(parser: argparse.ArgumentParser, *, one_shot: bool = False) -> None:
+    if one_shot:  # `formation NAME`: argparse enforces it (given after `formation NAME`)
+        parser.add_argument(
+            "--scenario", required=True, metavar=SCENARIO_METAVAR, help=f"{SCENARIO_HELP} (required)"
+        )  # fmt: skip
+    else:
+        parser.add_argument("--scenario", metavar=SCENARIO_METAVAR,
+                            help=f"{SCENARIO_HELP} (required, except with --bridge-only)")  # fmt: skip
     parser.add_argument("--lead", type=float, default=DEFAULT_LEAD_S, metavar="S",
-                        help="publish a command this many seconds of sim time before its start (default %(default)s)")  # fmt: skip
+                        help=f"publish a command this many seconds of sim time before its start (default {DEFAULT_LEAD_S:g})")  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no live monitor; one line per event")
     add_zenoh_arguments(parser)
 
@@ -710,8 +731,12 @@ def _add_shared(parser: argparse.ArgumentParser) -> None:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.description = "The ground station: run the reconfiguration schedule, publish obstacles, monitor the swarm; or, with `formation NAME`, command a formation on the fly."
     _add_shared(parser)
-    parser.add_argument("--no-lockstep", dest="lockstep", action="store_false",
-                        help="follow the clock's ticks without being a lockstep participant")  # fmt: skip
+    add_clock_argument(parser, ("lockstep", "realtime", "free"), "lockstep", {
+        "realtime": "as lockstep (the station is a participant; the real-time clock never waits)",
+        "free": "follow the clock's ticks without taking part in lockstep (no token, no done reports)",
+    })  # fmt: skip
+    parser.add_argument("--no-lockstep", dest="clock", action="store_const", const="free",
+                        help=argparse.SUPPRESS)  # the old spelling of --clock free  # fmt: skip
     bridge = parser.add_argument_group("GCS bridge (docs/bridge.md)")
     bridge.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
                         help="send the swarm's MAVLink to this ground station, repeatable (e.g. udp:127.0.0.1:14550)")  # fmt: skip
@@ -721,7 +746,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="run only the GCS bridge (no schedule, no lockstep; --scenario optional)")  # fmt: skip
     sub = parser.add_subparsers(dest="ground_action", metavar="ACTION")
     one_shot = sub.add_parser("formation", help="command formation NAME on a running swarm and exit",
-                              description="Command formation NAME on a running swarm: learn the sim time from the clock, pick the next id, publish, wait for the station to adopt it.")  # fmt: skip
+                              description="Command formation NAME on a running swarm: learn the sim time from the clock, pick the next id, publish, wait for the station to adopt it.",
+                              epilog=exit_status_epilog(FORMATION_EXIT_STATUS),
+                              formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     one_shot.add_argument("name", metavar="NAME", help="a formation of the scenario")
     when = one_shot.add_mutually_exclusive_group()
     when.add_argument(
@@ -739,13 +766,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=5.0,
         metavar="S",
-        help="wall-clock wait for the clock and the station (default %(default)s)",
+        help="wall-clock wait for the clock and the station (default 5)",
     )
-    _add_shared(one_shot)
+    one_shot.add_argument(
+        "--json", action="store_true", help="print the adopted command as one JSON object"
+    )
+    _add_shared(one_shot, one_shot=True)
     # Options given before `formation` are parsed by the parent; keep them unless repeated
     # after it (argparse would otherwise overwrite them with the sub-parser's defaults).
     shared = {
-        "scenario",
         "lead",
         "quiet",
         "swarm",
@@ -756,6 +785,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     }
     for action in one_shot._actions:
         if action.dest in shared:
+            if action.help and "%(default)" in action.help:  # the help shows the real default
+                action.help = action.help.replace("%(default)s", str(action.default))
             action.default = argparse.SUPPRESS
 
 
@@ -770,7 +801,9 @@ def run(args: argparse.Namespace) -> int:
         logging.basicConfig(level=logging.WARNING, format="ground: %(message)s", stream=sys.stderr)
         return run_bridge(zenoh_options, tuple(args.gcs), args.gcs_listen, ids)
     if args.scenario is None:
-        raise UserError("--scenario NAME_OR_PATH is required")
+        raise UserError(
+            "the following arguments are required: --scenario (except with --bridge-only)"
+        )
     lead = _check_seconds(args.lead, "--lead")
     if getattr(args, "ground_action", None) == "formation":
         timeout = _check_seconds(args.timeout, "--timeout", positive=True)
@@ -784,7 +817,7 @@ def run(args: argparse.Namespace) -> int:
                 f"unknown formation {args.name!r}; {scenario.name} has: {', '.join(scenario.formations)}"
             )
         request = FormationRequest(
-            scenario, zenoh_options, args.name, args.at_s, args.in_s, lead, timeout
+            scenario, zenoh_options, args.name, args.at_s, args.in_s, lead, timeout, args.json
         )
         return send_formation(request)
     scenario = load_scenario(args.scenario)
@@ -794,5 +827,5 @@ def run(args: argparse.Namespace) -> int:
     gcs_listen = getattr(args, "gcs_listen", None)
     _bridge_from(gcs, gcs_listen)  # bad addresses: one line before anything starts
     return run_station(
-        StationConfig(scenario, zenoh_options, lead, args.lockstep, monitor, gcs, gcs_listen)
+        StationConfig(scenario, zenoh_options, lead, args.clock != "free", monitor, gcs, gcs_listen)
     )

@@ -135,7 +135,7 @@ def test_bad_command_lines_are_one_line_errors(tmp_path: Path, capsys) -> None:
     for argv, words in [
         ([str(small), "--start", "5"], "after the log's end"),
         ([str(small), "--start", "0.5", "--end", "0.2"], "must come after --start"),
-        ([str(small), "--rate", "-1"], "--rate must be a positive"),
+        ([str(small), "--rate", "-1"], "--speed must be a positive"),
         ([str(small), "--topics", "nothing/*"], "matches no topic"),
         ([str(small), "--no-zenoh"], "needs --mavlink"),
         ([str(tmp_path / "missing.mcap")], "no such file"),

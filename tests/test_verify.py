@@ -153,7 +153,7 @@ def test_missing_file_is_one_line_exit_2(
 ) -> None:
     assert main(["verify", str(tmp_path / "nope.mcap")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "no such log file" in err
+    assert err.count("\n") == 1 and "nope.mcap: no such file" in err
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not a log at all" * 10)
     assert main(["verify", str(junk)]) == 2

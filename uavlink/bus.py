@@ -167,8 +167,12 @@ def open_session(options: ZenohOptions) -> Any:
     try:
         return zenoh.open(zenoh_config(options))
     except zenoh.ZError as exc:
+        tried = config_dict(options)  # what was really asked of Zenoh, defaults included
+        connect = tried.get("connect/endpoints", list(options.connect))
+        listen = tried.get("listen/endpoints", list(options.listen))
+        reason = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", str(exc).strip())  # no Rust source path
         raise UserError(
-            f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}"
+            f"cannot open a Zenoh session ({options.mode}, connect {connect or 'none'}, listen {listen or 'none'}): {reason}"
         ) from None
 
 

@@ -11,11 +11,120 @@ import argparse
 import importlib
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from uavlink import __version__
 from uavlink.errors import UserError
 
-__all__ = ["COMMANDS", "main", "process_main"]
+__all__ = [
+    "CLOCK_MEANINGS",
+    "COMMANDS",
+    "EXIT_STATUS",
+    "SCENARIO_HELP",
+    "SCENARIO_METAVAR",
+    "add_clock_argument",
+    "existing_file",
+    "exit_status_epilog",
+    "main",
+    "process_main",
+]
+
+# the scenario argument, spelled the same by every command that takes one
+SCENARIO_METAVAR = "SCENARIO"
+SCENARIO_HELP = "a bundled scenario name (see `uavlink scenarios`) or a TOML file"
+
+_USAGE = "2  usage error: a bad option or value, a missing file (one line on stderr)"
+_FAILED = "1  it failed while running (the reason is on stderr)"
+
+# name -> the exit statuses of the command, one "N  meaning" per line (shown by --help)
+EXIT_STATUS: dict[str, tuple[str, ...]] = {
+    "run": (
+        "0  the run flew to its end and every participant stayed",
+        "1  a participant was lost or failed (the summary says which)",
+        _USAGE,
+    ),
+    "scenarios": ("0  listed", _USAGE),
+    "report": (
+        "0  the report of an intact log",
+        "1  the log is damaged: what was intact is reported, the damage on stderr",
+        _USAGE + "; not an MCAP log",
+    ),
+    "vehicle": (
+        "0  stopped: --duration reached, the clock's final tick, SIGINT/SIGTERM",
+        _FAILED,
+        _USAGE,
+    ),
+    "ground": ("0  stopped: the final tick, SIGINT/SIGTERM", _FAILED, _USAGE),
+    "record": (
+        "0  the log was closed cleanly",
+        "1  recording failed (the reason is on stderr)",
+        _USAGE,
+    ),
+    "replay": (
+        "0  the log (or its selection) was replayed",
+        "1  the log is damaged: the intact part was replayed, the damage on stderr",
+        _USAGE + "; not an MCAP log; no Zenoh session",
+    ),
+    "agent": ("0  stopped: the clock's final tick, SIGINT/SIGTERM", _FAILED, _USAGE),
+    "clock": (
+        "0  every tick was published",
+        _FAILED,
+        _USAGE + "; not every participant came up within --start-timeout",
+    ),
+    "router": ("0  stopped by SIGINT/SIGTERM", _USAGE + "; cannot listen"),
+    "log": (
+        "0  the log is intact",
+        "1  the log is damaged: what is intact was read, the damage reported",
+        _USAGE + "; not an MCAP log",
+    ),
+    "verify": (
+        "0  every recorded control came out again (with --scenario: compared on an intact log)",
+        "1  a divergence, or data lost from the log (what was intact is verified)",
+        _USAGE + "; not an MCAP log",
+    ),
+}
+
+
+# --clock: one scheme for every process that can follow the swarm clock (docs/swarm.md)
+CLOCK_MEANINGS = {
+    "lockstep": "a lockstep participant: wait for each tick of the swarm clock, report it done",
+    "realtime": "follow the swarm clock of a real-time swarm, never waiting beyond a tick's budget",
+    "free": "no part in lockstep",
+}
+
+
+def add_clock_argument(
+    parser: argparse.ArgumentParser,
+    choices: Sequence[str],
+    default: str,
+    meanings: dict[str, str] | None = None,
+) -> None:
+    """``--clock {lockstep,realtime,free}`` with this process's ``choices`` and ``default``;
+    ``meanings`` refines what a choice means for it (e.g. what ``free`` follows)."""
+    text = {**CLOCK_MEANINGS, **(meanings or {})}
+    parser.add_argument(
+        "--clock",
+        choices=tuple(choices),
+        default=default,
+        help="; ".join(f"{c}: {text[c]}" for c in choices) + f" (default {default})",
+    )
+
+
+def exit_status_epilog(lines: Sequence[str]) -> str:
+    """The ``--help`` epilog listing a command's exit statuses."""
+    return "exit status:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def existing_file(path: str | Path) -> Path:
+    """``path`` as a :class:`Path` if it is a file; else one :class:`UserError` wording for
+    every command: ``<path>: no such file`` / ``<path>: not a file``."""
+    p = Path(path)
+    if not p.exists():
+        raise UserError(f"{path}: no such file")
+    if not p.is_file():
+        raise UserError(f"{path}: not a file")
+    return p
+
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -54,7 +163,13 @@ def _build_parser(selected: str | None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"uavlink {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        sub_parser = sub.add_parser(
+            name,
+            help=help_text,
+            description=help_text,
+            epilog=exit_status_epilog(EXIT_STATUS[name]),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         if name == selected:
             importlib.import_module(module_name).configure(sub_parser)
     return parser
@@ -69,7 +184,13 @@ def process_main(
 ) -> int:
     """``main(argv) -> int`` of a process module (``python -m vehicles``, ``python -m ground``):
     parse, run, and turn a :class:`UserError` into one line and its exit status."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
+    name = prog.rsplit(maxsplit=1)[-1]
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description=description,
+        epilog=exit_status_epilog(EXIT_STATUS[name]) if name in EXIT_STATUS else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     configure(parser)
     args = parser.parse_args(argv)
     try:

@@ -37,6 +37,7 @@ from uavlink.bus import (
     options_from_args,
     sim_time_attachment,
 )
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.errors import UserError
 from uavlink.keys import key, parse_key, vehicle_key
 from uavlink.lockstep import Participant
@@ -627,7 +628,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scenario",
         required=True,
-        help="scenario name or TOML file (gains, topology, delay, period)",
+        metavar=SCENARIO_METAVAR,
+        help=f"{SCENARIO_HELP}: gains, topology, delay, period (required)",
     )
     parser.add_argument(
         "--vehicle",
@@ -648,13 +650,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="wall seconds to wait for telemetry or a neighbour sample (default 2)",
     )
-    parser.add_argument(
-        "--realtime",
-        action="store_true",
-        help="real-time swarm: use the neighbour samples that have arrived, never wait for one",
+    add_clock_argument(
+        parser,
+        ("lockstep", "realtime"),
+        "lockstep",
+        {
+            "realtime": "follow the swarm clock of a real-time swarm: use the neighbour samples"
+            " that have arrived, never wait for one"
+        },
     )
-    parser.add_argument("--quiet", action="store_true")
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument(  # the old spelling of --clock realtime
+        "--realtime", dest="clock", action="store_const", const="realtime", help=argparse.SUPPRESS
+    )
+    verbosity = parser.add_mutually_exclusive_group()
+    verbosity.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only")
+    verbosity.add_argument("--verbose", "-v", action="store_true", help="debug output")
     add_zenoh_arguments(parser)
 
 
@@ -679,7 +689,7 @@ def _config_from_args(args: argparse.Namespace) -> AgentConfig:
     )
     return AgentConfig(
         sysid=args.sysid, scenario=scenario, vehicle=vehicle, zenoh=options_from_args(args),
-        tick_timeout_s=args.tick_timeout, realtime=args.realtime,
+        tick_timeout_s=args.tick_timeout, realtime=args.clock == "realtime",
     )  # fmt: skip
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from uavlink.airframe import Airframe, airframe_presets
 from uavlink.bus import add_zenoh_arguments, close_session, options_from_args
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.clock import Clock, RealTimeClock
 from uavlink.errors import UserError
 from uavlink.mavlink import AttitudeSetpoint, EndpointConfig, VehicleEndpoint
@@ -307,8 +308,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--scenario",
-        metavar="NAME_OR_PATH",
-        help="take the initial state (and airframe, period) of SYSID from a scenario",
+        metavar=SCENARIO_METAVAR,
+        help=f"take the initial state (and airframe, period) of SYSID from {SCENARIO_HELP}",
     )
     parser.add_argument(
         "--airframe",
@@ -360,18 +361,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration", type=float, metavar="S", help="stop after this many simulation seconds"
     )
-    parser.add_argument(
-        "--lockstep",
-        action="store_true",
-        help="follow the swarm clock's ticks over Zenoh instead of the wall clock (DESIGN §7)",
+    add_clock_argument(
+        parser,
+        ("free", "lockstep", "realtime"),
+        "free",
+        {"free": "pace by the wall clock alone (x --speed), no swarm clock"},
+    )
+    parser.add_argument(  # the old spelling of --clock lockstep
+        "--lockstep", dest="clock", action="store_const", const="lockstep", help=argparse.SUPPRESS
     )
     parser.add_argument(
         "--setpoint-wait",
         type=float,
-        default=2.0,
         metavar="S",
-        help="with --lockstep, in OFFBOARD: wall seconds to wait for the setpoint of each tick"
-        " (default 2; 0 = never wait, for real-time swarms)",
+        help="with --clock lockstep or realtime, in OFFBOARD: wall seconds to wait for the"
+        " setpoint of each tick (default 2 in lockstep, 0 = never wait in realtime)",
     )
     add_zenoh_arguments(parser)
     verbosity = parser.add_mutually_exclusive_group()
@@ -494,12 +498,15 @@ def run(args: argparse.Namespace) -> int:
     stop = StopFlag()
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    if not args.lockstep:
+    if args.clock == "free":
         return run_vehicle(config, stop=stop)
-    if not args.setpoint_wait >= 0:
-        raise UserError(f"--setpoint-wait must not be negative, got {args.setpoint_wait:g}")
+    setpoint_wait = args.setpoint_wait
+    if setpoint_wait is None:
+        setpoint_wait = 0.0 if args.clock == "realtime" else 2.0
+    if not setpoint_wait >= 0:
+        raise UserError(f"--setpoint-wait must not be negative, got {setpoint_wait:g}")
     clock, session = open_lockstep_clock(
-        zenoh_options, config.sysid, round(config.control_period_s * 1000), args.setpoint_wait
+        zenoh_options, config.sysid, round(config.control_period_s * 1000), setpoint_wait
     )
     try:
         return run_vehicle(config, clock=clock, stop=stop)

@@ -8,6 +8,7 @@ import sys
 from types import FrameType
 
 from uavlink.bus import add_zenoh_arguments, close_session, open_session, options_from_args
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
 from uavlink.errors import UserError
 from uavlink.lockstep import LockstepClock
 from uavlink.scenario import load_scenario
@@ -31,8 +32,9 @@ def _expected(text: str, vehicle_ids: list[int]) -> set[tuple[str, int]]:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--scenario", required=True, help="scenario name or TOML file (period and duration)"
-    )
+        "--scenario", required=True, metavar=SCENARIO_METAVAR,
+        help=f"{SCENARIO_HELP}: the period and duration (required)",
+    )  # fmt: skip
     parser.add_argument(
         "--duration", type=float, metavar="S", help="override the scenario's duration"
     )
@@ -45,9 +47,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--realtime", action="store_true", help="pace by the wall clock instead of lockstep"
     )
     parser.add_argument(
-        "--speed", type=float, default=1.0, help="with --realtime: X times the wall clock"
-    )
-    parser.add_argument("--start-timeout", type=float, default=120.0, metavar="S")
+        "--speed", type=float, default=1.0, metavar="X",
+        help="with --realtime: X times the wall clock (default 1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--start-timeout", type=float, default=120.0, metavar="S",
+        help="wall seconds to wait for every expected participant before giving up (default 120)",
+    )  # fmt: skip
     add_zenoh_arguments(parser)
 
 

@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from uavlink.cli import existing_file
 from uavlink.errors import UserError
 from uavlink.log import (
     RUN_METADATA,
@@ -29,12 +30,28 @@ from uavlink.log import (
 __all__ = ["configure", "flatten", "run"]
 
 
+_LOG_HELP = "an MCAP log written by uavlink run or uavlink record"
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
+    from uavlink.cli import EXIT_STATUS, exit_status_epilog
+
     sub = parser.add_subparsers(dest="log_command", metavar="TOOL", required=True)
-    info = sub.add_parser("info", help="channels, counts, time span, metadata, problems")
-    info.add_argument("log", metavar="LOG")
-    cat = sub.add_parser("cat", help="messages in log-time order")
-    cat.add_argument("log", metavar="LOG")
+
+    def tool(name: str, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(
+            name,
+            help=help_text,
+            description=help_text,
+            epilog=exit_status_epilog(EXIT_STATUS["log"]),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        p.add_argument("log", metavar="LOG", help=_LOG_HELP)
+        return p
+
+    info = tool("info", "channels, counts, time span, metadata, problems")
+    info.add_argument("--json", action="store_true", help="print the same as one JSON object")
+    cat = tool("cat", "messages in log-time order")
     cat.add_argument(
         "--topics",
         action="append",
@@ -42,19 +59,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="only topics matching this glob (fnmatch, '*' crosses '/'; repeatable)",
     )
     cat.add_argument("--json", action="store_true", help="one JSON object per line")
-    export = sub.add_parser("export", help="CSV files: one per JSON topic and MAVLink type")
-    export.add_argument("log", metavar="LOG")
+    export = tool("export", "CSV files: one per JSON topic and MAVLink type")
     export.add_argument("--csv", required=True, metavar="DIR", help="folder for the CSV files")
     export.add_argument("--topics", action="append", metavar="GLOB", help="as for cat")
-
-
-def _check_path(path: str) -> Path:
-    p = Path(path)
-    if not p.exists():
-        raise UserError(f"{path}: no such file")
-    if not p.is_file():
-        raise UserError(f"{path}: not a file")
-    return p
 
 
 def _epoch(path: Path) -> int | None:
@@ -127,6 +134,46 @@ def _info(path: Path) -> int:
         return 1
     print("problems: none")
     return 0
+
+
+def _info_json(path: Path) -> int:
+    """``log info --json``: what :func:`_info` prints, as one JSON object."""
+    scan = scan_log(path)
+    epoch = _scan_epoch(scan)
+    span = None
+    if scan.start_ns is not None and scan.end_ns is not None:
+        span = {
+            "start_s": _seconds(scan.start_ns, epoch),
+            "end_s": _seconds(scan.end_ns, epoch),
+            "clock": "simulation" if epoch is not None else "absolute",
+        }
+    out = {
+        "log": str(path),
+        "size_bytes": scan.size_bytes,
+        "chunks": scan.chunks,
+        "complete": scan.complete,
+        "time_span": span,
+        "messages": scan.messages,
+        "channels": [
+            {
+                "topic": topic,
+                "schema": info.schema_name or None,
+                "encoding": info.message_encoding,
+                "count": scan.message_counts.get(topic, 0),
+            }
+            for topic, info in sorted(scan.channels.items())
+        ],
+        "metadata": {name: dict(values) for name, values in scan.metadata},
+        "attachments": list(scan.attachments),
+        "problems": list(scan.problems),
+        "messages_lost": scan.messages_lost,
+        "lost_after_s": (
+            None if scan.lost_after_ns is None else _seconds(scan.lost_after_ns, epoch)
+        ),
+    }
+    json.dump(out, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 1 if scan.problems else 0
 
 
 def _scan_epoch(scan: Any) -> int | None:
@@ -283,10 +330,10 @@ def _export(path: Path, folder: Path, globs: list[str] | None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    path = _check_path(args.log)
+    path = existing_file(args.log)
     try:
         if args.log_command == "info":
-            return _info(path)
+            return _info_json(path) if args.json else _info(path)
         if args.log_command == "cat":
             return _cat(path, args.topics, args.json, sys.stdout)
         return _export(path, Path(args.csv), args.topics)

@@ -5,14 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
+from uavlink.cli import existing_file
 from uavlink.errors import UserError
 from uavlink.log import LogError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("log", help="an MCAP log written by uavlink run or uavlink record")
+    parser.add_argument(
+        "log", metavar="LOG", help="an MCAP log written by uavlink run or uavlink record"
+    )
     parser.add_argument("--json", action="store_true", help="print the DESIGN §10 report as JSON")
     parser.add_argument("--plots", metavar="DIR", help="write the paper's figures as PNG into DIR")
 
@@ -20,9 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from uavlink.report import compute_report, load_run, write_plots
 
-    path = Path(args.log)
-    if not path.is_file():
-        raise UserError(f"{path}: no such log file")
+    path = existing_file(args.log)
     try:
         data = load_run(path)
     except LogError as exc:  # its message names the file

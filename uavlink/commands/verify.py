@@ -1,4 +1,4 @@
-"""``uavlink verify LOG [--scenario FILE] [--json]``: re-run the control law on a log.
+"""``uavlink verify LOG [--scenario SCENARIO] [--json]``: re-run the control law on a log.
 
 Exit status: 0 every recorded control came out again (or, with ``--scenario``, the
 comparison was made on an intact log); 1 a divergence, or data lost from the log (what
@@ -11,15 +11,17 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, existing_file
 from uavlink.errors import UserError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("log", help="an MCAP log written by uavlink run or uavlink record")
-    parser.add_argument("--scenario", metavar="FILE",
-                        help="recompute with this scenario's gains and law; report how the commands differ")  # fmt: skip
+    parser.add_argument(
+        "log", metavar="LOG", help="an MCAP log written by uavlink run or uavlink record"
+    )
+    parser.add_argument("--scenario", metavar=SCENARIO_METAVAR,
+                        help=f"recompute with the gains and law of {SCENARIO_HELP}; report how the commands differ")  # fmt: skip
     parser.add_argument("--threshold", type=float, default=0.01, metavar="MPS2",
                         help="with --scenario: report the first time |Δu| exceeds this (default %(default)s m/s²)")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -33,9 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from uavlink.scenario import load_scenario
     from uavlink.verify import VerifyError, compare_scenario, load_inputs, verify_log
 
-    path = Path(args.log)
-    if not path.is_file():
-        raise UserError(f"{path}: no such log file")
+    path = existing_file(args.log)
     if not math.isfinite(args.threshold) or args.threshold < 0:
         raise UserError(f"--threshold: expected a finite number >= 0, got {args.threshold}")
     other = load_scenario(args.scenario) if args.scenario else None
