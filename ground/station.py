@@ -714,6 +714,24 @@ FORMATION_EXIT_STATUS = (
 )
 
 
+class _ActionParsers(argparse._SubParsersAction):  # type: ignore[type-arg]
+    """Hands a ``--scenario`` given before ``formation`` to the one-shot parser, which
+    requires one (``uavlink ground --scenario X formation NAME`` as well as after NAME)."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        scenario = getattr(namespace, "scenario", None)
+        given_after = any(v == "--scenario" or v.startswith("--scenario=") for v in values[1:])
+        if values and values[0] == "formation" and scenario is not None and not given_after:
+            values = [*values, "--scenario", scenario]
+        super().__call__(parser, namespace, values, option_string)
+
+
 def _add_shared(parser: argparse.ArgumentParser, *, one_shot: bool = False) -> None:
     if one_shot:  # `formation NAME`: argparse enforces it (given after `formation NAME`)
         parser.add_argument(
@@ -744,7 +762,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="the bridge's UDP port; GCS peers that send to it are learned (default udp:127.0.0.1:0)")  # fmt: skip
     bridge.add_argument("--bridge-only", action="store_true",
                         help="run only the GCS bridge (no schedule, no lockstep; --scenario optional)")  # fmt: skip
-    sub = parser.add_subparsers(dest="ground_action", metavar="ACTION")
+    sub = parser.add_subparsers(dest="ground_action", metavar="ACTION", action=_ActionParsers)
     one_shot = sub.add_parser("formation", help="command formation NAME on a running swarm and exit",
                               description="Command formation NAME on a running swarm: learn the sim time from the clock, pick the next id, publish, wait for the station to adopt it.",
                               epilog=exit_status_epilog(FORMATION_EXIT_STATUS),

@@ -168,11 +168,11 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 
 def test_argparse_station_and_one_shot_share_options() -> None:
     station = _parse(["--scenario", "paper-fig3", "--swarm", "s1", "--quiet"])
-    assert (station.ground_action, station.scenario, station.swarm, station.lockstep) == (
+    assert (station.ground_action, station.scenario, station.swarm, station.clock) == (
         None,
         "paper-fig3",
         "s1",
-        True,
+        "lockstep",
     )
     before = _parse(["--swarm", "s2", "--scenario", "x.toml", "formation", "line", "--at", "3"])
     assert (before.ground_action, before.name, before.swarm, before.scenario, before.at_s) == (
