@@ -9,7 +9,8 @@ a line that no rule below knows how to run fails :func:`test_every_documented_li
 - A concrete one-shot command (``scenarios``, ``run``, ``report``, ``log``, ``replay``,
   ``verify``) is run for real, with shortened durations (``--duration``), scratch paths
   (``out.mcap`` is a short batch-engine log, written files go under ``tmp_path``), fresh
-  UDP ports and the test's own Zenoh router; it must exit 0.
+  UDP ports and the test's own Zenoh router (a replay to ``--mavlink`` with none: it must
+  work on its own); it must exit 0.
 - The hand-started swarm of docs/swarm.md is started line by line (its router on a fresh
   port, every process joined to it, a fresh swarm name and UDP port base, a shortened
   clock); every documented ``ground formation`` line is sent to it while it flies; every
@@ -256,8 +257,10 @@ def _concrete(line: DocLine, tmp: Path, out_log: Path, router: str, swarm: str) 
         if "--log" not in words:
             words += ["--log", str(tmp / "run.mcap")]
         words += ["--duration", "2", "--quiet"]
-    if command == "replay":
+    if command == "replay" and "--mavlink" not in words:
         words = _zenoh_endpoints(words, router)
+    # a replay to a MAVLink port runs as documented, with no endpoint: it must work with no
+    # router (it tries tcp/127.0.0.1:7447, then publishes as a loopback peer)
     return words
 
 
@@ -391,9 +394,9 @@ def test_the_hand_started_swarm_flies_and_takes_a_formation_on_the_fly(
     assert clock.wait(300) == 0, procs.stderr("clock")
     deadline = time.monotonic() + 60
     for name, proc, _ in procs.procs:
-        if name.endswith(("-vehicle", "-agent", "-ground")):
+        if name.endswith(("-agent", "-ground")):  # they end with the clock's final tick
             assert proc.wait(max(1.0, deadline - time.monotonic())) == 0, procs.stderr(name)
-    for name, proc, _ in procs.procs:  # the recorder and the router run until stopped
+    for name, proc, _ in procs.procs:  # vehicles, the recorder, the router run until stopped
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(30) == 0, procs.stderr(name)

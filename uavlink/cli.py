@@ -50,7 +50,7 @@ EXIT_STATUS: dict[str, tuple[str, ...]] = {
         _USAGE + "; not an MCAP log",
     ),
     "vehicle": (
-        "0  stopped: --duration reached, the clock's final tick, SIGINT/SIGTERM",
+        "0  stopped: --duration reached, or SIGINT/SIGTERM",
         _FAILED,
         _USAGE,
     ),
