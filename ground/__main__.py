@@ -29,7 +29,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"python -m ground: error: {name!r} is not available yet", file=sys.stderr)
         return 2
-    parser = argparse.ArgumentParser(prog=f"python -m ground {name}")
+    from uavlink.cli import EXIT_STATUS, exit_status_epilog
+
+    parser = argparse.ArgumentParser(
+        prog=f"python -m ground {name}",
+        epilog=exit_status_epilog(EXIT_STATUS["ground" if name == "station" else name]),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     module.configure(parser)
     parsed = parser.parse_args(args)
     try:

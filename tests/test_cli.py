@@ -356,3 +356,23 @@ def test_replay_with_an_endpoint_given_still_fails_on_a_dead_one(
     assert dead in err[-1] and err[-1].startswith(
         "uavlink replay: error: cannot open a Zenoh session"
     )
+
+
+@pytest.mark.parametrize(
+    ("module", "argv"),
+    [
+        ("ground.__main__", ["--help"]),
+        ("ground.__main__", ["record", "--help"]),
+        ("ground.__main__", ["replay", "--help"]),
+        ("vehicles.__main__", ["--help"]),
+        ("vehicles.__main__", ["agent", "--help"]),
+    ],
+)
+def test_python_dash_m_process_modules_document_the_exit_status(
+    module: str, argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exited:
+        importlib.import_module(module).main(argv)
+    assert exited.value.code == 0
+    out = capsys.readouterr().out
+    assert "exit status:\n  0  " in out and "\n  2  usage error" in out

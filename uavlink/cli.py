@@ -159,6 +159,8 @@ def _build_parser(selected: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavlink",
         description="MAVLink/SITL-style flight stack bridge for multi-UAV formation reconfiguration",
+        epilog="exit status: 0 success; 1 a failure or damage the command reports; 2 a usage"
+        " error (one line on stderr). `uavlink COMMAND --help` says what each means for it.",
     )
     parser.add_argument("--version", action="version", version=f"uavlink {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
