@@ -173,8 +173,12 @@ def open_session(options: ZenohOptions) -> Any:
     try:
         session = _remember_swarm(zenoh.open(zenoh_config(options)), options.swarm)
     except zenoh.ZError as exc:
+        tried = config_dict(options)  # what was really asked of Zenoh, defaults included
+        connect = tried.get("connect/endpoints", list(options.connect))
+        listen = tried.get("listen/endpoints", list(options.listen))
+        reason = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", str(exc).strip())  # no Rust source path
         raise UserError(
-            f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}, listen {list(options.listen)}): {exc}"
+            f"cannot open a Zenoh session ({options.mode}, connect {connect or 'none'}, listen {listen or 'none'}): {reason}"
         ) from None
     from uavlink.lifeline import watch  # stop with the launcher, and with the router
 
