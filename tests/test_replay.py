@@ -135,7 +135,7 @@ def test_bad_command_lines_are_one_line_errors(tmp_path: Path, capsys) -> None:
     for argv, words in [
         ([str(small), "--start", "5"], "after the log's end"),
         ([str(small), "--start", "0.5", "--end", "0.2"], "must come after --start"),
-        ([str(small), "--rate", "-1"], "--speed must be a positive"),
+        ([str(small), "--speed", "-1"], "--speed must be a positive"),
         ([str(small), "--topics", "nothing/*"], "matches no topic"),
         ([str(small), "--no-zenoh"], "needs --mavlink"),
         ([str(tmp_path / "missing.mcap")], "no such file"),
@@ -144,7 +144,7 @@ def test_bad_command_lines_are_one_line_errors(tmp_path: Path, capsys) -> None:
         err = capsys.readouterr().err
         assert words in err and len(err.strip().splitlines()) == 1, err
     with pytest.raises(SystemExit):
-        main([str(small), "--max", "--rate", "2"])  # mutually exclusive
+        main([str(small), "--max", "--speed", "2"])  # mutually exclusive
 
 
 # -- processes ----------------------------------------------------------------------------
@@ -313,7 +313,7 @@ def test_rerecorded_replay_has_the_same_state_payloads_in_order(
     while not any(r.ok is not None for r in client.liveliness().get(token, timeout=1.0)):
         assert time.monotonic() < deadline and recorder.proc.poll() is None, recorder.output()
         time.sleep(0.1)
-    replay = procs("replay", *_replay_args(swarm_log, router, swarm, "--rate", "20"))
+    replay = procs("replay", *_replay_args(swarm_log, router, swarm, "--speed", "20"))
     assert replay.wait(60) == 0, replay.output()
     time.sleep(0.5)
     assert recorder.stop() == 0, recorder.output()
@@ -390,7 +390,7 @@ def test_loop_starts_again_until_stopped(
 ) -> None:
     swarm = _swarm_name()
     collector = Collector(client, swarm)
-    proc = procs("replay", *_replay_args(swarm_log, router, swarm, "--rate", "10", "--end", "1", "--loop", "--topics", "vehicle/1/state"))  # fmt: skip
+    proc = procs("replay", *_replay_args(swarm_log, router, swarm, "--speed", "10", "--end", "1", "--loop", "--topics", "vehicle/1/state"))  # fmt: skip
     deadline = time.monotonic() + 30
     while collector.count() < 3 * 51 + 10:  # more than three passes of t = 0 ... 1 s
         assert time.monotonic() < deadline and proc.proc.poll() is None, proc.output()
@@ -441,7 +441,7 @@ def test_pymavlink_listener_sees_every_vehicle_at_the_scaled_rate(
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
     try:
         rate = 4.0
-        proc = procs("replay", *_replay_args(swarm_log, router, _swarm_name(), "--rate", str(rate), "--mavlink", f"udp:127.0.0.1:{port}"))  # fmt: skip
+        proc = procs("replay", *_replay_args(swarm_log, router, _swarm_name(), "--speed", str(rate), "--mavlink", f"udp:127.0.0.1:{port}"))  # fmt: skip
         got: Counter[tuple[int, str]] = Counter()
         arrivals: list[float] = []
         quiet_since = None
@@ -546,7 +546,7 @@ def test_keyboard_pauses_and_the_terminal_is_restored(swarm_log: Path) -> None:
     before = termios.tcgetattr(slave)
     proc = subprocess.Popen(
         [sys.executable, "-m", "uavlink.cli", "replay", str(swarm_log), "--no-zenoh",
-         "--mavlink", f"udp:127.0.0.1:{free_udp_base([0])}", "--rate", "1", "--end", "2"],
+         "--mavlink", f"udp:127.0.0.1:{free_udp_base([0])}", "--speed", "1", "--end", "2"],
         cwd=REPO, stdin=slave, stdout=slave, stderr=slave, start_new_session=True,
     )  # fmt: skip
     output = b""

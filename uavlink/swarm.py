@@ -244,16 +244,16 @@ def run_swarm(
             )
         # Real time: nobody waits for anybody beyond a tick's wall budget (DESIGN §7).
         tick_wall_s = scenario.period_ms / 1000.0 / options.speed
-        realtime = ["--realtime", "--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
-        setpoint_wait = ["--setpoint-wait", "0"] if options.realtime else []
+        clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
+        tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"vehicle-{sysid}", [
                 "vehicle", "--sysid", str(sysid), "--port-base", str(port_base), "--mode", "OFFBOARD",
-                *scenario_args, *vehicle_args[sysid], "--lockstep", *setpoint_wait, "--quiet", *zenoh_args,
+                *scenario_args, *vehicle_args[sysid], *clock_args, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         for sysid in scenario.vehicle_ids:
             children.append(Child(f"agent-{sysid}", [
-                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *seeded, *realtime, "--quiet", *zenoh_args,
+                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         children.append(
             Child(

@@ -314,7 +314,11 @@ class Agent:
                 allowed_origin=zenoh.Locality.REMOTE,
             )
         )
-        self.participant = Participant(session, self.swarm, "agent", self.sysid)
+        # Ticks in order from 0 at the scenario's period; the Participant refuses and counts
+        # anything else (a forged or corrupt clock message).
+        self.participant = Participant(
+            session, self.swarm, "agent", self.sysid, period_s=sc.period_ms / 1000.0
+        )
         # Neighbours not worth waiting for: their agent's token is gone, or they missed
         # three ticks in a row (cleared by their next sample).
         self._gone: set[int] = set()
@@ -326,8 +330,6 @@ class Agent:
         )
         self.status_seq = 0
         self._last_status: tuple[Any, ...] | None = None
-        self._expected_tick = 0
-        _ = sc
 
     # -- bad input ------------------------------------------------------------------------
 
@@ -344,7 +346,7 @@ class Agent:
         of undecodable or rejected clock messages, ``vehicle`` the vehicle's bad frames."""
         with self._count_lock:
             counts = dict(self.bad_input)
-        clock = counts.get("clock", 0) + int(getattr(self.participant, "bad_clock_messages", 0))
+        clock = counts.get("clock", 0) + self.participant.bad_clock_messages
         if clock:
             counts["clock"] = clock
         if self.link.telemetry.bad_frames:
@@ -605,8 +607,6 @@ class Agent:
             tick = self.participant.next_tick(timeout_s=0.5)
             if tick is None:
                 continue
-            if not self._tick_is_next(tick):
-                continue
             k, t = tick.tick, tick.t
             if not vehicle_lost:
                 wait_s = cfg.tick_timeout_s
@@ -667,24 +667,6 @@ class Agent:
             if tick.final:
                 break
         return 0
-
-    def _tick_is_next(self, tick: Any) -> bool:
-        """Ticks come in order from 0 at ``k Δt``; anything else is a forged or corrupt clock
-        message: counted, ignored, and the Participant rewound to wait for the real next tick.
-        """
-        period_ms = self.config.scenario.period_ms
-        expected = self._expected_tick
-        if (
-            tick.tick == expected
-            and math.isfinite(tick.t)
-            and abs(tick.t * 1000 - expected * period_ms) < 1e-3
-        ):
-            self._expected_tick += 1
-            return True
-        self._bad("clock", f"tick {tick.tick} at t = {tick.t!r} while expecting tick {expected}")
-        if hasattr(self.participant, "last_tick"):
-            self.participant.last_tick = expected - 1
-        return False
 
     def _wait_samples(
         self, core: AgentCore, needed: list[tuple[int, int]], stop: threading.Event

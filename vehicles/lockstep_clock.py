@@ -51,7 +51,6 @@ class LockstepVehicleClock:
         self._consecutive_misses = 0
         self.final_done = False
         self.overruns = 0
-        self.bad_clock_messages = 0  # ticks out of order (the Participant counts the rest)
 
     def bind(self, setpoint_ready: Callable[[int], bool], wake: Callable[[], None]) -> None:
         """``setpoint_ready(t_ms)``: may the vehicle leave t_ms; ``wake()``: interrupt its I/O wait."""
@@ -70,19 +69,6 @@ class LockstepVehicleClock:
             tick = self.participant.next_tick(timeout_s=0.0)
             if tick is None:
                 return _POLL_S
-            if tick.tick != self._granted + 1:
-                # The clock grants every tick in order: a jump is a forged or corrupt
-                # message. Counted, ignored, and the Participant rewound to the real next one.
-                self.bad_clock_messages += 1
-                if self.bad_clock_messages == 1 or self.bad_clock_messages % 1000 == 0:
-                    _log.warning(
-                        "lockstep: ignored clock tick %d while expecting tick %d (%d so far)",
-                        tick.tick,
-                        self._granted + 1,
-                        self.bad_clock_messages,
-                    )
-                self.participant.last_tick = self._granted
-                continue
             self._granted = tick.tick
             self._granted_at = time.monotonic()
         t_ms = k * self.period_ms
@@ -117,7 +103,8 @@ def open_lockstep_clock(
     from uavlink.bus import open_session
 
     session = open_session(options)
-    participant = Participant(session, options.swarm, "vehicle", sysid)
+    # Ticks in order from 0 at the period; the Participant refuses and counts anything else.
+    participant = Participant(session, options.swarm, "vehicle", sysid, period_s=period_ms / 1000)
     return LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait_s), session
 
 

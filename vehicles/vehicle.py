@@ -281,8 +281,7 @@ def run_vehicle(
             c.errors,
             c.bad_signature,
             getattr(clock, "overruns", 0),
-            getattr(clock, "bad_clock_messages", 0)
-            + getattr(getattr(clock, "participant", None), "bad_clock_messages", 0),
+            getattr(getattr(clock, "participant", None), "bad_clock_messages", 0),
         )
         if own_transport:
             transport.close()
