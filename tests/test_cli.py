@@ -98,12 +98,10 @@ def test_every_option_has_help_text() -> None:
 def test_the_scenario_argument_has_one_metavar() -> None:
     seen = {}
     for path, parser in _every_parser():
-        if path == ["run"]:  # the launcher's positional SCENARIO (docs say `uavlink run SCENARIO`)
-            continue
         for action in parser._actions:
             if action.dest == "scenario":
                 seen[" ".join(path)] = action.metavar
-    assert set(seen) >= {"vehicle", "agent", "ground", "ground formation", "record", "clock", "verify"}  # fmt: skip
+    assert set(seen) >= {"run", "vehicle", "agent", "ground", "ground formation", "record", "clock", "verify"}  # fmt: skip
     assert set(seen.values()) == {SCENARIO_METAVAR}, seen
 
 

@@ -39,9 +39,11 @@ _FAILED = "1  it failed while running (the reason is on stderr)"
 # name -> the exit statuses of the command, one "N  meaning" per line (shown by --help)
 EXIT_STATUS: dict[str, tuple[str, ...]] = {
     "run": (
-        "0  the run flew to its end and every participant stayed",
-        "1  a participant was lost or failed (the summary says which)",
+        "0  a clean run: flown to its end, every participant stayed, every process exited 0",
+        "1  a participant was lost, the recorder or ground station died, a process failed to"
+        " start or to exit cleanly, or the log is unreadable (stderr says which)",
         _USAGE,
+        "130  interrupted (Ctrl-C): every child stopped, the process logs kept",
     ),
     "scenarios": ("0  listed", _USAGE),
     "report": (

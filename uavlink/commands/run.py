@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
 from uavlink.errors import UserError
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 
@@ -22,8 +23,8 @@ ENGINES = ("swarm", "batch")
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "scenario", nargs="?", default=DEFAULT_SCENARIO,
-        help=f"a bundled scenario name (see `uavlink scenarios`) or a TOML file (default {DEFAULT_SCENARIO})",
+        "scenario", nargs="?", default=DEFAULT_SCENARIO, metavar=SCENARIO_METAVAR,
+        help=f"{SCENARIO_HELP} (default {DEFAULT_SCENARIO})",
     )  # fmt: skip
     parser.add_argument(
         "--engine", choices=ENGINES, default="swarm",
@@ -53,11 +54,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--json",
         action="store_true",
         help="print the run's summary as one JSON document on stdout instead of text",
-    )
-    parser.epilog = (
-        "exit status: 0 a clean run; 1 a participant was lost, the recorder or ground station"
-        " died, a process failed to start or to exit cleanly, or the log is unreadable;"
-        " 2 a usage error; 130 interrupted"
     )
 
 
@@ -161,6 +157,12 @@ def run(args: argparse.Namespace) -> int:
                 f"{2 * len(scenario.vehicles) + 2} processes (swarm {swarm.swarm}; "
                 f"{swarm.clock.deadline_misses} late answers at the clock"
                 + (f"; lost: {', '.join(swarm.lost)}" if swarm.lost else "")
+                + (
+                    f"; the clock ignored {swarm.clock.bad_clock_messages} forged clock and"
+                    f" {swarm.clock.bad_done_messages} bad lockstep messages"
+                    if swarm.clock.bad_clock_messages or swarm.clock.bad_done_messages
+                    else ""
+                )
                 + ")"
             )
             summary.update(
@@ -170,6 +172,10 @@ def run(args: argparse.Namespace) -> int:
                 processes=swarm.exit_codes,
                 lost=swarm.lost,
                 clock_late_answers=swarm.clock.deadline_misses,
+                clock_bad_input={
+                    "clock": swarm.clock.bad_clock_messages,
+                    "lockstep": swarm.clock.bad_done_messages,
+                },
                 failure=swarm.failure,
                 process_logs=None if swarm.process_logs is None else str(swarm.process_logs),
             )
