@@ -37,8 +37,20 @@ _parent_watched = threading.Event()
 _lock = threading.Lock()
 
 
+HANDLER_WAIT_S = 5.0  # how long a stop waits for the process to install its SIGTERM handler
+
+
 def _terminate(reason: str) -> None:
+    """Stop this process as SIGTERM would, through its own handler: a lifeline can fire
+    right after the session opened, before the process has installed its handler (the
+    default action would kill it with -15 instead of letting it close cleanly), so wait
+    for the handler a little (bounded), then signal."""
     print(f"uavlink: {reason}; stopping", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + HANDLER_WAIT_S
+    while signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+        if time.monotonic() >= deadline:
+            break
+        time.sleep(0.05)
     os.kill(os.getpid(), signal.SIGTERM)
 
 
