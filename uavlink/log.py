@@ -13,12 +13,15 @@ still reads; :func:`scan_log` says plainly what was lost (see ``docs/logs.md``).
 from __future__ import annotations
 
 import heapq
+import importlib.metadata
+import io
 import itertools
 import json
 import mmap
 import struct
 import time
 import zlib
+from collections import defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,13 +29,14 @@ from typing import IO, Any
 
 import msgspec
 from mcap.opcode import Opcode
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
+from mcap.records import MessageIndex, Statistics
+from mcap.writer import CompressionType, IndexType, Writer
 
 from uavlink import __version__
 from uavlink.messages import PAYLOAD_TYPES, encode, schema_bytes, schema_name
 
 __all__ = [
+    "MCAP_FAST_PATH_VERSIONS",
     "RUN_METADATA",
     "AttachmentInfo",
     "ChannelInfo",
@@ -42,6 +46,8 @@ __all__ = [
     "LogWriter",
     "LostSpan",
     "end_chunk",
+    "fast_path_refusal",
+    "mcap_version",
     "payload_type",
     "read_attachments",
     "read_messages",
@@ -79,8 +85,20 @@ def end_chunk(writer: Writer) -> None:
     writer._Writer__flush()  # type: ignore[attr-defined]
 
 
+# The releases of mcap whose private writer state the fast path of LogWriter writes into:
+# [low, high), the same range as the ``mcap`` requirement in pyproject.toml (a test checks
+# both agree and that, on the installed release, the fast path writes the same bytes as
+# ``Writer.add_message``). Any other release writes through ``add_message``.
+MCAP_FAST_PATH_VERSIONS: tuple[tuple[int, int], tuple[int, int]] = ((1, 2), (1, 7))
+
 # Message record: opcode, content length, channel id, sequence, log time, publish time.
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_INDEX_HEADER = struct.Struct("<HI")
+_OPCODE_MESSAGE = 0x05
+# The private attributes the fast path reads or writes (all of them name-mangled).
+_WRITER_STATE = ("statistics", "chunk_builder", "maybe_finalize_chunk", "chunk_size")
+_STATISTICS_FIELDS = ("message_count", "message_start_time", "message_end_time")
+_BUILDER_FIELDS = ("num_messages", "message_start_time", "message_end_time")
 
 
 class _PackedMessageIndex(MessageIndex):
@@ -96,8 +114,55 @@ class _PackedMessageIndex(MessageIndex):
         stream.finish_record()
 
 
-_INDEX_HEADER = struct.Struct("<HI")
-_OPCODE_MESSAGE = 0x05
+def mcap_version() -> tuple[int, int] | None:
+    """(major, minor) of the installed ``mcap`` distribution, None if unknown."""
+    try:
+        text = importlib.metadata.version("mcap")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    parts = text.split(".")
+    if len(parts) < 2 or not parts[0].isdigit() or not parts[1].isdigit():
+        return None
+    return int(parts[0]), int(parts[1])
+
+
+def fast_path_refusal(writer: Any, version: tuple[int, int] | None) -> str | None:
+    """Why :class:`LogWriter`'s fast path cannot write into ``writer``; None if it can.
+
+    It can if ``version`` (of mcap) is in :data:`MCAP_FAST_PATH_VERSIONS` and ``writer``
+    has the private state the fast path uses, of the types it expects: a chunked writer
+    with its statistics, chunk builder (message indexes, times, a ``BytesIO`` record
+    buffer), chunk-size limit and chunk-finalising method.
+    """
+    low, high = MCAP_FAST_PATH_VERSIONS
+    if version is None or not low <= version < high:
+        return f"mcap {version} is not in [{low}, {high})"
+    state = {name: getattr(writer, f"_Writer__{name}", None) for name in _WRITER_STATE}
+    missing = [name for name, value in state.items() if value is None]
+    if missing:
+        return f"the mcap writer has no private {', '.join(missing)}"
+    stats, builder = state["statistics"], state["chunk_builder"]
+    if not isinstance(state["chunk_size"], int) or not callable(state["maybe_finalize_chunk"]):
+        return "the mcap writer's chunk size or chunk finaliser is not what it was"
+    if not isinstance(stats, Statistics) or not isinstance(
+        getattr(stats, "channel_message_counts", None), defaultdict
+    ):
+        return "the mcap writer's statistics are not what they were"
+    if not all(isinstance(getattr(stats, f, None), int) for f in _STATISTICS_FIELDS):
+        return "the mcap writer's statistics are not what they were"
+    if not all(isinstance(getattr(builder, f, None), int) for f in _BUILDER_FIELDS):
+        return "the mcap chunk builder is not what it was"
+    if not isinstance(getattr(builder, "message_indices", None), dict):
+        return "the mcap chunk builder has no message index table"
+    if not isinstance(
+        getattr(getattr(builder, "record_writer", None), "_buffer", None), io.BytesIO
+    ):
+        return "the mcap chunk builder has no BytesIO record buffer"
+    if not getattr(writer, "_Writer__index_types", IndexType.NONE) & IndexType.MESSAGE:
+        return "the mcap writer does not write message indexes"
+    if Opcode.MESSAGE != _OPCODE_MESSAGE:
+        return "mcap's Message opcode is not 0x05"
+    return None
 
 
 class LogWriter:
@@ -106,10 +171,20 @@ class LogWriter:
     ``epoch_ns`` is added to every simulation time to make ``log_time``; it is recorded in
     the ``uavlink.run`` metadata. ``chunk_size`` (bytes, uncompressed) and :meth:`flush`
     bound what a crash can lose. MCAP ``sequence`` counts per channel from 0.
+
+    Messages go through a fast path that writes into mcap's private writer state when
+    :func:`fast_path_refusal` finds it as expected (``fast=False``: never), else through
+    ``Writer.add_message``; the file's bytes are the same either way. :attr:`fast_path`
+    says which is in use.
     """
 
     def __init__(
-        self, path: str | Path, *, epoch_ns: int | None = None, chunk_size: int = 256 * 1024
+        self,
+        path: str | Path,
+        *,
+        epoch_ns: int | None = None,
+        chunk_size: int = 256 * 1024,
+        fast: bool = True,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -122,7 +197,12 @@ class LogWriter:
         self._sequence: dict[int, int] = {}
         self.message_count = 0
         self._closed = False
-        self._fast = self._fast_path()
+        self._fast = self._fast_path() if fast else None
+
+    @property
+    def fast_path(self) -> bool:
+        """True if messages bypass ``Writer.add_message`` (see :func:`fast_path_refusal`)."""
+        return self._fast is not None
 
     def schema(self, name: str, encoding: str, data: bytes) -> int:
         """Id of a schema, registered on first use of ``name``."""
@@ -188,20 +268,16 @@ class LogWriter:
         The mcap writer builds every Message record field by field (about 9 µs a message
         in Python); this packs the record header with one ``struct`` call into the open
         chunk and keeps the writer's statistics, message indexes and chunking exactly as
-        ``add_message`` does. It uses the writer's private state (checked against mcap
-        1.6): if that is not there, messages go through ``add_message``.
+        ``add_message`` does. It uses the writer's private state, so it is used only where
+        :func:`fast_path_refusal` accepts the installed mcap and this writer.
         """
         writer = self._writer
-        stats = getattr(writer, "_Writer__statistics", None)
-        builder = getattr(writer, "_Writer__chunk_builder", None)
-        finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
-        if stats is None or builder is None or finalize is None:
+        if fast_path_refusal(writer, mcap_version()) is not None:
             return None
-        if not hasattr(builder, "record_writer") or not hasattr(builder.record_writer, "_buffer"):
-            return None
-        chunk_size = getattr(writer, "_Writer__chunk_size", None)
-        if not isinstance(chunk_size, int):
-            return None
+        stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        builder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        chunk_size: int = writer._Writer__chunk_size  # type: ignore[attr-defined]
         header = _MESSAGE_HEADER.pack
         counts = stats.channel_message_counts
 
@@ -229,7 +305,7 @@ class LogWriter:
             )
             buffer.write(data)
             if buffer.tell() > chunk_size:  # the writer's own test (__maybe_finalize_chunk)
-                finalize()
+                finalize()  # tests it again and ends the chunk
 
         return add
 
@@ -249,9 +325,12 @@ class LogWriter:
     def metadata(self, name: str, values: dict[str, str]) -> None:
         self._writer.add_metadata(name=name, data=values)
 
-    def attachment(self, name: str, media_type: str, data: bytes) -> None:
+    def attachment(
+        self, name: str, media_type: str, data: bytes, *, create_time_ns: int | None = None
+    ) -> None:
+        """An attachment logged at the run's epoch, created now (or at ``create_time_ns``)."""
         self._writer.add_attachment(
-            create_time=time.time_ns(),
+            create_time=time.time_ns() if create_time_ns is None else create_time_ns,
             log_time=self.epoch_ns,
             name=name,
             media_type=media_type,

@@ -73,6 +73,7 @@ __all__ = [
     "SettingsChanged",
     "VehicleEndpoint",
     "frame_source",
+    "reset_parser",
     "signing_timestamp",
 ]
 
@@ -108,6 +109,21 @@ _ATT_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 _THROTTLE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
 _POS_VEL_IGNORE = 0b111111
 _ACCEL_BITS = 0b1111000000  # AX, AY, AZ ignore bits and FORCE_SET: all must be clear
+
+
+def reset_parser(codec: mavlink.MAVLink) -> None:
+    """Put pymavlink's parser back to its start state, keeping the rest of the codec.
+
+    The endpoint keeps one codec for its life (its signing state, the per-stream
+    timestamps that reject replayed frames, must persist) but parses each datagram on its
+    own. pymavlink has no public reset, so this sets the parser fields its
+    ``MAVLink.__init__`` sets; pyproject.toml bounds pymavlink to the releases a test
+    (tests/test_dependency_pins.py) checks this against.
+    """
+    codec.buf = bytearray()
+    codec.buf_index = 0
+    codec.expected_length = mavlink.HEADER_LEN_V1 + 2
+    codec.have_prefix_error = False
 
 
 def signing_timestamp(unix_s: float) -> int:
@@ -306,10 +322,7 @@ class VehicleEndpoint:
             return 0
         codec = self._codec
         # Each datagram is parsed on its own: a truncated frame never eats the next datagram.
-        codec.buf = bytearray()
-        codec.buf_index = 0
-        codec.expected_length = mavlink.HEADER_LEN_V1 + 2
-        codec.have_prefix_error = False
+        reset_parser(codec)
         try:
             messages = codec.parse_buffer(data) or []
         except Exception as exc:  # the codec should not raise in robust mode; survive anyway
