@@ -1,0 +1,205 @@
+"""LogWriter's fast path against mcap's public ``Writer.add_message``: same bytes, and the
+guard that falls back to ``add_message`` when mcap is not the release it was written for."""
+
+from __future__ import annotations
+
+import io
+import tomllib
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, IndexType, Writer
+from packaging.requirements import Requirement
+from packaging.specifiers import SpecifierSet
+from packaging.version import Version
+
+from uavlink import log as ulog
+from uavlink.log import (
+    MCAP_FAST_PATH_VERSIONS,
+    LogWriter,
+    fast_path_refusal,
+    mcap_version,
+    read_attachments,
+    read_messages,
+    read_metadata,
+)
+from uavlink.messages import State
+
+EPOCH_NS = 1_700_000_000_000_000_000
+CHUNK_SIZE = 2048  # bytes: the sequence below fills many chunks
+PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+
+
+def _write_run(
+    path: Path, *, fast: bool
+) -> tuple[LogWriter, list[tuple[str, int, int, int, bytes]]]:
+    """Write one fixed sequence; return the writer and the messages as (topic, sequence,
+    log time, publish time, data) in the order written."""
+    written: list[tuple[str, int, int, int, bytes]] = []
+    with LogWriter(path, epoch_ns=EPOCH_NS, chunk_size=CHUNK_SIZE, fast=fast) as log:
+        log.metadata("uavlink.run", {"scenario": "byte-identity", "seed": "7"})
+        raw = log.register_channel("vehicle/1/mavlink/down", "mavlink2", metadata={"a": "b"})
+        blob = log.register_channel("blob", "octets")
+        sequences: dict[str, int] = {}
+
+        def note(topic: str, log_time: int, publish_time: int, data: bytes) -> None:
+            seq = sequences.get(topic, 0)
+            sequences[topic] = seq + 1
+            written.append((topic, seq, log_time, publish_time, data))
+
+        for k in range(400):
+            t = 0.02 * k
+            for sysid in (1, 2, 3):
+                topic = f"vehicle/{sysid}/state"
+                state = State(sysid=sysid, seq=k, t=t, p=[1.5 * k, -2.0, sysid], v=[20.0, 0, 0])
+                log.write(topic, state, t)
+                data = ulog.encode(state)
+                note(topic, EPOCH_NS + ulog.sim_time_ns(t), EPOCH_NS + ulog.sim_time_ns(t), data)
+            frame = bytes([0xFD, 9, 0, 0, k % 256, 1, 1]) + bytes(k % 37)
+            # Out of order in log time (earlier than the chunk's first message) now and then,
+            # and a publish time of its own: the chunk's and the file's start times move back.
+            t_raw = t - 0.5 if k % 50 == 7 else t
+            log.write_raw(raw, t_raw, frame, publish_time_ns=123_456 + k)
+            note(
+                "vehicle/1/mavlink/down",
+                EPOCH_NS + ulog.sim_time_ns(t_raw),
+                123_456 + k,
+                frame,
+            )
+            if k == 150:
+                log.flush()  # ends a chunk early, as the recorder does every second
+                log.attachment(
+                    "mavlink/common.xml", "application/xml", b"<mavlink/>" * 50, create_time_ns=42
+                )
+            if k == 151:
+                log.flush()
+                log.flush()  # nothing open: no empty chunk
+            if k % 97 == 0:
+                big = bytes(range(256)) * 12  # larger than a chunk on its own
+                log.write_message(blob, EPOCH_NS + k, EPOCH_NS + k + 1, big)
+                note("blob", EPOCH_NS + k, EPOCH_NS + k + 1, big)
+                log.write_message(blob, EPOCH_NS + k, EPOCH_NS + k, b"")
+                note("blob", EPOCH_NS + k, EPOCH_NS + k, b"")
+        log.metadata("uavlink.end", {"ticks": "400"})
+    return log, written
+
+
+def _read_back(path: Path) -> tuple[list[tuple[str, int, int, int, bytes]], object]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        messages = [
+            (channel.topic, msg.sequence, msg.log_time, msg.publish_time, msg.data)
+            for _, channel, msg in reader.iter_messages(log_time_order=False)
+        ]
+    return messages, summary
+
+
+def test_fast_path_is_used_on_the_installed_mcap(tmp_path: Path) -> None:
+    # Without this, the byte-identity test below could compare the fallback with itself.
+    assert mcap_version() is not None
+    with LogWriter(tmp_path / "a.mcap") as log:
+        assert fast_path_refusal(log._writer, mcap_version()) is None
+        assert log.fast_path
+
+
+def test_fast_path_writes_the_bytes_add_message_writes(tmp_path: Path) -> None:
+    fast_log, written = _write_run(tmp_path / "fast.mcap", fast=True)
+    slow_log, written_slow = _write_run(tmp_path / "slow.mcap", fast=False)
+    assert fast_log.fast_path
+    assert not slow_log.fast_path
+    assert written == written_slow
+
+    fast_bytes = (tmp_path / "fast.mcap").read_bytes()
+    slow_bytes = (tmp_path / "slow.mcap").read_bytes()
+    assert fast_bytes == slow_bytes
+
+    # Both read back, with mcap's own indexed reader, as exactly what was written.
+    messages, summary = _read_back(tmp_path / "fast.mcap")
+    assert _read_back(tmp_path / "slow.mcap")[0] == messages
+    key = lambda m: (m[2], m[0], m[1])  # noqa: E731
+    assert sorted(messages, key=key) == sorted(written, key=key)
+    stats = summary.statistics  # type: ignore[attr-defined]
+    assert stats.message_count == len(written)
+    assert stats.message_start_time == min(m[2] for m in written)
+    assert stats.message_end_time == max(m[2] for m in written)
+    assert stats.chunk_count > 10  # chunk boundaries crossed many times
+    assert stats.attachment_count == 1
+    assert stats.metadata_count == 2
+    chunk_indexes = summary.chunk_indexes  # type: ignore[attr-defined]
+    assert all(ci.message_index_offsets for ci in chunk_indexes)
+
+    # uavlink's tolerant reader agrees, as do metadata and attachments.
+    ours = [(m.topic, m.log_time_ns, m.data) for m in read_messages(tmp_path / "fast.mcap")]
+    assert sorted(ours) == sorted((m[0], m[2], m[4]) for m in written)
+    assert read_metadata(tmp_path / "fast.mcap") == read_metadata(tmp_path / "slow.mcap")
+    (att,) = read_attachments(tmp_path / "fast.mcap")
+    assert att.name == "mavlink/common.xml"
+    assert att.create_time_ns == 42
+
+
+def test_fallback_when_mcap_is_another_release(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _write_run(tmp_path / "fast.mcap", fast=True)
+    low, high = MCAP_FAST_PATH_VERSIONS
+    for version in (high, (low[0], low[1] - 1), (2, 0), None):
+        monkeypatch.setattr(ulog, "mcap_version", lambda v=version: v)
+        log, _ = _write_run(tmp_path / "other.mcap", fast=True)
+        assert not log.fast_path, version
+        assert (tmp_path / "other.mcap").read_bytes() == (tmp_path / "fast.mcap").read_bytes()
+
+
+def _writer(**kwargs: object) -> Writer:
+    writer = Writer(io.BytesIO(), chunk_size=1024, compression=CompressionType.ZSTD, **kwargs)  # type: ignore[arg-type]
+    writer.start()
+    return writer
+
+
+@pytest.mark.parametrize(
+    "name", ["statistics", "chunk_builder", "maybe_finalize_chunk", "chunk_size"]
+)
+def test_refused_without_the_private_state(name: str) -> None:
+    version = mcap_version()
+    assert fast_path_refusal(_writer(), version) is None
+    writer = _writer()
+    setattr(writer, f"_Writer__{name}", None)
+    refusal = fast_path_refusal(writer, version)
+    assert refusal is not None
+    assert name in refusal
+
+
+def test_refused_when_the_private_state_changed_shape() -> None:
+    version = mcap_version()
+    assert fast_path_refusal(object(), version) is not None
+    assert fast_path_refusal(_writer(use_chunking=False), version) is not None
+    assert fast_path_refusal(_writer(index_types=IndexType.CHUNK), version) is not None
+    writer = _writer()
+    writer._Writer__chunk_builder.record_writer._buffer = bytearray()  # type: ignore[attr-defined]
+    assert fast_path_refusal(writer, version) is not None
+    writer = _writer()
+    writer._Writer__statistics.channel_message_counts = {}  # type: ignore[attr-defined]
+    assert fast_path_refusal(writer, version) is not None
+    writer = _writer()
+    writer._Writer__chunk_size = "1024"  # type: ignore[attr-defined]
+    assert fast_path_refusal(writer, version) is not None
+
+
+def _requirement(name: str) -> Requirement:
+    project = tomllib.loads(PYPROJECT.read_text())["project"]
+    (req,) = [r for r in map(Requirement, project["dependencies"]) if r.name == name]
+    return req
+
+
+def test_mcap_pin_is_the_fast_path_range_and_holds_the_installed_release() -> None:
+    (low, high) = MCAP_FAST_PATH_VERSIONS
+    pin = _requirement("mcap").specifier
+    assert pin == SpecifierSet(f">={low[0]}.{low[1]},<{high[0]}.{high[1]}")
+    import mcap
+
+    assert Version(mcap.__version__) in pin
+    # The range is open above: the next minor release is outside it, the newest patch of
+    # the last one inside.
+    assert Version(f"{high[0]}.{high[1]}.0") not in pin
+    assert Version(f"{high[0]}.{high[1] - 1}.99") in pin
