@@ -26,7 +26,8 @@ latency
       adds: oversleep, physics, telemetry, packing, sending, loopback.
     * ``end_to_end``: that arrival − the setpoint's send time. It includes the zero-order
       hold: a setpoint waits for the next control tick (0–20 ms at the default period)
-      by design (DESIGN §7), so its p99 is bounded by the period, not by the vehicle.
+      by design (docs/reference/conventions.md, "Time"), so its p99 is bounded by the
+      period, not by the vehicle.
 
     The < 5 ms p99 target is checked against ``tick_to_telemetry`` and ``intake``.
 cpu

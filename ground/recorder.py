@@ -1,4 +1,4 @@
-"""``uavlink record``: write every sample of a live swarm to one MCAP log (DESIGN §8).
+"""``uavlink record``: write every sample of a live swarm to one MCAP log (docs/logs.md).
 
 Subscribes to ``uavlink/<swarm>/**``. The Zenoh subscriber only enqueues (a Zenoh FIFO
 channel, filled by Zenoh's own threads without the GIL); one writer thread drains it into

@@ -1,7 +1,7 @@
 """``uavlink replay LOG``: republish a recorded run on Zenoh (and its MAVLink on UDP) with the original timing.
 
-Every sample of the log goes out on its Zenoh key (topic = key, DESIGN §8), payload bytes
-unchanged, with the sample's simulation time as its attachment (log time − the run's
+Every sample of the log goes out on its Zenoh key (topic = key, docs/reference/mcap.md),
+payload bytes unchanged, with the sample's simulation time as its attachment (log time − the run's
 ``epoch_ns``), through blocking publishers (nothing is dropped), at the log-time deltas
 divided by ``--rate`` (or as fast as possible with ``--max``). ``--mavlink udp:HOST:PORT``
 also sends every vehicle's recorded ``mavlink/down`` frames to a ground station, so

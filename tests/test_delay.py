@@ -1,4 +1,4 @@
-"""Delay profiles, loss and the sample selection rule (DESIGN §4, §7)."""
+"""Delay profiles, loss and the sample selection rule (docs/delay.md)."""
 
 from __future__ import annotations
 

@@ -51,7 +51,7 @@ def _p_ddot_from_state_rates(state: np.ndarray, inputs: np.ndarray) -> np.ndarra
 @settings(max_examples=300, deadline=None)
 @given(state=states, u=accels)
 def test_forward_of_inverse_is_identity_without_saturation(state: tuple, u: tuple) -> None:
-    """Eq. 7: p̈ = u exactly when no limit binds (DESIGN §4)."""
+    """Eq. 7: p̈ = u exactly when no limit binds (docs/reference/model.md)."""
     s = np.array([state])
     cmd = np.array([u])
     # Only thrust can bind for |u| ≤ 3 m/s² here (steep descents need T < 0): skip those.

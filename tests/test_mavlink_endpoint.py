@@ -232,7 +232,7 @@ def test_set_message_interval_changes_rate() -> None:
 
 
 def test_attitude_reports_applied_inputs() -> None:
-    """ATTITUDE is the attitude of the applied inputs: reading it back as DESIGN §5 says gives
+    """ATTITUDE is the attitude of the applied inputs: reading it back as docs/vehicle.md says gives
     the bank that was commanded."""
     pair = Pair()
     q, thrust = bank_setpoint(pair.sim.state, math.radians(30))

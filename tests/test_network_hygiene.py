@@ -1,5 +1,5 @@
-"""DESIGN §11: every Zenoh session has multicast scouting off and loopback endpoints;
-nothing binds beyond 127.0.0.1 by default."""
+"""Every Zenoh session has multicast scouting off and loopback endpoints; nothing binds
+beyond 127.0.0.1 by default (docs/reference/conventions.md, "Network hygiene")."""
 
 from __future__ import annotations
 

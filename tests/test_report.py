@@ -1,4 +1,5 @@
-"""The report (DESIGN §10) on a hand-made log with known answers, plots, and damaged logs."""
+"""The report (docs/reference/report-json.md) on a hand-made log with known answers, plots,
+and damaged logs."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ __all__ = ["Airframe", "AirframeParams", "airframe_presets", "load_airframe"]
 class Airframe:
     """Aerodynamic and limit parameters shared by all vehicles of a scenario (SI units).
 
-    Drag is the parabolic polar ``D = q̄ S (C_D0 + K C_L²)`` (DESIGN §4); lift is
+    Drag is the parabolic polar ``D = q̄ S (C_D0 + K C_L²)`` (docs/paper-notes.md); lift is
     ``L = q̄ S C_Lα α`` up to ``C_L,max``.
     """
 

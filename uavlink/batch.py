@@ -4,7 +4,7 @@ Per control tick ``k`` (``t_k = k Δt``): every vehicle publishes its state samp
 receiver picks its delayed neighbour samples (:mod:`uavlink.delay`); the control law
 (:mod:`uavlink.control`) gives ``u``; Eqs. 8–10 (:mod:`uavlink.inversion`) give the held
 inputs; RK4 (:mod:`uavlink.dynamics`) advances to ``t_{k+1}``. With a :class:`LogWriter`
-it writes the DESIGN §8 topics this engine can produce.
+it writes the topics of docs/logs.md that this engine can produce.
 """
 
 from __future__ import annotations

@@ -1,4 +1,6 @@
-"""Zenoh sessions (DESIGN §6, §11): explicit config, loopback defaults, the common options.
+"""Zenoh sessions: explicit config, loopback defaults, the common options.
+
+Keys, payloads and the options: docs/reference/zenoh-keys.md.
 
 Every process that opens a session takes ``--swarm``, ``--zenoh-connect``,
 ``--zenoh-listen`` (repeatable), ``--zenoh-mode`` and ``--zenoh-config FILE``. Multicast
@@ -72,7 +74,7 @@ class ZenohOptions:
 def add_zenoh_arguments(
     parser: argparse.ArgumentParser, *, swarm_default: str | None = "default"
 ) -> None:
-    group = parser.add_argument_group("Zenoh (DESIGN §6)")
+    group = parser.add_argument_group("Zenoh (docs/reference/zenoh-keys.md)")
     group.add_argument(
         "--swarm", default=swarm_default, required=swarm_default is None,
         help="swarm name: every key lives under uavlink/<swarm>/ (default %(default)s)",

@@ -1,4 +1,6 @@
-"""The ``uavlink`` console script: one sub-command per process or tool (DESIGN §9).
+"""The ``uavlink`` console script: one sub-command per process or tool.
+
+The reference of every command: docs/reference/cli.md.
 
 Each sub-command lives in its own module exposing ``configure(parser)`` and
 ``run(args) -> int``; only the chosen module is imported, so ``uavlink vehicle`` does

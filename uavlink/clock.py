@@ -1,4 +1,4 @@
-"""Clocks that decide when a process's next control tick happens (DESIGN §7).
+"""Clocks that decide when a process's next control tick happens (docs/vehicle.md).
 
 A process loop is written against :class:`Clock` only::
 

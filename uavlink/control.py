@@ -187,7 +187,8 @@ def formation_law(
     cons = (their_p - neighbours.offsets) - own_rel[recv] + gains.gamma * (neighbours.v - v[recv])
     consensus = _sum_per_receiver(neighbours.consensus[:, None] * cons, recv, n)
 
-    # Eq. 21 (corrected, DESIGN §4): −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
+    # Eq. 21 (corrected, docs/paper-notes.md):
+    # −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
     rel = their_p - p[recv]
     rho = np.maximum(row_norm(rel), _MIN_DISTANCE_M)
     d_ij = (

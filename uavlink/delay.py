@@ -1,12 +1,13 @@
-"""Communication delay and loss per link (DESIGN §4, §7): τ(t) profiles and delay buffers.
+"""Communication delay and loss per link (docs/delay.md): τ(t) profiles and delay buffers.
 
 Randomness is counter-based: every draw is a hash of ``(seed, link, tick)``, so the batch
 engine (all links at once) and a formation agent (only its own incoming links, in its
 own process) draw exactly the same delays and losses, whatever the evaluation order.
 
-Selection rule (DESIGN §4/§7): at tick ``k`` (time ``t_k = k Δt``) a receiver uses the
-newest sample of the sender stamped at or before ``t_k − τ(t_k)`` that was not lost, and
-never one younger than one control period (``s ≤ k − 1``).
+Selection rule (docs/paper-notes.md, "Delay and loss"): at tick ``k`` (time
+``t_k = k Δt``) a receiver uses the newest sample of the sender stamped at or before
+``t_k − τ(t_k)`` that was not lost, and never one younger than one control period
+(``s ≤ k − 1``).
 """
 
 from __future__ import annotations

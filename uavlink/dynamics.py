@@ -1,9 +1,9 @@
 """Point-mass flight model of the paper (Eqs. 1–6): atmosphere, drag, input limits, RK4.
 
 State arrays have shape ``(N, 6)`` with columns ``[x, y, z, V, χ, γ]`` (metres, m/s,
-radians; x north, y east, z up — DESIGN §3). Input arrays have shape ``(N, 3)`` with
-columns ``[φ, L, T]`` (rad, N, N). Everything is vectorised over the leading vehicle axis
-and pure: functions take state and parameters and return new arrays.
+radians; x north, y east, z up — docs/reference/conventions.md). Input arrays have shape
+``(N, 3)`` with columns ``[φ, L, T]`` (rad, N, N). Everything is vectorised over the
+leading vehicle axis and pure: functions take state and parameters and return new arrays.
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def step(
 
     Eqs. 1–6 are integrated in their Cartesian form: with ``v = V e_V``, Eqs. 4–6 are
     exactly ``v̇ = (T − D)/m e_V + (L/m)(sin φ e_χ + cos φ e_γ) − g ẑ`` (the derivative of
-    Eqs. 1–3, DESIGN §4), where the wind axes come from ``v`` itself with square roots
+    Eqs. 1–3, docs/paper-notes.md), where the wind axes come from ``v`` itself with square roots
     instead of trigonometric functions — the latter dominated the cost. Bank is measured
     about ``e_V`` from the vertical plane, as in Eqs. 5–6; a test checks this right-hand
     side against :func:`derivative`. ``(6, N)`` rows keep the arrays contiguous.

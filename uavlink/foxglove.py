@@ -1,8 +1,8 @@
-"""Foxglove channels of a log (DESIGN §8) and decoded per-message MAVLink JSON channels.
+"""Foxglove channels of a log (docs/foxglove.md) and decoded per-message MAVLink JSON channels.
 
-Pure builders turn vehicle states (model frame: x north, y east, z up, DESIGN §3) into
-Foxglove's own message types, in ENU (x east, y north, z up) with timestamps
-``{sec, nsec}`` taken from the log time:
+Pure builders turn vehicle states (model frame: x north, y east, z up,
+docs/reference/conventions.md) into Foxglove's own message types, in ENU (x east, y north,
+z up) with timestamps ``{sec, nsec}`` taken from the log time:
 
 - ``foxglove.FrameTransforms`` on ``uavlink/<swarm>/foxglove/tf``: ``world`` → ``uav<id>``
   per vehicle (ENU translation; body attitude from heading χ, flight-path angle γ and,
@@ -161,9 +161,10 @@ _SQRT_HALF = math.sqrt(0.5)
 def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, float, float, float]:
     """Body (x forward, y left, z up) → ENU attitude as Foxglove's ``(x, y, z, w)``.
 
-    The aircraft's attitude in NED is yaw χ, pitch γ, roll φ (the wind axes, DESIGN §3);
-    this re-expresses it between the ENU world and a forward-left-up body frame. Scalar
-    quaternion maths (:mod:`uavlink.single`): it runs for every vehicle of every frame.
+    The aircraft's attitude in NED is yaw χ, pitch γ, roll φ (the wind axes,
+    docs/reference/conventions.md); this re-expresses it between the ENU world and a
+    forward-left-up body frame. Scalar quaternion maths (:mod:`uavlink.single`): it runs for
+    every vehicle of every frame.
     """
     w, x, y, z = single.wind_quaternion(chi, gamma, phi)
     # q_ENU_NED ⊗ q ⊗ q_FRD_FLU with q_ENU_NED = (0, s, s, 0), s = √½, and q_FRD_FLU =

@@ -1,4 +1,6 @@
-"""Frames and rotations: wind axes, NED/ENU, Euler angles and quaternions (DESIGN §3).
+"""Frames and rotations: wind axes, NED/ENU, Euler angles and quaternions.
+
+The frames and their conventions: docs/reference/conventions.md.
 
 Quaternions are ``(w, x, y, z)`` arrays of shape ``(N, 4)`` (MAVLink's order) rotating
 body vectors into the local NED frame. The model frame is x north, y east, z up; NED is
@@ -31,7 +33,7 @@ def wrap_angle(angle: FloatArray | float) -> FloatArray:
 
 
 def wind_axes(chi: FloatArray, gamma: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Unit vectors ``e_V, e_χ, e_γ`` (each ``(N, 3)``, model frame), DESIGN §4.
+    """Unit vectors ``e_V, e_χ, e_γ`` (each ``(N, 3)``, model frame; docs/reference/conventions.md).
 
     ``e_V`` is along the velocity, ``e_χ`` horizontal to its right (χ grows toward it) and
     ``e_γ`` completes the triad upward (γ grows toward it).

@@ -2,9 +2,10 @@
 
 The agent turns a commanded acceleration ``u`` (Eq. 7, ``p̈ = u``) into the inputs
 ``[φ, L, T]`` of Eqs. 1–6, and those into a MAVLink ``SET_ATTITUDE_TARGET`` (body
-quaternion + normalised thrust); the vehicle runs the mapping backwards (DESIGN §5).
+quaternion + normalised thrust); the vehicle runs the mapping backwards (docs/vehicle.md,
+"Setpoints").
 
-Eqs. 8–10 are evaluated in the atan2/hypot form of DESIGN §4: with ``a = u + g ẑ``,
+Eqs. 8–10 are evaluated in the atan2/hypot form (docs/paper-notes.md): with ``a = u + g ẑ``,
 ``T = m a·e_V + D``, ``φ = atan2(a·e_χ, a·e_γ)``, ``L = m hypot(a·e_χ, a·e_γ)``. The
 paper's arctan/cos form divides by ``cos φ`` and loses the sign of the lift; this form
 is the same where both are defined (docs/paper-notes.md, "Eqs. 8–10").
@@ -232,7 +233,8 @@ def bank_and_aoa(
 def inputs_from_attitude_setpoint(
     state: FloatArray, q: FloatArray, thrust_fraction: FloatArray, airframe: Airframe
 ) -> FloatArray:
-    """The vehicle's side of DESIGN §5: (``q``, thrust ∈ [0, 1]) → ``[φ, L, T]`` (unclamped φ)."""
+    """The vehicle's side of the setpoint mapping (docs/vehicle.md, "Setpoints"):
+    (``q``, thrust ∈ [0, 1]) → ``[φ, L, T]`` (unclamped φ)."""
     phi, alpha = bank_and_aoa(q, state[:, CHI], state[:, GAMMA])
     lift = lift_from_aoa(alpha, state[:, Z], state[:, V], airframe)
     thrust = (

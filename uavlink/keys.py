@@ -1,4 +1,4 @@
-"""Zenoh key expressions of DESIGN §6 (also the MCAP topic names, DESIGN §8). Pure strings."""
+"""Zenoh key expressions (docs/reference/zenoh-keys.md), also the MCAP topic names. Pure strings."""
 
 from __future__ import annotations
 

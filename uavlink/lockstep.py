@@ -1,4 +1,4 @@
-"""Lockstep and real-time clocks over Zenoh (DESIGN §7).
+"""Lockstep and real-time clocks over Zenoh (docs/swarm.md, "One lockstep tick").
 
 Protocol, all under ``uavlink/<swarm>/``:
 

@@ -1,4 +1,4 @@
-"""MCAP logs (DESIGN §8): a writer for JSON/raw channels with schemas, and a tolerant reader.
+"""MCAP logs (docs/logs.md): a writer for JSON/raw channels with schemas, and a tolerant reader.
 
 Topic = Zenoh key; ``log_time`` = run epoch + simulation time (ns); JSON channels use
 ``message_encoding: json`` with ``jsonschema`` schemas named ``uavlink.<Type>``. Files are

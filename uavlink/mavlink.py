@@ -1,4 +1,4 @@
-"""Sans-IO MAVLink 2 endpoint of a SITL vehicle (DESIGN §5): bytes and time in, events and
+"""Sans-IO MAVLink 2 endpoint of a SITL vehicle (docs/vehicle.md): bytes and time in, events and
 frames out, over pymavlink's codec (``MAVLink(file=None)``, ``parse_buffer``, ``pack``).
 
 The endpoint owns the protocol side of the vehicle: arming and mode state, parameters
@@ -14,7 +14,7 @@ socket or a clock. The caller (``vehicles/vehicle.py``)
 - applies the events of :meth:`VehicleEndpoint.next_events` (setpoints, mode and arming
   changes, settings changes) to its simulation.
 
-Errors come in two families (STYLE.md): the caller's misuse raises; a peer's bad bytes
+Errors come in two families: the caller's misuse raises; a peer's bad bytes
 never do — they are counted in :class:`Counters`, reported in SYS_STATUS and warned about
 at most once per :data:`WARNING_INTERVAL_S` per kind.
 """

@@ -1,5 +1,5 @@
 """COMMAND_LONG / COMMAND_INT handling of the vehicle endpoint: every command is answered by
-exactly one COMMAND_ACK (DESIGN §5); unknown commands get MAV_RESULT_UNSUPPORTED.
+exactly one COMMAND_ACK (docs/vehicle.md); unknown commands get MAV_RESULT_UNSUPPORTED.
 
 The command/ACK "state table" is one state deep: a command is decided when it arrives
 (no IN_PROGRESS), so :data:`COMMANDS` — command id → handler — is the whole table.

@@ -1,4 +1,4 @@
-"""The vehicle's settings and their MAVLink parameter table (PARAM_* protocol, DESIGN §5).
+"""The vehicle's settings and their MAVLink parameter table (PARAM_* protocol, docs/vehicle.md).
 
 :class:`VehicleSettings` is the frozen record of everything a ground station may read or
 change: the airframe (every :class:`~uavlink.airframe.Airframe` field), the home

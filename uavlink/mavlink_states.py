@@ -1,5 +1,5 @@
 """Explicit state tables of the vehicle endpoint: arming, flight modes, parameter and mission
-transactions, and the custom-mode numbers on the wire (DESIGN §5, docs/vehicle.md).
+transactions, and the custom-mode numbers on the wire (docs/vehicle.md).
 
 Each table is a plain ``dict[(state, event)] -> (next state, result)`` so that tests can
 walk every pair and the docs can print it. A pair missing from a table is a programming

@@ -1,10 +1,11 @@
 """Telemetry messages of the vehicle endpoint: vehicle state → pymavlink message objects.
 
 Pure functions of a :class:`Telemetry` snapshot and the settings; the endpoint packs and
-schedules them. Frames follow DESIGN §3: MAVLink NED is ``(x, y, −z)`` of the model frame;
-ATTITUDE is the body attitude that the applied inputs ``[φ, L, T]`` imply through
-:func:`uavlink.inversion.attitude_setpoint` (wind axes pitched up by the angle of attack),
-so a client reading ATTITUDE and the inverse mapping of DESIGN §5 gets the inputs back.
+schedules them. Frames follow docs/reference/conventions.md: MAVLink NED is ``(x, y, −z)``
+of the model frame; ATTITUDE is the body attitude that the applied inputs ``[φ, L, T]``
+imply through :func:`uavlink.inversion.attitude_setpoint` (wind axes pitched up by the
+angle of attack), so a client reading ATTITUDE and the inverse mapping of docs/vehicle.md
+("Setpoints") gets the inputs back.
 The maths is the scalar one-vehicle form of the core (:mod:`uavlink.single`).
 """
 

@@ -1,4 +1,6 @@
-"""Payload types of the Zenoh keys and MCAP channels (DESIGN §6, §8), with schema and codec.
+"""Payload types of the Zenoh keys and MCAP channels, with schema and codec.
+
+The keys, and each type's fields with their units: docs/reference/zenoh-keys.md.
 
 Each payload is a msgspec Struct; :func:`json_schema` gives the JSON Schema that goes into
 MCAP (schema name ``uavlink.<Type>``), :func:`encode`/:func:`decode` the UTF-8 JSON wire
@@ -57,7 +59,10 @@ Offsets = Annotated[dict[SysIdKey, Vec3], Meta(max_length=MAX_VEHICLE_ID)]
 
 
 class State(msgspec.Struct, kw_only=True):
-    """``vehicle/<id>/state``: the state agents exchange (model frame, DESIGN §3)."""
+    """``vehicle/<id>/state``: the state agents exchange, in the model frame.
+
+    Frames and units: docs/reference/conventions.md.
+    """
 
     sysid: SysId
     seq: Count

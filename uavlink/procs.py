@@ -1,4 +1,4 @@
-"""Child processes and loopback ports for launchers and tests (DESIGN §11).
+"""Child processes and loopback ports for launchers and tests (loopback only).
 
 Children start in their own process group with stderr captured to a file, so a launcher
 can stop a whole subtree (SIGINT, then SIGTERM, then SIGKILL) and show what a failed

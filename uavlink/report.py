@@ -1,4 +1,7 @@
-"""Run metrics (DESIGN §10) and the paper's figures, computed from an MCAP log alone."""
+"""Run metrics and the paper's figures, computed from an MCAP log alone.
+
+The report's JSON keys: docs/reference/report-json.md.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ from uavlink.messages import Control, FormationCommand, Obstacles, State, Status
 __all__ = ["SETTLE_THRESHOLD_M", "RunData", "compute_report", "load_run", "write_plots"]
 
 FloatArray = NDArray[np.float64]
-SETTLE_THRESHOLD_M = 1.0  # DESIGN §10: settled once the shape error stays below 1 m
+SETTLE_THRESHOLD_M = 1.0  # docs/logs.md: settled once the shape error stays below 1 m
 WARNING_EXAMPLES = 5  # undecodable messages quoted in the warnings (the rest are counted)
 INVALID_PREFIX = "_invalid/"  # ground.recorder.INVALID_PREFIX: payloads kept raw
 
@@ -209,7 +212,7 @@ def _settle_time(run: RunData, shape: FloatArray, idx: int) -> float | None:
 
 
 def compute_report(run: RunData) -> dict[str, Any]:
-    """The DESIGN §10 report of a run (plus ``warnings``)."""
+    """The report of a run (docs/reference/report-json.md) (plus ``warnings``)."""
     shape, tracking, _ = _errors(run)
     final_v = np.linalg.norm(run.v[-1], axis=1)
     pairs = {}

@@ -136,7 +136,10 @@ class Scenario:
         return np.array(rows, dtype=np.float64)
 
     def formation_offsets(self, name: str) -> FloatArray:
-        """``(N, 3)`` offsets ``d_i`` of formation ``name`` in the model frame (DESIGN §4)."""
+        """``(N, 3)`` offsets ``d_i`` of formation ``name`` in the model frame.
+
+        Rotated from the formation frame as docs/paper-notes.md, "Formations", says.
+        """
         rot = formation_frame(np.asarray(self.v0_mps))
         local = np.array([self.formations[name].offsets_m[i] for i in self.vehicle_ids])
         return np.asarray(local @ rot.T)
@@ -331,7 +334,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     if abs(period * 1000 - round(period * 1000)) > 1e-9 or round(period * 1000) < 1:
         raise r.fail(
             "control_period_s",
-            f"must be a whole number of milliseconds (DESIGN §3), got {period:g}",
+            f"must be a whole number of milliseconds, got {period:g}",
         )
     duration = r.number(data, "duration_s", positive=True)
     if duration < period:

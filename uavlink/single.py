@@ -402,7 +402,7 @@ def invert_from_trig(
     return Inversion(inputs, flags, _acceleration(e_v, e_chi, e_gamma, inputs, drag_n, m))
 
 
-# --- attitude setpoint mapping (DESIGN §5) ---------------------------------------------------
+# --- attitude setpoint mapping (docs/vehicle.md) ---------------------------------------------
 
 
 def wrap_angle(angle: float) -> float:
@@ -503,7 +503,8 @@ def bank_and_aoa(q: Sequence[float], chi: float, gamma: float) -> tuple[float, f
 def inputs_from_attitude_setpoint(
     state: Sequence[float], q: Sequence[float], thrust_fraction: float, airframe: AirframeParams
 ) -> Inputs:
-    """The vehicle's side of DESIGN §5: (``q``, thrust ∈ [0, 1]) → ``(φ, L, T)`` (unclamped φ)."""
+    """The vehicle's side of the setpoint mapping (docs/vehicle.md, "Setpoints"):
+    (``q``, thrust ∈ [0, 1]) → ``(φ, L, T)`` (unclamped φ)."""
     phi, alpha = bank_and_aoa(q, state[4], state[5])
     lift = lift_from_aoa(alpha, state[2], state[3], airframe)
     return phi, lift, _clip(thrust_fraction, 0.0, 1.0) * airframe.thrust_max_n

@@ -1,12 +1,12 @@
 """Thin single-vehicle simulation shell: state, held inputs, the CRUISE autopilot, the
-setpoint mapping of DESIGN §5 — all maths delegated to :mod:`uavlink.single`, the scalar
-(one-vehicle) form of :mod:`uavlink.dynamics` and :mod:`uavlink.inversion` (the vectorised
+setpoint mapping of docs/vehicle.md — all maths delegated to :mod:`uavlink.single`, the
+scalar (one-vehicle) form of :mod:`uavlink.dynamics` and :mod:`uavlink.inversion` (the vectorised
 core costs ~0.4 ms per call at N = 1 in numpy overhead; the scalar kernels ~10–30 µs).
 
 Per control tick the vehicle loop calls :meth:`VehicleSim.handle` for the endpoint's events,
 :meth:`VehicleSim.advance` over the period, and :meth:`VehicleSim.update_control` to decide
-the inputs held over the next period (zero-order hold, DESIGN §7: the interval from t_k to
-t_k+1 flies the setpoint computed from t_k telemetry).
+the inputs held over the next period (zero-order hold, docs/reference/conventions.md: the
+interval from t_k to t_k+1 flies the setpoint computed from t_k telemetry).
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ class VehicleSim:
         if isinstance(event, AttitudeSetpoint):
             if event.thrust is not None:
                 self._thrust_fraction = event.thrust
-            # DESIGN §5: q relative to the current wind axes -> φ, α -> L; thrust × T_max.
+            # docs/vehicle.md: q relative to the current wind axes -> φ, α -> L; thrust × T_max.
             self._attitude_inputs = inputs_from_attitude_setpoint(
                 self.state, event.q, self._thrust_fraction, self.airframe
             )

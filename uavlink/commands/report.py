@@ -15,7 +15,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "log", metavar="LOG", help="an MCAP log written by uavlink run or uavlink record"
     )
-    parser.add_argument("--json", action="store_true", help="print the DESIGN §10 report as JSON")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print the metrics as one JSON object (docs/reference/report-json.md)",
+    )
     parser.add_argument("--plots", metavar="DIR", help="write the paper's figures as PNG into DIR")
 
 

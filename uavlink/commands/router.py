@@ -1,4 +1,4 @@
-"""``uavlink router``: a Zenoh router (in Python) that joins processes and machines (DESIGN §6)."""
+"""``uavlink router``: a Zenoh router (in Python) that joins processes and machines."""
 
 from __future__ import annotations
 
