@@ -1,4 +1,4 @@
-"""Every command shown in README.md and docs/*.md works as documented (issue 9).
+"""Every command shown in README.md and docs/**/*.md works as documented (issue 9).
 
 The commands are parsed out of the markdown code blocks (lines starting with ``uavlink ``
 or ``python -m ``), so a newly documented command is covered without touching this file;
@@ -44,7 +44,7 @@ from uavlink.procs import free_tcp_port, free_udp_base
 from uavlink.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
-DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+DOCS = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]  # docs/reference/ too
 SCENARIO_FILE = REPO / "uavlink" / "scenarios" / "paper-fig3.toml"
 
 # documented lines that are not uavlink commands to run here, and why
