@@ -7,6 +7,7 @@
 - docs/reference/cli.md names exactly the commands, sub-commands, options and exit
   statuses that ``uavlink COMMAND --help`` lists.
 - docs/reference/report-json.md shows exactly the keys that the report has.
+- docs/reference/zenoh-keys.md lists every key kind and every field of every payload type.
 """
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ import re
 import subprocess
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from uavlink.cli import COMMANDS, main
-from uavlink.messages import FormationCommand
+from uavlink.keys import KIND_TYPES
+from uavlink.messages import PAYLOAD_TYPES, FormationCommand, LinkSample
 from uavlink.report import RunData, compute_report
 
 REPO = Path(__file__).resolve().parents[1]
@@ -292,3 +295,20 @@ def test_report_json_reference_has_exactly_the_report_keys() -> None:
     explained = {key for cell in first_cells for key in re.findall(r"`([^`]+)`", cell)}
     keys = set(report) - {"final"} | {f"final.{k}" for k in final}
     assert keys <= explained, f"keys without a line in the table: {sorted(keys - explained)}"
+
+
+# -- docs/reference/zenoh-keys.md against uavlink.keys and uavlink.messages ---------------
+
+
+def test_zenoh_reference_lists_every_key_kind_and_every_payload_field() -> None:
+    text = (REPO / "docs" / "reference" / "zenoh-keys.md").read_text(encoding="utf-8")
+    first_cells = re.findall(r"^\| `([^`]+)`", text, re.M)
+    documented_keys = {c.removeprefix("vehicle/<id>/") for c in first_cells}
+    assert set(KIND_TYPES) | {"lockstep/<role>/<id>"} <= documented_keys
+    rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| `(\w+)` \| (.*) \|$", text, re.M)}
+    for payload_type in (*PAYLOAD_TYPES, LinkSample):
+        name = payload_type.__name__
+        assert name in rows, f"no row for payload type {name}"
+        named = set(re.findall(r"`(\w+)`", rows[name]))
+        missing = {f.name for f in msgspec.structs.fields(payload_type)} - named
+        assert not missing, f"{name}: fields not documented: {sorted(missing)}"
