@@ -1,4 +1,4 @@
-"""Clocks that decide when a process's next control tick happens (docs/vehicle.md).
+"""Clocks that decide when a process's next control tick happens (docs/vehicle.md, "Main loop and clocks").
 
 A process loop is written against :class:`Clock` only::
 

@@ -1,4 +1,7 @@
-"""Child processes and loopback ports for launchers and tests (loopback only).
+"""Child processes and loopback ports for launchers and tests.
+
+Ports are free ports on 127.0.0.1, fresh for every run and test
+(docs/reference/conventions.md, "Network hygiene").
 
 Children start in their own process group with stderr captured to a file, so a launcher
 can stop a whole subtree (SIGINT, then SIGTERM, then SIGKILL) and show what a failed

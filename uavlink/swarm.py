@@ -242,7 +242,8 @@ def run_swarm(
             raise SwarmError(
                 f"the swarm did not start: {state}:\n{recorder.tail()}\nprocess logs: {proc_dir}"
             )
-        # Real time: nobody waits for anybody beyond a tick's wall budget (docs/swarm.md).
+        # Real time: nobody waits for anybody beyond a tick's wall budget
+        # (docs/swarm.md, "Real time").
         tick_wall_s = scenario.period_ms / 1000.0 / options.speed
         clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
         tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []

@@ -646,7 +646,7 @@ class Agent:
                 break
             with self.lock:
                 needed = core.plan(k)
-                if not cfg.realtime:  # lockstep: wait for the samples by timestamp (docs/swarm.md)
+                if not cfg.realtime:  # lockstep: wait for the samples by timestamp
                     self._wait_samples(core, needed, stop)
                 result = core.step(k, p, v)
             if result is not None:

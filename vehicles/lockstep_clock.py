@@ -1,4 +1,6 @@
-"""The vehicle loop's clock in a lockstep swarm (docs/swarm.md), over :mod:`uavlink.lockstep`.
+"""The vehicle loop's clock in a lockstep swarm, over :mod:`uavlink.lockstep`.
+
+The protocol: docs/swarm.md, "One lockstep tick".
 
 ``time_until(t_{k+1})`` answers "not yet" until the swarm clock has granted tick k and,
 while the vehicle is in OFFBOARD, until the agent's setpoint for t_k (SET_ATTITUDE_TARGET

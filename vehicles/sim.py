@@ -1,7 +1,8 @@
 """Thin single-vehicle simulation shell: state, held inputs, the CRUISE autopilot, the
 setpoint mapping of docs/vehicle.md — all maths delegated to :mod:`uavlink.single`, the
-scalar (one-vehicle) form of :mod:`uavlink.dynamics` and :mod:`uavlink.inversion` (the vectorised
-core costs ~0.4 ms per call at N = 1 in numpy overhead; the scalar kernels ~10–30 µs).
+scalar (one-vehicle) form of :mod:`uavlink.dynamics` and :mod:`uavlink.inversion` (the
+vectorised core costs ~0.4 ms per call at N = 1 in numpy overhead; the scalar kernels
+~10–30 µs).
 
 Per control tick the vehicle loop calls :meth:`VehicleSim.handle` for the endpoint's events,
 :meth:`VehicleSim.advance` over the period, and :meth:`VehicleSim.update_control` to decide

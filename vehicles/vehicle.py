@@ -3,7 +3,8 @@
 Wires the sans-IO endpoint (:mod:`uavlink.mavlink`), the simulation shell
 (:mod:`vehicles.sim`) and a clock (:mod:`uavlink.clock`) to a UDP socket on loopback. The
 loop is ``serve I/O until the clock says the next tick is due → advance physics → endpoint
-tick → send``; a lockstep clock can drive it unchanged (docs/swarm.md). See docs/vehicle.md.
+tick → send``; a lockstep clock can drive it unchanged (docs/swarm.md, "One lockstep tick").
+See docs/vehicle.md.
 """
 
 from __future__ import annotations
