@@ -1,4 +1,6 @@
-"""Clocks that decide when a process's next control tick happens (docs/vehicle.md, "Main loop and clocks").
+"""Clocks that decide when a process's next control tick happens.
+
+How the vehicle loop uses them: docs/vehicle.md, "Main loop and clocks".
 
 A process loop is written against :class:`Clock` only::
 
