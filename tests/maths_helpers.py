@@ -25,3 +25,13 @@ def fit_slope(samples: list[tuple[float, float]]) -> float:
     cov = sum((x - mx) * (y - my) for x, y in samples)
     var = sum((x - mx) ** 2 for x, _ in samples)
     return cov / var
+
+
+def earliest_margin(samples: list[tuple[float, float]], speed: float, launched: float) -> float:
+    """How much later than the earliest a paced sender can have sent them, the smallest over
+    ``(log time, receive time)`` samples: a sender that starts at ``launched`` (wall time) and
+    paces at ``speed`` sends sample i no earlier than ``launched + (x_i - x_0) / speed``, and a
+    receiver gets it later still. Negative means a sample came early: the pace was too fast.
+    Unlike a fit, late deliveries (a starved receiver catching up) cannot make it fail."""
+    x0 = min(x for x, _ in samples)
+    return min(y - (launched + (x - x0) / speed) for x, y in samples)

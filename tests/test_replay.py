@@ -26,7 +26,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from maths_helpers import fit_slope
+from maths_helpers import earliest_margin, fit_slope
 from mcap.reader import make_reader
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
@@ -313,7 +313,9 @@ def test_rerecorded_replay_has_the_same_state_payloads_in_order(
     while not any(r.ok is not None for r in client.liveliness().get(token, timeout=1.0)):
         assert time.monotonic() < deadline and recorder.proc.poll() is None, recorder.output()
         time.sleep(0.1)
-    replay = procs("replay", *_replay_args(swarm_log, router, swarm, "--speed", "20"))
+    speed = 5.0
+    launched = time.time()  # the recorder's publish_time is wall-clock receive time
+    replay = procs("replay", *_replay_args(swarm_log, router, swarm, "--speed", str(speed)))
     assert replay.wait(60) == 0, replay.output()
     time.sleep(0.5)
     assert recorder.stop() == 0, recorder.output()
@@ -332,20 +334,23 @@ def test_rerecorded_replay_has_the_same_state_payloads_in_order(
     assert per_vehicle(again, "state") == states  # payloads, order and simulation times
     assert per_vehicle(again, "mavlink/down") == per_vehicle(original, "mavlink/down")
     assert Counter(s for s, _, _ in again) == Counter(s for s, _, _ in original)
-    # Paced at 20x: the recorder's receive time advances 1/20 s per second of the log. A fit
-    # over all 903 samples, not the first-to-last span, which shrinks by however late the
-    # first delivery was (CI once saw 0.283 s for 0.300 s). Deliveries jitter by ±10 ms over
-    # a 0.3 s run; with both cores busy elsewhere fits of 0.044-0.048 were seen, and with one
-    # core taken 0.080 (the replay fell behind: it may be late, never early). Real time would
-    # give 1.0; --max, at hundreds of times real time, under 0.01.
+    # Paced at 5x: never early (no sample before the pace allows, counted from the replay's
+    # launch: late deliveries cannot fail this), and the recorder's receive time advances
+    # about 1/5 s per second of the log. The fit is over all 903 samples, not a first-to-last
+    # span, but the recorder stamps a sample when its writer drains it: a writer starved at
+    # the start and catching up later compresses the fit (0.037 was seen for 0.05 at 20x under
+    # two CPU hogs). At 5x the run spans 0.6 s, so such a late start moves the fit little.
+    # The upper bound allows a replay that falls behind under load (0.080 at 20x, one core
+    # taken); real time would give 1.0, --max at hundreds of times real time under 0.01.
     received = [
         (m.log_time_ns / 1e9, m.publish_time_ns / 1e9)
         for m in read_messages(copy)
         if m.topic.endswith("/state")
     ]
     assert len(received) == 903
+    assert earliest_margin(received, speed, launched) >= -0.002  # clock granularity
     slope = fit_slope(received)
-    assert 0.75 / 20 <= slope <= 3.0 / 20, slope
+    assert 0.75 / speed <= slope <= 3.0 / speed, slope
     assert "replayed" in replay.stdout() and "stopped: end of the log" in replay.stdout()
 
 
@@ -441,6 +446,7 @@ def test_pymavlink_listener_sees_every_vehicle_at_the_scaled_rate(
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
     try:
         rate = 4.0
+        launched = time.monotonic()
         proc = procs("replay", *_replay_args(swarm_log, router, _swarm_name(), "--speed", str(rate), "--mavlink", f"udp:127.0.0.1:{port}"))  # fmt: skip
         got: Counter[tuple[int, str]] = Counter()
         arrivals: list[float] = []
@@ -468,8 +474,10 @@ def test_pymavlink_listener_sees_every_vehicle_at_the_scaled_rate(
     assert got == in_log  # every recorded frame arrived, nothing else
     # at the log's rate scaled by --rate: arrival time advances 1/rate s per second of the log
     assert len(arrivals) == len(lpn_times)
-    slope = fit_slope([(t / 1e9, a) for t, a in zip(lpn_times, arrivals, strict=True)])
-    assert 0.85 / rate <= slope <= 1.5 / rate, slope
+    paced = [(t / 1e9, a) for t, a in zip(lpn_times, arrivals, strict=True)]
+    assert earliest_margin(paced, rate, launched) >= -0.002  # never early (clock granularity)
+    slope = fit_slope(paced)  # a starved reader catching up compresses it a little
+    assert 0.75 / rate <= slope <= 1.5 / rate, slope
 
 
 # -- damaged input ----------------------------------------------------------------------------
