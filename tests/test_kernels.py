@@ -205,4 +205,54 @@ def test_cache_folder_follows_uavlink_cache_dir(
     monkeypatch.setenv("UAVLINK_CACHE_DIR", str(tmp_path))
     folder = Path(kernels._cache_dir())
     assert folder.parent == tmp_path
-    assert folder.name == Path(kernels.CACHE_DIR).name  # same sources, same version folder
+    assert folder.name == Path(kernels.cache_dir()).name  # same sources, same version folder
+
+
+_IMPORT_THEN_USE = """
+import os, sys, numba
+before = numba.config.CACHE_DIR
+import uavlink.kernels as k
+assert numba.config.CACHE_DIR == before, ("import set numba's CACHE_DIR", numba.config.CACHE_DIR)
+assert sorted(os.listdir(sys.argv[1])) == ["numba-old"], os.listdir(sys.argv[1])
+if sys.argv[2] == "use":
+    import numpy as np
+    state = np.array([[0.0, 0.0, 3000.0, 120.0, 0.1, 0.0]])
+    vel, trig = np.zeros((1, 3)), np.zeros((1, 4))
+    k.velocities(state, vel, trig)
+    assert vel[0, 0] > 0.0
+    assert numba.config.CACHE_DIR == before, ("first use left numba's CACHE_DIR set",)
+    print(k.cache_dir())
+"""
+
+
+def _run_kernels_subprocess(tmp_path: Path, mode: str) -> tuple[Path, str]:
+    import subprocess
+    import sys
+
+    base = tmp_path / "cache"
+    stale = base / "numba-old"
+    (stale / "x").mkdir(parents=True)
+    week_ago = time.time() - 8 * 86400
+    os.utime(stale, (week_ago, week_ago))
+    env = dict(os.environ, UAVLINK_CACHE_DIR=str(base), XDG_CACHE_HOME=str(tmp_path / "xdg"))
+    env.pop("NUMBA_CACHE_DIR", None)
+    done = subprocess.run(
+        [sys.executable, "-c", _IMPORT_THEN_USE, str(base), mode],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return base, done.stdout.strip()
+
+
+def test_importing_kernels_touches_no_files_and_no_numba_config(tmp_path: Path) -> None:
+    base, _ = _run_kernels_subprocess(tmp_path, "import")
+    assert sorted(p.name for p in base.iterdir()) == ["numba-old"]  # not pruned, nothing made
+    assert not (tmp_path / "xdg").exists()
+
+
+@pytest.mark.slow
+def test_first_use_makes_this_versions_cache_and_prunes_stale_ones(tmp_path: Path) -> None:
+    base, folder = _run_kernels_subprocess(tmp_path, "use")
+    assert Path(folder).parent == base
+    assert [p.name for p in base.iterdir()] == [Path(folder).name]  # the stale one is gone
+    assert any(Path(folder).glob("*/kernels._velocities-*.nbi"))  # numba cached there

@@ -14,8 +14,10 @@ loop (numba, parallel over vehicles on every core) evaluates, per vehicle:
    Python, compiled here unchanged (they are registered with numba below, so there is
    one copy of that maths for the vehicle and the batch engine).
 
-Importing this module imports numba (~0.4 s) and the first call compiles (~10 s, then
-cached next to the module). The batch engine imports it when it starts.
+Importing this module imports numba (~0.4 s) and touches nothing else: no file is read or
+written and numba's configuration is left alone. The first call of a kernel sets up the
+cache (:func:`cache_dir`, :func:`_enable_caching`) and compiles (~10 s, then cached). The
+batch engine imports it when it starts.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import collections
 import hashlib
 import math
 import os
+import threading
+from functools import cache
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
@@ -38,11 +42,11 @@ from uavlink.control import _MIN_DISTANCE_M, Gains
 from uavlink.inversion import Saturation
 
 __all__ = [
-    "CACHE_DIR",
     "LawConstants",
     "LawInputs",
     "TickOutputs",
     "airframe_constants",
+    "cache_dir",
     "control_tick",
     "is_cached",
     "vehicle_law",
@@ -63,14 +67,20 @@ for _fn in (
 _ACCEL_NORM = int(Saturation.ACCEL_NORM)
 
 
-def _cache_dir() -> str:
+@cache
+def cache_dir() -> str:
     """Where compiled code is cached: one folder per version of the compiled sources.
 
     numba keys its cache on this file alone, so a change to :mod:`uavlink.single` (whose
     functions are compiled into these kernels) would leave stale machine code in use;
     hashing every source that is compiled in avoids that. ``UAVLINK_CACHE_DIR`` overrides
-    the base folder (default ``$XDG_CACHE_HOME/uavlink`` or ``~/.cache/uavlink``).
+    the base folder (default ``$XDG_CACHE_HOME/uavlink`` or ``~/.cache/uavlink``). Computed
+    on first call (it reads the sources), then fixed for the process.
     """
+    return _cache_dir()
+
+
+def _cache_dir() -> str:
     here = Path(__file__).parent
     digest = hashlib.sha256(numba.__version__.encode())
     for name in ("kernels.py", "single.py", "dynamics.py", "inversion.py", "control.py"):
@@ -81,7 +91,6 @@ def _cache_dir() -> str:
     return os.path.join(base, f"numba-{digest.hexdigest()[:16]}")
 
 
-CACHE_DIR = _cache_dir()
 _STALE_AFTER_S = 7 * 86400.0
 
 
@@ -100,21 +109,38 @@ def _prune_stale_caches(keep: str) -> None:
             continue
 
 
-if not os.path.isdir(CACHE_DIR):  # a new version: the first run compiles anyway
-    _prune_stale_caches(CACHE_DIR)
-
-
 def is_cached() -> bool:
     """Whether :func:`control_tick` has compiled code in the cache (else its first call
-    compiles, ~10 s)."""
-    return any(Path(CACHE_DIR).glob("*/kernels.control_tick-*.nbi"))
+    compiles, ~10 s). Only looks: creates nothing."""
+    return any(Path(cache_dir()).glob("*/kernels.control_tick-*.nbi"))
 
 
-# The cache folder is fixed when each function below is decorated; restore numba's
-# setting afterwards so other numba users in the process are unaffected.
-_config: Any = numba.config
-_saved_cache_dir = _config.CACHE_DIR
-_config.CACHE_DIR = CACHE_DIR
+_cache_lock = threading.Lock()
+_cache_ready = threading.Event()
+
+
+def _enable_caching() -> None:
+    """Point the compiled functions' caches at :func:`cache_dir`, once, before the first
+    compile: prunes other versions' stale folders if this version's folder is new, and sets
+    ``numba.config.CACHE_DIR`` only for the moment numba reads it (each dispatcher fixes
+    its cache folder when its cache is made), so other numba users are unaffected."""
+    if _cache_ready.is_set():
+        return
+    with _cache_lock:
+        if _cache_ready.is_set():
+            return
+        folder = cache_dir()
+        if not os.path.isdir(folder):  # a new version: the first run compiles anyway
+            _prune_stale_caches(folder)
+        config: Any = numba.config
+        saved = config.CACHE_DIR
+        config.CACHE_DIR = folder
+        try:
+            for dispatcher in _DISPATCHERS:
+                dispatcher.enable_caching()
+        finally:
+            config.CACHE_DIR = saved
+        _cache_ready.set()
 
 
 # The numeric fields of Airframe as a plain named tuple, which compiled code takes (it
@@ -201,13 +227,13 @@ class TickOutputs(NamedTuple):
     trig: FloatArray
 
 
-@numba.njit(cache=True)
+@numba.njit
 def _norm(x: float, y: float, z: float) -> float:
     return math.sqrt(x * x + y * y + z * z)
 
 
-@numba.njit(cache=True)
-def vehicle_law(
+@numba.njit
+def _vehicle_law(
     i: int, p: FloatArray, v: FloatArray, x: LawInputs, law: LawConstants, out: FloatArray
 ) -> int:
     """Eq. 11 for vehicle ``i``, whose position is ``p[i, :3]`` (see
@@ -291,8 +317,8 @@ def vehicle_law(
     return _ACCEL_NORM if norm > limit else 0
 
 
-@numba.njit(parallel=True, cache=True)
-def control_tick(
+@numba.njit(parallel=True)
+def _control_tick(
     state: FloatArray,
     vel: FloatArray,
     trig: FloatArray,
@@ -313,7 +339,7 @@ def control_tick(
     law_out, inputs, achieved, flags, new_state, new_vel, new_trig = out
     dt_s = x.dt_s
     for i in numba.prange(state.shape[0]):
-        limited = vehicle_law(i, state, vel, x, law, law_out[i])
+        limited = _vehicle_law(i, state, vel, x, law, law_out[i])
         s = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5])
         u = (law_out[i, 0, 0], law_out[i, 0, 1], law_out[i, 0, 2])
         inv = single.invert_from_trig(
@@ -329,15 +355,15 @@ def control_tick(
         _velocity_row(stepped, new_vel, new_trig, i)
 
 
-@numba.njit(cache=True)
+@numba.njit
 def _velocity_row(s: tuple, vel: FloatArray, trig: FloatArray, i: int) -> None:
     t = single.axes_trig(s)
     trig[i, 0], trig[i, 1], trig[i, 2], trig[i, 3] = t
     vel[i, 0], vel[i, 1], vel[i, 2] = single.velocity_from_trig(s[3], t)
 
 
-@numba.njit(parallel=True, cache=True)
-def velocities(state: FloatArray, vel: FloatArray, trig: FloatArray) -> None:
+@numba.njit(parallel=True)
+def _velocities(state: FloatArray, vel: FloatArray, trig: FloatArray) -> None:
     """:func:`~uavlink.single.velocity` (Eqs. 1–3) and :func:`~uavlink.single.axes_trig`
     of every row of ``state`` ``(N, 6)``, into ``vel`` ``(N, 3)`` and ``trig`` ``(N, 4)``."""
     for i in numba.prange(state.shape[0]):
@@ -345,4 +371,35 @@ def velocities(state: FloatArray, vel: FloatArray, trig: FloatArray) -> None:
         _velocity_row(s, vel, trig, i)
 
 
-_config.CACHE_DIR = _saved_cache_dir
+# Compiled with a cache that _enable_caching sets up on first use (not at import).
+_DISPATCHERS: tuple[Any, ...] = (_norm, _vehicle_law, _control_tick, _velocity_row, _velocities)
+
+
+def vehicle_law(
+    i: int, p: FloatArray, v: FloatArray, x: LawInputs, law: LawConstants, out: FloatArray
+) -> int:
+    """Eq. 11 for vehicle ``i`` (compiled; see :func:`_vehicle_law`): writes ``u, u_G,
+    u_O, u_R`` into ``out`` ``(4, 3)``; returns the :data:`Saturation.ACCEL_NORM` flag or 0."""
+    _enable_caching()
+    return int(_vehicle_law(i, p, v, x, law, out))
+
+
+def control_tick(
+    state: FloatArray,
+    vel: FloatArray,
+    trig: FloatArray,
+    x: LawInputs,
+    law: LawConstants,
+    airframe: AirframeParams,
+    substeps: int,
+    out: TickOutputs,
+) -> None:
+    """One control tick of every vehicle (compiled; see :func:`_control_tick`)."""
+    _enable_caching()
+    _control_tick(state, vel, trig, x, law, airframe, substeps, out)
+
+
+def velocities(state: FloatArray, vel: FloatArray, trig: FloatArray) -> None:
+    """Velocities and wind-axis trigonometry of every row (compiled; see :func:`_velocities`)."""
+    _enable_caching()
+    _velocities(state, vel, trig)
