@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink import __version__
-from uavlink.mavlink_commands import CommandHandler
+from uavlink.mavlink_commands import handle_command
 from uavlink.mavlink_params import (
     DEFAULT_STREAM_RATES_HZ,
     PARAM_IDS,
@@ -292,7 +292,6 @@ class VehicleEndpoint:
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
         }
-        self._commands = CommandHandler(self)
 
     # --- public API ------------------------------------------------------------------
 
@@ -606,7 +605,7 @@ class VehicleEndpoint:
                 msg.param6,
                 msg.param7,
             )
-            self._commands.handle(msg, msg.command, params)
+            handle_command(self, msg, msg.command, params)
 
     def _on_command_int(self, msg: mavlink.MAVLink_message) -> None:
         if self._for_us(msg):
@@ -619,7 +618,7 @@ class VehicleEndpoint:
                 float(msg.y),
                 msg.z,
             )
-            self._commands.handle(msg, msg.command, params)
+            handle_command(self, msg, msg.command, params)
 
     def ack(self, request: mavlink.MAVLink_message, command: int, result: int) -> None:
         header = request.get_header()

@@ -1,0 +1,141 @@
+"""No module of uavlink/, vehicles/ or ground/ is part of an import cycle.
+
+Edges are the imports a module makes when it is imported or type-checked: those at module
+level, including ``if TYPE_CHECKING:`` blocks (a cycle there is one for mypy and for a
+reader all the same). Imports inside functions are the project's deliberate lazy imports
+(``uavlink.cli`` imports only the chosen subcommand's module; heavy modules such as numba or
+zenoh are imported when a command needs them) and run after every module is loaded, so they
+cannot deadlock an import; they are checked separately: none may close a cycle with the
+module-level graph either, unless listed in ``LAZY_CYCLES_ALLOWED`` with its reason.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("uavlink", "vehicles", "ground")
+
+# (importer, imported) pairs of function-level imports allowed to close a cycle, with why.
+LAZY_CYCLES_ALLOWED: dict[tuple[str, str], str] = {}
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for d in PACKAGES for p in sorted((ROOT / d).rglob("*.py"))}
+
+
+def _targets(
+    node: ast.Import | ast.ImportFrom, module: str, known: set[str], is_pkg: bool
+) -> set[str]:
+    """The project modules an import statement loads (``from a import b`` loads ``a.b`` if
+    that is a module, else ``a``)."""
+    if isinstance(node, ast.Import):
+        names = [a.name for a in node.names]
+    else:
+        if node.level:
+            base = module.split(".")
+            base = base[: len(base) - node.level + (1 if is_pkg else 0)]
+            prefix = ".".join(base + ([node.module] if node.module else []))
+        else:
+            prefix = node.module or ""
+        names = [prefix] + [f"{prefix}.{a.name}" for a in node.names]
+    found = set()
+    for name in names:
+        while name and name not in known:  # `import a.b.c` loads a.b.c (and its parents)
+            name = name.rpartition(".")[0]
+        if name:
+            found.add(name)
+    return found
+
+
+def _imports(modules: dict[str, Path]) -> tuple[dict[str, set[str]], dict[str, set[str]]]:
+    """Per module: the project modules imported at module level, and inside functions."""
+    known = set(modules)
+    eager: dict[str, set[str]] = {m: set() for m in modules}
+    lazy: dict[str, set[str]] = {m: set() for m in modules}
+
+    def walk(node: ast.AST, module: str, is_pkg: bool, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.Import, ast.ImportFrom)):
+                targets = _targets(child, module, known, is_pkg) - {module}
+                (lazy if in_function else eager)[module] |= targets
+            walk(
+                child,
+                module,
+                is_pkg,
+                in_function
+                or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)),
+            )
+
+    for module, path in modules.items():
+        walk(ast.parse(path.read_text(), str(path)), module, path.name == "__init__.py", False)
+    # Not an edge: a submodule's import first importing its package, which Python finishes
+    # before the submodule runs (the packages' __init__ import no submodule).
+    return eager, lazy
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_module_level_import_cycle() -> None:
+    eager, _ = _imports(_modules())
+    assert sum(len(t) for t in eager.values()) > 50  # the walk sees the project's imports
+    assert "uavlink.mavlink_commands" in eager["uavlink.mavlink"]
+    assert _cycles(eager) == []
+
+
+def test_no_function_level_import_closes_a_cycle() -> None:
+    eager, lazy = _imports(_modules())
+    closing = []
+    for module, targets in lazy.items():
+        for target in targets:
+            graph = {m: set(t) for m, t in eager.items()}
+            graph[module].add(target)
+            if any(module in c and target in c for c in _cycles(graph)):
+                closing.append((module, target))
+    assert sum(len(t) for t in lazy.values()) > 0  # e.g. uavlink.batch imports kernels lazily
+    assert sorted(set(closing) - set(LAZY_CYCLES_ALLOWED)) == []
+
+
+def test_the_cycle_check_sees_a_cycle() -> None:
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
