@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 
@@ -10,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
-from vehicle_helpers import Client, Pair, attitude_target, bank_setpoint, command, mangled_datagram
+from vehicle_helpers import Pair, attitude_target, bank_setpoint, command, mangled_datagram
 
 from uavlink.clock import RealTimeClock, SteppedClock
 from uavlink.mavlink_params import PARAM_IDS
@@ -22,6 +23,7 @@ from uavlink.mavlink_states import (
     PARAM_TABLE,
     ArmEvent,
     ArmState,
+    MissionEvent,
     Mode,
     ModeEvent,
     ParamEvent,
@@ -50,7 +52,63 @@ def test_tables_are_total() -> None:
     assert set(MODE_TABLE) == {(m, e) for m in Mode for e in ModeEvent}
     assert set(ARMING_TABLE) == {(s, e) for s in ArmState for e in ArmEvent}
     assert set(PARAM_TABLE) == {(s, e) for s in ParamState for e in ParamEvent}
-    assert len(MISSION_TABLE) == 5
+    assert set(MISSION_TABLE) == set(MissionEvent)
+
+
+_NO_MISSION_REPLIES = {  # docs/vehicle.md, "Mission": the vehicle holds no mission
+    "request_list": ("MISSION_COUNT", 0),
+    "count 0": ("MISSION_ACK", mavlink.MAV_MISSION_ACCEPTED),
+    "count 1": ("MISSION_ACK", mavlink.MAV_MISSION_NO_SPACE),
+    "count 65535": ("MISSION_ACK", mavlink.MAV_MISSION_NO_SPACE),
+    "clear_all": ("MISSION_ACK", mavlink.MAV_MISSION_ACCEPTED),
+    "request 0": ("MISSION_ACK", mavlink.MAV_MISSION_INVALID_SEQUENCE),
+    "request_int 0": ("MISSION_ACK", mavlink.MAV_MISSION_INVALID_SEQUENCE),
+    "request_int 7": ("MISSION_ACK", mavlink.MAV_MISSION_INVALID_SEQUENCE),
+}
+
+
+def _mission_message(step: str, target: int, mission_type: int) -> mavlink.MAVLink_message:
+    kind, _, arg = step.partition(" ")
+    n = int(arg or 0)
+    if kind == "request_list":
+        return mavlink.MAVLink_mission_request_list_message(target, 1, mission_type)
+    if kind == "count":
+        return mavlink.MAVLink_mission_count_message(target, 1, n, mission_type)
+    if kind == "clear_all":
+        return mavlink.MAVLink_mission_clear_all_message(target, 1, mission_type)
+    if kind == "request":
+        return mavlink.MAVLink_mission_request_message(target, 1, n, mission_type)
+    return mavlink.MAVLink_mission_request_int_message(target, 1, n, mission_type)
+
+
+@pytest.mark.parametrize("mission_type", [0, 1, 2])  # mission, fence, rally
+def test_every_mission_transaction_ends_in_its_one_reply(mission_type: int) -> None:
+    """Walk each transaction of the mission protocol (download, upload of 0 or more items,
+    clear, item request, in both message forms) through the endpoint, in an order a GCS
+    might, twice (the vehicle stays in its one state): each gets exactly one reply, to the
+    sender, for the same mission type, with the documented result — and the vehicle never
+    starts an item exchange of its own."""
+    pair = Pair()
+    pair.step(5)
+    steps = list(_NO_MISSION_REPLIES) * 2
+    random.Random(mission_type).shuffle(steps)
+    for step in steps:
+        replies = pair.send(_mission_message(step, 1, mission_type))
+        mission = [m for m in replies if m.get_type().startswith("MISSION")]
+        assert len(mission) == 1, (step, replies)
+        (reply,) = mission
+        name, value = _NO_MISSION_REPLIES[step]
+        assert reply.get_type() == name, step
+        assert (reply.count if name == "MISSION_COUNT" else reply.type) == value, step
+        assert (reply.target_system, reply.target_component) == (255, 190), step
+        assert reply.mission_type == mission_type, step
+        pair.step(1)
+    sent = {m.get_type() for m in pair.inbox}
+    assert not sent & {"MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ITEM_INT"}
+    # Addressed to another vehicle: no reply at all.
+    for step in _NO_MISSION_REPLIES:
+        replies = pair.send(_mission_message(step, 2, mission_type))
+        assert [m for m in replies if m.get_type().startswith("MISSION")] == [], step
 
 
 def test_custom_mode_encodings() -> None:
@@ -383,6 +441,24 @@ def test_real_time_clock_paces_and_reanchors() -> None:
     assert clock.time_until(2.08) == pytest.approx(0.01)
 
 
-def test_client_codec_helper_roundtrip() -> None:
-    client = Client()
-    assert client.decode([client.pack(command(1, ARM, 1))])[0].command == ARM
+def test_every_frame_the_endpoint_sends_is_the_next_in_sequence() -> None:
+    """A GCS parsing the vehicle's frames with pymavlink's own parser sees no bad data and
+    no gap: streams, ACKs and replies share one sequence counter, across its wrap at 256."""
+    pair = Pair()
+    frames: list[bytes] = []
+    params = mavlink.MAVLink_param_request_list_message(1, 1)
+    for k in range(400):  # 8 s of streams, with commands and a param list in between
+        t = round(0.02 * (k + 1), 9)
+        frames += pair.endpoint.tick(t, pair.sim.telemetry(t))
+        if k % 40 == 0:
+            pair.endpoint.receive(pair.client.pack(command(1, ARM, 1)), t)
+            pair.endpoint.receive(pair.client.pack(params), t)
+            frames += pair.endpoint.data_to_send()
+    gcs = mavlink.MAVLink(None, 255, 190)
+    msgs = [m for f in frames for m in (gcs.parse_buffer(f) or [])]
+    assert len(msgs) > 300
+    assert all(m.get_type() != "BAD_DATA" for m in msgs)
+    assert gcs.total_receive_errors == 0
+    seqs = [m.get_seq() for m in msgs]
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs)), seqs
+    assert {"COMMAND_ACK", "PARAM_VALUE", "HEARTBEAT"} <= {m.get_type() for m in msgs}
