@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from maths_helpers import random_states
 
-from uavlink.airframe import Airframe, airframe_presets, load_airframe
+from uavlink.airframe import airframe_presets, load_airframe
 from uavlink.dynamics import G, air_density, derivative, drag, level_trim, limit_inputs, step
 
 AF = load_airframe()
@@ -99,13 +99,47 @@ def test_default_airframe_flies_the_papers_envelope_with_margin() -> None:
     assert AF.speed_max_mps > 160.0
 
 
-def test_airframe_presets_validate() -> None:
-    assert "default" in airframe_presets()
+def test_airframe_rejects_impossible_parameters() -> None:
     with pytest.raises(ValueError, match="mass_kg"):
         AF.replace(mass_kg=-1.0)
     with pytest.raises(ValueError, match="speed_min_mps"):
         AF.replace(speed_min_mps=300.0)
-    assert isinstance(AF, Airframe)
+    with pytest.raises(ValueError, match="bank_max_rad"):
+        AF.replace(bank_max_rad=math.pi / 2)
+
+
+@pytest.mark.parametrize("name", sorted(airframe_presets()))
+def test_airframe_preset_can_fly_its_own_envelope(name: str) -> None:
+    """Every shipped preset is flyable as declared: level flight trims within the
+    airframe's own limits at every speed of its envelope (low altitude), its 1 g stall
+    speed is below ``speed_min_mps``, and at mid-envelope cruise it holds a level turn at
+    ``bank_max_rad`` at 0 and 3000 m."""
+    af = airframe_presets()[name]
+    for altitude in (0.0, 1000.0):
+        speeds = np.linspace(af.speed_min_mps, af.speed_max_mps, 25)
+        state = np.column_stack(
+            [np.zeros(25), np.zeros(25), np.full(25, altitude), speeds, np.zeros(25), np.zeros(25)]
+        )
+        trim = level_trim(state, af)
+        np.testing.assert_array_equal(limit_inputs(state, trim, af), trim)  # no limit binds
+        assert (trim[:, 2] < af.thrust_max_n).all(), trim[:, 2]
+        rates = derivative(state, trim, af)
+        np.testing.assert_allclose(rates[:, 3:], 0.0, atol=1e-9)  # V, χ, γ held
+        stall = math.sqrt(
+            2 * af.mass_kg * G / (air_density(altitude) * af.wing_area_m2 * af.cl_max)
+        )
+        assert stall < af.speed_min_mps, (altitude, stall)
+    cruise = 0.5 * (af.speed_min_mps + af.speed_max_mps)
+    phi = af.bank_max_rad
+    assert 1 / math.cos(phi) <= af.load_factor_max  # the bank limit is a sustainable turn
+    for altitude in (0.0, 3000.0):
+        state = np.array([[0.0, 0.0, altitude, cruise, 0.0, 0.0]])
+        lift = af.mass_kg * G / math.cos(phi)
+        turn = np.array([[phi, lift, float(drag(altitude, cruise, lift, af))]])
+        np.testing.assert_allclose(limit_inputs(state, turn, af), turn, rtol=1e-12)
+        rates = derivative(state, turn, af)
+        np.testing.assert_allclose(rates[0, [3, 5]], 0.0, atol=1e-9)  # level, at constant V
+        assert rates[0, 4] == pytest.approx(G * math.tan(phi) / cruise)  # turning at φ_max
 
 
 def test_step_is_batched_like_one_by_one() -> None:
