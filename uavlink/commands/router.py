@@ -28,22 +28,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
+DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
+
+
+def router_options(args: argparse.Namespace) -> ZenohOptions:
+    """The router's Zenoh options from its command line (UserError for a bad endpoint)."""
     from uavlink.bus import ENDPOINT_RE
 
-    listen = tuple(args.zenoh_listen) or ("tcp/127.0.0.1:7447",)
+    listen = tuple(args.zenoh_listen) or DEFAULT_LISTEN
     for endpoint in (*listen, *args.zenoh_connect):
         if not ENDPOINT_RE.match(endpoint):
             raise UserError(f"{endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
-    session = open_session(
-        ZenohOptions(
-            swarm="router",
-            listen=listen,
-            connect=tuple(args.zenoh_connect),
-            mode="router",
-            config_file=args.zenoh_config,
-        )
+    return ZenohOptions(
+        swarm="router",
+        listen=listen,
+        connect=tuple(args.zenoh_connect),
+        mode="router",
+        config_file=args.zenoh_config,
     )
+
+
+def run(args: argparse.Namespace) -> int:
+    options = router_options(args)
+    listen = options.listen
+    session = open_session(options)
     stop = threading.Event()
 
     def _stop(signum: int, frame: FrameType | None) -> None:
