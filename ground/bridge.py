@@ -31,19 +31,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["PEER_TIMEOUT_S", "Bridge", "BridgeCounters", "GcsRoute", "parse_udp_address"]
+__all__ = ["PEER_TIMEOUT_S", "Bridge", "BridgeCounters", "GcsRoute"]
 
 PEER_TIMEOUT_S = 10.0
 MAX_FRAME = 280  # MAVLink 2: 12 header + 255 payload + 13 signature
-
-
-def parse_udp_address(text: str) -> tuple[str, int]:
-    """``udp:HOST:PORT`` (or ``HOST:PORT``) → ``(host, port)``; ValueError otherwise."""
-    rest = text[4:] if text.startswith("udp:") else text
-    host, sep, port = rest.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError(f"{text!r}: expected udp:HOST:PORT, e.g. udp:127.0.0.1:14550")
-    return host, int(port)
 
 
 @dataclass

@@ -24,7 +24,6 @@ import math
 import os
 import re
 import select
-import signal
 import socket
 import sys
 import threading
@@ -32,11 +31,11 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import msgspec
 
+from uavlink.addresses import parse_udp
 from uavlink.bus import (
     DEFAULT_ENDPOINT,
     ZenohOptions,
@@ -53,6 +52,7 @@ from uavlink.keys import parse_key, swarm_prefix
 from uavlink.log import LogError, LogMessage, read_messages, read_run_metadata, scan_log
 from uavlink.messages import Clock, encode
 from uavlink.procs import free_tcp_port
+from uavlink.signals import install_stop_signals
 
 __all__ = [
     "ClockTicks",
@@ -62,7 +62,6 @@ __all__ = [
     "ReplaySummary",
     "configure",
     "inspect_log",
-    "parse_mavlink_target",
     "remap_topic",
     "replay",
     "run",
@@ -92,18 +91,6 @@ def topic_selected(topic: str, patterns: Sequence[str]) -> bool:
         return True
     short = _PREFIX_RE.sub("", topic, count=1)
     return any(fnmatch.fnmatchcase(short, p) or fnmatch.fnmatchcase(topic, p) for p in patterns)
-
-
-def parse_mavlink_target(text: str) -> tuple[str, int]:
-    """``udp:HOST:PORT`` (or ``udp::PORT``, ``udp:PORT``: 127.0.0.1) → ``(host, port)``."""
-    body = text.removeprefix("udp:")
-    if body == text:
-        raise UserError(f"--mavlink {text!r}: expected udp:HOST:PORT, e.g. udp:127.0.0.1:14550")
-    host, _, port_text = body.rpartition(":")
-    host = host.strip("[]") or "127.0.0.1"
-    if not port_text.isdigit() or not 0 < int(port_text) < 65536:
-        raise UserError(f"--mavlink {text!r}: expected udp:HOST:PORT with a port 1-65535")
-    return host, int(port_text)
 
 
 def _is_loopback(host: str) -> bool:
@@ -430,15 +417,7 @@ def replay(
         summary.prefix = swarm_prefix(config.swarm)
     session = open_replay_session(config)
     sockets = _udp_sockets(config.mavlink)
-    previous: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
-
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            summary.stopped_by = signal.Signals(signum).name
-            stop.set()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, on_signal)
+    restore_signals = install_stop_signals(stop, lambda name: setattr(summary, "stopped_by", name))
     try:
         with (
             _Keyboard(config.keyboard) as keyboard,
@@ -449,8 +428,7 @@ def replay(
                 summary,
             )  # fmt: skip
     finally:
-        for number, handler in previous.items():
-            signal.signal(number, handler)
+        restore_signals()
         for sock, _ in sockets:
             sock.close()
         if session is not None:
@@ -715,7 +693,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[ReplayConfig, LogOvervie
         raise UserError(f"--end ({args.end:g} s) must come after --start ({args.start:g} s)")
     if not args.max and not (math.isfinite(args.speed) and args.speed > 0):
         raise UserError(f"--speed must be a positive number, got {args.speed:g}")
-    targets = tuple(parse_mavlink_target(text) for text in args.mavlink)
+    targets = tuple(parse_udp(text, "--mavlink") for text in args.mavlink)
     if args.no_zenoh and not targets:
         raise UserError("--no-zenoh needs --mavlink udp:HOST:PORT: there would be nothing to do")
     path = Path(args.log)

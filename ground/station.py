@@ -21,7 +21,6 @@ import argparse
 import json
 import logging
 import math
-import signal
 import socket
 import sys
 import threading
@@ -29,13 +28,13 @@ import time
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable
 from dataclasses import dataclass
-from types import FrameType
 from typing import Any
 
 import msgspec
 
-from ground.bridge import Bridge, parse_udp_address
+from ground.bridge import Bridge
 from ground.monitor import SwarmView, command_detail, valid_command, valid_state
+from uavlink.addresses import parse_udp
 from uavlink.bus import (
     ZenohOptions,
     add_zenoh_arguments,
@@ -62,6 +61,7 @@ from uavlink.messages import (
     encode,
 )
 from uavlink.scenario import Scenario, load_scenario
+from uavlink.signals import install_stop_signals
 
 __all__ = [
     "DEFAULT_LEAD_S",
@@ -391,21 +391,10 @@ def _print_event(ev: GroundEvent) -> None:
     print(f"ground: t={ev.t:.2f} s {ev.kind}{who}: {ev.detail}", file=sys.stderr, flush=True)
 
 
-def _install_stop_signals(stop: threading.Event) -> None:
-    if threading.current_thread() is not threading.main_thread():
-        return
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-
-
 def run_station(config: StationConfig, stop: threading.Event | None = None) -> int:
     """Run the station until the clock's final tick or ``stop`` (SIGINT/SIGTERM set it)."""
     stop = stop or threading.Event()
-    _install_stop_signals(stop)
+    install_stop_signals(stop)
     gcs_bridge = (config.gcs or config.gcs_listen) and _bridge_from(config.gcs, config.gcs_listen)
     session = open_session(config.zenoh)
     station: GroundStation | None = None
@@ -451,13 +440,6 @@ def run_station(config: StationConfig, stop: threading.Event | None = None) -> i
 
 
 # -- the GCS bridge (I/O around ground.bridge.Bridge; docs/bridge.md) ------------------------
-
-
-def _udp_address(text: str, option: str) -> tuple[str, int]:
-    try:
-        return parse_udp_address(text)
-    except ValueError as exc:
-        raise UserError(f"{option}: {exc}") from None
 
 
 class GcsBridge:
@@ -578,8 +560,8 @@ class GcsBridge:
 def _bridge_from(
     config_gcs: tuple[str, ...], listen: str | None
 ) -> tuple[tuple[str, int], list[tuple[str, int]]]:
-    address = _udp_address(listen, "--gcs-listen") if listen else ("127.0.0.1", 0)
-    return address, [_udp_address(a, "--gcs") for a in config_gcs]
+    address = parse_udp(listen, "--gcs-listen", listen=True) if listen else ("127.0.0.1", 0)
+    return address, [parse_udp(a, "--gcs") for a in config_gcs]
 
 
 def _announce(bridge: GcsBridge) -> None:
@@ -597,7 +579,7 @@ def run_bridge(
 ) -> int:
     """Only the bridge (``uavlink ground --bridge-only``): until SIGINT/SIGTERM or ``stop``."""
     stop = stop or threading.Event()
-    _install_stop_signals(stop)
+    install_stop_signals(stop)
     address, targets = _bridge_from(gcs, listen)
     session = open_session(zenoh)
     bridge: GcsBridge | None = None

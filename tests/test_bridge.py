@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ground.bridge import Bridge, parse_udp_address
+from ground.bridge import Bridge
 from uavlink.procs import Child, stop_all
 
 GCS = ("127.0.0.1", 14550)
@@ -120,14 +120,6 @@ def test_vehicles_are_learned_from_their_frames() -> None:
     bridge.from_vehicle(7, _heartbeat(7), 0.0)
     (route,) = bridge.from_gcs(GCS, _param_set(7), 0.0)
     assert route.vehicles == (7,)
-
-
-def test_udp_addresses() -> None:
-    assert parse_udp_address("udp:127.0.0.1:14550") == ("127.0.0.1", 14550)
-    assert parse_udp_address("localhost:5") == ("localhost", 5)
-    for bad in ("udp:127.0.0.1", "tcp:1.2.3.4:x", "udp::80", "udp:h:70000"):
-        with pytest.raises(ValueError, match="udp:HOST:PORT"):
-            parse_udp_address(bad)
 
 
 def test_bad_gcs_address_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:

@@ -35,13 +35,11 @@ from ground.replay import (
     ClockTicks,
     Pacer,
     main,
-    parse_mavlink_target,
     remap_topic,
     topic_selected,
 )
 from uavlink.batch import run_batch
 from uavlink.bus import ZenohOptions, attachment_sim_time_ns, sim_time_attachment, zenoh_config
-from uavlink.errors import UserError
 from uavlink.foxglove import is_derived_topic
 from uavlink.keys import parse_key
 from uavlink.log import read_messages, read_run_metadata
@@ -112,15 +110,6 @@ def test_topic_selection_and_remapping() -> None:
     assert is_derived_topic("uavlink/s/vehicle/1/mavlink/down/HEARTBEAT")
     assert not is_derived_topic("uavlink/s/vehicle/1/mavlink/down")
     assert not is_derived_topic("uavlink/s/vehicle/1/state")
-
-
-def test_mavlink_targets_parse_and_default_to_loopback() -> None:
-    assert parse_mavlink_target("udp:127.0.0.1:14550") == ("127.0.0.1", 14550)
-    assert parse_mavlink_target("udp::14551") == ("127.0.0.1", 14551)
-    assert parse_mavlink_target("udp:14552") == ("127.0.0.1", 14552)
-    for bad in ("tcp:127.0.0.1:5760", "udp:127.0.0.1:x", "udp:127.0.0.1:70000"):
-        with pytest.raises(UserError, match="udp:HOST:PORT"):
-            parse_mavlink_target(bad)
 
 
 def test_sim_time_attachment_round_trips_log_times() -> None:

@@ -16,19 +16,18 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import socket
 import sys
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from types import FrameType
 from typing import Any
 
 import msgspec
 from pymavlink.dialects.v20 import common as mavlink
 
+from uavlink.addresses import parse_udp
 from uavlink.agent_core import AgentCore, check_command, check_obstacles, check_state
 from uavlink.airframe import Airframe
 from uavlink.bus import (
@@ -48,6 +47,7 @@ from uavlink.mavlink_params import _AIRFRAME_PARAM_IDS
 from uavlink.mavlink_states import CUSTOM_MODE, Mode
 from uavlink.messages import FormationCommand, Obstacles, State, Status, decode, encode
 from uavlink.scenario import Scenario, load_scenario
+from uavlink.signals import install_stop_signals
 
 __all__ = ["AgentConfig", "configure", "main", "run", "run_agent"]
 
@@ -775,8 +775,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _config_from_args(args: argparse.Namespace) -> AgentConfig:
-    from vehicles.vehicle import parse_udp
-
     if not 1 <= args.sysid <= 255:
         raise UserError(f"--sysid must be 1-255, got {args.sysid}")
     scenario = load_scenario(args.scenario)
@@ -806,12 +804,7 @@ def run(args: argparse.Namespace) -> int:
         level=level, format=f"agent[{config.sysid}] %(levelname)s %(message)s", stream=sys.stderr
     )
     stop = threading.Event()
-
-    def _stop(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    install_stop_signals(stop)
     return run_agent(config, stop)
 
 

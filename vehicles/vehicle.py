@@ -15,16 +15,16 @@ import dataclasses
 import logging
 import math
 import select
-import signal
 import socket
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from types import FrameType
 
 import numpy as np
 
+from uavlink.addresses import parse_udp
 from uavlink.airframe import Airframe, airframe_presets
 from uavlink.bus import add_zenoh_arguments, close_session, options_from_args
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
@@ -33,16 +33,15 @@ from uavlink.errors import UserError
 from uavlink.mavlink import AttitudeSetpoint, EndpointConfig, VehicleEndpoint
 from uavlink.mavlink_params import VehicleSettings
 from uavlink.mavlink_states import Mode
+from uavlink.signals import install_stop_signals
 from vehicles.lockstep_clock import LockstepVehicleClock, MavlinkTee, open_lockstep_clock
 from vehicles.sim import VehicleSim
 
 __all__ = [
-    "StopFlag",
     "UdpTransport",
     "VehicleConfig",
     "configure",
     "main",
-    "parse_udp",
     "run",
     "run_vehicle",
 ]
@@ -52,15 +51,6 @@ _log = logging.getLogger("uavlink.vehicle")
 DEFAULT_PORT_BASE = 14560
 DEFAULT_INIT = (0.0, 0.0, 3000.0, 120.0, 0.0, 0.0)  # x, y, z m; V m/s; χ, γ rad
 Address = tuple[str, int]
-
-
-def parse_udp(text: str, option: str) -> Address:
-    """``udp:HOST:PORT`` (or ``HOST:PORT``) → ``(host, port)``; UserError if malformed."""
-    body = text[4:] if text.startswith("udp:") else text
-    host, sep, port_text = body.rpartition(":")
-    if not sep or not host or not port_text.isdigit() or not 0 <= int(port_text) <= 65535:
-        raise UserError(f"{option}: expected udp:HOST:PORT, got {text!r}")
-    return host, int(port_text)
 
 
 def _floats(text: str, count: int, option: str) -> list[float]:
@@ -171,20 +161,12 @@ class UdpTransport:
         self._wake_w.close()
 
 
-class StopFlag:
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __call__(self, signum: int, frame: FrameType | None) -> None:
-        self.requested = True
-
-
 def run_vehicle(
     config: VehicleConfig,
     *,
     clock: Clock | None = None,
     transport: UdpTransport | None = None,
-    stop: StopFlag | None = None,
+    stop: threading.Event | None = None,
     unix_epoch_s: float | None = None,
     tee: MavlinkTee | None = None,
 ) -> int:
@@ -193,7 +175,7 @@ def run_vehicle(
     ``tee`` (a lockstep vehicle's): its frames also go onto Zenoh, for the log."""
     settings = config.settings or VehicleSettings(airframe=airframe_presets()["default"])
     clock = clock or RealTimeClock(config.speed)
-    stop = stop or StopFlag()
+    stop = stop or threading.Event()
     own_transport = transport is None
     transport = transport or UdpTransport(config.listen, config.outs, config.peer_timeout_s)
     t = clock.now()
@@ -241,7 +223,7 @@ def run_vehicle(
     period_ms = round(period * 1000)
     tick = 0
     try:
-        while not stop.requested:
+        while not stop.is_set():
             if config.duration_s is not None and t >= config.duration_s - 1e-9:
                 break
             tick += 1
@@ -259,7 +241,7 @@ def run_vehicle(
                             last_stamp_ms[0] = max(last_stamp_ms[0], event.stamp_ms)
                         sim.handle(event)
                     send(endpoint.data_to_send(), t_rx)
-                if wait <= 0 or stop.requested:
+                if wait <= 0 or stop.is_set():
                     break
             # Zero-order hold over [t, t_next] of what the setpoints received until now ask for.
             sim.update_control(endpoint.mode, endpoint.armed)
@@ -424,7 +406,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     if not 1 <= args.sysid <= 255:
         raise UserError(f"--sysid must be within 1..255, got {args.sysid}")
     if args.listen:
-        listen = parse_udp(args.listen, "--listen")
+        listen = parse_udp(args.listen, "--listen", listen=True)
     else:
         port = args.port_base + args.sysid
         if not args.port_base >= 0 or port > 65535:
@@ -509,9 +491,8 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     zenoh_options = options_from_args(args)
     _setup_logging(args)
-    stop = StopFlag()
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stop = threading.Event()
+    install_stop_signals(stop)
     if args.clock == "free":
         return run_vehicle(config, stop=stop)
     setpoint_wait = args.setpoint_wait

@@ -1,0 +1,117 @@
+"""One UDP address syntax for every option (docs/reference/cli.md, "UDP addresses").
+
+A table of what :func:`uavlink.addresses.parse_udp` takes and refuses (the inputs the four
+parsers it replaced accepted, and those they got wrong), then the options of every command
+that takes an address, through the real CLI: one line naming the option, exit status 2.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from uavlink.addresses import parse_udp
+from uavlink.cli import main
+from uavlink.errors import UserError
+from uavlink.procs import free_tcp_port
+
+VALID = [
+    ("udp:127.0.0.1:14550", ("127.0.0.1", 14550)),
+    ("udp:localhost:5", ("localhost", 5)),
+    ("localhost:5", ("localhost", 5)),  # the udp: may be left out
+    ("127.0.0.1:65535", ("127.0.0.1", 65535)),
+    ("udp::14551", ("127.0.0.1", 14551)),  # an empty HOST is 127.0.0.1
+    ("udp:14552", ("127.0.0.1", 14552)),
+    ("udp:10.0.0.5:1", ("10.0.0.5", 1)),
+    ("udp:gcs.example:14550", ("gcs.example", 14550)),  # a name, resolved where it is used
+]
+
+INVALID = [
+    "",
+    "udp:",
+    "udp:127.0.0.1",  # no port
+    "udp:127.0.0.1:",
+    "udp:nowhere",
+    "127.0.0.1",
+    "14550",  # a bare port needs the udp:
+    "udp:127.0.0.1:x",
+    "udp:127.0.0.1:-1",
+    "udp:127.0.0.1:+5",
+    "udp:127.0.0.1:0",  # port 0 only where the option listens
+    "udp:127.0.0.1:70000",
+    "udp:h:70000",
+    "udp:127.0.0.1:000014550",
+    "udp:127.0.0.1:١٤٥٥٠",  # non-ASCII digits
+    "tcp:127.0.0.1:5760",  # another scheme
+    "tcp:1.2.3.4:x",
+    "udpin:127.0.0.1:14550",  # MAVProxy's syntax, not ours
+    "udpout:127.0.0.1:14550",
+    "udp:[::1]:14550",  # IPv6: every uavlink socket is IPv4
+    "udp:::1:14550",
+    "udp:a b:14550",
+    "udp://127.0.0.1:14550",
+]
+
+
+@pytest.mark.parametrize(("text", "expected"), VALID)
+def test_valid_addresses(text: str, expected: tuple[str, int]) -> None:
+    assert parse_udp(text, "--out") == expected
+    assert parse_udp(text, "--listen", listen=True) == expected
+
+
+@pytest.mark.parametrize("text", INVALID)
+def test_invalid_addresses_are_one_user_error(text: str) -> None:
+    with pytest.raises(UserError) as info:
+        parse_udp(text, "--gcs")
+    message = str(info.value)
+    assert message.startswith("--gcs: expected udp:HOST:PORT with PORT 1-65535")
+    assert message.endswith(f"got {text!r}")
+    assert "\n" not in message
+
+
+def test_port_zero_only_where_the_option_listens() -> None:
+    assert parse_udp("udp:127.0.0.1:0", "--listen", listen=True) == ("127.0.0.1", 0)
+    assert parse_udp("udp::0", "--gcs-listen", listen=True) == ("127.0.0.1", 0)
+    with pytest.raises(UserError, match=r"^--listen: expected udp:HOST:PORT with PORT 0-65535"):
+        parse_udp("udp:127.0.0.1:65536", "--listen", listen=True)
+
+
+VEHICLE = [
+    "vehicle",
+    "--sysid",
+    "1",
+    "--listen",
+    "udp:127.0.0.1:0",
+    "--clock",
+    "free",
+    "--duration",
+    "0.1",
+]
+AGENT = ["agent", "--scenario", "paper-fig3", "--sysid", "1", "--zenoh-connect", "DEAD"]
+BRIDGE = ["ground", "--bridge-only", "--zenoh-connect", "DEAD"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        ([*VEHICLE, "--out", "tcp:127.0.0.1:5760"], "--out"),
+        ([*VEHICLE, "--out", "udp:127.0.0.1:0"], "--out"),
+        ([*VEHICLE, "--listen", "udp:[::1]:0"], "--listen"),
+        ([*AGENT, "--vehicle", "udp:1:x"], "--vehicle"),
+        ([*BRIDGE, "--gcs", "udpin:127.0.0.1:14550"], "--gcs"),
+        ([*BRIDGE, "--gcs", "udp::1", "--gcs-listen", "udp:h"], "--gcs-listen"),
+        (["replay", "no-such.mcap", "--no-zenoh", "--mavlink", "udp:[::1]:14550"], "--mavlink"),
+    ],
+)
+def test_every_address_option_says_the_same_in_one_line(
+    argv: list[str], option: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Each command refuses a bad address before it opens anything: exit 2, one line.
+
+    (Where an old parser took the address, the command is bounded: a short free-running
+    vehicle, a Zenoh endpoint where nothing listens.)"""
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"
+    assert main([dead if a == "DEAD" else a for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert f"{option}: expected udp:HOST:PORT with PORT " in err, err
+    assert "docs/reference/cli.md" in err
