@@ -24,7 +24,6 @@ import argparse
 import json
 import logging
 import re
-import signal
 import sys
 import threading
 import time
@@ -34,7 +33,6 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from importlib import resources
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import msgspec
@@ -65,6 +63,7 @@ from uavlink.messages import (
     schema_name,
 )
 from uavlink.scenario import Scenario, load_scenario
+from uavlink.signals import install_stop_signals
 
 __all__ = [
     "ANY_JSON_SCHEMA",
@@ -553,14 +552,7 @@ def record(config: RecorderConfig, *, ready: threading.Event | None = None) -> R
     session = open_session(config.zenoh)
     try:
         recorder = Recorder(config, session)
-        previous: dict[int, Any] = {}
-
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            recorder.stop(signal.Signals(signum).name)
-
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous[sig] = signal.signal(sig, on_signal)
+        restore_signals = install_stop_signals(on_stop=recorder.stop)
         try:
             recorder.start()
             if ready is not None:
@@ -569,8 +561,7 @@ def record(config: RecorderConfig, *, ready: threading.Event | None = None) -> R
                 pass
             return recorder.close()
         finally:
-            for number, handler in previous.items():
-                signal.signal(number, handler)
+            restore_signals()
     finally:
         close_session(session)
 

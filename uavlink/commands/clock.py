@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-from types import FrameType
 
 from uavlink.bus import add_zenoh_arguments, close_session, open_session, options_from_args
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
 from uavlink.errors import UserError
 from uavlink.lockstep import LockstepClock
 from uavlink.scenario import load_scenario
+from uavlink.signals import install_stop_signals
 
 
 def _expected(text: str, vehicle_ids: list[int]) -> set[tuple[str, int]]:
@@ -72,11 +71,7 @@ def run(args: argparse.Namespace) -> int:
         start_timeout_s=args.start_timeout,
     )  # fmt: skip
 
-    def _stop(signum: int, frame: FrameType | None) -> None:
-        clock.stop()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    install_stop_signals(on_stop=lambda _name: clock.stop())
     try:
         missing = clock.wait_for_participants()
         if missing:

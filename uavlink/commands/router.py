@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
-from types import FrameType
 
 from uavlink.bus import ZenohOptions, open_session
 from uavlink.errors import UserError
+from uavlink.signals import install_stop_signals
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -45,12 +44,7 @@ def run(args: argparse.Namespace) -> int:
         )
     )
     stop = threading.Event()
-
-    def _stop(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    install_stop_signals(stop)
     print(f"zenoh router {session.zid()} listening on {', '.join(listen)}", flush=True)
     stop.wait()
     session.close()
