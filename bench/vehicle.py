@@ -67,6 +67,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.airframe import load_airframe
 from uavlink.clock import SteppedClock
+from uavlink.procs import free_udp_port
 from uavlink.single import attitude_setpoint, level_trim
 from vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle
 
@@ -80,17 +81,11 @@ _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 # --- processes and the client ----------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Vehicle:
     """A vehicle subprocess in its own process group (stopped with SIGTERM, then SIGKILL)."""
 
     def __init__(self, speed: float, extra: Sequence[str] = ()) -> None:
-        self.port = _free_port()
+        self.port = free_udp_port()
         self.args = [
             sys.executable,
             "-m",

@@ -13,7 +13,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -44,6 +43,7 @@ from uavlink.messages import (
     decode,
     encode,
 )
+from uavlink.procs import free_tcp_port
 from uavlink.scenario import load_scenario, parse_scenario
 
 zenoh = pytest.importorskip("zenoh")
@@ -199,12 +199,6 @@ def test_argparse_station_and_one_shot_share_options() -> None:
 # -- real processes ------------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _config(mode: str, *, listen: str | None = None, connect: str | None = None) -> Any:
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
@@ -218,7 +212,7 @@ class Bus:
     """The test's side: a router session that records what the station publishes."""
 
     def __init__(self, swarm: str) -> None:
-        self.port = _free_port()
+        self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.swarm = swarm
         self.session = zenoh.open(_config("router", listen=self.endpoint))

@@ -20,7 +20,6 @@ from vehicle_helpers import (
     bank_setpoint,
     connect,
     free_port_base,
-    free_udp_port,
     mangled_datagram,
     running_vehicle,
     state_from_position,
@@ -30,6 +29,7 @@ from vehicle_helpers import (
 from uavlink.airframe import load_airframe
 from uavlink.dynamics import G
 from uavlink.inversion import bank_and_aoa, lift_from_aoa
+from uavlink.procs import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -27,14 +27,23 @@ from typing import Any
 
 from uavlink.lifeline import PARENT_ENV
 
-__all__ = ["Child", "free_tcp_port", "free_udp_base", "stop_all"]
+__all__ = ["Child", "free_tcp_port", "free_udp_base", "free_udp_port", "stop_all"]
+
+
+def _free_port(kind: socket.SocketKind) -> int:
+    with socket.socket(socket.AF_INET, kind) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+    return _free_port(socket.SOCK_STREAM)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    return _free_port(socket.SOCK_DGRAM)
 
 
 def free_udp_base(offsets: Iterable[int], *, start: int = 20000, stop: int = 60000) -> int:
