@@ -32,7 +32,7 @@ from uavlink.commands.summary import print_summary
 from uavlink.keys import key
 from uavlink.log import LogWriter, read_run_metadata, run_metadata
 from uavlink.messages import State, Status
-from uavlink.procs import free_tcp_port, free_udp_base
+from uavlink.procs import Child, free_tcp_port, free_udp_base
 from uavlink.report import compute_report, load_run
 from uavlink.scenario import load_scenario
 from uavlink.swarm import SwarmError, SwarmHandles, SwarmOptions, run_swarm
@@ -501,3 +501,23 @@ def test_summary_of_a_large_swarm_is_short() -> None:
     assert "UAV 57" in text and "140.00" in text  # the odd one out
     assert "closest 13-14" in text and "3.50" in text
     assert "… and 45 more" in text
+
+
+def test_a_child_that_dies_of_its_one_stop_signal_stopped_as_asked(tmp_path: Path) -> None:
+    """A child already exiting on its own when the launcher's SIGINT comes has reset its
+    handlers (CPython does, while it finalises) and dies of it: -2 with no output (seen in a
+    documented `run --realtime` when agent 3 ended with the final tick as the stop came).
+    That is the stop the launcher asked for; anything else that is not exit 0 is not."""
+    child = Child("version", ["--version"], tmp_path)
+    assert child.wait(60) == 0
+    assert child.stopped_as_asked()
+    cases = [
+        (-signal.SIGINT, [signal.SIGINT], True),
+        (-signal.SIGINT, [], False),  # a SIGINT from someone else
+        (-signal.SIGTERM, [signal.SIGINT, signal.SIGTERM], False),  # did not stop on SIGINT
+        (-signal.SIGKILL, [signal.SIGKILL], False),
+        (1, [signal.SIGINT], False),
+    ]
+    for code, sent, expected in cases:
+        child.proc.returncode, child.signals_sent = code, sent
+        assert child.stopped_as_asked() is expected, (code, sent)

@@ -100,6 +100,7 @@ class Child:
         self.name = name
         self.argv = [sys.executable, "-m", "uavlink.cli", *argv]
         self.log_path = log_dir / f"{name}.log"
+        self.signals_sent: list[int] = []  # what signal() sent, in order
         self._log = open(self.log_path, "wb")  # noqa: SIM115 (closed in wait())
         self.proc = subprocess.Popen(
             self.argv,
@@ -122,8 +123,17 @@ class Child:
 
     def signal(self, signum: int) -> None:
         if self.alive():
+            self.signals_sent.append(signum)
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, signum)
+
+    def stopped_as_asked(self) -> bool:
+        """Exited 0, or died of the one SIGINT it was sent to stop. A Python process that is
+        already exiting on its own has reset its handlers to the default while it finalises
+        (CPython does so before the process ends), so a stop request in that window ends it
+        with -SIGINT instead of a clean exit: it stopped, as it was asked to."""
+        code = self.proc.returncode
+        return code == 0 or (code == -signal.SIGINT and self.signals_sent == [signal.SIGINT])
 
     def wait(self, timeout_s: float) -> int | None:
         try:

@@ -114,6 +114,9 @@ def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[C
     return False
 
 
+_SELF_STOP_WAIT_S = 5.0  # how long the end of a run waits for children that end by themselves
+
+
 def _role_of(child: Child) -> tuple[str, int] | None:
     """``("vehicle", 2)`` for ``vehicle-2``; None for the recorder and the ground station."""
     role, _, ident = child.name.partition("-")
@@ -316,6 +319,13 @@ def run_swarm(
         ended_early = watcher.failure
         if ended_early is None:
             time.sleep(0.3)  # let the last samples reach the recorder
+            # Agents and the station end by themselves after the final tick (closing their
+            # session waits for the recorder to confirm their last samples): let them,
+            # bounded, before the stop signal (vehicles run until stopped).
+            deadline = time.monotonic() + _SELF_STOP_WAIT_S
+            for child in children:
+                if child.name.startswith(("agent-", "ground")):
+                    child.wait(max(0.0, deadline - time.monotonic()))
         codes = stop_all([c for c in children if c is not recorder], grace_s=15.0)
         codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
         recorder_died = ended_early is recorder or codes.get("recorder") != 0
@@ -336,8 +346,8 @@ def run_swarm(
             ticks=stats.ticks_published - 1, wall_s=time.monotonic() - started, clock=stats, swarm=swarm,
             exit_codes=codes, process_logs=proc_dir, lost=lost, recorder_died=recorder_died,
             failure=failure, failure_tail=failure_tail or "",
-            failed={name: code for name, code in codes.items() if code != 0},
-            tails={c.name: c.tail() for c in children if codes.get(c.name) != 0},
+            failed={c.name: codes.get(c.name) for c in children if not c.stopped_as_asked()},
+            tails={c.name: c.tail() for c in children if not c.stopped_as_asked()},
         )  # fmt: skip
         clean = result.clean
         if clean:
