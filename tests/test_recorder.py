@@ -26,7 +26,7 @@ from mcap.stream_reader import StreamReader
 from pymavlink.dialects.v20 import common as mavlink
 
 from ground.recorder import MAVLINK_ENCODING, dialect_files
-from uavlink.bus import ZenohOptions, sim_time_attachment, zenoh_config
+from uavlink.bus import ZenohOptions, sim_time_attachment, wait_recorded, zenoh_config
 from uavlink.foxglove import is_derived_topic
 from uavlink.log import read_messages, read_metadata, read_run_metadata, scan_log
 from uavlink.messages import (
@@ -340,6 +340,14 @@ def test_sigkill_loses_about_a_second_at_most(start_recorder: Any, client: Any, 
             sent_at.append(time.monotonic())
             seq += 1
         time.sleep(0.001)
+    # What the recorder had not yet received or written when it died is not the flush's
+    # loss: on a loaded machine its writer can trail the stream (1.78 s lost in a run under
+    # two CPU hogs). So first measure how far it trails (a flush marker, acknowledged once
+    # everything before it is written), then kill it: the bound is a flush interval of what
+    # it had written, plus that trail.
+    marked_at = time.monotonic()
+    assert wait_recorded(client, swarm, timeout_s=30.0)
+    trail_s = time.monotonic() - marked_at
     killed_at = time.monotonic()
     assert rec.stop(signal.SIGKILL) == -signal.SIGKILL
 
@@ -354,7 +362,9 @@ def test_sigkill_loses_about_a_second_at_most(start_recorder: Any, client: Any, 
     assert [json.loads(m.data)["seq"] for m in messages] == seqs
     lost_s = killed_at - sent_at[len(seqs) - 1] if seqs else float("inf")
     print(f"SIGKILL: {len(sent_at)} published, {len(seqs)} on disk, {lost_s:.2f} s lost")
-    assert lost_s < 1.6, f"lost the last {lost_s:.2f} s ({len(sent_at) - len(seqs)} samples)"
+    assert lost_s < 1.6 + trail_s, (
+        f"lost the last {lost_s:.2f} s ({len(sent_at) - len(seqs)} samples; trail {trail_s:.2f} s)"
+    )
 
     # mcap's own stream reader reads the same up to the last complete chunk.
     count, topics = 0, {}
