@@ -19,10 +19,10 @@ import numba
 import numpy as np
 from benchlib import cpu_steal, stolen_fraction, write_result
 
-from uavlink.batch import BatchEngine
-from uavlink.control import NeighbourSamples, formation_law
-from uavlink.dynamics import step, velocity
-from uavlink.inversion import invert
+from uavlink.core.control import NeighbourSamples, formation_law
+from uavlink.core.dynamics import step, velocity
+from uavlink.core.inversion import invert
+from uavlink.engines.batch import BatchEngine
 from uavlink.scenario import Scenario, parse_scenario
 
 

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uavlink.batch import BatchEngine
-from uavlink.dynamics import velocity
+from uavlink.core.dynamics import velocity
+from uavlink.engines.batch import BatchEngine
 from uavlink.scenario import load_scenario
 
 DEFAULT_TAUS = "0.1,0.25,0.5,0.75,1.0,1.25,1.5,1.75,1.9,2.0,2.25,2.5,2.75,3.0"

@@ -27,12 +27,13 @@ from pathlib import Path
 
 from benchlib import cpu_steal, stolen_fraction, write_result
 
-from uavlink.batch import run_batch
-from uavlink.bus import ZenohOptions, declare_publisher, open_session, sim_time_attachment
-from uavlink.keys import vehicle_key
+from uavlink.bus.keys import vehicle_key
+from uavlink.bus.messages import State, encode
+from uavlink.bus.session import ZenohOptions, declare_publisher, open_session, sim_time_attachment
+from uavlink.engines.batch import run_batch
+from uavlink.engines.children import Child
 from uavlink.log import read_messages, read_metadata
-from uavlink.messages import State, encode
-from uavlink.procs import Child, free_tcp_port
+from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario
 
 

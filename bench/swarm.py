@@ -13,8 +13,8 @@ import json
 import tempfile
 from pathlib import Path
 
+from uavlink.engines.swarm import SwarmOptions, run_swarm
 from uavlink.scenario import load_scenario
-from uavlink.swarm import SwarmOptions, run_swarm
 
 
 def main() -> int:

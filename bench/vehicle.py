@@ -1,6 +1,6 @@
 """SITL vehicle benchmark: speed factor, setpoint latency, CPU per vehicle (issue 3).
 
-Every figure is measured on a real ``python -m vehicles vehicle`` subprocess over UDP on
+Every figure is measured on a real ``python -m uavlink vehicle`` subprocess over UDP on
 127.0.0.1, by a client in this process that timestamps what it sends and receives:
 
 speed
@@ -65,11 +65,11 @@ from typing import Any
 from benchlib import write_result
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.airframe import load_airframe
-from uavlink.clock import SteppedClock
-from uavlink.procs import free_udp_port
-from uavlink.single import attitude_setpoint, level_trim
-from vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle
+from uavlink.core.airframe import load_airframe
+from uavlink.core.single import attitude_setpoint, level_trim
+from uavlink.process.pacing import SteppedClock
+from uavlink.process.ports import free_udp_port
+from uavlink.vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 OFFBOARD = 6 << 16

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from uavlink.batch import run_batch
-from uavlink.bus import ZenohOptions, zenoh_config
-from uavlink.procs import free_tcp_port
-from uavlink.report import compute_report, load_run
+from uavlink.analysis.report import compute_report, load_run
+from uavlink.bus.session import ZenohOptions, zenoh_config
+from uavlink.engines.batch import run_batch
+from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario
 
 

@@ -1,6 +1,6 @@
 """One UDP address syntax for every option (docs/reference/cli.md, "UDP addresses").
 
-A table of what :func:`uavlink.addresses.parse_udp` takes and refuses (the inputs the four
+A table of what :func:`uavlink.process.addresses.parse_udp` takes and refuses (the inputs the four
 parsers it replaced accepted, and those they got wrong), then the options of every command
 that takes an address, through the real CLI: one line naming the option, exit status 2.
 """
@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import pytest
 
-from uavlink.addresses import parse_udp
 from uavlink.cli import main
 from uavlink.errors import UserError
-from uavlink.procs import free_tcp_port
+from uavlink.process.addresses import parse_udp
+from uavlink.process.ports import free_tcp_port
 
 VALID = [
     ("udp:127.0.0.1:14550", ("127.0.0.1", 14550)),

@@ -9,11 +9,11 @@ import msgspec
 import numpy as np
 import pytest
 
-from uavlink.agent_core import AgentCore, state_from_pv
-from uavlink.batch import run_batch
-from uavlink.keys import parse_key
+from uavlink.bus.keys import parse_key
+from uavlink.bus.messages import FormationCommand, Obstacles
+from uavlink.engines.agent_tick import AgentCore, state_from_pv
+from uavlink.engines.batch import run_batch
 from uavlink.log import read_messages
-from uavlink.messages import FormationCommand, Obstacles
 from uavlink.scenario import load_scenario
 
 
@@ -78,7 +78,7 @@ def test_state_from_pv_inverts_eqs_1_to_3() -> None:
 def test_missing_neighbour_sample_falls_back_to_an_older_one() -> None:
     sc = load_scenario("paper-fig3")
     agent = AgentCore(sc, 3, sc.airframe)
-    from uavlink.messages import FormationCommand as Cmd
+    from uavlink.bus.messages import FormationCommand as Cmd
 
     offsets = {str(i): [0.0, 0.0, 0.0] for i in sc.vehicle_ids}
     agent.add_command(

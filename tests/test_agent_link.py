@@ -10,8 +10,8 @@ import time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.procs import free_udp_base
-from vehicles.agent import VehicleLink
+from uavlink.process.ports import free_udp_base
+from uavlink.vehicles.agent import VehicleLink
 
 
 def _heartbeat(link: VehicleLink) -> mavlink.MAVLink_message:

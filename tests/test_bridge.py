@@ -1,6 +1,6 @@
 """The ground station's GCS bridge (issue 5): routing rules, and a live swarm seen by a GCS.
 
-The unit tests drive :class:`ground.bridge.Bridge` with bytes. The live test flies a short
+The unit tests drive :class:`uavlink.ground.bridge.Bridge` with bytes. The live test flies a short
 paper-fig3 swarm whose ground station runs the bridge (``SwarmOptions.gcs``) and a second,
 bridge-only station started by the test; pymavlink clients on loopback see every vehicle
 and set a parameter of vehicle 2 only.
@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ground.bridge import Bridge
-from uavlink.procs import Child, stop_all
+from uavlink.engines.children import Child, stop_all
+from uavlink.ground.bridge import Bridge
 
 GCS = ("127.0.0.1", 14550)
 OTHER = ("127.0.0.1", 14551)
@@ -211,7 +211,7 @@ class GcsClient:
 
 def _gcs_frames(path: Path, msg_type: str) -> dict[int, int]:
     """Per vehicle, how many ``msg_type`` frames from system 255 its ``mavlink/up`` holds."""
-    from uavlink.keys import parse_key
+    from uavlink.bus.keys import parse_key
     from uavlink.log import read_messages
 
     counts = {1: 0, 2: 0, 3: 0}
@@ -228,8 +228,8 @@ def _gcs_frames(path: Path, msg_type: str) -> dict[int, int]:
 
 @pytest.mark.slow
 def test_live_swarm_through_the_bridge(tmp_path: Path) -> None:
+    from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
     from uavlink.scenario import load_scenario
-    from uavlink.swarm import SwarmHandles, SwarmOptions, run_swarm
 
     station_client, remote_client = GcsClient(), GcsClient()
     results: dict[str, dict] = {"station": {}, "remote": {}}

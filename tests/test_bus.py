@@ -19,15 +19,15 @@ from typing import Any
 
 import pytest
 
-from ground.recorder import Recorder, RecorderConfig
-from uavlink.bus import (
+from uavlink.bus.keys import key
+from uavlink.bus.session import (
     ZenohOptions,
     close_session,
     declare_publisher,
     open_session,
     sim_time_attachment,
 )
-from uavlink.keys import key
+from uavlink.ground.recorder import Recorder, RecorderConfig
 from uavlink.log import read_messages
 
 HOG = "import time\nend = time.monotonic() + 30\nwhile time.monotonic() < end: pass"
@@ -87,7 +87,7 @@ def test_close_session_returns_once_the_recorder_has_written_everything(
 
 
 def test_wait_recorded_without_a_recorder_and_with_a_silent_one(router: str) -> None:
-    from uavlink.bus import wait_recorded
+    from uavlink.bus.session import wait_recorded
 
     swarm = f"bus-{uuid.uuid4().hex[:8]}"
     session = open_session(_options(router, swarm))

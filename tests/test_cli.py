@@ -24,13 +24,13 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.batch import run_batch
-from uavlink.bus import DEFAULT_ENDPOINT, ZenohOptions, open_session
+from uavlink.bus.keys import key
+from uavlink.bus.messages import Clock, FormationCommand, decode, encode
+from uavlink.bus.session import DEFAULT_ENDPOINT, ZenohOptions, open_session
 from uavlink.cli import COMMANDS, SCENARIO_METAVAR, main
+from uavlink.engines.batch import run_batch
 from uavlink.errors import UserError
-from uavlink.keys import key
 from uavlink.log import LogWriter, run_metadata
-from uavlink.messages import Clock, FormationCommand, decode, encode
 from uavlink.scenario import bundled_scenarios, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -344,7 +344,7 @@ def test_replay_to_a_mavlink_port_needs_no_router(tmp_path: Path) -> None:
 def test_replay_with_an_endpoint_given_still_fails_on_a_dead_one(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from uavlink.procs import free_tcp_port
+    from uavlink.process.ports import free_tcp_port
 
     log = tmp_path / "mav.mcap"
     _mavlink_log(log, 2)
@@ -356,21 +356,13 @@ def test_replay_with_an_endpoint_given_still_fails_on_a_dead_one(
     )
 
 
-@pytest.mark.parametrize(
-    ("module", "argv"),
-    [
-        ("ground.__main__", ["--help"]),
-        ("ground.__main__", ["record", "--help"]),
-        ("ground.__main__", ["replay", "--help"]),
-        ("vehicles.__main__", ["--help"]),
-        ("vehicles.__main__", ["agent", "--help"]),
-    ],
-)
-def test_python_dash_m_process_modules_document_the_exit_status(
-    module: str, argv: list[str], capsys: pytest.CaptureFixture[str]
-) -> None:
-    with pytest.raises(SystemExit) as exited:
-        importlib.import_module(module).main(argv)
-    assert exited.value.code == 0
-    out = capsys.readouterr().out
-    assert "exit status:\n  0  " in out and "\n  2  usage error" in out
+@pytest.mark.parametrize("command", ["vehicle", "agent", "ground", "record", "replay"])
+def test_python_dash_m_uavlink_process_commands_document_the_exit_status(command: str) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "uavlink", command, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "exit status:\n  0  " in done.stdout and "\n  2  usage error" in done.stdout

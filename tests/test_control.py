@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uavlink.control import Gains, NeighbourSamples, formation_law, limit_norm, obstacle_field
-from uavlink.topology import PAPER_ADJACENCY, links
+from uavlink.core.control import Gains, NeighbourSamples, formation_law, limit_norm, obstacle_field
+from uavlink.core.topology import PAPER_ADJACENCY, links
 
 ZERO3 = np.zeros(3)
 NO_OBST = (np.zeros((0, 3)), np.zeros(0))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uavlink.delay import (
+from uavlink.core.delay import (
     DelayBuffer,
     DelayProfile,
     LinkDelays,

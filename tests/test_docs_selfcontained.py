@@ -23,10 +23,10 @@ import msgspec
 import numpy as np
 import pytest
 
+from uavlink.analysis.report import RunData, compute_report
+from uavlink.bus.keys import KIND_TYPES
+from uavlink.bus.messages import PAYLOAD_TYPES, FormationCommand, LinkSample
 from uavlink.cli import COMMANDS, main
-from uavlink.keys import KIND_TYPES
-from uavlink.messages import PAYLOAD_TYPES, FormationCommand, LinkSample
-from uavlink.report import RunData, compute_report
 
 REPO = Path(__file__).resolve().parents[1]
 DOC_FILES = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]

@@ -37,10 +37,10 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.batch import run_batch
 from uavlink.cli import COMMANDS, main
+from uavlink.engines.batch import run_batch
 from uavlink.log import read_messages
-from uavlink.procs import free_tcp_port, free_udp_base
+from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

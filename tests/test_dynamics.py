@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from maths_helpers import random_states
 
-from uavlink.airframe import airframe_presets, load_airframe
-from uavlink.dynamics import G, air_density, derivative, drag, level_trim, limit_inputs, step
+from uavlink.core.airframe import airframe_presets, load_airframe
+from uavlink.core.dynamics import G, air_density, derivative, drag, level_trim, limit_inputs, step
 
 AF = load_airframe()
 

@@ -18,11 +18,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ground.recorder import Recorder, RecorderConfig
-from uavlink.airframe import load_airframe
-from uavlink.batch import run_batch
-from uavlink.bus import ZenohOptions, sim_time_attachment
-from uavlink.foxglove import (
+from uavlink.bus.messages import Control, FormationCommand, Obstacles, Sphere, State, encode
+from uavlink.bus.session import ZenohOptions, sim_time_attachment
+from uavlink.core.airframe import load_airframe
+from uavlink.core.frames import matrix_from_quaternion
+from uavlink.engines.batch import run_batch
+from uavlink.ground.recorder import Recorder, RecorderConfig
+from uavlink.log import ChannelInfo, read_messages, scan_log
+from uavlink.log.foxglove import (
     FRAME_TRANSFORMS,
     HOME,
     LOCATION_FIX,
@@ -35,11 +38,8 @@ from uavlink.foxglove import (
     mavlink_json_schema,
     schema_data,
 )
-from uavlink.frames import matrix_from_quaternion
-from uavlink.log import ChannelInfo, read_messages, scan_log
-from uavlink.mavlink_params import VehicleSettings
-from uavlink.mavlink_telemetry import global_position
-from uavlink.messages import Control, FormationCommand, Obstacles, Sphere, State, encode
+from uavlink.mavlink.params import VehicleSettings
+from uavlink.mavlink.telemetry import global_position
 from uavlink.scenario import load_scenario
 
 _JUNK = b"\xfd\x20not a whole frame"

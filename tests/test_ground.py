@@ -27,10 +27,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from ground.monitor import SwarmView
-from ground.station import build_command, configure, obstacles_payload, scheduled_commands
-from uavlink.bus import attachment_sim_time_ns, sim_time_attachment
-from uavlink.messages import (
+from uavlink.bus.messages import (
     Clock,
     FormationCommand,
     GroundEvent,
@@ -43,7 +40,10 @@ from uavlink.messages import (
     decode,
     encode,
 )
-from uavlink.procs import free_tcp_port
+from uavlink.bus.session import attachment_sim_time_ns, sim_time_attachment
+from uavlink.ground.monitor import SwarmView
+from uavlink.ground.station import build_command, configure, obstacles_payload, scheduled_commands
+from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario, parse_scenario
 
 zenoh = pytest.importorskip("zenoh")
@@ -56,7 +56,7 @@ LINE_AT_S = 4.0
 
 def _scenario_text() -> str:
     """paper-fig3 with a 0.1 s period, the line at 4 s, 100 s long and one obstacle."""
-    text = (REPO / "uavlink/scenarios/paper-fig3.toml").read_text()
+    text = (REPO / "uavlink/scenario/bundled/paper-fig3.toml").read_text()
     for old, new in (
         ("duration_s = 200.0", "duration_s = 100.0"),
         ("control_period_s = 0.02", f"control_period_s = {PERIOD_S}"),

@@ -20,13 +20,13 @@ from typing import Any
 import pytest
 import zenoh
 
-from uavlink.bus import ZenohOptions, zenoh_config
-from uavlink.keys import parse_key
+from uavlink.analysis.report import compute_report, load_run
+from uavlink.bus.keys import parse_key
+from uavlink.bus.messages import Clock, FormationCommand, LockstepDone, State, encode
+from uavlink.bus.session import ZenohOptions, zenoh_config
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, SwarmResult, run_swarm
 from uavlink.log import read_messages, read_metadata
-from uavlink.messages import Clock, FormationCommand, LockstepDone, State, encode
-from uavlink.report import compute_report, load_run
 from uavlink.scenario import load_scenario
-from uavlink.swarm import SwarmHandles, SwarmOptions, SwarmResult, run_swarm
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,6 @@
-"""No module of uavlink/, vehicles/ or ground/ is part of an import cycle.
+"""The house's import rules: no import cycle, and each room imports only the rooms below it.
+
+No module of uavlink/ is part of an import cycle.
 
 Edges are the imports a module makes when it is imported or type-checked: those at module
 level, including ``if TYPE_CHECKING:`` blocks (a cycle there is one for mypy and for a
@@ -15,7 +17,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("uavlink", "vehicles", "ground")
+PACKAGES = ("uavlink",)
 
 # (importer, imported) pairs of function-level imports allowed to close a cycle, with why.
 LAZY_CYCLES_ALLOWED: dict[tuple[str, str], str] = {}
@@ -120,7 +122,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def test_no_module_level_import_cycle() -> None:
     eager, _ = _imports(_modules())
     assert sum(len(t) for t in eager.values()) > 50  # the walk sees the project's imports
-    assert "uavlink.mavlink_commands" in eager["uavlink.mavlink"]
+    assert "uavlink.mavlink.commands" in eager["uavlink.mavlink.endpoint"]
     assert _cycles(eager) == []
 
 
@@ -139,3 +141,86 @@ def test_no_function_level_import_closes_a_cycle() -> None:
 
 def test_the_cycle_check_sees_a_cycle() -> None:
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+# room -> the project rooms its modules may import (docs/architecture.md, "The rooms").
+# A room is a subpackage of uavlink (or a top-level module: errors, cli, commands).
+ROOMS: dict[str, set[str]] = {
+    "core": set(),
+    "scenario": {"core", "errors"},
+    "bus": {"process", "errors"},
+    "mavlink": {"core"},
+    "log": {"core", "bus"},
+    "process": {"errors"},
+    "engines": {"core", "scenario", "bus", "log", "process", "errors"},
+    "analysis": {"core", "scenario", "bus", "log", "engines", "errors"},
+    "vehicles": {"core", "scenario", "bus", "mavlink", "engines", "process", "cli", "errors"},
+    "ground": {"core", "scenario", "bus", "log", "process", "cli", "errors"},
+    "commands": {
+        "core",
+        "scenario",
+        "bus",
+        "log",
+        "engines",
+        "analysis",
+        "process",
+        "cli",
+        "errors",
+    },
+    "cli": {"errors"},
+    "errors": set(),
+}
+# what the core may not import: it is maths over numbers, with no I/O, threads or clocks
+CORE_FORBIDDEN = {
+    "socket", "select", "selectors", "threading", "multiprocessing", "subprocess", "asyncio",
+    "time", "signal", "zenoh", "mcap", "pymavlink", "msgspec", "numba",
+}  # fmt: skip
+
+
+def _room(module: str) -> str | None:
+    parts = module.split(".")
+    if parts[0] != "uavlink" or len(parts) == 1:
+        return None  # uavlink/__init__ and __main__ are the package's doors
+    return parts[1] if parts[1] != "__main__" else None
+
+
+def _external_imports(path: Path) -> set[str]:
+    """Top-level names of every module ``path`` imports, at any level of the file."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_every_room_imports_only_the_rooms_it_may() -> None:
+    eager, lazy = _imports(_modules())
+    broken = []
+    rooms_seen = set()
+    for module in eager:
+        room = _room(module)
+        if room is None:
+            continue
+        assert room in ROOMS, f"{module}: room {room!r} has no rule in ROOMS"
+        rooms_seen.add(room)
+        for target in eager[module] | lazy[module]:
+            other = _room(target)
+            if other is not None and other != room and other not in ROOMS[room]:
+                broken.append(f"{module} imports {target}")
+    assert {"core", "bus", "mavlink", "log", "engines", "vehicles", "ground"} <= rooms_seen
+    assert broken == []
+
+
+def test_the_core_does_no_io_and_keeps_no_time() -> None:
+    modules = {m: p for m, p in _modules().items() if _room(m) == "core"}
+    assert len(modules) >= 5
+    found = {m: sorted(_external_imports(p) & CORE_FORBIDDEN) for m, p in modules.items()}
+    assert {m: f for m, f in found.items() if f} == {}
+
+
+def test_the_room_check_sees_a_forbidden_import(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.py"
+    bad.write_text("import os\n\ndef f():\n    import zenoh.ext\n    from time import sleep\n")
+    assert _external_imports(bad) & CORE_FORBIDDEN == {"zenoh", "time"}

@@ -10,10 +10,10 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from maths_helpers import random_states
 
-from uavlink.airframe import load_airframe
-from uavlink.dynamics import CHI, GAMMA, G, V, derivative, drag
-from uavlink.frames import euler_from_quaternion, quaternion_from_euler
-from uavlink.inversion import (
+from uavlink.core.airframe import load_airframe
+from uavlink.core.dynamics import CHI, GAMMA, G, V, derivative, drag
+from uavlink.core.frames import euler_from_quaternion, quaternion_from_euler
+from uavlink.core.inversion import (
     Saturation,
     acceleration,
     attitude_setpoint,
@@ -113,7 +113,7 @@ def test_quaternion_round_trip_bank_and_aoa(
     chi: float, gamma: float, phi: float, alpha: float
 ) -> None:
     """(χ, γ, φ, α) → body quaternion → (φ, α) relative to the wind axes, exactly."""
-    from uavlink.frames import quaternion_multiply, wind_quaternion
+    from uavlink.core.frames import quaternion_multiply, wind_quaternion
 
     q = quaternion_multiply(
         wind_quaternion(np.array([chi]), np.array([gamma]), np.array([phi])),

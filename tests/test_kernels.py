@@ -2,7 +2,7 @@
 
 Three claims: the compiled control law is :func:`formation_law` bit for bit (``uavlink
 verify`` recomputes batch logs' ``u`` with the numpy law); the compiled inversion and RK4
-are the interpreted scalar kernels of :mod:`uavlink.single` bit for bit (compilation
+are the interpreted scalar kernels of :mod:`uavlink.core.single` bit for bit (compilation
 changes no arithmetic); and an engine run flies what the vectorised core flies.
 """
 
@@ -18,13 +18,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from maths_helpers import random_states
 
-from uavlink import dynamics, inversion, kernels, single
-from uavlink.airframe import load_airframe
-from uavlink.batch import BatchEngine
-from uavlink.control import Gains, NeighbourSamples, formation_law
-from uavlink.delay import choose_samples
+from uavlink.core import dynamics, inversion, single
+from uavlink.core.airframe import load_airframe
+from uavlink.core.control import Gains, NeighbourSamples, formation_law
+from uavlink.core.delay import choose_samples
+from uavlink.core.topology import links, named_graph
+from uavlink.engines import compiled as kernels
+from uavlink.engines.batch import BatchEngine
 from uavlink.scenario import load_scenario
-from uavlink.topology import links, named_graph
 
 
 def _law_inputs(rng: np.random.Generator, n: int, graph: str, n_obstacles: int) -> dict:
@@ -211,7 +212,7 @@ def test_cache_folder_follows_uavlink_cache_dir(
 _IMPORT_THEN_USE = """
 import os, sys, numba
 before = numba.config.CACHE_DIR
-import uavlink.kernels as k
+import uavlink.engines.compiled as k
 assert numba.config.CACHE_DIR == before, ("import set numba's CACHE_DIR", numba.config.CACHE_DIR)
 assert sorted(os.listdir(sys.argv[1])) == ["numba-old"], os.listdir(sys.argv[1])
 if sys.argv[2] == "use":

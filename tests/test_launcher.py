@@ -26,16 +26,17 @@ import pytest
 import zenoh
 from rich.console import Console
 
-from uavlink.batch import run_batch
-from uavlink.bus import ZenohOptions, zenoh_config
+from uavlink.analysis.report import compute_report, load_run
+from uavlink.bus.keys import key
+from uavlink.bus.messages import State, Status
+from uavlink.bus.session import ZenohOptions, zenoh_config
 from uavlink.commands.summary import print_summary
-from uavlink.keys import key
+from uavlink.engines.batch import run_batch
+from uavlink.engines.children import Child
+from uavlink.engines.swarm import SwarmError, SwarmHandles, SwarmOptions, run_swarm
 from uavlink.log import LogWriter, read_run_metadata, run_metadata
-from uavlink.messages import State, Status
-from uavlink.procs import Child, free_tcp_port, free_udp_base
-from uavlink.report import compute_report, load_run
+from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import load_scenario
-from uavlink.swarm import SwarmError, SwarmHandles, SwarmOptions, run_swarm
 
 CLI = [sys.executable, "-m", "uavlink.cli"]
 

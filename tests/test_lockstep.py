@@ -16,8 +16,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from uavlink.bus import ZenohOptions, zenoh_config
-from uavlink.lockstep import LockstepClock, Participant
+from uavlink.bus.lockstep import LockstepClock, Participant
+from uavlink.bus.session import ZenohOptions, zenoh_config
 
 TICKS = 3  # 0.2 s apart: ample for an in-process participant on a loaded machine
 
@@ -119,8 +119,8 @@ def test_realtime_clock_gives_up_on_a_silent_final_tick(sessions: tuple[Any, Any
 def test_clock_filter_takes_only_the_next_tick(
     ticks: list[tuple[int, float]], accepted: list[int], bad: int
 ) -> None:
-    from uavlink.lockstep import ClockFilter
-    from uavlink.messages import Clock
+    from uavlink.bus.lockstep import ClockFilter
+    from uavlink.bus.messages import Clock
 
     f = ClockFilter(0.2)
     taken = [k for k, t in ticks if f.accept(Clock(tick=k, t=t))]
@@ -129,8 +129,8 @@ def test_clock_filter_takes_only_the_next_tick(
 
 
 def test_clock_filter_joining_late_resynchronises_after_a_forged_first_tick() -> None:
-    from uavlink.lockstep import ClockFilter
-    from uavlink.messages import Clock
+    from uavlink.bus.lockstep import ClockFilter
+    from uavlink.bus.messages import Clock
 
     f = ClockFilter(join_late=True)  # no period known: times must only increase
     assert f.accept(Clock(tick=10**6, t=1e5, final=True))  # forged, and first: taken…
@@ -141,8 +141,8 @@ def test_clock_filter_joining_late_resynchronises_after_a_forged_first_tick() ->
 
 
 def test_clock_filter_infers_the_period_when_not_told() -> None:
-    from uavlink.lockstep import ClockFilter
-    from uavlink.messages import Clock
+    from uavlink.bus.lockstep import ClockFilter
+    from uavlink.bus.messages import Clock
 
     f = ClockFilter()
     assert f.accept(Clock(tick=0, t=0.0)) and f.accept(Clock(tick=1, t=0.02))
@@ -151,7 +151,7 @@ def test_clock_filter_infers_the_period_when_not_told() -> None:
 
 
 def test_forged_ticks_and_dones_are_refused_and_counted(router: str) -> None:
-    from uavlink.messages import Clock, LockstepDone, encode
+    from uavlink.bus.messages import Clock, LockstepDone, encode
 
     swarm = f"ls-{uuid.uuid4().hex[:8]}"
     opened = [

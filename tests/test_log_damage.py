@@ -19,7 +19,9 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
-from uavlink.batch import run_batch
+from uavlink.analysis.report import load_run
+from uavlink.bus.messages import State
+from uavlink.engines.batch import run_batch
 from uavlink.log import (
     LogError,
     LogWriter,
@@ -28,8 +30,6 @@ from uavlink.log import (
     run_metadata,
     scan_log,
 )
-from uavlink.messages import State
-from uavlink.report import load_run
 from uavlink.scenario import load_scenario
 
 EPOCH = 1_700_000_000_000_000_000
@@ -269,9 +269,9 @@ _HOSTILE = [
 def test_hostile_payloads_never_break_the_readers(
     tmp_path: Path, payloads: list[tuple[str, bytes]]
 ) -> None:
-    from uavlink.messages import Control, FormationCommand, Obstacles
-    from uavlink.report import compute_report
-    from uavlink.verify import load_inputs
+    from uavlink.analysis.report import compute_report
+    from uavlink.analysis.verify import load_inputs
+    from uavlink.bus.messages import Control, FormationCommand, Obstacles
 
     scenario = load_scenario("paper-fig3")
     path = tmp_path / "hostile.mcap"

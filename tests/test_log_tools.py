@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from test_foxglove import make_recorded_log
 
-from uavlink.batch import run_batch
 from uavlink.cli import main
+from uavlink.engines.batch import run_batch
 from uavlink.log import read_messages, scan_log
 from uavlink.scenario import load_scenario
 

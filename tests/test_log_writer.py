@@ -15,6 +15,7 @@ from packaging.specifiers import SpecifierSet
 from packaging.version import Version
 
 from uavlink import log as ulog
+from uavlink.bus.messages import State
 from uavlink.log import (
     MCAP_FAST_PATH_VERSIONS,
     LogWriter,
@@ -24,7 +25,6 @@ from uavlink.log import (
     read_messages,
     read_metadata,
 )
-from uavlink.messages import State
 
 EPOCH_NS = 1_700_000_000_000_000_000
 CHUNK_SIZE = 2048  # bytes: the sequence below fills many chunks

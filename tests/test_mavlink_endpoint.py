@@ -13,9 +13,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 from vehicle_helpers import Pair, attitude_target, bank_setpoint, command, mangled_datagram
 
-from uavlink.clock import RealTimeClock, SteppedClock
-from uavlink.mavlink_params import PARAM_IDS
-from uavlink.mavlink_states import (
+from uavlink.mavlink.params import PARAM_IDS
+from uavlink.mavlink.states import (
     ARMING_TABLE,
     CUSTOM_MODE,
     MISSION_TABLE,
@@ -30,6 +29,7 @@ from uavlink.mavlink_states import (
     ParamState,
     mode_from_custom_mode,
 )
+from uavlink.process.pacing import RealTimeClock, SteppedClock
 
 KEY = bytes(range(32))
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM

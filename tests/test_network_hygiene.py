@@ -24,13 +24,13 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.bus import ZenohOptions, config_dict, options_from_args, zenoh_config
+from uavlink.bus.session import ZenohOptions, config_dict, options_from_args, zenoh_config
 from uavlink.cli import COMMANDS
 from uavlink.commands.router import router_options
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 from uavlink.errors import UserError
-from uavlink.procs import free_tcp_port
+from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario
-from uavlink.swarm import SwarmHandles, SwarmOptions, run_swarm
 
 LOOPBACK = re.compile(r"^(tcp|udp)/127\.0\.0\.1:\d+$")
 

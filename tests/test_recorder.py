@@ -25,11 +25,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from pymavlink.dialects.v20 import common as mavlink
 
-from ground.recorder import MAVLINK_ENCODING, dialect_files
-from uavlink.bus import ZenohOptions, sim_time_attachment, wait_recorded, zenoh_config
-from uavlink.foxglove import is_derived_topic
-from uavlink.log import read_messages, read_metadata, read_run_metadata, scan_log
-from uavlink.messages import (
+from uavlink.bus.messages import (
     Clock,
     Control,
     FormationCommand,
@@ -43,6 +39,10 @@ from uavlink.messages import (
     Status,
     encode,
 )
+from uavlink.bus.session import ZenohOptions, sim_time_attachment, wait_recorded, zenoh_config
+from uavlink.ground.recorder import MAVLINK_ENCODING, dialect_files
+from uavlink.log import read_messages, read_metadata, read_run_metadata, scan_log
+from uavlink.log.foxglove import is_derived_topic
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -62,14 +62,14 @@ def client(router: str, swarm: str) -> Iterator[Any]:
 
 
 class RecorderProcess:
-    """A `python -m ground record` child in its own process group."""
+    """A `python -m uavlink record` child in its own process group."""
 
     def __init__(self, tmp_path: Path, router: str, swarm: str, *extra: str) -> None:
         self.log = tmp_path / "run.mcap"
         self.stdout_path, self.stderr_path = tmp_path / "rec.out", tmp_path / "rec.err"
         self._out, self._err = open(self.stdout_path, "w"), open(self.stderr_path, "w")  # noqa: SIM115
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "ground", "record", "--swarm", swarm, "--zenoh-mode", "client",
+            [sys.executable, "-m", "uavlink", "record", "--swarm", swarm, "--zenoh-mode", "client",
              "--zenoh-connect", router, "--log", str(self.log), *extra],
             cwd=REPO, stdout=self._out, stderr=self._err, start_new_session=True,
         )  # fmt: skip
@@ -283,7 +283,7 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
 
 
 def test_the_attached_dialect_is_the_one_the_vehicles_speak() -> None:
-    from uavlink import mavlink as endpoint
+    from uavlink.mavlink import endpoint
 
     assert endpoint.mavlink.__name__ == "pymavlink.dialects.v20.common"
 
@@ -425,7 +425,7 @@ def _hostile_samples(swarm: str) -> list[tuple[str, bytes, bytes | None]]:
 
 
 def test_a_hostile_peer_never_ends_the_log(start_recorder: Any, client: Any, swarm: str) -> None:
-    from uavlink.bus import wait_recorded
+    from uavlink.bus.session import wait_recorded
 
     rec = start_recorder("--stop-at-final")
     p = f"uavlink/{swarm}"

@@ -31,22 +31,27 @@ from mcap.reader import make_reader
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from ground.replay import (
+from uavlink.bus.keys import parse_key
+from uavlink.bus.messages import Clock, encode
+from uavlink.bus.session import (
+    ZenohOptions,
+    attachment_sim_time_ns,
+    sim_time_attachment,
+    zenoh_config,
+)
+from uavlink.engines.batch import run_batch
+from uavlink.engines.swarm import SwarmOptions, run_swarm
+from uavlink.ground.replay import (
     ClockTicks,
     Pacer,
     main,
     remap_topic,
     topic_selected,
 )
-from uavlink.batch import run_batch
-from uavlink.bus import ZenohOptions, attachment_sim_time_ns, sim_time_attachment, zenoh_config
-from uavlink.foxglove import is_derived_topic
-from uavlink.keys import parse_key
 from uavlink.log import read_messages, read_run_metadata
-from uavlink.messages import Clock, encode
-from uavlink.procs import free_udp_base
+from uavlink.log.foxglove import is_derived_topic
+from uavlink.process.ports import free_udp_base
 from uavlink.scenario import load_scenario
-from uavlink.swarm import SwarmOptions, run_swarm
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -296,7 +301,7 @@ def test_rerecorded_replay_has_the_same_state_payloads_in_order(
 ) -> None:
     swarm = _swarm_name()
     copy = tmp_path / "rerecorded.mcap"
-    recorder = procs("recorder", "-m", "ground", "record", "--swarm", swarm, "--zenoh-connect", router, "--log", str(copy))  # fmt: skip
+    recorder = procs("recorder", "-m", "uavlink", "record", "--swarm", swarm, "--zenoh-connect", router, "--log", str(copy))  # fmt: skip
     token = f"uavlink/{swarm}/alive/recorder/0"
     deadline = time.monotonic() + 30
     while not any(r.ok is not None for r in client.liveliness().get(token, timeout=1.0)):

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from uavlink.analysis.report import compute_report, load_run, write_plots
+from uavlink.bus.messages import Control, FormationCommand, Obstacles, Sphere, State
 from uavlink.log import LogWriter, run_metadata
-from uavlink.messages import Control, FormationCommand, Obstacles, Sphere, State
-from uavlink.report import compute_report, load_run, write_plots
 
 
 def _write_known_log(path: Path, extra: Callable[[LogWriter], None] | None = None) -> None:

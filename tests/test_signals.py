@@ -1,4 +1,4 @@
-"""``uavlink.signals.install_stop_signals``: SIGINT/SIGTERM → a stop event, in every process.
+"""``uavlink.process.signals.install_stop_signals``: SIGINT/SIGTERM → a stop event, in every process.
 
 Real signals to the own process (``signal.raise_signal``), the handlers put back after
 each test; the processes that use it are checked by their own tests (a vehicle, a router,
@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from uavlink.signals import STOP_SIGNALS, install_stop_signals
+from uavlink.process.signals import STOP_SIGNALS, install_stop_signals
 
 
 @pytest.fixture(autouse=True)

@@ -14,9 +14,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from uavlink import dynamics, frames, inversion, single
-from uavlink.airframe import Airframe, airframe_presets
-from uavlink.dynamics import G
+from uavlink.core import dynamics, frames, inversion, single
+from uavlink.core.airframe import Airframe, airframe_presets
+from uavlink.core.dynamics import G
 
 REL = 1e-9
 PRESETS = airframe_presets()

@@ -1,7 +1,7 @@
 """The swarm engine end to end: separate processes over MAVLink/UDP and Zenoh (issue 4).
 
 Every test launches real vehicles, agents, a ground station and a recorder through
-``uavlink.swarm.run_swarm`` (ports and swarm names allocated per run) and checks the MCAP
+``uavlink.engines.swarm.run_swarm`` (ports and swarm names allocated per run) and checks the MCAP
 log the recorder wrote.
 """
 
@@ -21,12 +21,12 @@ from mcap.stream_reader import StreamReader
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.keys import parse_key
+from uavlink.analysis.report import compute_report, load_run
+from uavlink.bus.keys import parse_key
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 from uavlink.log import read_messages
-from uavlink.mavlink_states import CUSTOM_MODE, Mode
-from uavlink.report import compute_report, load_run
+from uavlink.mavlink.states import CUSTOM_MODE, Mode
 from uavlink.scenario import load_scenario
-from uavlink.swarm import SwarmHandles, SwarmOptions, run_swarm
 
 pytestmark = pytest.mark.slow
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uavlink.topology import (
+from uavlink.core.topology import (
     PAPER_ADJACENCY,
     TopologyError,
     is_connected,

@@ -9,7 +9,7 @@ import math
 import pytest
 from vehicle_helpers import running_vehicle
 
-from uavlink.procs import free_udp_port
+from uavlink.process.ports import free_udp_port
 
 mavsdk = pytest.importorskip("mavsdk", reason="mavsdk is not installed (pip install mavsdk)")
 pytest.importorskip("mavsdk.asyncio", reason="needs the native mavsdk >= 4 binding")

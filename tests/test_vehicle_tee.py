@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.keys import parse_key
+from uavlink.bus.keys import parse_key
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 from uavlink.log import read_messages
-from uavlink.mavlink_states import CUSTOM_MODE, Mode
+from uavlink.mavlink.states import CUSTOM_MODE, Mode
 from uavlink.scenario import load_scenario
-from uavlink.swarm import SwarmHandles, SwarmOptions, run_swarm
 
 pytestmark = pytest.mark.slow
 

@@ -26,10 +26,10 @@ from vehicle_helpers import (
     wait_for,
 )
 
-from uavlink.airframe import load_airframe
-from uavlink.dynamics import G
-from uavlink.inversion import bank_and_aoa, lift_from_aoa
-from uavlink.procs import free_udp_port
+from uavlink.core.airframe import load_airframe
+from uavlink.core.dynamics import G
+from uavlink.core.inversion import bank_and_aoa, lift_from_aoa
+from uavlink.process.ports import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -63,7 +63,7 @@ def set_mode(conn, custom: int) -> int | None:  # type: ignore[no-untyped-def]
 )
 def test_bad_arguments_give_one_line_and_status_2(args: list[str]) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "vehicles", "vehicle", *args],
+        [sys.executable, "-m", "uavlink", "vehicle", *args],
         cwd=REPO,
         capture_output=True,
         text=True,

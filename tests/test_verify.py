@@ -7,12 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.batch import run_batch
+from uavlink.analysis.verify import compare_scenario, verify_log
+from uavlink.bus.keys import parse_key
 from uavlink.cli import main
-from uavlink.keys import parse_key
+from uavlink.engines.batch import run_batch
 from uavlink.log import LogWriter, read_messages, read_metadata, scan_log
 from uavlink.scenario import load_scenario, parse_scenario
-from uavlink.verify import compare_scenario, verify_log
 
 SECONDS = 6.0
 
@@ -162,7 +162,7 @@ def test_missing_file_is_one_line_exit_2(
 
 @pytest.mark.slow
 def test_short_swarm_log_verifies_bit_for_bit(tmp_path: Path) -> None:
-    from uavlink.swarm import SwarmOptions, run_swarm
+    from uavlink.engines.swarm import SwarmOptions, run_swarm
 
     path = tmp_path / "swarm.mcap"
     sc = load_scenario("paper-fig3").replace(duration_s=2.0)

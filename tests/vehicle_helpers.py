@@ -20,14 +20,14 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.airframe import load_airframe
-from uavlink.dynamics import G, drag
-from uavlink.inversion import attitude_setpoint
-from uavlink.mavlink import MAX_DATAGRAM_BYTES, EndpointConfig, VehicleEndpoint
-from uavlink.mavlink_params import VehicleSettings
-from uavlink.mavlink_states import Mode
-from uavlink.procs import free_udp_base
-from vehicles.sim import VehicleSim
+from uavlink.core.airframe import load_airframe
+from uavlink.core.dynamics import G, drag
+from uavlink.core.inversion import attitude_setpoint
+from uavlink.mavlink.endpoint import MAX_DATAGRAM_BYTES, EndpointConfig, VehicleEndpoint
+from uavlink.mavlink.params import VehicleSettings
+from uavlink.mavlink.states import Mode
+from uavlink.process.ports import free_udp_base
+from uavlink.vehicles.sim import VehicleSim
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_STATE = (0.0, 0.0, 3000.0, 120.0, 0.0, 0.0)
@@ -154,10 +154,10 @@ def free_port_base(count: int) -> int:
 
 
 class VehicleProcess:
-    """``python -m vehicles vehicle ARGS`` in its own process group; stderr kept in a file."""
+    """``python -m uavlink vehicle ARGS`` in its own process group; stderr kept in a file."""
 
     def __init__(self, args: Sequence[str]) -> None:
-        self.args = [sys.executable, "-m", "vehicles", "vehicle", *args]
+        self.args = [sys.executable, "-m", "uavlink", "vehicle", *args]
         self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop())
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from uavlink import __version__
@@ -28,7 +28,6 @@ __all__ = [
     "existing_file",
     "exit_status_epilog",
     "main",
-    "process_main",
 ]
 
 # the scenario argument, spelled the same by every command that takes one
@@ -135,17 +134,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("uavlink.commands.run", "fly a scenario, record it, print a summary"),
     "scenarios": ("uavlink.commands.scenarios", "list the bundled scenarios"),
     "report": ("uavlink.commands.report", "metrics and figures of a run, from its MCAP log"),
-    "vehicle": ("vehicles.vehicle", "one SITL vehicle behind a MAVLink 2 endpoint"),
+    "vehicle": ("uavlink.vehicles.vehicle", "one SITL vehicle behind a MAVLink 2 endpoint"),
     "ground": (
-        "ground.station",
+        "uavlink.ground.station",
         "the ground station: schedule, obstacles, live monitor; `formation NAME` commands one",
     ),
-    "record": ("ground.recorder", "record every sample of a live swarm to an MCAP log"),
+    "record": ("uavlink.ground.recorder", "record every sample of a live swarm to an MCAP log"),
     "replay": (
-        "ground.replay",
+        "uavlink.ground.replay",
         "republish a log on Zenoh (and its MAVLink on UDP) with the original timing",
     ),
-    "agent": ("vehicles.agent", "one formation agent (the companion computer of one vehicle)"),
+    "agent": (
+        "uavlink.vehicles.agent",
+        "one formation agent (the companion computer of one vehicle)",
+    ),
     "clock": (
         "uavlink.commands.clock",
         "the swarm's clock (lockstep or real time), for swarms started by hand",
@@ -179,31 +181,6 @@ def _build_parser(selected: str | None) -> argparse.ArgumentParser:
         if name == selected:
             importlib.import_module(module_name).configure(sub_parser)
     return parser
-
-
-def process_main(
-    prog: str,
-    description: str,
-    configure: Callable[[argparse.ArgumentParser], None],
-    run: Callable[[argparse.Namespace], int],
-    argv: Sequence[str] | None = None,
-) -> int:
-    """``main(argv) -> int`` of a process module (``python -m vehicles``, ``python -m ground``):
-    parse, run, and turn a :class:`UserError` into one line and its exit status."""
-    name = prog.rsplit(maxsplit=1)[-1]
-    parser = argparse.ArgumentParser(
-        prog=prog,
-        description=description,
-        epilog=exit_status_epilog(EXIT_STATUS[name]) if name in EXIT_STATUS else None,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    configure(parser)
-    args = parser.parse_args(argv)
-    try:
-        return int(run(args))
-    except UserError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return exc.exit_status
 
 
 def main(argv: Sequence[str] | None = None) -> int:

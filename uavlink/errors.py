@@ -3,7 +3,7 @@
 ``UserError`` is raised for input a person gave us (a scenario file, a command-line
 value); the CLI turns it into one line on stderr and exit status 2. Problems caused by a
 network peer are never exceptions that escape a process: they are counted and survived
-(see :mod:`uavlink.mavlink`).
+(see :mod:`uavlink.mavlink.endpoint`).
 """
 
 from __future__ import annotations

@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from uavlink.bus import add_zenoh_arguments, close_session, open_session, options_from_args
+from uavlink.bus.lockstep import LockstepClock
+from uavlink.bus.session import add_zenoh_arguments, close_session, open_session, options_from_args
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
 from uavlink.errors import UserError
-from uavlink.lockstep import LockstepClock
+from uavlink.process.signals import install_stop_signals
 from uavlink.scenario import load_scenario
-from uavlink.signals import install_stop_signals
 
 
 def _expected(text: str, vehicle_ids: list[int]) -> set[tuple[str, int]]:

@@ -24,7 +24,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uavlink.report import compute_report, load_run, write_plots
+    from uavlink.analysis.report import compute_report, load_run, write_plots
 
     path = existing_file(args.log)
     try:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import threading
 
-from uavlink.bus import ZenohOptions, open_session
+from uavlink.bus.session import ZenohOptions, open_session
 from uavlink.errors import UserError
-from uavlink.signals import install_stop_signals
+from uavlink.process.signals import install_stop_signals
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -32,7 +32,7 @@ DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
 
 def router_options(args: argparse.Namespace) -> ZenohOptions:
     """The router's Zenoh options from its command line (UserError for a bad endpoint)."""
-    from uavlink.bus import ENDPOINT_RE
+    from uavlink.bus.session import ENDPOINT_RE
 
     listen = tuple(args.zenoh_listen) or DEFAULT_LISTEN
     for endpoint in (*listen, *args.zenoh_connect):

@@ -80,9 +80,9 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from uavlink.batch import run_batch
+    from uavlink.analysis.report import compute_report, load_run
     from uavlink.commands.summary import print_summary
-    from uavlink.report import compute_report, load_run
+    from uavlink.engines.batch import run_batch
 
     scenario = apply_overrides(load_scenario(args.scenario), args.seed, args.duration)
     as_json = bool(getattr(args, "json", False))
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
             progress.update(task, completed=tick, sim=f"t = {t:6.1f} / {scenario.duration_s:g} s")
 
         if args.engine == "batch":
-            from uavlink import kernels
+            from uavlink.engines import compiled as kernels
 
             if not kernels.is_cached() and not args.quiet:
                 err.print(
@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
             flown = f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time"
             summary.update(ticks=result.ticks, wall_s=result.wall_s, processes={}, lost=[])
         else:
-            from uavlink.swarm import SwarmOptions, run_swarm
+            from uavlink.engines.swarm import SwarmOptions, run_swarm
 
             options = SwarmOptions(
                 scenario_ref=str(args.scenario),

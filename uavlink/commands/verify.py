@@ -32,8 +32,8 @@ def _t(value: float | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from uavlink.analysis.verify import VerifyError, compare_scenario, load_inputs, verify_log
     from uavlink.scenario import load_scenario
-    from uavlink.verify import VerifyError, compare_scenario, load_inputs, verify_log
 
     path = existing_file(args.log)
     if not math.isfinite(args.threshold) or args.threshold < 0:

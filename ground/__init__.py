@@ -1,1 +1,0 @@
-"""Ground-side processes: the ground station, the recorder and replay front ends."""

@@ -1,0 +1,539 @@
+"""Log-based regression (``uavlink verify``): re-run every agent's control law on a log.
+
+For each vehicle of the run an :class:`~uavlink.agent_core.AgentCore` (the per-vehicle
+computation both engines log) is fed, tick by tick, what the log recorded: the vehicle's
+own ``state`` sample at that tick, the neighbour ``state`` samples the delay rule picks,
+the ``ground/formation`` commands and the ``obstacles``. The recomputed ``control`` is
+compared with the recorded one field by field, on the JSON values (so bit for bit).
+
+What "exact" means per engine (docs/verify.md):
+
+- swarm logs: the agent computed from exactly the ``state`` it published, with the
+  airframe it read over MAVLink (``PARAM_VALUE`` is float32, so the scenario's airframe
+  rounded to float32). Every field must match bit for bit.
+- batch logs: the law's outputs (``u``, ``u_G``, ``u_O``, ``u_R``, ids, flags) must match
+  bit for bit. The inversion fields (``phi``, ``L``, ``T``, ``u_achieved``) cannot: the
+  batch engine inverts from its integrator state ``(V, χ, γ)``, which the log does not
+  carry; rebuilding it from the logged velocity (``hypot``/``atan2``) differs in the last
+  bits. They are compared to a relative tolerance of :data:`BATCH_INVERSION_RTOL` of the
+  field's magnitude, but at least of its natural scale (g for ``u_achieved``, whose terms
+  of order g cancel in cruise; 1 rad for ``phi``; the weight for ``L`` and ``T``), and the
+  largest difference seen is reported.
+
+With another scenario (``--scenario FILE``) the same inputs go through that scenario's
+gains, law, delays and airframe (with the log's seed and vehicle ids) and the commanded
+``u`` is compared with the recorded one: per vehicle the largest and RMS ``|Δu|`` and the
+first time it exceeded a threshold.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from uavlink.bus.keys import parse_key
+from uavlink.bus.messages import FormationCommand, Obstacles, encode
+from uavlink.core.airframe import Airframe
+from uavlink.core.dynamics import G
+from uavlink.engines.agent_tick import AgentCore
+from uavlink.log import LogError, read_messages, read_run_metadata, scan_log
+from uavlink.scenario import Scenario, parse_scenario
+
+__all__ = [
+    "BATCH_INVERSION_RTOL",
+    "INVERSION_FIELDS",
+    "ComparisonResult",
+    "Divergence",
+    "LogInputs",
+    "VehicleDifference",
+    "VerifyError",
+    "VerifyResult",
+    "compare_scenario",
+    "float32_airframe",
+    "load_inputs",
+    "verify_log",
+]
+
+INVERSION_FIELDS = ("u_achieved", "phi", "L", "T")
+BATCH_INVERSION_RTOL = 1e-12
+# Checked in this order, so the first divergence names the most telling field.
+FIELD_ORDER = (
+    "sysid", "seq", "t", "formation_id", "u", "u_G", "u_O", "u_R", "u_achieved", "phi", "L",
+    "T", "saturation", "saturated",
+)  # fmt: skip
+
+
+class VerifyError(ValueError):
+    """The log cannot be verified at all (not a log, no run metadata, bad scenario)."""
+
+
+@dataclass(frozen=True)
+class Divergence:
+    """One recorded ``control`` field that did not come out again."""
+
+    t: float
+    tick: int
+    sysid: int
+    field: str
+    recorded: Any
+    recomputed: Any
+    index: int | None = None  # the component of a vector field
+
+    def describe(self) -> str:
+        where = self.field if self.index is None else f"{self.field}[{self.index}]"
+        return (
+            f"t = {self.t:.3f} s (tick {self.tick}), vehicle {self.sysid}, {where}: "
+            f"recorded {_fmt(self.recorded)}, recomputed {_fmt(self.recomputed)}"
+        )
+
+
+def _fmt(value: Any) -> str:
+    return repr(value) if isinstance(value, float) else json.dumps(value)
+
+
+@dataclass
+class LogInputs:
+    """What a log holds that the control law needs, indexed for replay."""
+
+    path: Path
+    engine: str
+    scenario: Scenario
+    metadata: dict[str, str]
+    states: dict[int, dict[int, tuple[list[float], list[float]]]]
+    controls: dict[int, dict[int, dict[str, Any]]]
+    commands: list[FormationCommand]
+    obstacles: list[tuple[int, Obstacles]]  # (log time ns, payload), in log order
+    epoch_ns: int
+    lost: list[str]  # plain sentences: what the log lost
+    damaged: bool
+    bad_payloads: int = 0
+
+
+@dataclass
+class VerifyResult:
+    path: str
+    engine: str
+    scenario: str
+    vehicles: list[int]
+    ticks: int = 0  # ticks replayed
+    compared: int = 0  # recorded controls compared with a recomputation
+    matched: int = 0
+    divergent: int = 0
+    unverifiable: int = 0  # controls whose inputs were lost from the log
+    missing_controls: int = 0  # recomputed, but not in the log
+    first: Divergence | None = None
+    first_per_vehicle: dict[int, Divergence] = field(default_factory=dict)
+    inversion_rtol: float | None = None
+    max_inversion_rel_diff: float = 0.0
+    lost: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.divergent == 0 and not self.lost and self.compared > 0
+
+    def to_json(self) -> dict[str, Any]:
+        def div(d: Divergence | None) -> dict[str, Any] | None:
+            return None if d is None else {f.name: getattr(d, f.name) for f in fields(d)}
+
+        return {
+            "log": self.path, "engine": self.engine, "scenario": self.scenario,
+            "vehicles": self.vehicles, "ok": self.ok, "exact": self.divergent == 0,
+            "ticks": self.ticks, "compared": self.compared, "matched": self.matched,
+            "divergent": self.divergent, "unverifiable": self.unverifiable,
+            "missing_controls": self.missing_controls, "first_divergence": div(self.first),
+            "first_divergence_per_vehicle": {
+                str(k): div(v) for k, v in sorted(self.first_per_vehicle.items())
+            },
+            "inversion_rtol": self.inversion_rtol,
+            "max_inversion_rel_diff": self.max_inversion_rel_diff,
+            "lost": self.lost, "notes": self.notes,
+        }  # fmt: skip
+
+
+@dataclass
+class VehicleDifference:
+    sysid: int
+    compared: int = 0
+    max_du: float = 0.0
+    max_du_t: float | None = None
+    sum_sq: float = 0.0
+    first_above_t: float | None = None
+    saturation_changes: int = 0
+
+    @property
+    def rms_du(self) -> float:
+        return math.sqrt(self.sum_sq / self.compared) if self.compared else 0.0
+
+
+@dataclass
+class ComparisonResult:
+    path: str
+    engine: str
+    scenario: str  # the log's
+    other: str  # the one recomputed with
+    threshold: float
+    vehicles: dict[int, VehicleDifference]
+    ticks: int = 0
+    unverifiable: int = 0
+    lost: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "log": self.path, "engine": self.engine, "scenario": self.scenario,
+            "recomputed_with": self.other, "threshold_mps2": self.threshold, "ticks": self.ticks,
+            "unverifiable": self.unverifiable,
+            "vehicles": {
+                str(v.sysid): {
+                    "compared": v.compared, "max_du_mps2": v.max_du, "max_du_t_s": v.max_du_t,
+                    "rms_du_mps2": v.rms_du, "first_above_threshold_t_s": v.first_above_t,
+                    "saturation_changes": v.saturation_changes,
+                }
+                for v in sorted(self.vehicles.values(), key=lambda d: d.sysid)
+            },
+            "lost": self.lost, "notes": self.notes,
+        }  # fmt: skip
+
+
+# -- reading the log ------------------------------------------------------------------------
+
+
+def float32_airframe(airframe: Airframe) -> Airframe:
+    """The airframe a swarm agent reads from its vehicle: every parameter through float32."""
+    values = {name: float(np.float32(getattr(airframe, name))) for name in Airframe.field_names()}
+    return airframe.replace(**values)
+
+
+def _ns_text(ns: int, epoch_ns: int) -> str:
+    return f"t = {(ns - epoch_ns) / 1e9:.3f} s"
+
+
+def load_inputs(path: str | Path) -> LogInputs:
+    """Read a log (tolerantly) into what :func:`verify_log` needs; VerifyError if impossible."""
+    path = Path(path)
+    try:
+        meta = read_run_metadata(path)
+    except (LogError, OSError) as exc:
+        raise VerifyError(str(exc)) from None
+    if not meta.get("scenario_text"):
+        raise VerifyError(f"{path}: no uavlink.run metadata with the scenario text")
+    try:
+        scenario = parse_scenario(meta["scenario_text"], f"{path} (uavlink.run scenario_text)")
+        if meta.get("seed", "").isdigit():
+            scenario = scenario.replace(seed=int(meta["seed"]))
+    except Exception as exc:  # the scenario parser's UserError or anything else
+        raise VerifyError(f"{path}: the recorded scenario does not load: {exc}") from None
+    epoch_ns = int(meta["epoch_ns"]) if meta.get("epoch_ns", "").isdigit() else 0
+    states: dict[int, dict[int, tuple[list[float], list[float]]]] = defaultdict(dict)
+    controls: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
+    commands: dict[int, FormationCommand] = {}
+    obstacles: list[tuple[int, Obstacles]] = []
+    bad = 0
+    problems: list[str] = []
+    try:
+        for msg in read_messages(path, problems=problems):
+            parsed = parse_key(msg.topic)
+            if parsed is None:
+                continue
+            kind = parsed.kind
+            if kind not in ("state", "control", "ground/formation", "obstacles"):
+                continue
+            try:
+                if kind == "ground/formation":
+                    cmd = msgspec.json.decode(msg.data, type=FormationCommand)
+                    commands.setdefault(cmd.id, cmd)
+                    continue
+                if kind == "obstacles":
+                    obstacles.append(
+                        (msg.log_time_ns, msgspec.json.decode(msg.data, type=Obstacles))
+                    )
+                    continue
+                body = json.loads(msg.data)
+                seq = body["seq"]
+                if parsed.sysid is None or body.get("sysid") != parsed.sysid:
+                    raise ValueError("sysid does not match the topic")
+                if kind == "state":
+                    p, v = [float(x) for x in body["p"]], [float(x) for x in body["v"]]
+                    if len(p) != 3 or len(v) != 3:
+                        raise ValueError("p, v must have 3 components")
+                    states[parsed.sysid].setdefault(int(seq), (p, v))
+                else:
+                    controls[parsed.sysid].setdefault(int(seq), body)
+            except (ValueError, KeyError, TypeError, OverflowError, RecursionError, msgspec.MsgspecError):  # fmt: skip
+                bad += 1  # a peer's payload: nested too deeply, 1e400, wrong types, …
+    except LogError as exc:
+        raise VerifyError(str(exc)) from None
+    scan = scan_log(path)
+    lost = list(problems)
+    if scan.lost_after_ns is not None:
+        lost.append(
+            f"the end of the recording is missing: nothing after {_ns_text(scan.lost_after_ns, epoch_ns)} could be read"
+        )
+    for span in scan.lost:
+        if span.start_ns is not None and span.end_ns is not None:
+            count = "an unknown number of" if span.messages is None else str(span.messages)
+            lost.append(
+                f"{count} messages from {_ns_text(span.start_ns, epoch_ns)} to "
+                f"{_ns_text(span.end_ns, epoch_ns)} are lost ({span.where})"
+            )
+    if bad:
+        lost.append(f"{bad} state/control/command payloads could not be decoded")
+    lost = list(dict.fromkeys(lost))
+    return LogInputs(
+        path=path, engine=meta.get("engine", "?"), scenario=scenario, metadata=meta,
+        states=dict(states), controls=dict(controls), commands=list(commands.values()),
+        obstacles=obstacles, epoch_ns=epoch_ns, lost=lost,
+        damaged=bool(lost) or not scan.complete, bad_payloads=bad,
+    )  # fmt: skip
+
+
+# -- replaying the agents -------------------------------------------------------------------
+
+
+@dataclass
+class _Recomputed:
+    tick: int
+    sysid: int
+    control: dict[str, Any] | None  # None: no command active (nothing commanded)
+    inputs_lost: bool  # a sample the law needed is missing from a damaged log
+    own_missing: bool
+
+
+def _replay(inputs: LogInputs, scenario: Scenario, airframe: Airframe) -> Any:
+    """Yield one :class:`_Recomputed` per (tick, vehicle), in tick order."""
+    ids = scenario.vehicle_ids
+    agents = {i: AgentCore(scenario, i, airframe) for i in ids}
+    for agent in agents.values():
+        for cmd in inputs.commands:
+            agent.add_command(cmd)
+    last = -1
+    for i in ids:
+        last = max(last, *inputs.controls.get(i, {}).keys(), *inputs.states.get(i, {}).keys(), -1)
+    obstacles = sorted(inputs.obstacles, key=lambda item: item[0])
+    next_obstacle = 0
+    period_ms = scenario.period_ms
+    for k in range(last + 1):
+        t_ns = inputs.epoch_ns + round(k * period_ms * 1e6)
+        while next_obstacle < len(obstacles) and (
+            obstacles[next_obstacle][0] <= t_ns or next_obstacle == 0
+        ):
+            for agent in agents.values():
+                agent.set_obstacles(obstacles[next_obstacle][1])
+            next_obstacle += 1
+        for i, agent in agents.items():
+            needed = agent.plan(k)
+            for sender, s in needed:
+                sample = inputs.states.get(sender, {}).get(s)
+                if sample is not None:
+                    agent.add_sample(sender, s, *sample)
+            own = inputs.states.get(i, {}).get(k)
+            if own is None:
+                yield _Recomputed(k, i, None, False, True)
+                continue
+            # An intact log misses a sample only if it was never published (a dead
+            # neighbour: the agent fell back too); a damaged one may have lost it.
+            inputs_lost = inputs.damaged and bool(agent.missing(needed))
+            step = agent.step(k, own[0], own[1])
+            control = None if step is None else json.loads(encode(step.control))
+            yield _Recomputed(k, i, control, inputs_lost, False)
+
+
+def _compare_fields(
+    recorded: dict[str, Any],
+    recomputed: dict[str, Any],
+    rtol: float | None,
+    floors: dict[str, float] | None = None,
+) -> tuple[tuple[str, int | None, Any, Any] | None, float]:
+    """First differing field (name, component, recorded, recomputed) and the largest
+    relative inversion-field difference seen (when those are compared to ``rtol``, relative
+    to the field's magnitude but at least ``floors[name]``)."""
+    worst = 0.0
+    names = [n for n in FIELD_ORDER if n in recorded or n in recomputed]
+    names += [n for n in recorded if n not in names]
+    for name in names:
+        a, b = recorded.get(name), recomputed.get(name)
+        if a == b and type(a) is type(b):
+            continue
+        if rtol is not None and name in INVERSION_FIELDS:
+            rel = _relative_difference(a, b, (floors or {}).get(name, 0.0))
+            if rel is not None:
+                worst = max(worst, rel)
+                if rel <= rtol:
+                    continue
+        if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+            for idx, (x, y) in enumerate(zip(a, b, strict=True)):
+                if x != y:
+                    return (name, idx, x, y), worst
+        return (name, None, a, b), worst
+    return None, worst
+
+
+def _relative_difference(a: Any, b: Any, floor: float = 0.0) -> float | None:
+    """``|a − b| / max(|a|, floor, 1e-300)`` for numbers, or per vector (by the norm) for
+    3-lists."""
+    try:
+        x = np.asarray(a, dtype=np.float64)
+        y = np.asarray(b, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if x.shape != y.shape or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        return None
+    scale = max(float(np.linalg.norm(x)), floor, 1e-300)
+    return float(np.linalg.norm(x - y)) / scale
+
+
+def verify_log(path: str | Path, inputs: LogInputs | None = None) -> VerifyResult:
+    """Recompute every control of ``path`` and compare (see the module docstring)."""
+    inputs = inputs or load_inputs(path)
+    sc = inputs.scenario
+    result = VerifyResult(str(inputs.path), inputs.engine, sc.name, sc.vehicle_ids)
+    result.lost = list(inputs.lost)
+    if inputs.engine == "swarm":
+        airframe = float32_airframe(sc.airframe)
+        result.notes.append(
+            "swarm log: the agents' airframe is the scenario's read over MAVLink (float32)"
+        )
+    else:
+        airframe = sc.airframe
+        result.inversion_rtol = BATCH_INVERSION_RTOL
+        result.notes.append(
+            f"{inputs.engine} log: u, u_G, u_O, u_R, ids and flags compared bit for bit; "
+            f"phi, L, T, u_achieved to a relative {BATCH_INVERSION_RTOL:g} (of the value, at "
+            "least of g, 1 rad or the weight) "
+            "(the engine inverts from its integrator state (V, chi, gamma), which the log "
+            "does not carry; rebuilding it from p, v differs in the last bits)"
+        )
+    unknown = sorted(set(inputs.states) - set(sc.vehicle_ids))
+    if unknown:
+        result.notes.append(f"vehicles {unknown} are in the log but not in its scenario")
+    period = sc.period_ms / 1000.0
+    # Scales below which an inversion field's difference counts against the scale, not the
+    # value: u_achieved is a sum of terms of order g (one is −g ẑ) that cancel in cruise;
+    # L and T are of the order of the weight; φ is an angle.
+    weight = sc.airframe.mass_kg * G
+    floors = {"u_achieved": G, "phi": 1.0, "L": weight, "T": weight}
+    ticks = set()
+    for rec in _replay(inputs, sc, airframe):
+        ticks.add(rec.tick)
+        recorded = inputs.controls.get(rec.sysid, {}).get(rec.tick)
+        if rec.own_missing or rec.control is None:
+            if recorded is not None:
+                if rec.own_missing and inputs.damaged:
+                    result.unverifiable += 1
+                else:  # a control with no state, or with no command active
+                    result.compared += 1
+                    _diverge(result, rec, recorded, ("control", None, recorded, None), period)
+            continue
+        if recorded is None:
+            result.missing_controls += 1
+            continue
+        if rec.inputs_lost:
+            result.unverifiable += 1
+            continue
+        result.compared += 1
+        diff, worst = _compare_fields(recorded, rec.control, result.inversion_rtol, floors)
+        result.max_inversion_rel_diff = max(result.max_inversion_rel_diff, worst)
+        if diff is None:
+            result.matched += 1
+        else:
+            _diverge(result, rec, recorded, diff, period)
+    result.ticks = len(ticks)
+    _explain_missing(result, inputs)
+    return result
+
+
+def _diverge(
+    result: VerifyResult,
+    rec: _Recomputed,
+    recorded: dict[str, Any],
+    diff: tuple[str, int | None, Any, Any],
+    period_s: float,
+) -> None:
+    result.divergent += 1
+    t = recorded.get("t") if isinstance(recorded.get("t"), float) else None
+    name, idx, a, b = diff
+    if name == "control":
+        a, b = "present", "nothing (no formation command active or no own state)"
+    d = Divergence(
+        t=t if t is not None else rec.tick * period_s, tick=rec.tick,
+        sysid=rec.sysid, field=name, recorded=a, recomputed=b, index=idx,
+    )  # fmt: skip
+    result.first_per_vehicle.setdefault(rec.sysid, d)
+    if result.first is None or (d.tick, d.sysid) < (result.first.tick, result.first.sysid):
+        result.first = d
+
+
+def _explain_missing(result: VerifyResult, inputs: LogInputs) -> None:
+    if result.missing_controls:
+        final = [i for i in inputs.states if inputs.states[i]]
+        result.notes.append(
+            f"{result.missing_controls} recomputed controls have no recorded counterpart"
+            + (" (the final state of each vehicle commands nothing)" if final else "")
+        )
+    if result.unverifiable:
+        result.notes.append(
+            f"{result.unverifiable} recorded controls could not be verified: their inputs are lost from the log"
+        )
+
+
+# -- what another scenario would have commanded ---------------------------------------------
+
+
+def compare_scenario(
+    path: str | Path,
+    other: Scenario,
+    threshold: float = 0.01,
+    inputs: LogInputs | None = None,
+) -> ComparisonResult:
+    """Recompute the log's controls with ``other``'s gains and law; compare ``u``."""
+    inputs = inputs or load_inputs(path)
+    logged = inputs.scenario
+    if sorted(other.vehicle_ids) != sorted(logged.vehicle_ids):
+        raise VerifyError(
+            f"{other.source}: vehicles {other.vehicle_ids} differ from the log's {logged.vehicle_ids}"
+        )
+    if other.period_ms != logged.period_ms:
+        raise VerifyError(
+            f"{other.source}: control period {other.period_ms} ms differs from the log's {logged.period_ms} ms"
+        )
+    sc = other.replace(seed=logged.seed)
+    airframe = float32_airframe(sc.airframe) if inputs.engine == "swarm" else sc.airframe
+    result = ComparisonResult(
+        str(inputs.path), inputs.engine, logged.name, f"{other.name} ({other.source})", threshold,
+        {i: VehicleDifference(i) for i in sc.vehicle_ids}, lost=list(inputs.lost),
+    )  # fmt: skip
+    result.notes.append(
+        "inputs are the recorded states, commands and obstacles; delays drawn with the log's seed"
+    )
+    ticks = set()
+    for rec in _replay(inputs, sc, airframe):
+        ticks.add(rec.tick)
+        recorded = inputs.controls.get(rec.sysid, {}).get(rec.tick)
+        if recorded is None or rec.control is None:
+            continue
+        if rec.inputs_lost:
+            result.unverifiable += 1
+            continue
+        diff = result.vehicles[rec.sysid]
+        du = float(
+            np.linalg.norm(np.asarray(rec.control["u"]) - np.asarray(recorded["u"], dtype=float))
+        )
+        t = float(recorded.get("t", rec.tick * sc.period_ms / 1000.0))
+        diff.compared += 1
+        diff.sum_sq += du * du
+        if du > diff.max_du or diff.max_du_t is None:
+            diff.max_du, diff.max_du_t = du, t
+        if du > threshold and diff.first_above_t is None:
+            diff.first_above_t = t
+        if rec.control["saturation"] != recorded.get("saturation"):
+            diff.saturation_changes += 1
+    result.ticks = len(ticks)
+    return result

@@ -1,0 +1,449 @@
+"""Lockstep and real-time clocks over Zenoh (docs/swarm.md, "One lockstep tick").
+
+Protocol, all under ``uavlink/<swarm>/``:
+
+- A participant (vehicle, agent, ground station) declares the liveliness token
+  ``alive/<role>/<id>`` once it is ready, follows ``clock`` ticks in order, and after
+  finishing tick ``k`` publishes ``lockstep/<role>/<id>`` = ``LockstepDone{tick: k}``.
+- The clock owner waits until every expected participant is alive, then publishes
+  ``clock`` = ``{tick, t}`` for k = 0, 1, …; in lockstep it publishes k + 1 only when every
+  live participant has reported k done. A participant whose token disappears is lost: it
+  is reported and no longer waited for, so a dead process never hangs the run. The last
+  tick carries ``final: true``.
+- In real-time mode the clock publishes tick k at ``k Δt / speed`` of wall time, whatever
+  the participants do; a participant that has not reported tick k by then has missed a
+  deadline, which the clock counts.
+
+Peer input is validated (docs/swarm.md "Bad input"): a participant takes a ``clock`` tick
+only if it is the next one (``last + 1``; an identical repeat is ignored) with a consistent
+``t`` (``tick × period`` when the period is known, else later than the last), and counts the
+rest in ``bad_clock_messages``. The clock counts a ``clock`` sample from any other session
+(``bad_clock_messages``) and takes a ``LockstepDone`` only from an expected participant, on
+its own key, for a tick already published; the rest is counted in ``bad_done_messages``. At
+the end of a run it publishes its statistics on ``clock/stats`` (the recorder writes them to
+the log's ``uavlink.clock`` metadata) and waits, bounded, until the recorder has them.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+
+from uavlink.bus.keys import key
+from uavlink.bus.messages import Clock, ClockSummary, LockstepDone, decode, encode
+from uavlink.bus.session import declare_publisher, sim_time_attachment, wait_recorded
+
+__all__ = ["ClockFilter", "ClockStats", "LockstepClock", "Participant", "participant_key"]
+
+log = logging.getLogger("uavlink.bus.lockstep")
+Role = tuple[str, int]
+
+
+def participant_key(swarm: str, role: str, ident: int) -> str:
+    return key(swarm, f"alive/{role}/{ident}")
+
+
+def _parse_alive(swarm: str, key_expr: str) -> Role | None:
+    prefix = key(swarm, "alive/")
+    if not key_expr.startswith(prefix):
+        return None
+    role, _, ident = key_expr[len(prefix) :].partition("/")
+    return (role, int(ident)) if ident.isdigit() else None
+
+
+class ClockFilter:
+    """Which ``clock`` ticks to believe: the next one in order, at a consistent time.
+
+    ``period_s`` (when known): a tick's ``t`` must be ``tick × period_s``; without it, the
+    period is inferred from the last tick taken (``t / tick``, from tick 1 on), and before
+    that ``t`` must be later than the last tick's. The first tick must be 0, unless ``join_late`` (a
+    process that may start mid-run: any first tick; and three consecutive ticks that follow
+    one another re-synchronise it, so a forged first tick cannot lock it out for good).
+    An identical repeat of the last tick is ignored; everything else refused is counted.
+    """
+
+    _RESYNC = 3
+
+    def __init__(self, period_s: float | None = None, *, join_late: bool = False) -> None:
+        self.period_s = period_s
+        self.join_late = join_late
+        self.last: Clock | None = None
+        self.bad = 0
+        self.joined = False  # the last tick was taken as a (re)start, not as the next one
+        self._chain: list[Clock] = []  # join_late: refused ticks that follow one another
+
+    def _time_ok(self, tick: Clock, last: Clock | None) -> bool:
+        period = self.period_s
+        if period is None and last is not None and last.tick > 0 and last.t > 0:
+            period = last.t / last.tick  # the clock's t is tick × period: infer it
+        if period is not None:
+            return abs(tick.t - tick.tick * period) <= 1e-6 * max(1.0, abs(tick.t))
+        return last is None or tick.t > last.t
+
+    def accept(self, tick: Clock) -> bool:
+        last = self.last
+        if last is not None and tick == last:
+            return False  # a repeat
+        expected = 0 if last is None else last.tick + 1
+        in_order = tick.tick == expected or (last is None and self.join_late)
+        if in_order and self._time_ok(tick, last):
+            self.last = tick
+            self.joined = last is None and tick.tick != 0
+            self._chain.clear()
+            return True
+        if self.join_late and self._time_ok(tick, None):
+            chain = self._chain
+            if chain and not (tick.tick == chain[-1].tick + 1 and tick.t > chain[-1].t):
+                chain.clear()
+            chain.append(tick)
+            if len(chain) >= self._RESYNC:  # (the ticks before it stay counted as bad)
+                self.last = tick
+                self.joined = True
+                chain.clear()
+                return True
+        self.bad += 1
+        return False
+
+
+class Participant:
+    """A process's side of the clock: liveliness, the tick queue and done reports.
+
+    ``period_s``: the tick period, when the participant knows it (ticks at another time are
+    refused); ``join_late``: the participant may start after tick 0 (see :class:`ClockFilter`).
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        role: str,
+        ident: int,
+        *,
+        period_s: float | None = None,
+        join_late: bool = False,
+    ) -> None:
+        self.session = session
+        self.swarm = swarm
+        self.role = role
+        self.ident = ident
+        self._ticks: deque[Clock] = deque()
+        self._cond = threading.Condition()
+        self._done_pub = declare_publisher(session, key(swarm, f"lockstep/{role}/{ident}"))
+        self._sub = session.declare_subscriber(key(swarm, "clock"), self._on_clock)
+        self._token: Any = None
+        self._filter = ClockFilter(period_s, join_late=join_late)
+        self._bad_decode = 0
+        self.bad_clock_messages = 0  # ticks that did not decode or were refused
+        self.last_tick = -1
+        self.last_tick_time = 0.0
+        self.on_tick: Callable[[Clock], None] | None = None  # called from Zenoh's thread
+
+    def _on_clock(self, sample: Any) -> None:
+        try:
+            tick = decode(sample.payload.to_bytes(), Clock)
+        except msgspec.MsgspecError:
+            with self._cond:
+                self._bad_decode += 1
+                self.bad_clock_messages = self._bad_decode + self._filter.bad
+            return
+        with self._cond:
+            accepted = self._filter.accept(tick)
+            self.bad_clock_messages = self._bad_decode + self._filter.bad
+            if not accepted:
+                return
+            self._ticks.append(tick)
+            self._cond.notify_all()
+        if self.on_tick is not None:
+            self.on_tick(tick)
+
+    def ready(self) -> None:
+        """Declare the liveliness token: the clock may count on this participant now."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                participant_key(self.swarm, self.role, self.ident)
+            )
+
+    def next_tick(self, timeout_s: float | None = None) -> Clock | None:
+        """The next tick (in order, skipping repeats), or None on timeout."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                while self._ticks:
+                    tick = self._ticks.popleft()
+                    if tick.tick > self.last_tick:
+                        self.last_tick = tick.tick
+                        self.last_tick_time = tick.t
+                        return tick
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+
+    def done(self, tick: int, deadline_misses: int = 0) -> None:
+        msg = LockstepDone(
+            role=self.role, id=self.ident, tick=tick, deadline_misses=deadline_misses
+        )
+        self._done_pub.put(encode(msg), attachment=sim_time_attachment(self.last_tick_time))
+
+    def close(self) -> None:
+        for entity in (self._token, self._sub, self._done_pub):
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except Exception:  # the session may already be closed
+                    log.debug("undeclare failed", exc_info=True)
+        self._token = None
+
+
+@dataclass
+class ClockStats:
+    ticks_published: int = 0
+    deadline_misses: int = 0
+    lost: list[Role] = field(default_factory=list)
+    wall_s: float = 0.0
+    # Peer input refused (docs/swarm.md "Bad input"): ``clock`` samples from another session,
+    # and ``lockstep`` reports that did not decode, came from no expected participant, on
+    # another participant's key, or for a tick not yet published.
+    bad_clock_messages: int = 0
+    bad_done_messages: int = 0
+
+    def summary(self) -> ClockSummary:
+        return ClockSummary(
+            ticks_published=self.ticks_published,
+            deadline_misses=self.deadline_misses,
+            lost=[f"{role} {ident}" for role, ident in self.lost],
+            bad_clock_messages=self.bad_clock_messages,
+            bad_done_messages=self.bad_done_messages,
+            wall_s=max(0.0, self.wall_s),
+        )
+
+
+class LockstepClock:
+    """The clock owner. ``run()`` publishes ticks 0 … ``ticks`` and returns statistics.
+
+    ``expected`` participants must all be alive before tick 0 (``start_timeout_s``).
+    ``tick_timeout_s`` bounds how long a lockstep tick waits for a live participant that
+    does not answer (counted as a deadline miss, reported, then the clock moves on).
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        *,
+        period_ms: int,
+        ticks: int,
+        expected: Iterable[Role],
+        realtime: bool = False,
+        speed: float = 1.0,
+        start_timeout_s: float = 60.0,
+        tick_timeout_s: float = 10.0,
+        on_tick: Callable[[int, float], None] | None = None,
+        on_lost: Callable[[Role, int], None] | None = None,
+    ) -> None:
+        self.session = session
+        self.swarm = swarm
+        self.period_ms = period_ms
+        self.ticks = ticks
+        self.expected = set(expected)
+        self.realtime = realtime
+        self.speed = speed
+        self.start_timeout_s = start_timeout_s
+        self.tick_timeout_s = tick_timeout_s
+        self.on_tick = on_tick
+        self.on_lost = on_lost
+        self.stats = ClockStats()
+        self._cond = threading.Condition()
+        self._alive: set[Role] = set()
+        self._ever_alive: set[Role] = set()
+        self._done: dict[Role, int] = {}
+        self._misses: dict[Role, int] = {}
+        self._stop = threading.Event()
+        import zenoh
+
+        self._pub = declare_publisher(session, key(swarm, "clock"))
+        self._stats_pub = declare_publisher(session, key(swarm, "clock/stats"))
+        self._done_sub = session.declare_subscriber(key(swarm, "lockstep/**"), self._on_done)
+        # There is one clock: a tick from any other session is forged (or a second clock).
+        self._forged_sub = session.declare_subscriber(
+            key(swarm, "clock"), self._on_forged_clock, allowed_origin=zenoh.Locality.REMOTE
+        )
+        self._alive_sub = session.liveliness().declare_subscriber(
+            key(swarm, "alive/**"), self._on_alive, history=True
+        )
+        self.current_tick = -1
+        self._finished = False
+
+    def _on_forged_clock(self, sample: Any) -> None:
+        with self._cond:
+            self.stats.bad_clock_messages += 1
+            first = self.stats.bad_clock_messages == 1
+        if first:
+            log.warning("a clock tick from another session (ignored; further ones only counted)")
+
+    def _on_done(self, sample: Any) -> None:
+        try:
+            done = decode(sample.payload.to_bytes(), LockstepDone)
+        except msgspec.MsgspecError:
+            done = None
+        with self._cond:
+            role = (done.role, done.id) if done is not None else None
+            if (
+                done is not None
+                and self._finished
+                and role in self.expected
+                and done.tick > self.current_tick
+            ):
+                return  # beyond the final tick (a vehicle reports the step it still takes)
+            if (
+                done is None
+                or role not in self.expected
+                or str(sample.key_expr) != key(self.swarm, f"lockstep/{done.role}/{done.id}")
+                or done.tick > self.current_tick
+            ):
+                self.stats.bad_done_messages += 1
+                if self.stats.bad_done_messages == 1:
+                    log.warning("a bad lockstep report (ignored; further ones only counted)")
+                return
+            assert role is not None
+            self._done[role] = max(self._done.get(role, -1), done.tick)
+            self._misses[role] = done.deadline_misses
+            self._cond.notify_all()
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        role = _parse_alive(self.swarm, str(sample.key_expr))
+        if role is None:
+            return
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(role)
+                self._ever_alive.add(role)
+            else:
+                self._alive.discard(role)
+                if self._finished:  # participants leaving after the last tick are not lost
+                    return
+                if role in self._ever_alive and role not in self.stats.lost:
+                    self.stats.lost.append(role)
+                    log.warning(
+                        "participant %s %d lost at tick %d", role[0], role[1], self.current_tick
+                    )
+                    if self.on_lost is not None:
+                        self.on_lost(role, self.current_tick)
+            self._cond.notify_all()
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_for_participants(self) -> set[Role]:
+        """Block until every expected participant is alive; return the missing ones on timeout."""
+        deadline = time.monotonic() + self.start_timeout_s
+        with self._cond:
+            while not self.expected <= self._alive and not self._stop.is_set():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._cond.wait(min(remaining, 0.5))
+            return self.expected - self._alive
+
+    def _waiting_for(self, tick: int) -> set[Role]:
+        return {r for r in self._alive if r in self.expected and self._done.get(r, -1) < tick}
+
+    def run(self) -> ClockStats:
+        started = time.monotonic()
+        for k in range(self.ticks + 1):
+            if self._stop.is_set():
+                break
+            self.current_tick = k
+            t = k * self.period_ms / 1000.0
+            if self.realtime:
+                due = started + t / self.speed
+                delay = due - time.monotonic()
+                if delay > 0:
+                    self._stop.wait(delay)
+                with self._cond:
+                    late = self._waiting_for(k - 1) if k > 0 else set()
+                self.stats.deadline_misses += len(late)
+            if k == self.ticks:
+                with self._cond:  # from the final tick on, leaving is not being lost
+                    self._finished = True
+            self._pub.put(
+                encode(Clock(tick=k, t=t, final=k == self.ticks)), attachment=sim_time_attachment(t)
+            )
+            self.stats.ticks_published += 1
+            if self.on_tick is not None:
+                self.on_tick(k, t)
+            if not self.realtime:
+                self._wait_done(k)
+        if self.realtime and not self._stop.is_set():
+            # The last tick has no next tick to be late for: who has not finished it within a
+            # period is late (counted as at every tick), and is then waited for like a lockstep
+            # tick, so that a swarm behind the wall clock still logs its final samples.
+            with self._cond:
+                self._cond.wait_for(
+                    lambda: not self._waiting_for(self.ticks),
+                    timeout=self.period_ms / 1000.0 / self.speed,
+                )
+                self.stats.deadline_misses += len(self._waiting_for(self.ticks))
+            self._wait_done(self.ticks, count_misses=False)
+        self.stats.wall_s = time.monotonic() - started
+        if not self._stop.is_set():
+            self.publish_stats()
+        return self.stats
+
+    def publish_stats(self, timeout_s: float = 10.0) -> bool:
+        """Publish the statistics on ``clock/stats`` and wait (bounded) until a running
+        recorder has written them; False if one did not within ``timeout_s``."""
+        with self._cond:
+            summary = self.stats.summary()
+        t = max(0, self.current_tick) * self.period_ms / 1000.0
+        self._stats_pub.put(encode(summary), attachment=sim_time_attachment(t))
+        return wait_recorded(self.session, self.swarm, timeout_s)
+
+    def _wait_done(self, k: int, count_misses: bool = True) -> None:
+        deadline = time.monotonic() + self.tick_timeout_s
+        with self._cond:
+            while not self._stop.is_set():
+                waiting = self._waiting_for(k)
+                if not waiting:
+                    return
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    if count_misses:
+                        self.stats.deadline_misses += len(waiting)
+                    names = ", ".join(f"{r[0]} {r[1]}" for r in sorted(waiting))
+                    log.warning(
+                        "tick %d: no answer from %s within %.1f s; moving on",
+                        k,
+                        names,
+                        self.tick_timeout_s,
+                    )
+                    return
+                self._cond.wait(min(remaining, 0.5))
+
+    def participant_misses(self) -> dict[Role, int]:
+        with self._cond:
+            return dict(self._misses)
+
+    def close(self) -> None:
+        for entity in (
+            self._alive_sub,
+            self._forged_sub,
+            self._done_sub,
+            self._stats_pub,
+            self._pub,
+        ):
+            try:
+                entity.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)

@@ -1,0 +1,238 @@
+"""Formation control law: Eqs. 11, 13–16, 21 and 23, vectorised over vehicles and links.
+
+One call evaluates every vehicle's commanded acceleration for one control tick, given its
+own state and the (delayed) neighbour samples it holds. The batch engine calls it for all
+N vehicles at once; a formation agent calls it with N = 1 and its own incoming links.
+Interpretations of the paper are in docs/paper-notes.md and referenced by section there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uavlink.core.inversion import Saturation
+
+__all__ = [
+    "ControlOutput",
+    "Gains",
+    "formation_frame",
+    "formation_law",
+    "limit_norm",
+    "obstacle_field",
+    "row_norm",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+_MIN_DISTANCE_M = 1e-3  # guards 1/ρ terms; a real vehicle never gets this close
+
+
+@dataclass(frozen=True, slots=True)
+class Gains:
+    """Gains of the control law. Names follow the paper.
+
+    ``alpha``, ``gamma``: Eq. 23 (α, γ > 0). ``k1``, ``sigma_m``: Eq. 21 (k₁ > 0; σ the
+    interaction distance). ``k_goal``: Eq. 13 (k; 0 switches u^G off, Eq. 23's navigation
+    term already pulls toward the slot). ``eta``, ``rho0_m``, ``n``: Eq. 14 (η, ρ₀, n).
+    ``accel_limit_mps2``: the formation-keeping part (``u^G`` and Eq. 23 without Eq. 21) is
+    scaled to at most this norm before the collision (Eq. 21) and obstacle (Eq. 14) terms
+    are added, so avoidance keeps priority (paper-notes "Limits").
+    ``collision_scope``: which pairs Eq. 21 sums over: ``"neighbours"`` (N_i, the paper)
+    or ``"all"`` (every other vehicle, as if sensed on board).
+    ``goal_lookahead_s``: the target ``p_g`` of Eqs. 13–14 is the vehicle's slot this far
+    ahead on the reference, ``p_0(t + T_g) + d_i`` (paper-notes "Obstacle target").
+    ``delay_compensation``: ``"reference"`` moves a neighbour sample of age ``a`` forward by
+    ``v_0 a`` (what the shared reference moved meanwhile) before Eqs. 21 and 23 use it;
+    ``"none"`` uses it as is, the literal Eq. 23, which leaves a steady lag of order
+    ``v_0 τ`` behind ``p_0`` and a shape error where degrees differ (paper-notes "Delay").
+    """
+
+    alpha: float = 1.0
+    gamma: float = 1.0
+    k1: float = 0.5
+    sigma_m: float = 250.0
+    k_goal: float = 0.0
+    eta: float = 2.0e5
+    rho0_m: float = 300.0
+    n: float = 0.5
+    accel_limit_mps2: float = 25.0
+    obstacles_enabled: bool = True
+    collision_scope: str = "neighbours"
+    delay_compensation: str = "reference"
+    goal_lookahead_s: float = 10.0
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """Per-vehicle commanded acceleration and its parts (all ``(N, 3)``, m/s²).
+
+    ``u = limit_norm(u_G + u_R − u_coll) + u_coll + u_O`` (Eq. 11 with the formation-keeping
+    part limited; ``u_coll`` is Eq. 21's term inside ``u_R``);
+    ``limited`` has :data:`Saturation.ACCEL_NORM` where that limit bound.
+    """
+
+    u: FloatArray
+    u_G: FloatArray
+    u_O: FloatArray
+    u_R: FloatArray
+    limited: IntArray
+
+
+def formation_frame(v0: FloatArray) -> FloatArray:
+    """Rotation ``(3, 3)`` from the formation frame (forward, right, up) to the model frame.
+
+    Forward is the horizontal direction of ``v0`` (north if ``v0`` is vertical or zero).
+    """
+    heading = np.arctan2(v0[1], v0[0]) if np.hypot(v0[0], v0[1]) > 1e-9 else 0.0
+    c, s = np.cos(heading), np.sin(heading)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def limit_norm(vec: FloatArray, limit: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Scale rows of ``vec`` to a norm of at most ``limit``; also return which rows were."""
+    norm = row_norm(vec)
+    over = norm > limit
+    scale = np.where(over, limit / np.where(over, norm, 1.0), 1.0)
+    return vec * scale[:, None], over
+
+
+def obstacle_field(
+    p: FloatArray, goal: FloatArray, centres: FloatArray, radii: FloatArray, gains: Gains
+) -> FloatArray:
+    """Eqs. 14–16: the improved repulsive field of bounding spheres, as an acceleration.
+
+    For each sphere, Eq. 15 gives the unit vector ``e`` from its centre to the vehicle and
+    Eq. 16 the tangent point ``c + r e``, so the clearance is ``ρ = |p − c| − r``. Within
+    ``ρ ≤ ρ₀`` the field is ``η (1/ρ − 1/ρ₀) ρ_g^n / ρ² · e + (n/2) η (1/ρ − 1/ρ₀)² ρ_g^(n−1)
+    · e_g`` (Eq. 14: F_rep1 away from the obstacle, F_rep2 toward the goal), with ``ρ_g``
+    the distance to the goal and ``e_g`` its direction. ``p``, ``goal`` ``(N, 3)``;
+    ``centres`` ``(M, 3)``; returns ``(N, 3)``.
+    """
+    n_vehicles = len(p)
+    if len(centres) == 0 or not gains.obstacles_enabled:
+        return np.zeros((n_vehicles, 3))
+    rel = p[:, None, :] - centres[None, :, :]  # (N, M, 3)
+    dist = np.maximum(np.linalg.norm(rel, axis=-1), _MIN_DISTANCE_M)
+    e = rel / dist[..., None]  # Eq. 15
+    rho = np.maximum(dist - radii[None, :], _MIN_DISTANCE_M)  # |p − p_{i,j}|, Eq. 16
+    to_goal = goal - p
+    rho_g = np.linalg.norm(to_goal, axis=1)
+    e_g = to_goal / np.maximum(rho_g, _MIN_DISTANCE_M)[:, None]
+    active = rho <= gains.rho0_m
+    inv = np.where(active, 1.0 / rho - 1.0 / gains.rho0_m, 0.0)  # (N, M)
+    rg_n = _power(rho_g, gains.n)[:, None]
+    rg_n1 = _power(np.where(rho_g > _MIN_DISTANCE_M, rho_g, _MIN_DISTANCE_M), gains.n - 1.0)[
+        :, None
+    ]
+    rep1 = (gains.eta * inv * rg_n / rho**2)[..., None] * e
+    rep2 = (0.5 * gains.n * gains.eta * inv**2 * rg_n1)[..., None] * e_g[:, None, :]
+    return np.asarray((rep1 + rep2).sum(axis=1))
+
+
+@dataclass(frozen=True, slots=True)
+class NeighbourSamples:
+    """What receivers hold about their neighbours this tick, one row per directed link.
+
+    ``receiver`` ``(E,)`` indexes the receiving vehicle; ``p``, ``v`` ``(E, 3)`` are the
+    sender's delayed sample ``p_j(t − τ)``, ``v_j(t − τ)``; ``offsets`` ``(E, 3)`` its
+    ``d_j``. ``consensus`` ``(E,)`` weights the link in Eq. 23's consensus sum (``a_ij``,
+    0 while no sample exists) and ``collision`` in Eq. 21's sum (``a_ij`` for
+    ``collision_scope = "neighbours"``, 1 for ``"all"``; 0 without a sample). ``age_s``
+    ``(E,)`` is ``t − t_sample``, the delay actually used. ``desired_m`` ``(E,)`` optionally
+    caches ``d_ij = |d_i − d_j|`` (it only changes with the formation).
+    """
+
+    receiver: IntArray
+    p: FloatArray
+    v: FloatArray
+    offsets: FloatArray
+    consensus: FloatArray
+    collision: FloatArray
+    age_s: FloatArray
+    desired_m: FloatArray | None = None
+
+
+def formation_law(
+    p: FloatArray,
+    v: FloatArray,
+    offsets: FloatArray,
+    p0: FloatArray,
+    v0: FloatArray,
+    u0: FloatArray,
+    neighbours: NeighbourSamples,
+    gains: Gains,
+    obstacle_centres: FloatArray,
+    obstacle_radii: FloatArray,
+) -> ControlOutput:
+    """Eq. 11 = Eq. 13 + Eqs. 14–16 + Eq. 23 (with Eq. 21) for N vehicles.
+
+    ``p, v, offsets`` ``(N, 3)``: own state and formation offset ``d_i`` (model frame);
+    ``p0, v0, u0`` ``(3,)``: the reference ``p_0(t)``, ``v_0`` and its feed-forward
+    acceleration; ``obstacle_centres`` ``(M, 3)``, ``obstacle_radii`` ``(M,)``.
+    """
+    n = len(p)
+    recv = neighbours.receiver
+    goal = p0[None, :] + offsets
+    own_rel = p - offsets  # p_i − d_i
+    their_p = neighbours.p
+    if gains.delay_compensation == "reference":
+        their_p = their_p + neighbours.age_s[:, None] * v0[None, :]
+
+    # Eq. 23, delayed consensus: Σ_j a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
+    cons = (their_p - neighbours.offsets) - own_rel[recv] + gains.gamma * (neighbours.v - v[recv])
+    consensus = _sum_per_receiver(neighbours.consensus[:, None] * cons, recv, n)
+
+    # Eq. 21 (corrected, docs/paper-notes.md):
+    # −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
+    rel = their_p - p[recv]
+    rho = np.maximum(row_norm(rel), _MIN_DISTANCE_M)
+    d_ij = (
+        neighbours.desired_m
+        if neighbours.desired_m is not None
+        else row_norm(neighbours.offsets - offsets[recv])
+    )
+    coeff = np.where(
+        rho < gains.sigma_m, -gains.k1 * (rho - d_ij) * (rho - gains.sigma_m) / (rho * rho), 0.0
+    )
+    collision = _sum_per_receiver((neighbours.collision * coeff)[:, None] * rel, recv, n)
+
+    # Eq. 23, feed-forward and navigation: u_0 − α((p_i − d_i) − p_0 + γ (v_i − v_0))
+    navigation = u0[None, :] - gains.alpha * (
+        (own_rel - p0[None, :]) + gains.gamma * (v - v0[None, :])
+    )
+    u_r = collision + consensus + navigation
+    target = goal + gains.goal_lookahead_s * v0[None, :]  # p_g, the slot T_g ahead
+    u_g = gains.k_goal * (target - p) if gains.k_goal else np.zeros_like(p)  # Eq. 13: k ρ(p, p_g)
+    u_o = obstacle_field(p, target, obstacle_centres, obstacle_radii, gains)
+    # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
+    # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
+    nav, over = limit_norm(u_g + consensus + navigation, gains.accel_limit_mps2)
+    limited = np.where(over, int(Saturation.ACCEL_NORM), 0).astype(np.int64)
+    return ControlOutput(u=nav + collision + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
+
+
+def _power(x: FloatArray, exponent: float) -> FloatArray:
+    """``x ** exponent`` by the C library's ``pow``, value by value: numpy's own (SIMD) power
+    and its ``sqrt``/``square`` shortcuts differ in the last bits from what the compiled law
+    of uavlink.kernels computes. Two values per vehicle, so the loop costs little."""
+    return np.fromiter((math.pow(value, exponent) for value in x.tolist()), np.float64, len(x))
+
+
+def row_norm(vec: FloatArray) -> FloatArray:
+    """Euclidean norm of each row of ``vec`` ``(N, 3)``, as the law computes distances."""
+    # Written out (not einsum, whose summation order is its own) so that the compiled
+    # per-vehicle law of uavlink.kernels can reproduce it bit for bit.
+    x, y, z = vec[:, 0], vec[:, 1], vec[:, 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def _sum_per_receiver(values: FloatArray, receiver: IntArray, n: int) -> FloatArray:
+    out = np.empty((n, 3))
+    for axis in range(3):
+        out[:, axis] = np.bincount(receiver, weights=values[:, axis], minlength=n)
+    return out

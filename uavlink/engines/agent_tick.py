@@ -1,0 +1,339 @@
+"""The formation agent's per-tick computation, without I/O (one vehicle's share of Eq. 11).
+
+A formation agent (``uavlink agent``) feeds this core with its own vehicle's state (from
+MAVLink telemetry), its neighbours' state samples (from Zenoh) and the ground station's
+formation commands and obstacles; the core applies the delay rule of :mod:`uavlink.core.delay`
+(same seeded draws as the batch engine), the control law of :mod:`uavlink.core.control` and
+the inversion of :mod:`uavlink.core.inversion`, and returns the setpoint and what to log.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uavlink.bus.messages import Control, FormationCommand, Link, LinkSample, Obstacles, State
+from uavlink.core import single
+from uavlink.core.airframe import Airframe
+from uavlink.core.control import ControlOutput, NeighbourSamples, formation_law
+from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, link_keys
+from uavlink.core.inversion import Saturation
+from uavlink.scenario import Scenario
+
+__all__ = [
+    "MAX_COMMANDS",
+    "MAX_POSITION_M",
+    "MAX_SPEED_MPS",
+    "AgentCore",
+    "AgentStep",
+    "check_command",
+    "check_obstacles",
+    "check_state",
+    "state_from_pv",
+]
+
+FloatArray = NDArray[np.float64]
+
+# What a peer's payload may hold (validated at the edge, docs/swarm.md "Bad input"): far
+# beyond any scenario, small enough that the control law's arithmetic stays finite.
+MAX_POSITION_M = 1e7
+MAX_SPEED_MPS = 1e4
+MAX_FORMATION_ID = 2**31 - 1
+MAX_COMMANDS = 256  # distinct formation ids an agent keeps
+MAX_SPHERES = 4096
+MAX_NAME = 256
+
+
+def _vec3(value: object, bound: float) -> bool:
+    """A list of three finite floats within ``±bound``."""
+    return (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(isinstance(x, float | int) and math.isfinite(x) and abs(x) <= bound for x in value)
+    )
+
+
+def check_state(state: State, scenario: Scenario) -> str | None:
+    """Why a neighbour's ``State`` is unusable (None: it is well-formed for ``scenario``)."""
+    if state.sysid not in scenario.vehicle_ids:
+        return f"unknown vehicle id {state.sysid}"
+    if not 0 <= state.seq <= scenario.ticks:
+        return f"seq {state.seq} outside 0..{scenario.ticks}"
+    if not (math.isfinite(state.t) and abs(state.t) <= MAX_POSITION_M):
+        return "non-finite t"
+    if not _vec3(state.p, MAX_POSITION_M) or not _vec3(state.v, MAX_SPEED_MPS):
+        return "p/v not three finite numbers in range"
+    return None
+
+
+def _offsets_problem(offsets: dict[str, list[float]], ids: set[int], what: str) -> str | None:
+    for k, value in offsets.items():
+        if not (k.isascii() and k.isdigit() and len(k) <= 10 and int(k) in ids):
+            return f"{what} key {k[:20]!r} is not a vehicle id of the scenario"
+        if not _vec3(value, MAX_POSITION_M):
+            return f"{what}[{k}] is not three finite numbers in range"
+    return None
+
+
+def check_command(command: FormationCommand, scenario: Scenario) -> str | None:
+    """Why a ``FormationCommand`` is unusable (None: well-formed for ``scenario``).
+
+    Offsets keyed by ids of the scenario only, three finite numbers each; a finite,
+    non-negative ``t_start`` (one in the past is obeyed from now on, as the ground station
+    does with a late command); ``p0``/``v0`` finite; an id within 0..2³¹−1.
+    """
+    if not 0 <= command.id <= MAX_FORMATION_ID:
+        return f"formation id {command.id} outside 0..{MAX_FORMATION_ID}"
+    if len(command.name) > MAX_NAME:
+        return "name too long"
+    if not (math.isfinite(command.t_start) and 0.0 <= command.t_start <= MAX_POSITION_M):
+        return f"t_start {command.t_start!r} not a finite time >= 0"
+    ids = set(scenario.vehicle_ids)
+    for what, offsets in (("offsets", command.offsets), ("offsets_frame", command.offsets_frame)):
+        problem = _offsets_problem(offsets, ids, what)
+        if problem is not None:
+            return problem
+    if not _vec3(command.p0, MAX_POSITION_M) or not _vec3(command.v0, MAX_SPEED_MPS):
+        return "p0/v0 not three finite numbers in range"
+    return None
+
+
+def check_obstacles(obstacles: Obstacles) -> str | None:
+    """Why an ``Obstacles`` payload is unusable: non-finite centres or radii, r <= 0."""
+    if not math.isfinite(obstacles.t):
+        return "non-finite t"
+    if len(obstacles.spheres) > MAX_SPHERES:
+        return f"more than {MAX_SPHERES} spheres"
+    for sphere in obstacles.spheres:
+        if not _vec3(sphere.c, MAX_POSITION_M):
+            return "a sphere centre is not three finite numbers in range"
+        if not (math.isfinite(sphere.r) and 0.0 < sphere.r <= MAX_POSITION_M):
+            return f"a sphere radius {sphere.r!r} is not a positive finite number"
+    return None
+
+
+def state_from_pv(p: list[float], v: list[float]) -> FloatArray:
+    """``(1, 6)`` model state ``[x, y, z, V, χ, γ]`` from position and velocity (Eqs. 1–3)."""
+    vx, vy, vz = v
+    horizontal = math.hypot(vx, vy)
+    return np.array(
+        [
+            [
+                p[0],
+                p[1],
+                p[2],
+                math.hypot(horizontal, vz),
+                math.atan2(vy, vx),
+                math.atan2(vz, horizontal),
+            ]
+        ]
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class AgentStep:
+    """One tick's result: the setpoint (``q``, thrust fraction) and the payloads to publish."""
+
+    q: tuple[float, float, float, float]
+    thrust: float
+    inversion: single.Inversion
+    output: ControlOutput
+    control: Control
+    link: Link
+    formation_id: int
+
+
+class AgentCore:
+    """One vehicle's formation agent state: neighbour history, delays, commands, obstacles.
+
+    Call :meth:`plan` once per tick, in tick order (it advances the seeded delays), then
+    make sure the samples it names are present (:meth:`add_sample`), then :meth:`step`.
+    """
+
+    def __init__(self, scenario: Scenario, sysid: int, airframe: Airframe) -> None:
+        if sysid not in scenario.vehicle_ids:
+            raise ValueError(f"vehicle {sysid} is not in scenario {scenario.name}")
+        self.scenario = scenario
+        self.sysid = sysid
+        self.airframe = airframe
+        self.dt = scenario.period_ms / 1000.0
+        ids = scenario.vehicle_ids
+        me = ids.index(sysid)
+        row = scenario.adjacency[me]
+        if scenario.gains.collision_scope == "all":
+            senders = [j for j in range(len(ids)) if j != me]
+        else:
+            senders = [int(j) for j in np.flatnonzero(row)]
+        self.senders = [ids[j] for j in senders]
+        self.consensus_w = np.array([float(row[j]) for j in senders])
+        self.collision_w = np.ones(len(senders))
+        self.keys = link_keys(np.full(len(senders), sysid), np.array(self.senders, dtype=np.int64))
+        self.delays = LinkDelays(scenario.delay, self.keys, scenario.seed, self.dt)
+        lookback = int(np.ceil(max(scenario.delay.max_delay_s(), self.dt) / self.dt)) + 1
+        self.history_ticks = lookback + (
+            64 if scenario.delay.loss > 0 else 1
+        )  # as the batch engine
+        self._samples: dict[int, dict[int, tuple[list[float], list[float]]]] = {
+            j: {} for j in self.senders
+        }
+        self.commands: dict[int, FormationCommand] = {}
+        self.obstacle_c = np.zeros((0, 3))
+        self.obstacle_r = np.zeros(0)
+        self.u0 = np.zeros(3)
+        self._plan: tuple[int, FloatArray, SampleChoice] | None = None
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def add_sample(self, sender: int, tick: int, p: list[float], v: list[float]) -> bool:
+        """Store a neighbour's state sample; False if it is not a neighbour's, or if a sample
+        of that tick is stored already (the first one stays: the delay rule picks by tick)."""
+        store = self._samples.get(sender)
+        if store is None or tick in store:
+            return False
+        store[tick] = (p, v)
+        return True
+
+    def add_command(self, command: FormationCommand) -> bool:
+        """Store a formation command; False if it is malformed (:func:`check_command`), lacks
+        an offset for a vehicle we need, or would be one distinct id too many."""
+        if check_command(command, self.scenario) is not None:
+            return False
+        needed = [self.sysid, *self.senders]
+        if any(str(i) not in command.offsets for i in needed):
+            return False
+        if command.id not in self.commands and len(self.commands) >= MAX_COMMANDS:
+            return False
+        self.commands[command.id] = command
+        return True
+
+    def set_obstacles(self, obstacles: Obstacles) -> bool:
+        """Use these obstacles from now on; False (and ignored) if malformed."""
+        if check_obstacles(obstacles) is not None:
+            return False
+        self.obstacle_c = np.array([s.c for s in obstacles.spheres], dtype=np.float64).reshape(
+            -1, 3
+        )
+        self.obstacle_r = np.array([s.r for s in obstacles.spheres], dtype=np.float64)
+        return True
+
+    def active_command(self, t: float) -> FormationCommand | None:
+        """The command with the latest start at or before ``t`` (ties: the higher id)."""
+        due = [c for c in self.commands.values() if c.t_start <= t + 1e-9]
+        return max(due, key=lambda c: (c.t_start, c.id)) if due else None
+
+    # -- per tick -------------------------------------------------------------------------
+
+    def oldest_tick(self, tick: int) -> int:
+        return max(0, tick - self.history_ticks + 1)
+
+    @property
+    def next_tick(self) -> int:
+        """The tick :meth:`plan` expects next (ticks come in order, from 0)."""
+        return self.delays.tick + 1
+
+    def plan(self, tick: int) -> list[tuple[int, int]]:
+        """Advance the delays to ``tick``; return the (sender, sample tick) pairs needed.
+
+        ValueError unless ``tick`` is :attr:`next_tick` (the agent checks ticks first)."""
+        tau = np.maximum(self.delays.advance(tick), self.dt)
+        seed, loss = self.scenario.seed, self.scenario.delay.loss
+        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, self.oldest_tick(tick))
+        self._plan = (tick, tau, choice)
+        for store in self._samples.values():  # forget what can no longer be chosen
+            for old in [s for s in store if s < self.oldest_tick(tick)]:
+                del store[old]
+        return [
+            (j, int(s)) for j, s in zip(self.senders, choice.sample_tick, strict=True) if s >= 0
+        ]
+
+    def missing(self, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        return [(j, s) for j, s in needed if s not in self._samples[j]]
+
+    def step(self, tick: int, p: list[float], v: list[float]) -> AgentStep | None:
+        """Control law and inversion at ``tick`` for own state ``p``, ``v``; None without a command.
+
+        A needed sample that never arrived (a dead neighbour) falls back to that sender's
+        newest older sample, or drops the link for this tick.
+        """
+        if self._plan is None or self._plan[0] != tick:
+            raise RuntimeError(f"AgentCore.step({tick}) without plan({tick})")
+        _, tau, choice = self._plan
+        t = tick * self.scenario.period_ms / 1000.0
+        command = self.active_command(t)
+        if command is None:
+            return None
+        used = choice.sample_tick.copy()
+        n_links = len(self.senders)
+        pos = np.zeros((n_links, 3))
+        vel = np.zeros((n_links, 3))
+        for e, sender in enumerate(self.senders):
+            s = int(used[e])
+            store = self._samples[sender]
+            if s >= 0 and s not in store:
+                older = [x for x in store if x <= s]
+                s = max(older) if older else -1
+                used[e] = s
+            if s >= 0:
+                pos[e], vel[e] = store[s]
+        has = (used >= 0).astype(np.float64)
+        offsets = {int(k): np.asarray(val, dtype=np.float64) for k, val in command.offsets.items()}
+        neighbours = NeighbourSamples(
+            receiver=np.zeros(n_links, dtype=np.int64),
+            p=pos,
+            v=vel,
+            offsets=np.array([offsets[j] for j in self.senders]).reshape(-1, 3),
+            consensus=self.consensus_w * has,
+            collision=self.collision_w * has,
+            age_s=((tick - used) * self.dt).astype(np.float64),
+        )
+        v0 = np.asarray(command.v0, dtype=np.float64)
+        p0 = np.asarray(command.p0, dtype=np.float64) + v0 * (t - command.t_start)
+        state = state_from_pv(p, v)
+        own_p = state[:, :3]
+        own_v = np.array([v], dtype=np.float64)
+        out = formation_law(
+            own_p, own_v, offsets[self.sysid][None, :], p0, v0, self.u0, neighbours, self.scenario.gains,
+            self.obstacle_c, self.obstacle_r,
+        )  # fmt: skip
+        # One vehicle: the scalar kernels of uavlink.single (same maths, ~30x cheaper at N = 1).
+        own_state = [float(x) for x in state[0]]
+        inv = single.invert([float(x) for x in out.u[0]], own_state, self.airframe)
+        q, thrust = single.attitude_setpoint(own_state, inv.inputs, self.airframe)
+        mask = int(inv.saturation | out.limited[0])
+        phi, lift, thr = (float(x) for x in inv.inputs)
+        control = Control(
+            sysid=self.sysid, seq=tick, t=t, formation_id=command.id, u=out.u[0].tolist(), u_G=out.u_G[0].tolist(),
+            u_O=out.u_O[0].tolist(), u_R=out.u_R[0].tolist(), u_achieved=list(inv.achieved), phi=phi, L=lift,
+            T=thr, saturation=mask, saturated=Saturation.names(mask),
+        )  # fmt: skip
+        entries = []
+        period_ms = self.scenario.period_ms
+        for e, sender in enumerate(self.senders):
+            if self.consensus_w[e] <= 0:
+                continue
+            s = int(used[e])
+            sample_t = s * period_ms / 1000.0 if s >= 0 else None
+            lost = int(choice.lost[e])
+            entries.append(
+                LinkSample(
+                    id=sender,
+                    sample_t=sample_t,
+                    delay_s=None if sample_t is None else (tick - s) * period_ms / 1000.0,
+                    tau_s=float(tau[e]),
+                    lost=lost,
+                    dropped=lost > 0,
+                )
+            )
+        link = Link(sysid=self.sysid, seq=tick, t=t, neighbours=entries)
+        return AgentStep(
+            q=q,
+            thrust=thrust,
+            inversion=inv,
+            output=out,
+            control=control,
+            link=link,
+            formation_id=command.id,
+        )

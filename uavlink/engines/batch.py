@@ -1,0 +1,330 @@
+"""The batch engine: a whole scenario in one process, vectorised over vehicles and links.
+
+Per control tick ``k`` (``t_k = k Δt``): every vehicle publishes its state sample; each
+receiver picks its delayed neighbour samples (:mod:`uavlink.core.delay`); the control law
+(:mod:`uavlink.core.control`) gives ``u``; Eqs. 8–10 (:mod:`uavlink.core.inversion`) give the held
+inputs; RK4 (:mod:`uavlink.core.dynamics`) advances to ``t_{k+1}``. With a :class:`LogWriter`
+it writes the topics of docs/logs.md that this engine can produce.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uavlink.bus.keys import key, vehicle_key
+from uavlink.bus.messages import (
+    Control,
+    FormationCommand,
+    Link,
+    LinkSample,
+    Obstacles,
+    Sphere,
+    State,
+)
+from uavlink.core.control import row_norm
+from uavlink.core.delay import DelayBuffer, LinkDelays, choose_samples, link_keys
+from uavlink.core.inversion import Saturation
+from uavlink.core.topology import links
+from uavlink.log import LogWriter, run_metadata
+from uavlink.log.foxglove import FoxgloveWriter
+from uavlink.scenario import Scenario
+
+__all__ = ["BatchEngine", "BatchResult", "run_batch"]
+
+FloatArray = NDArray[np.float64]
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass(frozen=True, slots=True)
+class BatchResult:
+    """Outcome of a batch run: final state ``(N, 6)``, ticks flown, wall time, saturation."""
+
+    final_state: FloatArray
+    ticks: int
+    wall_s: float
+    saturated_samples: int
+    control_samples: int
+
+
+class BatchEngine:
+    """Holds the evolving state of one batch run; :meth:`run` flies it to the end."""
+
+    def __init__(
+        self, scenario: Scenario, *, log: LogWriter | None = None, swarm: str = "batch"
+    ) -> None:
+        self.scenario = scenario
+        self.log = log
+        self.swarm = swarm
+        sc = scenario
+        self.ids = np.array(sc.vehicle_ids, dtype=np.int64)
+        n = len(self.ids)
+        self.state = np.ascontiguousarray(sc.initial_states(), dtype=np.float64)
+        self.dt = sc.period_ms / 1000.0
+        if sc.gains.collision_scope == "all":
+            full = np.ones((n, n), dtype=np.int64) - np.eye(n, dtype=np.int64)
+            self.receiver, self.sender = links(full)
+            self.consensus_w = sc.adjacency[self.receiver, self.sender].astype(np.float64)
+            self.collision_w = np.ones(len(self.receiver))
+        else:
+            self.receiver, self.sender = links(sc.adjacency)
+            self.consensus_w = np.ones(len(self.receiver))
+            self.collision_w = np.ones(len(self.receiver))
+        self.keys = link_keys(self.ids[self.receiver], self.ids[self.sender])
+        self.delays = LinkDelays(sc.delay, self.keys, sc.seed, self.dt)
+        lookback = int(np.ceil(max(sc.delay.max_delay_s(), self.dt) / self.dt)) + 1
+        # Lost samples are skipped toward older ones; 64 extra ticks bound that search.
+        self.buffer = DelayBuffer(n, lookback + (64 if sc.delay.loss > 0 else 1))
+        self.obstacle_c = np.array([o.centre_m for o in sc.obstacles], dtype=np.float64).reshape(
+            -1, 3
+        )
+        self.obstacle_r = np.array([o.radius_m for o in sc.obstacles], dtype=np.float64)
+        self.formation_index = -1
+        self._command_t0 = 0.0
+        self._command_p0, self._command_v0 = sc.reference(0.0)
+        self.offsets = np.zeros((n, 3))
+        self.desired_m = np.zeros(len(self.receiver))
+        # The compiled tick (uavlink.kernels; numba is imported here, not at CLI start-up).
+        # Links are sorted by receiver (topology.links is row-major): vehicle i's are
+        # _link_start[i]:_link_start[i + 1].
+        from uavlink.engines import compiled as kernels
+
+        self._kernels = kernels
+        self._link_start = np.searchsorted(self.receiver, np.arange(n + 1)).astype(np.int64)
+        self._link_offsets = np.zeros((len(self.receiver), 3))
+        self._law = kernels.LawConstants.of(sc.gains)
+        self._airframe = kernels.airframe_constants(sc.airframe)
+        self._out = kernels.TickOutputs(
+            law=np.zeros((n, 4, 3)), inputs=np.zeros((n, 3)), achieved=np.zeros((n, 3)),
+            flags=np.zeros(n, dtype=np.int64), state=np.zeros((n, 6)), vel=np.zeros((n, 3)),
+            trig=np.zeros((n, 4)),
+        )  # fmt: skip
+        self._vel = np.zeros((n, 3))
+        self._trig = np.zeros((n, 4))  # single.axes_trig of the state (kernels.control_tick)
+        self._vel_of: FloatArray | None = None  # the state self._vel belongs to
+        self.u0 = np.zeros(3)
+        self.tick = 0
+        self.saturated_samples = 0
+        # Per receiver, the consensus links to log on vehicle/<id>/link.
+        self._logged_links = [
+            np.flatnonzero((self.receiver == i) & (self.consensus_w > 0)) for i in range(n)
+        ]
+
+    def _command_formations(self, t: float) -> None:
+        sc = self.scenario
+        due = sc.active_formation(t)
+        if due == self.formation_index:
+            return
+        self.formation_index = due
+        item = sc.schedule[due]
+        self.offsets = np.ascontiguousarray(sc.formation_offsets(item.formation), dtype=np.float64)
+        self._link_offsets = self.offsets[self.sender]
+        # d_ij as formation_law computes it when not given (so uavlink verify, which leaves
+        # it to the law, reproduces u bit for bit).
+        self.desired_m = row_norm(self._link_offsets - self.offsets[self.receiver])
+        # The command carries p_0 at its start time; p_0(t) is extrapolated from it, as an
+        # agent does (agent_core), not from the scenario's t = 0 (which differs in the
+        # last bits once t_start > 0).
+        self._command_t0 = item.t_s
+        self._command_p0, self._command_v0 = sc.reference(item.t_s)
+        if self.log is not None:
+            p0, v0 = self._command_p0, self._command_v0
+            frame = sc.formations[item.formation].offsets_m
+            cmd = FormationCommand(
+                id=due + 1,
+                name=item.formation,
+                t_start=item.t_s,
+                offsets={
+                    str(i): off.tolist() for i, off in zip(self.ids, self.offsets, strict=True)
+                },
+                offsets_frame={str(i): list(frame[int(i)]) for i in self.ids},
+                p0=p0.tolist(),
+                v0=v0.tolist(),
+            )
+            self.log.write(key(self.swarm, "ground/formation"), cmd, t)
+
+    def run(self, progress: ProgressFn | None = None) -> BatchResult:
+        """Fly from the current tick to the end of the scenario; log the final state."""
+        started = time.perf_counter()
+        total = self.scenario.ticks
+        if self.log is not None and self.tick == 0:
+            spheres = [Sphere(c=list(o.centre_m), r=o.radius_m) for o in self.scenario.obstacles]
+            self.log.write(key(self.swarm, "obstacles"), Obstacles(t=0.0, spheres=spheres), 0.0)
+            self._foxglove().obstacles([(s.c, s.r) for s in spheres])
+        while self.tick < total:
+            self.advance(min(50, total - self.tick))
+            if progress is not None:
+                progress(self.tick, total)
+        if self.log is not None:
+            self._log_state(self.tick, self.tick * self.dt, self._velocity())
+            self._foxglove().finish()
+        return BatchResult(
+            final_state=self.state,
+            ticks=total,
+            wall_s=time.perf_counter() - started,
+            saturated_samples=self.saturated_samples,
+            control_samples=total * len(self.ids),
+        )
+
+    def advance(self, ticks: int) -> None:
+        """Fly ``ticks`` control ticks: publish, delay, control law, inversion, RK4."""
+        sc = self.scenario
+        log = self.log
+        for _ in range(ticks):
+            k = self.tick
+            t = k * sc.period_ms / 1000.0
+            vel = self._velocity()
+            self.buffer.push(k, np.concatenate([self.state[:, :3], vel], axis=1))
+            if log is not None:
+                self._log_state(k, t, vel)
+            self._command_formations(t)
+            tau = np.maximum(self.delays.advance(k), self.dt)
+            choice = choose_samples(
+                k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest
+            )
+            v0 = self._command_v0
+            p0 = self._command_p0 + v0 * (t - self._command_t0)  # as AgentCore.step
+            inputs = self._kernels.LawInputs(
+                self.offsets, p0, v0, self.u0, self._link_start, self.sender, choice.sample_tick,
+                self._link_offsets, self.consensus_w, self.collision_w, self.desired_m,
+                self.buffer.data, k, self.dt, self.obstacle_c, self.obstacle_r,
+            )  # fmt: skip
+            # The stepped state in fresh arrays: callers may hold the old ones.
+            out = self._out._replace(
+                state=np.empty_like(self.state),
+                vel=np.empty_like(vel),
+                trig=np.empty_like(self._trig),
+            )
+            self._kernels.control_tick(
+                self.state, vel, self._trig, inputs, self._law, self._airframe,
+                sc.physics_substeps, out,
+            )  # fmt: skip
+            self.saturated_samples += int(np.count_nonzero(out.flags))
+            if log is not None:
+                self._log_control(k, t, out.law, out.inputs, out.achieved, out.flags)
+                self._log_links(k, t, tau, choice.sample_tick, choice.lost)
+            self.state = out.state
+            self._vel, self._trig, self._vel_of = out.vel, out.trig, out.state
+            self.tick = k + 1
+
+    def _velocity(self) -> FloatArray:
+        """Eqs. 1–3 of the current state (the kernel's by-product, or computed afresh if
+        ``state`` was replaced from outside)."""
+        if self._vel_of is not self.state:
+            self._vel = np.empty((len(self.state), 3))
+            self._trig = np.empty((len(self.state), 4))
+            self._kernels.velocities(self.state, self._vel, self._trig)
+            self._vel_of = self.state
+        return self._vel
+
+    # -- logging (per-vehicle payloads; only with a log) ------------------------------------
+
+    def _foxglove(self) -> FoxgloveWriter:
+        """The log's Foxglove channels (docs/foxglove.md), made on first use."""
+        assert self.log is not None
+        writer: FoxgloveWriter | None = getattr(self, "_foxglove_writer", None)
+        if writer is None:
+            writer = FoxgloveWriter(self.log, self.swarm)
+            self._foxglove_writer = writer
+            self._foxglove_formation = -1
+        return writer
+
+    def _log_state(self, k: int, t: float, vel: FloatArray) -> None:
+        assert self.log is not None
+        pos = self.state[:, :3].tolist()
+        vl = vel.tolist()
+        fox = self._foxglove()
+        if self.formation_index != self._foxglove_formation:  # commanded after the last tick
+            self._foxglove_formation = self.formation_index
+            item = self.scenario.schedule[self.formation_index]
+            p0, v0 = self.scenario.reference(item.t_s)
+            fox.formation(
+                item.t_s,
+                p0.tolist(),
+                v0.tolist(),
+                dict(zip(self.ids.tolist(), self.offsets.tolist(), strict=True)),
+            )
+        for i, sysid in enumerate(self.ids.tolist()):
+            msg = State(sysid=sysid, seq=k, t=t, p=pos[i], v=vl[i])
+            self.log.write(vehicle_key(self.swarm, sysid, "state"), msg, t)
+            fox.state(sysid, t, pos[i], vl[i])
+
+    def _log_control(
+        self,
+        k: int,
+        t: float,
+        law_out: FloatArray,
+        inputs: FloatArray,
+        achieved: FloatArray,
+        flags: NDArray[np.int64],
+    ) -> None:
+        assert self.log is not None
+        u, u_g, u_o, u_r = (law_out[:, part].tolist() for part in range(4))
+        ach = achieved.tolist()
+        inp = inputs.tolist()
+        fid = self.formation_index + 1
+        for i, sysid in enumerate(self.ids.tolist()):
+            mask = int(flags[i])
+            msg = Control(
+                sysid=sysid, seq=k, t=t, formation_id=fid, u=u[i], u_G=u_g[i], u_O=u_o[i], u_R=u_r[i],
+                u_achieved=ach[i], phi=inp[i][0], L=inp[i][1], T=inp[i][2], saturation=mask,
+                saturated=Saturation.names(mask),
+            )  # fmt: skip
+            self.log.write(vehicle_key(self.swarm, sysid, "control"), msg, t)
+
+    def _log_links(
+        self,
+        k: int,
+        t: float,
+        tau: FloatArray,
+        sample_tick: NDArray[np.int64],
+        lost: NDArray[np.int64],
+    ) -> None:
+        assert self.log is not None
+        period_ms = self.scenario.period_ms
+        for i, sysid in enumerate(self.ids.tolist()):
+            entries = []
+            for e in self._logged_links[i].tolist():
+                s = int(sample_tick[e])
+                sample_t = s * period_ms / 1000.0 if s >= 0 else None
+                entries.append(
+                    LinkSample(
+                        id=int(self.ids[self.sender[e]]),
+                        sample_t=sample_t,
+                        delay_s=None if sample_t is None else (k - s) * period_ms / 1000.0,
+                        tau_s=float(tau[e]),
+                        lost=int(lost[e]),
+                        dropped=bool(lost[e] > 0),
+                    )
+                )
+            self.log.write(
+                vehicle_key(self.swarm, sysid, "link"),
+                Link(sysid=sysid, seq=k, t=t, neighbours=entries),
+                t,
+            )
+
+
+def run_batch(
+    scenario: Scenario,
+    log_path: str | None,
+    *,
+    progress: ProgressFn | None = None,
+    swarm: str = "batch",
+) -> BatchResult:
+    """Fly ``scenario`` with the batch engine, writing an MCAP log to ``log_path`` if given."""
+    if log_path is None:
+        return BatchEngine(scenario, swarm=swarm).run(progress)
+    with LogWriter(log_path) as log:
+        log.metadata(
+            "uavlink.run",
+            run_metadata(
+                scenario_name=scenario.name, scenario_text=scenario.text, seed=scenario.seed, engine="batch",
+                swarm=swarm, epoch_ns=log.epoch_ns, duration_s=scenario.duration_s,
+                control_period_s=scenario.control_period_s,
+            ),
+        )  # fmt: skip
+        return BatchEngine(scenario, log=log, swarm=swarm).run(progress)

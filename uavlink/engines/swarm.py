@@ -1,0 +1,375 @@
+"""The swarm engine: every part of a run as its own process, over MAVLink/UDP and Zenoh.
+
+``run_swarm`` hosts a Zenoh router on a free loopback port (so concurrent runs never
+meet), allocates the vehicles' UDP ports and a unique swarm name, starts the recorder,
+one vehicle and one agent per scenario vehicle and the ground station, then runs the
+clock (lockstep by default, real time on request) in this process. On completion, on
+Ctrl-C or when something fails it stops every child (no orphans) and closes the log.
+
+A watcher thread polls the children (every :data:`WATCH_S`): a child that exits during
+start-up, or a recorder or ground station that exits mid-run, ends the run at once with
+its last output; a vehicle or agent that exits mid-run is a lost participant (the others
+fly on, docs/swarm.md "Faults") and makes the run unclean. The children's output folder
+is removed after a clean run and kept (``SwarmResult.process_logs``) after any other.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import secrets
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uavlink.bus.keys import key
+from uavlink.bus.lockstep import ClockStats, LockstepClock
+from uavlink.bus.session import ZenohOptions, open_session
+from uavlink.engines.children import Child, stop_all
+from uavlink.errors import UserError
+from uavlink.process.ports import free_tcp_port, free_udp_base
+from uavlink.scenario import Scenario
+
+__all__ = ["SwarmError", "SwarmHandles", "SwarmOptions", "SwarmResult", "run_swarm"]
+
+log = logging.getLogger("uavlink.engines.swarm")
+ProgressFn = Callable[[int, int], None]
+WATCH_S = 0.2  # how often the launcher looks for children that exited
+
+
+class SwarmError(UserError):
+    """The swarm could not start (a child exited, or did not come up): exit status 1."""
+
+    exit_status = 1
+
+
+@dataclass
+class SwarmHandles:
+    """What a run's hook (tests: fault injection) gets at every tick, and once with tick -1
+    when every child has been started (before the swarm is up)."""
+
+    swarm: str
+    port_base: int
+    zenoh_endpoint: str
+    children: dict[str, Child]
+    session: Any
+
+
+TickHook = Callable[[int, SwarmHandles], None]
+
+
+@dataclass(frozen=True)
+class SwarmOptions:
+    scenario_ref: str  # what children load: a bundled name or a TOML path
+    realtime: bool = False
+    speed: float = 1.0
+    seed: int | None = None
+    start_timeout_s: float = 90.0
+    tick_timeout_s: float = 10.0
+    keep_logs: bool = False
+    gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
+
+
+@dataclass
+class SwarmResult:
+    ticks: int
+    wall_s: float
+    clock: ClockStats
+    swarm: str
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    process_logs: Path | None = None  # the children's output, kept unless the run was clean
+    lost: list[str] = field(default_factory=list)  # "agent 2 at tick 150 (exit -9)"
+    recorder_died: bool = False
+    failure: str | None = None  # why the run ended early: "recorder exited (-9) at tick 250"
+    failure_tail: str = ""  # the last lines that child wrote
+    failed: dict[str, int | None] = field(default_factory=dict)  # children that did not exit 0
+    tails: dict[str, str] = field(default_factory=dict)  # their last output lines, by name
+
+    @property
+    def clean(self) -> bool:
+        """Every tick flown, nobody lost, every child exited 0."""
+        return not self.lost and self.failure is None and not self.failed
+
+
+def _router_session(port: int) -> Any:
+    options = ZenohOptions(swarm="router", listen=(f"tcp/127.0.0.1:{port}",), mode="router")
+    return open_session(options)
+
+
+def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[Child]) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        replies = list(session.liveliness().get(token_key, timeout=1.0))
+        if any(r.ok is not None for r in replies):
+            return True
+        if any(not c.alive() for c in children):
+            return False
+        time.sleep(0.1)
+    return False
+
+
+_SELF_STOP_WAIT_S = 5.0  # how long the end of a run waits for children that end by themselves
+
+
+def _role_of(child: Child) -> tuple[str, int] | None:
+    """``("vehicle", 2)`` for ``vehicle-2``; None for the recorder and the ground station."""
+    role, _, ident = child.name.partition("-")
+    return (role, int(ident)) if role in ("vehicle", "agent") and ident.isdigit() else None
+
+
+def _exited(child: Child) -> str:
+    return f"{child.name} exited ({child.proc.returncode})"
+
+
+class _Watcher:
+    """Polls the children; ends start-up, or the run, when one must not have exited."""
+
+    def __init__(
+        self, children: list[Child], current_tick: Callable[[], int], final_tick: int
+    ) -> None:
+        self.children = children
+        self.current_tick = current_tick
+        self.final_tick = final_tick
+        self.phase = "start"  # "start", "run" (from tick 0), "end" (after the final tick)
+        self.failure: Child | None = None
+        self.failure_tick = -1
+        self.exited_at: dict[str, int] = {}  # vehicles and agents that exited mid-run
+        self.on_failure: Callable[[], None] = lambda: None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, name="swarm-watch", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _poll(self) -> None:
+        seen: set[str] = set()
+        while not self._stop.wait(WATCH_S):
+            if self.phase == "end":
+                return
+            for child in self.children:
+                if child.name in seen or child.alive():
+                    continue
+                seen.add(child.name)
+                tick = self.current_tick()
+                if tick >= self.final_tick:  # the final tick is out: everybody may leave
+                    return
+                if self.phase == "run" and _role_of(child) is not None:
+                    self.exited_at[child.name] = tick
+                    log.warning("%s at tick %d; the others fly on", _exited(child), tick)
+                    continue
+                if self.failure is None:
+                    self.failure, self.failure_tick = child, tick
+                    self.on_failure()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+
+def _vehicle_args(scenario: Scenario, options: SwarmOptions) -> dict[int, list[str]]:
+    """Per vehicle, what it needs beyond ``--scenario``: a seed override moves the headings
+    the scenario draws from its seed, and a vehicle takes no ``--seed``, so it gets its
+    initial state spelled out (``--init``, as the agents compute it from the seed)."""
+    if options.seed is None:
+        return {i: [] for i in scenario.vehicle_ids}
+    out = {}
+    for sysid, (x, y, z, v, chi, gamma) in zip(
+        scenario.vehicle_ids, scenario.initial_states(), strict=True
+    ):
+        values = (x, y, z, v, math.degrees(chi), math.degrees(gamma))
+        out[sysid] = ["--init", ",".join(repr(float(value)) for value in values)]
+    return out
+
+
+def run_swarm(
+    scenario: Scenario,
+    log_path: Path,
+    options: SwarmOptions,
+    *,
+    progress: ProgressFn | None = None,
+    hook: TickHook | None = None,
+) -> SwarmResult:
+    """Fly ``scenario`` as separate processes; the recorder writes ``log_path``.
+
+    Raises :class:`SwarmError` when the swarm does not come up (a child exited during
+    start-up: its last output is in the message). Returns a :class:`SwarmResult` otherwise,
+    also when the run ended early because the recorder or the ground station exited
+    (``failure``) or lost participants (``lost``).
+    """
+    bad_ids = [i for i in scenario.vehicle_ids if not 1 <= i <= 255]
+    if bad_ids:
+        raise UserError(
+            f"{scenario.source}: the swarm engine needs MAVLink system ids 1-255 (got {bad_ids[:5]})"
+        )
+    swarm = f"run-{secrets.token_hex(4)}"
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    port_base = free_udp_base(scenario.vehicle_ids)
+    proc_dir = Path(tempfile.mkdtemp(prefix=f"uavlink-{swarm}-"))
+    zenoh_args = ["--swarm", swarm, "--zenoh-mode", "client", "--zenoh-connect", endpoint]
+    scenario_args = ["--scenario", options.scenario_ref]
+    # Only the recorder (metadata) and the agents (delays) take a seed; vehicles get --init.
+    seeded = [*scenario_args, *(["--seed", str(options.seed)] if options.seed is not None else [])]
+    vehicle_args = _vehicle_args(scenario, options)
+    session = _router_session(port)
+    children: list[Child] = []
+    clock: LockstepClock | None = None
+    watcher: _Watcher | None = None
+    clean = False
+    started = time.monotonic()
+    try:
+        recorder = Child(
+            "recorder",
+            [
+                "record",
+                "--log",
+                str(log_path),
+                *seeded,
+                "--engine",
+                "swarm",
+                "--quiet",
+                *zenoh_args,
+            ],
+            proc_dir,
+        )
+        children.append(recorder)
+        if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
+            state = _exited(recorder) if not recorder.alive() else "recorder did not start"
+            raise SwarmError(
+                f"the swarm did not start: {state}:\n{recorder.tail()}\nprocess logs: {proc_dir}"
+            )
+        # Real time: nobody waits for anybody beyond a tick's wall budget
+        # (docs/swarm.md, "Real time").
+        tick_wall_s = scenario.period_ms / 1000.0 / options.speed
+        clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
+        tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
+        for sysid in scenario.vehicle_ids:
+            children.append(Child(f"vehicle-{sysid}", [
+                "vehicle", "--sysid", str(sysid), "--port-base", str(port_base), "--mode", "OFFBOARD",
+                *scenario_args, *vehicle_args[sysid], *clock_args, "--quiet", *zenoh_args,
+            ], proc_dir))  # fmt: skip
+        for sysid in scenario.vehicle_ids:
+            children.append(Child(f"agent-{sysid}", [
+                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
+            ], proc_dir))  # fmt: skip
+        children.append(
+            Child(
+                "ground",
+                [
+                    "ground",
+                    *scenario_args,
+                    "--quiet",
+                    *(arg for address in options.gcs for arg in ("--gcs", address)),
+                    *zenoh_args,
+                ],
+                proc_dir,
+            )
+        )
+        expected = (
+            {("vehicle", i) for i in scenario.vehicle_ids}
+            | {("agent", i) for i in scenario.vehicle_ids}
+            | {("ground", 0)}
+        )
+        lost_at: dict[tuple[str, int], int] = {}
+        handles = SwarmHandles(swarm, port_base, endpoint, {c.name: c for c in children}, session)
+
+        def on_lost(role: tuple[str, int], tick: int) -> None:
+            lost_at.setdefault(role, tick)
+
+        def on_tick(k: int, t: float) -> None:
+            if progress is not None:
+                progress(k, scenario.ticks)
+            if hook is not None:
+                hook(k, handles)
+
+        clock = LockstepClock(
+            session, swarm, period_ms=scenario.period_ms, ticks=scenario.ticks, expected=expected,
+            realtime=options.realtime, speed=options.speed, start_timeout_s=options.start_timeout_s,
+            tick_timeout_s=options.tick_timeout_s,
+            on_tick=on_tick,
+            on_lost=on_lost,
+        )  # fmt: skip
+        the_clock = clock
+        watcher = _Watcher(children, lambda: the_clock.current_tick, scenario.ticks)
+        watcher.on_failure = clock.stop
+        watcher.start()
+        if hook is not None:
+            hook(-1, handles)
+        missing = clock.wait_for_participants()
+        if watcher.failure is not None or missing:
+            dead = [c for c in children if not c.alive()]
+            detail = "".join(f"\n--- {_exited(c)}:\n{c.tail()}" for c in dead)
+            if watcher.failure is not None:
+                what = f"{_exited(watcher.failure)} during start-up"
+            else:
+                names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
+                what = f"not up within {options.start_timeout_s:g} s: missing {names}"
+            raise SwarmError(f"the swarm did not start: {what}{detail}\nprocess logs: {proc_dir}")
+        watcher.phase = "run"
+        stats = clock.run()
+        watcher.phase = "end"
+        watcher.stop()
+        ended_early = watcher.failure
+        if ended_early is None:
+            time.sleep(0.3)  # let the last samples reach the recorder
+            # Agents and the station end by themselves after the final tick (closing their
+            # session waits for the recorder to confirm their last samples): let them,
+            # bounded, before the stop signal (vehicles run until stopped).
+            deadline = time.monotonic() + _SELF_STOP_WAIT_S
+            for child in children:
+                if child.name.startswith(("agent-", "ground")):
+                    child.wait(max(0.0, deadline - time.monotonic()))
+        codes = stop_all([c for c in children if c is not recorder], grace_s=15.0)
+        codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
+        recorder_died = ended_early is recorder or codes.get("recorder") != 0
+        for name, tick in watcher.exited_at.items():
+            role = _role_of(handles.children[name])
+            if role is not None:
+                lost_at.setdefault(role, tick)
+        lost = [
+            f"{role} {ident} at tick {tick}"
+            + (f" (exit {codes.get(f'{role}-{ident}')})" if codes.get(f"{role}-{ident}") else "")
+            for (role, ident), tick in sorted(lost_at.items(), key=lambda item: item[1])
+        ]
+        failure = failure_tail = None
+        if ended_early is not None:
+            failure = f"{_exited(ended_early)} at tick {watcher.failure_tick}"
+            failure_tail = ended_early.tail()
+        result = SwarmResult(
+            ticks=stats.ticks_published - 1, wall_s=time.monotonic() - started, clock=stats, swarm=swarm,
+            exit_codes=codes, process_logs=proc_dir, lost=lost, recorder_died=recorder_died,
+            failure=failure, failure_tail=failure_tail or "",
+            failed={c.name: codes.get(c.name) for c in children if not c.stopped_as_asked()},
+            tails={c.name: c.tail() for c in children if not c.stopped_as_asked()},
+        )  # fmt: skip
+        clean = result.clean
+        if clean:
+            result.process_logs = None
+        return result
+    finally:
+        if watcher is not None:
+            watcher.phase = "end"
+            watcher.stop()
+        if clock is not None:
+            clock.stop()
+        # Whatever happened (Ctrl-C, a failure): the recorder last, so the log closes cleanly.
+        stop_all([c for c in children if c.name != "recorder"])
+        stop_all([c for c in children if c.name == "recorder"], grace_s=130.0)
+        if clock is not None:
+            clock.close()
+        session.close()
+        if clean:
+            shutil.rmtree(proc_dir, ignore_errors=True)
+        else:
+            summary = {c.name: c.proc.returncode for c in children}
+            (proc_dir / "exit-codes.json").write_text(json.dumps(summary))
+            if sys.exc_info()[0] is KeyboardInterrupt:
+                print(f"process logs: {proc_dir}", file=sys.stderr)

@@ -1,0 +1,131 @@
+"""COMMAND_LONG / COMMAND_INT handling of the vehicle endpoint: every command is answered by
+exactly one COMMAND_ACK (docs/vehicle.md); unknown commands get MAV_RESULT_UNSUPPORTED.
+
+The command/ACK "state table" is one state deep: a command is decided when it arrives
+(no IN_PROGRESS), so :data:`COMMANDS` — command id → handler — is the whole table. The
+handlers act through :class:`CommandTarget`, the few methods of the endpoint they need,
+so this module does not import :mod:`uavlink.mavlink.endpoint` (which imports it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Protocol
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.mavlink.states import ArmEvent, Mode, mode_from_custom_mode
+
+__all__ = ["COMMANDS", "COMMAND_NAMES", "CommandTarget", "Params", "handle_command"]
+
+Params = tuple[float, float, float, float, float, float, float]
+
+
+class CommandTarget(Protocol):
+    """What a command handler may do to the endpoint (:class:`uavlink.mavlink.VehicleEndpoint`
+    implements it)."""
+
+    def request_arming(self, event: ArmEvent) -> int: ...
+    def request_mode(self, requested: Mode | None, reason: str) -> int: ...
+    def set_stream_interval(self, message_id: int, interval_us: float) -> int: ...
+    def stream_interval_us(self, message_id: int) -> int: ...
+    def message_name(self, message_id: int) -> str | None: ...
+    def message_for(self, name: str) -> mavlink.MAVLink_message | None: ...
+    def autopilot_version(self) -> mavlink.MAVLink_message: ...
+    def ack(self, request: mavlink.MAVLink_message, command: int, result: int) -> None: ...
+    def send_message(self, msg: mavlink.MAVLink_message) -> None: ...
+
+
+# A handler decides one command: returns its MAV_RESULT and appends to the list any
+# message to send after the ACK.
+Handler = Callable[[CommandTarget, Params, list[mavlink.MAVLink_message]], int]
+
+
+def _message_id(value: float) -> int | None:
+    if not math.isfinite(value) or value != int(value) or not 0 <= value < 2**24:
+        return None
+    return int(value)
+
+
+def _arm_disarm(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+    event = {1.0: ArmEvent.ARM, 0.0: ArmEvent.DISARM}.get(p[0], ArmEvent.INVALID)
+    return ep.request_arming(event)
+
+
+def _set_mode(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+    base_mode, custom = p[0], p[1]
+    if (
+        not math.isfinite(base_mode)
+        or not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    ):
+        return mavlink.MAV_RESULT_DENIED
+    return ep.request_mode(mode_from_custom_mode(custom), "DO_SET_MODE")
+
+
+def _set_interval(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+    message_id = _message_id(p[0])
+    if message_id is None:
+        return mavlink.MAV_RESULT_DENIED
+    return ep.set_stream_interval(message_id, p[1])
+
+
+def _get_interval(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+    message_id = _message_id(p[0])
+    if message_id is None or ep.message_name(message_id) is None:
+        return mavlink.MAV_RESULT_UNSUPPORTED
+    interval = ep.stream_interval_us(message_id)
+    after.append(mavlink.MAVLink_message_interval_message(message_id, interval))
+    return mavlink.MAV_RESULT_ACCEPTED
+
+
+def _request_message(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+    message_id = _message_id(p[0])
+    if message_id is None:
+        return mavlink.MAV_RESULT_DENIED
+    if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        after.append(ep.autopilot_version())
+        return mavlink.MAV_RESULT_ACCEPTED
+    name = ep.message_name(message_id)
+    msg = None if name is None else ep.message_for(name)
+    if msg is None:
+        return mavlink.MAV_RESULT_UNSUPPORTED
+    after.append(msg)
+    return mavlink.MAV_RESULT_ACCEPTED
+
+
+def _capabilities(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+    after.append(ep.autopilot_version())
+    return mavlink.MAV_RESULT_ACCEPTED
+
+
+COMMANDS: dict[int, Handler] = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
+    mavlink.MAV_CMD_DO_SET_MODE: _set_mode,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _set_interval,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _get_interval,
+    mavlink.MAV_CMD_REQUEST_MESSAGE: _request_message,
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
+}
+
+COMMAND_NAMES: dict[int, str] = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: "COMPONENT_ARM_DISARM",
+    mavlink.MAV_CMD_DO_SET_MODE: "DO_SET_MODE",
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: "SET_MESSAGE_INTERVAL",
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: "GET_MESSAGE_INTERVAL",
+    mavlink.MAV_CMD_REQUEST_MESSAGE: "REQUEST_MESSAGE",
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "REQUEST_AUTOPILOT_CAPABILITIES",
+}
+
+
+def handle_command(
+    ep: CommandTarget, request: mavlink.MAVLink_message, command: int, params: Params
+) -> None:
+    """Decide ``command`` (from ``request``, a COMMAND_LONG or COMMAND_INT): send its one
+    COMMAND_ACK, then any reply message the handler produced."""
+    handler = COMMANDS.get(command)
+    after: list[mavlink.MAVLink_message] = []
+    result = mavlink.MAV_RESULT_UNSUPPORTED if handler is None else handler(ep, params, after)
+    ep.ack(request, command, result)
+    for msg in after:
+        ep.send_message(msg)

@@ -1,0 +1,192 @@
+"""The vehicle's settings and their MAVLink parameter table (PARAM_* protocol, docs/vehicle.md).
+
+:class:`VehicleSettings` is the frozen record of everything a ground station may read or
+change: the airframe (every :class:`~uavlink.airframe.Airframe` field), the home
+position, the setpoint timeout, the CRUISE autopilot gains and the stream rates. The
+parameter table maps 16-character ids to fields; :func:`set_param` returns a *new*
+validated settings record (or raises :class:`ParamRejectedError`), so a PARAM_SET takes effect
+by the endpoint swapping its record. All values travel as ``MAV_PARAM_TYPE_REAL32``,
+which reads the same under C-cast and byte-wise parameter encodings (MAVSDK, QGC,
+MAVProxy).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from uavlink.core.airframe import Airframe
+from uavlink.core.geodesy import DEFAULT_HOME
+
+__all__ = [
+    "DEFAULT_STREAM_RATES_HZ",
+    "PARAM_IDS",
+    "STREAM_PARAM_IDS",
+    "ParamRejectedError",
+    "VehicleSettings",
+    "get_param",
+    "param_index",
+    "set_param",
+]
+
+# Streamed messages and their default rates (Hz). 0 = off until a client asks for it.
+DEFAULT_STREAM_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "SYSTEM_TIME": 1.0,
+    "ATTITUDE": 10.0,
+    "ATTITUDE_QUATERNION": 10.0,
+    "LOCAL_POSITION_NED": 10.0,
+    "GLOBAL_POSITION_INT": 5.0,
+    "VFR_HUD": 4.0,
+    "ATTITUDE_TARGET": 10.0,
+    "HOME_POSITION": 0.0,
+    "EXTENDED_SYS_STATE": 0.0,
+}
+
+# Message name -> parameter id of its rate (16 characters at most).
+STREAM_PARAM_IDS: dict[str, str] = {
+    "HEARTBEAT": "SR_HEARTBEAT_HZ",
+    "SYS_STATUS": "SR_SYS_STATUS_HZ",
+    "SYSTEM_TIME": "SR_SYS_TIME_HZ",
+    "ATTITUDE": "SR_ATTITUDE_HZ",
+    "ATTITUDE_QUATERNION": "SR_ATT_QUAT_HZ",
+    "LOCAL_POSITION_NED": "SR_LOCAL_POS_HZ",
+    "GLOBAL_POSITION_INT": "SR_GLOBAL_POS_HZ",
+    "VFR_HUD": "SR_VFR_HUD_HZ",
+    "ATTITUDE_TARGET": "SR_ATT_TARGET_HZ",
+    "HOME_POSITION": "SR_HOME_POS_HZ",
+    "EXTENDED_SYS_STATE": "SR_EXT_STATE_HZ",
+}
+
+MAX_STREAM_RATE_HZ = 1000.0
+
+
+class ParamRejectedError(ValueError):
+    """A PARAM_SET value the vehicle will not take (the old value is echoed instead)."""
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSettings:
+    """Everything the parameter protocol exposes (SI units; angles of the airframe in rad).
+
+    ``cruise_*`` are the CRUISE autopilot's gains: commanded acceleration along the
+    velocity ``k_V (V_ref − V)`` and vertical ``k_h (h_ref − h) − k_ḣ ḣ``, both limited to
+    ``cruise_accel_max_mps2``.
+    """
+
+    airframe: Airframe
+    home_lat_deg: float = DEFAULT_HOME.lat_deg
+    home_lon_deg: float = DEFAULT_HOME.lon_deg
+    home_alt_m: float = DEFAULT_HOME.alt_m
+    setpoint_timeout_s: float = 1.0
+    cruise_speed_gain_per_s: float = 0.5
+    cruise_alt_gain_per_s2: float = 0.04
+    cruise_climb_gain_per_s: float = 0.4
+    cruise_accel_max_mps2: float = 3.0
+    stream_rates_hz: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES_HZ))
+
+    def with_stream_rate(self, message: str, rate_hz: float) -> VehicleSettings:
+        rates = dict(self.stream_rates_hz)
+        rates[message] = rate_hz
+        return dataclasses.replace(self, stream_rates_hz=rates)
+
+
+# Airframe field -> parameter id.
+_AIRFRAME_PARAM_IDS: dict[str, str] = {
+    "mass_kg": "AF_MASS_KG",
+    "wing_area_m2": "AF_WING_AREA_M2",
+    "lift_slope_per_rad": "AF_CL_ALPHA",
+    "cl_max": "AF_CL_MAX",
+    "cd0": "AF_CD0",
+    "induced_drag_k": "AF_CD_K",
+    "thrust_max_n": "AF_THRUST_MAX_N",
+    "bank_max_rad": "AF_BANK_MAX_RAD",
+    "load_factor_max": "AF_LOAD_MAX",
+    "speed_min_mps": "AF_SPD_MIN_MPS",
+    "speed_max_mps": "AF_SPD_MAX_MPS",
+    "flight_path_max_rad": "AF_GAMMA_MAX_RAD",
+}
+
+_Getter = Callable[[VehicleSettings], float]
+_Setter = Callable[[VehicleSettings, float], VehicleSettings]
+
+
+def _airframe_param(name: str) -> tuple[_Getter, _Setter]:
+    def get(s: VehicleSettings) -> float:
+        return float(getattr(s.airframe, name))
+
+    def put(s: VehicleSettings, value: float) -> VehicleSettings:
+        try:
+            airframe = s.airframe.replace(**{name: value})
+        except ValueError as exc:
+            raise ParamRejectedError(str(exc)) from exc
+        return dataclasses.replace(s, airframe=airframe)
+
+    return get, put
+
+
+def _settings_param(name: str, low: float, high: float) -> tuple[_Getter, _Setter]:
+    def get(s: VehicleSettings) -> float:
+        return float(getattr(s, name))
+
+    def put(s: VehicleSettings, value: float) -> VehicleSettings:
+        if not low <= value <= high:
+            raise ParamRejectedError(f"{name} must be within [{low}, {high}], got {value}")
+        changes: dict[str, Any] = {name: value}
+        return dataclasses.replace(s, **changes)
+
+    return get, put
+
+
+def _stream_param(message: str) -> tuple[_Getter, _Setter]:
+    def get(s: VehicleSettings) -> float:
+        return float(s.stream_rates_hz.get(message, 0.0))
+
+    def put(s: VehicleSettings, value: float) -> VehicleSettings:
+        if not 0.0 <= value <= MAX_STREAM_RATE_HZ:
+            raise ParamRejectedError(f"stream rate must be within [0, {MAX_STREAM_RATE_HZ}] Hz")
+        return s.with_stream_rate(message, value)
+
+    return get, put
+
+
+_TABLE: dict[str, tuple[_Getter, _Setter]] = {}
+for _field, _pid in _AIRFRAME_PARAM_IDS.items():
+    _TABLE[_pid] = _airframe_param(_field)
+_TABLE["HOME_LAT_DEG"] = _settings_param("home_lat_deg", -90.0, 90.0)
+_TABLE["HOME_LON_DEG"] = _settings_param("home_lon_deg", -180.0, 180.0)
+_TABLE["HOME_ALT_M"] = _settings_param("home_alt_m", -1000.0, 10000.0)
+_TABLE["SP_TIMEOUT_S"] = _settings_param("setpoint_timeout_s", 0.01, 3600.0)
+_TABLE["CRZ_SPD_GAIN"] = _settings_param("cruise_speed_gain_per_s", 0.0, 10.0)
+_TABLE["CRZ_ALT_GAIN"] = _settings_param("cruise_alt_gain_per_s2", 0.0, 10.0)
+_TABLE["CRZ_CLIMB_GAIN"] = _settings_param("cruise_climb_gain_per_s", 0.0, 10.0)
+_TABLE["CRZ_ACC_MAX"] = _settings_param("cruise_accel_max_mps2", 0.0, 50.0)
+for _msg, _pid in STREAM_PARAM_IDS.items():
+    _TABLE[_pid] = _stream_param(_msg)
+
+PARAM_IDS: tuple[str, ...] = tuple(_TABLE)
+_INDEX = {pid: i for i, pid in enumerate(PARAM_IDS)}
+assert all(len(pid) <= 16 for pid in PARAM_IDS)
+
+
+def param_index(param_id: str) -> int | None:
+    """Index of ``param_id`` in :data:`PARAM_IDS`, or ``None`` if there is no such parameter."""
+    return _INDEX.get(param_id)
+
+
+def get_param(settings: VehicleSettings, param_id: str) -> float:
+    """Current value of a parameter (KeyError if unknown)."""
+    return _TABLE[param_id][0](settings)
+
+
+def set_param(settings: VehicleSettings, param_id: str, value: float) -> VehicleSettings:
+    """New settings with ``param_id`` set to ``value``; :class:`ParamRejectedError` if invalid."""
+    if param_id not in _TABLE:
+        raise ParamRejectedError(f"no parameter {param_id!r}")
+    if not math.isfinite(value):
+        raise ParamRejectedError(f"{param_id} must be finite, got {value!r}")
+    return _TABLE[param_id][1](settings, float(value))

@@ -1,0 +1,6 @@
+"""Vehicle-side process shells: the SITL vehicle (``uavlink vehicle``), its lockstep clock
+and the formation agent (``uavlink agent``).
+
+They wire the core, the MAVLink endpoint and the bus to sockets and clocks; they own no
+maths (docs/architecture.md).
+"""

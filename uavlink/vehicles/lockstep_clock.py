@@ -1,0 +1,141 @@
+"""The vehicle loop's clock in a lockstep swarm, over :mod:`uavlink.bus.lockstep`.
+
+The protocol: docs/swarm.md, "One lockstep tick".
+
+``time_until(t_{k+1})`` answers "not yet" until the swarm clock has granted tick k and,
+while the vehicle is in OFFBOARD, until the agent's setpoint for t_k (SET_ATTITUDE_TARGET
+with ``time_boot_ms`` = t_k) has arrived — so the vehicle advances from t_k with the
+setpoint computed from its own t_k telemetry. Past ``setpoint_wait_s`` of wall time it
+advances with the last setpoint (a counted deadline miss); after three misses in a row
+it stops waiting until its agent speaks again (a dead agent must not slow the swarm; the
+vehicle's own failsafe then falls back to CRUISE). With ``setpoint_wait_s = 0`` (a
+real-time swarm) it never waits: the real MAVLink latency adds to the emulated delays.
+``tick_done`` reports the tick.
+
+:class:`MavlinkTee` puts the vehicle's own MAVLink on the same session: every frame it
+sends on ``vehicle/<id>/mavlink/down`` and every frame its agent sent it on
+``vehicle/<id>/mavlink/up``, stamped with the simulation time, so the log keeps the
+vehicle (and its CRUISE fallback) when the agent is gone.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.bus.keys import vehicle_key
+from uavlink.bus.lockstep import Participant
+from uavlink.bus.session import declare_publisher, sim_time_attachment
+from uavlink.mavlink.endpoint import frame_source
+
+__all__ = ["LockstepVehicleClock", "MavlinkTee", "open_lockstep_clock"]
+
+_log = logging.getLogger("uavlink.vehicle")
+_POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-up
+
+
+class LockstepVehicleClock:
+    def __init__(
+        self, participant: Participant, period_ms: int, *, setpoint_wait_s: float = 2.0
+    ) -> None:
+        self.participant = participant
+        self.period_ms = period_ms
+        self.setpoint_wait_s = setpoint_wait_s
+        self._t = 0.0
+        self._granted = -1
+        self._granted_at = 0.0
+        self._setpoint_ready: Callable[[int], bool] = lambda _ms: True
+        self.deadline_misses = 0
+        self._consecutive_misses = 0
+        self.final_done = False
+        self.overruns = 0
+
+    def bind(self, setpoint_ready: Callable[[int], bool], wake: Callable[[], None]) -> None:
+        """``setpoint_ready(t_ms)``: may the vehicle leave t_ms; ``wake()``: interrupt its I/O wait."""
+        self._setpoint_ready = setpoint_ready
+        self.participant.on_tick = lambda _tick: wake()
+
+    def now(self) -> float:
+        return self._t
+
+    def _tick_of(self, t_next: float) -> int:
+        return round(t_next * 1000.0 / self.period_ms) - 1
+
+    def time_until(self, t: float) -> float:
+        k = self._tick_of(t)
+        while self._granted < k:
+            tick = self.participant.next_tick(timeout_s=0.0)
+            if tick is None:
+                return _POLL_S
+            self._granted = tick.tick
+            self._granted_at = time.monotonic()
+        t_ms = k * self.period_ms
+        if self.setpoint_wait_s <= 0:  # a real-time swarm: fly whatever setpoint has arrived
+            return 0.0
+        if self._setpoint_ready(t_ms):
+            self._consecutive_misses = 0
+            return 0.0
+        if self._consecutive_misses >= 3:
+            return 0.0  # the agent is gone; fly on (the setpoint failsafe will act)
+        waited = time.monotonic() - self._granted_at
+        if waited < self.setpoint_wait_s:
+            return min(_POLL_S, self.setpoint_wait_s - waited)
+        self.deadline_misses += 1
+        self._consecutive_misses += 1
+        _log.warning(
+            "lockstep: no setpoint for t = %.3f s within %.1f s; flying the last one",
+            t_ms / 1000,
+            self.setpoint_wait_s,
+        )
+        return 0.0
+
+    def tick_done(self, t: float) -> None:
+        self._t = t
+        self.participant.done(self._tick_of(t), self.deadline_misses)
+
+
+def open_lockstep_clock(
+    options: Any, sysid: int, period_ms: int, setpoint_wait_s: float = 2.0
+) -> tuple[LockstepVehicleClock, Any]:
+    """A session, a ready participant and the clock; the caller closes the session."""
+    from uavlink.bus.session import open_session
+
+    session = open_session(options)
+    # Ticks in order from 0 at the period; the Participant refuses and counts anything else.
+    participant = Participant(session, options.swarm, "vehicle", sysid, period_s=period_ms / 1000)
+    return LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait_s), session
+
+
+class MavlinkTee:
+    """The vehicle's MAVLink onto Zenoh: frames sent (``mavlink/down``) and its agent's
+    frames received (``mavlink/up``; frames of anyone else reach the vehicle through the
+    agent from a bridge that published them on ``mavlink/up`` already). Its publishers
+    live as long as the session: ``close_session`` sends their tail before closing."""
+
+    def __init__(self, session: Any, swarm: str, sysid: int) -> None:
+        self.agent = (sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self._down = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/down"))
+        self._up = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/up"))
+        self.errors = 0
+
+    def sent(self, frames: Sequence[bytes], t: float) -> None:
+        if frames:
+            attachment = sim_time_attachment(t)
+            for frame in frames:
+                self._put(self._down, frame, attachment)
+
+    def received(self, datagram: bytes, t: float) -> None:
+        """A datagram the endpoint took: teed if it is its agent's frame."""
+        if frame_source(datagram) == self.agent:
+            self._put(self._up, datagram, sim_time_attachment(t))
+
+    def _put(self, publisher: Any, frame: bytes, attachment: bytes) -> None:
+        try:
+            publisher.put(frame, attachment=attachment)
+        except Exception:  # the session is closing: the log loses a frame, the flight goes on
+            self.errors += 1
+            _log.debug("mavlink tee put failed", exc_info=True)

@@ -1,0 +1,132 @@
+"""Thin single-vehicle simulation shell: state, held inputs, the CRUISE autopilot, the
+setpoint mapping of docs/vehicle.md — all maths delegated to :mod:`uavlink.core.single`, the
+scalar (one-vehicle) form of :mod:`uavlink.core.dynamics` and :mod:`uavlink.core.inversion` (the
+vectorised core costs ~0.4 ms per call at N = 1 in numpy overhead; the scalar kernels
+~10–30 µs).
+
+Per control tick the vehicle loop calls :meth:`VehicleSim.handle` for the endpoint's events,
+:meth:`VehicleSim.advance` over the period, and :meth:`VehicleSim.update_control` to decide
+the inputs held over the next period (zero-order hold, docs/reference/conventions.md: the
+interval from t_k to t_k+1 flies the setpoint computed from t_k telemetry).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from uavlink.core.airframe import Airframe
+from uavlink.core.single import (
+    Inputs,
+    State,
+    Vec3,
+    inputs_from_attitude_setpoint,
+    invert,
+    limit_inputs,
+    step,
+    velocity,
+)
+from uavlink.mavlink.endpoint import (
+    AccelerationSetpoint,
+    AttitudeSetpoint,
+    Event,
+    ModeChanged,
+    SettingsChanged,
+)
+from uavlink.mavlink.params import VehicleSettings
+from uavlink.mavlink.states import Mode
+from uavlink.mavlink.telemetry import Telemetry
+
+__all__ = ["VehicleSim", "cruise_acceleration"]
+
+
+def cruise_acceleration(
+    state: Sequence[float], speed_ref_mps: float, alt_ref_m: float, settings: VehicleSettings
+) -> Vec3:
+    """CRUISE law: commanded acceleration ``u`` (model frame) for wings level, speed hold
+    along the velocity and altitude hold (P on speed; PD on altitude).
+
+    ``u = clip(k_V (V_ref − V)) e_V + clip(k_h (h_ref − h) − k_ḣ ḣ) ẑ``; with no lateral
+    component, Eq. 9 gives φ = 0. Eqs. 8–10 (``invert``) compensate drag and gravity, so
+    P control has no steady-state error.
+    """
+    a_max = settings.cruise_accel_max_mps2
+    vx, vy, vz = velocity(state)
+    inv_norm = 1.0 / max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
+    along = min(max(settings.cruise_speed_gain_per_s * (speed_ref_mps - state[3]), -a_max), a_max)
+    vertical = (
+        settings.cruise_alt_gain_per_s2 * (alt_ref_m - state[2])
+        - settings.cruise_climb_gain_per_s * vz
+    )
+    vertical = min(max(vertical, -a_max), a_max)
+    k = along * inv_norm
+    return k * vx, k * vy, k * vz + vertical
+
+
+class VehicleSim:
+    """One vehicle: ``state`` ``(x, y, z, V, χ, γ)``, the held setpoint, and the inputs
+    ``(φ, L, T)`` the mode commanded (``commanded``) and the airframe allowed (``applied``)."""
+
+    def __init__(
+        self, state: Sequence[float], settings: VehicleSettings, *, substeps: int = 2
+    ) -> None:
+        x, y, z, speed, chi, gamma = (float(v) for v in state)
+        self.state: State = (x, y, z, speed, chi, gamma)
+        self.settings = settings
+        self.substeps = substeps
+        self.cruise_speed_mps = self.state[3]
+        self.cruise_alt_m = self.state[2]
+        self._attitude_inputs: Inputs | None = None  # from the last SET_ATTITUDE_TARGET
+        self._thrust_fraction = 0.5
+        self._accel: Vec3 | None = None  # from the last acceleration setpoint
+        self.commanded: Inputs = (0.0, 0.0, 0.0)
+        self.applied: Inputs = (0.0, 0.0, 0.0)
+
+    @property
+    def airframe(self) -> Airframe:
+        return self.settings.airframe
+
+    def handle(self, event: Event) -> None:
+        if isinstance(event, AttitudeSetpoint):
+            if event.thrust is not None:
+                self._thrust_fraction = event.thrust
+            # docs/vehicle.md: q relative to the current wind axes -> φ, α -> L; thrust × T_max.
+            self._attitude_inputs = inputs_from_attitude_setpoint(
+                self.state, event.q, self._thrust_fraction, self.airframe
+            )
+            self._accel = None
+        elif isinstance(event, AccelerationSetpoint):
+            self._accel = event.u
+            self._attitude_inputs = None
+        elif isinstance(event, ModeChanged):
+            if event.mode is Mode.CRUISE:
+                self.hold_current()
+        elif isinstance(event, SettingsChanged):
+            self.settings = event.settings
+
+    def hold_current(self) -> None:
+        """CRUISE references := current speed and altitude."""
+        self.cruise_speed_mps = self.state[3]
+        self.cruise_alt_m = self.state[2]
+
+    def update_control(self, mode: Mode, armed: bool) -> None:
+        """Inputs to hold over the next period, from the mode's law."""
+        if mode is Mode.OFFBOARD and self._attitude_inputs is not None:
+            commanded = self._attitude_inputs
+        elif mode is Mode.OFFBOARD and self._accel is not None:
+            commanded = invert(self._accel, self.state, self.airframe).inputs
+        else:
+            u = cruise_acceleration(
+                self.state, self.cruise_speed_mps, self.cruise_alt_m, self.settings
+            )
+            commanded = invert(u, self.state, self.airframe).inputs
+        if not armed:
+            commanded = (commanded[0], commanded[1], 0.0)
+        self.commanded = commanded
+        self.applied = limit_inputs(self.state, commanded, self.airframe)
+
+    def advance(self, dt_s: float) -> None:
+        self.state = step(self.state, self.applied, dt_s, self.airframe, self.substeps)
+
+    def telemetry(self, t_s: float) -> Telemetry:
+        return Telemetry(t_s, self.state, self.applied, self.commanded, self.settings)
