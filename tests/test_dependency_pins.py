@@ -14,7 +14,7 @@ from packaging.specifiers import SpecifierSet
 from packaging.version import Version
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.mavlink.endpoint import reset_parser
+from uavlink.mavlink.wire import reset_parser
 
 PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
 # Statistics and objects without a value equality: not parser state.

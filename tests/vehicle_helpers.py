@@ -23,9 +23,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.core.airframe import load_airframe
 from uavlink.core.dynamics import G, drag
 from uavlink.core.inversion import attitude_setpoint
-from uavlink.mavlink.endpoint import MAX_DATAGRAM_BYTES, EndpointConfig, VehicleEndpoint
+from uavlink.mavlink.endpoint import EndpointConfig, VehicleEndpoint
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
+from uavlink.mavlink.wire import MAX_DATAGRAM_BYTES, new_codec, pack_next
 from uavlink.process.ports import free_udp_base
 from uavlink.vehicles.sim import VehicleSim
 
@@ -40,17 +41,10 @@ class Client:
     """A MAVLink peer made of pymavlink's codec only (no I/O)."""
 
     def __init__(self, sysid: int = 255, compid: int = 190, key: bytes | None = None) -> None:
-        self.codec = mavlink.MAVLink(None, sysid, compid)
-        self.codec.robust_parsing = True
-        if key is not None:
-            self.codec.signing.secret_key = key
-            self.codec.signing.sign_outgoing = True
-            self.codec.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+        self.codec = new_codec(sysid, compid, signing_key=key, signing_unix_s=time.time())
 
     def pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        frame = msg.pack(self.codec)
-        self.codec.seq = (self.codec.seq + 1) % 256
-        return bytes(frame)
+        return pack_next(self.codec, msg)
 
     def decode(self, frames: Sequence[bytes]) -> list[mavlink.MAVLink_message]:
         out = []

@@ -1,10 +1,12 @@
-"""COMMAND_LONG / COMMAND_INT handling of the vehicle endpoint: every command is answered by
-exactly one COMMAND_ACK (docs/vehicle.md); unknown commands get MAV_RESULT_UNSUPPORTED.
+"""COMMAND_LONG / COMMAND_INT handling of the vehicle endpoint (docs/vehicle.md, "Commands"):
+every command addressed to the vehicle is answered by exactly one COMMAND_ACK, then by the
+reply message it asks for, if any; an unknown command gets MAV_RESULT_UNSUPPORTED.
 
-The command/ACK "state table" is one state deep: a command is decided when it arrives
-(no IN_PROGRESS), so :data:`COMMANDS` — command id → handler — is the whole table. The
-handlers act through :class:`CommandTarget`, the few methods of the endpoint they need,
-so this module does not import :mod:`uavlink.mavlink.endpoint` (which imports it).
+A command is decided when it arrives (no MAV_RESULT_IN_PROGRESS), so the command/ACK
+protocol keeps no state: :data:`COMMANDS` — command id → handler — is the whole table, and
+:data:`MESSAGES` hands both command messages to it. The handlers act through
+:class:`CommandTarget`, the few members of the endpoint they need, so this module does not
+import :mod:`uavlink.mavlink.endpoint` (which imports it).
 """
 
 from __future__ import annotations
@@ -17,15 +19,17 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.mavlink.states import ArmEvent, Mode, mode_from_custom_mode
 
-__all__ = ["COMMANDS", "COMMAND_NAMES", "CommandTarget", "Params", "handle_command"]
+__all__ = ["COMMANDS", "MESSAGES", "CommandParams", "CommandTarget", "command_params", "handle_command"]
 
-Params = tuple[float, float, float, float, float, float, float]
+# param1 … param7 of a COMMAND_LONG; a COMMAND_INT's x, y (int32) and z as floats.
+CommandParams = tuple[float, float, float, float, float, float, float]
 
 
 class CommandTarget(Protocol):
-    """What a command handler may do to the endpoint (:class:`uavlink.mavlink.VehicleEndpoint`
-    implements it)."""
+    """What a command handler may do to the endpoint
+    (:class:`uavlink.mavlink.endpoint.VehicleEndpoint` implements it)."""
 
+    def for_us(self, msg: mavlink.MAVLink_message, *, component: bool = True) -> bool: ...
     def request_arming(self, event: ArmEvent) -> int: ...
     def request_mode(self, requested: Mode | None, reason: str) -> int: ...
     def set_stream_interval(self, message_id: int, interval_us: float) -> int: ...
@@ -33,13 +37,12 @@ class CommandTarget(Protocol):
     def message_name(self, message_id: int) -> str | None: ...
     def message_for(self, name: str) -> mavlink.MAVLink_message | None: ...
     def autopilot_version(self) -> mavlink.MAVLink_message: ...
-    def ack(self, request: mavlink.MAVLink_message, command: int, result: int) -> None: ...
     def send_message(self, msg: mavlink.MAVLink_message) -> None: ...
 
 
 # A handler decides one command: returns its MAV_RESULT and appends to the list any
 # message to send after the ACK.
-Handler = Callable[[CommandTarget, Params, list[mavlink.MAVLink_message]], int]
+Handler = Callable[[CommandTarget, CommandParams, list[mavlink.MAVLink_message]], int]
 
 
 def _message_id(value: float) -> int | None:
@@ -48,12 +51,12 @@ def _message_id(value: float) -> int | None:
     return int(value)
 
 
-def _arm_disarm(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+def _arm_disarm(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]) -> int:
     event = {1.0: ArmEvent.ARM, 0.0: ArmEvent.DISARM}.get(p[0], ArmEvent.INVALID)
     return ep.request_arming(event)
 
 
-def _set_mode(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+def _set_mode(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]) -> int:
     base_mode, custom = p[0], p[1]
     if (
         not math.isfinite(base_mode)
@@ -63,14 +66,14 @@ def _set_mode(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]
     return ep.request_mode(mode_from_custom_mode(custom), "DO_SET_MODE")
 
 
-def _set_interval(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+def _set_interval(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]) -> int:
     message_id = _message_id(p[0])
     if message_id is None:
         return mavlink.MAV_RESULT_DENIED
     return ep.set_stream_interval(message_id, p[1])
 
 
-def _get_interval(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+def _get_interval(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]) -> int:
     message_id = _message_id(p[0])
     if message_id is None or ep.message_name(message_id) is None:
         return mavlink.MAV_RESULT_UNSUPPORTED
@@ -79,7 +82,7 @@ def _get_interval(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_mess
     return mavlink.MAV_RESULT_ACCEPTED
 
 
-def _request_message(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+def _request_message(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]) -> int:
     message_id = _message_id(p[0])
     if message_id is None:
         return mavlink.MAV_RESULT_DENIED
@@ -94,7 +97,7 @@ def _request_message(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_m
     return mavlink.MAV_RESULT_ACCEPTED
 
 
-def _capabilities(ep: CommandTarget, p: Params, after: list[mavlink.MAVLink_message]) -> int:
+def _capabilities(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]) -> int:
     after.append(ep.autopilot_version())
     return mavlink.MAV_RESULT_ACCEPTED
 
@@ -108,24 +111,37 @@ COMMANDS: dict[int, Handler] = {
     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
 }
 
-COMMAND_NAMES: dict[int, str] = {
-    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: "COMPONENT_ARM_DISARM",
-    mavlink.MAV_CMD_DO_SET_MODE: "DO_SET_MODE",
-    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: "SET_MESSAGE_INTERVAL",
-    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: "GET_MESSAGE_INTERVAL",
-    mavlink.MAV_CMD_REQUEST_MESSAGE: "REQUEST_MESSAGE",
-    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "REQUEST_AUTOPILOT_CAPABILITIES",
-}
-
-
 def handle_command(
-    ep: CommandTarget, request: mavlink.MAVLink_message, command: int, params: Params
+    ep: CommandTarget, request: mavlink.MAVLink_message, command: int, params: CommandParams
 ) -> None:
     """Decide ``command`` (from ``request``, a COMMAND_LONG or COMMAND_INT): send its one
     COMMAND_ACK, then any reply message the handler produced."""
     handler = COMMANDS.get(command)
     after: list[mavlink.MAVLink_message] = []
     result = mavlink.MAV_RESULT_UNSUPPORTED if handler is None else handler(ep, params, after)
-    ep.ack(request, command, result)
+    header = request.get_header()
+    ep.send_message(
+        mavlink.MAVLink_command_ack_message(
+            command, result, 0, 0, header.srcSystem, header.srcComponent
+        )
+    )
     for msg in after:
         ep.send_message(msg)
+
+
+def command_params(msg: mavlink.MAVLink_message) -> CommandParams:
+    """The seven parameters of a COMMAND_LONG or COMMAND_INT."""
+    if msg.get_type() == "COMMAND_INT":
+        return (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+    return (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+
+
+def _on_command(ep: CommandTarget, msg: mavlink.MAVLink_message) -> None:
+    if ep.for_us(msg):
+        handle_command(ep, msg, msg.command, command_params(msg))
+
+
+MESSAGES: dict[str, Callable[[CommandTarget, mavlink.MAVLink_message], None]] = {
+    "COMMAND_LONG": _on_command,
+    "COMMAND_INT": _on_command,
+}

@@ -1,8 +1,8 @@
 """The vehicle's settings and their MAVLink parameter table (PARAM_* protocol, docs/vehicle.md).
 
 :class:`VehicleSettings` is the frozen record of everything a ground station may read or
-change: the airframe (every :class:`~uavlink.airframe.Airframe` field), the home
-position, the setpoint timeout, the CRUISE autopilot gains and the stream rates. The
+change: the airframe (every number of :class:`~uavlink.core.airframe.Airframe`), the
+home position, the setpoint timeout, the CRUISE autopilot gains and the stream rates. The
 parameter table maps 16-character ids to fields; :func:`set_param` returns a *new*
 validated settings record (or raises :class:`ParamRejectedError`), so a PARAM_SET takes effect
 by the endpoint swapping its record. All values travel as ``MAV_PARAM_TYPE_REAL32``,
@@ -22,6 +22,7 @@ from uavlink.core.airframe import Airframe
 from uavlink.core.geodesy import DEFAULT_HOME
 
 __all__ = [
+    "AIRFRAME_PARAM_IDS",
     "DEFAULT_STREAM_RATES_HZ",
     "PARAM_IDS",
     "STREAM_PARAM_IDS",
@@ -96,7 +97,7 @@ class VehicleSettings:
 
 
 # Airframe field -> parameter id.
-_AIRFRAME_PARAM_IDS: dict[str, str] = {
+AIRFRAME_PARAM_IDS: dict[str, str] = {
     "mass_kg": "AF_MASS_KG",
     "wing_area_m2": "AF_WING_AREA_M2",
     "lift_slope_per_rad": "AF_CL_ALPHA",
@@ -155,7 +156,7 @@ def _stream_param(message: str) -> tuple[_Getter, _Setter]:
 
 
 _TABLE: dict[str, tuple[_Getter, _Setter]] = {}
-for _field, _pid in _AIRFRAME_PARAM_IDS.items():
+for _field, _pid in AIRFRAME_PARAM_IDS.items():
     _TABLE[_pid] = _airframe_param(_field)
 _TABLE["HOME_LAT_DEG"] = _settings_param("home_lat_deg", -90.0, 90.0)
 _TABLE["HOME_LON_DEG"] = _settings_param("home_lon_deg", -180.0, 180.0)

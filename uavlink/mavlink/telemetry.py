@@ -1,10 +1,13 @@
 """Telemetry messages of the vehicle endpoint: vehicle state → pymavlink message objects.
 
-Pure functions of a :class:`Telemetry` snapshot and the settings; the endpoint packs and
-schedules them. Frames follow docs/reference/conventions.md: MAVLink NED is ``(x, y, −z)``
-of the model frame; ATTITUDE is the body attitude that the applied inputs ``[φ, L, T]``
-imply through :func:`uavlink.core.inversion.attitude_setpoint` (wind axes pitched up by the
-angle of attack), so a client reading ATTITUDE and the inverse mapping of docs/vehicle.md
+Pure functions of a :class:`Telemetry` snapshot and the settings (the streamed messages),
+of the mode and arming state (HEARTBEAT), of the endpoint's counters (SYS_STATUS) and of
+the system id (AUTOPILOT_VERSION); the endpoint packs and schedules them. Frames follow
+docs/reference/conventions.md: MAVLink NED is ``(x, y, −z)`` of the model frame; ATTITUDE
+is the body attitude that the applied inputs ``[φ, L, T]`` imply through
+:func:`uavlink.core.single.attitude_setpoint` (the scalar form of
+:func:`uavlink.core.inversion.attitude_setpoint`: wind axes pitched up by the angle of
+attack), so a client reading ATTITUDE and the inverse mapping of docs/vehicle.md
 ("Setpoints") gets the inputs back.
 The maths is the scalar one-vehicle form of the core (:mod:`uavlink.core.single`).
 """
@@ -27,9 +30,18 @@ from uavlink.core.single import (
     euler_from_quaternion,
     velocity,
 )
+from uavlink import __version__
 from uavlink.mavlink.params import VehicleSettings
+from uavlink.mavlink.states import CUSTOM_MODE, Mode
 
-__all__ = ["Telemetry", "build_message", "global_position", "sys_status_message"]
+__all__ = [
+    "Telemetry",
+    "autopilot_version_message",
+    "build_message",
+    "global_position",
+    "heartbeat_message",
+    "sys_status_message",
+]
 
 
 _SENSORS = (
@@ -46,6 +58,13 @@ _SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | mavlink.MAV_SYS_STATUS_AHRS
+)
+_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 )
 
 
@@ -127,7 +146,8 @@ def _heading_cdeg(yaw_rad: float) -> int:
 
 def build_message(name: str, tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message | None:
     """The streamed message ``name`` for this snapshot (HEARTBEAT and SYS_STATUS excluded:
-    they need the endpoint's own state), or ``None`` if ``name`` is not a telemetry message.
+    :func:`heartbeat_message` and :func:`sys_status_message` take the endpoint's own
+    state), or ``None`` if ``name`` is not a telemetry message.
     """
     s = tel.settings
     st = tel.state
@@ -215,7 +235,8 @@ def build_message(name: str, tel: Telemetry, unix_epoch_s: float) -> mavlink.MAV
 def sys_status_message(
     errors_comm: int, drop_rate_cpct: int, counts: tuple[int, int, int, int]
 ) -> mavlink.MAVLink_message:
-    """SYS_STATUS with the endpoint's counters (see docs/vehicle.md, "Counters")."""
+    """SYS_STATUS with the endpoint's counters (docs/vehicle.md, "Bad input and counters"):
+    ``counts`` are the four ``errors_count1..4``."""
     c1, c2, c3, c4 = (_clamp_int(c, 0, 65535) for c in counts)
     return mavlink.MAVLink_sys_status_message(
         _SENSORS,
@@ -231,4 +252,28 @@ def sys_status_message(
         c2,
         c3,
         c4,
+    )
+
+
+def heartbeat_message(mode: Mode, armed: bool) -> mavlink.MAVLink_message:
+    """The vehicle's HEARTBEAT: a fixed wing with custom modes in PX4's layout
+    (docs/vehicle.md, "Heartbeat and modes"); GUIDED is set in OFFBOARD."""
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if armed:
+        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    if mode is Mode.OFFBOARD:
+        base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, base, CUSTOM_MODE[mode], status, 3
+    )
+
+
+def autopilot_version_message(sysid: int) -> mavlink.MAVLink_message:
+    """AUTOPILOT_VERSION: the capabilities the endpoint implements and the package's version
+    as ``flight_sw_version`` (major, minor, patch, 0xFF = release)."""
+    major, minor, patch = (int(p) for p in [*__version__.split("."), "0", "0"][:3])
+    version = (major << 24) | (minor << 16) | (patch << 8) | 0xFF
+    return mavlink.MAVLink_autopilot_version_message(
+        _CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid
     )

@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Participant
 from uavlink.bus.session import declare_publisher, sim_time_attachment
-from uavlink.mavlink.endpoint import frame_source
+from uavlink.mavlink.wire import frame_source
 
 __all__ = ["LockstepVehicleClock", "MavlinkTee", "open_lockstep_clock"]
 

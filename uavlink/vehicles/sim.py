@@ -26,7 +26,7 @@ from uavlink.core.single import (
     step,
     velocity,
 )
-from uavlink.mavlink.endpoint import (
+from uavlink.mavlink.events import (
     AccelerationSetpoint,
     AttitudeSetpoint,
     Event,

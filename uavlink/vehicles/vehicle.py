@@ -28,7 +28,8 @@ from uavlink.bus.session import add_zenoh_arguments, close_session, options_from
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.core.airframe import Airframe, airframe_presets
 from uavlink.errors import UserError
-from uavlink.mavlink.endpoint import AttitudeSetpoint, EndpointConfig, VehicleEndpoint
+from uavlink.mavlink.endpoint import EndpointConfig, VehicleEndpoint
+from uavlink.mavlink.events import AttitudeSetpoint
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
 from uavlink.process.addresses import parse_udp

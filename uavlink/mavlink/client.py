@@ -1,0 +1,224 @@
+"""The client side of a vehicle's MAVLink link, sans-IO: what a companion computer (the
+formation agent's :mod:`uavlink.vehicles.agent_link`) or a benchmark client
+(bench/vehicle.py) speaks to one vehicle.
+
+Feed it every datagram from the vehicle with the time it arrived
+(:meth:`VehicleClient.receive`): it parses the frames, each datagram on its own, and keeps
+what the vehicle said — the custom mode of its HEARTBEATs, its PARAM_VALUEs, the result of
+each command's COMMAND_ACK, its recent LOCAL_POSITION_NED samples by ``time_boot_ms``, and
+when it last spoke. Ask it for the frames to send (:meth:`~VehicleClient.heartbeat`,
+:meth:`~VehicleClient.command_long`, :meth:`~VehicleClient.set_attitude_target`, …): each
+is packed with the next sequence number, and signed when the client has a key.
+
+No socket, no thread, no clock: times are the caller's (any monotonic seconds), and the
+caller does the waiting and the retrying. Not thread-safe: a caller with threads
+serialises its calls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.core.airframe import Airframe
+from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
+from uavlink.mavlink.states import CUSTOM_MODE, Mode
+from uavlink.mavlink.wire import new_codec, pack_next, parse_datagram
+
+__all__ = ["ATTITUDE_TYPE_MASK", "COMPANION_COMPONENT", "Position", "VehicleClient"]
+
+COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
+ATTITUDE_TYPE_MASK = 0b0000_0111  # ignore body roll/pitch/yaw rates: attitude + thrust
+POSITIONS_KEPT = 128  # LOCAL_POSITION_NED samples kept (pruned to this above twice as many)
+
+# (p, v) in the model frame (x north, y east, z up): LOCAL_POSITION_NED with z and vz negated
+Position = tuple[list[float], list[float]]
+
+
+class VehicleClient:
+    """One vehicle seen from its client: what it said, and the frames to send it.
+
+    ``vehicle_sysid`` is the vehicle's system id; the client sends as ``sysid`` (by default
+    the vehicle's, as its companion computer does) and ``compid``, and its HEARTBEATs say
+    ``mav_type``. Only messages from the vehicle's system are taken.
+    """
+
+    def __init__(
+        self,
+        vehicle_sysid: int,
+        *,
+        sysid: int | None = None,
+        compid: int = COMPANION_COMPONENT,
+        mav_type: int = mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+        signing_key: bytes | None = None,
+        signing_unix_s: float = 0.0,
+    ) -> None:
+        self.vehicle_sysid = vehicle_sysid
+        self.mav_type = mav_type
+        self.codec = new_codec(
+            vehicle_sysid if sysid is None else sysid,
+            compid,
+            signing_key=signing_key,
+            signing_unix_s=signing_unix_s,
+        )
+        self.positions: dict[int, Position] = {}  # time_boot_ms → sample, in arrival order
+        self.params: dict[str, float] = {}
+        self.param_count: int | None = None
+        self.custom_mode: int | None = None  # of the last HEARTBEAT
+        self.heartbeats = 0
+        self.acks: dict[int, int] = {}  # command → MAV_RESULT of its last COMMAND_ACK
+        self.last_heard: float | None = None  # when the last datagram came (caller's time)
+        self.bad_frames = 0
+
+    # -- receiving ------------------------------------------------------------------------
+
+    def receive(self, data: bytes, now: float) -> list[mavlink.MAVLink_message]:
+        """Take one datagram from the vehicle, received at ``now``; return its messages from
+        the vehicle's system (bad frames are counted in :attr:`bad_frames`, never raised)."""
+        try:
+            messages, _ = parse_datagram(self.codec, data)
+        except Exception:  # a peer's bad bytes never escape (counted)
+            self.bad_frames += 1
+            return []
+        taken = [msg for msg in messages if self._take(msg)]
+        self.last_heard = now
+        return taken
+
+    def _take(self, msg: mavlink.MAVLink_message) -> bool:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.bad_frames += 1
+            return False
+        if msg.get_srcSystem() != self.vehicle_sysid:
+            return False
+        if kind == "LOCAL_POSITION_NED":
+            self._take_position(msg)
+        elif kind == "HEARTBEAT":
+            self.custom_mode = msg.custom_mode
+            self.heartbeats += 1
+        elif kind == "PARAM_VALUE":
+            self.params[msg.param_id] = float(msg.param_value)
+            self.param_count = msg.param_count
+        elif kind == "COMMAND_ACK":
+            self.acks[msg.command] = msg.result
+        return True
+
+    def _take_position(self, msg: mavlink.MAVLink_message) -> None:
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        if not all(math.isfinite(x) for x in values):
+            return
+        self.positions[msg.time_boot_ms] = ([msg.x, msg.y, -msg.z], [msg.vx, msg.vy, -msg.vz])
+        if len(self.positions) > 2 * POSITIONS_KEPT:
+            for old in sorted(self.positions)[:-POSITIONS_KEPT]:
+                del self.positions[old]
+
+    # -- what the vehicle said ------------------------------------------------------------
+
+    def position_at(self, time_ms: int) -> Position | None:
+        """The LOCAL_POSITION_NED sample stamped ``time_ms``, if it came."""
+        return self.positions.get(time_ms)
+
+    def moved_past(self, time_ms: int) -> bool:
+        """Has a sample later than ``time_ms`` come (so that one will not)?"""
+        return any(t > time_ms for t in self.positions)
+
+    def first_position(self) -> Position | None:
+        """The earliest sample still kept, in arrival order."""
+        return next(iter(self.positions.values()), None)
+
+    def newest_position(self, now: float, max_age_s: float) -> tuple[int, list[float], list[float]] | None:
+        """The newest sample (time_boot_ms, p, v), if the vehicle spoke within ``max_age_s``
+        before ``now``."""
+        if not self.positions or not self.heard_within(now, max_age_s):
+            return None
+        newest = max(self.positions)
+        p, v = self.positions[newest]
+        return newest, p, v
+
+    def heard_within(self, now: float, max_age_s: float) -> bool:
+        return self.last_heard is not None and now - self.last_heard < max_age_s
+
+    @property
+    def offboard(self) -> bool:
+        """Did the vehicle's last HEARTBEAT say OFFBOARD?"""
+        return self.custom_mode == CUSTOM_MODE[Mode.OFFBOARD]
+
+    def missing_params(self, param_ids: Iterable[str]) -> set[str]:
+        return set(param_ids) - set(self.params)
+
+    def airframe(self) -> Airframe | None:
+        """The vehicle's airframe from its ``AF_*`` parameters, once they have all come."""
+        if self.missing_params(AIRFRAME_PARAM_IDS.values()):
+            return None
+        values = {name: self.params[pid] for name, pid in AIRFRAME_PARAM_IDS.items()}
+        return Airframe(**values)  # type: ignore[arg-type]  # every field but `description` is a float
+
+    # -- frames to send -------------------------------------------------------------------
+
+    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        """The frame of any message, with the next sequence number."""
+        return pack_next(self.codec, msg)
+
+    def heartbeat(self, system_status: int = mavlink.MAV_STATE_ACTIVE) -> bytes:
+        return self.pack(
+            mavlink.MAVLink_heartbeat_message(
+                self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, system_status, 3
+            )
+        )
+
+    def command_long(self, command: int, *params: float) -> bytes:
+        """COMMAND_LONG to the vehicle's autopilot; missing parameters are 0."""
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        return self.pack(
+            mavlink.MAVLink_command_long_message(
+                self.vehicle_sysid, VEHICLE_COMPONENT, command, 0, *p
+            )
+        )
+
+    def request_message(self, message_id: int) -> bytes:
+        """MAV_CMD_REQUEST_MESSAGE: send ``message_id`` once, now."""
+        return self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
+
+    def set_mode(self, mode: Mode) -> bytes:
+        """MAV_CMD_DO_SET_MODE to ``mode`` (its PX4 custom mode)."""
+        return self.command_long(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CUSTOM_MODE[mode]
+        )
+
+    def param_request_list(self) -> bytes:
+        return self.pack(
+            mavlink.MAVLink_param_request_list_message(self.vehicle_sysid, VEHICLE_COMPONENT)
+        )
+
+    def param_request_read(self, param_id: str) -> bytes:
+        return self.pack(
+            mavlink.MAVLink_param_request_read_message(
+                self.vehicle_sysid, VEHICLE_COMPONENT, param_id.encode(), -1
+            )
+        )
+
+    def set_attitude_target(
+        self,
+        time_boot_ms: int,
+        q: Sequence[float],
+        thrust: float,
+        type_mask: int = ATTITUDE_TYPE_MASK,
+    ) -> bytes:
+        """SET_ATTITUDE_TARGET: body quaternion ``q`` (w, x, y, z) and thrust in [0, 1],
+        stamped ``time_boot_ms`` (body rates ignored by the default mask)."""
+        return self.pack(
+            mavlink.MAVLink_set_attitude_target_message(
+                time_boot_ms,
+                self.vehicle_sysid,
+                VEHICLE_COMPONENT,
+                type_mask,
+                [float(c) for c in q],
+                0.0,
+                0.0,
+                0.0,
+                thrust,
+            )
+        )
