@@ -129,7 +129,9 @@ class VehicleClient:
         """The earliest sample still kept, in arrival order."""
         return next(iter(self.positions.values()), None)
 
-    def newest_position(self, now: float, max_age_s: float) -> tuple[int, list[float], list[float]] | None:
+    def newest_position(
+        self, now: float, max_age_s: float
+    ) -> tuple[int, list[float], list[float]] | None:
         """The newest sample (time_boot_ms, p, v), if the vehicle spoke within ``max_age_s``
         before ``now``."""
         if not self.positions or not self.heard_within(now, max_age_s):
@@ -185,7 +187,9 @@ class VehicleClient:
     def set_mode(self, mode: Mode) -> bytes:
         """MAV_CMD_DO_SET_MODE to ``mode`` (its PX4 custom mode)."""
         return self.command_long(
-            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CUSTOM_MODE[mode]
+            mavlink.MAV_CMD_DO_SET_MODE,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            CUSTOM_MODE[mode],
         )
 
     def param_request_list(self) -> bytes:

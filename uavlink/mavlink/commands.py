@@ -19,7 +19,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.mavlink.states import ArmEvent, Mode, mode_from_custom_mode
 
-__all__ = ["COMMANDS", "MESSAGES", "CommandParams", "CommandTarget", "command_params", "handle_command"]
+__all__ = [
+    "COMMANDS",
+    "MESSAGES",
+    "CommandParams",
+    "CommandTarget",
+    "command_params",
+    "handle_command",
+]
 
 # param1 … param7 of a COMMAND_LONG; a COMMAND_INT's x, y (int32) and z as floats.
 CommandParams = tuple[float, float, float, float, float, float, float]
@@ -82,7 +89,9 @@ def _get_interval(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLi
     return mavlink.MAV_RESULT_ACCEPTED
 
 
-def _request_message(ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]) -> int:
+def _request_message(
+    ep: CommandTarget, p: CommandParams, after: list[mavlink.MAVLink_message]
+) -> int:
     message_id = _message_id(p[0])
     if message_id is None:
         return mavlink.MAV_RESULT_DENIED
@@ -110,6 +119,7 @@ COMMANDS: dict[int, Handler] = {
     mavlink.MAV_CMD_REQUEST_MESSAGE: _request_message,
     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
 }
+
 
 def handle_command(
     ep: CommandTarget, request: mavlink.MAVLink_message, command: int, params: CommandParams

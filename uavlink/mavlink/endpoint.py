@@ -71,7 +71,13 @@ from uavlink.mavlink.telemetry import (
     heartbeat_message,
     sys_status_message,
 )
-from uavlink.mavlink.wire import MAX_DATAGRAM_BYTES, new_codec, pack_next, parse_datagram, signing_timestamp
+from uavlink.mavlink.wire import (
+    MAX_DATAGRAM_BYTES,
+    new_codec,
+    pack_next,
+    parse_datagram,
+    signing_timestamp,
+)
 
 __all__ = ["WARNING_INTERVAL_S", "EndpointConfig", "VehicleEndpoint"]
 
@@ -142,7 +148,9 @@ class VehicleEndpoint:
         self._now = t_s
         tables = (commands.MESSAGES, services.MESSAGES)
         self._handlers: dict[str, Callable[[mavlink.MAVLink_message], None]] = {
-            name: functools.partial(handler, self) for table in tables for name, handler in table.items()
+            name: functools.partial(handler, self)
+            for table in tables
+            for name, handler in table.items()
         }
         self._handlers["SET_ATTITUDE_TARGET"] = self._on_set_attitude_target
         self._handlers["SET_POSITION_TARGET_LOCAL_NED"] = self._on_set_position_target

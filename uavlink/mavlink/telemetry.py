@@ -21,6 +21,7 @@ from functools import cached_property
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from uavlink import __version__
 from uavlink.core.geodesy import Home, location
 from uavlink.core.single import (
     Quaternion,
@@ -30,7 +31,6 @@ from uavlink.core.single import (
     euler_from_quaternion,
     velocity,
 )
-from uavlink import __version__
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
 
@@ -265,7 +265,12 @@ def heartbeat_message(mode: Mode, armed: bool) -> mavlink.MAVLink_message:
         base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
     return mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, base, CUSTOM_MODE[mode], status, 3
+        mavlink.MAV_TYPE_FIXED_WING,
+        mavlink.MAV_AUTOPILOT_GENERIC,
+        base,
+        CUSTOM_MODE[mode],
+        status,
+        3,
     )
 
 

@@ -101,7 +101,9 @@ def reset_parser(codec: mavlink.MAVLink) -> None:
     codec.have_prefix_error = False
 
 
-def parse_datagram(codec: mavlink.MAVLink, data: bytes) -> tuple[list[mavlink.MAVLink_message], int]:
+def parse_datagram(
+    codec: mavlink.MAVLink, data: bytes
+) -> tuple[list[mavlink.MAVLink_message], int]:
     """Every message of one datagram (BAD_DATA included), and how many bytes of a truncated
     frame it ends in (0 if none): a truncated frame never eats the next datagram.
 

@@ -1,0 +1,275 @@
+"""What an agent takes from its Zenoh peers: neighbour states, formation commands,
+obstacles, the liveliness of the other agents, and MAVLink frames for its vehicle
+(docs/swarm.md).
+
+Whatever a peer sends is validated at the edge (:mod:`uavlink.engines.agent_tick`'s
+checks), dropped if bad and counted per kind (the ``bad_input`` of the agent's ``status``
+payload); a callback never raises. Until the agent's core exists (it needs the vehicle's
+airframe) samples and commands are held, at most :data:`MAX_PENDING` of each.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import msgspec
+
+from uavlink.bus.keys import key, parse_key, vehicle_key
+from uavlink.bus.messages import FormationCommand, Obstacles, State, decode
+from uavlink.engines.agent_tick import AgentCore, check_command, check_obstacles, check_state
+from uavlink.mavlink.client import COMPANION_COMPONENT
+from uavlink.mavlink.wire import MAX_FRAME_BYTES, frame_source
+from uavlink.scenario import Scenario
+
+__all__ = ["MAX_PENDING", "SILENT_AFTER_MISSES", "PeerInputs"]
+
+_log = logging.getLogger("uavlink.agent")
+MAX_PENDING = 4096  # samples/commands held before the agent's core exists
+SILENT_AFTER_MISSES = 3  # a neighbour late this many ticks in a row is not waited for
+_Payload = TypeVar("_Payload", State, FormationCommand, Obstacles)
+
+
+class PeerInputs:
+    """The agent's subscriptions, and what they have brought, under :attr:`lock` (a
+    :class:`threading.Condition` notified on every accepted input).
+
+    ``forward`` passes a frame from ``mavlink/up`` to the vehicle.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        sysid: int,
+        scenario: Scenario,
+        forward: Callable[[bytes], None],
+    ) -> None:
+        import zenoh
+
+        self.session = session
+        self.swarm = swarm
+        self.sysid = sysid
+        self.scenario = scenario
+        self._forward = forward
+        self.lock = threading.Condition()
+        self.core: AgentCore | None = None
+        # A peer's bad input, dropped and counted per kind (reported in the status payload).
+        self.bad_input: dict[str, int] = {}
+        self._count_lock = threading.Lock()
+        self._newest_seq: dict[int, int] = {}  # per neighbour: its states come in seq order
+        self._pending_samples: list[tuple[int, int, list[float], list[float]]] = []
+        self._pending_commands: list[FormationCommand] = []
+        self._obstacles: Obstacles | None = None
+        # Neighbours not worth waiting for: their agent's token is gone, or they missed
+        # SILENT_AFTER_MISSES ticks in a row (cleared by their next sample).
+        self.gone: set[int] = set()
+        self.stale: dict[int, int] = {}
+        self._entities = [
+            session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_state),
+            session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
+            session.declare_subscriber(key(swarm, "obstacles"), self._on_obstacles),
+            session.declare_subscriber(
+                vehicle_key(swarm, sysid, "mavlink/up"),
+                self._on_mavlink_up,
+                allowed_origin=zenoh.Locality.REMOTE,
+            ),
+            session.liveliness().declare_subscriber(
+                key(swarm, "alive/agent/*"), self._on_alive, history=True
+            ),
+        ]
+
+    # -- bad input ------------------------------------------------------------------------
+
+    def bad(self, kind: str, why: str) -> None:
+        """Count one dropped input of ``kind`` (a Zenoh key's kind, or ``clock``)."""
+        with self._count_lock:
+            n = self.bad_input.get(kind, 0) + 1
+            self.bad_input[kind] = n
+        if n == 1 or n % 1000 == 0:  # say it once, then every thousandth
+            _log.warning("agent %d: dropped bad %s input (%d so far): %s", self.sysid, kind, n, why)
+
+    def bad_counts(self) -> dict[str, int]:
+        with self._count_lock:
+            return dict(self.bad_input)
+
+    # -- the core -------------------------------------------------------------------------
+
+    def attach(self, core: AgentCore) -> None:
+        """Hand the core what came before it existed; from now on inputs go to it."""
+        with self.lock:
+            self.core = core
+            for cmd in self._pending_commands:
+                if not core.add_command(cmd):
+                    self.bad("formation", f"command {cmd.id} lacks offsets this agent needs")
+            for sender, seq, p, v in self._pending_samples:
+                core.add_sample(sender, seq, p, v)
+            self._pending_commands.clear()
+            self._pending_samples.clear()
+            if self._obstacles is not None:
+                core.set_obstacles(self._obstacles)
+
+    def waited_for(self, core: AgentCore, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """The samples of ``needed`` still missing from neighbours worth waiting for (lock held)."""
+        return [
+            (j, s)
+            for j, s in core.missing(needed)
+            if j not in self.gone and self.stale.get(j, 0) < SILENT_AFTER_MISSES
+        ]
+
+    def mark_late(self, senders: list[int]) -> list[int]:
+        """One more late tick for each of ``senders`` (lock held); those now silent."""
+        silent = []
+        for j in senders:
+            self.stale[j] = self.stale.get(j, 0) + 1
+            if self.stale[j] == SILENT_AFTER_MISSES:
+                silent.append(j)
+        return silent
+
+    def query_ground(self) -> None:
+        """Ask the ground station for its formation commands and obstacles (a late joiner
+        missed their publication)."""
+        import zenoh
+
+        for kind, handler in (
+            ("ground/formation", self._on_formation),
+            ("obstacles", self._on_obstacles),
+        ):
+            try:
+                # Every reply to ground/formation has the same key: no consolidation, or
+                # Zenoh would keep only one of them.
+                replies = self.session.get(
+                    key(self.swarm, kind), timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE
+                )
+                for reply in replies:
+                    if reply.ok is not None:
+                        handler(reply.ok)
+            except Exception:  # no queryable yet: the subscription will catch the publication
+                _log.debug("query %s failed", kind, exc_info=True)
+
+    def close(self) -> None:
+        for entity in self._entities:
+            try:
+                entity.undeclare()
+            except Exception:
+                _log.debug("undeclare failed", exc_info=True)
+
+    # -- Zenoh callbacks (never raise: a peer's bad payload is dropped and counted) -------
+
+    def _guarded(self, kind: str, handler: Callable[[Any], None], sample: Any) -> None:
+        try:
+            handler(sample)
+        except Exception as exc:  # a payload that got past validation: still never fatal
+            _log.debug("agent %d: %s handler failed", self.sysid, kind, exc_info=True)
+            self.bad(kind, f"{type(exc).__name__}: {exc}")
+
+    def _decoded(
+        self,
+        kind: str,
+        sample: Any,
+        type_: type[_Payload],
+        check: Callable[[_Payload], str | None],
+    ) -> _Payload | None:
+        """The sample's payload as ``type_`` if it decodes and passes ``check``; else
+        counted as bad ``kind`` input."""
+        try:
+            payload = decode(sample.payload.to_bytes(), type_)
+        except msgspec.MsgspecError as exc:
+            self.bad(kind, str(exc))
+            return None
+        problem = check(payload)
+        if problem is not None:
+            self.bad(kind, problem)
+            return None
+        return payload
+
+    def _on_state(self, sample: Any) -> None:
+        self._guarded("state", self._take_state, sample)
+
+    def _take_state(self, sample: Any) -> None:
+        state = self._decoded("state", sample, State, self._check_state(sample))
+        if state is None or state.sysid == self.sysid:
+            return  # bad, or our own publication
+        with self.lock:
+            newest = self._newest_seq.get(state.sysid, -1)
+            if state.seq <= newest:  # a repeat or an older one: the first sample stays
+                self.bad("state", f"seq {state.seq} of {state.sysid} after seq {newest}")
+                return
+            self._newest_seq[state.sysid] = state.seq
+            if self.core is None:
+                if len(self._pending_samples) >= MAX_PENDING:
+                    self.bad("state", "too many samples before the agent is ready")
+                    return
+                self._pending_samples.append((state.sysid, state.seq, state.p, state.v))
+            else:
+                self.core.add_sample(state.sysid, state.seq, state.p, state.v)
+            self.stale.pop(state.sysid, None)
+            self.lock.notify_all()
+
+    def _check_state(self, sample: Any) -> Callable[[State], str | None]:
+        def check(state: State) -> str | None:
+            parsed = parse_key(str(sample.key_expr))
+            if parsed is None or parsed.sysid != state.sysid:
+                return f"sysid {state.sysid} on key {str(sample.key_expr)[:80]}"
+            return check_state(state, self.scenario)
+
+        return check
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        ident = str(sample.key_expr).rsplit("/", 1)[-1]
+        if not ident.isdigit():
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.gone.add(int(ident))
+            else:
+                self.gone.discard(int(ident))
+            self.lock.notify_all()
+
+    def _on_formation(self, sample: Any) -> None:
+        self._guarded("formation", self._take_formation, sample)
+
+    def _take_formation(self, sample: Any) -> None:
+        command = self._decoded(
+            "formation", sample, FormationCommand, lambda c: check_command(c, self.scenario)
+        )
+        if command is None:
+            return
+        with self.lock:
+            if self.core is None:
+                if len(self._pending_commands) >= MAX_PENDING:
+                    self.bad("formation", "too many commands before the agent is ready")
+                    return
+                self._pending_commands.append(command)
+            elif not self.core.add_command(command):
+                self.bad("formation", f"command {command.id} lacks offsets this agent needs")
+            self.lock.notify_all()
+
+    def _on_obstacles(self, sample: Any) -> None:
+        self._guarded("obstacles", self._take_obstacles, sample)
+
+    def _take_obstacles(self, sample: Any) -> None:
+        obstacles = self._decoded("obstacles", sample, Obstacles, check_obstacles)
+        if obstacles is None:
+            return
+        with self.lock:
+            self._obstacles = obstacles
+            if self.core is not None:
+                self.core.set_obstacles(obstacles)
+
+    def _on_mavlink_up(self, sample: Any) -> None:
+        self._guarded("mavlink/up", self._take_mavlink_up, sample)
+
+    def _take_mavlink_up(self, sample: Any) -> None:
+        frame = sample.payload.to_bytes()
+        source = frame_source(frame)
+        if source is None or not 0 < len(frame) <= MAX_FRAME_BYTES:
+            self.bad("mavlink/up", f"not a MAVLink frame ({len(frame)} bytes)")
+            return
+        if source == (self.sysid, COMPANION_COMPONENT):
+            return  # our own frame, teed back by the vehicle: never sent twice
+        self._forward(frame)

@@ -1,0 +1,227 @@
+"""The agent's MAVLink link to its vehicle: a UDP socket, a reader thread and a 1 Hz
+heartbeat thread around the sans-IO :class:`~uavlink.mavlink.client.VehicleClient`, and
+the waits of the agent's setup and tick (docs/reference/mavlink.md, "The formation agent").
+
+One lock (a :class:`threading.Condition`) guards the client and the socket: a frame is
+packed and sent under it, so the frames leave in sequence-number order whichever thread
+sends (the tick loop, the heartbeat thread, Zenoh callbacks); the reader parses under it
+and wakes the waiters. After :meth:`VehicleLink.close` sends are no-ops, so a late sender
+never writes to a closed socket.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.core.airframe import Airframe
+from uavlink.errors import UserError
+from uavlink.mavlink.client import Position, VehicleClient
+from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
+from uavlink.mavlink.states import Mode
+
+__all__ = ["VehicleLink"]
+
+_log = logging.getLogger("uavlink.agent")
+_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+class VehicleLink:
+    """UDP to the vehicle at ``vehicle`` (host, port), as the companion computer of
+    ``sysid``; :attr:`client` holds what the vehicle said (read it under :attr:`cond`)."""
+
+    def __init__(self, sysid: int, vehicle: tuple[str, int]) -> None:
+        self.sysid = sysid
+        self.vehicle = vehicle
+        self.client = VehicleClient(sysid)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.cond = threading.Condition()  # an RLock: senders may hold it already
+        self.send_errors = 0
+        self._closed = False
+        self._stop = threading.Event()
+        self._heartbeat: threading.Thread | None = None
+        self._reader = threading.Thread(target=self._read_loop, name="agent-mavlink", daemon=True)
+        self._reader.start()
+
+    @property
+    def codec(self) -> mavlink.MAVLink:
+        """The client's codec (its ``*_encode`` methods build messages for :meth:`send`)."""
+        return self.client.codec
+
+    # -- sending --------------------------------------------------------------------------
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Pack ``msg`` with the next sequence number and send it (a no-op once closed)."""
+        with self.cond:
+            if not self._closed:
+                self._sendto(self.client.pack(msg))
+
+    def forward(self, frame: bytes) -> None:
+        """A frame someone else published on our ``mavlink/up``: pass it to the vehicle."""
+        with self.cond:
+            if not self._closed:
+                self._sendto(frame)
+
+    def _send_built(self, build: Callable[..., bytes], *args: Any) -> None:
+        """Send the frame ``build(*args)`` makes (a :class:`VehicleClient` method), packed
+        under the lock (a no-op once closed)."""
+        with self.cond:
+            if not self._closed:
+                self._sendto(build(*args))
+
+    def _sendto(self, frame: bytes) -> None:
+        try:
+            self.sock.sendto(frame, self.vehicle)
+        except OSError:  # e.g. ICMP port unreachable: the vehicle is gone (counted)
+            self.send_errors += 1
+
+    def request_message(self, message_id: int) -> None:
+        self._send_built(self.client.request_message, message_id)
+
+    def set_attitude_target(self, time_boot_ms: int, q: list[float], thrust: float) -> None:
+        self._send_built(self.client.set_attitude_target, time_boot_ms, q, thrust)
+
+    def request_offboard_if_not(self) -> None:
+        """MAV_CMD_DO_SET_MODE to OFFBOARD, unless the last HEARTBEAT said OFFBOARD."""
+        with self.cond:
+            if not self.client.offboard:
+                self._send_built(self.client.set_mode, Mode.OFFBOARD)
+
+    def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int | None:
+        """COMMAND_LONG and wait for its COMMAND_ACK (result, or None on timeout); sent
+        again every 0.5 s until it is answered."""
+        with self.cond:
+            self.client.acks.pop(command, None)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._send_built(self.client.command_long, command, *params)
+            with self.cond:
+                if self.cond.wait_for(lambda: command in self.client.acks, timeout=0.5):
+                    return self.client.acks[command]
+        return None
+
+    def start_heartbeat(self, stop: threading.Event) -> None:
+        """HEARTBEAT (MAV_STATE_ACTIVE) once a second until ``stop`` or :meth:`close`, so the
+        vehicle keeps the agent as a peer."""
+
+        def loop() -> None:
+            while not self._stop.wait(1.0) and not stop.is_set():
+                self._send_built(self.client.heartbeat)
+
+        self._heartbeat = threading.Thread(target=loop, name="agent-heartbeat", daemon=True)
+        self._heartbeat.start()
+
+    # -- receiving ------------------------------------------------------------------------
+
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if addr != self.vehicle:
+                continue
+            with self.cond:
+                messages = self.client.receive(data, time.monotonic())
+                for msg in messages:
+                    if msg.get_type() == "STATUSTEXT":
+                        _log.info("vehicle %d says: %s", self.sysid, msg.text)
+                self.cond.notify_all()
+
+    # -- the waits of setup and tick ------------------------------------------------------
+
+    def wait_heartbeat(self, stop: threading.Event, timeout_s: float, address: str) -> None:
+        """Until the vehicle's first HEARTBEAT, asking for one every 0.5 s (a lockstep
+        vehicle waiting for tick 0 streams nothing yet); UserError past ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while self.client.heartbeats == 0:
+                if time.monotonic() > deadline or stop.is_set():
+                    raise UserError(f"no heartbeat from vehicle {self.sysid} at {address}")
+                self._send_built(self.client.heartbeat, 0)
+                self.request_message(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+                self.cond.wait(0.5)
+
+    def read_airframe(self, timeout_s: float) -> Airframe:
+        """The vehicle's airframe from its parameters (PARAM_REQUEST_LIST, then reads of gaps)."""
+        deadline = time.monotonic() + timeout_s
+        self._send_built(self.client.param_request_list)
+        wanted = set(AIRFRAME_PARAM_IDS.values())
+        while time.monotonic() < deadline:
+            with self.cond:
+                self.cond.wait_for(lambda: not self.client.missing_params(wanted), timeout=1.0)
+                missing = self.client.missing_params(wanted)
+            if not missing:
+                break
+            for pid in sorted(missing):
+                self._send_built(self.client.param_request_read, pid)
+        else:
+            raise UserError(
+                f"vehicle {self.sysid} did not send its airframe parameters within {timeout_s:g} s"
+            )
+        with self.cond:
+            airframe = self.client.airframe()
+        assert airframe is not None
+        return airframe
+
+    def wait_position(self, time_ms: int, timeout_s: float) -> Position | None:
+        """LOCAL_POSITION_NED stamped ``time_ms`` (asks for it again if it is late)."""
+        deadline = time.monotonic() + timeout_s
+        asked = False
+        with self.cond:
+            while True:
+                found = self.client.position_at(time_ms)
+                if found is not None:
+                    return found
+                if self.client.moved_past(time_ms):
+                    return None  # the vehicle has moved past t (it was not waiting for us)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                if not asked and remaining < timeout_s - 0.05:
+                    asked = True  # a lost datagram, or the stream is not aligned: request one
+                    self.request_message(_LOCAL_POSITION_NED)
+                self.cond.wait(min(remaining, 0.05))
+
+    def wait_start_position(self, stop: threading.Event, timeout_s: float) -> Position | None:
+        """The sample at t = 0, or else the first one that comes, asking for one every 0.5 s
+        (a vehicle waiting for tick 0 streams nothing)."""
+        start = self.wait_position(0, 0.0)
+        deadline = time.monotonic() + timeout_s
+        while start is None and time.monotonic() < deadline and not stop.is_set():
+            self.request_message(_LOCAL_POSITION_NED)
+            with self.cond:
+                self.cond.wait_for(lambda: bool(self.client.positions), timeout=0.5)
+                start = self.client.first_position()
+        return start
+
+    def newest_position(
+        self, max_age_s: float = 1.0
+    ) -> tuple[int, list[float], list[float]] | None:
+        """The newest LOCAL_POSITION_NED (time_boot_ms, p, v) if the vehicle spoke lately."""
+        with self.cond:
+            return self.client.newest_position(time.monotonic(), max_age_s)
+
+    def heard_within(self, max_age_s: float) -> bool:
+        with self.cond:
+            return self.client.heard_within(time.monotonic(), max_age_s)
+
+    def close(self) -> None:
+        """Stop the reader and the heartbeat, then close the socket; later sends are no-ops."""
+        self._stop.set()
+        self._reader.join(timeout=5.0)
+        if self._heartbeat is not None:
+            self._heartbeat.join(timeout=5.0)
+        with self.cond:
+            self._closed = True
+            self.sock.close()
