@@ -49,16 +49,13 @@ import os
 import platform
 import random
 import select
-import signal
 import socket
 import statistics
 import struct
-import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -67,12 +64,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.core.airframe import load_airframe
 from uavlink.core.single import attitude_setpoint, level_trim
+from uavlink.engines.children import Child, stop_all
+from uavlink.mavlink.client import VehicleClient
+from uavlink.mavlink.states import CUSTOM_MODE, Mode
+from uavlink.mavlink.wire import frame_message_id
 from uavlink.process.pacing import SteppedClock
 from uavlink.process.ports import free_udp_port
 from uavlink.vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
-OFFBOARD = 6 << 16
+OFFBOARD = CUSTOM_MODE[Mode.OFFBOARD]
 TARGETS = {"speed_factor_min": 50.0, "latency_p99_ms_max": 5.0, "cpu_percent_max": 5.0}
 _ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
@@ -82,56 +83,29 @@ _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
 
 class Vehicle:
-    """A vehicle subprocess in its own process group (stopped with SIGTERM, then SIGKILL)."""
+    """A ``uavlink vehicle`` child (:class:`uavlink.engines.children.Child`: its own process
+    group, output to a file) listening on a free port."""
 
     def __init__(self, speed: float, extra: Sequence[str] = ()) -> None:
         self.port = free_udp_port()
-        self.args = [
-            sys.executable,
-            "-m",
-            "vehicles",
-            "vehicle",
-            "--sysid",
-            "1",
-            "--listen",
-            f"udp:127.0.0.1:{self.port}",
-            "--speed",
-            f"{speed:g}",
-            "--peer-timeout",
-            "60",
-            *extra,
-        ]
-        self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop())
-        self.proc = subprocess.Popen(
-            self.args,
-            cwd=REPO,
-            stdout=subprocess.DEVNULL,
-            stderr=self._stderr,
-            start_new_session=True,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
+        self.args = ["vehicle", "--sysid", "1", "--listen", f"udp:127.0.0.1:{self.port}",
+                     "--speed", f"{speed:g}", "--peer-timeout", "60", *extra]  # fmt: skip
+        self._log_dir = tempfile.TemporaryDirectory(prefix="bench-vehicle-")
+        self.child = Child("vehicle", self.args, Path(self._log_dir.name))
         self.stderr_text = ""
 
     def cpu_s(self) -> float:
         """User + system CPU seconds of the process so far."""
-        with open(f"/proc/{self.proc.pid}/stat", encoding="ascii") as f:
+        with open(f"/proc/{self.child.pid}/stat", encoding="ascii") as f:
             fields = f.read().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5.0)
-        self._stderr.seek(0)
-        self.stderr_text = self._stderr.read().decode("utf-8", "replace")
-        self._stderr.close()
-        return int(self.proc.returncode)
+    def stop(self) -> bool:
+        """Stop it (SIGINT, then SIGTERM, then SIGKILL); did it stop as asked?"""
+        stop_all([self.child])
+        self.stderr_text = self.child.tail(lines=10_000)
+        self._log_dir.cleanup()
+        return self.child.stopped_as_asked()
 
     def overruns(self) -> int | None:
         for line in self.stderr_text.splitlines():
@@ -148,46 +122,34 @@ def vehicle(speed: float, extra: Sequence[str] = ()) -> Iterator[Vehicle]:
         yield v
         ok = True
     finally:
-        status = v.stop()
-        if not ok or status != 0:
-            print(f"--- vehicle {' '.join(v.args[3:])} exited {status}; stderr:\n{v.stderr_text}")
+        stopped = v.stop()
+        if not ok or not stopped:
+            status = v.child.proc.returncode
+            print(f"--- vehicle {' '.join(v.args)} exited {status}; output:\n{v.stderr_text}")
 
 
-@dataclass
 class Client:
-    """A raw-UDP MAVLink client: pymavlink packs and decodes, the socket is non-blocking."""
+    """A ground station on a non-blocking UDP socket; its MAVLink side is the sans-IO
+    :class:`uavlink.mavlink.client.VehicleClient` (as system 255, component 190)."""
 
-    port: int
-    sock: socket.socket = field(init=False)
-    codec: mavlink.MAVLink = field(init=False)
-
-    def __post_init__(self) -> None:
+    def __init__(self, port: int) -> None:
+        self.port = port
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
-        self.sock.connect(("127.0.0.1", self.port))
+        self.sock.connect(("127.0.0.1", port))
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.setblocking(False)
-        self.codec = mavlink.MAVLink(None, 255, 190)
-        self.codec.robust_parsing = True
+        self.mav = VehicleClient(1, sysid=255, compid=190, mav_type=mavlink.MAV_TYPE_GCS)
 
-    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        frame = bytes(msg.pack(self.codec))
-        self.codec.seq = (self.codec.seq + 1) % 256
-        return frame
-
-    def send(self, *msgs: mavlink.MAVLink_message) -> float:
-        data = b"".join(self.pack(m) for m in msgs)
+    def send(self, *frames: bytes) -> float:
+        """One datagram of ``frames``; the Unix time it was sent."""
         t = time.time()
         with contextlib.suppress(OSError):  # the vehicle may not be listening yet
-            self.sock.send(data)
+            self.sock.send(b"".join(frames))
         return t
 
     def heartbeat(self) -> None:
-        self.send(
-            mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
-            )
-        )
+        self.send(self.mav.heartbeat(0))
 
     def receive(self, timeout_s: float) -> list[tuple[float, bytes]]:
         """Datagrams (arrival Unix time, bytes) within ``timeout_s``."""
@@ -205,11 +167,8 @@ class Client:
                 continue
             out.append((time.time(), data))
 
-    def decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        self.codec.buf = bytearray()
-        self.codec.buf_index = 0
-        msgs = self.codec.parse_buffer(data) or []
-        return [m for m in msgs if m.get_type() != "BAD_DATA"]
+    def decode(self, t_rx: float, data: bytes) -> list[mavlink.MAVLink_message]:
+        return self.mav.receive(data, t_rx)
 
     def wait_for(self, name: str, timeout_s: float = 10.0) -> mavlink.MAVLink_message:
         deadline = time.monotonic() + timeout_s
@@ -218,32 +177,25 @@ class Client:
             if time.monotonic() >= next_hb:
                 self.heartbeat()
                 next_hb = time.monotonic() + 0.5
-            for _, data in self.receive(0.05):
-                for msg in self.decode(data):
+            for t_rx, data in self.receive(0.05):
+                for msg in self.decode(t_rx, data):
                     if msg.get_type() == name:
                         return msg
         raise TimeoutError(f"no {name} from the vehicle on port {self.port}")
 
     def command(self, cmd: int, *params: float, timeout_s: float = 5.0) -> int:
-        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        self.mav.acks.pop(cmd, None)
+        self.send(self.mav.command_long(cmd, *params))
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            for _, data in self.receive(0.05):
-                for msg in self.decode(data):
-                    if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
-                        return int(msg.result)
+            for t_rx, data in self.receive(0.05):
+                self.decode(t_rx, data)
+                if cmd in self.mav.acks:
+                    return int(self.mav.acks[cmd])
         raise TimeoutError(f"no COMMAND_ACK for command {cmd}")
 
     def close(self) -> None:
         self.sock.close()
-
-
-def _msgid(frame: bytes) -> int:
-    """Message id of a MAVLink 2 frame (-1 for anything else)."""
-    if len(frame) < 10 or frame[0] != 0xFD:
-        return -1
-    return frame[7] | frame[8] << 8 | frame[9] << 16
 
 
 def _u32_at_payload_start(frame: bytes) -> int:
@@ -260,12 +212,12 @@ def trim_setpoint(thrust_offset: float = 0.0) -> tuple[list[float], float]:
     return list(q), thrust + thrust_offset
 
 
-def _setpoint(q: Sequence[float], thrust: float) -> mavlink.MAVLink_message:
-    return mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, list(q), 0.0, 0.0, 0.0, thrust)
+def _setpoint(client: Client, q: Sequence[float], thrust: float) -> bytes:
+    return client.mav.set_attitude_target(0, q, thrust)
 
 
 def _go_offboard(client: Client, q: Sequence[float], thrust: float) -> None:
-    client.send(_setpoint(q, thrust))
+    client.send(_setpoint(client, q, thrust))
     result = client.command(
         mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD
     )
@@ -306,7 +258,7 @@ def speed_trial(speed: float, warmup_s: float, measure_s: float) -> dict[str, An
         try:
             client.wait_for("HEARTBEAT")
             _go_offboard(client, q, thrust)
-            ring = [client.pack(_setpoint(q, thrust)) for _ in range(256)]
+            ring = [_setpoint(client, q, thrust) for _ in range(256)]
             rate_hz = 50.0 * speed  # setpoints per wall second
             t0 = time.time()
             t_meas, t_end = t0 + warmup_s, t0 + warmup_s + measure_s
@@ -332,7 +284,7 @@ def speed_trial(speed: float, warmup_s: float, measure_s: float) -> dict[str, An
                     next_hb += 1.0
                 wait = max(min((sent + 1) / rate_hz + t0 - time.time(), 0.002), 0.0)
                 for t_rx, data in client.receive(wait):
-                    mid = _msgid(data)
+                    mid = frame_message_id(data)
                     if mid == _ATTITUDE and t_rx >= t_meas:
                         samples.append((t_rx, _u32_at_payload_start(data)))
                     elif mid == _HEARTBEAT:
@@ -439,7 +391,10 @@ def latency_run(seconds: float) -> dict[str, Any]:
                 now = time.time()
                 if now >= next_send and now < t0 + seconds:
                     thrust = thrusts[i % len(thrusts)]
-                    sent = client.send(_setpoint(q, thrust), mavlink.MAVLink_timesync_message(0, i))
+                    sent = client.send(
+                        _setpoint(client, q, thrust),
+                        client.mav.pack(mavlink.MAVLink_timesync_message(0, i)),
+                    )
                     pending[i] = (sent, thrust)
                     order.append(i)
                     i += 1
@@ -448,14 +403,14 @@ def latency_run(seconds: float) -> dict[str, Any]:
                     client.heartbeat()
                     next_hb += 1.0
                 for t_rx, data in client.receive(max(min(next_send - time.time(), 0.005), 0.0)):
-                    mid = _msgid(data)
+                    mid = frame_message_id(data)
                     if mid not in (
                         mavlink.MAVLINK_MSG_ID_TIMESYNC,
                         mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
                         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
                     ):
                         continue
-                    for msg in client.decode(data):
+                    for msg in client.decode(t_rx, data):
                         name = msg.get_type()
                         if name == "TIMESYNC" and msg.ts1 in pending:
                             intake.append(t_rx - pending[msg.ts1][0])

@@ -1,6 +1,13 @@
-"""The vehicle's MAVLink 2 surface, sans-IO: the endpoint, its mode and arming states,
-parameters, command handlers and telemetry (docs/reference/mavlink.md).
+"""The vehicle's MAVLink 2 surface, sans-IO (docs/reference/mavlink.md).
 
-Nothing here owns a socket or a clock: the vehicle process feeds datagrams in and sends
-what comes out.
+The vehicle's side: the endpoint (:mod:`~uavlink.mavlink.endpoint`) with its mode and
+arming tables (:mod:`~uavlink.mavlink.states`), parameters (:mod:`~uavlink.mavlink.params`),
+command and service handlers (:mod:`~uavlink.mavlink.commands`,
+:mod:`~uavlink.mavlink.services`), setpoint intake (:mod:`~uavlink.mavlink.setpoints`),
+events and counters (:mod:`~uavlink.mavlink.events`) and telemetry
+(:mod:`~uavlink.mavlink.telemetry`). The client's side: :mod:`~uavlink.mavlink.client`.
+Both over :mod:`~uavlink.mavlink.wire`.
+
+Nothing here owns a socket, a thread or a clock: the vehicle and agent processes feed
+datagrams and times in and send what comes out.
 """
