@@ -1,10 +1,12 @@
 """Explicit state tables of the vehicle endpoint: arming, flight modes, parameter and mission
 transactions, and the custom-mode numbers on the wire (docs/vehicle.md).
 
-Each table is a plain ``dict[(state, event)] -> (next state, result)`` so that tests can
-walk every pair and the docs can print it. A pair missing from a table is a programming
-error (:class:`KeyError`), never a peer's fault: the endpoint only feeds it events it
-has already classified.
+Each table is a plain dict written out pair by pair — ``(state, event) -> (next state,
+MAV_RESULT)`` for modes and arming, ``(state, event) -> next state`` for the parameter
+transfer, ``event -> reply`` for the mission, which has one state — so that tests can walk
+every pair and docs/vehicle.md can copy them (it shows the mode table). A pair missing
+from a table is a programming error (:class:`KeyError`), never a peer's fault: the
+endpoint only feeds it events it has already classified.
 """
 
 from __future__ import annotations

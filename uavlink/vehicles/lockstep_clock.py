@@ -25,11 +25,10 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from pymavlink.dialects.v20 import common as mavlink
-
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Participant
-from uavlink.bus.session import declare_publisher, sim_time_attachment
+from uavlink.bus.session import declare_publisher, open_session, sim_time_attachment
+from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source
 
 __all__ = ["LockstepVehicleClock", "MavlinkTee", "open_lockstep_clock"]
@@ -101,9 +100,9 @@ class LockstepVehicleClock:
 def open_lockstep_clock(
     options: Any, sysid: int, period_ms: int, setpoint_wait_s: float = 2.0
 ) -> tuple[LockstepVehicleClock, Any]:
-    """A session, a ready participant and the clock; the caller closes the session."""
-    from uavlink.bus.session import open_session
-
+    """A session and the clock over a participant of it (the vehicle loop calls
+    ``clock.participant.ready()`` when it is ready for tick 0); the caller closes the
+    session."""
     session = open_session(options)
     # Ticks in order from 0 at the period; the Participant refuses and counts anything else.
     participant = Participant(session, options.swarm, "vehicle", sysid, period_s=period_ms / 1000)
@@ -117,7 +116,7 @@ class MavlinkTee:
     live as long as the session: ``close_session`` sends their tail before closing."""
 
     def __init__(self, session: Any, swarm: str, sysid: int) -> None:
-        self.agent = (sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.agent = (sysid, COMPANION_COMPONENT)
         self._down = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/down"))
         self._up = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/up"))
         self.errors = 0
