@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 import time
 
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -104,3 +105,53 @@ def test_closing_the_link_while_threads_send_is_safe() -> None:
         assert all(n == 50 for n in after_close)  # each sent 50 times after close, quietly
         after_close[:] = [0] * len(after_close)
     sink.close()
+
+
+def test_the_sans_io_client_reads_what_an_endpoint_says_and_sends_in_sequence() -> None:
+    """The agent's client against a vehicle endpoint in memory: it reads the airframe from
+    the parameters, an ACK, the mode and the positions, and its frames are consecutive."""
+    from vehicle_helpers import Pair
+
+    from uavlink.mavlink.client import VehicleClient
+    from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
+    from uavlink.mavlink.states import Mode
+
+    pair = Pair()
+    client = VehicleClient(1)
+    sent: list[bytes] = []
+
+    def exchange(frame: bytes, now: float) -> None:
+        sent.append(frame)
+        pair.endpoint.receive(frame, pair.t)
+        for event in pair.endpoint.next_events():
+            pair.sim.handle(event)
+        for reply in pair.endpoint.data_to_send():
+            client.receive(reply, now)
+
+    exchange(client.param_request_list(), 0.0)
+    for _ in range(5):  # the listing drains over ticks
+        for frame in pair.endpoint.tick(pair.t, pair.sim.telemetry(pair.t)):
+            client.receive(frame, 0.1)
+    airframe = client.airframe()
+    assert airframe is not None
+    for name in AIRFRAME_PARAM_IDS:  # REAL32 on the wire
+        assert getattr(airframe, name) == pytest.approx(getattr(pair.settings.airframe, name))
+    interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    exchange(client.command_long(interval, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000), 0.2)
+    assert client.acks[interval] == mavlink.MAV_RESULT_ACCEPTED
+    exchange(client.set_attitude_target(0, [1.0, 0.0, 0.0, 0.0], 0.5), 0.3)
+    exchange(client.set_mode(Mode.OFFBOARD), 0.3)
+    assert client.acks[mavlink.MAV_CMD_DO_SET_MODE] == mavlink.MAV_RESULT_ACCEPTED
+    exchange(client.request_message(mavlink.MAVLINK_MSG_ID_HEARTBEAT), 0.3)
+    for _ in range(3):
+        pair.sim.advance(pair.period_s)
+        pair.t = round(pair.t + pair.period_s, 9)
+        for frame in pair.endpoint.tick(pair.t, pair.sim.telemetry(pair.t)):
+            client.receive(frame, 0.4)
+    assert client.offboard and client.heartbeats >= 1
+    assert client.position_at(60) is not None and client.moved_past(40)
+    newest = client.newest_position(0.5, 1.0)
+    assert newest is not None and newest[0] == 60
+    assert client.newest_position(2.0, 1.0) is None  # the vehicle has not spoken for 1.6 s
+    assert client.bad_frames == 0
+    assert [frame[4] for frame in sent] == list(range(len(sent)))  # MAVLink 2 seq byte

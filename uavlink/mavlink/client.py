@@ -134,7 +134,7 @@ class VehicleClient:
     ) -> tuple[int, list[float], list[float]] | None:
         """The newest sample (time_boot_ms, p, v), if the vehicle spoke within ``max_age_s``
         before ``now``."""
-        if not self.positions or not self.heard_within(now, max_age_s):
+        if not self.positions or self.last_heard is None or now - self.last_heard > max_age_s:
             return None
         newest = max(self.positions)
         p, v = self.positions[newest]
