@@ -1,7 +1,8 @@
 """SITL vehicle benchmark: speed factor, setpoint latency, CPU per vehicle (issue 3).
 
-Every figure is measured on a real ``python -m uavlink vehicle`` subprocess over UDP on
-127.0.0.1, by a client in this process that timestamps what it sends and receives:
+Every figure is measured on a real ``uavlink vehicle`` subprocess over UDP on 127.0.0.1,
+by a client in this process that timestamps what it sends and receives (both in
+bench/vehicle_rig.py):
 
 speed
     Highest ``--speed X`` one vehicle sustains in OFFBOARD while the client sends
@@ -48,229 +49,33 @@ import contextlib
 import os
 import platform
 import random
-import select
-import signal
-import socket
 import statistics
-import struct
-import subprocess
 import sys
-import tempfile
 import time
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from benchlib import write_result
 from pymavlink.dialects.v20 import common as mavlink
+from vehicle_rig import (
+    OFFBOARD,
+    Client,
+    go_offboard,
+    setpoint,
+    trim_setpoint,
+    u32_at_payload_start,
+    vehicle,
+)
 
-from uavlink.core.airframe import load_airframe
-from uavlink.core.single import attitude_setpoint, level_trim
+from uavlink.mavlink.wire import frame_message_id
 from uavlink.process.pacing import SteppedClock
-from uavlink.process.ports import free_udp_port
-from uavlink.vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle
+from uavlink.vehicles.vehicle import VehicleConfig, run_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
-OFFBOARD = 6 << 16
 TARGETS = {"speed_factor_min": 50.0, "latency_p99_ms_max": 5.0, "cpu_percent_max": 5.0}
 _ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
-
-
-# --- processes and the client ----------------------------------------------------------------
-
-
-class Vehicle:
-    """A vehicle subprocess in its own process group (stopped with SIGTERM, then SIGKILL)."""
-
-    def __init__(self, speed: float, extra: Sequence[str] = ()) -> None:
-        self.port = free_udp_port()
-        self.args = [
-            sys.executable,
-            "-m",
-            "vehicles",
-            "vehicle",
-            "--sysid",
-            "1",
-            "--listen",
-            f"udp:127.0.0.1:{self.port}",
-            "--speed",
-            f"{speed:g}",
-            "--peer-timeout",
-            "60",
-            *extra,
-        ]
-        self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop())
-        self.proc = subprocess.Popen(
-            self.args,
-            cwd=REPO,
-            stdout=subprocess.DEVNULL,
-            stderr=self._stderr,
-            start_new_session=True,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-        self.stderr_text = ""
-
-    def cpu_s(self) -> float:
-        """User + system CPU seconds of the process so far."""
-        with open(f"/proc/{self.proc.pid}/stat", encoding="ascii") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5.0)
-        self._stderr.seek(0)
-        self.stderr_text = self._stderr.read().decode("utf-8", "replace")
-        self._stderr.close()
-        return int(self.proc.returncode)
-
-    def overruns(self) -> int | None:
-        for line in self.stderr_text.splitlines():
-            if "clock overruns" in line:
-                return int(line.rsplit(",", 1)[1].split()[0])
-        return None
-
-
-@contextlib.contextmanager
-def vehicle(speed: float, extra: Sequence[str] = ()) -> Iterator[Vehicle]:
-    v = Vehicle(speed, extra)
-    ok = False
-    try:
-        yield v
-        ok = True
-    finally:
-        status = v.stop()
-        if not ok or status != 0:
-            print(f"--- vehicle {' '.join(v.args[3:])} exited {status}; stderr:\n{v.stderr_text}")
-
-
-@dataclass
-class Client:
-    """A raw-UDP MAVLink client: pymavlink packs and decodes, the socket is non-blocking."""
-
-    port: int
-    sock: socket.socket = field(init=False)
-    codec: mavlink.MAVLink = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.connect(("127.0.0.1", self.port))
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        self.sock.setblocking(False)
-        self.codec = mavlink.MAVLink(None, 255, 190)
-        self.codec.robust_parsing = True
-
-    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        frame = bytes(msg.pack(self.codec))
-        self.codec.seq = (self.codec.seq + 1) % 256
-        return frame
-
-    def send(self, *msgs: mavlink.MAVLink_message) -> float:
-        data = b"".join(self.pack(m) for m in msgs)
-        t = time.time()
-        with contextlib.suppress(OSError):  # the vehicle may not be listening yet
-            self.sock.send(data)
-        return t
-
-    def heartbeat(self) -> None:
-        self.send(
-            mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
-            )
-        )
-
-    def receive(self, timeout_s: float) -> list[tuple[float, bytes]]:
-        """Datagrams (arrival Unix time, bytes) within ``timeout_s``."""
-        if timeout_s > 0:
-            ready, _, _ = select.select([self.sock], [], [], timeout_s)
-            if not ready:
-                return []
-        out = []
-        while True:
-            try:
-                data = self.sock.recv(4096)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:
-                continue
-            out.append((time.time(), data))
-
-    def decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        self.codec.buf = bytearray()
-        self.codec.buf_index = 0
-        msgs = self.codec.parse_buffer(data) or []
-        return [m for m in msgs if m.get_type() != "BAD_DATA"]
-
-    def wait_for(self, name: str, timeout_s: float = 10.0) -> mavlink.MAVLink_message:
-        deadline = time.monotonic() + timeout_s
-        next_hb = 0.0
-        while time.monotonic() < deadline:
-            if time.monotonic() >= next_hb:
-                self.heartbeat()
-                next_hb = time.monotonic() + 0.5
-            for _, data in self.receive(0.05):
-                for msg in self.decode(data):
-                    if msg.get_type() == name:
-                        return msg
-        raise TimeoutError(f"no {name} from the vehicle on port {self.port}")
-
-    def command(self, cmd: int, *params: float, timeout_s: float = 5.0) -> int:
-        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for _, data in self.receive(0.05):
-                for msg in self.decode(data):
-                    if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
-                        return int(msg.result)
-        raise TimeoutError(f"no COMMAND_ACK for command {cmd}")
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-def _msgid(frame: bytes) -> int:
-    """Message id of a MAVLink 2 frame (-1 for anything else)."""
-    if len(frame) < 10 or frame[0] != 0xFD:
-        return -1
-    return frame[7] | frame[8] << 8 | frame[9] << 16
-
-
-def _u32_at_payload_start(frame: bytes) -> int:
-    """First uint32 of the payload (time_boot_ms of ATTITUDE, custom_mode of HEARTBEAT);
-    MAVLink 2 strips trailing zero bytes, so pad."""
-    payload = frame[10 : 10 + frame[1]] + b"\x00\x00\x00\x00"
-    return int(struct.unpack_from("<I", payload)[0])
-
-
-def trim_setpoint(thrust_offset: float = 0.0) -> tuple[list[float], float]:
-    """SET_ATTITUDE_TARGET quaternion and thrust of level flight at the default state."""
-    af = load_airframe()
-    q, thrust = attitude_setpoint(DEFAULT_INIT, level_trim(DEFAULT_INIT, af), af)
-    return list(q), thrust + thrust_offset
-
-
-def _setpoint(q: Sequence[float], thrust: float) -> mavlink.MAVLink_message:
-    return mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, list(q), 0.0, 0.0, 0.0, thrust)
-
-
-def _go_offboard(client: Client, q: Sequence[float], thrust: float) -> None:
-    client.send(_setpoint(q, thrust))
-    result = client.command(
-        mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD
-    )
-    if result != mavlink.MAV_RESULT_ACCEPTED:
-        raise RuntimeError(f"OFFBOARD refused ({result})")
 
 
 def _percentile(values: Sequence[float], p: float) -> float:
@@ -305,8 +110,8 @@ def speed_trial(speed: float, warmup_s: float, measure_s: float) -> dict[str, An
         client = Client(v.port)
         try:
             client.wait_for("HEARTBEAT")
-            _go_offboard(client, q, thrust)
-            ring = [client.pack(_setpoint(q, thrust)) for _ in range(256)]
+            go_offboard(client, q, thrust)
+            ring = [setpoint(client, q, thrust) for _ in range(256)]
             rate_hz = 50.0 * speed  # setpoints per wall second
             t0 = time.time()
             t_meas, t_end = t0 + warmup_s, t0 + warmup_s + measure_s
@@ -332,11 +137,11 @@ def speed_trial(speed: float, warmup_s: float, measure_s: float) -> dict[str, An
                     next_hb += 1.0
                 wait = max(min((sent + 1) / rate_hz + t0 - time.time(), 0.002), 0.0)
                 for t_rx, data in client.receive(wait):
-                    mid = _msgid(data)
+                    mid = frame_message_id(data)
                     if mid == _ATTITUDE and t_rx >= t_meas:
-                        samples.append((t_rx, _u32_at_payload_start(data)))
+                        samples.append((t_rx, u32_at_payload_start(data)))
                     elif mid == _HEARTBEAT:
-                        modes.append(_u32_at_payload_start(data))
+                        modes.append(u32_at_payload_start(data))
             cpu1 = (v.cpu_s(), time.time())
         finally:
             client.close()
@@ -420,7 +225,7 @@ def latency_run(seconds: float) -> dict[str, Any]:
             )
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 raise RuntimeError(f"SET_MESSAGE_INTERVAL refused ({result})")
-            _go_offboard(client, q, thrusts[0])
+            go_offboard(client, q, thrusts[0])
             # A second SYSTEM_TIME a little later confirms the epoch (wall and simulation
             # time advance together at 1x): they must agree to well under a millisecond.
             pending: dict[int, tuple[float, float]] = {}  # index -> (sent, thrust)
@@ -439,7 +244,10 @@ def latency_run(seconds: float) -> dict[str, Any]:
                 now = time.time()
                 if now >= next_send and now < t0 + seconds:
                     thrust = thrusts[i % len(thrusts)]
-                    sent = client.send(_setpoint(q, thrust), mavlink.MAVLink_timesync_message(0, i))
+                    sent = client.send(
+                        setpoint(client, q, thrust),
+                        client.mav.pack(mavlink.MAVLink_timesync_message(0, i)),
+                    )
                     pending[i] = (sent, thrust)
                     order.append(i)
                     i += 1
@@ -448,14 +256,14 @@ def latency_run(seconds: float) -> dict[str, Any]:
                     client.heartbeat()
                     next_hb += 1.0
                 for t_rx, data in client.receive(max(min(next_send - time.time(), 0.005), 0.0)):
-                    mid = _msgid(data)
+                    mid = frame_message_id(data)
                     if mid not in (
                         mavlink.MAVLINK_MSG_ID_TIMESYNC,
                         mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
                         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
                     ):
                         continue
-                    for msg in client.decode(data):
+                    for msg in client.decode(t_rx, data):
                         name = msg.get_type()
                         if name == "TIMESYNC" and msg.ts1 in pending:
                             intake.append(t_rx - pending[msg.ts1][0])
