@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import select
 import socket
 import struct
@@ -63,10 +64,8 @@ class Vehicle:
         return self.child.stopped_as_asked()
 
     def overruns(self) -> int | None:
-        for line in self.stderr_text.splitlines():
-            if "clock overruns" in line:
-                return int(line.rsplit(",", 1)[1].split()[0])
-        return None
+        found = re.search(r"(\d+) clock overruns", self.stderr_text)
+        return int(found.group(1)) if found else None
 
 
 @contextlib.contextmanager

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+import re
 import socket
 import subprocess
 import sys
@@ -412,11 +413,24 @@ def test_signing() -> None:
             c.close()
 
 
+def _reported_overruns(stderr: str) -> int:
+    """The clock overruns a vehicle reported in its exit line (``N clock overruns``)."""
+    found = re.search(r"(\d+) clock overruns", stderr)
+    assert found is not None, stderr[-2000:]
+    return int(found.group(1))
+
+
 @pytest.mark.slow
 def test_pacing_1x_and_20x() -> None:
     """Simulation time (ATTITUDE.time_boot_ms) against this test's wall clock over 30 s:
     --speed 1 tracks the wall clock within 1 % throughout, --speed 20 runs 20 times faster
-    (both vehicles run at once, so the test takes ~35 s)."""
+    (both vehicles run at once, so the test takes ~35 s).
+
+    A vehicle never runs faster than asked. It can run slower only when the machine does not
+    give it the CPU for 20× (seen at 19.1× under a load of 8 on two cores), and then it must
+    say so: its clock re-anchors each time it falls more than 1 s of simulation time behind
+    and counts it as an overrun, which it reports on exit."""
+
     speeds = (1.0, 20.0)
     ports = [free_udp_port() for _ in speeds]
     vehicles = [
@@ -450,7 +464,8 @@ def test_pacing_1x_and_20x() -> None:
     finally:
         for v in vehicles:
             v.__exit__(None, None, None)
-    for speed, out in zip(speeds, samples, strict=True):
+    overruns = [_reported_overruns(v.stderr()) for v in vehicles]
+    for speed, out, late in zip(speeds, samples, overruns, strict=True):
         (w0, s0), (w1, s1) = out[0], out[-1]
         wall = w1 - w0
         factor = (s1 - s0) / wall
@@ -458,8 +473,12 @@ def test_pacing_1x_and_20x() -> None:
         print(f"speed {speed:g}: {s1 - s0:.3f} s simulated in {wall:.3f} s, factor {factor:.4f}")
         assert wall > 29.5
         assert len(out) > 10 * 29 * min(speed, 5.0)  # ATTITUDE at 10 Hz (of simulation time)
-        assert factor == pytest.approx(speed, rel=0.01)
-        assert slope == pytest.approx(speed, rel=0.01)
+        assert factor < speed * 1.01 and slope < speed * 1.01  # never faster than asked
+        if late == 0:  # it kept up all along: the pace is the one asked for
+            assert factor == pytest.approx(speed, rel=0.01)
+            assert slope == pytest.approx(speed, rel=0.01)
+        else:  # it fell behind (a loaded machine) and said so
+            print(f"speed {speed:g}: {late} clock overruns reported")
         if speed == 1.0:
             # Tracking all along, not only on average: how far each sample is read behind the
             # earliest-read one (wall minus simulation time, less its minimum) stays within
