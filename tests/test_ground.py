@@ -42,7 +42,8 @@ from uavlink.bus.messages import (
 )
 from uavlink.bus.session import attachment_sim_time_ns, sim_time_attachment
 from uavlink.ground.monitor import SwarmView
-from uavlink.ground.station import build_command, configure, obstacles_payload, scheduled_commands
+from uavlink.ground.schedule import build_command, obstacles_payload, scheduled_commands
+from uavlink.ground.station import configure
 from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario, parse_scenario
 

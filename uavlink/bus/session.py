@@ -13,18 +13,21 @@ to a router (and listen on nothing) do not see each other's liveliness tokens.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import re
 import secrets
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from uavlink.bus.keys import swarm_prefix
 from uavlink.errors import UserError
+from uavlink.process.signals import StopRequest, install_stop_signals
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +42,7 @@ __all__ = [
     "flush_marker_key",
     "open_session",
     "options_from_args",
+    "process_session",
     "recorded_key",
     "sim_time_attachment",
     "wait_recorded",
@@ -310,3 +314,36 @@ def declare_publisher(session: Any, key_expr: str) -> Any:
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+# -- a process's session ----------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def process_session(
+    options: ZenohOptions, stop: threading.Event | None = None, *, flush: bool = True
+) -> Iterator[tuple[Any, StopRequest]]:
+    """The wiring every uavlink process has around its work on Zenoh; yields the session
+    and the process's :class:`~uavlink.process.signals.StopRequest`.
+
+    SIGINT/SIGTERM become the stop request (set ``stop``, when given) before the session
+    opens, so a lifeline that fires while it opens stops the process through its handler;
+    then the session opens (:func:`open_session`: a :class:`UserError` if it cannot). When
+    the work ends, by returning or raising, the session closes with :func:`close_session`
+    (a running recorder has written what this process published; ``flush=False``, a
+    router, publishes nothing: a plain close) and the handlers from before are put back.
+    Errors are the caller's: ``uavlink.cli.main`` turns them into the exit status.
+    """
+    request = StopRequest(stop)
+    restore = install_stop_signals(request.event, request)
+    try:
+        session = open_session(options)
+        try:
+            yield session, request
+        finally:
+            if flush:
+                close_session(session)
+            else:
+                session.close()
+    finally:
+        restore()

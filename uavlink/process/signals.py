@@ -3,6 +3,9 @@
 Every process stops cleanly on either signal (Ctrl-C, a launcher's stop,
 :mod:`uavlink.process.lifeline`): the handler only sets a :class:`threading.Event` (and calls an
 optional callback), and the process's own loop notices and closes what it opened.
+:class:`StopRequest` is that pair for a process that builds what stops (a recorder, a clock)
+after the handlers are in place; :func:`uavlink.bus.session.process_session` installs it
+around a process's Zenoh session.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from collections.abc import Callable
 from types import FrameType
 from typing import Any
 
-__all__ = ["STOP_SIGNALS", "install_stop_signals"]
+__all__ = ["STOP_SIGNALS", "StopRequest", "install_stop_signals"]
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -45,3 +48,32 @@ def install_stop_signals(
             signal.signal(sig, signal.SIG_DFL if old is None else old)  # None: not from Python
 
     return restore
+
+
+class StopRequest:
+    """One process's stop request: ``event``, set by SIGINT/SIGTERM (or by the process).
+
+    Install it with ``install_stop_signals(request.event, request)``. :meth:`then` adds a
+    callback that is given the signal's name when one comes, or at once if one came
+    already: a process can install the handlers first and hand over to what it builds
+    afterwards (the recorder's or the clock's own ``stop``) without losing a signal that
+    arrived in between. A signal arriving while :meth:`then` runs may call that callback
+    twice, so callbacks must be idempotent (a stop is).
+    """
+
+    def __init__(self, event: threading.Event | None = None) -> None:
+        self.event = event if event is not None else threading.Event()
+        self.signal: str | None = None  # the name of the signal that asked, if one did
+        self._callbacks: list[Callable[[str], None]] = []
+
+    def then(self, callback: Callable[[str], None]) -> None:
+        """Call ``callback(signal name)`` on a stop signal (now, if one came already)."""
+        self._callbacks.append(callback)
+        if self.signal is not None:
+            callback(self.signal)
+
+    def __call__(self, name: str) -> None:
+        """The handler's part: remember the signal and pass it to the callbacks."""
+        self.signal = name
+        for callback in list(self._callbacks):
+            callback(name)
