@@ -40,7 +40,7 @@ from uavlink.bus.messages import (
     encode,
 )
 from uavlink.bus.session import ZenohOptions, sim_time_attachment, wait_recorded, zenoh_config
-from uavlink.ground.recorder import MAVLINK_ENCODING, dialect_files
+from uavlink.ground.record_writer import MAVLINK_ENCODING, dialect_files
 from uavlink.log import read_messages, read_metadata, read_run_metadata, scan_log
 from uavlink.log.foxglove import is_derived_topic
 from uavlink.scenario import load_scenario

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -25,9 +26,11 @@ __all__ = [
     "SCENARIO_HELP",
     "SCENARIO_METAVAR",
     "add_clock_argument",
+    "default_log_path",
     "existing_file",
     "exit_status_epilog",
     "main",
+    "writable_log_path",
 ]
 
 # the scenario argument, spelled the same by every command that takes one
@@ -126,6 +129,24 @@ def existing_file(path: str | Path) -> Path:
         raise UserError(f"{path}: no such file")
     if not p.is_file():
         raise UserError(f"{path}: not a file")
+    return p
+
+
+def default_log_path(stem: str) -> Path:
+    """``logs/<stem>-<local time>.mcap``: where a command writes its log without ``--log``."""
+    return Path("logs") / f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+
+
+def writable_log_path(path: str | Path) -> Path:
+    """``path`` (``--log``) ready to be written: not a directory, its folder created; else
+    one :class:`UserError` wording for every command that writes a log."""
+    p = Path(path)
+    if p.exists() and p.is_dir():
+        raise UserError(f"--log {p}: is a directory")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--log {p}: cannot create its folder: {exc.strerror or exc}") from None
     return p
 
 
