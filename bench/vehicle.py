@@ -69,7 +69,8 @@ from uavlink.core.airframe import load_airframe
 from uavlink.core.single import attitude_setpoint, level_trim
 from uavlink.process.pacing import SteppedClock
 from uavlink.process.ports import free_udp_port
-from uavlink.vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle
+from uavlink.vehicles.vehicle import run_vehicle
+from uavlink.vehicles.vehicle_config import DEFAULT_INIT, VehicleConfig
 
 REPO = Path(__file__).resolve().parents[1]
 OFFBOARD = 6 << 16
