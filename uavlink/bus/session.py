@@ -34,8 +34,10 @@ log = logging.getLogger(__name__)
 __all__ = [
     "DEFAULT_ENDPOINT",
     "ZenohOptions",
+    "add_endpoint_option",
     "add_zenoh_arguments",
     "attachment_sim_time_ns",
+    "check_endpoint",
     "close_session",
     "config_dict",
     "declare_publisher",
@@ -75,6 +77,19 @@ class ZenohOptions:
         return args
 
 
+def add_endpoint_option(parser: argparse._ActionsContainer, flag: str, help_text: str) -> None:
+    """A repeatable ``flag ENDPOINT`` option (``--zenoh-connect``, ``--zenoh-listen``)."""
+    parser.add_argument(flag, action="append", default=[], metavar="ENDPOINT", help=help_text)
+
+
+def check_endpoint(endpoint: str, flag: str = "") -> str:
+    """``endpoint`` if it is ``PROTOCOL/ADDRESS``; else a UserError (naming ``flag``, if given)."""
+    if not ENDPOINT_RE.match(endpoint):
+        where = f"{flag} " if flag else ""
+        raise UserError(f"{where}{endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    return endpoint
+
+
 def add_zenoh_arguments(
     parser: argparse.ArgumentParser, *, swarm_default: str | None = "default"
 ) -> None:
@@ -83,20 +98,10 @@ def add_zenoh_arguments(
         "--swarm", default=swarm_default, required=swarm_default is None,
         help="swarm name: every key lives under uavlink/<swarm>/ (default %(default)s)",
     )  # fmt: skip
-    group.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})",
+    add_endpoint_option(
+        group, "--zenoh-connect", f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})"
     )
-    group.add_argument(
-        "--zenoh-listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on, repeatable",
-    )
+    add_endpoint_option(group, "--zenoh-listen", "endpoint to listen on, repeatable")
     group.add_argument(
         "--zenoh-mode", choices=MODES, default="client",
         help="Zenoh mode (default client: join a router, e.g. `uavlink router` or `uavlink run`'s own)",
@@ -119,10 +124,7 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
         ("--zenoh-listen", args.zenoh_listen),
     ):
         for endpoint in endpoints:
-            if not ENDPOINT_RE.match(endpoint):
-                raise UserError(
-                    f"{flag} {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
-                )
+            check_endpoint(endpoint, flag)
     if args.zenoh_config and not Path(args.zenoh_config).is_file():
         raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
     return ZenohOptions(

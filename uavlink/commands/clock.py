@@ -6,10 +6,10 @@ import argparse
 import sys
 
 from uavlink.bus.lockstep import LockstepClock
-from uavlink.bus.session import add_zenoh_arguments, close_session, open_session, options_from_args
+from uavlink.bus.session import add_zenoh_arguments, options_from_args, process_session
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
+from uavlink.commands.run import add_pacing_arguments, apply_overrides, check_speed
 from uavlink.errors import UserError
-from uavlink.process.signals import install_stop_signals
 from uavlink.scenario import load_scenario
 
 
@@ -42,13 +42,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="auto",
         help="participants to wait for: auto (every vehicle, agent and the ground) or ROLE:ID,...",
     )
-    parser.add_argument(
-        "--realtime", action="store_true", help="pace by the wall clock instead of lockstep"
-    )
-    parser.add_argument(
-        "--speed", type=float, default=1.0, metavar="X",
-        help="with --realtime: X times the wall clock (default 1)",
-    )  # fmt: skip
+    add_pacing_arguments(parser, realtime_help="pace by the wall clock instead of lockstep")
     parser.add_argument(
         "--start-timeout", type=float, default=120.0, metavar="S",
         help="wall seconds to wait for every expected participant before giving up (default 120)",
@@ -57,35 +51,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
-    if args.duration is not None:
-        if not args.duration >= scenario.control_period_s:
-            raise UserError("--duration must be at least one control period")
-        scenario = scenario.replace(duration_s=args.duration)
-    if not args.speed > 0:
-        raise UserError("--speed must be positive")
-    session = open_session(options_from_args(args))
-    clock = LockstepClock(
-        session, args.swarm, period_ms=scenario.period_ms, ticks=scenario.ticks,
-        expected=_expected(args.expect, scenario.vehicle_ids), realtime=args.realtime, speed=args.speed,
-        start_timeout_s=args.start_timeout,
-    )  # fmt: skip
-
-    install_stop_signals(on_stop=lambda _name: clock.stop())
-    try:
-        missing = clock.wait_for_participants()
-        if missing:
-            names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
-            raise UserError(
-                f"not every participant came up within {args.start_timeout:g} s: missing {names}"
+    """Wait for every expected participant, then publish the ticks (UserError if one is missing)."""
+    scenario = apply_overrides(load_scenario(args.scenario), None, args.duration)
+    check_speed(args.speed)
+    with process_session(options_from_args(args)) as (session, stop):
+        clock = LockstepClock(
+            session, args.swarm, period_ms=scenario.period_ms, ticks=scenario.ticks,
+            expected=_expected(args.expect, scenario.vehicle_ids), realtime=args.realtime,
+            speed=args.speed, start_timeout_s=args.start_timeout,
+        )  # fmt: skip
+        stop.then(lambda _name: clock.stop())
+        try:
+            missing = clock.wait_for_participants()
+            if missing:
+                names = ", ".join(f"{r} {i}" for r, i in sorted(missing))
+                raise UserError(
+                    f"not every participant came up within {args.start_timeout:g} s: missing {names}"
+                )
+            stats = clock.run()
+            print(
+                f"clock: {stats.ticks_published} ticks in {stats.wall_s:.1f} s, {stats.deadline_misses} deadline misses"
+                + (f", lost {stats.lost}" if stats.lost else ""),
+                file=sys.stderr,
             )
-        stats = clock.run()
-        print(
-            f"clock: {stats.ticks_published} ticks in {stats.wall_s:.1f} s, {stats.deadline_misses} deadline misses"
-            + (f", lost {stats.lost}" if stats.lost else ""),
-            file=sys.stderr,
-        )
-    finally:
-        clock.close()
-        close_session(session)
+        finally:
+            clock.close()
     return 0

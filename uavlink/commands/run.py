@@ -10,11 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
-from pathlib import Path
 from typing import Any
 
-from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
+from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, default_log_path, writable_log_path
 from uavlink.errors import UserError
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 
@@ -37,17 +35,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration", type=float, metavar="S", help="override the scenario's duration (s)"
     )
-    parser.add_argument(
-        "--realtime",
-        action="store_true",
-        help="swarm engine: pace by the wall clock instead of lockstep",
-    )
-    parser.add_argument(
-        "--speed",
-        type=float,
-        default=1.0,
-        metavar="X",
-        help="with --realtime: X times the wall clock (default 1)",
+    add_pacing_arguments(
+        parser, realtime_help="swarm engine: pace by the wall clock instead of lockstep"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -57,7 +46,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_pacing_arguments(parser: argparse.ArgumentParser, *, realtime_help: str) -> None:
+    """``--realtime`` and ``--speed X``: how a swarm is paced (``uavlink run``'s, and
+    ``uavlink clock``'s for a swarm started by hand)."""
+    parser.add_argument("--realtime", action="store_true", help=realtime_help)
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="with --realtime: X times the wall clock (default 1)",
+    )
+
+
+def check_speed(speed: float) -> float:
+    """``--speed`` if positive; else a UserError."""
+    if not speed > 0:
+        raise UserError(f"--speed must be positive, got {speed:g}")
+    return speed
+
+
 def apply_overrides(scenario: Scenario, seed: int | None, duration: float | None) -> Scenario:
+    """``scenario`` with ``--seed`` and ``--duration`` applied (UserError for a bad value)."""
     if seed is not None:
         if seed < 0:
             raise UserError(f"--seed must not be negative, got {seed}")
@@ -69,11 +79,6 @@ def apply_overrides(scenario: Scenario, seed: int | None, duration: float | None
             )
         scenario = scenario.replace(duration_s=duration)
     return scenario
-
-
-def default_log_path(scenario: Scenario) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("logs") / f"{scenario.name}-{stamp}.mcap"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -89,15 +94,9 @@ def run(args: argparse.Namespace) -> int:
     err = Console(stderr=True)
     for warning in scenario.warnings:
         err.print(f"[yellow]warning:[/yellow] {scenario.source}: {warning}")
-    log_path = Path(args.log) if args.log else default_log_path(scenario)
-    if log_path.exists() and log_path.is_dir():
-        raise UserError(f"--log {log_path}: is a directory")
-    try:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--log {log_path}: {exc.strerror}") from None
-    if args.engine == "swarm" and not args.speed > 0:
-        raise UserError(f"--speed must be positive, got {args.speed:g}")
+    log_path = writable_log_path(args.log or default_log_path(scenario.name))
+    if args.engine == "swarm":
+        check_speed(args.speed)
     problems: list[str] = []  # what makes the exit status 1, one line each
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}

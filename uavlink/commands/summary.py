@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import statistics
+from collections.abc import Callable
 from typing import Any
 
 from rich.console import Console
@@ -22,6 +23,35 @@ def _fmt(x: float | None, digits: int = 2) -> str:
 def _spread(values: list[float]) -> list[tuple[str, float]]:
     ordered = sorted(values)
     return [("min", ordered[0]), ("median", statistics.median(ordered)), ("max", ordered[-1])]
+
+
+def _farthest_from_median(items: list[tuple[str, float]]) -> list[tuple[str, float]]:
+    middle = statistics.median(value for _, value in items)
+    return sorted(items, key=lambda item: -abs(item[1] - middle))[:WORST]
+
+
+def _figure_table(
+    title: str,
+    columns: tuple[str, str],
+    items: list[tuple[str, float]],
+    *,
+    worst: Callable[[], list[tuple[str, float]]],
+    label: str,
+) -> Table:
+    """A two-column table of ``(name, value)`` items: every one up to :data:`FULL_ROWS`;
+    beyond, their min/median/max and then ``worst()``, each named ``label.format(name)``."""
+    table = Table(title=title, show_edge=False)
+    for column in columns:
+        table.add_column(column, justify="right")
+    if len(items) <= FULL_ROWS:
+        for name, value in items:
+            table.add_row(name, _fmt(value))
+        return table
+    for name, value in _spread([value for _, value in items]):
+        table.add_row(f"{name} of {len(items)}", _fmt(value))
+    for name, value in worst():
+        table.add_row(label.format(name), _fmt(value))
+    return table
 
 
 def print_summary(report: dict[str, Any], console: Console | None = None) -> None:
@@ -45,35 +75,20 @@ def print_summary(report: dict[str, Any], console: Console | None = None) -> Non
             f"[yellow]final figures at t = {t_final:.1f} s[/yellow]: the last time every vehicle"
             " has a state (a vehicle's states end there)"
         )
-    speed_items = list(final["speed_mps"].items())
-    speeds = Table(title="final speed", show_edge=False)
-    speeds.add_column("UAV", justify="right")
-    speeds.add_column("speed (m/s)", justify="right")
-    if len(speed_items) <= FULL_ROWS:
-        for sysid, speed in speed_items:
-            speeds.add_row(sysid, _fmt(speed))
-    else:
-        values = [speed for _, speed in speed_items]
-        middle = statistics.median(values)
-        for name, value in _spread(values):
-            speeds.add_row(f"{name} of {len(values)}", _fmt(value))
-        worst = sorted(speed_items, key=lambda item: -abs(item[1] - middle))[:WORST]
-        for sysid, speed in worst:
-            speeds.add_row(f"UAV {sysid}", _fmt(speed))
-    console.print(speeds)
-    pair_items = list(final["pair_distance_m"].items())
-    pairs = Table(title="final pair distance", show_edge=False)
-    pairs.add_column("pair", justify="right")
-    pairs.add_column("distance (m)", justify="right")
-    if len(pair_items) <= FULL_ROWS:
-        for name, dist in pair_items:
-            pairs.add_row(name, _fmt(dist))
-    elif pair_items:
-        for name, value in _spread([dist for _, dist in pair_items]):
-            pairs.add_row(f"{name} of {len(pair_items)}", _fmt(value))
-        for name, dist in sorted(pair_items, key=lambda item: item[1])[:WORST]:
-            pairs.add_row(f"closest {name}", _fmt(dist))
-    console.print(pairs)
+    speeds = list(final["speed_mps"].items())
+    console.print(
+        _figure_table(
+            "final speed", ("UAV", "speed (m/s)"), speeds,
+            worst=lambda: _farthest_from_median(speeds), label="UAV {}",
+        )
+    )  # fmt: skip
+    pairs = list(final["pair_distance_m"].items())
+    console.print(
+        _figure_table(
+            "final pair distance", ("pair", "distance (m)"), pairs,
+            worst=lambda: sorted(pairs, key=lambda item: item[1])[:WORST], label="closest {}",
+        )
+    )  # fmt: skip
     facts = Table(show_header=False, show_edge=False)
     facts.add_column()
     facts.add_column(justify="right")
