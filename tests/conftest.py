@@ -15,12 +15,16 @@ from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario
 
 
+def _batch_log(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
+    """Bundled scenario ``name`` flown to the end by the batch engine, as `uavlink run` does."""
+    path = tmp_path_factory.mktemp(name.removeprefix("paper-")) / f"{name}.mcap"
+    run_batch(load_scenario(name), str(path))
+    return path
+
+
 @pytest.fixture(scope="session")
 def fig3_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """paper-fig3 flown to the end by the batch engine, as `uavlink run` does."""
-    path = tmp_path_factory.mktemp("fig3") / "paper-fig3.mcap"
-    run_batch(load_scenario("paper-fig3"), str(path))
-    return path
+    return _batch_log(tmp_path_factory, "paper-fig3")
 
 
 @pytest.fixture(scope="session")
@@ -30,9 +34,7 @@ def fig3_report(fig3_log: Path) -> dict:
 
 @pytest.fixture(scope="session")
 def fig6_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("fig6") / "paper-fig6.mcap"
-    run_batch(load_scenario("paper-fig6"), str(path))
-    return path
+    return _batch_log(tmp_path_factory, "paper-fig6")
 
 
 @pytest.fixture(scope="session")

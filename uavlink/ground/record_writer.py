@@ -100,6 +100,8 @@ def dialect_files(dialect: str = MAVLINK_DIALECT) -> list[tuple[str, bytes]]:
 
 @dataclass
 class RecordSummary:
+    """What a recording wrote and refused: the summary line and the uavlink.recording counts."""
+
     path: Path
     messages: int = 0
     topics: dict[str, int] = field(default_factory=dict)
@@ -136,15 +138,8 @@ class RecordSummary:
 
 @dataclass(slots=True)
 class _Channel:
-    id: int
-    kind: str
-    sysid: int | None = None
-    messages: int = 0
-    payload_type: type[msgspec.Struct] | None = None
+    """One topic's channel in the log, and what its samples are checked against."""
 
-
-@dataclass(slots=True)
-class _Channel:
     id: int
     kind: str
     sysid: int | None = None

@@ -258,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
     if not setpoint_wait >= 0:
         raise UserError(f"--setpoint-wait must not be negative, got {setpoint_wait:g}")
     period_ms = round(config.control_period_s * 1000)
-    with process_session(zenoh_options) as (session, stop):
+    with process_session(zenoh_options) as (session, request):
         # Ticks in order from 0 at the period; the Participant refuses and counts anything else.
         participant = Participant(
             session, zenoh_options.swarm, "vehicle", config.sysid, period_s=period_ms / 1000
@@ -266,6 +266,6 @@ def run(args: argparse.Namespace) -> int:
         clock = LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait)
         tee = MavlinkTee(session, zenoh_options.swarm, config.sysid)
         try:
-            return run_vehicle(config, clock=clock, stop=stop.event, tee=tee)
+            return run_vehicle(config, clock=clock, stop=request.event, tee=tee)
         finally:
             participant.close()
