@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from uavlink.process.signals import STOP_SIGNALS, install_stop_signals
+from uavlink.process.signals import STOP_SIGNALS, StopRequest, install_stop_signals
 
 
 @pytest.fixture(autouse=True)
@@ -76,3 +76,17 @@ def test_outside_the_main_thread_nothing_is_installed() -> None:
     thread.join(10.0)
     assert len(results) == 1
     assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
+
+
+def test_a_stop_request_hands_a_signal_to_callbacks_added_later() -> None:
+    """A process installs the handlers first and builds what stops afterwards."""
+    request = StopRequest()
+    install_stop_signals(request.event, request)
+    signal.raise_signal(signal.SIGTERM)
+    assert request.event.wait(10.0)
+    assert request.signal == "SIGTERM"
+    names: list[str] = []
+    request.then(names.append)  # added after the signal: called at once
+    assert names == ["SIGTERM"]
+    signal.raise_signal(signal.SIGINT)
+    assert names == ["SIGTERM", "SIGINT"]
