@@ -45,7 +45,7 @@ from uavlink.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]  # docs/reference/ too
-SCENARIO_FILE = REPO / "uavlink" / "scenarios" / "paper-fig3.toml"
+SCENARIO_FILE = REPO / "uavlink" / "scenario" / "bundled" / "paper-fig3.toml"
 
 # documented lines that are not uavlink commands to run here, and why
 NOT_RUN = {
