@@ -13,32 +13,38 @@ to a router (and listen on nothing) do not see each other's liveliness tokens.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import re
 import secrets
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from uavlink.bus.keys import swarm_prefix
 from uavlink.errors import UserError
+from uavlink.process.signals import StopRequest, install_stop_signals
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "DEFAULT_ENDPOINT",
     "ZenohOptions",
+    "add_endpoint_option",
     "add_zenoh_arguments",
     "attachment_sim_time_ns",
+    "check_endpoint",
     "close_session",
     "config_dict",
     "declare_publisher",
     "flush_marker_key",
     "open_session",
     "options_from_args",
+    "process_session",
     "recorded_key",
     "sim_time_attachment",
     "wait_recorded",
@@ -71,6 +77,19 @@ class ZenohOptions:
         return args
 
 
+def add_endpoint_option(parser: argparse._ActionsContainer, flag: str, help_text: str) -> None:
+    """A repeatable ``flag ENDPOINT`` option (``--zenoh-connect``, ``--zenoh-listen``)."""
+    parser.add_argument(flag, action="append", default=[], metavar="ENDPOINT", help=help_text)
+
+
+def check_endpoint(endpoint: str, flag: str = "") -> str:
+    """``endpoint`` if it is ``PROTOCOL/ADDRESS``; else a UserError (naming ``flag``, if given)."""
+    if not ENDPOINT_RE.match(endpoint):
+        where = f"{flag} " if flag else ""
+        raise UserError(f"{where}{endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    return endpoint
+
+
 def add_zenoh_arguments(
     parser: argparse.ArgumentParser, *, swarm_default: str | None = "default"
 ) -> None:
@@ -79,20 +98,10 @@ def add_zenoh_arguments(
         "--swarm", default=swarm_default, required=swarm_default is None,
         help="swarm name: every key lives under uavlink/<swarm>/ (default %(default)s)",
     )  # fmt: skip
-    group.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})",
+    add_endpoint_option(
+        group, "--zenoh-connect", f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})"
     )
-    group.add_argument(
-        "--zenoh-listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on, repeatable",
-    )
+    add_endpoint_option(group, "--zenoh-listen", "endpoint to listen on, repeatable")
     group.add_argument(
         "--zenoh-mode", choices=MODES, default="client",
         help="Zenoh mode (default client: join a router, e.g. `uavlink router` or `uavlink run`'s own)",
@@ -115,10 +124,7 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
         ("--zenoh-listen", args.zenoh_listen),
     ):
         for endpoint in endpoints:
-            if not ENDPOINT_RE.match(endpoint):
-                raise UserError(
-                    f"{flag} {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
-                )
+            check_endpoint(endpoint, flag)
     if args.zenoh_config and not Path(args.zenoh_config).is_file():
         raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
     return ZenohOptions(
@@ -310,3 +316,36 @@ def declare_publisher(session: Any, key_expr: str) -> Any:
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+# -- a process's session ----------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def process_session(
+    options: ZenohOptions, stop: threading.Event | None = None, *, flush: bool = True
+) -> Iterator[tuple[Any, StopRequest]]:
+    """The wiring every uavlink process has around its work on Zenoh; yields the session
+    and the process's :class:`~uavlink.process.signals.StopRequest`.
+
+    SIGINT/SIGTERM become the stop request (set ``stop``, when given) before the session
+    opens, so a lifeline that fires while it opens stops the process through its handler;
+    then the session opens (:func:`open_session`: a :class:`UserError` if it cannot). When
+    the work ends, by returning or raising, the session closes with :func:`close_session`
+    (a running recorder has written what this process published; ``flush=False``, a
+    router, publishes nothing: a plain close) and the handlers from before are put back.
+    Errors are the caller's: ``uavlink.cli.main`` turns them into the exit status.
+    """
+    request = StopRequest(stop)
+    restore = install_stop_signals(request.event, request)
+    try:
+        session = open_session(options)
+        try:
+            yield session, request
+        finally:
+            if flush:
+                close_session(session)
+            else:
+                session.close()
+    finally:
+        restore()
