@@ -25,6 +25,7 @@ from uavlink.errors import UserError
 from uavlink.mavlink.client import Position, VehicleClient
 from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
 from uavlink.mavlink.states import Mode
+from uavlink.process.datagrams import start_receiver
 
 __all__ = ["VehicleLink"]
 
@@ -48,8 +49,7 @@ class VehicleLink:
         self._closed = False
         self._stop = threading.Event()
         self._heartbeat: threading.Thread | None = None
-        self._reader = threading.Thread(target=self._read_loop, name="agent-mavlink", daemon=True)
-        self._reader.start()
+        self._reader = start_receiver(self.sock, self._on_datagram, self._stop, "agent-mavlink")
 
     @property
     def codec(self) -> mavlink.MAVLink:
@@ -121,22 +121,15 @@ class VehicleLink:
 
     # -- receiving ------------------------------------------------------------------------
 
-    def _read_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if addr != self.vehicle:
-                continue
-            with self.cond:
-                messages = self.client.receive(data, time.monotonic())
-                for msg in messages:
-                    if msg.get_type() == "STATUSTEXT":
-                        _log.info("vehicle %d says: %s", self.sysid, msg.text)
-                self.cond.notify_all()
+    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr != self.vehicle:
+            return
+        with self.cond:
+            messages = self.client.receive(data, time.monotonic())
+            for msg in messages:
+                if msg.get_type() == "STATUSTEXT":
+                    _log.info("vehicle %d says: %s", self.sysid, msg.text)
+            self.cond.notify_all()
 
     # -- the waits of setup and tick ------------------------------------------------------
 

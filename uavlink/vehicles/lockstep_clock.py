@@ -27,11 +27,11 @@ from typing import Any
 
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Participant
-from uavlink.bus.session import declare_publisher, open_session, sim_time_attachment
+from uavlink.bus.session import declare_publisher, sim_time_attachment
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source
 
-__all__ = ["LockstepVehicleClock", "MavlinkTee", "open_lockstep_clock"]
+__all__ = ["LockstepVehicleClock", "MavlinkTee"]
 
 _log = logging.getLogger("uavlink.vehicle")
 _POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-up
@@ -95,18 +95,6 @@ class LockstepVehicleClock:
     def tick_done(self, t: float) -> None:
         self._t = t
         self.participant.done(self._tick_of(t), self.deadline_misses)
-
-
-def open_lockstep_clock(
-    options: Any, sysid: int, period_ms: int, setpoint_wait_s: float = 2.0
-) -> tuple[LockstepVehicleClock, Any]:
-    """A session and the clock over a participant of it (the vehicle loop calls
-    ``clock.participant.ready()`` when it is ready for tick 0); the caller closes the
-    session."""
-    session = open_session(options)
-    # Ticks in order from 0 at the period; the Participant refuses and counts anything else.
-    participant = Participant(session, options.swarm, "vehicle", sysid, period_s=period_ms / 1000)
-    return LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait_s), session
 
 
 class MavlinkTee:
