@@ -329,26 +329,21 @@ def test_sigkill_loses_about_a_second_at_most(start_recorder: Any, client: Any, 
     rec = start_recorder()
     key = f"uavlink/{swarm}/vehicle/4/state"
     pub = client.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-    rate_hz, sent_at = 1000, []
+    rate_hz, sent = 1000, 0
     start = time.monotonic()
-    seq = 0
     while time.monotonic() - start < 3.5:  # paced stream: 1000 samples/s for 3.5 s
-        while seq < (time.monotonic() - start) * rate_hz:
-            t = seq / rate_hz
-            pub.put(encode(State(sysid=4, seq=seq, t=t, p=[0.0, 0.0, 0.0], v=[0.0, 0.0, 0.0])),
+        while sent < (time.monotonic() - start) * rate_hz:
+            t = sent / rate_hz
+            pub.put(encode(State(sysid=4, seq=sent, t=t, p=[0.0, 0.0, 0.0], v=[0.0, 0.0, 0.0])),
                     attachment=sim_time_attachment(t))  # fmt: skip
-            sent_at.append(time.monotonic())
-            seq += 1
+            sent += 1
         time.sleep(0.001)
-    # What the recorder had not yet received or written when it died is not the flush's
-    # loss: on a loaded machine its writer can trail the stream (1.78 s lost in a run under
-    # two CPU hogs). So first measure how far it trails (a flush marker, acknowledged once
-    # everything before it is written), then kill it: the bound is a flush interval of what
-    # it had written, plus that trail.
-    marked_at = time.monotonic()
+    # Everything sent is written once the flush marker is acknowledged; what a kill then
+    # loses is what was written since the last flush. That is bounded in log time (a flush
+    # is due once the unflushed samples span --flush-interval, tested every 256 samples),
+    # whatever the CPU the recorder got: a wall-clock bound is not (on a machine under two
+    # CPU hogs a starved recorder once lost 2.6 s of wall time, its last flush late).
     assert wait_recorded(client, swarm, timeout_s=30.0)
-    trail_s = time.monotonic() - marked_at
-    killed_at = time.monotonic()
     assert rec.stop(signal.SIGKILL) == -signal.SIGKILL
 
     scan = scan_log(rec.log)
@@ -360,10 +355,10 @@ def test_sigkill_loses_about_a_second_at_most(start_recorder: Any, client: Any, 
     seqs = [m.sequence for m in messages]
     assert seqs == list(range(len(seqs)))  # a prefix: every intact chunk, nothing skipped
     assert [json.loads(m.data)["seq"] for m in messages] == seqs
-    lost_s = killed_at - sent_at[len(seqs) - 1] if seqs else float("inf")
-    print(f"SIGKILL: {len(sent_at)} published, {len(seqs)} on disk, {lost_s:.2f} s lost")
-    assert lost_s < 1.6 + trail_s, (
-        f"lost the last {lost_s:.2f} s ({len(sent_at) - len(seqs)} samples; trail {trail_s:.2f} s)"
+    lost_s = (sent - len(seqs)) / rate_hz  # of log time: sample i is stamped i / rate
+    print(f"SIGKILL: {sent} published, {len(seqs)} on disk, {lost_s:.3f} s of log time lost")
+    assert lost_s <= 1.0 + 256 / rate_hz + 1 / rate_hz, (
+        f"lost the last {lost_s:.3f} s of log time ({sent - len(seqs)} samples)"
     )
 
     # mcap's own stream reader reads the same up to the last complete chunk.

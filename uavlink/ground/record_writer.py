@@ -178,6 +178,19 @@ class SampleWriter:
         self.foxglove = FoxgloveWriter(log, swarm)
         self.mavlink_json = MavlinkJsonWriter(log)
         self.derived_skipped = 0
+        # the log times of the first and the latest sample written since the last flush
+        self.unflushed_from_ns: int | None = None
+        self.unflushed_to_ns = 0
+
+    def unflushed_span_ns(self) -> int:
+        """How much log time the samples written since the last flush span (0: none)."""
+        if self.unflushed_from_ns is None:
+            return 0
+        return self.unflushed_to_ns - self.unflushed_from_ns
+
+    def flushed(self) -> None:
+        """The log was flushed: everything written so far is in complete chunks."""
+        self.unflushed_from_ns = None
 
     def topic_counts(self) -> dict[str, int]:
         """Messages written so far, by topic."""
@@ -267,6 +280,9 @@ class SampleWriter:
             sim_ns = self._fallback_time_ns(channel, payload, received_ns)
         log_time_ns = self.epoch_ns + sim_ns
         self.log.write_message(channel.id, log_time_ns, received_ns, payload)
+        if self.unflushed_from_ns is None:
+            self.unflushed_from_ns = log_time_ns
+        self.unflushed_to_ns = log_time_ns
         self.summary.messages += 1
         channel.messages += 1
         if kind in _DERIVING_KINDS:

@@ -6,7 +6,8 @@ the log through :class:`uavlink.ground.record_writer.SampleWriter` (which decide
 sample's channel and log time, and keeps bad input raw on ``_invalid/<topic>``).
 
 Crash tolerance: the open chunk is ended and the file flushed at least once per
-``--flush-interval`` (1 s), so a killed recorder loses at most about the last second; the
+``--flush-interval`` (1 s) of wall time and of log time, so a killed recorder loses at most
+about the last second of the flight (and, while it gets the CPU, of wall time); the
 tolerant reader (:func:`uavlink.log.read_messages`) reads such a file. SIGINT/SIGTERM (and,
 with ``--stop-at-final``, a ``clock`` tick with ``final: true``) close the log cleanly.
 
@@ -204,13 +205,25 @@ class Recorder:
             self.summary.writer_cpu_s = time.thread_time() - started
 
     def _drain(self) -> None:
+        # A flush is due once --flush-interval has passed on the wall clock, or once the
+        # samples written since the last one span that much log time: the second bounds
+        # what a kill loses in flight time however little CPU the recorder was given
+        # (tested every 256 samples, so a peer's wild times cost at most one flush per 256).
         recv = self._subscriber.try_recv
+        writer = self.samples
         interval = self.config.flush_interval_s
+        interval_ns = round(interval * 1e9)
         monotonic = time.monotonic
         next_flush = monotonic() + interval
         unflushed = False
         quiet_since: float | None = None
         stop_deadline: float | None = None
+
+        def flush(now: float) -> float:
+            self.log.flush()
+            writer.flushed()
+            return now + interval
+
         while True:
             sample = recv()
             if sample is not None:
@@ -219,9 +232,8 @@ class Recorder:
                 quiet_since = None
                 if self.summary.messages % 256 == 0:
                     now = monotonic()
-                    if now >= next_flush:
-                        self.log.flush()
-                        unflushed, next_flush = False, now + interval
+                    if now >= next_flush or writer.unflushed_span_ns() >= interval_ns:
+                        next_flush, unflushed = flush(now), False
                     if stop_deadline is not None and now >= stop_deadline:
                         return  # samples keep coming after the stop: end anyway
                     if stop_deadline is None and self._stop.is_set():
@@ -229,8 +241,7 @@ class Recorder:
                 continue
             now = monotonic()
             if unflushed and now >= next_flush:
-                self.log.flush()
-                unflushed, next_flush = False, now + interval
+                next_flush, unflushed = flush(now), False
             if self._stop.is_set():
                 # Drain everything queued and in flight: stop after 0.2 s without samples
                 # (a backlog is written out, never dropped; at most _STOP_DRAIN_MAX_S).
@@ -298,7 +309,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=1.0,
         metavar="S",
-        help="end the open chunk and flush at least this often (default %(default)s s)",
+        help="end the open chunk and flush at least this often, in wall time and in log time"
+        " (default %(default)s s)",
     )
     parser.add_argument("--quiet", action="store_true", help="no summary line")
 
