@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from uavlink.core.dynamics import velocity
 from uavlink.engines.batch import BatchEngine
 from uavlink.scenario import load_scenario
 
@@ -43,7 +42,7 @@ def fly(tau: float, compensation: str) -> dict:
         centre = e.mean(axis=0)
         shape.append(float(np.linalg.norm(e - centre, axis=1).max()))
         tracking.append(float(np.linalg.norm(centre - p0)))
-        speed = np.linalg.norm(velocity(engine.state), axis=1)
+        speed = engine.state[:, 3]  # V, the norm of the velocity (Eqs. 1–3)
         spread.append(float(np.ptp(speed)))
     finite = np.isfinite(shape).all()
     return {

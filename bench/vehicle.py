@@ -66,7 +66,8 @@ from benchlib import write_result
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.core.airframe import load_airframe
-from uavlink.core.single import attitude_setpoint, level_trim
+from uavlink.core.inversion import attitude_setpoint
+from uavlink.core.model import level_trim
 from uavlink.process.pacing import SteppedClock
 from uavlink.process.ports import free_udp_port
 from uavlink.vehicles.vehicle import DEFAULT_INIT, VehicleConfig, run_vehicle

@@ -11,7 +11,8 @@ import pytest
 
 from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import FormationCommand, Obstacles
-from uavlink.engines.agent_tick import AgentCore, state_from_pv
+from uavlink.core.model import state_from_pv
+from uavlink.engines.agent_tick import AgentCore
 from uavlink.engines.batch import run_batch
 from uavlink.log import read_messages
 from uavlink.scenario import load_scenario
@@ -72,7 +73,7 @@ def test_state_from_pv_inverts_eqs_1_to_3() -> None:
     v, chi, gamma = 150.0, 2.0, 0.1
     vel = [v * np.cos(chi) * np.cos(gamma), v * np.sin(chi) * np.cos(gamma), v * np.sin(gamma)]
     s = state_from_pv([1.0, 2.0, 3.0], vel)
-    np.testing.assert_allclose(s[0], [1.0, 2.0, 3.0, v, chi, gamma])
+    np.testing.assert_allclose(s, [1.0, 2.0, 3.0, v, chi, gamma])
 
 
 def test_missing_neighbour_sample_falls_back_to_an_older_one() -> None:

@@ -1,11 +1,16 @@
-"""The control law (Eqs. 11, 13–16, 21, 23): signs, limits, convergence, batching."""
+"""The control law (Eqs. 11, 13–16, 21, 23): signs, limits, convergence, batching.
+
+Through the numpy oracle (tests/oracles/control.py); the production per-vehicle law is held
+to it at the end of this file (and compiled, in tests/test_kernels.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from uavlink.core.control import Gains, NeighbourSamples, formation_law, limit_norm, obstacle_field
+from oracles.control import NeighbourSamples, formation_law, limit_norm, obstacle_field
+
+from uavlink.core.law import Gains
 from uavlink.core.topology import PAPER_ADJACENCY, links
 
 ZERO3 = np.zeros(3)

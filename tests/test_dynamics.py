@@ -1,4 +1,7 @@
-"""The point-mass model (Eqs. 1–6) against independent computations."""
+"""The point-mass model (Eqs. 1–6) against independent computations.
+
+These check the equations through the numpy oracle (tests/oracles/dynamics.py), which
+tests/test_core_vs_oracles.py holds the production scalar model to."""
 
 from __future__ import annotations
 
@@ -7,9 +10,9 @@ import math
 import numpy as np
 import pytest
 from maths_helpers import random_states
+from oracles.dynamics import G, air_density, derivative, drag, level_trim, limit_inputs, step
 
 from uavlink.core.airframe import airframe_presets, load_airframe
-from uavlink.core.dynamics import G, air_density, derivative, drag, level_trim, limit_inputs, step
 
 AF = load_airframe()
 

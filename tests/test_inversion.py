@@ -1,4 +1,7 @@
-"""Eqs. 8–10 against the forward model, saturation reporting, and the attitude mapping."""
+"""Eqs. 8–10 against the forward model, saturation reporting, and the attitude mapping.
+
+Through the numpy oracles (tests/oracles), which tests/test_core_vs_oracles.py holds the
+production scalar inversion to."""
 
 from __future__ import annotations
 
@@ -10,17 +13,18 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from maths_helpers import random_states
 
-from uavlink.core.airframe import load_airframe
-from uavlink.core.dynamics import CHI, GAMMA, G, V, derivative, drag
-from uavlink.core.frames import euler_from_quaternion, quaternion_from_euler
-from uavlink.core.inversion import (
-    Saturation,
+from oracles.dynamics import CHI, GAMMA, G, V, derivative, drag
+from oracles.frames import euler_from_quaternion, quaternion_from_euler
+from oracles.inversion import (
     acceleration,
     attitude_setpoint,
     bank_and_aoa,
     inputs_from_attitude_setpoint,
     invert,
 )
+
+from uavlink.core.airframe import load_airframe
+from uavlink.core.inversion import Saturation
 
 AF = load_airframe()
 
@@ -113,7 +117,7 @@ def test_quaternion_round_trip_bank_and_aoa(
     chi: float, gamma: float, phi: float, alpha: float
 ) -> None:
     """(χ, γ, φ, α) → body quaternion → (φ, α) relative to the wind axes, exactly."""
-    from uavlink.core.frames import quaternion_multiply, wind_quaternion
+    from oracles.frames import quaternion_multiply, wind_quaternion
 
     q = quaternion_multiply(
         wind_quaternion(np.array([chi]), np.array([gamma]), np.array([phi])),

@@ -1,9 +1,10 @@
-"""The batch engine's compiled tick (uavlink.kernels) against the maths it compiles.
+"""The batch engine's compiled tick (uavlink.engines.compiled) against the maths it compiles.
 
-Three claims: the compiled control law is :func:`formation_law` bit for bit (``uavlink
-verify`` recomputes batch logs' ``u`` with the numpy law); the compiled inversion and RK4
-are the interpreted scalar kernels of :mod:`uavlink.core.single` bit for bit (compilation
-changes no arithmetic); and an engine run flies what the vectorised core flies.
+Three claims: compilation changes no arithmetic, so the compiled control law, inversion and
+RK4 are the interpreted core functions (uavlink.core.law, inversion, model) bit for bit
+(``uavlink verify`` compares a batch log's ``u`` with the agent's, which runs the law
+interpreted); the per-vehicle law agrees with the numpy oracle (tests/oracles/control.py);
+and an engine run flies what a loop over the numpy oracles flies.
 """
 
 from __future__ import annotations
@@ -17,11 +18,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from maths_helpers import random_states
+from oracles import dynamics, inversion
+from oracles.control import NeighbourSamples as OracleSamples
+from oracles.control import formation_law
 
-from uavlink.core import dynamics, inversion, single
+from uavlink.core import inversion as core_inversion
+from uavlink.core import model
 from uavlink.core.airframe import load_airframe
-from uavlink.core.control import Gains, NeighbourSamples, formation_law
 from uavlink.core.delay import choose_samples
+from uavlink.core.law import Gains, LawGains, NeighbourSamples, Reference, vehicle_law
 from uavlink.core.topology import links, named_graph
 from uavlink.engines import compiled as kernels
 from uavlink.engines.batch import BatchEngine
@@ -51,11 +56,25 @@ def _law_inputs(rng: np.random.Generator, n: int, graph: str, n_obstacles: int) 
         "tick": tick,
         "consensus": rng.integers(0, 2, e).astype(np.float64),
         "collision": np.ones(e),
-        "desired": np.linalg.norm(offsets[recv] - offsets[send], axis=1),
         # Spheres around some vehicles, so the field is active for some and not others.
         "centres": p[rng.integers(0, n, n_obstacles)] + rng.normal(0, 150, (n_obstacles, 3)),
         "radii": rng.uniform(10.0, 120.0, n_obstacles),
     }
+
+
+def _reference(x: dict) -> Reference:
+    return Reference(*(tuple(x[k].tolist()) for k in ("p0", "v0", "u0")))
+
+
+def _interpreted_samples(x: dict, dt: float) -> NeighbourSamples:
+    """The links' delayed samples as a formation agent hands them to the law."""
+    st_ = x["sample_tick"]
+    has = (st_ >= 0).astype(np.float64)
+    pv = x["ring"][np.maximum(st_, 0) % len(x["ring"]), x["send"]]  # as DelayBuffer.gather
+    return NeighbourSamples(
+        pv, x["offsets"][x["send"]], x["consensus"] * has, x["collision"] * has,
+        ((x["tick"] - st_) * dt).astype(np.float64),
+    )  # fmt: skip
 
 
 @settings(max_examples=60, deadline=None)
@@ -69,7 +88,7 @@ def _law_inputs(rng: np.random.Generator, n: int, graph: str, n_obstacles: int) 
     compensation=st.sampled_from(["reference", "none"]),
     accel_limit=st.sampled_from([2.0, 25.0, 1e9]),
 )
-def test_compiled_law_is_the_numpy_law_bit_for_bit(
+def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
     seed: int,
     n: int,
     graph: str,
@@ -84,33 +103,55 @@ def test_compiled_law_is_the_numpy_law_bit_for_bit(
         n=n_exp, k_goal=k_goal, delay_compensation=compensation, accel_limit_mps2=accel_limit,
         k1=0.8, sigma_m=400.0, rho0_m=250.0,
     )  # fmt: skip
-    send, recv, st = x["send"], x["recv"], x["sample_tick"]
+    law_gains = LawGains.of(gains)
+    send, recv = x["send"], x["recv"]
     dt = 0.02
-    samples = x["ring"][np.maximum(st, 0) % len(x["ring"]), send]  # as DelayBuffer.gather
-    has = (st >= 0).astype(np.float64)
-    expected = formation_law(
+    first = np.searchsorted(recv, np.arange(n + 1))
+    samples = _interpreted_samples(x, dt)
+    e = len(recv)
+    compiled_links = kernels.LinkInputs(
+        first, send, x["sample_tick"], x["consensus"], x["collision"], x["ring"], x["tick"], dt,
+    )  # fmt: skip
+    gathered = NeighbourSamples(
+        np.zeros((e, 6)), x["offsets"][send], np.zeros(e), np.zeros(e), np.zeros(e)
+    )
+    state = np.column_stack([x["p"], np.zeros((n, 3))])
+    out = np.zeros((n, 4, 3))
+    flags = [
+        kernels.vehicle_law(
+            i, state, x["v"], x["offsets"], np.stack([x["p0"], x["v0"], x["u0"]]), compiled_links, gathered, law_gains,
+            x["centres"], x["radii"], out[i],
+        )
+        for i in range(n)
+    ]  # fmt: skip
+    interpreted = [
+        vehicle_law(
+            tuple(x["p"][i].tolist()), tuple(x["v"][i].tolist()), tuple(x["offsets"][i].tolist()),
+            _reference(x), samples, int(first[i]), int(first[i + 1]), law_gains, x["centres"],
+            x["radii"],
+        )
+        for i in range(n)
+    ]  # fmt: skip
+    for part, name in enumerate(("u", "u_G", "u_O", "u_R")):
+        expected = np.array([[float(c) for c in getattr(r, name)] for r in interpreted])
+        # tobytes: the sign of a zero counts too (it reaches the log's JSON).
+        assert out[:, part].tobytes() == expected.tobytes(), name
+    assert flags == [r.limited for r in interpreted]
+    # ... and the numpy oracle, within rounding.
+    oracle = formation_law(
         x["p"], x["v"], x["offsets"], x["p0"], x["v0"], x["u0"],
-        NeighbourSamples(
-            recv, samples[:, :3], samples[:, 3:], x["offsets"][send], x["consensus"] * has,
-            x["collision"] * has, (x["tick"] - st) * dt, x["desired"],
+        OracleSamples(
+            recv, samples.pv[:, :3], samples.pv[:, 3:], samples.offsets, samples.consensus,
+            samples.collision, samples.age_s,
         ),
         gains, x["centres"], x["radii"],
     )  # fmt: skip
-    inputs = kernels.LawInputs(
-        x["offsets"], x["p0"], x["v0"], x["u0"], np.searchsorted(recv, np.arange(n + 1)), send,
-        st, x["offsets"][send], x["consensus"], x["collision"], x["desired"], x["ring"],
-        x["tick"], dt, x["centres"], x["radii"],
-    )  # fmt: skip
-    out = np.zeros((n, 4, 3))
-    law = kernels.LawConstants.of(gains)
-    flags = [kernels.vehicle_law(i, x["p"], x["v"], inputs, law, out[i]) for i in range(n)]
     for part, name in enumerate(("u", "u_G", "u_O", "u_R")):
-        # tobytes: the sign of a zero counts too (it reaches the log's JSON).
-        assert out[:, part].tobytes() == np.asarray(getattr(expected, name)).tobytes(), name
-    assert flags == expected.limited.tolist()
+        np.testing.assert_allclose(out[:, part], getattr(oracle, name), rtol=1e-9, atol=1e-9)
+    assert flags == oracle.limited.tolist()
 
 
-def test_compiled_inversion_and_rk4_are_the_interpreted_scalar_kernels() -> None:
+def test_compiled_inversion_and_rk4_are_the_interpreted_core() -> None:
     """All vehicles in one parallel call (rows written by different threads)."""
     rng = np.random.default_rng(11)
     n = 400
@@ -121,43 +162,44 @@ def test_compiled_inversion_and_rk4_are_the_interpreted_scalar_kernels() -> None
     # Navigation only (α = 1, γ = 0, p_0 = 0, no links): u_i = −(p_i − d_i), so offsets
     # d_i = p_i + a_i command about a_i, up to 60 m/s², saturating some limits.
     offsets = state[:, :3] + rng.normal(0.0, 20.0, (n, 3))
-    law = kernels.LawConstants.of(Gains(alpha=1.0, gamma=0.0, k1=0.0, accel_limit_mps2=1e9))
+    gains = LawGains.of(Gains(alpha=1.0, gamma=0.0, k1=0.0, accel_limit_mps2=1e9))
     no_ticks, empty3, empty = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0)
-    inputs = kernels.LawInputs(
-        offsets, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(n + 1, dtype=np.int64),
-        no_ticks, no_ticks, empty3, empty, empty, empty, np.zeros((1, n, 6)), 0, 0.02, empty3,
-        empty,
+    no_links = kernels.LinkInputs(
+        np.zeros(n + 1, dtype=np.int64), no_ticks, no_ticks, empty, empty, np.zeros((1, n, 6)),
+        0, 0.02,
     )  # fmt: skip
+    no_samples = NeighbourSamples(np.zeros((0, 6)), empty3, empty, empty, empty)
     out = kernels.TickOutputs(
         law=np.zeros((n, 4, 3)), inputs=np.zeros((n, 3)), achieved=np.zeros((n, 3)),
         flags=np.zeros(n, dtype=np.int64), state=np.zeros((n, 6)), vel=np.zeros((n, 3)),
         trig=np.zeros((n, 4)),
     )  # fmt: skip
     kernels.control_tick(
-        state, vel, trig, inputs, law, kernels.airframe_constants(airframe), 2, out
-    )
+        state, vel, trig, offsets, np.zeros((3, 3)), no_links, no_samples, gains, empty3, empty,
+        kernels.airframe_constants(airframe), 2, out,
+    )  # fmt: skip
     saturated = 0
     for i in range(n):
         own = state[i].tolist()
-        assert vel[i].tolist() == list(single.velocity(own))
-        assert trig[i].tolist() == list(single.axes_trig(own))
+        assert vel[i].tolist() == list(model.velocity(own))
+        assert trig[i].tolist() == list(model.axes_trig(own))
         u = out.law[i, 0].tolist()
         np.testing.assert_allclose(u, offsets[i] - state[i, :3], rtol=1e-9, atol=1e-9)
-        inv = single.invert(u, own, airframe)
+        inv = core_inversion.invert(u, own, airframe)
         assert out.inputs[i].tolist() == list(inv.inputs)
         assert out.achieved[i].tolist() == list(inv.achieved)
         assert int(out.flags[i]) == inv.saturation
         saturated += inv.saturation != 0
-        stepped = single.step(own, inv.inputs, 0.02, airframe, 2)
+        stepped = model.step(own, inv.inputs, 0.02, airframe, 2)
         assert out.state[i].tolist() == list(stepped)
-        assert out.vel[i].tolist() == list(single.velocity(stepped))
-        assert out.trig[i].tolist() == list(single.axes_trig(stepped))
+        assert out.vel[i].tolist() == list(model.velocity(stepped))
+        assert out.trig[i].tolist() == list(model.axes_trig(stepped))
     assert 0 < saturated < n  # both branches of the limits were exercised
 
 
-def test_engine_flies_what_the_vectorised_core_flies() -> None:
+def test_engine_flies_what_the_oracles_fly() -> None:
     """Ten seconds of paper-fig6 (obstacles, delay): the engine against a loop over the
-    vectorised core (formation_law, inversion.invert, dynamics.step) fed the same way."""
+    numpy oracles (formation_law, inversion.invert, dynamics.step) fed the same way."""
     scenario = load_scenario("paper-fig6")
     engine = BatchEngine(scenario)
     ref = BatchEngine(scenario)  # its buffers, delays and formation bookkeeping only
@@ -174,17 +216,16 @@ def test_engine_flies_what_the_vectorised_core_flies() -> None:
         p0, v0 = sc.reference(t)
         out = formation_law(
             state[:, :3], vel, ref.offsets, p0, v0, ref.u0,
-            NeighbourSamples(
+            OracleSamples(
                 ref.receiver, samples[:, :3], samples[:, 3:], ref.offsets[ref.sender],
                 ref.consensus_w * has, ref.collision_w * has, (k - choice.sample_tick) * ref.dt,
-                ref.desired_m,
             ),
             sc.gains, ref.obstacle_c, ref.obstacle_r,
         )  # fmt: skip
         inv = inversion.invert(out.u, state, sc.airframe)
         state = dynamics.step(state, inv.inputs, ref.dt, sc.airframe, sc.physics_substeps)
     engine.advance(500)
-    # The scalar and vectorised maths agree to ~1e-9 relative per step (test_single).
+    # The scalar core and the oracles agree to ~1e-9 relative per step (test_core_vs_oracles).
     np.testing.assert_allclose(engine.state[:, :3], state[:, :3], rtol=0, atol=1e-5)
     np.testing.assert_allclose(engine.state[:, 3:], state[:, 3:], rtol=1e-9, atol=1e-9)
 

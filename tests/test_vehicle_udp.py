@@ -27,8 +27,8 @@ from vehicle_helpers import (
 )
 
 from uavlink.core.airframe import load_airframe
-from uavlink.core.dynamics import G
-from uavlink.core.inversion import bank_and_aoa, lift_from_aoa
+from oracles.dynamics import G
+from oracles.inversion import bank_and_aoa, lift_from_aoa
 from uavlink.process.ports import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)

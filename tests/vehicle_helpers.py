@@ -21,8 +21,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.core.airframe import load_airframe
-from uavlink.core.dynamics import G, drag
-from uavlink.core.inversion import attitude_setpoint
+from oracles.dynamics import G, drag
+from oracles.inversion import attitude_setpoint
 from uavlink.mavlink.endpoint import MAX_DATAGRAM_BYTES, EndpointConfig, VehicleEndpoint
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode

@@ -1,25 +1,25 @@
-"""Formation control law: Eqs. 11, 13–16, 21 and 23, vectorised over vehicles and links.
+"""Oracle: the formation control law (Eqs. 11, 13–16, 21, 23) in numpy over vehicles and links.
 
 One call evaluates every vehicle's commanded acceleration for one control tick, given its
-own state and the (delayed) neighbour samples it holds. The batch engine calls it for all
-N vehicles at once; a formation agent calls it with N = 1 and its own incoming links.
-Interpretations of the paper are in docs/paper-notes.md and referenced by section there.
+own state and the (delayed) neighbour samples it holds, one row per directed link. The
+production form is scalar, one vehicle over its links (:func:`uavlink.core.law.vehicle_law`);
+tests compare the two. Interpretations of the paper: docs/paper-notes.md.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.inversion import Saturation
+from uavlink.core.law import MIN_DISTANCE_M as _MIN_DISTANCE_M
+from uavlink.core.law import Gains
 
 __all__ = [
     "ControlOutput",
     "Gains",
-    "formation_frame",
     "formation_law",
     "limit_norm",
     "obstacle_field",
@@ -28,44 +28,6 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-_MIN_DISTANCE_M = 1e-3  # guards 1/ρ terms; a real vehicle never gets this close
-
-
-@dataclass(frozen=True, slots=True)
-class Gains:
-    """Gains of the control law. Names follow the paper.
-
-    ``alpha``, ``gamma``: Eq. 23 (α, γ > 0). ``k1``, ``sigma_m``: Eq. 21 (k₁ > 0; σ the
-    interaction distance). ``k_goal``: Eq. 13 (k; 0 switches u^G off, Eq. 23's navigation
-    term already pulls toward the slot). ``eta``, ``rho0_m``, ``n``: Eq. 14 (η, ρ₀, n).
-    ``accel_limit_mps2``: the formation-keeping part (``u^G`` and Eq. 23 without Eq. 21) is
-    scaled to at most this norm before the collision (Eq. 21) and obstacle (Eq. 14) terms
-    are added, so avoidance keeps priority (paper-notes "Limits").
-    ``collision_scope``: which pairs Eq. 21 sums over: ``"neighbours"`` (N_i, the paper)
-    or ``"all"`` (every other vehicle, as if sensed on board).
-    ``goal_lookahead_s``: the target ``p_g`` of Eqs. 13–14 is the vehicle's slot this far
-    ahead on the reference, ``p_0(t + T_g) + d_i`` (paper-notes "Obstacle target").
-    ``delay_compensation``: ``"reference"`` moves a neighbour sample of age ``a`` forward by
-    ``v_0 a`` (what the shared reference moved meanwhile) before Eqs. 21 and 23 use it;
-    ``"none"`` uses it as is, the literal Eq. 23, which leaves a steady lag of order
-    ``v_0 τ`` behind ``p_0`` and a shape error where degrees differ (paper-notes "Delay").
-    """
-
-    alpha: float = 1.0
-    gamma: float = 1.0
-    k1: float = 0.5
-    sigma_m: float = 250.0
-    k_goal: float = 0.0
-    eta: float = 2.0e5
-    rho0_m: float = 300.0
-    n: float = 0.5
-    accel_limit_mps2: float = 25.0
-    obstacles_enabled: bool = True
-    collision_scope: str = "neighbours"
-    delay_compensation: str = "reference"
-    goal_lookahead_s: float = 10.0
-
 
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
@@ -81,16 +43,6 @@ class ControlOutput:
     u_O: FloatArray
     u_R: FloatArray
     limited: IntArray
-
-
-def formation_frame(v0: FloatArray) -> FloatArray:
-    """Rotation ``(3, 3)`` from the formation frame (forward, right, up) to the model frame.
-
-    Forward is the horizontal direction of ``v0`` (north if ``v0`` is vertical or zero).
-    """
-    heading = np.arctan2(v0[1], v0[0]) if np.hypot(v0[0], v0[1]) > 1e-9 else 0.0
-    c, s = np.cos(heading), np.sin(heading)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def limit_norm(vec: FloatArray, limit: float) -> tuple[FloatArray, NDArray[np.bool_]]:
@@ -125,10 +77,8 @@ def obstacle_field(
     e_g = to_goal / np.maximum(rho_g, _MIN_DISTANCE_M)[:, None]
     active = rho <= gains.rho0_m
     inv = np.where(active, 1.0 / rho - 1.0 / gains.rho0_m, 0.0)  # (N, M)
-    rg_n = _power(rho_g, gains.n)[:, None]
-    rg_n1 = _power(np.where(rho_g > _MIN_DISTANCE_M, rho_g, _MIN_DISTANCE_M), gains.n - 1.0)[
-        :, None
-    ]
+    rg_n = (rho_g**gains.n)[:, None]
+    rg_n1 = (np.maximum(rho_g, _MIN_DISTANCE_M) ** (gains.n - 1.0))[:, None]
     rep1 = (gains.eta * inv * rg_n / rho**2)[..., None] * e
     rep2 = (0.5 * gains.n * gains.eta * inv**2 * rg_n1)[..., None] * e_g[:, None, :]
     return np.asarray((rep1 + rep2).sum(axis=1))
@@ -216,19 +166,9 @@ def formation_law(
     return ControlOutput(u=nav + collision + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
 
 
-def _power(x: FloatArray, exponent: float) -> FloatArray:
-    """``x ** exponent`` by the C library's ``pow``, value by value: numpy's own (SIMD) power
-    and its ``sqrt``/``square`` shortcuts differ in the last bits from what the compiled law
-    of uavlink.kernels computes. Two values per vehicle, so the loop costs little."""
-    return np.fromiter((math.pow(value, exponent) for value in x.tolist()), np.float64, len(x))
-
-
 def row_norm(vec: FloatArray) -> FloatArray:
-    """Euclidean norm of each row of ``vec`` ``(N, 3)``, as the law computes distances."""
-    # Written out (not einsum, whose summation order is its own) so that the compiled
-    # per-vehicle law of uavlink.kernels can reproduce it bit for bit.
-    x, y, z = vec[:, 0], vec[:, 1], vec[:, 2]
-    return np.sqrt(x * x + y * y + z * z)
+    """Euclidean norm of each row of ``vec`` ``(N, 3)``."""
+    return np.asarray(np.linalg.norm(vec, axis=1))
 
 
 def _sum_per_receiver(values: FloatArray, receiver: IntArray, n: int) -> FloatArray:

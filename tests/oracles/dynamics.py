@@ -1,9 +1,10 @@
-"""Point-mass flight model of the paper (Eqs. 1–6): atmosphere, drag, input limits, RK4.
+"""Oracle: the point-mass model (Eqs. 1–6) in numpy over ``(N, 6)`` states (atmosphere, drag, limits, RK4).
 
 State arrays have shape ``(N, 6)`` with columns ``[x, y, z, V, χ, γ]`` (metres, m/s,
 radians; x north, y east, z up — docs/reference/conventions.md). Input arrays have shape
 ``(N, 3)`` with columns ``[φ, L, T]`` (rad, N, N). Everything is vectorised over the
 leading vehicle axis and pure: functions take state and parameters and return new arrays.
+The production form is scalar, :mod:`uavlink.core.model`; tests compare the two.
 """
 
 from __future__ import annotations
@@ -153,7 +154,7 @@ def step(
     Eqs. 1–3, docs/paper-notes.md), where the wind axes come from ``v`` itself with square roots
     instead of trigonometric functions — the latter dominated the cost. Bank is measured
     about ``e_V`` from the vertical plane, as in Eqs. 5–6; a test checks this right-hand
-    side against :func:`derivative`. ``(6, N)`` rows keep the arrays contiguous.
+    side against :func:`derivative`.
     """
     if substeps < 1:
         raise ValueError("substeps must be >= 1")

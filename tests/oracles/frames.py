@@ -1,10 +1,11 @@
-"""Frames and rotations: wind axes, NED/ENU, Euler angles and quaternions.
+"""Oracle: frames and rotations in numpy over ``(N, …)`` arrays (wind axes, NED/ENU, Euler, quaternions).
 
 The frames and their conventions: docs/reference/conventions.md.
 
 Quaternions are ``(w, x, y, z)`` arrays of shape ``(N, 4)`` (MAVLink's order) rotating
 body vectors into the local NED frame. The model frame is x north, y east, z up; NED is
-``(x, y, −z)``; ENU is ``(y, x, z)``. Angles are radians.
+``(x, y, −z)``; ENU is ``(y, x, z)``. Angles are radians. The production form is scalar,
+:mod:`uavlink.core.frames`; tests compare the two.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Inversion of the point-mass model (Eqs. 8–10) and the attitude setpoint mapping.
+"""Oracle: the inversion (Eqs. 8–10) and the attitude setpoint mapping in numpy over N vehicles.
 
 The agent turns a commanded acceleration ``u`` (Eq. 7, ``p̈ = u``) into the inputs
 ``[φ, L, T]`` of Eqs. 1–6, and those into a MAVLink ``SET_ATTITUDE_TARGET`` (body
@@ -8,19 +8,20 @@ quaternion + normalised thrust); the vehicle runs the mapping backwards (docs/ve
 Eqs. 8–10 are evaluated in the atan2/hypot form (docs/paper-notes.md): with ``a = u + g ẑ``,
 ``T = m a·e_V + D``, ``φ = atan2(a·e_χ, a·e_γ)``, ``L = m hypot(a·e_χ, a·e_γ)``. The
 paper's arctan/cos form divides by ``cos φ`` and loses the sign of the lift; this form
-is the same where both are defined (docs/paper-notes.md, "Eqs. 8–10").
+is the same where both are defined (docs/paper-notes.md, "Eqs. 8–10"). The production form
+is scalar, :mod:`uavlink.core.inversion`; tests compare the two.
 """
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.airframe import Airframe
-from uavlink.core.dynamics import (
+from uavlink.core.inversion import ENVELOPE_TIME_CONSTANT_S, Saturation
+from oracles.dynamics import (
     CHI,
     GAMMA,
     LIFT,
@@ -33,7 +34,7 @@ from uavlink.core.dynamics import (
     dynamic_pressure,
     lift_max,
 )
-from uavlink.core.frames import (
+from oracles.frames import (
     matrix_from_quaternion,
     quaternion_multiply,
     wind_axes,
@@ -54,31 +55,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-# Speed and flight-path envelopes are enforced softly: the commanded rate toward a bound
-# is limited so that the state reaches it with this time constant instead of crossing it.
-ENVELOPE_TIME_CONSTANT_S = 1.0
-
-
-class Saturation(enum.IntFlag):
-    """Which limit bound in :func:`invert` (bit flags, also logged on ``control``)."""
-
-    NONE = 0
-    THRUST_MAX = 1
-    THRUST_MIN = 2
-    LIFT_CL_MAX = 4
-    LOAD_FACTOR = 8
-    BANK = 16
-    SPEED_MAX = 32
-    SPEED_MIN = 64
-    FLIGHT_PATH = 128
-    ACCEL_NORM = 256  # the navigation acceleration was scaled down (control.limit_norm)
-
-    @staticmethod
-    def names(mask: int) -> list[str]:
-        """Flag names set in ``mask``, lowest bit first (``[]`` for none)."""
-        return [flag.name.lower() for flag in Saturation if flag and mask & flag and flag.name]
-
 
 @dataclass(frozen=True, slots=True)
 class Inversion:
@@ -109,10 +85,6 @@ def acceleration(state: FloatArray, inputs: FloatArray, airframe: Airframe) -> F
     return accel
 
 
-def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
-
-
 def invert(u: FloatArray, state: FloatArray, airframe: Airframe) -> Inversion:
     """Eqs. 8–10: inputs ``[φ, L, T]`` that realise the acceleration ``u`` ``(N, 3)``.
 
@@ -127,11 +99,9 @@ def invert(u: FloatArray, state: FloatArray, airframe: Airframe) -> Inversion:
     e_v, e_chi, e_gamma = wind_axes(state[:, CHI], gamma)
     a = u.copy()
     a[:, 2] += G  # a = u + g ẑ
-    # Dot products written out in the scalar kernels' order (uavlink.single.invert): einsum
-    # sums in its own order, which can flip the sign of a zero a_χ and so of φ = ±π.
-    a_v = _dot(a, e_v)
-    a_chi = _dot(a, e_chi)
-    a_gamma = _dot(a, e_gamma)
+    a_v = np.einsum("ni,ni->n", a, e_v)
+    a_chi = np.einsum("ni,ni->n", a, e_chi)
+    a_gamma = np.einsum("ni,ni->n", a, e_gamma)
     flags = np.zeros(len(u), dtype=np.int64)
     tau = ENVELOPE_TIME_CONSTANT_S
 

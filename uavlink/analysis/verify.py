@@ -41,7 +41,7 @@ import numpy as np
 from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import FormationCommand, Obstacles, encode
 from uavlink.core.airframe import Airframe
-from uavlink.core.dynamics import G
+from uavlink.core.model import G
 from uavlink.engines.agent_tick import AgentCore
 from uavlink.log import LogError, read_messages, read_run_metadata, scan_log
 from uavlink.scenario import Scenario, parse_scenario

@@ -26,6 +26,7 @@ __all__ = [
     "SampleChoice",
     "choose_samples",
     "hash_uniform",
+    "history_ticks",
     "link_keys",
 ]
 
@@ -93,6 +94,14 @@ class DelayProfile:
         if self.kind == "random-walk":
             return self.max_s
         return max((tau for _, tau in self.trace), default=self.tau_s)
+
+
+def history_ticks(profile: DelayProfile, period_s: float) -> int:
+    """How many ticks of samples a receiver keeps: enough for the largest delay, plus 64
+    older ones when samples can be lost (the selection skips lost samples toward older
+    ones; 64 bounds that search), else one."""
+    lookback = int(np.ceil(max(profile.max_delay_s(), period_s) / period_s)) + 1
+    return lookback + (64 if profile.loss > 0 else 1)
 
 
 @dataclass

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
     "GRAPH_NAMES",
     "TopologyError",
+    "LawLinks",
     "is_connected",
+    "law_links",
     "links",
     "named_graph",
     "validate_adjacency",
@@ -91,6 +95,43 @@ def links(adjacency: IntArray) -> tuple[IntArray, IntArray]:
     """Directed links ``(receiver, sender)`` index arrays, one per ``a_ij = 1``, row-major."""
     receiver, sender = np.nonzero(np.asarray(adjacency))
     return receiver.astype(np.int64), sender.astype(np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class LawLinks:
+    """The directed links the control law sums over, sorted by receiver (row-major).
+
+    ``receiver``, ``sender`` ``(E,)`` are vehicle indices. ``consensus`` ``(E,)`` is the
+    link's ``a_ij`` in Eq. 23, ``collision`` its weight in Eq. 21: with
+    ``collision_scope = "neighbours"`` the links are the graph's (both weights 1); with
+    ``"all"`` every other vehicle is a link for Eq. 21 (weight 1) and only the graph's
+    count for Eq. 23.
+    """
+
+    receiver: IntArray
+    sender: IntArray
+    consensus: NDArray[np.float64]
+    collision: NDArray[np.float64]
+
+    def of_receiver(self, index: int) -> LawLinks:
+        """The links of one receiver (what a formation agent needs)."""
+        mine = self.receiver == index
+        return LawLinks(
+            self.receiver[mine], self.sender[mine], self.consensus[mine], self.collision[mine]
+        )
+
+
+def law_links(adjacency: IntArray, collision_scope: str) -> LawLinks:
+    """:class:`LawLinks` of a graph for the gains' ``collision_scope``."""
+    adjacency = np.asarray(adjacency)
+    if collision_scope == "all":
+        n = len(adjacency)
+        receiver, sender = links(np.ones((n, n), dtype=np.int64) - np.eye(n, dtype=np.int64))
+        consensus = adjacency[receiver, sender].astype(np.float64)
+    else:
+        receiver, sender = links(adjacency)
+        consensus = np.ones(len(receiver))
+    return LawLinks(receiver, sender, consensus, np.ones(len(receiver)))
 
 
 def named_graph(

@@ -2,9 +2,12 @@
 
 A formation agent (``uavlink agent``) feeds this core with its own vehicle's state (from
 MAVLink telemetry), its neighbours' state samples (from Zenoh) and the ground station's
-formation commands and obstacles; the core applies the delay rule of :mod:`uavlink.core.delay`
-(same seeded draws as the batch engine), the control law of :mod:`uavlink.core.control` and
-the inversion of :mod:`uavlink.core.inversion`, and returns the setpoint and what to log.
+formation commands and obstacles; the core applies the delay rule of
+:mod:`uavlink.core.delay` (same seeded draws as the batch engine), the control law of
+:mod:`uavlink.core.law` and the inversion of :mod:`uavlink.core.inversion` (the functions
+the batch engine compiles, run here interpreted), and returns the setpoint and what to
+log. :func:`control_payload` and :func:`link_payload` build the ``control`` and ``link``
+payloads of docs/logs.md for both engines.
 """
 
 from __future__ import annotations
@@ -16,11 +19,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.bus.messages import Control, FormationCommand, Link, LinkSample, Obstacles, State
-from uavlink.core import single
 from uavlink.core.airframe import Airframe
-from uavlink.core.control import ControlOutput, NeighbourSamples, formation_law
-from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, link_keys
-from uavlink.core.inversion import Saturation
+from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, history_ticks, link_keys
+from uavlink.core.inversion import Inversion, Saturation, attitude_setpoint, invert
+from uavlink.core.law import LawGains, LawOutput, NeighbourSamples, Reference, vehicle_law
+from uavlink.core.model import state_from_pv
+from uavlink.core.topology import law_links
 from uavlink.scenario import Scenario
 
 __all__ = [
@@ -32,7 +36,8 @@ __all__ = [
     "check_command",
     "check_obstacles",
     "check_state",
-    "state_from_pv",
+    "control_payload",
+    "link_payload",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -115,22 +120,52 @@ def check_obstacles(obstacles: Obstacles) -> str | None:
     return None
 
 
-def state_from_pv(p: list[float], v: list[float]) -> FloatArray:
-    """``(1, 6)`` model state ``[x, y, z, V, χ, γ]`` from position and velocity (Eqs. 1–3)."""
-    vx, vy, vz = v
-    horizontal = math.hypot(vx, vy)
-    return np.array(
-        [
-            [
-                p[0],
-                p[1],
-                p[2],
-                math.hypot(horizontal, vz),
-                math.atan2(vy, vx),
-                math.atan2(vz, horizontal),
-            ]
-        ]
-    )
+def control_payload(
+    sysid: int,
+    tick: int,
+    t: float,
+    formation_id: int,
+    law: tuple[list[float], list[float], list[float], list[float]],
+    inputs: list[float],
+    achieved: list[float],
+    saturation: int,
+) -> Control:
+    """A ``control`` payload: the law's ``u, u_G, u_O, u_R``, the inputs ``(φ, L, T)``, the
+    achieved acceleration and the :class:`Saturation` mask (with its flag names)."""
+    u, u_g, u_o, u_r = law
+    return Control(
+        sysid=sysid, seq=tick, t=t, formation_id=formation_id, u=u, u_G=u_g, u_O=u_o, u_R=u_r,
+        u_achieved=achieved, phi=inputs[0], L=inputs[1], T=inputs[2], saturation=saturation,
+        saturated=Saturation.names(saturation),
+    )  # fmt: skip
+
+
+def link_payload(
+    sysid: int,
+    tick: int,
+    t: float,
+    period_ms: int,
+    senders: list[int],
+    sample_ticks: list[int],
+    taus: list[float],
+    losts: list[int],
+) -> Link:
+    """A ``link`` payload: per logged link the sender's id, the tick of the sample used
+    (−1: none), τ and how many newer samples were lost (docs/logs.md)."""
+    entries = []
+    for sender, s, tau, lost in zip(senders, sample_ticks, taus, losts, strict=True):
+        sample_t = s * period_ms / 1000.0 if s >= 0 else None
+        entries.append(
+            LinkSample(
+                id=sender,
+                sample_t=sample_t,
+                delay_s=None if sample_t is None else (tick - s) * period_ms / 1000.0,
+                tau_s=float(tau),
+                lost=int(lost),
+                dropped=lost > 0,
+            )
+        )
+    return Link(sysid=sysid, seq=tick, t=t, neighbours=entries)
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,8 +174,8 @@ class AgentStep:
 
     q: tuple[float, float, float, float]
     thrust: float
-    inversion: single.Inversion
-    output: ControlOutput
+    inversion: Inversion
+    output: LawOutput
     control: Control
     link: Link
     formation_id: int
@@ -161,21 +196,16 @@ class AgentCore:
         self.airframe = airframe
         self.dt = scenario.period_ms / 1000.0
         ids = scenario.vehicle_ids
-        me = ids.index(sysid)
-        row = scenario.adjacency[me]
-        if scenario.gains.collision_scope == "all":
-            senders = [j for j in range(len(ids)) if j != me]
-        else:
-            senders = [int(j) for j in np.flatnonzero(row)]
-        self.senders = [ids[j] for j in senders]
-        self.consensus_w = np.array([float(row[j]) for j in senders])
-        self.collision_w = np.ones(len(senders))
-        self.keys = link_keys(np.full(len(senders), sysid), np.array(self.senders, dtype=np.int64))
+        mine = law_links(scenario.adjacency, scenario.gains.collision_scope).of_receiver(
+            ids.index(sysid)
+        )
+        self.senders = [ids[j] for j in mine.sender.tolist()]
+        self.consensus_w = mine.consensus
+        self.collision_w = mine.collision
+        self.keys = link_keys(np.full(len(self.senders), sysid), np.array(self.senders, dtype=np.int64))
         self.delays = LinkDelays(scenario.delay, self.keys, scenario.seed, self.dt)
-        lookback = int(np.ceil(max(scenario.delay.max_delay_s(), self.dt) / self.dt)) + 1
-        self.history_ticks = lookback + (
-            64 if scenario.delay.loss > 0 else 1
-        )  # as the batch engine
+        self.history_ticks = history_ticks(scenario.delay, self.dt)  # as the batch engine
+        self._gains = LawGains.of(scenario.gains)
         self._samples: dict[int, dict[int, tuple[list[float], list[float]]]] = {
             j: {} for j in self.senders
         }
@@ -267,8 +297,7 @@ class AgentCore:
             return None
         used = choice.sample_tick.copy()
         n_links = len(self.senders)
-        pos = np.zeros((n_links, 3))
-        vel = np.zeros((n_links, 3))
+        pv = np.zeros((n_links, 6))
         for e, sender in enumerate(self.senders):
             s = int(used[e])
             store = self._samples[sender]
@@ -277,57 +306,38 @@ class AgentCore:
                 s = max(older) if older else -1
                 used[e] = s
             if s >= 0:
-                pos[e], vel[e] = store[s]
+                pv[e, :3], pv[e, 3:] = store[s]
         has = (used >= 0).astype(np.float64)
-        offsets = {int(k): np.asarray(val, dtype=np.float64) for k, val in command.offsets.items()}
-        neighbours = NeighbourSamples(
-            receiver=np.zeros(n_links, dtype=np.int64),
-            p=pos,
-            v=vel,
-            offsets=np.array([offsets[j] for j in self.senders]).reshape(-1, 3),
+        offsets = command.offsets
+        links = NeighbourSamples(
+            pv=pv,
+            offsets=np.array([offsets[str(j)] for j in self.senders], dtype=np.float64).reshape(-1, 3),
             consensus=self.consensus_w * has,
             collision=self.collision_w * has,
             age_s=((tick - used) * self.dt).astype(np.float64),
         )
         v0 = np.asarray(command.v0, dtype=np.float64)
         p0 = np.asarray(command.p0, dtype=np.float64) + v0 * (t - command.t_start)
+        reference = Reference(tuple(p0.tolist()), tuple(v0.tolist()), tuple(self.u0.tolist()))
         state = state_from_pv(p, v)
-        own_p = state[:, :3]
-        own_v = np.array([v], dtype=np.float64)
-        out = formation_law(
-            own_p, own_v, offsets[self.sysid][None, :], p0, v0, self.u0, neighbours, self.scenario.gains,
-            self.obstacle_c, self.obstacle_r,
+        own_offset = [float(x) for x in offsets[str(self.sysid)]]
+        out = vehicle_law(
+            state[:3], v, own_offset, reference, links, 0, n_links, self._gains, self.obstacle_c,
+            self.obstacle_r,
         )  # fmt: skip
-        # One vehicle: the scalar kernels of uavlink.single (same maths, ~30x cheaper at N = 1).
-        own_state = [float(x) for x in state[0]]
-        inv = single.invert([float(x) for x in out.u[0]], own_state, self.airframe)
-        q, thrust = single.attitude_setpoint(own_state, inv.inputs, self.airframe)
-        mask = int(inv.saturation | out.limited[0])
-        phi, lift, thr = (float(x) for x in inv.inputs)
-        control = Control(
-            sysid=self.sysid, seq=tick, t=t, formation_id=command.id, u=out.u[0].tolist(), u_G=out.u_G[0].tolist(),
-            u_O=out.u_O[0].tolist(), u_R=out.u_R[0].tolist(), u_achieved=list(inv.achieved), phi=phi, L=lift,
-            T=thr, saturation=mask, saturated=Saturation.names(mask),
+        law = tuple([float(x) for x in part] for part in out[:4])
+        inv = invert(law[0], state, self.airframe)
+        q, thrust = attitude_setpoint(state, inv.inputs, self.airframe)
+        control = control_payload(
+            self.sysid, tick, t, command.id, law, list(inv.inputs), list(inv.achieved),  # type: ignore[arg-type]
+            int(inv.saturation | out.limited),
         )  # fmt: skip
-        entries = []
-        period_ms = self.scenario.period_ms
-        for e, sender in enumerate(self.senders):
-            if self.consensus_w[e] <= 0:
-                continue
-            s = int(used[e])
-            sample_t = s * period_ms / 1000.0 if s >= 0 else None
-            lost = int(choice.lost[e])
-            entries.append(
-                LinkSample(
-                    id=sender,
-                    sample_t=sample_t,
-                    delay_s=None if sample_t is None else (tick - s) * period_ms / 1000.0,
-                    tau_s=float(tau[e]),
-                    lost=lost,
-                    dropped=lost > 0,
-                )
-            )
-        link = Link(sysid=self.sysid, seq=tick, t=t, neighbours=entries)
+        logged = [e for e in range(n_links) if self.consensus_w[e] > 0]
+        link = link_payload(
+            self.sysid, tick, t, self.scenario.period_ms, [self.senders[e] for e in logged],
+            [int(used[e]) for e in logged], [float(tau[e]) for e in logged],
+            [int(choice.lost[e]) for e in logged],
+        )  # fmt: skip
         return AgentStep(
             q=q,
             thrust=thrust,

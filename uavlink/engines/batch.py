@@ -1,10 +1,12 @@
-"""The batch engine: a whole scenario in one process, vectorised over vehicles and links.
+"""The batch engine: a whole scenario in one process, all vehicles and links at once.
 
 Per control tick ``k`` (``t_k = k Δt``): every vehicle publishes its state sample; each
-receiver picks its delayed neighbour samples (:mod:`uavlink.core.delay`); the control law
-(:mod:`uavlink.core.control`) gives ``u``; Eqs. 8–10 (:mod:`uavlink.core.inversion`) give the held
-inputs; RK4 (:mod:`uavlink.core.dynamics`) advances to ``t_{k+1}``. With a :class:`LogWriter`
-it writes the topics of docs/logs.md that this engine can produce.
+receiver picks its delayed neighbour samples (:mod:`uavlink.core.delay`, over all links at
+once); then one compiled loop over vehicles (:mod:`uavlink.engines.compiled`) runs the
+control law (:mod:`uavlink.core.law`) for ``u``, Eqs. 8–10 (:mod:`uavlink.core.inversion`)
+for the held inputs and RK4 (:mod:`uavlink.core.model`) to ``t_{k+1}``: the per-vehicle
+functions the formation agent and the SITL vehicle run interpreted. With a
+:class:`LogWriter` it writes the topics of docs/logs.md that this engine can produce.
 """
 
 from __future__ import annotations
@@ -17,19 +19,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.bus.keys import key, vehicle_key
-from uavlink.bus.messages import (
-    Control,
-    FormationCommand,
-    Link,
-    LinkSample,
-    Obstacles,
-    Sphere,
-    State,
-)
-from uavlink.core.control import row_norm
-from uavlink.core.delay import DelayBuffer, LinkDelays, choose_samples, link_keys
-from uavlink.core.inversion import Saturation
-from uavlink.core.topology import links
+from uavlink.bus.messages import FormationCommand, Obstacles, Sphere, State
+from uavlink.core.delay import DelayBuffer, LinkDelays, choose_samples, history_ticks, link_keys
+from uavlink.core.law import LawGains, NeighbourSamples
+from uavlink.core.topology import law_links
+from uavlink.engines.agent_tick import control_payload, link_payload
 from uavlink.log import LogWriter, run_metadata
 from uavlink.log.foxglove import FoxgloveWriter
 from uavlink.scenario import Scenario
@@ -65,20 +59,12 @@ class BatchEngine:
         n = len(self.ids)
         self.state = np.ascontiguousarray(sc.initial_states(), dtype=np.float64)
         self.dt = sc.period_ms / 1000.0
-        if sc.gains.collision_scope == "all":
-            full = np.ones((n, n), dtype=np.int64) - np.eye(n, dtype=np.int64)
-            self.receiver, self.sender = links(full)
-            self.consensus_w = sc.adjacency[self.receiver, self.sender].astype(np.float64)
-            self.collision_w = np.ones(len(self.receiver))
-        else:
-            self.receiver, self.sender = links(sc.adjacency)
-            self.consensus_w = np.ones(len(self.receiver))
-            self.collision_w = np.ones(len(self.receiver))
+        links = law_links(sc.adjacency, sc.gains.collision_scope)
+        self.receiver, self.sender = links.receiver, links.sender
+        self.consensus_w, self.collision_w = links.consensus, links.collision
         self.keys = link_keys(self.ids[self.receiver], self.ids[self.sender])
         self.delays = LinkDelays(sc.delay, self.keys, sc.seed, self.dt)
-        lookback = int(np.ceil(max(sc.delay.max_delay_s(), self.dt) / self.dt)) + 1
-        # Lost samples are skipped toward older ones; 64 extra ticks bound that search.
-        self.buffer = DelayBuffer(n, lookback + (64 if sc.delay.loss > 0 else 1))
+        self.buffer = DelayBuffer(n, history_ticks(sc.delay, self.dt))
         self.obstacle_c = np.array([o.centre_m for o in sc.obstacles], dtype=np.float64).reshape(
             -1, 3
         )
@@ -87,16 +73,21 @@ class BatchEngine:
         self._command_t0 = 0.0
         self._command_p0, self._command_v0 = sc.reference(0.0)
         self.offsets = np.zeros((n, 3))
-        self.desired_m = np.zeros(len(self.receiver))
-        # The compiled tick (uavlink.kernels; numba is imported here, not at CLI start-up).
-        # Links are sorted by receiver (topology.links is row-major): vehicle i's are
-        # _link_start[i]:_link_start[i + 1].
+        # The compiled tick (numba is imported here, not at CLI start-up). Links are sorted
+        # by receiver (topology.links is row-major): vehicle i's are
+        # _link_first[i]:_link_first[i + 1].
         from uavlink.engines import compiled as kernels
 
         self._kernels = kernels
-        self._link_start = np.searchsorted(self.receiver, np.arange(n + 1)).astype(np.int64)
-        self._link_offsets = np.zeros((len(self.receiver), 3))
-        self._law = kernels.LawConstants.of(sc.gains)
+        e = len(self.receiver)
+        self._link_first = np.searchsorted(self.receiver, np.arange(n + 1)).astype(np.int64)
+        # Where the compiled tick gathers each link's delayed sample for the law; the senders'
+        # offsets d_j are set per formation.
+        self._samples = NeighbourSamples(
+            pv=np.zeros((e, 6)), offsets=np.zeros((e, 3)), consensus=np.zeros(e),
+            collision=np.zeros(e), age_s=np.zeros(e),
+        )  # fmt: skip
+        self._gains = LawGains.of(sc.gains)
         self._airframe = kernels.airframe_constants(sc.airframe)
         self._out = kernels.TickOutputs(
             law=np.zeros((n, 4, 3)), inputs=np.zeros((n, 3)), achieved=np.zeros((n, 3)),
@@ -104,7 +95,7 @@ class BatchEngine:
             trig=np.zeros((n, 4)),
         )  # fmt: skip
         self._vel = np.zeros((n, 3))
-        self._trig = np.zeros((n, 4))  # single.axes_trig of the state (kernels.control_tick)
+        self._trig = np.zeros((n, 4))  # model.axes_trig of the state (kernels.control_tick)
         self._vel_of: FloatArray | None = None  # the state self._vel belongs to
         self.u0 = np.zeros(3)
         self.tick = 0
@@ -122,10 +113,7 @@ class BatchEngine:
         self.formation_index = due
         item = sc.schedule[due]
         self.offsets = np.ascontiguousarray(sc.formation_offsets(item.formation), dtype=np.float64)
-        self._link_offsets = self.offsets[self.sender]
-        # d_ij as formation_law computes it when not given (so uavlink verify, which leaves
-        # it to the law, reproduces u bit for bit).
-        self.desired_m = row_norm(self._link_offsets - self.offsets[self.receiver])
+        self._samples.offsets[:] = self.offsets[self.sender]
         # The command carries p_0 at its start time; p_0(t) is extrapolated from it, as an
         # agent does (agent_core), not from the scenario's t = 0 (which differs in the
         # last bits once t_start > 0).
@@ -188,10 +176,10 @@ class BatchEngine:
             )
             v0 = self._command_v0
             p0 = self._command_p0 + v0 * (t - self._command_t0)  # as AgentCore.step
-            inputs = self._kernels.LawInputs(
-                self.offsets, p0, v0, self.u0, self._link_start, self.sender, choice.sample_tick,
-                self._link_offsets, self.consensus_w, self.collision_w, self.desired_m,
-                self.buffer.data, k, self.dt, self.obstacle_c, self.obstacle_r,
+            reference = np.stack([p0, v0, self.u0])  # rows p_0, v_0, u_0
+            links = self._kernels.LinkInputs(
+                self._link_first, self.sender, choice.sample_tick, self.consensus_w,
+                self.collision_w, self.buffer.data, k, self.dt,
             )  # fmt: skip
             # The stepped state in fresh arrays: callers may hold the old ones.
             out = self._out._replace(
@@ -200,8 +188,8 @@ class BatchEngine:
                 trig=np.empty_like(self._trig),
             )
             self._kernels.control_tick(
-                self.state, vel, self._trig, inputs, self._law, self._airframe,
-                sc.physics_substeps, out,
+                self.state, vel, self._trig, self.offsets, reference, links, self._samples, self._gains,
+                self.obstacle_c, self.obstacle_r, self._airframe, sc.physics_substeps, out,
             )  # fmt: skip
             self.saturated_samples += int(np.count_nonzero(out.flags))
             if log is not None:
@@ -268,12 +256,9 @@ class BatchEngine:
         inp = inputs.tolist()
         fid = self.formation_index + 1
         for i, sysid in enumerate(self.ids.tolist()):
-            mask = int(flags[i])
-            msg = Control(
-                sysid=sysid, seq=k, t=t, formation_id=fid, u=u[i], u_G=u_g[i], u_O=u_o[i], u_R=u_r[i],
-                u_achieved=ach[i], phi=inp[i][0], L=inp[i][1], T=inp[i][2], saturation=mask,
-                saturated=Saturation.names(mask),
-            )  # fmt: skip
+            msg = control_payload(
+                sysid, k, t, fid, (u[i], u_g[i], u_o[i], u_r[i]), inp[i], ach[i], int(flags[i])
+            )
             self.log.write(vehicle_key(self.swarm, sysid, "control"), msg, t)
 
     def _log_links(
@@ -287,25 +272,12 @@ class BatchEngine:
         assert self.log is not None
         period_ms = self.scenario.period_ms
         for i, sysid in enumerate(self.ids.tolist()):
-            entries = []
-            for e in self._logged_links[i].tolist():
-                s = int(sample_tick[e])
-                sample_t = s * period_ms / 1000.0 if s >= 0 else None
-                entries.append(
-                    LinkSample(
-                        id=int(self.ids[self.sender[e]]),
-                        sample_t=sample_t,
-                        delay_s=None if sample_t is None else (k - s) * period_ms / 1000.0,
-                        tau_s=float(tau[e]),
-                        lost=int(lost[e]),
-                        dropped=bool(lost[e] > 0),
-                    )
-                )
-            self.log.write(
-                vehicle_key(self.swarm, sysid, "link"),
-                Link(sysid=sysid, seq=k, t=t, neighbours=entries),
-                t,
-            )
+            logged = self._logged_links[i].tolist()
+            msg = link_payload(
+                sysid, k, t, period_ms, self.ids[self.sender[logged]].tolist(),
+                sample_tick[logged].tolist(), tau[logged].tolist(), lost[logged].tolist(),
+            )  # fmt: skip
+            self.log.write(vehicle_key(self.swarm, sysid, "link"), msg, t)
 
 
 def run_batch(

@@ -37,7 +37,7 @@ import msgspec
 
 from uavlink.bus.keys import key, parse_key, vehicle_key
 from uavlink.bus.messages import State
-from uavlink.core import single
+from uavlink.core import frames
 from uavlink.core.geodesy import DEFAULT_HOME, Home
 from uavlink.core.geodesy import location as geodetic_location
 from uavlink.log import LogWriter
@@ -146,10 +146,10 @@ def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, flo
 
     The aircraft's attitude in NED is yaw χ, pitch γ, roll φ (the wind axes,
     docs/reference/conventions.md); this re-expresses it between the ENU world and a
-    forward-left-up body frame. Scalar quaternion maths (:mod:`uavlink.core.single`): it runs for
+    forward-left-up body frame. Scalar quaternion maths (:mod:`uavlink.core.frames`): it runs for
     every vehicle of every frame.
     """
-    w, x, y, z = single.wind_quaternion(chi, gamma, phi)
+    w, x, y, z = frames.wind_quaternion(chi, gamma, phi)
     # q_ENU_NED ⊗ q ⊗ q_FRD_FLU with q_ENU_NED = (0, s, s, 0), s = √½, and q_FRD_FLU =
     # (0, 1, 0, 0), multiplied out (this runs for every vehicle of every frame).
     s = _SQRT_HALF

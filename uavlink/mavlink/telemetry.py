@@ -6,7 +6,7 @@ of the model frame; ATTITUDE is the body attitude that the applied inputs ``[φ,
 imply through :func:`uavlink.core.inversion.attitude_setpoint` (wind axes pitched up by the
 angle of attack), so a client reading ATTITUDE and the inverse mapping of docs/vehicle.md
 ("Setpoints") gets the inputs back.
-The maths is the scalar one-vehicle form of the core (:mod:`uavlink.core.single`).
+The maths is the scalar one-vehicle form of the core (:mod:`uavlink.core.model`, :mod:`uavlink.core.frames`, :mod:`uavlink.core.inversion`).
 """
 
 from __future__ import annotations
@@ -19,14 +19,9 @@ from functools import cached_property
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.core.geodesy import Home, location
-from uavlink.core.single import (
-    Quaternion,
-    Vec3,
-    attitude_setpoint,
-    derivative,
-    euler_from_quaternion,
-    velocity,
-)
+from uavlink.core.frames import Quaternion, euler_from_quaternion
+from uavlink.core.inversion import attitude_setpoint
+from uavlink.core.model import Vec3, derivative, velocity
 from uavlink.mavlink.params import VehicleSettings
 
 __all__ = ["Telemetry", "build_message", "global_position", "sys_status_message"]

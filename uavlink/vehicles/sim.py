@@ -1,8 +1,8 @@
-"""Thin single-vehicle simulation shell: state, held inputs, the CRUISE autopilot, the
-setpoint mapping of docs/vehicle.md — all maths delegated to :mod:`uavlink.core.single`, the
-scalar (one-vehicle) form of :mod:`uavlink.core.dynamics` and :mod:`uavlink.core.inversion` (the
-vectorised core costs ~0.4 ms per call at N = 1 in numpy overhead; the scalar kernels
-~10–30 µs).
+"""Thin single-vehicle simulation shell: state, held inputs, the mode's law and the
+setpoint mapping of docs/vehicle.md, all maths delegated to the core: the CRUISE law
+(:mod:`uavlink.core.autopilot`), the inversion and setpoint mapping
+(:mod:`uavlink.core.inversion`) and the model's RK4 (:mod:`uavlink.core.model`), run
+interpreted on Python floats (~10–30 µs a call).
 
 Per control tick the vehicle loop calls :meth:`VehicleSim.handle` for the endpoint's events,
 :meth:`VehicleSim.advance` over the period, and :meth:`VehicleSim.update_control` to decide
@@ -12,20 +12,12 @@ interval from t_k to t_k+1 flies the setpoint computed from t_k telemetry).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 from uavlink.core.airframe import Airframe
-from uavlink.core.single import (
-    Inputs,
-    State,
-    Vec3,
-    inputs_from_attitude_setpoint,
-    invert,
-    limit_inputs,
-    step,
-    velocity,
-)
+from uavlink.core.autopilot import cruise_acceleration
+from uavlink.core.inversion import inputs_from_attitude_setpoint, invert
+from uavlink.core.model import Inputs, State, Vec3, limit_inputs, step
 from uavlink.mavlink.endpoint import (
     AccelerationSetpoint,
     AttitudeSetpoint,
@@ -37,30 +29,7 @@ from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
 from uavlink.mavlink.telemetry import Telemetry
 
-__all__ = ["VehicleSim", "cruise_acceleration"]
-
-
-def cruise_acceleration(
-    state: Sequence[float], speed_ref_mps: float, alt_ref_m: float, settings: VehicleSettings
-) -> Vec3:
-    """CRUISE law: commanded acceleration ``u`` (model frame) for wings level, speed hold
-    along the velocity and altitude hold (P on speed; PD on altitude).
-
-    ``u = clip(k_V (V_ref − V)) e_V + clip(k_h (h_ref − h) − k_ḣ ḣ) ẑ``; with no lateral
-    component, Eq. 9 gives φ = 0. Eqs. 8–10 (``invert``) compensate drag and gravity, so
-    P control has no steady-state error.
-    """
-    a_max = settings.cruise_accel_max_mps2
-    vx, vy, vz = velocity(state)
-    inv_norm = 1.0 / max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-6)
-    along = min(max(settings.cruise_speed_gain_per_s * (speed_ref_mps - state[3]), -a_max), a_max)
-    vertical = (
-        settings.cruise_alt_gain_per_s2 * (alt_ref_m - state[2])
-        - settings.cruise_climb_gain_per_s * vz
-    )
-    vertical = min(max(vertical, -a_max), a_max)
-    k = along * inv_norm
-    return k * vx, k * vy, k * vz + vertical
+__all__ = ["VehicleSim"]
 
 
 class VehicleSim:

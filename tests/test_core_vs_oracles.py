@@ -1,8 +1,8 @@
-"""The scalar single-vehicle kernels (uavlink.single) against the vectorised core.
+"""The core's scalar maths (uavlink.core.model, inversion, frames) against the numpy oracles.
 
 Random states, inputs and accelerations over (and beyond) the flight envelope, both airframe
-presets: every function must agree with its ``(N, …)`` counterpart at N = 1 to ~1e-9
-relative, and the inversion must report the same saturation flags.
+presets: every function must agree with its ``(N, …)`` oracle (tests/oracles) at N = 1 to
+~1e-9 relative, and the inversion must report the same saturation flags.
 """
 
 from __future__ import annotations
@@ -14,9 +14,13 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from uavlink.core import dynamics, frames, inversion, single
+from oracles import dynamics, frames, inversion
+
+from uavlink.core import frames as core_frames
+from uavlink.core import inversion as core_inversion
+from uavlink.core import model
 from uavlink.core.airframe import Airframe, airframe_presets
-from uavlink.core.dynamics import G
+from uavlink.core.model import G
 
 REL = 1e-9
 PRESETS = airframe_presets()
@@ -71,7 +75,7 @@ def test_step_matches_vectorised(
 ) -> None:
     inputs = _inputs(fractions, af)
     expected = dynamics.step(np.array([state]), np.array([inputs]), dt, af, substeps)[0]
-    got = single.step(state, inputs, dt, af, substeps)
+    got = model.step(state, inputs, dt, af, substeps)
     assert len(got) == 6
     assert _state_close(got, expected), (got, expected)
 
@@ -88,7 +92,7 @@ def test_limit_inputs_matches_including_non_finite(
 ) -> None:
     inputs = tuple(v if b is None else b for v, b in zip(_inputs(fractions, af), bad, strict=True))
     expected = dynamics.limit_inputs(np.array([state]), np.array([inputs]), af)[0]
-    got = single.limit_inputs(state, inputs, af)
+    got = model.limit_inputs(state, inputs, af)
     assert all(math.isfinite(v) for v in got)
     scales = (1.0, af.mass_kg * G, af.thrust_max_n)
     assert all(_close(g, float(e), s) for g, e, s in zip(got, expected, scales, strict=True))
@@ -100,22 +104,22 @@ def test_derivative_trim_velocity_drag_match(af: Airframe, state: tuple, fractio
     inputs = _inputs(fractions, af)
     s, i = np.array([state]), np.array([inputs])
     d_expected = dynamics.derivative(s, i, af)[0]
-    d_got = single.derivative(state, inputs, af)
+    d_got = model.derivative(state, inputs, af)
     scales = (1.0, 1.0, 1.0, 1.0, 1e-3, 1e-3)
     assert all(_close(g, float(e), c) for g, e, c in zip(d_got, d_expected, scales, strict=True))
     trim = dynamics.level_trim(s, af)[0]
     assert all(
         _close(g, float(e), af.mass_kg * G)
-        for g, e in zip(single.level_trim(state, af), trim, strict=True)
+        for g, e in zip(model.level_trim(state, af), trim, strict=True)
     )
     v = dynamics.velocity(s)[0]
     assert all(
-        _close(g, float(e), state[3]) for g, e in zip(single.velocity(state), v, strict=True)
+        _close(g, float(e), state[3]) for g, e in zip(model.velocity(state), v, strict=True)
     )
     z, speed, lift = state[2], state[3], inputs[1]
-    assert _close(single.air_density(z), float(dynamics.air_density(z)))
-    assert _close(single.drag(z, speed, lift, af), float(dynamics.drag(z, speed, lift, af)))
-    assert _close(single.lift_max(z, speed, af), float(dynamics.lift_max(z, speed, af)))
+    assert _close(model.air_density(z), float(dynamics.air_density(z)))
+    assert _close(model.drag(z, speed, lift, af), float(dynamics.drag(z, speed, lift, af)))
+    assert _close(model.lift_max(z, speed, af), float(dynamics.lift_max(z, speed, af)))
 
 
 @settings(max_examples=500, deadline=None)
@@ -127,7 +131,7 @@ def test_invert_matches_vectorised_with_same_flags(af: Airframe, state: tuple, u
     a = np.array(u) + np.array([0.0, 0.0, G])
     assume(math.hypot(float(a @ e_chi), float(a @ e_gamma)) > 1e-6)
     expected = inversion.invert(np.array([u]), np.array([state]), af)
-    got = single.invert(u, state, af)
+    got = core_inversion.invert(u, state, af)
     assert got.saturation == int(expected.saturation[0]), (
         inversion.Saturation.names(got.saturation),
         inversion.Saturation.names(int(expected.saturation[0])),
@@ -148,13 +152,13 @@ def test_attitude_setpoint_and_back_match(af: Airframe, state: tuple, fractions:
     inputs = _inputs(fractions, af)
     s = np.array([state])
     q_expected, thrust_expected = inversion.attitude_setpoint(s, np.array([inputs]), af)
-    q, thrust = single.attitude_setpoint(state, inputs, af)
+    q, thrust = core_inversion.attitude_setpoint(state, inputs, af)
     assert all(_close(g, float(e)) for g, e in zip(q, q_expected[0], strict=True))
     assert _close(thrust, float(thrust_expected[0]))
     # ... and the vehicle's side, from that quaternion.
     back_expected = inversion.inputs_from_attitude_setpoint(s, q_expected, np.array([thrust]), af)
     back_expected = back_expected[0]
-    back = single.inputs_from_attitude_setpoint(state, q, thrust, af)
+    back = core_inversion.inputs_from_attitude_setpoint(state, q, thrust, af)
     assert _angle_close(back[0], float(back_expected[0]), 1e-8)
     assert _close(back[1], float(back_expected[1]), af.mass_kg * G, 1e-8)
     assert _close(back[2], float(back_expected[2]), af.thrust_max_n)
@@ -178,11 +182,11 @@ def test_bank_and_aoa_and_euler_match_for_any_quaternion(
     rel = r_wind.T @ r_body
     assume(math.hypot(rel[2, 1], rel[1, 1]) > 1e-6 and math.hypot(rel[0, 2], rel[0, 0]) > 1e-6)
     phi_e, alpha_e = inversion.bank_and_aoa(np.array([q]), np.array([chi]), np.array([gamma]))
-    phi, alpha = single.bank_and_aoa(q, chi, gamma)
+    phi, alpha = core_inversion.bank_and_aoa(q, chi, gamma)
     assert _angle_close(phi, float(phi_e[0]), 1e-8)
     assert _angle_close(alpha, float(alpha_e[0]), 1e-8)
     roll_e, pitch_e, yaw_e = frames.euler_from_quaternion(np.array([q]))
-    roll, pitch, yaw = single.euler_from_quaternion(q)
+    roll, pitch, yaw = core_frames.euler_from_quaternion(q)
     assume(abs(float(pitch_e[0])) < 1.5)  # roll and yaw are undefined at gimbal lock
     assert _angle_close(roll, float(roll_e[0]), 1e-8)
     assert _angle_close(pitch, float(pitch_e[0]), 1e-8)
@@ -193,29 +197,29 @@ def test_bank_and_aoa_and_euler_match_for_any_quaternion(
 def test_wrap_and_wind_quaternion_match() -> None:
     angles = np.linspace(-10.0, 10.0, 101)
     for a in angles:
-        assert _close(single.wrap_angle(float(a)), float(frames.wrap_angle(a)))
+        assert _close(core_frames.wrap_angle(float(a)), float(frames.wrap_angle(a)))
     chi, gamma, phi = 2.5, -0.4, 0.9
     expected = frames.wind_quaternion(np.array([chi]), np.array([gamma]), np.array([phi]))[0]
-    got = single.wind_quaternion(chi, gamma, phi)
+    got = core_frames.wind_quaternion(chi, gamma, phi)
     assert all(_close(g, float(e)) for g, e in zip(got, expected, strict=True))
 
 
 def test_step_rejects_zero_substeps() -> None:
     with pytest.raises(ValueError, match="substeps"):
-        single.step(
+        model.step(
             (0.0, 0.0, 3000.0, 120.0, 0.0, 0.0), (0.0, 4900.0, 1000.0), 0.02, PRESETS["default"], 0
         )
 
 
 def test_step_flies_a_coordinated_turn() -> None:
-    """Independent of the vectorised core: the bank for L = m g / cos φ gives χ̇ = g tan φ / V."""
+    """Independent of the oracles: the bank for L = m g / cos φ gives χ̇ = g tan φ / V."""
     af = PRESETS["default"]
     phi = math.radians(30)
     state: tuple[float, ...] = (0.0, 0.0, 3000.0, 120.0, 0.0, 0.0)
     lift = af.mass_kg * G / math.cos(phi)
-    thrust = single.drag(3000.0, 120.0, lift, af)
+    thrust = model.drag(3000.0, 120.0, lift, af)
     for _ in range(500):  # 10 s
-        state = single.step(state, (phi, lift, thrust), 0.02, af, 2)
+        state = model.step(state, (phi, lift, thrust), 0.02, af, 2)
     assert state[4] == pytest.approx(10.0 * G * math.tan(phi) / 120.0, rel=1e-3)
     assert state[3] == pytest.approx(120.0, abs=1e-3)
     assert state[2] == pytest.approx(3000.0, abs=1e-2)

@@ -1,0 +1,280 @@
+"""The formation control law (Eqs. 11, 13–16, 21, 23) for one vehicle over its links.
+
+:func:`vehicle_law` evaluates one vehicle's commanded acceleration for one control tick,
+from its own state, its formation offset, the shared reference and the (delayed) samples
+of its neighbours. This is the one implementation: the formation agent
+(``uavlink/engines/agent_tick.py``) runs it interpreted, the batch engine compiled for all
+vehicles at once (``uavlink/engines/compiled.py`` registers it with numba, so it keeps to
+floats, tuples, named tuples of arrays and ``math``). The batch engine's ``u`` and the
+agent's are therefore the same bits, which ``uavlink verify`` relies on.
+``tests/oracles/control.py`` is an independent numpy version the tests compare against.
+Interpretations of the paper are in docs/paper-notes.md and referenced by section there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uavlink.core.inversion import Saturation
+from uavlink.core.model import Vec3
+
+__all__ = [
+    "MIN_DISTANCE_M",
+    "Gains",
+    "LawGains",
+    "LawOutput",
+    "NeighbourSamples",
+    "Reference",
+    "formation_frame",
+    "obstacle_field",
+    "vehicle_law",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+MIN_DISTANCE_M = 1e-3  # guards 1/ρ terms; a real vehicle never gets this close
+_ACCEL_NORM = int(Saturation.ACCEL_NORM)
+
+
+@dataclass(frozen=True, slots=True)
+class Gains:
+    """Gains of the control law. Names follow the paper.
+
+    ``alpha``, ``gamma``: Eq. 23 (α, γ > 0). ``k1``, ``sigma_m``: Eq. 21 (k₁ > 0; σ the
+    interaction distance). ``k_goal``: Eq. 13 (k; 0 switches u^G off, Eq. 23's navigation
+    term already pulls toward the slot). ``eta``, ``rho0_m``, ``n``: Eq. 14 (η, ρ₀, n).
+    ``accel_limit_mps2``: the formation-keeping part (``u^G`` and Eq. 23 without Eq. 21) is
+    scaled to at most this norm before the collision (Eq. 21) and obstacle (Eq. 14) terms
+    are added, so avoidance keeps priority (paper-notes "Limits").
+    ``collision_scope``: which pairs Eq. 21 sums over: ``"neighbours"`` (N_i, the paper)
+    or ``"all"`` (every other vehicle, as if sensed on board).
+    ``goal_lookahead_s``: the target ``p_g`` of Eqs. 13–14 is the vehicle's slot this far
+    ahead on the reference, ``p_0(t + T_g) + d_i`` (paper-notes "Obstacle target").
+    ``delay_compensation``: ``"reference"`` moves a neighbour sample of age ``a`` forward by
+    ``v_0 a`` (what the shared reference moved meanwhile) before Eqs. 21 and 23 use it;
+    ``"none"`` uses it as is, the literal Eq. 23, which leaves a steady lag of order
+    ``v_0 τ`` behind ``p_0`` and a shape error where degrees differ (paper-notes "Delay").
+    """
+
+    alpha: float = 1.0
+    gamma: float = 1.0
+    k1: float = 0.5
+    sigma_m: float = 250.0
+    k_goal: float = 0.0
+    eta: float = 2.0e5
+    rho0_m: float = 300.0
+    n: float = 0.5
+    accel_limit_mps2: float = 25.0
+    obstacles_enabled: bool = True
+    collision_scope: str = "neighbours"
+    delay_compensation: str = "reference"
+    goal_lookahead_s: float = 10.0
+
+
+class LawGains(NamedTuple):
+    """:class:`Gains` as numbers, which compiled code takes (the string options become
+    flags: ``obstacles`` = ``obstacles_enabled``, ``compensate`` = ``delay_compensation ==
+    "reference"``)."""
+
+    alpha: float
+    gamma: float
+    k1: float
+    sigma_m: float
+    k_goal: float
+    eta: float
+    rho0_m: float
+    n: float
+    accel_limit_mps2: float
+    goal_lookahead_s: float
+    obstacles: bool
+    compensate: bool
+
+    @classmethod
+    def of(cls, gains: Gains) -> LawGains:
+        return cls(
+            float(gains.alpha), float(gains.gamma), float(gains.k1), float(gains.sigma_m),
+            float(gains.k_goal), float(gains.eta), float(gains.rho0_m), float(gains.n),
+            float(gains.accel_limit_mps2), float(gains.goal_lookahead_s),
+            bool(gains.obstacles_enabled), gains.delay_compensation == "reference",
+        )  # fmt: skip
+
+
+class Reference(NamedTuple):
+    """The formation reference at this tick: ``p_0(t)``, ``v_0`` and its feed-forward
+    acceleration ``u_0`` (Eq. 23), model frame."""
+
+    p0: Vec3
+    v0: Vec3
+    u0: Vec3
+
+
+class NeighbourSamples(NamedTuple):
+    """The incoming links' delayed samples this tick, one row per directed link, the links
+    of a receiver consecutive (the caller passes each receiver its ``first:last`` range).
+
+    ``pv`` ``(E, 6)``: the sender's sample ``[p_j(t − τ), v_j(t − τ)]``; ``offsets``
+    ``(E, 3)``: its ``d_j``; ``consensus`` ``(E,)`` weights the link in Eq. 23's consensus
+    sum (``a_ij``; 0 while no sample exists) and ``collision`` in Eq. 21's sum (``a_ij``
+    for ``collision_scope = "neighbours"``, 1 for ``"all"``; 0 without a sample);
+    ``age_s`` ``(E,)`` is ``t − t_sample``, the delay actually used.
+    """
+
+    pv: FloatArray
+    offsets: FloatArray
+    consensus: FloatArray
+    collision: FloatArray
+    age_s: FloatArray
+
+
+class LawOutput(NamedTuple):
+    """One vehicle's commanded acceleration and its parts (m/s², model frame).
+
+    ``u = limit(u_G + u_R − u_coll) + u_coll + u_O`` (Eq. 11 with the formation-keeping part
+    limited to ``accel_limit_mps2``; ``u_coll`` is Eq. 21's term inside ``u_R``);
+    ``limited`` is :data:`Saturation.ACCEL_NORM` where that limit bound, else 0.
+    """
+
+    u: Vec3
+    u_G: Vec3
+    u_O: Vec3
+    u_R: Vec3
+    limited: int
+
+
+def formation_frame(v0: FloatArray) -> FloatArray:
+    """Rotation ``(3, 3)`` from the formation frame (forward, right, up) to the model frame.
+
+    Forward is the horizontal direction of ``v0`` (north if ``v0`` is vertical or zero).
+    """
+    heading = math.atan2(v0[1], v0[0]) if math.hypot(v0[0], v0[1]) > 1e-9 else 0.0
+    c, s = math.cos(heading), math.sin(heading)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _norm(x: float, y: float, z: float) -> float:
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def obstacle_field(
+    p: Vec3, target: Vec3, centres: FloatArray, radii: FloatArray, gains: LawGains
+) -> Vec3:
+    """Eqs. 14–16: the improved repulsive field of bounding spheres, as an acceleration.
+
+    For each sphere, Eq. 15 gives the unit vector ``e`` from its centre to the vehicle and
+    Eq. 16 the tangent point ``c + r e``, so the clearance is ``ρ = |p − c| − r``. Within
+    ``ρ ≤ ρ₀`` the field is ``η (1/ρ − 1/ρ₀) ρ_g^n / ρ² · e + (n/2) η (1/ρ − 1/ρ₀)² ρ_g^(n−1)
+    · e_g`` (Eq. 14: F_rep1 away from the obstacle, F_rep2 toward the goal), with ``ρ_g``
+    the distance to the target ``p_g`` and ``e_g`` its direction. ``centres`` ``(M, 3)``,
+    ``radii`` ``(M,)``.
+    """
+    if len(radii) == 0 or not gains.obstacles:
+        return 0.0, 0.0, 0.0
+    px, py, pz = p[0], p[1], p[2]
+    to_goal_x, to_goal_y, to_goal_z = target[0] - px, target[1] - py, target[2] - pz
+    rho_g = _norm(to_goal_x, to_goal_y, to_goal_z)
+    scale_g = max(rho_g, MIN_DISTANCE_M)
+    egx, egy, egz = to_goal_x / scale_g, to_goal_y / scale_g, to_goal_z / scale_g  # e_g
+    goal_factor = rho_g**gains.n  # ρ_g^n
+    goal_factor_1 = (rho_g if rho_g > MIN_DISTANCE_M else MIN_DISTANCE_M) ** (gains.n - 1.0)
+    half_n_eta = 0.5 * gains.n * gains.eta
+    fx = fy = fz = 0.0
+    for m in range(len(radii)):
+        dx, dy, dz = px - centres[m, 0], py - centres[m, 1], pz - centres[m, 2]
+        dist = max(_norm(dx, dy, dz), MIN_DISTANCE_M)
+        rho = max(dist - radii[m], MIN_DISTANCE_M)  # clearance to the tangent point, Eq. 16
+        inv = 1.0 / rho - 1.0 / gains.rho0_m if rho <= gains.rho0_m else 0.0
+        away = gains.eta * inv * goal_factor / (rho * rho)  # F_rep1 along e (Eq. 15)
+        toward = half_n_eta * (inv * inv) * goal_factor_1  # F_rep2 along e_g
+        fx += away * (dx / dist) + toward * egx
+        fy += away * (dy / dist) + toward * egy
+        fz += away * (dz / dist) + toward * egz
+    return fx, fy, fz
+
+
+def vehicle_law(
+    p: Vec3,
+    v: Vec3,
+    offset: Vec3,
+    reference: Reference,
+    links: NeighbourSamples,
+    first: int,
+    last: int,
+    gains: LawGains,
+    obstacle_centres: FloatArray,
+    obstacle_radii: FloatArray,
+) -> LawOutput:
+    """Eq. 11 = Eq. 13 + Eqs. 14–16 + Eq. 23 (with Eq. 21) for the vehicle at ``p``, ``v``
+    with formation offset ``d_i`` = ``offset``, over its links ``first:last`` of ``links``.
+    """
+    px, py, pz = p[0], p[1], p[2]
+    vx, vy, vz = v[0], v[1], v[2]
+    ox, oy, oz = offset[0], offset[1], offset[2]
+    p0, v0, u0 = reference
+    rx, ry, rz = px - ox, py - oy, pz - oz  # p_i − d_i
+    gamma = gains.gamma
+    pv, link_offsets = links.pv, links.offsets
+    consensus_x = consensus_y = consensus_z = 0.0
+    collision_x = collision_y = collision_z = 0.0
+    for e in range(first, last):
+        qx, qy, qz = pv[e, 0], pv[e, 1], pv[e, 2]  # p_j(t − τ)
+        if gains.compensate:  # moved on by what the reference moved since (paper-notes "Delay")
+            age = links.age_s[e]
+            qx, qy, qz = qx + age * v0[0], qy + age * v0[1], qz + age * v0[2]
+        jx, jy, jz = link_offsets[e, 0], link_offsets[e, 1], link_offsets[e, 2]  # d_j
+        # Eq. 23, delayed consensus: a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
+        w = links.consensus[e]
+        consensus_x += w * ((qx - jx) - rx + gamma * (pv[e, 3] - vx))
+        consensus_y += w * ((qy - jy) - ry + gamma * (pv[e, 4] - vy))
+        consensus_z += w * ((qz - jz) - rz + gamma * (pv[e, 5] - vz))
+        # Eq. 21 (corrected, docs/paper-notes.md):
+        # −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ, d_ij = |d_j − d_i|.
+        ex, ey, ez = qx - px, qy - py, qz - pz
+        rho = max(_norm(ex, ey, ez), MIN_DISTANCE_M)
+        coeff = 0.0
+        if rho < gains.sigma_m:
+            desired = _norm(jx - ox, jy - oy, jz - oz)
+            coeff = -gains.k1 * (rho - desired) * (rho - gains.sigma_m) / (rho * rho)
+        wc = links.collision[e] * coeff
+        collision_x += wc * ex
+        collision_y += wc * ey
+        collision_z += wc * ez
+    # Eq. 23, feed-forward and navigation: u_0 − α((p_i − d_i) − p_0 + γ (v_i − v_0))
+    alpha = gains.alpha
+    nav_x = u0[0] - alpha * ((rx - p0[0]) + gamma * (vx - v0[0]))
+    nav_y = u0[1] - alpha * ((ry - p0[1]) + gamma * (vy - v0[1]))
+    nav_z = u0[2] - alpha * ((rz - p0[2]) + gamma * (vz - v0[2]))
+    # p_g, the slot T_g ahead: p_0 + d_i + T_g v_0 (paper-notes "Obstacle target")
+    look = gains.goal_lookahead_s
+    gx = (p0[0] + ox) + look * v0[0]
+    gy = (p0[1] + oy) + look * v0[1]
+    gz = (p0[2] + oz) + look * v0[2]
+    u_goal = (0.0, 0.0, 0.0)
+    if gains.k_goal != 0.0:  # Eq. 13: k ρ(p, p_g)
+        k = gains.k_goal
+        u_goal = (k * (gx - px), k * (gy - py), k * (gz - pz))
+    u_obstacle = obstacle_field(p, (gx, gy, gz), obstacle_centres, obstacle_radii, gains)
+    # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
+    # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
+    fx = u_goal[0] + consensus_x + nav_x
+    fy = u_goal[1] + consensus_y + nav_y
+    fz = u_goal[2] + consensus_z + nav_z
+    norm = _norm(fx, fy, fz)
+    limit = gains.accel_limit_mps2
+    scale = limit / norm if norm > limit else 1.0
+    u = (
+        fx * scale + collision_x + u_obstacle[0],
+        fy * scale + collision_y + u_obstacle[1],
+        fz * scale + collision_z + u_obstacle[2],
+    )
+    u_r = (
+        collision_x + consensus_x + nav_x,
+        collision_y + consensus_y + nav_y,
+        collision_z + consensus_z + nav_z,
+    )
+    return LawOutput(u, u_goal, u_obstacle, u_r, _ACCEL_NORM if norm > limit else 0)
