@@ -2,28 +2,37 @@
 
 A vehicle-step is one control tick of one vehicle: delay selection, the whole control
 law (Eqs. 11–23), the inversion (Eqs. 8–10) and RK4 with the scenario's physics
-sub-steps. The baseline flies the same maths vehicle by vehicle (N = 1 calls in a Python
-loop), which is what a per-vehicle implementation pays. Prints a table, writes JSON.
+sub-steps. The baseline flies the same maths vehicle by vehicle, interpreted (the core's
+per-vehicle functions called in a Python loop, as a formation agent and a SITL vehicle run
+them), which is what an engine without the compiled tick pays. Prints a table, writes JSON.
 
     python bench/batch.py [--out bench/results/batch.json] [--sizes 3,100,1000,10000]
+
+``--against DIR`` compares this checkout's batch engine with another's (``DIR`` a checkout
+or export of uavlink, put first on PYTHONPATH): the same measurement in subprocesses,
+alternating the two for ``--rounds`` rounds, and prints both medians and their ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numba
 import numpy as np
 from benchlib import cpu_steal, stolen_fraction, write_result
 
-from uavlink.core.control import NeighbourSamples, formation_law
-from uavlink.core.dynamics import step, velocity
-from uavlink.core.inversion import invert
+# Only what every version of uavlink has, so that --against can run this file on another.
 from uavlink.engines.batch import BatchEngine
 from uavlink.scenario import Scenario, parse_scenario
+
+HERE = Path(__file__).resolve().parent
 
 
 def ring_scenario(n: int, substeps: int = 2) -> Scenario:
@@ -65,33 +74,82 @@ def vectorised(n: int, seconds: float, windows: int = 5) -> tuple[float, float, 
 
 
 def per_vehicle_loop(n: int, seconds: float) -> tuple[float, int]:
-    """The same maths, one vehicle at a time (the batch engine's state after warm-up)."""
+    """The same maths, one vehicle at a time and interpreted (the batch engine's state after
+    warm-up): :func:`~uavlink.core.law.vehicle_law`, :func:`~uavlink.core.inversion.invert`,
+    :func:`~uavlink.core.model.step`."""
+    from uavlink.core.inversion import invert
+    from uavlink.core.law import LawGains, NeighbourSamples, Reference, vehicle_law
+    from uavlink.core.model import step, velocity
+
     engine = BatchEngine(ring_scenario(n))
     engine.advance(30)
     sc = engine.scenario
-    samples = engine.buffer.gather(np.full(len(engine.receiver), engine.tick - 25), engine.sender)
-    by_receiver = [np.flatnonzero(engine.receiver == i) for i in range(n)]
+    e = len(engine.receiver)
+    pv = engine.buffer.gather(np.full(e, engine.tick - 25), engine.sender)
+    links = NeighbourSamples(
+        pv, engine.offsets[engine.sender], np.ones(e), np.ones(e), np.full(e, 0.5)
+    )
+    first = np.searchsorted(engine.receiver, np.arange(n + 1)).tolist()
     p0, v0 = sc.reference(engine.tick * engine.dt)
+    reference = Reference(tuple(p0.tolist()), tuple(v0.tolist()), (0.0, 0.0, 0.0))
+    gains = LawGains.of(sc.gains)
+    offsets = [tuple(row) for row in engine.offsets.tolist()]
+    states = [tuple(row) for row in engine.state.tolist()]
     steps, started = 0, time.perf_counter()
-    state = engine.state.copy()
     while True:
         for i in range(n):
-            links = by_receiver[i]
-            one = state[i : i + 1]
-            neighbours = NeighbourSamples(
-                np.zeros(len(links), dtype=np.int64), samples[links, :3], samples[links, 3:],
-                engine.offsets[engine.sender[links]], np.ones(len(links)), np.ones(len(links)),
-                np.full(len(links), 0.5),
+            own = states[i]
+            out = vehicle_law(
+                own[:3], velocity(own), offsets[i], reference, links, first[i], first[i + 1],
+                gains, engine.obstacle_c, engine.obstacle_r,
             )  # fmt: skip
-            out = formation_law(
-                one[:, :3], velocity(one), engine.offsets[i : i + 1], p0, v0, engine.u0, neighbours,
-                sc.gains, engine.obstacle_c, engine.obstacle_r,
-            )  # fmt: skip
-            inputs = invert(out.u, one, sc.airframe).inputs
-            state[i : i + 1] = step(one, inputs, engine.dt, sc.airframe, sc.physics_substeps)
+            inputs = invert(out.u, own, sc.airframe).inputs
+            states[i] = step(own, inputs, engine.dt, sc.airframe, sc.physics_substeps)
             steps += 1
             if time.perf_counter() - started > seconds and steps >= min(n, 50):
                 return steps / (time.perf_counter() - started), steps
+
+
+def _measure_in(path: str, n: int, seconds: float) -> float:
+    """:func:`vectorised`'s median in a subprocess with ``path`` first on PYTHONPATH."""
+    env = dict(os.environ, PYTHONPATH=path)
+    done = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--measure", str(n), "--seconds", str(seconds)],
+        env=env, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return float(json.loads(done.stdout.strip().splitlines()[-1])["median"])
+
+
+def against(other: str, n: int, seconds: float, rounds: int, out: str) -> int:
+    """This checkout's engine and ``other``'s, alternately, ``rounds`` times each."""
+    mine = str(HERE.parent)
+    sides = {"this": mine, "other": str(Path(other).resolve())}
+    for path in sides.values():  # compile or load each side's kernel cache first
+        _measure_in(path, min(n, 100), 1.0)
+    rates: dict[str, list[float]] = {name: [] for name in sides}
+    steal0 = cpu_steal()
+    for r in range(rounds):
+        order = list(sides) if r % 2 == 0 else list(reversed(sides))
+        for name in order:
+            rates[name].append(_measure_in(sides[name], n, seconds))
+        print(
+            f"round {r + 1}: this {rates['this'][-1]:,.0f}  other {rates['other'][-1]:,.0f}",
+            flush=True,
+        )
+    stolen = stolen_fraction(steal0, cpu_steal())
+    median = {name: float(np.median(values)) for name, values in rates.items()}
+    ratio = median["this"] / median["other"]
+    print(f"N = {n}: this {median['this']:,.0f}  other ({other}) {median['other']:,.0f} vehicle-steps/s "
+          f"(medians of {rounds} rounds); this / other = {ratio:.3f}")  # fmt: skip
+    print(
+        f"CPU time stolen by the host during the run: {stolen:.1%}; load average {os.getloadavg()[0]:.2f}"
+    )
+    write_result(out, {
+        "benchmark": "batch-against", "n": n, "seconds_per_measure": seconds, "rounds": rounds,
+        "this": mine, "other": sides["other"], "rates": rates, "median": median, "ratio": ratio,
+        "cpu_stolen_fraction": stolen, "numba_threads": numba.get_num_threads(),
+    })  # fmt: skip
+    return 0
 
 
 def main() -> int:
@@ -99,7 +157,22 @@ def main() -> int:
     parser.add_argument("--out", default="bench/results/batch.json")
     parser.add_argument("--sizes", default="3,100,1000,10000")
     parser.add_argument("--seconds", type=float, default=5.0, help="measuring time per figure")
+    parser.add_argument("--against", metavar="DIR", help="compare with the uavlink at DIR")
+    parser.add_argument("--rounds", type=int, default=6, help="with --against: rounds")
+    parser.add_argument("--measure", type=int, metavar="N", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.measure is not None:  # one figure, as JSON (what --against runs)
+        fast, best, ticks = vectorised(args.measure, args.seconds)
+        print(json.dumps({"median": fast, "best": best, "ticks": ticks}))
+        return 0
+    if args.against is not None:
+        n = int(args.sizes.split(",")[-1])
+        out = (
+            args.out
+            if args.out != "bench/results/batch.json"
+            else "bench/results/batch-against.json"
+        )
+        return against(args.against, n, args.seconds, args.rounds, out)
     rows = []
     print(
         f"{'N':>7} {'batch engine steps/s':>21} {'(best window)':>14} {'per-vehicle loop':>17} {'speed-up':>9}"

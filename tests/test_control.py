@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from oracles.control import NeighbourSamples, formation_law, limit_norm, obstacle_field
 
 from uavlink.core.law import Gains

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-
 from oracles import dynamics, frames, inversion
 
 from uavlink.core import frames as core_frames
@@ -113,9 +112,7 @@ def test_derivative_trim_velocity_drag_match(af: Airframe, state: tuple, fractio
         for g, e in zip(model.level_trim(state, af), trim, strict=True)
     )
     v = dynamics.velocity(s)[0]
-    assert all(
-        _close(g, float(e), state[3]) for g, e in zip(model.velocity(state), v, strict=True)
-    )
+    assert all(_close(g, float(e), state[3]) for g, e in zip(model.velocity(state), v, strict=True))
     z, speed, lift = state[2], state[3], inputs[1]
     assert _close(model.air_density(z), float(dynamics.air_density(z)))
     assert _close(model.drag(z, speed, lift, af), float(dynamics.drag(z, speed, lift, af)))

@@ -16,12 +16,12 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from oracles.frames import matrix_from_quaternion
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.bus.messages import Control, FormationCommand, Obstacles, Sphere, State, encode
 from uavlink.bus.session import ZenohOptions, sim_time_attachment
 from uavlink.core.airframe import load_airframe
-from oracles.frames import matrix_from_quaternion
 from uavlink.engines.batch import run_batch
 from uavlink.ground.recorder import Recorder, RecorderConfig
 from uavlink.log import ChannelInfo, read_messages, scan_log

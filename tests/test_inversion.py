@@ -12,7 +12,6 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from maths_helpers import random_states
-
 from oracles.dynamics import CHI, GAMMA, G, V, derivative, drag
 from oracles.frames import euler_from_quaternion, quaternion_from_euler
 from oracles.inversion import (

@@ -297,4 +297,4 @@ def test_first_use_makes_this_versions_cache_and_prunes_stale_ones(tmp_path: Pat
     base, folder = _run_kernels_subprocess(tmp_path, "use")
     assert Path(folder).parent == base
     assert [p.name for p in base.iterdir()] == [Path(folder).name]  # the stale one is gone
-    assert any(Path(folder).glob("*/kernels._velocities-*.nbi"))  # numba cached there
+    assert any(Path(folder).glob("*/compiled._velocities-*.nbi"))  # numba cached there

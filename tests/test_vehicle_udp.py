@@ -12,6 +12,8 @@ import time
 import numpy as np
 import pytest
 from maths_helpers import fit_slope
+from oracles.dynamics import G
+from oracles.inversion import bank_and_aoa, lift_from_aoa
 from pymavlink.dialects.v20 import common as mavlink
 from vehicle_helpers import (
     REPO,
@@ -27,8 +29,6 @@ from vehicle_helpers import (
 )
 
 from uavlink.core.airframe import load_airframe
-from oracles.dynamics import G
-from oracles.inversion import bank_and_aoa, lift_from_aoa
 from uavlink.process.ports import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)

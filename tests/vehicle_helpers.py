@@ -17,12 +17,12 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+from oracles.dynamics import G, drag
+from oracles.inversion import attitude_setpoint
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.core.airframe import load_airframe
-from oracles.dynamics import G, drag
-from oracles.inversion import attitude_setpoint
 from uavlink.mavlink.endpoint import MAX_DATAGRAM_BYTES, EndpointConfig, VehicleEndpoint
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode

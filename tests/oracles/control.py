@@ -29,6 +29,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
     """Per-vehicle commanded acceleration and its parts (all ``(N, 3)``, m/s²).

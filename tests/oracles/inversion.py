@@ -19,8 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uavlink.core.airframe import Airframe
-from uavlink.core.inversion import ENVELOPE_TIME_CONSTANT_S, Saturation
 from oracles.dynamics import (
     CHI,
     GAMMA,
@@ -40,6 +38,8 @@ from oracles.frames import (
     wind_axes,
     wind_quaternion,
 )
+from uavlink.core.airframe import Airframe
+from uavlink.core.inversion import ENVELOPE_TIME_CONSTANT_S, Saturation
 
 __all__ = [
     "ENVELOPE_TIME_CONSTANT_S",
@@ -55,6 +55,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
 
 @dataclass(frozen=True, slots=True)
 class Inversion:

@@ -116,6 +116,18 @@ def _acceleration(axes: Matrix, inputs: Sequence[float], drag_n: float, m: float
     )
 
 
+def _soft_envelope(
+    accel: float, gravity: float, rate_max: float, rate_min: float
+) -> tuple[float, int]:
+    """The acceleration component ``accel`` with the rate it gives, ``accel − gravity``,
+    limited to ``[rate_min, rate_max]``; and which bound bound (1 upper, −1 lower, 0 none)."""
+    if accel - gravity > rate_max:
+        return rate_max + gravity, 1
+    if accel - gravity < rate_min:
+        return rate_min + gravity, -1
+    return accel, 0
+
+
 def invert(u: Sequence[float], state: Sequence[float], airframe: AirframeParams) -> Inversion:
     """Eqs. 8–10: inputs ``(φ, L, T)`` that realise the acceleration ``u``.
 
@@ -144,25 +156,20 @@ def invert_from_trig(
 
     # Speed envelope on V̇ = u·e_V = a_V − g sin γ.
     g_along = G * math.sin(gamma)
-    v_dot_max = (airframe.speed_max_mps - speed) / tau
-    v_dot_min = (airframe.speed_min_mps - speed) / tau
-    if a_v - g_along > v_dot_max:
-        a_v = v_dot_max + g_along
-        flags |= _SPEED_MAX
-    elif a_v - g_along < v_dot_min:
-        a_v = v_dot_min + g_along
-        flags |= _SPEED_MIN
+    a_v, side = _soft_envelope(
+        a_v, g_along, (airframe.speed_max_mps - speed) / tau, (airframe.speed_min_mps - speed) / tau
+    )
+    flags |= _SPEED_MAX if side > 0 else (_SPEED_MIN if side < 0 else 0)
 
     # Flight-path envelope on V γ̇ = a_γ − g cos γ.
     g_normal = G * math.cos(gamma)
-    gd_max = speed * (airframe.flight_path_max_rad - gamma) / tau
-    gd_min = speed * (-airframe.flight_path_max_rad - gamma) / tau
-    if a_gamma - g_normal > gd_max:
-        a_gamma = gd_max + g_normal
-        flags |= _FLIGHT_PATH
-    elif a_gamma - g_normal < gd_min:
-        a_gamma = gd_min + g_normal
-        flags |= _FLIGHT_PATH
+    a_gamma, side = _soft_envelope(
+        a_gamma,
+        g_normal,
+        speed * (airframe.flight_path_max_rad - gamma) / tau,
+        speed * (-airframe.flight_path_max_rad - gamma) / tau,
+    )
+    flags |= _FLIGHT_PATH if side != 0 else 0
 
     # Eqs. 8–9 (atan2/hypot form), lift projected onto a clamped bank plane.
     phi = math.atan2(a_chi, a_gamma)

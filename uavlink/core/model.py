@@ -103,7 +103,9 @@ def drag(altitude_m: float, speed_mps: float, lift_n: float, airframe: AirframeP
     return drag_polar(qs, airframe.cd0, airframe.induced_drag_k * lift_n * lift_n)
 
 
-def lift_limits(altitude_m: float, speed_mps: float, airframe: AirframeParams) -> tuple[float, float]:
+def lift_limits(
+    altitude_m: float, speed_mps: float, airframe: AirframeParams
+) -> tuple[float, float]:
     """The two bounds of the lift, in N: aerodynamic ``q̄ S C_L,max`` and structural
     ``n_max m g``."""
     aero = dynamic_pressure(altitude_m, speed_mps) * airframe.wing_area_m2 * airframe.cl_max

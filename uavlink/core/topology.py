@@ -9,8 +9,8 @@ from numpy.typing import NDArray
 
 __all__ = [
     "GRAPH_NAMES",
-    "TopologyError",
     "LawLinks",
+    "TopologyError",
     "is_connected",
     "law_links",
     "links",

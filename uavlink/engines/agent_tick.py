@@ -202,7 +202,9 @@ class AgentCore:
         self.senders = [ids[j] for j in mine.sender.tolist()]
         self.consensus_w = mine.consensus
         self.collision_w = mine.collision
-        self.keys = link_keys(np.full(len(self.senders), sysid), np.array(self.senders, dtype=np.int64))
+        self.keys = link_keys(
+            np.full(len(self.senders), sysid), np.array(self.senders, dtype=np.int64)
+        )
         self.delays = LinkDelays(scenario.delay, self.keys, scenario.seed, self.dt)
         self.history_ticks = history_ticks(scenario.delay, self.dt)  # as the batch engine
         self._gains = LawGains.of(scenario.gains)
@@ -311,7 +313,9 @@ class AgentCore:
         offsets = command.offsets
         links = NeighbourSamples(
             pv=pv,
-            offsets=np.array([offsets[str(j)] for j in self.senders], dtype=np.float64).reshape(-1, 3),
+            offsets=np.array([offsets[str(j)] for j in self.senders], dtype=np.float64).reshape(
+                -1, 3
+            ),
             consensus=self.consensus_w * has,
             collision=self.collision_w * has,
             age_s=((tick - used) * self.dt).astype(np.float64),

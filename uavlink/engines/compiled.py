@@ -18,10 +18,10 @@ batch engine imports it when it starts.
 from __future__ import annotations
 
 import collections
+import functools
 import hashlib
 import os
 import threading
-from functools import cache
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
@@ -59,7 +59,7 @@ for _fn in (
     register_jitable(_fn)
 
 
-@cache
+@functools.cache
 def cache_dir() -> str:
     """Where compiled code is cached: one folder per version of the compiled sources.
 
@@ -114,7 +114,7 @@ def _prune_stale_caches(keep: str) -> None:
 def is_cached() -> bool:
     """Whether :func:`control_tick` has compiled code in the cache (else its first call
     compiles, ~10 s). Only looks: creates nothing."""
-    return any(Path(cache_dir()).glob("*/kernels.control_tick-*.nbi"))
+    return any(Path(cache_dir()).glob("*/compiled._control_tick-*.nbi"))
 
 
 _cache_lock = threading.Lock()
@@ -319,53 +319,19 @@ _DISPATCHERS: tuple[Any, ...] = (
 )  # fmt: skip
 
 
-def vehicle_law(
-    i: int,
-    state: FloatArray,
-    vel: FloatArray,
-    offsets: FloatArray,
-    reference: FloatArray,
-    x: LinkInputs,
-    samples: NeighbourSamples,
-    gains: LawGains,
-    obstacle_c: FloatArray,
-    obstacle_r: FloatArray,
-    out: FloatArray,
-) -> int:
-    """The control law of vehicle ``i`` alone, compiled (see :func:`_vehicle_law`): writes
-    ``u, u_G, u_O, u_R`` into ``out`` ``(4, 3)``; returns the ACCEL_NORM flag or 0."""
-    _enable_caching()
-    return int(
-        _vehicle_law(
-            i, state, vel, offsets, reference, x, samples, gains, obstacle_c, obstacle_r, out
-        )
-    )
+def _caching_on_first_call(dispatcher: Any) -> Any:
+    """``dispatcher`` as a plain function that sets up the cache (:func:`_enable_caching`)
+    before its first call, so that importing this module touches no file."""
+
+    @functools.wraps(dispatcher.py_func)
+    def call(*args: Any) -> Any:
+        _enable_caching()
+        return dispatcher(*args)
+
+    return call
 
 
-def control_tick(
-    state: FloatArray,
-    vel: FloatArray,
-    trig: FloatArray,
-    offsets: FloatArray,
-    reference: FloatArray,
-    x: LinkInputs,
-    samples: NeighbourSamples,
-    gains: LawGains,
-    obstacle_c: FloatArray,
-    obstacle_r: FloatArray,
-    airframe: AirframeParams,
-    substeps: int,
-    out: TickOutputs,
-) -> None:
-    """One control tick of every vehicle (compiled; see :func:`_control_tick`)."""
-    _enable_caching()
-    _control_tick(
-        state, vel, trig, offsets, reference, x, samples, gains, obstacle_c, obstacle_r,
-        airframe, substeps, out,
-    )  # fmt: skip
-
-
-def velocities(state: FloatArray, vel: FloatArray, trig: FloatArray) -> None:
-    """Velocities and wind-axis trigonometry of every row (compiled; see :func:`_velocities`)."""
-    _enable_caching()
-    _velocities(state, vel, trig)
+# The public kernels (arguments and results: the compiled functions' docstrings).
+vehicle_law = _caching_on_first_call(_vehicle_law)
+control_tick = _caching_on_first_call(_control_tick)
+velocities = _caching_on_first_call(_velocities)

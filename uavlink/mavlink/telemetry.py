@@ -18,8 +18,8 @@ from functools import cached_property
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.core.geodesy import Home, location
 from uavlink.core.frames import Quaternion, euler_from_quaternion
+from uavlink.core.geodesy import Home, location
 from uavlink.core.inversion import attitude_setpoint
 from uavlink.core.model import Vec3, derivative, velocity
 from uavlink.mavlink.params import VehicleSettings

@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.airframe import Airframe, airframe_presets
-from uavlink.core.law import Gains, formation_frame
 from uavlink.core.delay import DELAY_PROFILES, DelayProfile
+from uavlink.core.law import Gains, formation_frame
 from uavlink.core.topology import GRAPH_NAMES, TopologyError, named_graph, validate_adjacency
 from uavlink.errors import UserError
 
