@@ -329,12 +329,12 @@ class AgentCore:
             state[:3], v, own_offset, reference, links, 0, n_links, self._gains, self.obstacle_c,
             self.obstacle_r,
         )  # fmt: skip
-        law = tuple([float(x) for x in part] for part in out[:4])
-        inv = invert(law[0], state, self.airframe)
+        u, u_g, u_o, u_r = ([float(x) for x in part] for part in out[:4])
+        inv = invert(u, state, self.airframe)
         q, thrust = attitude_setpoint(state, inv.inputs, self.airframe)
         control = control_payload(
-            self.sysid, tick, t, command.id, law, list(inv.inputs), list(inv.achieved),  # type: ignore[arg-type]
-            int(inv.saturation | out.limited),
+            self.sysid, tick, t, command.id, (u, u_g, u_o, u_r), list(inv.inputs),
+            list(inv.achieved), int(inv.saturation | out.limited),
         )  # fmt: skip
         logged = [e for e in range(n_links) if self.consensus_w[e] > 0]
         link = link_payload(
