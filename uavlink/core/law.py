@@ -14,6 +14,7 @@ Interpretations of the paper are in docs/paper-notes.md and referenced by sectio
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -109,9 +110,9 @@ class Reference(NamedTuple):
     """The formation reference at this tick: ``p_0(t)``, ``v_0`` and its feed-forward
     acceleration ``u_0`` (Eq. 23), model frame."""
 
-    p0: Vec3
-    v0: Vec3
-    u0: Vec3
+    p0: Sequence[float]
+    v0: Sequence[float]
+    u0: Sequence[float]
 
 
 class NeighbourSamples(NamedTuple):
@@ -162,7 +163,11 @@ def _norm(x: float, y: float, z: float) -> float:
 
 
 def obstacle_field(
-    p: Vec3, target: Vec3, centres: FloatArray, radii: FloatArray, gains: LawGains
+    p: Sequence[float],
+    target: Sequence[float],
+    centres: FloatArray,
+    radii: FloatArray,
+    gains: LawGains,
 ) -> Vec3:
     """Eqs. 14–16: the improved repulsive field of bounding spheres, as an acceleration.
 
@@ -198,9 +203,9 @@ def obstacle_field(
 
 
 def vehicle_law(
-    p: Vec3,
-    v: Vec3,
-    offset: Vec3,
+    p: Sequence[float],
+    v: Sequence[float],
+    offset: Sequence[float],
     reference: Reference,
     links: NeighbourSamples,
     first: int,
