@@ -17,7 +17,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.core.airframe import load_airframe
-from uavlink.core.single import attitude_setpoint, level_trim
+from uavlink.core.inversion import attitude_setpoint
+from uavlink.core.model import level_trim
 from uavlink.engines.children import Child, stop_all
 from uavlink.mavlink.client import VehicleClient
 from uavlink.mavlink.states import CUSTOM_MODE, Mode

@@ -58,7 +58,7 @@ class Airframe:
 
 
 class AirframeParams(Protocol):
-    """The numeric parameters the scalar kernels (:mod:`uavlink.core.single`) read: an
+    """The numeric parameters the scalar kernels (:mod:`uavlink.core.model`, :mod:`uavlink.core.inversion`) read: an
     :class:`Airframe`, or the plain tuple :class:`uavlink.engines.compiled.AirframeConstants` that
     compiled code takes."""
 

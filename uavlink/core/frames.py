@@ -1,18 +1,21 @@
-"""Frames and rotations: wind axes, NED/ENU, Euler angles and quaternions.
+"""Frames and rotations for one vehicle: wind axes, quaternions, Euler angles, NED/ENU.
 
-The frames and their conventions: docs/reference/conventions.md.
-
-Quaternions are ``(w, x, y, z)`` arrays of shape ``(N, 4)`` (MAVLink's order) rotating
-body vectors into the local NED frame. The model frame is x north, y east, z up; NED is
-``(x, y, −z)``; ENU is ``(y, x, z)``. Angles are radians.
+The frames and their conventions: docs/reference/conventions.md. Quaternions are
+``(w, x, y, z)`` (MAVLink's order) rotating body vectors into the local NED frame. The
+model frame is x north, y east, z up; NED is ``(x, y, −z)``; ENU is ``(y, x, z)``. Angles
+are radians. Scalar code on floats and tuples (compiled by the batch engine as it is);
+``tests/oracles/frames.py`` is the independent numpy version the tests compare against.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from numpy.typing import NDArray
+import math
+from collections.abc import Sequence
+
+from uavlink.core.model import Trig, Vec3, clip
 
 __all__ = [
+    "Quaternion",
     "enu_from_model",
     "euler_from_quaternion",
     "matrix_from_quaternion",
@@ -24,96 +27,77 @@ __all__ = [
     "wrap_angle",
 ]
 
-FloatArray = NDArray[np.float64]
+Quaternion = tuple[float, float, float, float]
+Matrix = tuple[Vec3, Vec3, Vec3]  # rows
+
+_TWO_PI = 2.0 * math.pi
 
 
-def wrap_angle(angle: FloatArray | float) -> FloatArray:
+def wrap_angle(angle: float) -> float:
     """Wrap to [−π, π)."""
-    return np.asarray((np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi)
+    return (angle + math.pi) % _TWO_PI - math.pi
 
 
-def wind_axes(chi: FloatArray, gamma: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Unit vectors ``e_V, e_χ, e_γ`` (each ``(N, 3)``, model frame; docs/reference/conventions.md).
-
-    ``e_V`` is along the velocity, ``e_χ`` horizontal to its right (χ grows toward it) and
-    ``e_γ`` completes the triad upward (γ grows toward it).
-    """
-    cc, sc = np.cos(chi), np.sin(chi)
-    cg, sg = np.cos(gamma), np.sin(gamma)
-    zero = np.zeros_like(cc)
-    e_v = np.stack([cc * cg, sc * cg, sg], axis=-1)
-    e_chi = np.stack([-sc, cc, zero], axis=-1)
-    e_gamma = np.stack([-cc * sg, -sc * sg, cg], axis=-1)
-    return e_v, e_chi, e_gamma
+def wind_axes(trig: Trig) -> Matrix:
+    """Unit vectors ``(e_V, e_χ, e_γ)`` in the model frame, from ``(cos χ, sin χ, cos γ,
+    sin γ)`` (:func:`uavlink.core.model.axes_trig`): ``e_V`` along the velocity, ``e_χ``
+    horizontal to its right (χ grows toward it), ``e_γ`` completing the triad upward."""
+    cc, sc, cg, sg = trig
+    return (cc * cg, sc * cg, sg), (-sc, cc, 0.0), (-cc * sg, -sc * sg, cg)
 
 
-def ned_from_model(vec: FloatArray) -> FloatArray:
-    """Model (x north, y east, z up) → NED; works for positions and velocities ``(..., 3)``."""
-    v = np.asarray(vec, dtype=np.float64)
-    return np.stack([v[..., 0], v[..., 1], -v[..., 2]], axis=-1)
+def ned_from_model(vec: Sequence[float]) -> Vec3:
+    """Model (x north, y east, z up) → NED; for positions and velocities alike."""
+    return vec[0], vec[1], -vec[2]
 
 
-def enu_from_model(vec: FloatArray) -> FloatArray:
+def enu_from_model(vec: Sequence[float]) -> Vec3:
     """Model (x north, y east, z up) → ENU (x east, y north, z up), as Foxglove expects."""
-    v = np.asarray(vec, dtype=np.float64)
-    return np.stack([v[..., 1], v[..., 0], v[..., 2]], axis=-1)
+    return vec[1], vec[0], vec[2]
 
 
-def _axis_quaternion(angle: FloatArray, axis: int) -> FloatArray:
-    half = 0.5 * np.asarray(angle, dtype=np.float64)
-    q = np.zeros((*half.shape, 4))
-    q[..., 0] = np.cos(half)
-    q[..., 1 + axis] = np.sin(half)
-    return q
-
-
-def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton product ``a ⊗ b`` over the last axis."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b), -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
+def quaternion_multiply(a: Sequence[float], b: Sequence[float]) -> Quaternion:
+    """Hamilton product ``a ⊗ b``."""
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
     )
 
 
-def quaternion_from_euler(roll: FloatArray, pitch: FloatArray, yaw: FloatArray) -> FloatArray:
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> Quaternion:
     """ZYX (yaw, pitch, roll) Euler angles → quaternion, body → NED."""
-    return quaternion_multiply(
-        quaternion_multiply(_axis_quaternion(yaw, 2), _axis_quaternion(pitch, 1)),
-        _axis_quaternion(roll, 0),
-    )
+    hy, hp, hr = 0.5 * yaw, 0.5 * pitch, 0.5 * roll
+    q_yaw = (math.cos(hy), 0.0, 0.0, math.sin(hy))
+    q_pitch = (math.cos(hp), 0.0, math.sin(hp), 0.0)
+    q_roll = (math.cos(hr), math.sin(hr), 0.0, 0.0)
+    return quaternion_multiply(quaternion_multiply(q_yaw, q_pitch), q_roll)
 
 
-def matrix_from_quaternion(q: FloatArray) -> FloatArray:
-    """Rotation matrices ``(..., 3, 3)`` of (normalised) quaternions."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )
-
-
-def euler_from_quaternion(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Quaternion → ZYX Euler ``(roll, pitch, yaw)``, yaw in [−π, π)."""
-    r = matrix_from_quaternion(q)
-    roll = np.arctan2(r[..., 2, 1], r[..., 2, 2])
-    pitch = np.arcsin(np.clip(-r[..., 2, 0], -1.0, 1.0))
-    yaw = wrap_angle(np.arctan2(r[..., 1, 0], r[..., 0, 0]))
-    return roll, pitch, yaw
-
-
-def wind_quaternion(chi: FloatArray, gamma: FloatArray, phi: FloatArray) -> FloatArray:
+def wind_quaternion(chi: float, gamma: float, phi: float) -> Quaternion:
     """Attitude of the wind axes in NED: yaw χ, pitch γ, roll (bank about the velocity) φ."""
     return quaternion_from_euler(phi, gamma, chi)
+
+
+def matrix_from_quaternion(q: Sequence[float]) -> Matrix:
+    """Rotation matrix (rows) of ``q``, normalised first."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def euler_from_quaternion(q: Sequence[float]) -> Vec3:
+    """Quaternion → ZYX Euler ``(roll, pitch, yaw)``, yaw in [−π, π)."""
+    r = matrix_from_quaternion(q)
+    roll = math.atan2(r[2][1], r[2][2])
+    pitch = math.asin(clip(-r[2][0], -1.0, 1.0))
+    yaw = wrap_angle(math.atan2(r[1][0], r[0][0]))
+    return roll, pitch, yaw

@@ -5,11 +5,11 @@ of the mode and arming state (HEARTBEAT), of the endpoint's counters (SYS_STATUS
 the system id (AUTOPILOT_VERSION); the endpoint packs and schedules them. Frames follow
 docs/reference/conventions.md: MAVLink NED is ``(x, y, −z)`` of the model frame; ATTITUDE
 is the body attitude that the applied inputs ``[φ, L, T]`` imply through
-:func:`uavlink.core.single.attitude_setpoint` (the scalar form of
+:func:`uavlink.core.inversion.attitude_setpoint` (the scalar form of
 :func:`uavlink.core.inversion.attitude_setpoint`: wind axes pitched up by the angle of
 attack), so a client reading ATTITUDE and the inverse mapping of docs/vehicle.md
 ("Setpoints") gets the inputs back.
-The maths is the scalar one-vehicle form of the core (:mod:`uavlink.core.single`).
+The maths is the scalar one-vehicle form of the core (:mod:`uavlink.core.model`, :mod:`uavlink.core.frames`, :mod:`uavlink.core.inversion`).
 """
 
 from __future__ import annotations
@@ -22,15 +22,10 @@ from functools import cached_property
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink import __version__
+from uavlink.core.frames import Quaternion, euler_from_quaternion
 from uavlink.core.geodesy import Home, location
-from uavlink.core.single import (
-    Quaternion,
-    Vec3,
-    attitude_setpoint,
-    derivative,
-    euler_from_quaternion,
-    velocity,
-)
+from uavlink.core.inversion import attitude_setpoint
+from uavlink.core.model import Vec3, derivative, velocity
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
 

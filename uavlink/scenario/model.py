@@ -17,8 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.airframe import Airframe
-from uavlink.core.control import Gains, formation_frame
 from uavlink.core.delay import DelayProfile
+from uavlink.core.law import Gains, formation_frame
 
 __all__ = [
     "MAX_VEHICLE_ID",

@@ -19,8 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.airframe import Airframe, airframe_presets
-from uavlink.core.control import Gains
 from uavlink.core.delay import DELAY_PROFILES, DelayProfile
+from uavlink.core.law import Gains
 from uavlink.core.topology import GRAPH_NAMES, TopologyError, named_graph, validate_adjacency
 from uavlink.scenario.model import (
     MAX_VEHICLE_ID,
