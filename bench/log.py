@@ -32,7 +32,7 @@ from uavlink.bus.messages import State, encode
 from uavlink.bus.session import ZenohOptions, declare_publisher, open_session, sim_time_attachment
 from uavlink.engines.batch import run_batch
 from uavlink.engines.children import Child
-from uavlink.log import read_messages, read_metadata
+from uavlink.log.reader import read_messages, read_metadata
 from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario
 

@@ -33,8 +33,8 @@ from uavlink.bus.keys import parse_key
 from uavlink.bus.session import ZenohOptions, open_session
 from uavlink.engines.swarm import SwarmOptions, run_swarm
 from uavlink.ground.replay import ReplayConfig, inspect_log, replay
-from uavlink.log import read_messages
-from uavlink.log.foxglove import is_derived_topic
+from uavlink.log.layout import is_derived_topic
+from uavlink.log.reader import read_messages
 from uavlink.process.ports import free_tcp_port
 from uavlink.scenario import load_scenario
 

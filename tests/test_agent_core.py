@@ -13,7 +13,7 @@ from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import FormationCommand, Obstacles
 from uavlink.engines.agent_tick import AgentCore, state_from_pv
 from uavlink.engines.batch import run_batch
-from uavlink.log import read_messages
+from uavlink.log.reader import read_messages
 from uavlink.scenario import load_scenario
 
 

@@ -19,7 +19,7 @@ from uavlink.bus.keys import key, parse_key, vehicle_key
 from uavlink.bus.messages import FormationCommand, Obstacles, Sphere, State
 from uavlink.engines.agent_tick import AgentCore, check_state
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
-from uavlink.log import read_messages
+from uavlink.log.reader import read_messages
 from uavlink.scenario import load_scenario
 
 IDS = ("1", "2", "3")

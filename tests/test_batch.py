@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
 from uavlink.engines.batch import run_batch
-from uavlink.log import read_messages, read_run_metadata
+from uavlink.log.reader import read_messages, read_run_metadata
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow

@@ -212,7 +212,7 @@ class GcsClient:
 def _gcs_frames(path: Path, msg_type: str) -> dict[int, int]:
     """Per vehicle, how many ``msg_type`` frames from system 255 its ``mavlink/up`` holds."""
     from uavlink.bus.keys import parse_key
-    from uavlink.log import read_messages
+    from uavlink.log.reader import read_messages
 
     counts = {1: 0, 2: 0, 3: 0}
     codec = mavlink.MAVLink(None)

@@ -28,7 +28,7 @@ from uavlink.bus.session import (
     sim_time_attachment,
 )
 from uavlink.ground.recorder import Recorder, RecorderConfig
-from uavlink.log import read_messages
+from uavlink.log.reader import read_messages
 
 HOG = "import time\nend = time.monotonic() + 30\nwhile time.monotonic() < end: pass"
 

@@ -30,7 +30,7 @@ from uavlink.bus.session import DEFAULT_ENDPOINT, ZenohOptions, open_session
 from uavlink.cli import COMMANDS, SCENARIO_METAVAR, main
 from uavlink.engines.batch import run_batch
 from uavlink.errors import UserError
-from uavlink.log import LogWriter, run_metadata
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import bundled_scenarios, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

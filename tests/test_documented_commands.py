@@ -39,7 +39,7 @@ import pytest
 
 from uavlink.cli import COMMANDS, main
 from uavlink.engines.batch import run_batch
-from uavlink.log import read_messages
+from uavlink.log.reader import read_messages
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import load_scenario
 

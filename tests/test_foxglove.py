@@ -24,7 +24,6 @@ from uavlink.core.airframe import load_airframe
 from uavlink.core.frames import matrix_from_quaternion
 from uavlink.engines.batch import run_batch
 from uavlink.ground.recorder import Recorder, RecorderConfig
-from uavlink.log import ChannelInfo, read_messages, scan_log
 from uavlink.log.foxglove import (
     FRAME_TRANSFORMS,
     HOME,
@@ -35,9 +34,11 @@ from uavlink.log.foxglove import (
     frame_transforms,
     location,
     location_fix,
-    mavlink_json_schema,
     schema_data,
 )
+from uavlink.log.mavlink_json import mavlink_json_schema
+from uavlink.log.parser import ChannelInfo
+from uavlink.log.reader import read_messages, scan_log
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.telemetry import global_position
 from uavlink.scenario import load_scenario

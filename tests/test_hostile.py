@@ -25,7 +25,7 @@ from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import Clock, FormationCommand, LockstepDone, State, encode
 from uavlink.bus.session import ZenohOptions, zenoh_config
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, SwarmResult, run_swarm
-from uavlink.log import read_messages, read_metadata
+from uavlink.log.reader import read_messages, read_metadata
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow

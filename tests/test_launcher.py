@@ -34,7 +34,8 @@ from uavlink.commands.summary import print_summary
 from uavlink.engines.batch import run_batch
 from uavlink.engines.children import Child
 from uavlink.engines.swarm import SwarmError, SwarmHandles, SwarmOptions, run_swarm
-from uavlink.log import LogWriter, read_run_metadata, run_metadata
+from uavlink.log.reader import read_run_metadata
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import load_scenario
 

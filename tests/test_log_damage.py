@@ -22,14 +22,8 @@ from mcap.stream_reader import StreamReader
 from uavlink.analysis.report import load_run
 from uavlink.bus.messages import State
 from uavlink.engines.batch import run_batch
-from uavlink.log import (
-    LogError,
-    LogWriter,
-    read_messages,
-    read_run_metadata,
-    run_metadata,
-    scan_log,
-)
+from uavlink.log.reader import LogError, read_messages, read_run_metadata, scan_log
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import load_scenario
 
 EPOCH = 1_700_000_000_000_000_000

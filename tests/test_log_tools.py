@@ -15,7 +15,7 @@ from test_foxglove import make_recorded_log
 
 from uavlink.cli import main
 from uavlink.engines.batch import run_batch
-from uavlink.log import read_messages, scan_log
+from uavlink.log.reader import read_messages, scan_log
 from uavlink.scenario import load_scenario
 
 

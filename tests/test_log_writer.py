@@ -14,17 +14,10 @@ from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
 from packaging.version import Version
 
-from uavlink import log as ulog
 from uavlink.bus.messages import State
-from uavlink.log import (
-    MCAP_FAST_PATH_VERSIONS,
-    LogWriter,
-    fast_path_refusal,
-    mcap_version,
-    read_attachments,
-    read_messages,
-    read_metadata,
-)
+from uavlink.log import writer as ulog
+from uavlink.log.reader import read_attachments, read_messages, read_metadata
+from uavlink.log.writer import MCAP_FAST_PATH_VERSIONS, LogWriter, fast_path_refusal, mcap_version
 
 EPOCH_NS = 1_700_000_000_000_000_000
 CHUNK_SIZE = 2048  # bytes: the sequence below fills many chunks

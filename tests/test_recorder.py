@@ -41,8 +41,8 @@ from uavlink.bus.messages import (
 )
 from uavlink.bus.session import ZenohOptions, sim_time_attachment, wait_recorded, zenoh_config
 from uavlink.ground.recorder import MAVLINK_ENCODING, dialect_files
-from uavlink.log import read_messages, read_metadata, read_run_metadata, scan_log
-from uavlink.log.foxglove import is_derived_topic
+from uavlink.log.layout import is_derived_topic
+from uavlink.log.reader import read_messages, read_metadata, read_run_metadata, scan_log
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow

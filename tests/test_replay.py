@@ -39,17 +39,17 @@ from uavlink.bus.session import (
     sim_time_attachment,
     zenoh_config,
 )
+from uavlink.cli import main as uavlink_main
 from uavlink.engines.batch import run_batch
 from uavlink.engines.swarm import SwarmOptions, run_swarm
 from uavlink.ground.replay import (
     ClockTicks,
     Pacer,
-    main,
     remap_topic,
     topic_selected,
 )
-from uavlink.log import read_messages, read_run_metadata
-from uavlink.log.foxglove import is_derived_topic
+from uavlink.log.layout import is_derived_topic
+from uavlink.log.reader import read_messages, read_run_metadata
 from uavlink.process.ports import free_udp_base
 from uavlink.scenario import load_scenario
 
@@ -134,11 +134,11 @@ def test_bad_command_lines_are_one_line_errors(tmp_path: Path, capsys) -> None:
         ([str(small), "--no-zenoh"], "needs --mavlink"),
         ([str(tmp_path / "missing.mcap")], "no such file"),
     ]:
-        assert main(argv) == 2, argv
+        assert uavlink_main(["replay", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert words in err and len(err.strip().splitlines()) == 1, err
     with pytest.raises(SystemExit):
-        main([str(small), "--max", "--speed", "2"])  # mutually exclusive
+        uavlink_main(["replay", str(small), "--max", "--speed", "2"])  # mutually exclusive
 
 
 # -- processes ----------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import pytest
 
 from uavlink.analysis.report import compute_report, load_run, write_plots
 from uavlink.bus.messages import Control, FormationCommand, Obstacles, Sphere, State
-from uavlink.log import LogWriter, run_metadata
+from uavlink.log.writer import LogWriter, run_metadata
 
 
 def _write_known_log(path: Path, extra: Callable[[LogWriter], None] | None = None) -> None:

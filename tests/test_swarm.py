@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
-from uavlink.log import read_messages
+from uavlink.log.reader import read_messages
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
 from uavlink.scenario import load_scenario
 

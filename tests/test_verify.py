@@ -7,11 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.analysis.verify import compare_scenario, verify_log
+from uavlink.analysis.compare import compare_scenario
+from uavlink.analysis.verify import verify_log
 from uavlink.bus.keys import parse_key
 from uavlink.cli import main
 from uavlink.engines.batch import run_batch
-from uavlink.log import LogWriter, read_messages, read_metadata, scan_log
+from uavlink.log.reader import read_messages, read_metadata, scan_log
+from uavlink.log.writer import LogWriter
 from uavlink.scenario import load_scenario, parse_scenario
 
 SECONDS = 6.0

@@ -7,25 +7,21 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from uavlink.bus.keys import parse_key
-from uavlink.bus.messages import Control, FormationCommand, Obstacles, State, Status, decode
-from uavlink.log import read_messages, read_run_metadata
+from uavlink.bus.messages import FormationCommand, Obstacles
+from uavlink.log.index import LogIndex
 
 __all__ = ["SETTLE_THRESHOLD_M", "RunData", "compute_report", "load_run", "write_plots"]
 
 FloatArray = NDArray[np.float64]
 SETTLE_THRESHOLD_M = 1.0  # docs/logs.md: settled once the shape error stays below 1 m
-WARNING_EXAMPLES = 5  # undecodable messages quoted in the warnings (the rest are counted)
-INVALID_PREFIX = "_invalid/"  # ground.recorder.INVALID_PREFIX: payloads kept raw
+REPORT_KINDS = ("state", "control", "ground/formation", "obstacles", "status")
 
 
 def _scenario_ids(metadata: dict[str, str]) -> set[int] | None:
@@ -60,74 +56,47 @@ class RunData:
     saturated_samples: int = 0
     deadline_misses: int = 0
     warnings: list[str] = field(default_factory=list)
-    damage: list[str] = field(default_factory=list)  # what a damaged log lost (log.read_messages)
+    damage: list[str] = field(default_factory=list)  # what a damaged log lost (LogScan.problems)
     t_span: tuple[float, float] | None = None  # first and last state time of any vehicle
 
 
 def load_run(path: str | Path) -> RunData:
     """Read states, formation commands, obstacles, controls and statuses from a log.
 
-    Survives any log (docs/logs.md "Bad input"): a message that does not decode or names
-    another vehicle than its topic, a state of a vehicle the scenario does not fly, a
-    formation without an offset for every vehicle, a payload the recorder kept raw — each
-    is left out and counted in ``warnings`` (the first few quoted, then counts per kind).
+    Survives any log (docs/logs.md "Bad input"): what the log index leaves out (a message
+    that does not decode or names another vehicle than its topic, a payload the recorder
+    kept raw: :mod:`uavlink.log.index`), a state of a vehicle the scenario does not fly, a
+    formation without an offset for every vehicle — each is left out and counted in
+    ``warnings`` (the first few quoted, then counts per kind).
     """
-    metadata = read_run_metadata(path)
+    index = LogIndex.read(path, REPORT_KINDS)
+    metadata = index.metadata
     known = _scenario_ids(metadata)
+    left_out = index.left_out
     states: dict[int, dict[int, tuple[float, list[float], list[float]]]] = {}
+    for rec in index.records["state"]:
+        s = rec.payload
+        states.setdefault(s.sysid, {}).setdefault(round(s.t * 1000), (s.t, s.p, s.v))
+    controls = [rec.payload for rec in index.records["control"]]
     formations: dict[int, FormationCommand] = {}
+    for rec in index.records["ground/formation"]:
+        formations[rec.payload.id] = rec.payload  # a repeated id: the last one
     obstacles: list[tuple[FloatArray, float]] = []
-    controls = saturated = 0
+    if index.records["obstacles"]:
+        last: Obstacles = index.records["obstacles"][-1].payload
+        obstacles = [(np.array(sp.c, dtype=np.float64), sp.r) for sp in last.spheres]
     misses: dict[int, int] = {}
-    warnings: list[str] = []
-    damage: list[str] = []
-    skipped: Counter[str] = Counter()  # "<reason> on <kind>" -> messages left out
-
-    def skip(reason: str, kind: str, example: str) -> None:
-        label = f"{reason} on {kind}"
-        skipped[label] += 1
-        if sum(skipped.values()) <= WARNING_EXAMPLES:
-            warnings.append(example)
-
-    for msg in read_messages(path, problems=damage):
-        parsed = parse_key(msg.topic)
-        if parsed is None:
-            if msg.topic.startswith(INVALID_PREFIX):
-                inner = parse_key(msg.topic.removeprefix(INVALID_PREFIX))
-                kind = inner.kind if inner is not None else "?"
-                skip("invalid payload kept raw by the recorder", kind, f"{msg.topic}: kept raw")
-            continue
-        try:
-            if parsed.kind == "state":
-                s = decode(msg.data, State)
-                if s.sysid != parsed.sysid:
-                    skip("states naming another vehicle than their topic", "state",
-                         f"{msg.topic}: a state of vehicle {s.sysid}")  # fmt: skip
-                    continue
-                states.setdefault(s.sysid, {}).setdefault(round(s.t * 1000), (s.t, s.p, s.v))
-            elif parsed.kind == "control":
-                c = decode(msg.data, Control)
-                controls += 1
-                saturated += c.saturation != 0
-            elif parsed.kind == "ground/formation":
-                f = decode(msg.data, FormationCommand)
-                formations[f.id] = f
-            elif parsed.kind == "obstacles":
-                o = decode(msg.data, Obstacles)
-                obstacles = [(np.array(sp.c, dtype=np.float64), sp.r) for sp in o.spheres]
-            elif parsed.kind == "status":
-                st = decode(msg.data, Status)
-                if st.sysid == parsed.sysid and (known is None or st.sysid in known):
-                    misses[st.sysid] = max(misses.get(st.sysid, 0), st.deadline_misses)
-        except msgspec.DecodeError as exc:
-            skip("undecodable messages", parsed.kind, f"{msg.topic}: undecodable message at log time {msg.log_time_ns}: {exc}")  # fmt: skip
+    for rec in index.records["status"]:
+        st = rec.payload
+        if known is None or st.sysid in known:
+            misses[st.sysid] = max(misses.get(st.sysid, 0), st.deadline_misses)
     if known is None and formations:  # no scenario: the vehicles the formations place
         known = {int(i) for f in formations.values() for i in f.offsets}
     for ident in sorted(states):
         if known is not None and ident not in known:
             for _ in states.pop(ident):
-                skip("states of no vehicle of the scenario", "state",
-                     f"states of vehicle {ident}, which the scenario does not fly")  # fmt: skip
+                left_out.add("states of no vehicle of the scenario", "state",
+                             f"states of vehicle {ident}, which the scenario does not fly")  # fmt: skip
     if not states:
         raise ValueError("the log has no vehicle state samples")
     ids = sorted(states)
@@ -139,10 +108,8 @@ def load_run(path: str | Path) -> RunData:
         if all(str(i) in f.offsets for i in ids):
             complete[ident] = f
         else:
-            skip("formations without an offset for every vehicle", "ground/formation",
-                 f"formation {f.id} {f.name}: no offset for some of vehicles {ids}")  # fmt: skip
-    for label, count in sorted(skipped.items()):
-        warnings.append(f"{count} {label} left out")
+            left_out.add("formations without an offset for every vehicle", "ground/formation",
+                         f"formation {f.id} {f.name}: no offset for some of vehicles {ids}")  # fmt: skip
     t = np.array([states[ids[0]][ms][0] for ms in common])
     p = np.array([[states[i][ms][1] for i in ids] for ms in common], dtype=np.float64)
     v = np.array([[states[i][ms][2] for i in ids] for ms in common], dtype=np.float64)
@@ -154,11 +121,11 @@ def load_run(path: str | Path) -> RunData:
         v=v,
         formations=sorted(complete.values(), key=lambda f: f.t_start),
         obstacles=obstacles,
-        control_samples=controls,
-        saturated_samples=saturated,
+        control_samples=len(controls),
+        saturated_samples=sum(c.saturation != 0 for c in controls),
         deadline_misses=sum(misses.values()),
-        warnings=warnings,
-        damage=damage,
+        warnings=left_out.warnings(),
+        damage=list(index.scan.problems),
         t_span=_t_span(states),
     )
 

@@ -1,6 +1,6 @@
 """Log-based regression (``uavlink verify``): re-run every agent's control law on a log.
 
-For each vehicle of the run an :class:`~uavlink.agent_core.AgentCore` (the per-vehicle
+For each vehicle of the run an :class:`~uavlink.engines.agent_tick.AgentCore` (the per-vehicle
 computation both engines log) is fed, tick by tick, what the log recorded: the vehicle's
 own ``state`` sample at that tick, the neighbour ``state`` samples the delay rule picks,
 the ``ground/formation`` commands and the ``obstacles``. The recomputed ``control`` is
@@ -20,48 +20,43 @@ What "exact" means per engine (docs/verify.md):
   of order g cancel in cruise; 1 rad for ``phi``; the weight for ``L`` and ``T``), and the
   largest difference seen is reported.
 
-With another scenario (``--scenario FILE``) the same inputs go through that scenario's
-gains, law, delays and airframe (with the log's seed and vehicle ids) and the commanded
-``u`` is compared with the recorded one: per vehicle the largest and RMS ``|Δu|`` and the
-first time it exceeded a threshold.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from collections import defaultdict
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import msgspec
 import numpy as np
 
-from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import FormationCommand, Obstacles, encode
 from uavlink.core.airframe import Airframe
 from uavlink.core.dynamics import G
 from uavlink.engines.agent_tick import AgentCore
-from uavlink.log import LogError, read_messages, read_run_metadata, scan_log
+from uavlink.log.index import KEPT_RAW, LogIndex
+from uavlink.log.reader import LogError
 from uavlink.scenario import Scenario, parse_scenario
 
 __all__ = [
     "BATCH_INVERSION_RTOL",
     "INVERSION_FIELDS",
-    "ComparisonResult",
+    "VERIFY_KINDS",
     "Divergence",
     "LogInputs",
-    "VehicleDifference",
+    "Recomputed",
     "VerifyError",
     "VerifyResult",
-    "compare_scenario",
     "float32_airframe",
     "load_inputs",
+    "rerun_agents",
     "verify_log",
 ]
 
 INVERSION_FIELDS = ("u_achieved", "phi", "L", "T")
+VERIFY_KINDS = ("state", "control", "ground/formation", "obstacles")  # what the law reads
 BATCH_INVERSION_RTOL = 1e-12
 # Checked in this order, so the first divergence names the most telling field.
 FIELD_ORDER = (
@@ -158,51 +153,6 @@ class VerifyResult:
         }  # fmt: skip
 
 
-@dataclass
-class VehicleDifference:
-    sysid: int
-    compared: int = 0
-    max_du: float = 0.0
-    max_du_t: float | None = None
-    sum_sq: float = 0.0
-    first_above_t: float | None = None
-    saturation_changes: int = 0
-
-    @property
-    def rms_du(self) -> float:
-        return math.sqrt(self.sum_sq / self.compared) if self.compared else 0.0
-
-
-@dataclass
-class ComparisonResult:
-    path: str
-    engine: str
-    scenario: str  # the log's
-    other: str  # the one recomputed with
-    threshold: float
-    vehicles: dict[int, VehicleDifference]
-    ticks: int = 0
-    unverifiable: int = 0
-    lost: list[str] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "log": self.path, "engine": self.engine, "scenario": self.scenario,
-            "recomputed_with": self.other, "threshold_mps2": self.threshold, "ticks": self.ticks,
-            "unverifiable": self.unverifiable,
-            "vehicles": {
-                str(v.sysid): {
-                    "compared": v.compared, "max_du_mps2": v.max_du, "max_du_t_s": v.max_du_t,
-                    "rms_du_mps2": v.rms_du, "first_above_threshold_t_s": v.first_above_t,
-                    "saturation_changes": v.saturation_changes,
-                }
-                for v in sorted(self.vehicles.values(), key=lambda d: d.sysid)
-            },
-            "lost": self.lost, "notes": self.notes,
-        }  # fmt: skip
-
-
 # -- reading the log ------------------------------------------------------------------------
 
 
@@ -217,12 +167,14 @@ def _ns_text(ns: int, epoch_ns: int) -> str:
 
 
 def load_inputs(path: str | Path) -> LogInputs:
-    """Read a log (tolerantly) into what :func:`verify_log` needs; VerifyError if impossible."""
+    """Read a log (tolerantly, :mod:`uavlink.log.index`) into what :func:`verify_log` needs;
+    VerifyError if impossible."""
     path = Path(path)
     try:
-        meta = read_run_metadata(path)
+        index = LogIndex.read(path, VERIFY_KINDS)
     except (LogError, OSError) as exc:
         raise VerifyError(str(exc)) from None
+    meta = index.metadata
     if not meta.get("scenario_text"):
         raise VerifyError(f"{path}: no uavlink.run metadata with the scenario text")
     try:
@@ -231,48 +183,21 @@ def load_inputs(path: str | Path) -> LogInputs:
             scenario = scenario.replace(seed=int(meta["seed"]))
     except Exception as exc:  # the scenario parser's UserError or anything else
         raise VerifyError(f"{path}: the recorded scenario does not load: {exc}") from None
-    epoch_ns = int(meta["epoch_ns"]) if meta.get("epoch_ns", "").isdigit() else 0
+    epoch_ns = index.epoch_ns or 0
     states: dict[int, dict[int, tuple[list[float], list[float]]]] = defaultdict(dict)
+    for rec in index.records["state"]:
+        s = rec.payload
+        states[s.sysid].setdefault(s.seq, (s.p, s.v))  # a repeated tick: the first sample
     controls: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
+    for rec in index.records["control"]:  # compared on the JSON values as logged
+        controls[rec.payload.sysid].setdefault(rec.payload.seq, json.loads(rec.data))
     commands: dict[int, FormationCommand] = {}
-    obstacles: list[tuple[int, Obstacles]] = []
-    bad = 0
-    problems: list[str] = []
-    try:
-        for msg in read_messages(path, problems=problems):
-            parsed = parse_key(msg.topic)
-            if parsed is None:
-                continue
-            kind = parsed.kind
-            if kind not in ("state", "control", "ground/formation", "obstacles"):
-                continue
-            try:
-                if kind == "ground/formation":
-                    cmd = msgspec.json.decode(msg.data, type=FormationCommand)
-                    commands.setdefault(cmd.id, cmd)
-                    continue
-                if kind == "obstacles":
-                    obstacles.append(
-                        (msg.log_time_ns, msgspec.json.decode(msg.data, type=Obstacles))
-                    )
-                    continue
-                body = json.loads(msg.data)
-                seq = body["seq"]
-                if parsed.sysid is None or body.get("sysid") != parsed.sysid:
-                    raise ValueError("sysid does not match the topic")
-                if kind == "state":
-                    p, v = [float(x) for x in body["p"]], [float(x) for x in body["v"]]
-                    if len(p) != 3 or len(v) != 3:
-                        raise ValueError("p, v must have 3 components")
-                    states[parsed.sysid].setdefault(int(seq), (p, v))
-                else:
-                    controls[parsed.sysid].setdefault(int(seq), body)
-            except (ValueError, KeyError, TypeError, OverflowError, RecursionError, msgspec.MsgspecError):  # fmt: skip
-                bad += 1  # a peer's payload: nested too deeply, 1e400, wrong types, …
-    except LogError as exc:
-        raise VerifyError(str(exc)) from None
-    scan = scan_log(path)
-    lost = list(problems)
+    for rec in index.records["ground/formation"]:
+        commands.setdefault(rec.payload.id, rec.payload)
+    obstacles = [(rec.log_time_ns, rec.payload) for rec in index.records["obstacles"]]
+    bad = sum(n for (reason, _), n in index.left_out.counts.items() if reason != KEPT_RAW)
+    scan = index.scan
+    lost = list(scan.problems)
     if scan.lost_after_ns is not None:
         lost.append(
             f"the end of the recording is missing: nothing after {_ns_text(scan.lost_after_ns, epoch_ns)} could be read"
@@ -299,7 +224,7 @@ def load_inputs(path: str | Path) -> LogInputs:
 
 
 @dataclass
-class _Recomputed:
+class Recomputed:
     tick: int
     sysid: int
     control: dict[str, Any] | None  # None: no command active (nothing commanded)
@@ -307,8 +232,8 @@ class _Recomputed:
     own_missing: bool
 
 
-def _replay(inputs: LogInputs, scenario: Scenario, airframe: Airframe) -> Any:
-    """Yield one :class:`_Recomputed` per (tick, vehicle), in tick order."""
+def rerun_agents(inputs: LogInputs, scenario: Scenario, airframe: Airframe) -> Any:
+    """Yield one :class:`Recomputed` per (tick, vehicle), in tick order."""
     ids = scenario.vehicle_ids
     agents = {i: AgentCore(scenario, i, airframe) for i in ids}
     for agent in agents.values():
@@ -336,14 +261,14 @@ def _replay(inputs: LogInputs, scenario: Scenario, airframe: Airframe) -> Any:
                     agent.add_sample(sender, s, *sample)
             own = inputs.states.get(i, {}).get(k)
             if own is None:
-                yield _Recomputed(k, i, None, False, True)
+                yield Recomputed(k, i, None, False, True)
                 continue
             # An intact log misses a sample only if it was never published (a dead
             # neighbour: the agent fell back too); a damaged one may have lost it.
             inputs_lost = inputs.damaged and bool(agent.missing(needed))
             step = agent.step(k, own[0], own[1])
             control = None if step is None else json.loads(encode(step.control))
-            yield _Recomputed(k, i, control, inputs_lost, False)
+            yield Recomputed(k, i, control, inputs_lost, False)
 
 
 def _compare_fields(
@@ -421,7 +346,7 @@ def verify_log(path: str | Path, inputs: LogInputs | None = None) -> VerifyResul
     weight = sc.airframe.mass_kg * G
     floors = {"u_achieved": G, "phi": 1.0, "L": weight, "T": weight}
     ticks = set()
-    for rec in _replay(inputs, sc, airframe):
+    for rec in rerun_agents(inputs, sc, airframe):
         ticks.add(rec.tick)
         recorded = inputs.controls.get(rec.sysid, {}).get(rec.tick)
         if rec.own_missing or rec.control is None:
@@ -452,7 +377,7 @@ def verify_log(path: str | Path, inputs: LogInputs | None = None) -> VerifyResul
 
 def _diverge(
     result: VerifyResult,
-    rec: _Recomputed,
+    rec: Recomputed,
     recorded: dict[str, Any],
     diff: tuple[str, int | None, Any, Any],
     period_s: float,
@@ -482,58 +407,3 @@ def _explain_missing(result: VerifyResult, inputs: LogInputs) -> None:
         result.notes.append(
             f"{result.unverifiable} recorded controls could not be verified: their inputs are lost from the log"
         )
-
-
-# -- what another scenario would have commanded ---------------------------------------------
-
-
-def compare_scenario(
-    path: str | Path,
-    other: Scenario,
-    threshold: float = 0.01,
-    inputs: LogInputs | None = None,
-) -> ComparisonResult:
-    """Recompute the log's controls with ``other``'s gains and law; compare ``u``."""
-    inputs = inputs or load_inputs(path)
-    logged = inputs.scenario
-    if sorted(other.vehicle_ids) != sorted(logged.vehicle_ids):
-        raise VerifyError(
-            f"{other.source}: vehicles {other.vehicle_ids} differ from the log's {logged.vehicle_ids}"
-        )
-    if other.period_ms != logged.period_ms:
-        raise VerifyError(
-            f"{other.source}: control period {other.period_ms} ms differs from the log's {logged.period_ms} ms"
-        )
-    sc = other.replace(seed=logged.seed)
-    airframe = float32_airframe(sc.airframe) if inputs.engine == "swarm" else sc.airframe
-    result = ComparisonResult(
-        str(inputs.path), inputs.engine, logged.name, f"{other.name} ({other.source})", threshold,
-        {i: VehicleDifference(i) for i in sc.vehicle_ids}, lost=list(inputs.lost),
-    )  # fmt: skip
-    result.notes.append(
-        "inputs are the recorded states, commands and obstacles; delays drawn with the log's seed"
-    )
-    ticks = set()
-    for rec in _replay(inputs, sc, airframe):
-        ticks.add(rec.tick)
-        recorded = inputs.controls.get(rec.sysid, {}).get(rec.tick)
-        if recorded is None or rec.control is None:
-            continue
-        if rec.inputs_lost:
-            result.unverifiable += 1
-            continue
-        diff = result.vehicles[rec.sysid]
-        du = float(
-            np.linalg.norm(np.asarray(rec.control["u"]) - np.asarray(recorded["u"], dtype=float))
-        )
-        t = float(recorded.get("t", rec.tick * sc.period_ms / 1000.0))
-        diff.compared += 1
-        diff.sum_sq += du * du
-        if du > diff.max_du or diff.max_du_t is None:
-            diff.max_du, diff.max_du_t = du, t
-        if du > threshold and diff.first_above_t is None:
-            diff.first_above_t = t
-        if rec.control["saturation"] != recorded.get("saturation"):
-            diff.saturation_changes += 1
-    result.ticks = len(ticks)
-    return result

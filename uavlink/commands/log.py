@@ -18,14 +18,8 @@ from typing import IO, Any
 
 from uavlink.cli import existing_file
 from uavlink.errors import UserError
-from uavlink.log import (
-    RUN_METADATA,
-    LogError,
-    LogMessage,
-    read_messages,
-    read_run_metadata,
-    scan_log,
-)
+from uavlink.log.layout import RUN_METADATA
+from uavlink.log.reader import LogError, LogMessage, read_messages, read_run_metadata, scan_log
 
 __all__ = ["configure", "flatten", "run"]
 

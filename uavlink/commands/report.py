@@ -8,7 +8,7 @@ import sys
 
 from uavlink.cli import existing_file
 from uavlink.errors import UserError
-from uavlink.log import LogError
+from uavlink.log.reader import LogError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

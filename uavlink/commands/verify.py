@@ -32,7 +32,8 @@ def _t(value: float | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uavlink.analysis.verify import VerifyError, compare_scenario, load_inputs, verify_log
+    from uavlink.analysis.compare import compare_scenario
+    from uavlink.analysis.verify import VerifyError, load_inputs, verify_log
     from uavlink.scenario import load_scenario
 
     path = existing_file(args.log)

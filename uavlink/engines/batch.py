@@ -30,8 +30,8 @@ from uavlink.core.control import row_norm
 from uavlink.core.delay import DelayBuffer, LinkDelays, choose_samples, link_keys
 from uavlink.core.inversion import Saturation
 from uavlink.core.topology import links
-from uavlink.log import LogWriter, run_metadata
-from uavlink.log.foxglove import FoxgloveWriter
+from uavlink.log.foxglove_writer import FoxgloveWriter
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario
 
 __all__ = ["BatchEngine", "BatchResult", "run_batch"]

@@ -59,8 +59,10 @@ from uavlink.bus.session import (
 )
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
 from uavlink.errors import UserError
-from uavlink.log import RUN_METADATA, LogWriter, run_metadata
-from uavlink.log.foxglove import FoxgloveWriter, MavlinkJsonWriter, is_derived_topic
+from uavlink.log.foxglove_writer import FoxgloveWriter
+from uavlink.log.layout import RUN_METADATA, is_derived_topic
+from uavlink.log.mavlink_json import MavlinkJsonWriter
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.process.signals import install_stop_signals
 from uavlink.scenario import Scenario, load_scenario
 

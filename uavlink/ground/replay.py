@@ -48,8 +48,8 @@ from uavlink.bus.session import (
     sim_time_attachment,
 )
 from uavlink.errors import UserError
-from uavlink.log import LogError, LogMessage, read_messages, read_run_metadata, scan_log
-from uavlink.log.foxglove import is_derived_topic
+from uavlink.log.layout import is_derived_topic
+from uavlink.log.reader import LogError, LogMessage, read_messages, read_run_metadata, scan_log
 from uavlink.process.addresses import parse_udp
 from uavlink.process.ports import free_tcp_port
 from uavlink.process.signals import install_stop_signals

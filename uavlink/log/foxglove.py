@@ -1,4 +1,4 @@
-"""Foxglove channels of a log (docs/foxglove.md) and decoded per-message MAVLink JSON channels.
+"""Foxglove channels of a log (docs/foxglove.md).
 
 Pure builders turn vehicle states (model frame: x north, y east, z up,
 docs/reference/conventions.md) into Foxglove's own message types, in ENU (x east, y north,
@@ -17,16 +17,14 @@ z up) with timestamps ``{sec, nsec}`` taken from the log time:
 
 The schemas are Foxglove's published JSON Schemas, shipped verbatim in
 ``uavlink/data/foxglove`` (see its README). :class:`FoxgloveWriter` decimates (10 Hz by
-default) and writes whole frames: every SceneUpdate holds the whole scene, so a seek in
-Foxglove shows everything. :class:`MavlinkJsonWriter` writes each raw MAVLink frame of a
-``mavlink/down|up`` channel again as JSON on ``.../mavlink/<dir>/<MESSAGE>``, with a
-JSON Schema generated from the pymavlink dialect.
+default; :mod:`uavlink.log.foxglove_writer`) and writes whole frames: every SceneUpdate holds the whole scene, so a seek in
+Foxglove shows everything. The decoded MAVLink channels beside these:
+:mod:`uavlink.log.mavlink_json`.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
@@ -35,37 +33,35 @@ from typing import Any
 
 import msgspec
 
-from uavlink.bus.keys import key, parse_key, vehicle_key
-from uavlink.bus.messages import State
+from uavlink.bus.keys import key, vehicle_key
 from uavlink.core import single
 from uavlink.core.geodesy import DEFAULT_HOME, Home
 from uavlink.core.geodesy import location as geodetic_location
-from uavlink.log import LogWriter
 
 __all__ = [
     "FRAME_TRANSFORMS",
     "HOME",
     "LOCATION_FIX",
-    "MAVLINK_SCHEMA_PREFIX",
     "SCENE_UPDATE",
     "WORLD_FRAME",
-    "FoxgloveWriter",
     "Home",
-    "MavlinkJsonWriter",
     "VehicleSample",
     "attitude_enu",
+    "enu",
     "fix_topic",
     "frame_transforms",
     "heading_and_flight_path",
-    "is_derived_topic",
     "location",
     "location_fix",
-    "mavlink_json_schema",
+    "obstacle_entity",
     "scene_topic",
     "scene_update",
     "schema_data",
+    "slot_entity",
     "tf_topic",
     "timestamp",
+    "trail_entity",
+    "vehicle_entity",
     "vehicle_frame",
 ]
 
@@ -77,7 +73,6 @@ _SCHEMA_FILES = {
     SCENE_UPDATE: "SceneUpdate.json",
     LOCATION_FIX: "LocationFix.json",
 }
-MAVLINK_SCHEMA_PREFIX = "uavlink.mavlink."
 WORLD_FRAME = "world"
 Vec3 = Sequence[float]
 
@@ -109,17 +104,6 @@ def vehicle_frame(sysid: int) -> str:
     return f"uav{sysid}"
 
 
-def is_derived_topic(topic: str) -> bool:
-    """Topics the log writers derive themselves (Foxglove, fixes, decoded MAVLink)."""
-    parsed = parse_key(topic)
-    if parsed is None:
-        return False
-    kind = parsed.kind
-    if parsed.sysid is None:
-        return kind in ("foxglove/tf", "foxglove/scene")
-    return kind == "fix" or kind.startswith(("mavlink/down/", "mavlink/up/"))
-
-
 # -- pure builders ----------------------------------------------------------------------
 
 
@@ -136,8 +120,6 @@ def heading_and_flight_path(v: Vec3) -> tuple[float, float]:
 
 
 # ENU ← NED: swap x/y, flip z (a rotation of π about (1, 1, 0)/√2); FRD ← FLU: π about x.
-_SIZE_M = 20.0  # vehicle arrows and slot markers in the log writers' scenes
-SCENE_EVERY = 5  # scene updates at a fifth of the frame rate (2 Hz at the default 10 Hz)
 _SQRT_HALF = math.sqrt(0.5)
 
 
@@ -159,7 +141,7 @@ def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, flo
     return x, y, z, w
 
 
-def _enu(p: Vec3) -> dict[str, float]:
+def enu(p: Vec3) -> dict[str, float]:
     return {"x": float(p[1]), "y": float(p[0]), "z": float(p[2])}
 
 
@@ -226,7 +208,7 @@ def frame_transforms(vehicles: Sequence[VehicleSample], log_time_ns: int) -> dic
                 "timestamp": ts,
                 "parent_frame_id": WORLD_FRAME,
                 "child_frame_id": vehicle_frame(s.sysid),
-                "translation": _enu(s.p),
+                "translation": enu(s.p),
                 "rotation": s.rotation(),
             }
             for s in vehicles
@@ -252,7 +234,7 @@ def location_fix(
         "position_covariance": _NO_COVARIANCE,
         "position_covariance_type": 0,
         "heading": s.chi % (2.0 * math.pi),
-        "velocity": _enu(s.v),
+        "velocity": enu(s.v),
         "color": _color(s.sysid),
     }
 
@@ -276,7 +258,7 @@ def _pose(position: dict[str, float]) -> dict[str, Any]:
     return {"position": position, "orientation": dict(_IDENTITY)}
 
 
-def _vehicle_entity(ts: dict[str, int], sysid: int, size_m: float) -> dict[str, Any]:
+def vehicle_entity(ts: dict[str, int], sysid: int, size_m: float) -> dict[str, Any]:
     """The vehicle's arrow and label, locked to its frame ``uav<id>``."""
     frame = vehicle_frame(sysid)
     arrow = {
@@ -298,26 +280,26 @@ def _vehicle_entity(ts: dict[str, int], sysid: int, size_m: float) -> dict[str, 
     return _entity(ts, frame, frame, arrows=[arrow], texts=[label])
 
 
-def _obstacle_entity(ts: dict[str, int], n: int, centre: Vec3, radius: float) -> dict[str, Any]:
+def obstacle_entity(ts: dict[str, int], n: int, centre: Vec3, radius: float) -> dict[str, Any]:
     d = 2.0 * float(radius)
     sphere = {
-        "pose": _pose(_enu(centre)),
+        "pose": _pose(enu(centre)),
         "size": {"x": d, "y": d, "z": d},
         "color": {"r": 0.85, "g": 0.1, "b": 0.1, "a": 0.35},
     }
     return _entity(ts, WORLD_FRAME, f"obstacle/{n}", spheres=[sphere])
 
 
-def _slot_entity(ts: dict[str, int], sysid: int, slot: Vec3, size_m: float) -> dict[str, Any]:
+def slot_entity(ts: dict[str, int], sysid: int, slot: Vec3, size_m: float) -> dict[str, Any]:
     marker = {
-        "pose": _pose(_enu(slot)),
+        "pose": _pose(enu(slot)),
         "size": {"x": 0.5 * size_m, "y": 0.5 * size_m, "z": 0.5 * size_m},
         "color": _color(sysid, 0.3),
     }
     return _entity(ts, WORLD_FRAME, f"slot/{vehicle_frame(sysid)}", cubes=[marker])
 
 
-def _trail_entity(ts: dict[str, int], sysid: int, points: Any) -> dict[str, Any]:
+def trail_entity(ts: dict[str, int], sysid: int, points: Any) -> dict[str, Any]:
     line = {
         "type": 0,  # LINE_STRIP
         "pose": _pose(dict(_ORIGIN)),
@@ -329,16 +311,6 @@ def _trail_entity(ts: dict[str, int], sysid: int, points: Any) -> dict[str, Any]
         "indices": [],
     }
     return _entity(ts, WORLD_FRAME, f"trail/{vehicle_frame(sysid)}", lines=[line])
-
-
-def _untimed(entity: dict[str, Any]) -> bytes:
-    """An entity's JSON without its ``timestamp`` (its first key), for :func:`_stamped`."""
-    return _json.encode({k: v for k, v in entity.items() if k != "timestamp"})
-
-
-def _stamped(ts_json: bytes, untimed: bytes) -> bytes:
-    """The entity's JSON with ``timestamp`` first, as :func:`_entity` orders it."""
-    return b'{"timestamp":' + ts_json + b"," + untimed[1:]
 
 
 def scene_update(
@@ -359,354 +331,12 @@ def scene_update(
     vehicle arrows and slot markers.
     """
     ts = timestamp(log_time_ns)
-    entities = [_vehicle_entity(ts, s.sysid, size_m) for s in vehicles]
-    entities += [_obstacle_entity(ts, n, c, r) for n, (c, r) in enumerate(obstacles, start=1)]
-    entities += [_slot_entity(ts, i, slot, size_m) for i, slot in sorted((slots or {}).items())]
-    lines: dict[int, Any] = {i: [_enu(p) for p in pts] for i, pts in (trails or {}).items()}
+    entities = [vehicle_entity(ts, s.sysid, size_m) for s in vehicles]
+    entities += [obstacle_entity(ts, n, c, r) for n, (c, r) in enumerate(obstacles, start=1)]
+    entities += [slot_entity(ts, i, slot, size_m) for i, slot in sorted((slots or {}).items())]
+    lines: dict[int, Any] = {i: [enu(p) for p in pts] for i, pts in (trails or {}).items()}
     lines.update(encoded_trails or {})
     for sysid, points in sorted(lines.items()):
         if isinstance(points, msgspec.Raw) or len(points) >= 2:
-            entities.append(_trail_entity(ts, sysid, points))
+            entities.append(trail_entity(ts, sysid, points))
     return {"deletions": [], "entities": entities}
-
-
-# -- writing into a log -----------------------------------------------------------------
-
-_json = msgspec.json.Encoder()  # NaN/inf become null; never raises on floats
-_state_decoder = msgspec.json.Decoder(State)
-
-
-@dataclass(frozen=True, slots=True)
-class _Formation:
-    t_start: float
-    p0: tuple[float, float, float]
-    v0: tuple[float, float, float]
-    offsets: dict[int, tuple[float, float, float]]
-
-
-def _vec(v: Sequence[float]) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
-
-
-class _Trail:
-    """The last ``length`` trail points of one vehicle, kept with their JSON encoding."""
-
-    def __init__(self, length: int) -> None:
-        self.points: deque[tuple[float, float, float]] = deque(maxlen=length)
-        self._encoded: deque[bytes] = deque(maxlen=length)
-
-    def append(self, p: tuple[float, float, float]) -> None:
-        self.points.append(p)
-        self._encoded.append(_json.encode(_enu(p)))
-
-    def encoded(self, current: tuple[float, float, float]) -> msgspec.Raw | None:
-        """The JSON array of the ENU points plus ``current`` (if it is not the last one);
-        None below two points."""
-        parts = list(self._encoded)
-        if self.points and self.points[-1] != current:
-            parts.append(_json.encode(_enu(current)))
-        if len(parts) < 2:
-            return None
-        return msgspec.Raw(b"[" + b",".join(parts) + b"]")
-
-
-class FoxgloveWriter:
-    """Decimated Foxglove frames of one swarm, written into a :class:`LogWriter`.
-
-    Feed it what the log records: :meth:`state` per vehicle sample (in time order, as a
-    lockstep swarm or the batch engine produces them), :meth:`control` (bank),
-    :meth:`obstacles`, :meth:`formation`; call :meth:`finish` before closing the log.
-    A frame for time ``T`` (the newest sample time, on or after a ``1/rate_hz`` grid
-    point) is written when the first later sample arrives, from the newest sample of
-    every vehicle; :meth:`finish` writes the last state. Trails keep one point per
-    ``trail_interval_s`` (the last ``trail_length``) plus the current position.
-    """
-
-    def __init__(
-        self,
-        log: LogWriter,
-        swarm: str,
-        *,
-        rate_hz: float = 10.0,
-        trail_interval_s: float = 1.0,
-        trail_length: int = 60,
-        home: Home = HOME,
-    ) -> None:
-        if rate_hz <= 0:
-            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-        self.log, self.swarm, self.rate_hz, self.home = log, swarm, rate_hz, home
-        self.frames = 0
-        self._latest: dict[int, tuple[float, Vec3, Vec3]] = {}  # sysid → (t, p, v)
-        self._pending: dict[int, tuple[float, bytes]] = {}  # sysid → (t, state JSON)
-        self._phi: dict[int, float] = {}
-        self._trails: dict[int, _Trail] = {}
-        self._trail_length = trail_length
-        self._trail_interval_s = trail_interval_s
-        self._trail_due = 0.0
-        self._obstacles: list[tuple[Vec3, float]] = []
-        self._formations: list[_Formation] = []
-        self._frame_t: float | None = None  # newest sample time
-        self._next_grid = 0.0
-        self._written_t: float | None = None
-        self._channels: dict[str, int] = {}
-        self._fix_topics: dict[int, str] = {}
-        self._static: list[bytes] = []  # untimed JSON of the vehicle and obstacle entities
-        self._static_key: tuple[int, ...] | None = None  # the vehicles they were made for
-
-    # inputs ----------------------------------------------------------------------------
-    def obstacles(self, spheres: Sequence[tuple[Vec3, float]]) -> None:
-        self._obstacles = [(_vec(c), float(r)) for c, r in spheres]
-        self._static_key = None  # the scene's cached entities include the obstacles
-
-    def formation(self, t_start: float, p0: Vec3, v0: Vec3, offsets: Mapping[int, Vec3]) -> None:
-        """A commanded formation: slots ``p0 + v0 (t − t_start) + d_i`` from ``t_start``."""
-        item = _Formation(
-            float(t_start), _vec(p0), _vec(v0), {int(i): _vec(d) for i, d in offsets.items()}
-        )
-        self._formations.append(item)
-        self._formations.sort(key=lambda f: f.t_start)
-
-    def control(self, sysid: int, phi: float) -> None:
-        self._phi[sysid] = float(phi)
-
-    def state(self, sysid: int, t: float, p: Vec3, v: Vec3) -> None:
-        self._advance(t)
-        self._latest[sysid] = (t, p, v)
-        self._pending.pop(sysid, None)
-
-    def state_payload(self, sysid: int, t: float, payload: bytes) -> None:
-        """:meth:`state` from the JSON of a ``state`` message, decoded only if a frame
-        uses it: the recorder calls this for every sample, and most are superseded by the
-        vehicle's next one before a frame is written. A payload that does not decode to a
-        state leaves the vehicle's previous sample in the frames."""
-        self._advance(t)
-        self._pending[sysid] = (t, payload)
-
-    def _advance(self, t: float) -> None:
-        # Runs for every state sample: the frame of the samples so far is written when
-        # the first later one arrives; VehicleSamples are built only then.
-        frame_t = self._frame_t
-        if frame_t is None:
-            self._frame_t = t
-        elif t > frame_t:
-            if t > frame_t + 1e-9:
-                self._maybe_write()
-            self._frame_t = t
-
-    def _decode_pending(self) -> None:
-        for sysid, (t, payload) in self._pending.items():
-            try:
-                s = _state_decoder.decode(payload)
-            except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
-                continue  # (a peer's payload nested too deeply: msgspec's RecursionError)
-            if len(s.p) == 3 and len(s.v) == 3:
-                self._latest[sysid] = (t, s.p, s.v)
-        self._pending.clear()
-
-    def finish(self) -> None:
-        """Write the frame of the newest samples if it was not written yet."""
-        if self._frame_t is not None and self._written_t != self._frame_t:
-            self._write(self._frame_t)
-
-    # output ----------------------------------------------------------------------------
-    def _maybe_write(self) -> None:
-        assert self._frame_t is not None
-        if self._frame_t + 1e-9 >= self._next_grid:
-            self._write(self._frame_t)
-            self._next_grid = (math.floor(self._frame_t * self.rate_hz + 1e-6) + 1) / self.rate_hz
-
-    def _slots(self, t: float) -> dict[int, tuple[float, float, float]]:
-        active = [f for f in self._formations if f.t_start <= t + 1e-9]
-        if not active:
-            return {}
-        f = active[-1]
-        dt = t - f.t_start
-        ref = [f.p0[k] + f.v0[k] * dt for k in range(3)]
-        return {i: (ref[0] + d[0], ref[1] + d[1], ref[2] + d[2]) for i, d in f.offsets.items()}
-
-    def _channel(self, topic: str, schema: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            sid = self.log.schema(schema, "jsonschema", schema_data(schema))
-            cid = self.log.register_channel(topic, "json", sid)
-            self._channels[topic] = cid
-        return cid
-
-    def _fix_topic(self, sysid: int) -> str:
-        topic = self._fix_topics.get(sysid)
-        if topic is None:
-            topic = self._fix_topics[sysid] = fix_topic(self.swarm, sysid)
-        return topic
-
-    def _put(self, topic: str, schema: str, log_time_ns: int, message: dict[str, Any]) -> None:
-        self._put_bytes(topic, schema, log_time_ns, _json.encode(message))
-
-    def _put_bytes(self, topic: str, schema: str, log_time_ns: int, data: bytes) -> None:
-        self.log.write_message(self._channel(topic, schema), log_time_ns, log_time_ns, data)
-
-    def _scene(self, t: float, vehicles: Sequence[VehicleSample], log_time_ns: int) -> bytes:
-        """:func:`scene_update`'s JSON for this frame. The vehicle and obstacle entities
-        only change with the set of vehicles or obstacles: their JSON is kept, and only
-        the timestamp is spliced in."""
-        ts = timestamp(log_time_ns)
-        key = tuple(s.sysid for s in vehicles)
-        if self._static_key != key:
-            untimed = [_vehicle_entity(ts, i, _SIZE_M) for i in key]
-            untimed += [
-                _obstacle_entity(ts, n, c, r) for n, (c, r) in enumerate(self._obstacles, start=1)
-            ]
-            self._static, self._static_key = [_untimed(e) for e in untimed], key
-        ts_json = _json.encode(ts)
-        parts = [_stamped(ts_json, u) for u in self._static]
-        slots = self._slots(t)
-        parts += [_json.encode(_slot_entity(ts, i, slots[i], _SIZE_M)) for i in sorted(slots)]
-        for s in vehicles:
-            raw = self._trails[s.sysid].encoded(s.p)
-            if raw is not None:
-                parts.append(_json.encode(_trail_entity(ts, s.sysid, raw)))
-        return b'{"deletions":[],"entities":[' + b",".join(parts) + b"]}"
-
-    def _write(self, t: float) -> None:
-        if self._pending:
-            self._decode_pending()
-        phis = self._phi
-        vehicles = [
-            VehicleSample(sysid, float(ts), _vec(p), _vec(v), phis.get(sysid))
-            for sysid, (ts, p, v) in sorted(self._latest.items())
-        ]
-        sample_trail = t + 1e-9 >= self._trail_due
-        if sample_trail:
-            self._trail_due = t + self._trail_interval_s
-        for s in vehicles:
-            trail = self._trails.get(s.sysid)
-            if trail is None:
-                trail = self._trails[s.sysid] = _Trail(self._trail_length)
-            if sample_trail:
-                trail.append(s.p)
-        log_time_ns = self.log.epoch_ns + round(t * 1e9)
-        self._put(
-            tf_topic(self.swarm),
-            FRAME_TRANSFORMS,
-            log_time_ns,
-            frame_transforms(vehicles, log_time_ns),
-        )
-        # The scene (obstacles, slots, trails; vehicles are frame-locked to their tf frames,
-        # so they move at the full rate) is redrawn every SCENE_EVERY frames: it is the
-        # costly message, and world-fixed things change slowly.
-        if self.frames % SCENE_EVERY == 0:
-            self._put_bytes(
-                scene_topic(self.swarm),
-                SCENE_UPDATE,
-                log_time_ns,
-                self._scene(t, vehicles, log_time_ns),
-            )
-            # Fixes at the scene's rate too (2 Hz, a GNSS receiver's): the map needs no more,
-            # and twelve messages a frame were a third of a frame's cost.
-            ts = timestamp(log_time_ns)
-            for s in vehicles:
-                fix = location_fix(s, log_time_ns, self.home, ts)
-                self._put(self._fix_topic(s.sysid), LOCATION_FIX, log_time_ns, fix)
-        self._written_t = t
-        self.frames += 1
-
-
-# -- decoded MAVLink ----------------------------------------------------------------------
-
-_INT_RANGES = {
-    "int8_t": (-(2**7), 2**7 - 1),
-    "uint8_t": (0, 2**8 - 1),
-    "int16_t": (-(2**15), 2**15 - 1),
-    "uint16_t": (0, 2**16 - 1),
-    "int32_t": (-(2**31), 2**31 - 1),
-    "uint32_t": (0, 2**32 - 1),
-    "int64_t": (-(2**63), 2**63 - 1),
-    "uint64_t": (0, 2**64 - 1),
-}
-
-
-def _field_schema(ftype: str) -> dict[str, Any]:
-    if ftype in ("float", "double"):
-        return {"type": ["number", "null"]}  # NaN (MAVLink's "unknown") is written as null
-    if ftype == "char":
-        return {"type": "string"}
-    low, high = _INT_RANGES[ftype]
-    return {"type": "integer", "minimum": low, "maximum": high}
-
-
-def mavlink_json_schema(message_type: Any) -> dict[str, Any]:
-    """JSON Schema (draft 2020-12) of ``msg.to_dict()`` for a pymavlink message class."""
-    name = message_type.msgname
-    units = getattr(message_type, "fieldunits_by_name", {}) or {}
-    enums = getattr(message_type, "fieldenums_by_name", {}) or {}
-    props: dict[str, Any] = {"mavpackettype": {"type": "string", "const": name}}
-    # fieldtypes follow fieldnames (declaration order), array_lengths the wire order.
-    lengths = dict(zip(message_type.ordered_fieldnames, message_type.array_lengths, strict=True))
-    for fname, ftype in zip(message_type.fieldnames, message_type.fieldtypes, strict=True):
-        length = lengths[fname]
-        item = _field_schema(ftype)
-        if length and ftype != "char":
-            prop: dict[str, Any] = {
-                "type": "array",
-                "items": item,
-                "minItems": length,
-                "maxItems": length,
-            }
-        else:
-            prop = item
-        notes = [f"MAVLink {ftype}" + (f"[{length}]" if length else "")]
-        if fname in units:
-            notes.append(f"unit {units[fname]}")
-        if fname in enums:
-            notes.append(f"enum {enums[fname]}")
-        prop["description"] = ", ".join(notes)
-        props[fname] = prop
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": f"{MAVLINK_SCHEMA_PREFIX}{name}",
-        "description": f"MAVLink message {name} (id {message_type.id}) as pymavlink's to_dict()",
-        "type": "object",
-        "properties": props,
-        "required": list(props),
-        "additionalProperties": False,
-    }
-
-
-_MAVLINK_SCHEMAS: dict[str, bytes] = {}
-
-
-def _mavlink_schema_bytes(message_type: Any) -> bytes:
-    name = str(message_type.msgname)
-    data = _MAVLINK_SCHEMAS.get(name)
-    if data is None:
-        data = _MAVLINK_SCHEMAS[name] = msgspec.json.encode(mavlink_json_schema(message_type))
-    return data
-
-
-class MavlinkJsonWriter:
-    """Decodes raw MAVLink 2 frames and writes each on ``<raw topic>/<MESSAGE>`` as JSON."""
-
-    def __init__(self, log: LogWriter) -> None:
-        from pymavlink.dialects.v20 import common as mavlink
-
-        self.log = log
-        self._codec = mavlink.MAVLink(None)
-        self._channels: dict[tuple[str, str], int] = {}
-        self.undecodable = 0
-
-    def frame(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> str | None:
-        """Write one frame's decoded message; its type name, or None if it does not decode."""
-        try:
-            msg = self._codec.decode(bytearray(data))
-        except Exception:  # a damaged or unknown frame: the raw channel still has it
-            self.undecodable += 1
-            return None
-        name = msg.get_type()
-        cid = self._channels.get((topic, name))
-        if cid is None:
-            schema = self.log.schema(
-                f"{MAVLINK_SCHEMA_PREFIX}{name}", "jsonschema", _mavlink_schema_bytes(type(msg))
-            )
-            cid = self.log.register_channel(f"{topic}/{name}", "json", schema)
-            self._channels[(topic, name)] = cid
-        self.log.write_message(cid, log_time_ns, publish_time_ns, _json.encode(msg.to_dict()))
-        return str(name)

@@ -1,0 +1,178 @@
+"""One pass over a log for the tools that read a run back: report, verify and replay.
+
+:class:`LogIndex` reads a log once (a :class:`~uavlink.log.reader.LogReading`) and gives
+
+- its ``uavlink.run`` metadata and the run's epoch;
+- the records of the key kinds asked for (``state``, ``control``, ``ground/formation``,
+  ``obstacles``, ``clock``, …), each decoded to its payload type, in log-time order;
+- what it left out of them and why (:class:`LeftOut`: counts, the first few quoted);
+- the damage found (:attr:`LogIndex.scan`: problems, lost spans, the lost tail).
+
+One set of rules decides what is left out (:func:`check_payload`), for every tool:
+
+- a payload on ``_invalid/<topic>`` (the recorder kept it raw: it failed its kind's
+  schema) is left out, whatever its kind;
+- a payload that does not decode and validate as its kind's type
+  (:func:`uavlink.bus.messages.decode`: JSON, types, bounds, nesting) is left out;
+- a per-vehicle payload (``state``, ``control``, ``status``) whose ``sysid`` is not its
+  topic's vehicle is left out;
+- topics that are not uavlink keys, and kinds not asked for, are not indexed (nor counted).
+
+What a tool makes of the records (which sample of a tick wins, which vehicles the
+scenario flies) is the tool's.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, NamedTuple, TypeVar
+
+import msgspec
+
+from uavlink.bus.keys import kind_type_name, parse_key
+from uavlink.bus.messages import PAYLOAD_TYPES, decode
+from uavlink.log.layout import INVALID_PREFIX
+from uavlink.log.reader import LogMessage, LogReading, LogScan
+
+__all__ = [
+    "KEPT_RAW",
+    "UNDECODABLE",
+    "LeftOut",
+    "LogIndex",
+    "Record",
+    "Rejection",
+    "check_payload",
+]
+
+P = TypeVar("P")
+_TYPES = {t.__name__: t for t in PAYLOAD_TYPES}
+# per-vehicle kinds whose payload names its vehicle, with their plural for the warnings
+_PER_VEHICLE = {"state": "states", "control": "controls", "status": "statuses"}
+KEPT_RAW = "invalid payload kept raw by the recorder"
+UNDECODABLE = "undecodable messages"
+EXAMPLES = 5  # left-out messages quoted (the rest are counted)
+
+
+@dataclass(frozen=True, slots=True)
+class Record(Generic[P]):
+    """One indexed message: topic, log time, decoded payload and its bytes as logged."""
+
+    topic: str
+    log_time_ns: int
+    payload: P
+    data: bytes
+
+
+class Rejection(NamedTuple):
+    """Why a payload was left out: ``reason`` (counted) and ``detail`` (quoted)."""
+
+    reason: str
+    detail: str
+
+
+def payload_type(kind: str) -> type[msgspec.Struct]:
+    """The payload type of a key kind that has one (KeyError otherwise)."""
+    name = kind_type_name(kind)
+    if name is None:
+        raise KeyError(f"key kind {kind!r} has no payload type")
+    return _TYPES[name]
+
+
+def check_payload(
+    kind: str, topic_sysid: int | None, data: bytes, log_time_ns: int = 0
+) -> Any | Rejection:
+    """``data`` decoded as ``kind``'s payload, or why it is left out (see the module)."""
+    try:
+        payload = decode(data, payload_type(kind))
+    except msgspec.DecodeError as exc:  # ValidationError too; RecursionError made one
+        return Rejection(UNDECODABLE, f"undecodable message at log time {log_time_ns}: {exc}")
+    if kind in _PER_VEHICLE and payload.sysid != topic_sysid:  # type: ignore[attr-defined]
+        return Rejection(
+            f"{_PER_VEHICLE[kind]} naming another vehicle than their topic",
+            f"a {kind} of vehicle {payload.sysid}",  # type: ignore[attr-defined]
+        )
+    return payload
+
+
+class LeftOut:
+    """Messages left out, counted per ``(reason, kind)``; the first :data:`EXAMPLES` quoted."""
+
+    def __init__(self) -> None:
+        self.counts: Counter[tuple[str, str]] = Counter()
+        self.examples: list[str] = []
+
+    def add(self, reason: str, kind: str, example: str) -> None:
+        self.counts[(reason, kind)] += 1
+        if self.counts.total() <= EXAMPLES:
+            self.examples.append(example)
+
+    def warnings(self) -> list[str]:
+        """The examples, then ``"<n> <reason> on <kind> left out"`` per reason and kind."""
+        counted = sorted((f"{reason} on {kind}", n) for (reason, kind), n in self.counts.items())
+        return [*self.examples, *(f"{n} {label} left out" for label, n in counted)]
+
+
+class LogIndex:
+    """One read of a log: the records of ``kinds``, what was left out, the damage found.
+
+    :meth:`read` reads the whole log; or iterate :meth:`messages` (every message, indexed on
+    the way) to act on each as it is read. Raises :class:`~uavlink.log.reader.LogError` if
+    the file is not an MCAP log at all.
+    """
+
+    def __init__(self, path: str | Path, kinds: Iterable[str] = ()) -> None:
+        self.path = Path(path)
+        self.kinds = frozenset(kinds)
+        for kind in self.kinds:
+            payload_type(kind)  # a kind without a payload type cannot be indexed
+        self.records: dict[str, list[Record[Any]]] = {kind: [] for kind in self.kinds}
+        self.left_out = LeftOut()
+        self._reading = LogReading(path)
+
+    @classmethod
+    def read(cls, path: str | Path, kinds: Iterable[str] = ()) -> LogIndex:
+        index = cls(path, kinds)
+        for _ in index.messages():
+            pass
+        return index
+
+    def messages(self) -> Iterator[LogMessage]:
+        """Every message in log-time order; those of the indexed kinds go into :attr:`records`."""
+        kinds, records, left_out = self.kinds, self.records, self.left_out
+        for msg in self._reading.messages():
+            parsed = parse_key(msg.topic)
+            if parsed is None:
+                if msg.topic.startswith(INVALID_PREFIX):
+                    inner = parse_key(msg.topic.removeprefix(INVALID_PREFIX))
+                    kind = inner.kind if inner is not None else "?"
+                    left_out.add(KEPT_RAW, kind, f"{msg.topic}: kept raw")
+            elif parsed.kind in kinds:
+                payload = check_payload(parsed.kind, parsed.sysid, msg.data, msg.log_time_ns)
+                if isinstance(payload, Rejection):
+                    left_out.add(payload.reason, parsed.kind, f"{msg.topic}: {payload.detail}")
+                else:
+                    records[parsed.kind].append(
+                        Record(msg.topic, msg.log_time_ns, payload, msg.data)
+                    )
+            yield msg
+
+    @property
+    def metadata(self) -> dict[str, str]:
+        """The ``uavlink.run`` metadata (empty if absent; known once reading started)."""
+        return self._reading.run_metadata
+
+    @property
+    def epoch_ns(self) -> int | None:
+        """The run's epoch (log time of simulation time 0), None without the metadata."""
+        epoch = self.metadata.get("epoch_ns", "")
+        return int(epoch) if epoch.isdigit() else None
+
+    @property
+    def scan(self) -> LogScan:
+        """What was read and lost (:class:`~uavlink.log.reader.LogScan`), once read to the end."""
+        if self._reading.scan is None:
+            raise RuntimeError(f"{self.path}: the log has not been read to its end")
+        return self._reading.scan
