@@ -42,12 +42,8 @@ from uavlink.bus.session import (
 from uavlink.cli import main as uavlink_main
 from uavlink.engines.batch import run_batch
 from uavlink.engines.swarm import SwarmOptions, run_swarm
-from uavlink.ground.replay import (
-    ClockTicks,
-    Pacer,
-    remap_topic,
-    topic_selected,
-)
+from uavlink.ground.replay_outputs import remap_topic, topic_selected
+from uavlink.ground.replay_pacing import ClockTicks, Pacer
 from uavlink.log.layout import is_derived_topic
 from uavlink.log.reader import read_messages, read_run_metadata
 from uavlink.process.ports import free_udp_base

@@ -18,7 +18,7 @@ from typing import IO, Any
 
 from uavlink.cli import existing_file
 from uavlink.errors import UserError
-from uavlink.log.layout import RUN_METADATA
+from uavlink.log.layout import RUN_METADATA, run_epoch_ns
 from uavlink.log.reader import LogError, LogMessage, read_messages, read_run_metadata, scan_log
 
 __all__ = ["configure", "flatten", "run"]
@@ -59,8 +59,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _epoch(path: Path) -> int | None:
-    value = read_run_metadata(path).get("epoch_ns", "")
-    return int(value) if value.isdigit() else None
+    return run_epoch_ns(read_run_metadata(path))
 
 
 def _seconds(ns: int, epoch: int | None) -> float:
@@ -84,7 +83,7 @@ def _report_problems(problems: list[str]) -> int:
 
 def _info(path: Path) -> int:
     scan = scan_log(path)
-    epoch = _scan_epoch(scan)
+    epoch = run_epoch_ns(scan.metadata)
     state = "complete" if scan.complete else "DAMAGED or not closed"
     print(f"log: {path} ({scan.size_bytes} bytes, {scan.chunks} chunks, {state})")
     if scan.start_ns is not None and scan.end_ns is not None:
@@ -133,7 +132,7 @@ def _info(path: Path) -> int:
 def _info_json(path: Path) -> int:
     """``log info --json``: what :func:`_info` prints, as one JSON object."""
     scan = scan_log(path)
-    epoch = _scan_epoch(scan)
+    epoch = run_epoch_ns(scan.metadata)
     span = None
     if scan.start_ns is not None and scan.end_ns is not None:
         span = {
@@ -168,13 +167,6 @@ def _info_json(path: Path) -> int:
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 1 if scan.problems else 0
-
-
-def _scan_epoch(scan: Any) -> int | None:
-    for name, values in scan.metadata:
-        if name == RUN_METADATA and values.get("epoch_ns", "").isdigit():
-            return int(values["epoch_ns"])
-    return None
 
 
 # -- decoding ---------------------------------------------------------------------------

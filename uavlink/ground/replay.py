@@ -8,184 +8,61 @@ also sends every vehicle's recorded ``mavlink/down`` frames to a ground station,
 QGroundControl or MAVProxy sees the swarm fly again. A damaged log replays what is intact
 and the command says what was lost and exits 1. The user's guide is docs/replay.md.
 
-The pieces that decide *what* and *when* (:func:`remap_topic`, :func:`topic_selected`,
-:class:`Pacer`, :class:`ClockTicks`) are pure and take time as an argument; :func:`replay`
-owns the session, the sockets, the terminal and the signals.
+The pieces that decide *what* goes *where* (:mod:`uavlink.ground.replay_outputs`) and
+*when* (:mod:`uavlink.ground.replay_pacing`: :class:`Pacer`, :class:`ClockTicks`, pure,
+time an argument) are apart; :func:`replay` owns the session, the sockets, the terminal
+and the signals, and reads the log through :class:`~uavlink.log.index.LogIndex`, whose
+every pass also says what that pass lost.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
-import fnmatch
-import ipaddress
 import math
-import os
-import re
-import select
 import socket
 import sys
 import threading
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from uavlink.bus.keys import parse_key, swarm_prefix
-from uavlink.bus.messages import Clock, encode
 from uavlink.bus.session import (
-    DEFAULT_ENDPOINT,
     ZenohOptions,
     add_zenoh_arguments,
     close_session,
     declare_publisher,
-    open_session,
     options_from_args,
     sim_time_attachment,
 )
 from uavlink.errors import UserError
-from uavlink.log.layout import is_derived_topic
-from uavlink.log.reader import LogError, LogMessage, read_messages, read_run_metadata, scan_log
+from uavlink.ground.replay_outputs import (
+    Route,
+    open_replay_session,
+    route_topic,
+    short_topic,
+    topic_selected,
+    udp_sockets,
+)
+from uavlink.ground.replay_pacing import ClockTicks, Keyboard, Pacer, Progress, wait_until_due
+from uavlink.log.index import LogIndex
+from uavlink.log.layout import run_epoch_ns
+from uavlink.log.reader import LogError, LogScan, read_run_metadata
 from uavlink.process.addresses import parse_udp
-from uavlink.process.ports import free_tcp_port
 from uavlink.process.signals import install_stop_signals
 
 __all__ = [
-    "ClockTicks",
     "LogOverview",
-    "Pacer",
     "ReplayConfig",
     "ReplaySummary",
+    "config_from_args",
     "configure",
     "inspect_log",
-    "remap_topic",
     "replay",
     "run",
-    "topic_selected",
 ]
-
-_PREFIX_RE = re.compile(r"^uavlink/[^/]+/")
-_clock_decoder = msgspec.json.Decoder(Clock)
-PAUSE_KEYS = frozenset(" pP")
-
-
-# -- what to publish, where --------------------------------------------------------------
-def remap_topic(topic: str, swarm: str | None) -> str:
-    """The key a recorded topic is republished on: ``uavlink/<old>/…`` → ``uavlink/<swarm>/…``."""
-    if swarm is None:
-        return topic
-    return _PREFIX_RE.sub(f"{swarm_prefix(swarm)}/", topic, count=1)
-
-
-def topic_selected(topic: str, patterns: Sequence[str]) -> bool:
-    """``--topics``: a glob against the topic without ``uavlink/<swarm>/``, or the whole topic.
-
-    ``fnmatch`` rules: ``*`` also matches ``/``, so ``vehicle/*/state`` selects every
-    vehicle's state and ``vehicle/2/*`` everything of vehicle 2. No patterns: everything.
-    """
-    if not patterns:
-        return True
-    short = _PREFIX_RE.sub("", topic, count=1)
-    return any(fnmatch.fnmatchcase(short, p) or fnmatch.fnmatchcase(topic, p) for p in patterns)
-
-
-def _is_loopback(host: str) -> bool:
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return host == "localhost"
-
-
-class Pacer:
-    """When each sample is due: log-time deltas divided by the rate, from an origin.
-
-    The first sample after :meth:`restart` is due at once and sets the origin
-    ``(log time, wall time)``; later ones at ``origin_wall + Δlog / rate``. A pause shifts
-    the origin by its length; a rate change re-anchors at the last sample. ``rate=None``:
-    everything is due at once (``--max``). Times in seconds, log times in ns.
-    """
-
-    def __init__(self, rate: float | None) -> None:
-        self.rate = rate
-        self._origin: tuple[int, float] | None = None
-        self._last_ns: int | None = None
-        self.paused_at: float | None = None
-
-    def restart(self) -> None:
-        self._origin = None
-
-    def delay(self, log_ns: int, now: float) -> float:
-        """Seconds until the sample at ``log_ns`` is due (≤ 0: now); marks it as the last."""
-        self._last_ns = log_ns
-        if self.rate is None:
-            return 0.0
-        if self._origin is None:
-            self._origin = (log_ns, now)
-            return 0.0
-        origin_ns, origin_wall = self._origin
-        return origin_wall + (log_ns - origin_ns) / 1e9 / self.rate - now
-
-    def pause(self, now: float) -> None:
-        if self.paused_at is None:
-            self.paused_at = now
-
-    def resume(self, now: float) -> None:
-        if self.paused_at is not None and self._origin is not None:
-            origin_ns, origin_wall = self._origin
-            self._origin = (origin_ns, origin_wall + now - self.paused_at)
-        self.paused_at = None
-
-    def set_rate(self, rate: float, now: float) -> None:
-        if self.rate is None:
-            return
-        self.rate = rate
-        if self._origin is not None and self._last_ns is not None:
-            self._origin = (self._last_ns, now if self.paused_at is None else self.paused_at)
-
-
-class ClockTicks:
-    """``--clock``: the ``clock`` ticks to publish, from the log.
-
-    A log with a ``clock`` channel gives one tick per distinct recorded tick number (its
-    ``tick`` and ``final``; ``t`` from the log time). Otherwise (a batch-engine log) a tick
-    is derived from each new ``state`` log time: ``tick`` counts them from the log's start,
-    ``t`` = its simulation time. :meth:`feed` sees every message in log-time order (also the
-    skipped ones, so tick numbers stay those of the log) and returns the tick's payload
-    before which the message must go out, or None.
-    """
-
-    def __init__(self, *, recorded: bool, epoch_ns: int) -> None:
-        self.recorded = recorded
-        self.epoch_ns = epoch_ns
-        self.restart()
-
-    def restart(self) -> None:
-        self._seen: set[int] = set()
-        self._last_ns: int | None = None
-        self._next_tick = 0
-
-    def feed(self, topic: str, log_ns: int, data: bytes) -> bytes | None:
-        t = (log_ns - self.epoch_ns) / 1e9
-        if self.recorded:
-            if not topic.endswith("/clock"):
-                return None
-            try:
-                recorded = _clock_decoder.decode(data)
-            except (msgspec.DecodeError, msgspec.ValidationError):
-                return None
-            if recorded.tick in self._seen:
-                return None
-            self._seen.add(recorded.tick)
-            return encode(Clock(tick=recorded.tick, t=t, final=recorded.final))
-        if not topic.endswith("/state") or (self._last_ns is not None and log_ns <= self._last_ns):
-            return None
-        self._last_ns = log_ns
-        tick, self._next_tick = self._next_tick, self._next_tick + 1
-        return encode(Clock(tick=tick, t=t))
 
 
 # -- the log, before replaying it ---------------------------------------------------------
@@ -204,7 +81,8 @@ class LogOverview:
 
 
 def inspect_log(path: Path) -> LogOverview:
-    """The summary of a closed log (cheap), else a full :func:`scan_log` (damaged logs).
+    """The summary of a closed log (cheap), else one :class:`LogIndex` read of it all
+    (damaged logs, or a log without a summary).
 
     Raises :class:`UserError` for a missing file, a folder, or a file that is not MCAP.
     """
@@ -212,14 +90,18 @@ def inspect_log(path: Path) -> LogOverview:
 
     existing_file(path)
     try:
-        metadata = read_run_metadata(path)
-        overview = _from_summary(path) or _from_scan(path)
+        overview = _from_summary(path)
+        if overview is not None:
+            metadata = read_run_metadata(path)
+        else:
+            index = LogIndex.read(path)
+            overview, metadata = _from_scan(path, index.scan), index.metadata
     except LogError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:
         raise UserError(f"{path}: {exc.strerror or exc}") from None
-    epoch = metadata.get("epoch_ns", "")
-    overview.epoch_ns = int(epoch) if epoch.isdigit() else overview.start_ns
+    epoch = run_epoch_ns(metadata)
+    overview.epoch_ns = epoch if epoch is not None else overview.start_ns
     overview.swarm = metadata.get("swarm") or next(
         (p.swarm for t in overview.topics if (p := parse_key(t)) is not None), None
     )
@@ -246,8 +128,7 @@ def _from_summary(path: Path) -> LogOverview | None:
     )
 
 
-def _from_scan(path: Path) -> LogOverview:
-    scan = scan_log(path)
+def _from_scan(path: Path, scan: LogScan) -> LogOverview:
     if scan.start_ns is None or scan.end_ns is None:
         detail = f": {scan.problems[0]}" if scan.problems else ""
         raise UserError(f"{path}: no readable message in the log{detail}")
@@ -258,7 +139,7 @@ def _from_scan(path: Path) -> LogOverview:
         epoch_ns=0,
         swarm=None,
         problems=list(scan.problems),
-        data_lost=bool(scan.lost) or scan.lost_after_ns is not None,
+        data_lost=scan.data_lost,
         scanned=True,
     )
 
@@ -266,6 +147,8 @@ def _from_scan(path: Path) -> LogOverview:
 # -- the replay ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ReplayConfig:
+    """What to replay and how (the command line's options, :func:`config_from_args`)."""
+
     log_path: Path
     zenoh: ZenohOptions | None  # None: --no-zenoh (MAVLink only)
     swarm: str | None = None  # remap uavlink/<old>/ to this swarm (None: keep)
@@ -285,6 +168,8 @@ class ReplayConfig:
 
 @dataclass
 class ReplaySummary:
+    """What a replay did (:meth:`line`: the summary line it prints) and what it found lost."""
+
     published: int = 0
     mavlink_frames: int = 0
     clock_ticks: int = 0
@@ -321,84 +206,6 @@ class ReplaySummary:
         return "; ".join(parts)
 
 
-class _Keyboard:
-    """Single keys from a terminal in cbreak mode (restored on exit); inert otherwise."""
-
-    def __init__(self, enabled: bool) -> None:
-        self.fd: int | None = None
-        self._saved: Any = None
-        if enabled and sys.stdin is not None and sys.stdin.isatty():
-            self.fd = sys.stdin.fileno()
-
-    def __enter__(self) -> _Keyboard:
-        if self.fd is not None:
-            import termios
-            import tty
-
-            self._saved = termios.tcgetattr(self.fd)
-            tty.setcbreak(self.fd)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.fd is not None and self._saved is not None:
-            import termios
-
-            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
-
-    def keys(self, timeout_s: float) -> str:
-        """Keys typed within ``timeout_s`` (sleeps that long without a terminal)."""
-        if self.fd is None:
-            if timeout_s > 0:
-                time.sleep(timeout_s)
-            return ""
-        ready, _, _ = select.select([self.fd], [], [], max(0.0, timeout_s))
-        return os.read(self.fd, 32).decode(errors="replace") if ready else ""
-
-
-class _Progress:
-    """One rich status line on stderr (a terminal only, not with --quiet)."""
-
-    def __init__(self, enabled: bool, overview: LogOverview) -> None:
-        self._live: Any = None
-        self._end_s = (overview.end_ns - overview.epoch_ns) / 1e9
-        self._next = 0.0
-        if enabled:
-            from rich.console import Console
-            from rich.live import Live
-
-            console = Console(stderr=True)
-            if console.is_terminal:
-                self._live = Live("", console=console, transient=True, auto_refresh=False)
-
-    def __enter__(self) -> _Progress:
-        if self._live is not None:
-            self._live.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self._live is not None:
-            self._live.stop()
-
-    def update(self, now: float, t_s: float, pacer: Pacer, summary: ReplaySummary) -> None:
-        if self._live is None or (now < self._next and pacer.paused_at is None):
-            return
-        self._next = now + 0.2
-        rate = "max" if pacer.rate is None else f"×{pacer.rate:g}"
-        state = "  [bold yellow]paused[/] (space: resume)" if pacer.paused_at is not None else ""
-        frames = f", {summary.mavlink_frames:,} MAVLink frames" if summary.mavlink_frames else ""
-        self._live.update(
-            f"[bold]replay[/] t = {t_s:8.2f} / {self._end_s:.2f} s  {rate}  "
-            f"{summary.published:,} messages{frames}{state}",
-            refresh=True,
-        )
-
-
-@dataclass
-class _Route:
-    publisher: Any  # None: not published on Zenoh
-    mavlink: bool  # a mavlink/down frame for the UDP targets
-
-
 def replay(
     config: ReplayConfig,
     *,
@@ -415,13 +222,13 @@ def replay(
     summary = ReplaySummary(problems=list(overview.problems), data_lost=overview.data_lost)
     if config.swarm is not None:
         summary.prefix = swarm_prefix(config.swarm)
-    session = open_replay_session(config)
-    sockets = _udp_sockets(config.mavlink)
+    session = open_replay_session(config.zenoh, peer_fallback=config.peer_fallback)
+    sockets = udp_sockets(config.mavlink)
     restore_signals = install_stop_signals(stop, lambda name: setattr(summary, "stopped_by", name))
     try:
         with (
-            _Keyboard(config.keyboard) as keyboard,
-            _Progress(not config.quiet, overview) as progress,
+            Keyboard(config.keyboard) as keyboard,
+            Progress(not config.quiet, (overview.end_ns - overview.epoch_ns) / 1e9) as progress,
         ):
             _run_passes(
                 config, overview, session, sockets, start_ns, end_ns, stop, keyboard, progress,
@@ -436,45 +243,6 @@ def replay(
     return summary
 
 
-def open_replay_session(config: ReplayConfig) -> Any:
-    """The replay's Zenoh session (``None`` with ``--no-zenoh``).
-
-    With no endpoint given and no router on :data:`DEFAULT_ENDPOINT`, a peer session that
-    listens on a free loopback port, said in one line on stderr: a replay to ``--mavlink``
-    needs no router, and a Zenoh subscriber can still connect to the printed endpoint.
-    """
-    if config.zenoh is None:
-        return None
-    try:
-        return open_session(config.zenoh)
-    except UserError:
-        if not config.peer_fallback:
-            raise
-    listen = f"tcp/127.0.0.1:{free_tcp_port()}"
-    print(
-        f"uavlink replay: no Zenoh router at {DEFAULT_ENDPOINT}; publishing as a Zenoh peer"
-        f" listening on {listen} (start `uavlink router` or pass --zenoh-connect to reach a swarm)",
-        file=sys.stderr,
-    )
-    peer = dataclasses.replace(config.zenoh, mode="peer", connect=(), listen=(listen,))
-    return open_session(peer)
-
-
-def _udp_sockets(targets: Sequence[tuple[str, int]]) -> list[tuple[socket.socket, tuple[str, int]]]:
-    out = []
-    for host, port in targets:
-        try:
-            info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
-        except OSError as exc:
-            raise UserError(f"--mavlink udp:{host}:{port}: {exc}") from None
-        address = (str(info[0]), int(info[1]))
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if _is_loopback(address[0]):
-            sock.bind(("127.0.0.1", 0))  # loopback: never an address beyond this machine
-        out.append((sock, address))
-    return out
-
-
 def _run_passes(
     config: ReplayConfig,
     overview: LogOverview,
@@ -483,8 +251,8 @@ def _run_passes(
     start_ns: int,
     end_ns: int,
     stop: threading.Event,
-    keyboard: _Keyboard,
-    progress: _Progress,
+    keyboard: Keyboard,
+    progress: Progress,
     summary: ReplaySummary,
 ) -> None:
     pacer = Pacer(config.rate)
@@ -495,7 +263,7 @@ def _run_passes(
     if ticks is not None and session is not None:
         swarm = config.swarm or overview.swarm or "default"
         clock_pub = declare_publisher(session, f"{swarm_prefix(swarm)}/clock")
-    routes: dict[str, _Route] = {}
+    routes: dict[str, Route] = {}
     publishers: dict[str, Any] = {}
     monotonic = time.monotonic
     started = monotonic()
@@ -506,8 +274,8 @@ def _run_passes(
             pacer.restart()
             if ticks is not None:
                 ticks.restart()
-            problems: list[str] = []
-            for msg in read_messages(config.log_path, problems=problems):
+            index = LogIndex(config.log_path)  # the messages, and what this pass lost
+            for msg in index.messages():
                 log_ns = msg.log_time_ns
                 tick = ticks.feed(msg.topic, log_ns, msg.data) if ticks is not None else None
                 if log_ns < start_ns:
@@ -516,14 +284,18 @@ def _run_passes(
                     break
                 route = routes.get(msg.topic)
                 if route is None:
-                    route = routes[msg.topic] = _route(msg, config, session, publishers, ticks)
+                    route = routes[msg.topic] = route_topic(
+                        msg.topic, session=session, publishers=publishers, swarm=config.swarm,
+                        topics=config.topics, mavlink=bool(config.mavlink),
+                        own_clock=ticks is not None,
+                    )  # fmt: skip
                 if route.publisher is None and not route.mavlink and tick is None:
                     continue
                 now = monotonic()
                 wait = pacer.delay(log_ns, now)
                 handled += 1
                 if wait > 0 or (handled & 511) == 0:
-                    _wait(wait, pacer, keyboard, progress, stop, summary, log_ns, epoch)
+                    wait_until_due(wait, pacer, keyboard, progress, stop, summary, log_ns, epoch)
                     if stop.is_set():
                         return
                 attachment = sim_time_attachment((log_ns - epoch) / 1e9)
@@ -545,14 +317,14 @@ def _run_passes(
                     summary.first_s = t_s
                 summary.last_s = t_s
             summary.passes += 1
+            problems = index.scan.problems if index.finished else []  # (not after --end)
             for problem in problems:
                 if problem not in seen_problems:
                     seen_problems.add(problem)
                     summary.problems.append(problem)
             if problems and not overview.scanned:
-                # Damage the summary did not show (a bad chunk): let the full scan decide.
-                scan = scan_log(config.log_path)
-                summary.data_lost = bool(scan.lost) or scan.lost_after_ns is not None
+                # Damage the summary did not show (a bad chunk): this pass read it all.
+                summary.data_lost = index.scan.data_lost
                 overview.scanned = True
             if not config.loop:
                 break
@@ -562,81 +334,6 @@ def _run_passes(
             publisher.undeclare()
         if clock_pub is not None:
             clock_pub.undeclare()
-
-
-def _route(
-    msg: LogMessage,
-    config: ReplayConfig,
-    session: Any,
-    publishers: dict[str, Any],
-    ticks: ClockTicks | None,
-) -> _Route:
-    parsed = parse_key(msg.topic)
-    is_clock = parsed is not None and parsed.kind == "clock"
-    mavlink = bool(config.mavlink) and parsed is not None and parsed.kind == "mavlink/down"
-    publish = (
-        session is not None
-        and parsed is not None  # not one of ours: not a Zenoh sample
-        and not (is_clock and ticks is not None)  # --clock publishes its own ticks
-        and (
-            topic_selected(msg.topic, config.topics)
-            if not is_derived_topic(
-                msg.topic
-            )  # the writer derives these (Foxglove, decoded MAVLink)
-            else bool(config.topics) and topic_selected(msg.topic, config.topics)
-        )
-    )
-    publisher = None
-    if publish:
-        key = remap_topic(msg.topic, config.swarm)
-        publisher = publishers.get(key) or declare_publisher(session, key)
-        publishers[key] = publisher
-    return _Route(publisher, mavlink)
-
-
-def _wait(
-    wait_s: float,
-    pacer: Pacer,
-    keyboard: _Keyboard,
-    progress: _Progress,
-    stop: threading.Event,
-    summary: ReplaySummary,
-    log_ns: int,
-    epoch_ns: int,
-) -> None:
-    """Sleep until a sample is due, handling keys, pauses and the progress line."""
-    monotonic = time.monotonic
-    deadline = monotonic() + wait_s
-    t_s = (log_ns - epoch_ns) / 1e9
-    while not stop.is_set():
-        now = monotonic()
-        progress.update(now, t_s, pacer, summary)
-        remaining = deadline - now if pacer.paused_at is None else 0.1
-        if keyboard.fd is None and remaining > 0:
-            stop.wait(min(remaining, 0.1))  # wakes at once on SIGINT/SIGTERM
-            keys = ""
-        else:
-            keys = keyboard.keys(min(max(remaining, 0.0), 0.1))
-        for key in keys:
-            now = monotonic()
-            if key in PAUSE_KEYS:
-                if pacer.paused_at is None:
-                    pacer.pause(now)
-                else:
-                    paused_for = now - pacer.paused_at
-                    pacer.resume(now)
-                    deadline += paused_for
-            elif key in "+=" and pacer.rate is not None:
-                pacer.set_rate(pacer.rate * 2, now)
-                deadline = now + pacer.delay(log_ns, now)
-            elif key == "-" and pacer.rate is not None:
-                pacer.set_rate(pacer.rate / 2, now)
-                deadline = now + pacer.delay(log_ns, now)
-            elif key in "qQ":
-                summary.stopped_by = "q pressed"
-                stop.set()
-        if pacer.paused_at is None and monotonic() >= deadline:
-            return
 
 
 # -- command line -------------------------------------------------------------------------
@@ -702,7 +399,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[ReplayConfig, LogOvervie
     if args.start > span_s:
         raise UserError(f"--start {args.start:g} s is after the log's end ({span_s:.2f} s)")
     if args.topics and not any(topic_selected(t, args.topics) for t in overview.topics):
-        kinds = sorted({_PREFIX_RE.sub("", t) for t in overview.topics})
+        kinds = sorted({short_topic(t) for t in overview.topics})
         raise UserError(
             f"--topics {' '.join(args.topics)} matches no topic of the log (it has {', '.join(kinds[:12])}{', …' if len(kinds) > 12 else ''})"
         )

@@ -34,7 +34,7 @@ import msgspec
 
 from uavlink.bus.keys import kind_type_name, parse_key
 from uavlink.bus.messages import PAYLOAD_TYPES, decode
-from uavlink.log.layout import INVALID_PREFIX
+from uavlink.log.layout import INVALID_PREFIX, run_epoch_ns
 from uavlink.log.reader import LogMessage, LogReading, LogScan
 
 __all__ = [
@@ -167,8 +167,12 @@ class LogIndex:
     @property
     def epoch_ns(self) -> int | None:
         """The run's epoch (log time of simulation time 0), None without the metadata."""
-        epoch = self.metadata.get("epoch_ns", "")
-        return int(epoch) if epoch.isdigit() else None
+        return run_epoch_ns(self.metadata)
+
+    @property
+    def finished(self) -> bool:
+        """The log was read to its end (not stopped early): :attr:`scan` is known."""
+        return self._reading.scan is not None
 
     @property
     def scan(self) -> LogScan:

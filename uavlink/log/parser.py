@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uavlink.log.layout import RUN_METADATA
+from uavlink.log.layout import run_epoch_ns
 
 __all__ = ["AttachmentInfo", "ChannelInfo", "LogFile", "LostSpan", "RawMessage", "open_log"]
 
@@ -395,10 +395,7 @@ class LogFile:
         return []
 
     def epoch_ns(self) -> int | None:
-        for name, values in self.metadata:
-            if name == RUN_METADATA and values.get("epoch_ns", "").isdigit():
-                return int(values["epoch_ns"])
-        return None
+        return run_epoch_ns(self.metadata)
 
     def time_text(self, ns: int | None) -> str:
         if ns is None:
