@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.bus.messages import FormationCommand, Obstacles
-from uavlink.log.index import LogIndex
+from uavlink.log.walk import LogWalk
 
 __all__ = ["SETTLE_THRESHOLD_M", "RunData", "compute_report", "load_run", "write_plots"]
 
@@ -63,33 +63,39 @@ class RunData:
 def load_run(path: str | Path) -> RunData:
     """Read states, formation commands, obstacles, controls and statuses from a log.
 
-    Survives any log (docs/logs.md "Bad input"): what the log index leaves out (a message
+    Survives any log (docs/logs.md "Bad input"): what the log walk leaves out (a message
     that does not decode or names another vehicle than its topic, a payload the recorder
-    kept raw: :mod:`uavlink.log.index`), a state of a vehicle the scenario does not fly, a
+    kept raw: :mod:`uavlink.log.walk`), a state of a vehicle the scenario does not fly, a
     formation without an offset for every vehicle — each is left out and counted in
     ``warnings`` (the first few quoted, then counts per kind).
     """
-    index = LogIndex.read(path, REPORT_KINDS)
-    metadata = index.metadata
-    known = _scenario_ids(metadata)
-    left_out = index.left_out
+    walk = LogWalk(path, REPORT_KINDS)
     states: dict[int, dict[int, tuple[float, list[float], list[float]]]] = {}
-    for rec in index.records["state"]:
-        s = rec.payload
-        states.setdefault(s.sysid, {}).setdefault(round(s.t * 1000), (s.t, s.p, s.v))
-    controls = [rec.payload for rec in index.records["control"]]
     formations: dict[int, FormationCommand] = {}
-    for rec in index.records["ground/formation"]:
-        formations[rec.payload.id] = rec.payload  # a repeated id: the last one
+    last_obstacles: Obstacles | None = None
+    controls = saturated = 0
+    misses: dict[int, int] = {}  # the largest deadline_misses of each vehicle's statuses
+    for rec in walk.records():
+        kind, payload = rec.kind, rec.payload
+        if kind == "state":
+            s = payload
+            states.setdefault(s.sysid, {}).setdefault(round(s.t * 1000), (s.t, s.p, s.v))
+        elif kind == "control":
+            controls += 1
+            saturated += payload.saturation != 0
+        elif kind == "ground/formation":
+            formations[payload.id] = payload  # a repeated id: the last one
+        elif kind == "obstacles":
+            last_obstacles = payload
+        elif kind == "status":
+            misses[payload.sysid] = max(misses.get(payload.sysid, 0), payload.deadline_misses)
+    metadata = walk.metadata
+    left_out = walk.left_out
     obstacles: list[tuple[FloatArray, float]] = []
-    if index.records["obstacles"]:
-        last: Obstacles = index.records["obstacles"][-1].payload
-        obstacles = [(np.array(sp.c, dtype=np.float64), sp.r) for sp in last.spheres]
-    misses: dict[int, int] = {}
-    for rec in index.records["status"]:
-        st = rec.payload
-        if known is None or st.sysid in known:
-            misses[st.sysid] = max(misses.get(st.sysid, 0), st.deadline_misses)
+    if last_obstacles is not None:
+        obstacles = [(np.array(sp.c, dtype=np.float64), sp.r) for sp in last_obstacles.spheres]
+    known = _scenario_ids(metadata)
+    deadline_misses = sum(n for i, n in misses.items() if known is None or i in known)
     if known is None and formations:  # no scenario: the vehicles the formations place
         known = {int(i) for f in formations.values() for i in f.offsets}
     for ident in sorted(states):
@@ -121,11 +127,11 @@ def load_run(path: str | Path) -> RunData:
         v=v,
         formations=sorted(complete.values(), key=lambda f: f.t_start),
         obstacles=obstacles,
-        control_samples=len(controls),
-        saturated_samples=sum(c.saturation != 0 for c in controls),
-        deadline_misses=sum(misses.values()),
+        control_samples=controls,
+        saturated_samples=saturated,
+        deadline_misses=deadline_misses,
         warnings=left_out.warnings(),
-        damage=list(index.scan.problems),
+        damage=list(walk.scan.problems),
         t_span=_t_span(states),
     )
 

@@ -36,8 +36,8 @@ from uavlink.bus.messages import FormationCommand, Obstacles, encode
 from uavlink.core.airframe import Airframe
 from uavlink.core.dynamics import G
 from uavlink.engines.agent_tick import AgentCore
-from uavlink.log.index import KEPT_RAW, LogIndex
 from uavlink.log.reader import LogError
+from uavlink.log.walk import KEPT_RAW, LogWalk
 from uavlink.scenario import Scenario, parse_scenario
 
 __all__ = [
@@ -167,14 +167,28 @@ def _ns_text(ns: int, epoch_ns: int) -> str:
 
 
 def load_inputs(path: str | Path) -> LogInputs:
-    """Read a log (tolerantly, :mod:`uavlink.log.index`) into what :func:`verify_log` needs;
+    """Read a log (tolerantly, :mod:`uavlink.log.walk`) into what :func:`verify_log` needs;
     VerifyError if impossible."""
     path = Path(path)
+    walk = LogWalk(path, VERIFY_KINDS)
+    states: dict[int, dict[int, tuple[list[float], list[float]]]] = defaultdict(dict)
+    controls: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
+    commands: dict[int, FormationCommand] = {}
+    obstacles: list[tuple[int, Obstacles]] = []  # (log time ns, payload), in log order
     try:
-        index = LogIndex.read(path, VERIFY_KINDS)
+        for rec in walk.records():
+            payload = rec.payload
+            if rec.kind == "state":  # a repeated tick: the first sample
+                states[payload.sysid].setdefault(payload.seq, (payload.p, payload.v))
+            elif rec.kind == "control":  # compared on the JSON values as logged
+                controls[payload.sysid].setdefault(payload.seq, json.loads(rec.data))
+            elif rec.kind == "ground/formation":
+                commands.setdefault(payload.id, payload)
+            else:
+                obstacles.append((rec.log_time_ns, payload))
     except (LogError, OSError) as exc:
         raise VerifyError(str(exc)) from None
-    meta = index.metadata
+    meta = walk.metadata
     if not meta.get("scenario_text"):
         raise VerifyError(f"{path}: no uavlink.run metadata with the scenario text")
     try:
@@ -183,20 +197,9 @@ def load_inputs(path: str | Path) -> LogInputs:
             scenario = scenario.replace(seed=int(meta["seed"]))
     except Exception as exc:  # the scenario parser's UserError or anything else
         raise VerifyError(f"{path}: the recorded scenario does not load: {exc}") from None
-    epoch_ns = index.epoch_ns or 0
-    states: dict[int, dict[int, tuple[list[float], list[float]]]] = defaultdict(dict)
-    for rec in index.records["state"]:
-        s = rec.payload
-        states[s.sysid].setdefault(s.seq, (s.p, s.v))  # a repeated tick: the first sample
-    controls: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
-    for rec in index.records["control"]:  # compared on the JSON values as logged
-        controls[rec.payload.sysid].setdefault(rec.payload.seq, json.loads(rec.data))
-    commands: dict[int, FormationCommand] = {}
-    for rec in index.records["ground/formation"]:
-        commands.setdefault(rec.payload.id, rec.payload)
-    obstacles = [(rec.log_time_ns, rec.payload) for rec in index.records["obstacles"]]
-    bad = sum(n for (reason, _), n in index.left_out.counts.items() if reason != KEPT_RAW)
-    scan = index.scan
+    epoch_ns = walk.epoch_ns or 0
+    bad = sum(n for (reason, _), n in walk.left_out.counts.items() if reason != KEPT_RAW)
+    scan = walk.scan
     lost = list(scan.problems)
     if scan.lost_after_ns is not None:
         lost.append(

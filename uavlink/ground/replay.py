@@ -11,7 +11,7 @@ and the command says what was lost and exits 1. The user's guide is docs/replay.
 The pieces that decide *what* goes *where* (:mod:`uavlink.ground.replay_outputs`) and
 *when* (:mod:`uavlink.ground.replay_pacing`: :class:`Pacer`, :class:`ClockTicks`, pure,
 time an argument) are apart; :func:`replay` owns the session, the sockets, the terminal
-and the signals, and reads the log through :class:`~uavlink.log.index.LogIndex`, whose
+and the signals, and reads the log through :class:`~uavlink.log.walk.LogWalk`, whose
 every pass also says what that pass lost.
 """
 
@@ -47,9 +47,9 @@ from uavlink.ground.replay_outputs import (
     udp_sockets,
 )
 from uavlink.ground.replay_pacing import ClockTicks, Keyboard, Pacer, Progress, wait_until_due
-from uavlink.log.index import LogIndex
 from uavlink.log.layout import run_epoch_ns
 from uavlink.log.reader import LogError, LogScan, read_run_metadata
+from uavlink.log.walk import LogWalk
 from uavlink.process.addresses import parse_udp
 from uavlink.process.signals import install_stop_signals
 
@@ -81,7 +81,7 @@ class LogOverview:
 
 
 def inspect_log(path: Path) -> LogOverview:
-    """The summary of a closed log (cheap), else one :class:`LogIndex` read of it all
+    """The summary of a closed log (cheap), else one :class:`LogWalk` read of it all
     (damaged logs, or a log without a summary).
 
     Raises :class:`UserError` for a missing file, a folder, or a file that is not MCAP.
@@ -94,8 +94,10 @@ def inspect_log(path: Path) -> LogOverview:
         if overview is not None:
             metadata = read_run_metadata(path)
         else:
-            index = LogIndex.read(path)
-            overview, metadata = _from_scan(path, index.scan), index.metadata
+            walk = LogWalk(path)
+            for _ in walk.messages():
+                pass
+            overview, metadata = _from_scan(path, walk.scan), walk.metadata
     except LogError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:
@@ -274,8 +276,8 @@ def _run_passes(
             pacer.restart()
             if ticks is not None:
                 ticks.restart()
-            index = LogIndex(config.log_path)  # the messages, and what this pass lost
-            for msg in index.messages():
+            walk = LogWalk(config.log_path)  # the messages, and what this pass lost
+            for msg in walk.messages():
                 log_ns = msg.log_time_ns
                 tick = ticks.feed(msg.topic, log_ns, msg.data) if ticks is not None else None
                 if log_ns < start_ns:
@@ -317,14 +319,14 @@ def _run_passes(
                     summary.first_s = t_s
                 summary.last_s = t_s
             summary.passes += 1
-            problems = index.scan.problems if index.finished else []  # (not after --end)
+            problems = walk.scan.problems if walk.finished else []  # (not after --end)
             for problem in problems:
                 if problem not in seen_problems:
                     seen_problems.add(problem)
                     summary.problems.append(problem)
             if problems and not overview.scanned:
                 # Damage the summary did not show (a bad chunk): this pass read it all.
-                summary.data_lost = index.scan.data_lost
+                summary.data_lost = walk.scan.data_lost
                 overview.scanned = True
             if not config.loop:
                 break

@@ -16,7 +16,7 @@ import time
 from typing import Any, Protocol
 
 from uavlink.bus.messages import Clock, encode
-from uavlink.log.index import check_payload
+from uavlink.log.walk import check_payload
 
 __all__ = [
     "PAUSE_KEYS",
@@ -113,7 +113,7 @@ class ClockTicks:
             if not topic.endswith("/clock"):
                 return None
             recorded = check_payload("clock", None, data)
-            if not isinstance(recorded, Clock):  # left out, as the log index leaves it out
+            if not isinstance(recorded, Clock):  # left out, as the log walk leaves it out
                 return None
             if recorded.tick in self._seen:
                 return None

@@ -8,7 +8,7 @@ Each module does one job; callers import from them:
 - :mod:`uavlink.log.parser`: the tolerant MCAP record reader (damaged logs, what was lost);
 - :mod:`uavlink.log.reader`: the read API (``read_messages``, ``scan_log``, ``read_metadata``,
   ``read_run_metadata``, ``read_attachments``, ``LogError``);
-- :mod:`uavlink.log.index`: one pass over a log giving typed records per key kind, run
+- :mod:`uavlink.log.walk`: one pass over a log giving typed records per key kind, run
   metadata and the damage found, under one set of rules for bad payloads (report, verify
   and replay read logs through it);
 - :mod:`uavlink.log.layout`: names a log is read by (``uavlink.run``, ``_invalid/``, the

@@ -1,12 +1,13 @@
-"""One pass over a log for the tools that read a run back: report, verify and replay.
+"""One walk over a log for the tools that read a run back: report, verify and replay.
 
-:class:`LogIndex` reads a log once (a :class:`~uavlink.log.reader.LogReading`) and gives
+:class:`LogWalk` reads a log once (a :class:`~uavlink.log.reader.LogReading`) and gives
 
 - its ``uavlink.run`` metadata and the run's epoch;
 - the records of the key kinds asked for (``state``, ``control``, ``ground/formation``,
-  ``obstacles``, ``clock``, …), each decoded to its payload type, in log-time order;
+  ``obstacles``, ``clock``, …), each decoded to its payload type, in log-time order, as
+  they are read (a tool keeps what it needs: a long log's records need not fit in memory);
 - what it left out of them and why (:class:`LeftOut`: counts, the first few quoted);
-- the damage found (:attr:`LogIndex.scan`: problems, lost spans, the lost tail).
+- the damage found (:attr:`LogWalk.scan`: problems, lost spans, the lost tail).
 
 One set of rules decides what is left out (:func:`check_payload`), for every tool:
 
@@ -16,7 +17,7 @@ One set of rules decides what is left out (:func:`check_payload`), for every too
   (:func:`uavlink.bus.messages.decode`: JSON, types, bounds, nesting) is left out;
 - a per-vehicle payload (``state``, ``control``, ``status``) whose ``sysid`` is not its
   topic's vehicle is left out;
-- topics that are not uavlink keys, and kinds not asked for, are not indexed (nor counted).
+- topics that are not uavlink keys, and kinds not asked for, are passed over (not counted).
 
 What a tool makes of the records (which sample of a tick wins, which vehicles the
 scenario flies) is the tool's.
@@ -28,7 +29,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Generic, NamedTuple, TypeVar
+from typing import Any, NamedTuple
 
 import msgspec
 
@@ -41,13 +42,12 @@ __all__ = [
     "KEPT_RAW",
     "UNDECODABLE",
     "LeftOut",
-    "LogIndex",
+    "LogWalk",
     "Record",
     "Rejection",
     "check_payload",
 ]
 
-P = TypeVar("P")
 _TYPES = {t.__name__: t for t in PAYLOAD_TYPES}
 # per-vehicle kinds whose payload names its vehicle, with their plural for the warnings
 _PER_VEHICLE = {"state": "states", "control": "controls", "status": "statuses"}
@@ -57,12 +57,15 @@ EXAMPLES = 5  # left-out messages quoted (the rest are counted)
 
 
 @dataclass(frozen=True, slots=True)
-class Record(Generic[P]):
-    """One indexed message: topic, log time, decoded payload and its bytes as logged."""
+class Record:
+    """One message of a walked kind: its key's kind and vehicle (None: swarm-wide), topic,
+    log time, the payload decoded to the kind's type, and its bytes as logged."""
 
+    kind: str
+    sysid: int | None
     topic: str
     log_time_ns: int
-    payload: P
+    payload: Any
     data: bytes
 
 
@@ -115,34 +118,37 @@ class LeftOut:
         return [*self.examples, *(f"{n} {label} left out" for label, n in counted)]
 
 
-class LogIndex:
+class LogWalk:
     """One read of a log: the records of ``kinds``, what was left out, the damage found.
 
-    :meth:`read` reads the whole log; or iterate :meth:`messages` (every message, indexed on
-    the way) to act on each as it is read. Raises :class:`~uavlink.log.reader.LogError` if
-    the file is not an MCAP log at all.
+    Iterate :meth:`records` (the valid records of ``kinds``) or :meth:`messages` (every
+    message, the records of ``kinds`` checked on the way), once; then :attr:`scan`.
+    Raises :class:`~uavlink.log.reader.LogError` if the file is not an MCAP log at all.
     """
 
     def __init__(self, path: str | Path, kinds: Iterable[str] = ()) -> None:
         self.path = Path(path)
         self.kinds = frozenset(kinds)
         for kind in self.kinds:
-            payload_type(kind)  # a kind without a payload type cannot be indexed
-        self.records: dict[str, list[Record[Any]]] = {kind: [] for kind in self.kinds}
+            payload_type(kind)  # a kind without a payload type cannot be walked
         self.left_out = LeftOut()
         self._reading = LogReading(path)
 
-    @classmethod
-    def read(cls, path: str | Path, kinds: Iterable[str] = ()) -> LogIndex:
-        index = cls(path, kinds)
-        for _ in index.messages():
-            pass
-        return index
+    def records(self) -> Iterator[Record]:
+        """The records of :attr:`kinds` that are not left out, in log-time order."""
+        for _, record in self._walk():
+            if record is not None:
+                yield record
 
     def messages(self) -> Iterator[LogMessage]:
-        """Every message in log-time order; those of the indexed kinds go into :attr:`records`."""
-        kinds, records, left_out = self.kinds, self.records, self.left_out
+        """Every message in log-time order (those of :attr:`kinds` checked on the way)."""
+        for msg, _ in self._walk():
+            yield msg
+
+    def _walk(self) -> Iterator[tuple[LogMessage, Record | None]]:
+        kinds, left_out = self.kinds, self.left_out
         for msg in self._reading.messages():
+            record = None
             parsed = parse_key(msg.topic)
             if parsed is None:
                 if msg.topic.startswith(INVALID_PREFIX):
@@ -154,10 +160,10 @@ class LogIndex:
                 if isinstance(payload, Rejection):
                     left_out.add(payload.reason, parsed.kind, f"{msg.topic}: {payload.detail}")
                 else:
-                    records[parsed.kind].append(
-                        Record(msg.topic, msg.log_time_ns, payload, msg.data)
+                    record = Record(
+                        parsed.kind, parsed.sysid, msg.topic, msg.log_time_ns, payload, msg.data
                     )
-            yield msg
+            yield msg, record
 
     @property
     def metadata(self) -> dict[str, str]:
