@@ -289,3 +289,42 @@ def test_hostile_payloads_never_break_the_readers(
     compute_report(run)
     inputs = load_inputs(path)  # uavlink verify's reader: counts what it cannot decode
     assert sorted(inputs.states) == scenario.vehicle_ids
+
+
+def test_one_walk_leaves_out_the_same_payloads_for_every_tool(tmp_path: Path) -> None:
+    """report, verify and replay read through one LogWalk: one set of rules for what is
+    left out (kept raw by the recorder, undecodable, naming another vehicle)."""
+    from uavlink.analysis.verify import load_inputs
+    from uavlink.bus.messages import Clock, Control, FormationCommand, encode
+    from uavlink.ground.replay_pacing import ClockTicks
+    from uavlink.log.walk import KEPT_RAW, UNDECODABLE, LogWalk
+
+    scenario = load_scenario("paper-fig3")
+    path = tmp_path / "mixed.mcap"
+    with LogWriter(path, epoch_ns=EPOCH) as log:
+        log.metadata("uavlink.run", run_metadata(
+            scenario_name=scenario.name, scenario_text=scenario.text, seed=1, engine="batch", swarm="d", epoch_ns=EPOCH,
+        ))  # fmt: skip
+        state = State(sysid=1, seq=0, t=0.0, p=[0.0] * 3, v=[1.0, 0.0, 0.0])
+        log.write("uavlink/d/vehicle/1/state", state, 0.0)
+        log.write("uavlink/d/vehicle/2/state", state, 0.0)  # vehicle 1's state on 2's topic
+        log.write_raw(log.channel("uavlink/d/vehicle/1/control", Control), 0.0, b"\xff")
+        log.write_raw(log.channel("uavlink/d/ground/formation", FormationCommand), 0.0, _NESTED)
+        log.write_raw(log.register_channel("_invalid/uavlink/d/vehicle/3/state", "raw"), 0.0, b"x")
+        log.write("uavlink/d/clock", Clock(tick=0, t=0.0), 0.0)
+        log.write_raw(log.channel("uavlink/d/clock", Clock), 0.01, _NESTED)
+    walk = LogWalk(path, ("state", "control", "ground/formation", "clock"))
+    assert [(r.kind, r.sysid) for r in walk.records()] == [("state", 1), ("clock", None)]
+    assert walk.left_out.counts == {
+        ("states naming another vehicle than their topic", "state"): 1,
+        (UNDECODABLE, "control"): 1,
+        (UNDECODABLE, "ground/formation"): 1,
+        (UNDECODABLE, "clock"): 1,
+        (KEPT_RAW, "state"): 1,
+    }
+    assert walk.scan.complete and walk.epoch_ns == EPOCH
+    inputs = load_inputs(path)  # verify: the same three bad payloads of its kinds
+    assert inputs.bad_payloads == 3 and sorted(inputs.states) == [1]
+    ticks = ClockTicks(recorded=True, epoch_ns=EPOCH)  # replay --clock: a bad tick is none
+    assert ticks.feed("uavlink/d/clock", EPOCH, _NESTED) is None
+    assert ticks.feed("uavlink/d/clock", EPOCH, encode(Clock(tick=0, t=0.0))) is not None
