@@ -1,6 +1,6 @@
 """``uavlink log info|cat|export``: look into an MCAP log of either engine (docs/logs.md).
 
-Damaged logs are read as far as they are intact (:mod:`uavlink.log`); each tool then
+Damaged logs are read as far as they are intact (:mod:`uavlink.log.reader`); each tool then
 says what was lost and exits 1. A missing file or one that is not MCAP is exit 2.
 """
 

@@ -2,13 +2,13 @@
 
 Subscribes to ``uavlink/<swarm>/**``. The Zenoh subscriber only enqueues (a Zenoh FIFO
 channel, filled by Zenoh's own threads without the GIL); one writer thread drains it into
-:class:`uavlink.log.LogWriter`. Topic = key; ``log_time`` = epoch + the sample's
+:class:`uavlink.log.writer.LogWriter`. Topic = key; ``log_time`` = epoch + the sample's
 simulation time (its 8-byte attachment, else the payload's ``t``, else the last ``clock``
 time, else the wall clock); ``publish_time`` = the wall-clock receive time.
 
 Crash tolerance: the open chunk is ended and the file flushed at least once per
 ``--flush-interval`` (1 s), so a killed recorder loses at most about the last second; the
-tolerant reader (:func:`uavlink.log.read_messages`) reads such a file. SIGINT/SIGTERM (and,
+tolerant reader (:func:`uavlink.log.reader.read_messages`) reads such a file. SIGINT/SIGTERM (and,
 with ``--stop-at-final``, a ``clock`` tick with ``final: true``) close the log cleanly.
 
 Bad input (docs/logs.md "Bad input"): no sample can raise out of the writer thread. A
