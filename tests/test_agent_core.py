@@ -14,7 +14,7 @@ from uavlink.bus.messages import FormationCommand, Obstacles
 from uavlink.core.model import state_from_pv
 from uavlink.engines.agent_tick import AgentCore
 from uavlink.engines.batch import run_batch
-from uavlink.log import read_messages
+from uavlink.log.reader import read_messages
 from uavlink.scenario import load_scenario
 
 

@@ -24,8 +24,8 @@ from uavlink.core.delay import DelayBuffer, LinkDelays, choose_samples, history_
 from uavlink.core.law import LawGains, NeighbourSamples
 from uavlink.core.topology import law_links
 from uavlink.engines.agent_tick import control_payload, link_payload
-from uavlink.log import LogWriter, run_metadata
-from uavlink.log.foxglove import FoxgloveWriter
+from uavlink.log.foxglove_writer import FoxgloveWriter
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario
 
 __all__ = ["BatchEngine", "BatchResult", "run_batch"]

@@ -41,8 +41,10 @@ from uavlink.bus.messages import (
     schema_name,
 )
 from uavlink.bus.session import attachment_sim_time_ns
-from uavlink.log import LogWriter
-from uavlink.log.foxglove import FoxgloveWriter, MavlinkJsonWriter, is_derived_topic
+from uavlink.log.foxglove_writer import FoxgloveWriter
+from uavlink.log.layout import INVALID_PREFIX, is_derived_topic
+from uavlink.log.mavlink_json import MavlinkJsonWriter
+from uavlink.log.writer import LogWriter
 
 __all__ = [
     "ANY_JSON_SCHEMA",
@@ -63,9 +65,6 @@ ANY_JSON_SCHEMA = "uavlink.AnyJSON"  # payloads of unknown kinds that are JSON
 _ANY_JSON = b'{"$schema": "https://json-schema.org/draft/2020-12/schema", "description": "payload of a key kind uavlink does not know: any JSON value"}'
 _TYPES = {t.__name__: t for t in PAYLOAD_TYPES}
 _log = logging.getLogger("uavlink.recorder")
-
-
-INVALID_PREFIX = "_invalid/"  # topic prefix of payloads that fail their kind's schema
 
 
 class _TimeOnly(msgspec.Struct):

@@ -8,7 +8,7 @@ sample's channel and log time, and keeps bad input raw on ``_invalid/<topic>``).
 Crash tolerance: the open chunk is ended and the file flushed at least once per
 ``--flush-interval`` (1 s) of wall time and of log time, so a killed recorder loses at most
 about the last second of the flight (and, while it gets the CPU, of wall time); the
-tolerant reader (:func:`uavlink.log.read_messages`) reads such a file. SIGINT/SIGTERM (and,
+tolerant reader (:func:`uavlink.log.reader.read_messages`) reads such a file. SIGINT/SIGTERM (and,
 with ``--stop-at-final``, a ``clock`` tick with ``final: true``) close the log cleanly.
 
 Flush markers (``_flush/<zid>``, :func:`uavlink.bus.session.wait_recorded`) are acknowledged
@@ -44,7 +44,8 @@ from uavlink.ground.record_writer import (
     SampleWriter,
     dialect_files,
 )
-from uavlink.log import RUN_METADATA, LogWriter, run_metadata
+from uavlink.log.layout import RUN_METADATA
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario, load_scenario
 
 __all__ = ["Recorder", "RecorderConfig", "config_from_args", "configure", "record", "run"]
