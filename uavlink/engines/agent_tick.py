@@ -309,15 +309,15 @@ class AgentCore:
                 used[e] = s
             if s >= 0:
                 pv[e, :3], pv[e, 3:] = store[s]
-        has = (used >= 0).astype(np.float64)
+        sampled = (used >= 0).astype(np.float64)
         offsets = command.offsets
         links = NeighbourSamples(
             pv=pv,
             offsets=np.array([offsets[str(j)] for j in self.senders], dtype=np.float64).reshape(
                 -1, 3
             ),
-            consensus=self.consensus_w * has,
-            collision=self.collision_w * has,
+            consensus=self.consensus_w * sampled,
+            collision=self.collision_w * sampled,
             age_s=((tick - used) * self.dt).astype(np.float64),
         )
         v0 = np.asarray(command.v0, dtype=np.float64)

@@ -198,20 +198,20 @@ class TickOutputs(NamedTuple):
 
 
 @numba.njit
-def _gather_links(i: int, x: LinkInputs, samples: NeighbourSamples) -> None:
+def _gather_links(i: int, links: LinkInputs, samples: NeighbourSamples) -> None:
     """Vehicle ``i``'s links' delayed samples from the ring into ``samples`` (its rows
     only): ``[p, v]``, age, and the weights, zero for a link without a sample yet."""
-    ring = x.ring
+    ring = links.ring
     history = ring.shape[0]
-    for e in range(x.first[i], x.first[i + 1]):
-        s = x.sample_tick[e]
-        has = 1.0 if s >= 0 else 0.0
-        slot, j = max(s, 0) % history, x.sender[e]
+    for e in range(links.first[i], links.first[i + 1]):
+        s = links.sample_tick[e]
+        sampled = 1.0 if s >= 0 else 0.0
+        slot, j = max(s, 0) % history, links.sender[e]
         for c in range(6):
             samples.pv[e, c] = ring[slot, j, c]
-        samples.age_s[e] = (x.tick - s) * x.dt_s
-        samples.consensus[e] = x.consensus_w[e] * has
-        samples.collision[e] = x.collision_w[e] * has
+        samples.age_s[e] = (links.tick - s) * links.dt_s
+        samples.consensus[e] = links.consensus_w[e] * sampled
+        samples.collision[e] = links.collision_w[e] * sampled
 
 
 @numba.njit
@@ -221,7 +221,7 @@ def _vehicle_law(
     vel: FloatArray,
     offsets: FloatArray,
     reference: FloatArray,
-    x: LinkInputs,
+    links: LinkInputs,
     samples: NeighbourSamples,
     gains: LawGains,
     obstacle_c: FloatArray,
@@ -232,15 +232,15 @@ def _vehicle_law(
     velocity ``vel[i]``, offset ``offsets[i]``; ``reference`` ``(3, 3)`` holds the rows
     ``p_0, v_0, u_0``): writes ``u, u_G, u_O, u_R`` into ``out`` ``(4, 3)``; returns the
     :data:`Saturation.ACCEL_NORM` flag or 0."""
-    _gather_links(i, x, samples)
+    _gather_links(i, links, samples)
     r = reference  # as an array: parallel loops cannot take a tuple of tuples
     ref = Reference(
         (r[0, 0], r[0, 1], r[0, 2]), (r[1, 0], r[1, 1], r[1, 2]), (r[2, 0], r[2, 1], r[2, 2])
     )
     result = law.vehicle_law(
         (state[i, 0], state[i, 1], state[i, 2]), (vel[i, 0], vel[i, 1], vel[i, 2]),
-        (offsets[i, 0], offsets[i, 1], offsets[i, 2]), ref, samples, x.first[i],
-        x.first[i + 1], gains, obstacle_c, obstacle_r,
+        (offsets[i, 0], offsets[i, 1], offsets[i, 2]), ref, samples, links.first[i],
+        links.first[i + 1], gains, obstacle_c, obstacle_r,
     )  # fmt: skip
     for c in range(3):
         out[0, c] = result.u[c]
@@ -257,7 +257,7 @@ def _control_tick(
     trig: FloatArray,
     offsets: FloatArray,
     reference: FloatArray,
-    x: LinkInputs,
+    links: LinkInputs,
     samples: NeighbourSamples,
     gains: LawGains,
     obstacle_c: FloatArray,
@@ -266,7 +266,7 @@ def _control_tick(
     substeps: int,
     out: TickOutputs,
 ) -> None:
-    """One control tick of every vehicle: law, inversion and RK4 over ``x.dt_s``, into
+    """One control tick of every vehicle: law, inversion and RK4 over ``links.dt_s``, into
     ``out`` (:class:`TickOutputs`). ``vel`` and ``trig`` ``(N, 4)`` are
     :func:`~uavlink.core.model.velocity` and :func:`~uavlink.core.model.axes_trig` of
     ``state`` (what :func:`velocities` gives); ``out.vel`` and ``out.trig`` receive those of
@@ -275,10 +275,10 @@ def _control_tick(
     :func:`airframe_constants`. Vehicles run in parallel; each writes only its own rows."""
     # The output arrays as locals: parfors mishandle writes through a tuple's attributes.
     law_out, inputs, achieved, flags, new_state, new_vel, new_trig = out
-    dt_s = x.dt_s
+    dt_s = links.dt_s
     for i in numba.prange(state.shape[0]):
         limited = _vehicle_law(
-            i, state, vel, offsets, reference, x, samples, gains, obstacle_c, obstacle_r,
+            i, state, vel, offsets, reference, links, samples, gains, obstacle_c, obstacle_r,
             law_out[i],
         )  # fmt: skip
         s = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5])
