@@ -440,8 +440,7 @@ def test_pacing_1x_and_20x() -> None:
         )
         for port, speed in zip(ports, speeds, strict=True)
     ]
-    for v in vehicles:
-        v.__enter__()
+    processes = [v.__enter__() for v in vehicles]
     try:
         conns = [connect(port) for port in ports]
         samples: list[list[tuple[float, float]]] = [[] for _ in speeds]
@@ -464,7 +463,7 @@ def test_pacing_1x_and_20x() -> None:
     finally:
         for v in vehicles:
             v.__exit__(None, None, None)
-    overruns = [_reported_overruns(v.stderr()) for v in vehicles]
+    overruns = [_reported_overruns(p.final_stderr) for p in processes]
     for speed, out, late in zip(speeds, samples, overruns, strict=True):
         (w0, s0), (w1, s1) = out[0], out[-1]
         wall = w1 - w0

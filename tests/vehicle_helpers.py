@@ -153,6 +153,7 @@ class VehicleProcess:
     def __init__(self, args: Sequence[str]) -> None:
         self.args = [sys.executable, "-m", "uavlink", "vehicle", *args]
         self._stderr = tempfile.TemporaryFile(mode="w+b")  # noqa: SIM115 (closed in stop())
+        self.final_stderr = ""  # its stderr once stopped (running_vehicle)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             self.args,
@@ -189,7 +190,8 @@ def running_vehicle(*args: str) -> Iterator[VehicleProcess]:
         yield vehicle
     finally:
         status = vehicle.stop()
-        print(f"--- vehicle {' '.join(args)} exited {status}; stderr:\n{vehicle.stderr()}")
+        vehicle.final_stderr = vehicle.stderr()  # for checks after the with block
+        print(f"--- vehicle {' '.join(args)} exited {status}; stderr:\n{vehicle.final_stderr}")
         vehicle._stderr.close()
 
 

@@ -1,4 +1,4 @@
-"""The two error families of uavlink (as in h11): a user's bad input vs. a misbehaving peer.
+"""The two kinds of bad input in uavlink: a user's (an error) vs. a misbehaving peer's (counted).
 
 ``UserError`` is raised for input a person gave us (a scenario file, a command-line
 value); the CLI turns it into one line on stderr and exit status 2. Problems caused by a

@@ -111,9 +111,9 @@ def run(args: argparse.Namespace) -> int:
             progress.update(task, completed=tick, sim=f"t = {t:6.1f} / {scenario.duration_s:g} s")
 
         if args.engine == "batch":
-            from uavlink.engines import compiled as kernels
+            from uavlink.engines import compiled
 
-            if not kernels.is_cached() and not args.quiet:
+            if not compiled.is_cached() and not args.quiet:
                 err.print(
                     "compiling the batch engine (once per install or change of its maths, about 10 s)"
                 )

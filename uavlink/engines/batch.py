@@ -76,9 +76,9 @@ class BatchEngine:
         # The compiled tick (numba is imported here, not at CLI start-up). Links are sorted
         # by receiver (topology.links is row-major): vehicle i's are
         # _link_first[i]:_link_first[i + 1].
-        from uavlink.engines import compiled as kernels
+        from uavlink.engines import compiled
 
-        self._kernels = kernels
+        self._compiled = compiled
         e = len(self.receiver)
         self._link_first = np.searchsorted(self.receiver, np.arange(n + 1)).astype(np.int64)
         # Where the compiled tick gathers each link's delayed sample for the law; the senders'
@@ -88,14 +88,14 @@ class BatchEngine:
             collision=np.zeros(e), age_s=np.zeros(e),
         )  # fmt: skip
         self._gains = LawGains.of(sc.gains)
-        self._airframe = kernels.airframe_constants(sc.airframe)
-        self._out = kernels.TickOutputs(
+        self._airframe = compiled.airframe_constants(sc.airframe)
+        self._out = compiled.TickOutputs(
             law=np.zeros((n, 4, 3)), inputs=np.zeros((n, 3)), achieved=np.zeros((n, 3)),
             flags=np.zeros(n, dtype=np.int64), state=np.zeros((n, 6)), vel=np.zeros((n, 3)),
             trig=np.zeros((n, 4)),
         )  # fmt: skip
         self._vel = np.zeros((n, 3))
-        self._trig = np.zeros((n, 4))  # model.axes_trig of the state (kernels.control_tick)
+        self._trig = np.zeros((n, 4))  # model.axes_trig of the state (compiled.control_tick)
         self._vel_of: FloatArray | None = None  # the state self._vel belongs to
         self.u0 = np.zeros(3)
         self.tick = 0
@@ -115,7 +115,7 @@ class BatchEngine:
         self.offsets = np.ascontiguousarray(sc.formation_offsets(item.formation), dtype=np.float64)
         self._samples.offsets[:] = self.offsets[self.sender]
         # The command carries p_0 at its start time; p_0(t) is extrapolated from it, as an
-        # agent does (agent_core), not from the scenario's t = 0 (which differs in the
+        # agent does (agent_tick), not from the scenario's t = 0 (which differs in the
         # last bits once t_start > 0).
         self._command_t0 = item.t_s
         self._command_p0, self._command_v0 = sc.reference(item.t_s)
@@ -177,7 +177,7 @@ class BatchEngine:
             v0 = self._command_v0
             p0 = self._command_p0 + v0 * (t - self._command_t0)  # as AgentCore.step
             reference = np.stack([p0, v0, self.u0])  # rows p_0, v_0, u_0
-            links = self._kernels.LinkInputs(
+            links = self._compiled.LinkInputs(
                 self._link_first, self.sender, choice.sample_tick, self.consensus_w,
                 self.collision_w, self.buffer.data, k, self.dt,
             )  # fmt: skip
@@ -187,7 +187,7 @@ class BatchEngine:
                 vel=np.empty_like(vel),
                 trig=np.empty_like(self._trig),
             )
-            self._kernels.control_tick(
+            self._compiled.control_tick(
                 self.state, vel, self._trig, self.offsets, reference, links, self._samples, self._gains,
                 self.obstacle_c, self.obstacle_r, self._airframe, sc.physics_substeps, out,
             )  # fmt: skip
@@ -205,7 +205,7 @@ class BatchEngine:
         if self._vel_of is not self.state:
             self._vel = np.empty((len(self.state), 3))
             self._trig = np.empty((len(self.state), 4))
-            self._kernels.velocities(self.state, self._vel, self._trig)
+            self._compiled.velocities(self.state, self._vel, self._trig)
             self._vel_of = self.state
         return self._vel
 
