@@ -1,4 +1,5 @@
-"""Shared fixtures: bundled scenario logs flown once per session, a loopback Zenoh router."""
+"""Shared fixtures: bundled scenario logs flown once per session, a loopback Zenoh router;
+and the unit / protocol / integration marker of each test, from its folder."""
 
 from __future__ import annotations
 
@@ -51,3 +52,14 @@ def router() -> Iterator[str]:
     )
     yield endpoint
     session.close()
+
+
+_KINDS = ("unit", "protocol", "integration")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark each test with the kind its folder names (``pytest -m unit`` runs tests/unit/)."""
+    for item in items:
+        folder = item.path.parent.name
+        if folder in _KINDS:
+            item.add_marker(getattr(pytest.mark, folder))

@@ -6,7 +6,7 @@ the control law, :func:`uavlink.core.law.vehicle_law`; the inversion,
 :func:`uavlink.core.model.step_from_velocity`. Those are the core's scalar functions, the
 ones the SITL vehicle and the formation agent run interpreted, compiled here unchanged
 (registered with numba below): one copy of the maths for every engine. Compilation
-changes no arithmetic (``tests/test_kernels.py`` checks it), so the batch engine's ``u``
+changes no arithmetic (``tests/unit/test_compiled.py`` checks it), so the batch engine's ``u``
 is the agent's bit for bit, which ``uavlink verify`` relies on for batch logs.
 
 Importing this module imports numba (~0.4 s) and touches nothing else: no file is read or

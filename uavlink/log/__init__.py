@@ -17,5 +17,5 @@ Each module does one job; callers import from them:
   the decimated frames written into a log; :mod:`uavlink.log.mavlink_json`: decoded MAVLink
   channels.
 
-The room imports only :mod:`uavlink.core` and :mod:`uavlink.bus` (tests/test_import_graph.py).
+The room imports only :mod:`uavlink.core` and :mod:`uavlink.bus` (tests/unit/test_import_graph.py).
 """

@@ -93,7 +93,7 @@ def reset_parser(codec: mavlink.MAVLink) -> None:
     that reject replayed frames, and its sequence number must persist) but parses each
     datagram on its own. pymavlink has no public reset, so this sets the parser fields its
     ``MAVLink.__init__`` sets; pyproject.toml bounds pymavlink to the releases a test
-    (tests/test_dependency_pins.py) checks this against.
+    (tests/unit/test_dependency_pins.py) checks this against.
     """
     codec.buf = bytearray()
     codec.buf_index = 0

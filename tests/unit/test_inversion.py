@@ -1,6 +1,6 @@
 """Eqs. 8–10 against the forward model, saturation reporting, and the attitude mapping.
 
-Through the numpy oracles (tests/oracles), which tests/test_core_vs_oracles.py holds the
+Through the numpy oracles (tests/oracles), which tests/unit/test_core_vs_oracles.py holds the
 production scalar inversion to."""
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ from uavlink.log.reader import read_messages
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import load_scenario
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]  # docs/reference/ too
 SCENARIO_FILE = REPO / "uavlink" / "scenario" / "bundled" / "paper-fig3.toml"
 

@@ -49,7 +49,7 @@ from uavlink.log.reader import read_messages, read_run_metadata
 from uavlink.process.ports import free_udp_base
 from uavlink.scenario import load_scenario
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 # -- pure parts ---------------------------------------------------------------------------

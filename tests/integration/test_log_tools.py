@@ -11,7 +11,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from test_foxglove import make_recorded_log
+from log_helpers import make_recorded_log
 
 from uavlink.cli import main
 from uavlink.engines.batch import run_batch

@@ -33,7 +33,7 @@ from uavlink.errors import UserError
 from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import bundled_scenarios, load_scenario
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 # -- every parser, walked -------------------------------------------------------------------

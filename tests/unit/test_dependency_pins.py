@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.mavlink.wire import reset_parser
 
-PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+PYPROJECT = Path(__file__).resolve().parents[2] / "pyproject.toml"
 # Statistics and objects without a value equality: not parser state.
 _NOT_PARSER_STATE = {"startup_time", "signing"}
 

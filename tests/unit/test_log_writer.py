@@ -21,7 +21,7 @@ from uavlink.log.writer import MCAP_FAST_PATH_VERSIONS, LogWriter, fast_path_ref
 
 EPOCH_NS = 1_700_000_000_000_000_000
 CHUNK_SIZE = 2048  # bytes: the sequence below fills many chunks
-PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+PYPROJECT = Path(__file__).resolve().parents[2] / "pyproject.toml"
 
 
 def _write_run(

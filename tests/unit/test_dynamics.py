@@ -1,7 +1,7 @@
 """The point-mass model (Eqs. 1–6) against independent computations.
 
 These check the equations through the numpy oracle (tests/oracles/dynamics.py), which
-tests/test_core_vs_oracles.py holds the production scalar model to."""
+tests/unit/test_core_vs_oracles.py holds the production scalar model to."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The control law (Eqs. 11, 13–16, 21, 23): signs, limits, convergence, batching.
 
 Through the numpy oracle (tests/oracles/control.py); the production per-vehicle law is held
-to it at the end of this file (and compiled, in tests/test_kernels.py)."""
+to it at the end of this file (and compiled, in tests/unit/test_compiled.py)."""
 
 from __future__ import annotations
 

@@ -28,7 +28,7 @@ from uavlink.bus.keys import KIND_TYPES
 from uavlink.bus.messages import PAYLOAD_TYPES, FormationCommand, LinkSample
 from uavlink.cli import COMMANDS, main
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DOC_FILES = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
 CLI_PAGE = REPO / "docs" / "reference" / "cli.md"
 REPORT_PAGE = REPO / "docs" / "reference" / "report-json.md"

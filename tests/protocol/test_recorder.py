@@ -46,7 +46,7 @@ from uavlink.log.reader import read_messages, read_metadata, read_run_metadata, 
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture

@@ -49,7 +49,7 @@ from uavlink.scenario import load_scenario, parse_scenario
 
 zenoh = pytest.importorskip("zenoh")
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PERIOD_S = 0.1
 LEAD_S = 1.0
 LINE_AT_S = 4.0

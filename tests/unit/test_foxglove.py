@@ -1,8 +1,6 @@
 """Foxglove channels and decoded MAVLink channels, in batch and recorded logs (docs/foxglove.md).
 
-The recorded log is made in-process: the recorder's own write path (``Recorder._write``)
-is fed samples shaped like Zenoh's, without a router (tests/test_recorder.py covers the
-Zenoh side).
+The recorded log is made in-process (tests/log_helpers.py).
 """
 
 from __future__ import annotations
@@ -10,20 +8,17 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass
 from pathlib import Path
 
 import jsonschema
 import numpy as np
 import pytest
+from log_helpers import JUNK_FRAME, make_recorded_log
 from oracles.frames import matrix_from_quaternion
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.bus.messages import Control, FormationCommand, Obstacles, Sphere, State, encode
-from uavlink.bus.session import ZenohOptions, sim_time_attachment
 from uavlink.core.airframe import load_airframe
 from uavlink.engines.batch import run_batch
-from uavlink.ground.recorder import Recorder, RecorderConfig
 from uavlink.log.foxglove import (
     FRAME_TRANSFORMS,
     HOME,
@@ -43,76 +38,8 @@ from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.telemetry import global_position
 from uavlink.scenario import load_scenario
 
-_JUNK = b"\xfd\x20not a whole frame"
-DATA = Path(__file__).resolve().parents[1] / "uavlink" / "data" / "foxglove"
+DATA = Path(__file__).resolve().parents[2] / "uavlink" / "data" / "foxglove"
 FOXGLOVE = {FRAME_TRANSFORMS: "FrameTransforms.json", SCENE_UPDATE: "SceneUpdate.json", LOCATION_FIX: "LocationFix.json"}  # fmt: skip
-
-
-# -- a recorded log without a router ------------------------------------------------------
-
-
-@dataclass
-class _Bytes:
-    raw: bytes
-
-    def to_bytes(self) -> bytes:
-        return self.raw
-
-
-@dataclass
-class _Sample:
-    key_expr: str
-    payload: _Bytes
-    attachment: _Bytes | None
-
-
-def _frames(sysid: int, t: float, codec: mavlink.MAVLink) -> list[tuple[str, bytes]]:
-    ms = round(t * 1000)
-    codec.srcSystem = sysid
-    down = [
-        mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3),
-        mavlink.MAVLink_local_position_ned_message(ms, 10.0 * t, sysid, -3000.0, 160.0, 0, 0),
-        mavlink.MAVLink_attitude_target_message(ms, 0, [1.0, 0, 0, 0], math.nan, 0, 0, 0.5),
-    ]
-    out = [("down", bytes(m.pack(codec))) for m in down]
-    codec.srcSystem = 255
-    up = mavlink.MAVLink_command_long_message(sysid, 1, 511, 0, 32, 100000, 0, 0, 0, 0, 0)
-    out.append(("up", bytes(up.pack(codec))))
-    return out
-
-
-def make_recorded_log(path: Path, swarm: str = "fx", seconds: float = 1.0) -> dict[str, int]:
-    """A short swarm-like recording of 2 vehicles; raw MAVLink frames sent, by topic/type."""
-    config = RecorderConfig(zenoh=ZenohOptions(swarm=swarm), log_path=path)
-    rec = Recorder(config, session=None)
-    p = f"uavlink/{swarm}"
-    codec = mavlink.MAVLink(None)
-    sent: dict[str, int] = {}
-
-    def put(key: str, payload: bytes, t: float | None) -> None:
-        att = _Bytes(sim_time_attachment(t)) if t is not None else None
-        rec._write(_Sample(key, _Bytes(payload), att))
-
-    put(f"{p}/obstacles", encode(Obstacles(t=0.0, spheres=[Sphere(c=[500.0, 20.0, 3000.0], r=40.0)])), 0.0)  # fmt: skip
-    offsets = {"1": [0.0, 0.0, 0.0], "2": [-50.0, 50.0, 0.0]}
-    put(f"{p}/ground/formation", encode(FormationCommand(id=1, name="line", t_start=0.0, offsets=offsets, offsets_frame=offsets, p0=[0.0, 0.0, 3000.0], v0=[160.0, 0.0, 0.0])), 0.0)  # fmt: skip
-    put(f"{p}/foxglove/tf", b'{"transforms": []}', 0.0)  # a derived topic: not recorded
-    for k in range(round(seconds / 0.02) + 1):
-        t = k * 0.02
-        for sysid in (1, 2):
-            pos = [160.0 * t - 50.0 * (sysid - 1), 50.0 * (sysid - 1), 3000.0 + t]
-            put(f"{p}/vehicle/{sysid}/state", encode(State(sysid=sysid, seq=k, t=t, p=pos, v=[160.0, 0.0, 1.0])), t)  # fmt: skip
-            ctl = Control(sysid=sysid, seq=k, t=t, formation_id=1, u=[0.0] * 3, u_G=[0.0] * 3, u_O=[0.0] * 3, u_R=[0.0] * 3, u_achieved=[0.0] * 3, phi=0.3, L=9.8, T=1.0, saturation=0, saturated=[])  # fmt: skip
-            put(f"{p}/vehicle/{sysid}/control", encode(ctl), t)
-            if k % 5 == 0:
-                for direction, frame in _frames(sysid, t, codec):
-                    topic = f"{p}/vehicle/{sysid}/mavlink/{direction}"
-                    put(topic, frame, t)
-                    name = codec.decode(bytearray(frame)).get_type()
-                    sent[f"{topic}/{name}"] = sent.get(f"{topic}/{name}", 0) + 1
-    put(f"{p}/vehicle/1/mavlink/down", _JUNK, 1.0)  # recorded raw, not decoded
-    rec.close()
-    return sent
 
 
 @pytest.fixture(scope="module")
@@ -276,7 +203,7 @@ def test_decoded_mavlink_channels(recorded_log: tuple[Path, dict[str, int]]) -> 
         frames = [
             (m.log_time_ns, codec.decode(bytearray(m.data)).to_dict())
             for m in raw[topic.rsplit("/", 1)[0]]
-            if m.data != _JUNK
+            if m.data != JUNK_FRAME
         ]
         frames = [f for f in frames if f[1]["mavpackettype"] == topic.rsplit("/", 1)[1]]
         got = [(m.log_time_ns, json.loads(m.data)) for m in read_messages(path, [topic])]
@@ -331,7 +258,7 @@ def test_layout_file_refers_to_topics_and_fields_of_a_batch_log(batch_log: Path)
     batch log has: every 3-D topic is a channel, and every plot path is a topic plus a
     field path that resolves in that topic's messages. Topic names are of the unquoted
     form of Foxglove's message-path grammar ([a-zA-Z0-9_/-]+)."""
-    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text())
+    layout = json.loads((Path(__file__).parents[2] / "docs" / "foxglove-layout.json").read_text())
     panels = layout["configById"]
     topics = set(scan_log(batch_log).channels)
     samples = {m.topic: json.loads(m.data) for m in read_messages(batch_log)}
