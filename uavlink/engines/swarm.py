@@ -20,6 +20,7 @@ import logging
 import math
 import secrets
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -225,6 +226,23 @@ def run_swarm(
     watcher: _Watcher | None = None
     clean = False
     started = time.monotonic()
+    # Ctrl-C as a flag, not as a KeyboardInterrupt raised wherever the main thread is: one
+    # raised while it is inside Zenoh's native code can be swallowed there (a launcher under
+    # load once flew a whole run after its SIGINT and exited 0). The flag stops the clock;
+    # the run then ends as interrupted at the next check below.
+    interrupted = threading.Event()
+
+    def on_interrupt(signum: int, frame: Any) -> None:
+        interrupted.set()
+        if clock is not None:
+            clock.stop()
+
+    def stop_if_interrupted() -> None:
+        if interrupted.is_set():
+            raise KeyboardInterrupt
+
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous_handler = signal.signal(signal.SIGINT, on_interrupt) if in_main_thread else None
     try:
         recorder = Child(
             "recorder",
@@ -298,12 +316,14 @@ def run_swarm(
             on_lost=on_lost,
         )  # fmt: skip
         the_clock = clock
+        stop_if_interrupted()
         watcher = _Watcher(children, lambda: the_clock.current_tick, scenario.ticks)
         watcher.on_failure = clock.stop
         watcher.start()
         if hook is not None:
             hook(-1, handles)
         missing = clock.wait_for_participants()
+        stop_if_interrupted()
         if watcher.failure is not None or missing:
             dead = [c for c in children if not c.alive()]
             detail = "".join(f"\n--- {_exited(c)}:\n{c.tail()}" for c in dead)
@@ -315,6 +335,7 @@ def run_swarm(
             raise SwarmError(f"the swarm did not start: {what}{detail}\nprocess logs: {proc_dir}")
         watcher.phase = "run"
         stats = clock.run()
+        stop_if_interrupted()
         watcher.phase = "end"
         watcher.stop()
         ended_early = watcher.failure
@@ -350,11 +371,14 @@ def run_swarm(
             failed={c.name: codes.get(c.name) for c in children if not c.stopped_as_asked()},
             tails={c.name: c.tail() for c in children if not c.stopped_as_asked()},
         )  # fmt: skip
+        stop_if_interrupted()
         clean = result.clean
         if clean:
             result.process_logs = None
         return result
     finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
         if watcher is not None:
             watcher.phase = "end"
             watcher.stop()
