@@ -242,11 +242,11 @@ def _vehicle_law(
         (offsets[i, 0], offsets[i, 1], offsets[i, 2]), ref, samples, links.first[i],
         links.first[i + 1], gains, obstacle_c, obstacle_r,
     )  # fmt: skip
-    for c in range(3):
-        out[0, c] = result.u[c]
-        out[1, c] = result.u_G[c]
-        out[2, c] = result.u_O[c]
-        out[3, c] = result.u_R[c]
+    # Unrolled: a tuple indexed by a loop variable is not a register in compiled code.
+    out[0, 0], out[0, 1], out[0, 2] = result.u
+    out[1, 0], out[1, 1], out[1, 2] = result.u_G
+    out[2, 0], out[2, 1], out[2, 2] = result.u_O
+    out[3, 0], out[3, 1], out[3, 2] = result.u_R
     return result.limited
 
 
