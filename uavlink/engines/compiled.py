@@ -276,11 +276,23 @@ def _control_tick(
     # The output arrays as locals: parfors mishandle writes through a tuple's attributes.
     law_out, inputs, achieved, flags, new_state, new_vel, new_trig = out
     dt_s = links.dt_s
+    r = reference  # as an array: parallel loops cannot take a tuple of tuples
+    first = links.first
     for i in numba.prange(state.shape[0]):
-        limited = _vehicle_law(
-            i, state, vel, offsets, reference, links, samples, gains, obstacle_c, obstacle_r,
-            law_out[i],
+        _gather_links(i, links, samples)
+        ref = Reference(
+            (r[0, 0], r[0, 1], r[0, 2]), (r[1, 0], r[1, 1], r[1, 2]), (r[2, 0], r[2, 1], r[2, 2])
+        )
+        result = law.vehicle_law(
+            (state[i, 0], state[i, 1], state[i, 2]), (vel[i, 0], vel[i, 1], vel[i, 2]),
+            (offsets[i, 0], offsets[i, 1], offsets[i, 2]), ref, samples, first[i],
+            first[i + 1], gains, obstacle_c, obstacle_r,
         )  # fmt: skip
+        law_out[i, 0, 0], law_out[i, 0, 1], law_out[i, 0, 2] = result.u
+        law_out[i, 1, 0], law_out[i, 1, 1], law_out[i, 1, 2] = result.u_G
+        law_out[i, 2, 0], law_out[i, 2, 1], law_out[i, 2, 2] = result.u_O
+        law_out[i, 3, 0], law_out[i, 3, 1], law_out[i, 3, 2] = result.u_R
+        limited = result.limited
         s = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5])
         u = (law_out[i, 0, 0], law_out[i, 0, 1], law_out[i, 0, 2])
         inv = inversion.invert_from_trig(
