@@ -231,7 +231,12 @@ def _vehicle_law(
     """:func:`uavlink.core.law.vehicle_law` for vehicle ``i`` (position ``state[i, :3]``,
     velocity ``vel[i]``, offset ``offsets[i]``; ``reference`` ``(3, 3)`` holds the rows
     ``p_0, v_0, u_0``): writes ``u, u_G, u_O, u_R`` into ``out`` ``(4, 3)``; returns the
-    :data:`Saturation.ACCEL_NORM` flag or 0."""
+    :data:`Saturation.ACCEL_NORM` flag or 0.
+
+    The compiled form of one vehicle's law on its own (tests compare it bit for bit with the
+    interpreted law). :func:`_control_tick` writes the same few lines into its parallel loop
+    instead of calling this: the call, with its large struct arguments, cost a quarter of
+    the tick at N = 10,000, and numba's ``inline="always"`` miscompiles it in a parfor."""
     _gather_links(i, links, samples)
     r = reference  # as an array: parallel loops cannot take a tuple of tuples
     ref = Reference(
