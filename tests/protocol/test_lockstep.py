@@ -39,7 +39,7 @@ def _participant(
     session: Any, swarm: str, final_after_s: float | None
 ) -> tuple[dict[str, float], threading.Thread]:
     """An agent that answers each tick at once, the final one after ``final_after_s``
-    (``None``: never); the dict gets the wall time it answered the final tick."""
+    (``None``: never); the dict gets the wall time just before it answered the final tick."""
     answered: dict[str, float] = {}
     participant = Participant(session, swarm, "agent", 1)
 
@@ -52,8 +52,9 @@ def _participant(
             if tick.final:
                 if final_after_s is not None:
                     time.sleep(final_after_s)
-                    participant.done(tick.tick)
+                    # Noted before answering: the clock may return the moment it hears.
                     answered["final"] = time.monotonic()
+                    participant.done(tick.tick)
                 return
             participant.done(tick.tick)
 
