@@ -70,8 +70,8 @@ BAD_COMMANDS = {
 @pytest.mark.parametrize("case", BAD_COMMANDS)
 def test_a_malformed_formation_command_is_refused_and_the_step_goes_on(case: str) -> None:
     core = _core()
-    assert core.add_command(_command(id=1, name="good"))
-    assert not core.add_command(BAD_COMMANDS[case])
+    assert core.add_command(_command(id=1, name="good")) is None
+    assert core.add_command(BAD_COMMANDS[case]) is not None
     assert set(core.commands) == {1}
     core.plan(0)
     step = core.step(0, [0.0, 0.0, 3000.0], [160.0, 0.0, 0.0])
@@ -79,11 +79,26 @@ def test_a_malformed_formation_command_is_refused_and_the_step_goes_on(case: str
     assert all(math.isfinite(x) for x in step.control.u)
 
 
+def test_an_id_held_keeps_its_first_command_as_the_ground_station_and_verify_do() -> None:
+    """A peer re-using a held id with other offsets: refused, with a reason; an identical
+    repeat is no fault. The ground station calls the same a conflict, and ``uavlink
+    verify`` replays the commands in log order through this same method."""
+    core = _core()
+    first = _command(id=4, name="line")
+    assert core.add_command(first) is None
+    assert core.add_command(_command(id=4, name="line")) is None  # a repeat
+    other = _command(id=4, name="wide", offsets={i: [0.0, 500.0, 0.0] for i in IDS})
+    assert core.add_command(other) == "command 4 differs from the one held"
+    assert core.commands[4] == first
+    missing = _command(id=5, offsets={"1": [0.0, 0.0, 0.0], "3": [0.0, 0.0, 0.0]})
+    assert core.add_command(missing) == "command 5 has no offset for vehicle 2"
+
+
 def test_a_command_with_t_start_in_the_past_is_obeyed_from_now() -> None:
     core = _core()  # well-formed authority (a late command): the ground station does the same
     for k in range(10):
         core.plan(k)
-    assert core.add_command(_command(id=3, t_start=0.05))
+    assert core.add_command(_command(id=3, t_start=0.05)) is None
     step = core.step(9, [0.0, 0.0, 3000.0], [160.0, 0.0, 0.0])
     assert step is not None and step.formation_id == 3
 

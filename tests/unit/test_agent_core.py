@@ -44,7 +44,7 @@ def test_agents_reproduce_the_batch_engines_control(
     agents = {i: AgentCore(sc, i, airframe) for i in sc.vehicle_ids}
     for agent in agents.values():
         for cmd in commands:
-            assert agent.add_command(cmd)
+            assert agent.add_command(cmd) is None
         if obstacles is not None:
             agent.set_obstacles(obstacles)
     compared = 0

@@ -173,7 +173,7 @@ def load_inputs(path: str | Path) -> LogInputs:
     walk = LogWalk(path, VERIFY_KINDS)
     states: dict[int, dict[int, tuple[list[float], list[float]]]] = defaultdict(dict)
     controls: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
-    commands: dict[int, FormationCommand] = {}
+    commands: list[FormationCommand] = []  # in log order: agents hold the first of an id
     obstacles: list[tuple[int, Obstacles]] = []  # (log time ns, payload), in log order
     try:
         for rec in walk.records():
@@ -183,7 +183,7 @@ def load_inputs(path: str | Path) -> LogInputs:
             elif rec.kind == "control":  # compared on the JSON values as logged
                 controls[payload.sysid].setdefault(payload.seq, json.loads(rec.data))
             elif rec.kind == "ground/formation":
-                commands.setdefault(payload.id, payload)
+                commands.append(payload)
             else:
                 obstacles.append((rec.log_time_ns, payload))
     except (LogError, OSError) as exc:
@@ -217,7 +217,7 @@ def load_inputs(path: str | Path) -> LogInputs:
     lost = list(dict.fromkeys(lost))
     return LogInputs(
         path=path, engine=meta.get("engine", "?"), scenario=scenario, metadata=meta,
-        states=dict(states), controls=dict(controls), commands=list(commands.values()),
+        states=dict(states), controls=dict(controls), commands=commands,
         obstacles=obstacles, epoch_ns=epoch_ns, lost=lost,
         damaged=bool(lost) or not scan.complete, bad_payloads=bad,
     )  # fmt: skip
@@ -240,7 +240,7 @@ def rerun_agents(inputs: LogInputs, scenario: Scenario, airframe: Airframe) -> A
     ids = scenario.vehicle_ids
     agents = {i: AgentCore(scenario, i, airframe) for i in ids}
     for agent in agents.values():
-        for cmd in inputs.commands:
+        for cmd in inputs.commands:  # refused ones are refused as the agent did
             agent.add_command(cmd)
     last = -1
     for i in ids:

@@ -228,18 +228,26 @@ class AgentCore:
         store[tick] = (p, v)
         return True
 
-    def add_command(self, command: FormationCommand) -> bool:
-        """Store a formation command; False if it is malformed (:func:`check_command`), lacks
-        an offset for a vehicle we need, or would be one distinct id too many."""
-        if check_command(command, self.scenario) is not None:
-            return False
-        needed = [self.sysid, *self.senders]
-        if any(str(i) not in command.offsets for i in needed):
-            return False
-        if command.id not in self.commands and len(self.commands) >= MAX_COMMANDS:
-            return False
+    def add_command(self, command: FormationCommand) -> str | None:
+        """Hold a formation command; else say why not (None: held, or an identical repeat).
+
+        Refused: a malformed command (:func:`check_command`), one without an offset for a
+        vehicle this agent needs, one distinct id too many, and one whose id is held with
+        other contents (the first one stays, as the ground station keeps it and
+        ``uavlink verify`` replays it)."""
+        reason = check_command(command, self.scenario)
+        if reason is not None:
+            return f"command {command.id}: {reason}"
+        missing = [i for i in (self.sysid, *self.senders) if str(i) not in command.offsets]
+        if missing:
+            return f"command {command.id} has no offset for vehicle {missing[0]}"
+        held = self.commands.get(command.id)
+        if held is not None:
+            return None if held == command else f"command {command.id} differs from the one held"
+        if len(self.commands) >= MAX_COMMANDS:
+            return f"command {command.id}: more than {MAX_COMMANDS} commands"
         self.commands[command.id] = command
-        return True
+        return None
 
     def set_obstacles(self, obstacles: Obstacles) -> bool:
         """Use these obstacles from now on; False (and ignored) if malformed."""

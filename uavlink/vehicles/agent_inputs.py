@@ -102,8 +102,9 @@ class PeerInputs:
         with self.lock:
             self.core = core
             for cmd in self._pending_commands:
-                if not core.add_command(cmd):
-                    self.bad("formation", f"command {cmd.id} lacks offsets this agent needs")
+                refused = core.add_command(cmd)
+                if refused is not None:
+                    self.bad("formation", refused)
             for sender, seq, p, v in self._pending_samples:
                 core.add_sample(sender, seq, p, v)
             self._pending_commands.clear()
@@ -245,8 +246,10 @@ class PeerInputs:
                     self.bad("formation", "too many commands before the agent is ready")
                     return
                 self._pending_commands.append(command)
-            elif not self.core.add_command(command):
-                self.bad("formation", f"command {command.id} lacks offsets this agent needs")
+            else:
+                refused = self.core.add_command(command)
+                if refused is not None:
+                    self.bad("formation", refused)
             self.lock.notify_all()
 
     def _on_obstacles(self, sample: Any) -> None:
