@@ -30,17 +30,15 @@ from uavlink.bus.lockstep import Participant
 from uavlink.bus.messages import State, Status, encode
 from uavlink.bus.session import (
     add_zenoh_arguments,
-    close_session,
     declare_publisher,
-    open_session,
     options_from_args,
+    process_session,
     sim_time_attachment,
 )
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.engines.agent_tick import AgentCore
 from uavlink.errors import UserError
 from uavlink.process.addresses import parse_udp
-from uavlink.process.signals import install_stop_signals
 from uavlink.scenario import Scenario, load_scenario
 from uavlink.vehicles.agent_inputs import PeerInputs
 from uavlink.vehicles.agent_link import VehicleLink
@@ -266,21 +264,21 @@ class Agent:
 
 
 def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> int:
-    stop = stop or threading.Event()
-    session = open_session(config.zenoh)
-    agent = Agent(config, session)
-    try:
-        agent.setup(stop)
-        if stop.is_set():
-            return 0
-        return agent.run_ticks(stop)
-    finally:
-        _log.info(
-            "agent %d: %d deadline misses, bad input %s",
-            config.sysid, agent.deadline_misses, agent.bad_input_counts() or "none",
-        )  # fmt: skip
-        agent.close()
-        close_session(session)
+    """Fly one agent until its final tick or a stop (SIGINT/SIGTERM in the main thread, or
+    ``stop``); its session closes once the recorder has what it published."""
+    with process_session(config.zenoh, stop) as (session, request):
+        agent = Agent(config, session)
+        try:
+            agent.setup(request.event)
+            if request.event.is_set():
+                return 0
+            return agent.run_ticks(request.event)
+        finally:
+            _log.info(
+                "agent %d: %d deadline misses, bad input %s",
+                config.sysid, agent.deadline_misses, agent.bad_input_counts() or "none",
+            )  # fmt: skip
+            agent.close()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -359,6 +357,4 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=level, format=f"agent[{config.sysid}] %(levelname)s %(message)s", stream=sys.stderr
     )
-    stop = threading.Event()
-    install_stop_signals(stop)
-    return run_agent(config, stop)
+    return run_agent(config)
