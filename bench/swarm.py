@@ -1,60 +1,235 @@
-"""Swarm engine pacing: lockstep speed, and real-time runs at a speed factor.
+"""Swarm engine speed and scale: N = 3 … 100 as real processes, lockstep and real time.
 
-Flies paper-fig3 (shortened) as separate processes and prints, per mode, the simulated
-seconds per wall second and the deadline misses the clock counted; writes JSON.
+For each N (3 is ``paper-fig3``; the others a ring with ``collision_scope = "all"``) it flies
+the swarm in lockstep with its full log and prints: the simulated seconds per wall second of
+the tick phase (the clock's first tick to its last) and of the whole command (launch to
+exit), the CPU time per vehicle-tick over the tick phase (every process, this one's router
+and clock included; the whole command's CPU is in the JSON), the start-up time (launch to
+tick 0) and the peak RSS per process and in total (the sum of each process's peak,
+``VmHWM``, this process included). In real time (``--realtime-sizes``, at
+``--speed``) it adds the share of late participant-ticks (the clock's count over ticks ×
+participants) and the state-exchange latency: from the clock's tick ``k`` to vehicle
+``j``'s ``state`` of tick ``k``, both seen by a subscriber in this process (median, p99).
+Writes JSON and reports the CPU time the host took meanwhile (``benchlib``).
 
-    python bench/swarm.py [--duration 40] [--speeds 1,5,10] [--out bench/results/swarm.json]
+    python bench/swarm.py [--sizes 3,6,12,24,48,100] [--realtime-sizes 3,24] [--speed 5]
+                          [--duration S] [--out bench/results/swarm.json]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import os
+import resource
 import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from uavlink.engines.swarm import SwarmOptions, run_swarm
-from uavlink.scenario import load_scenario
+import numpy as np
+from benchlib import cpu_steal, stolen_fraction, write_result
+
+from uavlink.bus.keys import key
+from uavlink.bus.messages import Clock, State, decode
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
+from uavlink.scenario import Scenario, load_scenario, parse_scenario
+
+# simulated seconds flown per size: enough ticks for a steady figure, bounded wall time
+DEFAULT_DURATION_S = {3: 40.0, 6: 20.0, 12: 20.0, 24: 10.0, 48: 6.0, 100: 4.0}
+
+
+def ring_text(n: int, duration_s: float) -> str:
+    """A ring of ``n`` on a 300 m grid flying north at 3 km, Eq. 21 between all pairs,
+    a constant 0.5 s delay; a V, then a line abreast from ``duration_s / 2``."""
+    columns = max(1, int(np.ceil(np.sqrt(n))))
+    lines = [
+        'name = "bench-ring"', f"duration_s = {duration_s}", "control_period_s = 0.02",
+        "physics_substeps = 2", "seed = 1", "[topology]", 'graph = "ring"',
+        "[gains]", 'collision_scope = "all"', "sigma_m = 150.0", "accel_limit_mps2 = 40.0",
+        "[delay]", "tau_s = 0.5", "[reference]", "p0 = [0.0, 0.0, 3000.0]",
+        "v0 = [150.0, 0.0, 0.0]", "[formations.v]", 'shape = "v"', "spacing_m = 300.0",
+        "[formations.line]", 'shape = "line"', "spacing_m = 300.0", "[[schedule]]", "t_s = 0.0",
+        'formation = "v"', "[[schedule]]", f"t_s = {duration_s / 2}", 'formation = "line"',
+    ]  # fmt: skip
+    for i in range(n):
+        x, y = -(i // columns) * 300.0, (i % columns - columns / 2) * 300.0
+        lines += ["[[vehicles]]", f"id = {i + 1}", f"position = [{x}, {y}, 3000.0]",
+                  "speed_mps = 150.0", "heading_deg = 0.0"]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _proc_figures(pid: int) -> tuple[float, int] | None:
+    """(CPU seconds, peak RSS bytes) of a live process, from /proc."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    ticks = os.sysconf("SC_CLK_TCK")
+    cpu = (int(stat[11]) + int(stat[12])) / ticks
+    hwm = next((line for line in status.splitlines() if line.startswith("VmHWM:")), "VmHWM: 0 kB")
+    return cpu, int(hwm.split()[1]) * 1024
+
+
+@dataclass
+class Watch:
+    """What the run's hook sees: the wall time of tick 0, and every process's /proc figures
+    (this one's too: the router and the clock) at tick 0, every 50 ticks and the last."""
+
+    started: float
+    last_tick: int
+    first_tick_at: float | None = None
+    at_first: dict[str, tuple[float, int]] = field(default_factory=dict)
+    figures: dict[str, tuple[float, int]] = field(default_factory=dict)
+
+    def __call__(self, tick: int, handles: SwarmHandles) -> None:
+        if tick < 0 or (tick % 50 and tick != self.last_tick):
+            return
+        if tick == 0:
+            self.first_tick_at = time.perf_counter()
+        pids = {name: child.pid for name, child in handles.children.items()}
+        for name, pid in {**pids, "launcher (router, clock)": os.getpid()}.items():
+            got = _proc_figures(pid)
+            if got is not None:
+                self.figures[name] = got
+                if tick == 0:
+                    self.at_first[name] = got
+
+    def tick_phase_cpu_s(self) -> float:
+        """CPU seconds of every process from tick 0 to the last tick."""
+        return sum(
+            cpu - self.at_first[name][0]
+            for name, (cpu, _) in self.figures.items()
+            if name in self.at_first
+        )
+
+
+class ExchangeLatency:
+    """Wall time from the clock's tick ``k`` to each vehicle's ``state`` of tick ``k``."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.tick_at: dict[int, float] = {}
+        self.latencies: list[float] = []
+        self._subs: list[Any] = []
+
+    def attach(self, session: Any, swarm: str) -> None:
+        self._subs = [
+            session.declare_subscriber(key(swarm, "clock"), self._on_clock),
+            session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_state),
+        ]
+
+    def _on_clock(self, sample: Any) -> None:
+        now = time.perf_counter()
+        tick = decode(sample.payload.to_bytes(), Clock)
+        with self.lock:
+            self.tick_at.setdefault(tick.tick, now)
+
+    def _on_state(self, sample: Any) -> None:
+        now = time.perf_counter()
+        state = decode(sample.payload.to_bytes(), State)
+        with self.lock:
+            at = self.tick_at.get(state.seq)
+            if at is not None:
+                self.latencies.append(now - at)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+
+
+def fly(
+    n: int, scenario: Scenario, ref: str, folder: Path, realtime: bool, speed: float
+) -> dict[str, Any]:
+    usage0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = time.perf_counter()
+    watch = Watch(started, scenario.ticks)
+    latency = ExchangeLatency()
+
+    def hook(tick: int, handles: SwarmHandles) -> None:
+        if tick == -1 and realtime:
+            latency.attach(handles.session, handles.swarm)
+        watch(tick, handles)
+
+    options = SwarmOptions(scenario_ref=ref, realtime=realtime, speed=speed)
+    result = run_swarm(
+        scenario, folder / f"n{n}-{'rt' if realtime else 'ls'}.mcap", options, hook=hook
+    )
+    whole_s = time.perf_counter() - started
+    latency.close()
+    usage1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = sum(u1.ru_utime + u1.ru_stime - u0.ru_utime - u0.ru_stime
+                for u0, u1 in zip(usage0, usage1, strict=True))  # fmt: skip
+    tick_cpu_s = watch.tick_phase_cpu_s()
+    sim_s = result.ticks * scenario.period_ms / 1000.0
+    participants = 2 * n + 1
+    peaks = {name: rss for name, (_, rss) in watch.figures.items()}
+    row: dict[str, Any] = {
+        "n": n, "mode": "realtime" if realtime else "lockstep", "speed": speed if realtime else None,
+        "ticks": result.ticks, "clean": result.clean, "tick_phase_wall_s": result.clock.wall_s,
+        "whole_wall_s": whole_s, "tick_phase_rtf": sim_s / max(result.clock.wall_s, 1e-9),
+        "whole_rtf": sim_s / whole_s,
+        "startup_s": (watch.first_tick_at or started) - started,
+        "cpu_s_whole": cpu_s, "cpu_s_tick_phase": tick_cpu_s,
+        "cpu_ms_per_vehicle_tick": 1000.0 * tick_cpu_s / max(1, n * result.ticks),
+        "cpu_s_by_process_tick_phase": {
+            name: cpu - watch.at_first[name][0] for name, (cpu, _) in watch.figures.items() if name in watch.at_first
+        },
+        "peak_rss_mb_by_process": {name: rss / 2**20 for name, rss in peaks.items()},
+        "peak_rss_mb_max": max(peaks.values(), default=0) / 2**20,
+        "peak_rss_mb_total": sum(peaks.values()) / 2**20,
+        "late_participant_ticks": result.clock.deadline_misses,
+        "late_share": result.clock.deadline_misses / max(1, participants * result.ticks),
+    }  # fmt: skip
+    if realtime and latency.latencies:
+        lat = np.array(latency.latencies) * 1000.0
+        row["exchange_latency_ms"] = {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "samples": len(lat)}  # fmt: skip
+    return row
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=40.0)
-    parser.add_argument("--speeds", default="1,5,10")
+    parser.add_argument("--sizes", default="3,6,12,24,48,100", help="swarm sizes in lockstep")
+    parser.add_argument("--realtime-sizes", default="3,24", help="sizes also flown in real time")
+    parser.add_argument("--speed", type=float, default=5.0, help="real-time speed factor")
+    parser.add_argument("--duration", type=float, help="simulated seconds for every size")
     parser.add_argument("--out", default="bench/results/swarm.json")
     args = parser.parse_args()
-    scenario = load_scenario("paper-fig3").replace(duration_s=args.duration)
+    runs = [(int(s), False) for s in args.sizes.split(",") if s] + [
+        (int(s), True) for s in args.realtime_sizes.split(",") if s
+    ]
+    print(f"{'N':>4} {'mode':>9} {'ticks':>6} {'tick RTF':>9} {'whole RTF':>10} {'start s':>8} "
+          f"{'CPU ms/veh-tick':>16} {'RSS max MB':>11} {'RSS sum MB':>11} {'late':>7} {'latency ms':>14}")  # fmt: skip
     rows = []
-    modes = [("lockstep", None)] + [("realtime", float(s)) for s in args.speeds.split(",")]
-    print(
-        f"{'mode':>10} {'speed':>6} {'ticks':>6} {'clock wall s':>12} {'sim s / wall s':>15} {'misses':>7}"
-    )
-    with tempfile.TemporaryDirectory() as tmp:
-        for mode, speed in modes:
-            options = SwarmOptions(
-                scenario_ref="paper-fig3", realtime=mode == "realtime", speed=speed or 1.0
-            )
-            result = run_swarm(scenario, Path(tmp) / f"{mode}-{speed}.mcap", options)
-            rate = args.duration / result.clock.wall_s
-            rows.append({"mode": mode, "speed": speed, "ticks": result.ticks, "clock_wall_s": result.clock.wall_s,
-                         "sim_per_wall": rate, "deadline_misses": result.clock.deadline_misses})  # fmt: skip
-            print(
-                f"{mode:>10} {speed or '-':>6} {result.ticks:>6} {result.clock.wall_s:>12.2f} {rate:>15.2f} {result.clock.deadline_misses:>7}"
-            )
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps(
-            {
-                "benchmark": "swarm",
-                "scenario": "paper-fig3",
-                "duration_s": args.duration,
-                "results": rows,
-            },
-            indent=2,
-        )
-    )
-    print(f"wrote {out}")
+    steal0 = cpu_steal()
+    with tempfile.TemporaryDirectory(prefix="uavlink-bench-swarm-") as tmp:
+        folder = Path(tmp)
+        for n, realtime in runs:
+            duration = args.duration or DEFAULT_DURATION_S.get(n, 4.0)
+            if n == 3:
+                scenario, ref = (
+                    load_scenario("paper-fig3").replace(duration_s=duration),
+                    "paper-fig3",
+                )
+            else:
+                path = folder / f"ring{n}.toml"
+                path.write_text(ring_text(n, duration))
+                scenario, ref = parse_scenario(path.read_text(), source=str(path)), str(path)
+            row = fly(n, scenario, ref, folder, realtime, args.speed)
+            rows.append(row)
+            lat = row.get("exchange_latency_ms")
+            lat_text = f"{lat['median']:.1f} / {lat['p99']:.1f}" if lat else "-"
+            print(f"{n:>4} {row['mode']:>9} {row['ticks']:>6} {row['tick_phase_rtf']:>9.2f} {row['whole_rtf']:>10.2f} "
+                  f"{row['startup_s']:>8.1f} {row['cpu_ms_per_vehicle_tick']:>16.2f} {row['peak_rss_mb_max']:>11.0f} "
+                  f"{row['peak_rss_mb_total']:>11.0f} {row['late_share']:>7.1%} {lat_text:>14}", flush=True)  # fmt: skip
+    stolen = stolen_fraction(steal0, cpu_steal())
+    print(f"CPU time stolen by the host during the run: {stolen:.1%}")
+    write_result(args.out, {
+        "benchmark": "swarm", "unit": "simulated s per wall s; CPU ms per vehicle-tick",
+        "cpu_stolen_fraction": stolen, "cpus": os.cpu_count(), "results": rows,
+    })  # fmt: skip
     return 0
 
 
