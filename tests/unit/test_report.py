@@ -16,10 +16,15 @@ from uavlink.bus.messages import Control, FormationCommand, Obstacles, Sphere, S
 from uavlink.log.writer import LogWriter, run_metadata
 
 
-def _write_known_log(path: Path, extra: Callable[[LogWriter], None] | None = None) -> None:
+def _write_known_log(
+    path: Path,
+    extra: Callable[[LogWriter], None] | None = None,
+    after: Callable[[LogWriter], None] | None = None,
+) -> None:
     """Two vehicles flying east at 100 m/s; vehicle 2 converges onto its slot at t = 3 s.
 
-    ``extra`` adds messages (a hostile peer's) before the well-formed ones."""
+    ``extra`` adds messages (a hostile peer's) before the well-formed ones, ``after`` after
+    them."""
     with LogWriter(path, epoch_ns=1_000_000_000) as log:
         if extra is not None:
             extra(log)
@@ -68,6 +73,8 @@ def _write_known_log(path: Path, extra: Callable[[LogWriter], None] | None = Non
                 )
                 mask = 1 if (sysid == 2 and k < 4) else 0
                 log.write(f"uavlink/k/vehicle/{sysid}/control", Control(sysid=sysid, seq=k, t=t, formation_id=1, u=[0.0] * 3, u_G=[0.0] * 3, u_O=[0.0] * 3, u_R=[0.0] * 3, u_achieved=[0.0] * 3, phi=0.0, L=0.0, T=0.0, saturation=mask, saturated=[]), t)  # fmt: skip
+        if after is not None:
+            after(log)
 
 
 def test_report_of_a_known_log(tmp_path: Path) -> None:
@@ -146,6 +153,18 @@ def test_report_cli_bad_files(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert "not an MCAP log" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_a_reused_formation_id_keeps_its_first_command_as_the_agents_do(tmp_path: Path) -> None:
+    """A second command under id 1 (other offsets) is what an agent refuses: the report
+    measures the formation against the first one."""
+    offsets = {"1": [0.0, -300.0, 0.0], "2": [0.0, 300.0, 0.0]}
+    forged = FormationCommand(id=1, name="wide", t_start=0.0, offsets=offsets, offsets_frame=offsets, p0=[0.0, 0.0, 1000.0], v0=[0.0, 100.0, 0.0])  # fmt: skip
+    path = tmp_path / "reused.mcap"
+    _write_known_log(path, after=lambda log: log.write("uavlink/k/ground/formation", forged, 4.0))
+    report = compute_report(load_run(path))
+    assert [rec["formation"] for rec in report["reconfigurations"]] == ["pair"]
+    assert report["final"]["shape_error_m"] == pytest.approx(0.0, abs=1e-12)
 
 
 # -- hostile logs: whatever a peer put on the bus, the report survives (docs/logs.md) ------

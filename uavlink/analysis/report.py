@@ -67,11 +67,12 @@ def load_run(path: str | Path) -> RunData:
     that does not decode or names another vehicle than its topic, a payload the recorder
     kept raw: :mod:`uavlink.log.walk`), a state of a vehicle the scenario does not fly, a
     formation without an offset for every vehicle — each is left out and counted in
-    ``warnings`` (the first few quoted, then counts per kind).
+    ``warnings`` (the first few quoted, then counts per kind). Of formation commands that
+    share an id, the first complete one counts, as the agents keep it.
     """
     walk = LogWalk(path, REPORT_KINDS)
     states: dict[int, dict[int, tuple[float, list[float], list[float]]]] = {}
-    formations: dict[int, FormationCommand] = {}
+    formations: list[FormationCommand] = []  # in log order
     last_obstacles: Obstacles | None = None
     controls = saturated = 0
     misses: dict[int, int] = {}  # the largest deadline_misses of each vehicle's statuses
@@ -84,7 +85,7 @@ def load_run(path: str | Path) -> RunData:
             controls += 1
             saturated += payload.saturation != 0
         elif kind == "ground/formation":
-            formations[payload.id] = payload  # a repeated id: the last one
+            formations.append(payload)
         elif kind == "obstacles":
             last_obstacles = payload
         elif kind == "status":
@@ -97,7 +98,7 @@ def load_run(path: str | Path) -> RunData:
     known = _scenario_ids(metadata)
     deadline_misses = sum(n for i, n in misses.items() if known is None or i in known)
     if known is None and formations:  # no scenario: the vehicles the formations place
-        known = {int(i) for f in formations.values() for i in f.offsets}
+        known = {int(i) for f in formations for i in f.offsets}
     for ident in sorted(states):
         if known is not None and ident not in known:
             for _ in states.pop(ident):
@@ -109,11 +110,15 @@ def load_run(path: str | Path) -> RunData:
     common = sorted(set.intersection(*(set(s) for s in states.values())))
     if not common:
         raise ValueError("the vehicles' state samples share no common time")
-    complete = {}
-    for ident, f in formations.items():
+    complete: dict[int, FormationCommand] = {}
+    incomplete: list[FormationCommand] = []
+    for f in formations:  # an id's first complete command, as the agents keep it
+        if f.id in complete or f in incomplete:
+            continue
         if all(str(i) in f.offsets for i in ids):
-            complete[ident] = f
+            complete[f.id] = f
         else:
+            incomplete.append(f)
             left_out.add("formations without an offset for every vehicle", "ground/formation",
                          f"formation {f.id} {f.name}: no offset for some of vehicles {ids}")  # fmt: skip
     t = np.array([states[ids[0]][ms][0] for ms in common])
