@@ -9,8 +9,9 @@ them), which is what an engine without the compiled tick pays. Prints a table, w
     python bench/batch.py [--out bench/results/batch.json] [--sizes 3,100,1000,10000]
 
 ``--against DIR`` compares this checkout's batch engine with another's (``DIR`` a checkout
-or export of uavlink, put first on PYTHONPATH): the same measurement in subprocesses,
-alternating the two for ``--rounds`` rounds, and prints both medians and their ratio.
+or export of uavlink, put first on PYTHONPATH) in paired windows: ``--rounds`` times one
+warmed-up engine of each side, alternating ``--windows`` windows of about ``--seconds``
+each between them; prints the median ratio over all pairs and its quartiles.
 """
 
 from __future__ import annotations
@@ -120,34 +121,103 @@ def _measure_in(path: str, n: int, seconds: float) -> float:
     return float(json.loads(done.stdout.strip().splitlines()[-1])["median"])
 
 
-def against(other: str, n: int, seconds: float, rounds: int, out: str) -> int:
-    """This checkout's engine and ``other``'s, alternately, ``rounds`` times each."""
+def serve(n: int) -> int:
+    """``--serve N``: one warmed-up engine; each line ``K`` on stdin advances it ``K`` ticks
+    and answers that window's vehicle-steps/s on stdout (what :func:`against` drives)."""
+    engine = BatchEngine(ring_scenario(n))
+    engine.advance(30)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        ticks = int(line)
+        started = time.perf_counter()
+        engine.advance(ticks)
+        print(n * ticks / (time.perf_counter() - started), flush=True)
+    return 0
+
+
+class _Server:
+    """A ``--serve`` subprocess with one uavlink first on its PYTHONPATH."""
+
+    def __init__(self, path: str, n: int) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--serve", str(n)],
+            env=dict(os.environ, PYTHONPATH=path), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        if self._read() != "ready":
+            raise RuntimeError(f"the engine at {path} did not start")
+
+    def _read(self) -> str:
+        assert self.process.stdout is not None
+        line = self.process.stdout.readline().strip()
+        if not line:
+            raise RuntimeError(f"the --serve subprocess exited ({self.process.wait()})")
+        return line
+
+    def window(self, ticks: int) -> float:
+        assert self.process.stdin is not None
+        self.process.stdin.write(f"{ticks}\n")
+        self.process.stdin.flush()
+        return float(self._read())
+
+    def close(self) -> None:
+        assert self.process.stdin is not None
+        self.process.stdin.close()
+        self.process.wait(timeout=30)
+
+
+def against(other: str, n: int, seconds: float, rounds: int, windows: int, out: str) -> int:
+    """This checkout's engine and ``other``'s, in paired windows.
+
+    Each round starts one warmed-up engine of each side, then alternates short windows
+    between them (``windows`` pairs, the order flipping each pair), so that both sides of a
+    pair see the same machine: on this shared host the speed drifts by ±15 % over tens of
+    seconds and between processes, far more than the difference to be measured. The
+    figure is the median over all pairs of this/other, with its quartiles; fresh processes
+    each round average out where each process's arrays happen to land."""
     mine = str(HERE.parent)
     sides = {"this": mine, "other": str(Path(other).resolve())}
     for path in sides.values():  # compile or load each side's kernel cache first
         _measure_in(path, min(n, 100), 1.0)
     rates: dict[str, list[float]] = {name: [] for name in sides}
+    ratios: list[float] = []
+    round_ratios: list[float] = []
     steal0 = cpu_steal()
     for r in range(rounds):
-        order = list(sides) if r % 2 == 0 else list(reversed(sides))
-        for name in order:
-            rates[name].append(_measure_in(sides[name], n, seconds))
-        print(
-            f"round {r + 1}: this {rates['this'][-1]:,.0f}  other {rates['other'][-1]:,.0f}",
-            flush=True,
-        )
+        servers = {name: _Server(path, n) for name, path in sides.items()}
+        try:
+            probe = servers["this"].window(5)  # ticks per window of about `seconds`
+            ticks = max(3, round(seconds * probe / n))
+            mine_r: list[float] = []
+            for w in range(windows):
+                order = list(sides) if (w + r) % 2 == 0 else list(reversed(sides))
+                got = {name: servers[name].window(ticks) for name in order}
+                for name in sides:
+                    rates[name].append(got[name])
+                mine_r.append(got["this"] / got["other"])
+        finally:
+            for server in servers.values():
+                server.close()
+        ratios += mine_r
+        round_ratios.append(float(np.median(mine_r)))
+        print(f"round {r + 1}: {windows} pairs of {ticks} ticks, this / other median "
+              f"{round_ratios[-1]:.3f}", flush=True)  # fmt: skip
     stolen = stolen_fraction(steal0, cpu_steal())
     median = {name: float(np.median(values)) for name, values in rates.items()}
-    ratio = median["this"] / median["other"]
-    print(f"N = {n}: this {median['this']:,.0f}  other ({other}) {median['other']:,.0f} vehicle-steps/s "
-          f"(medians of {rounds} rounds); this / other = {ratio:.3f}")  # fmt: skip
+    q1, ratio, q3 = (float(q) for q in np.percentile(ratios, [25, 50, 75]))
+    print(f"N = {n}: this {median['this']:,.0f}  other ({other}) {median['other']:,.0f} "
+          f"vehicle-steps/s (medians of {len(ratios)} windows)")  # fmt: skip
+    print(f"this / other, paired windows: median {ratio:.3f} (quartiles {q1:.3f}-{q3:.3f}); "
+          f"per round {min(round_ratios):.3f}-{max(round_ratios):.3f}")  # fmt: skip
     print(
         f"CPU time stolen by the host during the run: {stolen:.1%}; load average {os.getloadavg()[0]:.2f}"
     )
     write_result(out, {
-        "benchmark": "batch-against", "n": n, "seconds_per_measure": seconds, "rounds": rounds,
-        "this": mine, "other": sides["other"], "rates": rates, "median": median, "ratio": ratio,
-        "cpu_stolen_fraction": stolen, "numba_threads": numba.get_num_threads(),
+        "benchmark": "batch-against", "n": n, "seconds_per_window": seconds, "rounds": rounds,
+        "pairs_per_round": windows, "this": mine, "other": sides["other"], "rates": rates,
+        "pair_ratios": ratios, "round_ratios": round_ratios, "median": median, "ratio": ratio,
+        "ratio_quartiles": [q1, q3], "cpu_stolen_fraction": stolen,
+        "numba_threads": numba.get_num_threads(),
     })  # fmt: skip
     return 0
 
@@ -158,13 +228,19 @@ def main() -> int:
     parser.add_argument("--sizes", default="3,100,1000,10000")
     parser.add_argument("--seconds", type=float, default=5.0, help="measuring time per figure")
     parser.add_argument("--against", metavar="DIR", help="compare with the uavlink at DIR")
-    parser.add_argument("--rounds", type=int, default=6, help="with --against: rounds")
+    parser.add_argument("--rounds", type=int, default=6, help="with --against: process pairs")
+    parser.add_argument(
+        "--windows", type=int, default=20, help="with --against: paired windows per round"
+    )
     parser.add_argument("--measure", type=int, metavar="N", help=argparse.SUPPRESS)
+    parser.add_argument("--serve", type=int, metavar="N", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.measure is not None:  # one figure, as JSON (what --against runs)
         fast, best, ticks = vectorised(args.measure, args.seconds)
         print(json.dumps({"median": fast, "best": best, "ticks": ticks}))
         return 0
+    if args.serve is not None:
+        return serve(args.serve)
     if args.against is not None:
         n = int(args.sizes.split(",")[-1])
         out = (
@@ -172,7 +248,7 @@ def main() -> int:
             if args.out != "bench/results/batch.json"
             else "bench/results/batch-against.json"
         )
-        return against(args.against, n, args.seconds, args.rounds, out)
+        return against(args.against, n, args.seconds, args.rounds, args.windows, out)
     rows = []
     print(
         f"{'N':>7} {'batch engine steps/s':>21} {'(best window)':>14} {'per-vehicle loop':>17} {'speed-up':>9}"

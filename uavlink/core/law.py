@@ -176,10 +176,8 @@ def obstacle_field(
     ``ρ ≤ ρ₀`` the field is ``η (1/ρ − 1/ρ₀) ρ_g^n / ρ² · e + (n/2) η (1/ρ − 1/ρ₀)² ρ_g^(n−1)
     · e_g`` (Eq. 14: F_rep1 away from the obstacle, F_rep2 toward the goal), with ``ρ_g``
     the distance to the target ``p_g`` and ``e_g`` its direction. ``centres`` ``(M, 3)``,
-    ``radii`` ``(M,)``.
+    ``radii`` ``(M,)``. ``gains.obstacles`` is the caller's to check (:func:`vehicle_law`).
     """
-    if len(radii) == 0 or not gains.obstacles:
-        return 0.0, 0.0, 0.0
     px, py, pz = p[0], p[1], p[2]
     to_goal_x, to_goal_y, to_goal_z = target[0] - px, target[1] - py, target[2] - pz
     rho_g = _norm(to_goal_x, to_goal_y, to_goal_z)
@@ -263,7 +261,9 @@ def vehicle_law(
     if gains.k_goal != 0.0:  # Eq. 13: k ρ(p, p_g)
         k = gains.k_goal
         u_goal = (k * (gx - px), k * (gy - py), k * (gz - pz))
-    u_obstacle = obstacle_field(p, (gx, gy, gz), obstacle_centres, obstacle_radii, gains)
+    u_obstacle = (0.0, 0.0, 0.0)
+    if gains.obstacles and len(obstacle_radii) > 0:  # no call at all without obstacles
+        u_obstacle = obstacle_field(p, (gx, gy, gz), obstacle_centres, obstacle_radii, gains)
     # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
     # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
     fx = u_goal[0] + consensus_x + nav_x
