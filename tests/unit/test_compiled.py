@@ -10,6 +10,7 @@ and an engine run flies what a loop over the numpy oracles flies.
 from __future__ import annotations
 
 import os
+import pickle
 import time
 from pathlib import Path
 
@@ -228,6 +229,18 @@ def test_engine_flies_what_the_oracles_fly() -> None:
     # The scalar core and the oracles agree to ~1e-9 relative per step (test_core_vs_oracles).
     np.testing.assert_allclose(engine.state[:, :3], state[:, :3], rtol=0, atol=1e-5)
     np.testing.assert_allclose(engine.state[:, 3:], state[:, 3:], rtol=1e-9, atol=1e-9)
+
+
+def test_the_cache_can_find_the_ticks_argument_types_again() -> None:
+    """numba's cache keys a compiled kernel by its argument types, pickled, and pickles a
+    named tuple's class by reference: a class not importable under its own name makes a
+    key that never matches again, and the tick was compiled afresh on every run (~10 s).
+    Every type the engine's calls were compiled for comes back from a pickle as itself."""
+    BatchEngine(load_scenario("paper-fig3")).advance(2)
+    for dispatcher in (kernels._control_tick, kernels._velocities):
+        assert dispatcher.signatures
+        for signature in dispatcher.signatures:
+            assert pickle.loads(pickle.dumps(signature)) == signature
 
 
 def test_cache_folders_of_other_versions_are_pruned_after_a_week(tmp_path: Path) -> None:

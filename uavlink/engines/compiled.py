@@ -146,16 +146,19 @@ def _enable_caching() -> None:
 
 
 # The numeric fields of Airframe as a plain named tuple, which compiled code takes (it
-# cannot read a dataclass); the core reads either through AirframeParams.
+# cannot read a dataclass); the core reads either through AirframeParams. It must be
+# importable under its own name: numba's cache pickles the argument types, a class by
+# reference, and a type it cannot find again never matches, so the tick was compiled
+# afresh on every run (tests/unit/test_compiled.py checks the cache is hit).
 _namedtuple: Any = collections.namedtuple  # its fields come from Airframe, not a literal
-_AirframeTuple = _namedtuple("AirframeConstants", Airframe.field_names())
+AirframeConstants = _namedtuple("AirframeConstants", Airframe.field_names())
 
 
 def airframe_constants(airframe: Airframe) -> AirframeParams:
     """``airframe``'s numbers as the named tuple :func:`control_tick` takes."""
     return cast(
         AirframeParams,
-        _AirframeTuple(*(float(getattr(airframe, name)) for name in Airframe.field_names())),
+        AirframeConstants(*(float(getattr(airframe, name)) for name in Airframe.field_names())),
     )
 
 
