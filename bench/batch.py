@@ -7,6 +7,10 @@ per-vehicle functions called in a Python loop, as a formation agent and a SITL v
 them), which is what an engine without the compiled tick pays. Prints a table, writes JSON.
 
     python bench/batch.py [--out bench/results/batch.json] [--sizes 3,100,1000,10000]
+                          [--logged 100] [--logged-seconds 240]
+
+Beside the unlogged figures, ``--logged N`` times the whole ``uavlink run --engine batch``
+of a ring of N with ``collision_scope = "all"`` and its full log, as a user runs it.
 
 ``--against DIR`` compares this checkout's batch engine with another's (``DIR`` a checkout
 or export of uavlink, put first on PYTHONPATH) in paired windows: ``--rounds`` times one
@@ -22,12 +26,13 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numba
 import numpy as np
-from benchlib import cpu_steal, stolen_fraction, write_result
+from benchlib import cpu_steal, ring_text, stolen_fraction, write_result
 
 # Only what every version of uavlink has, so that --against can run this file on another.
 from uavlink.engines.batch import BatchEngine
@@ -109,6 +114,26 @@ def per_vehicle_loop(n: int, seconds: float) -> tuple[float, int]:
             steps += 1
             if time.perf_counter() - started > seconds and steps >= min(n, 50):
                 return steps / (time.perf_counter() - started), steps
+
+
+def logged_command(n: int, seconds: float) -> dict[str, float]:
+    """``uavlink run --engine batch`` on a ring of ``n`` (``collision_scope = "all"``, the
+    swarm benchmark's ring) for ``seconds`` of simulated time, with its full log, as a user
+    runs it: the whole command timed from launch to exit (start-up, flight, log, report)."""
+    with tempfile.TemporaryDirectory(prefix="uavlink-bench-") as tmp:
+        scenario, log = Path(tmp) / "ring.toml", Path(tmp) / "ring.mcap"
+        scenario.write_text(ring_text(n, seconds))
+        command = [sys.executable, "-m", "uavlink", "run", str(scenario), "--engine", "batch",
+                   "--log", str(log), "--json"]  # fmt: skip
+        started = time.perf_counter()
+        done = subprocess.run(command, capture_output=True, text=True, check=True)
+        wall = time.perf_counter() - started
+        summary = json.loads(done.stdout)
+        size = log.stat().st_size
+    ticks = int(summary["ticks"])
+    return {"n": n, "simulated_s": seconds, "ticks": ticks, "whole_command_s": wall,
+            "flight_s": float(summary["wall_s"]), "vehicle_steps_per_s": n * ticks / wall,
+            "log_bytes": size}  # fmt: skip
 
 
 def _measure_in(path: str, n: int, seconds: float) -> float:
@@ -232,6 +257,9 @@ def main() -> int:
     parser.add_argument(
         "--windows", type=int, default=20, help="with --against: paired windows per round"
     )
+    parser.add_argument("--logged", type=int, default=100, metavar="N",
+                        help="also time the whole logged command on a ring of N (0: not)")  # fmt: skip
+    parser.add_argument("--logged-seconds", type=float, default=240.0, help="its simulated s")
     parser.add_argument("--measure", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--serve", type=int, metavar="N", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -261,6 +289,12 @@ def main() -> int:
                      "ticks": ticks, "per_vehicle_loop_vehicle_steps_per_s": slow, "loop_steps": steps,
                      "speedup": fast / slow})  # fmt: skip
         print(f"{n:>7} {fast:>21,.0f} {best:>14,.0f} {slow:>17,.0f} {fast / slow:>8.0f}x")
+    logged = None
+    if args.logged:
+        logged = logged_command(args.logged, args.logged_seconds)
+        print(f"with its full log, the whole `uavlink run --engine batch` of a {args.logged}-vehicle ring "
+              f"(collision_scope all) for {args.logged_seconds:g} s: {logged['whole_command_s']:.1f} s "
+              f"({logged['flight_s']:.1f} s flying), {logged['vehicle_steps_per_s']:,.0f} vehicle-steps/s")  # fmt: skip
     steal1 = cpu_steal()
     stolen = stolen_fraction(steal0, steal1)
     print(f"CPU time stolen by the host during the run: {stolen:.1%}")
@@ -269,6 +303,7 @@ def main() -> int:
         "figure": "median of 5 windows", "cpu_stolen_fraction": stolen, "numba_threads": numba.get_num_threads(),
         "target_at_10000": 1_000_000, "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
         "numpy": np.__version__, "processor": platform.machine()}, "results": rows,
+        "logged_whole_command": logged, "target_logged_at_100": 100_000,
     }  # fmt: skip
     write_result(args.out, result)
     return 0

@@ -1,4 +1,5 @@
-"""What the benchmarks share: the host's CPU steal, and writing their JSON results."""
+"""What the benchmarks share: the host's CPU steal, writing their JSON results, and the
+ring scenario the swarm and batch benchmarks fly."""
 
 from __future__ import annotations
 
@@ -6,7 +7,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["cpu_steal", "stolen_fraction", "write_result"]
+import numpy as np
+
+__all__ = ["cpu_steal", "ring_text", "stolen_fraction", "write_result"]
 
 
 def cpu_steal() -> tuple[int, int]:
@@ -33,3 +36,23 @@ def write_result(path: str | Path, result: dict[str, Any]) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {out}", flush=True)
+
+
+def ring_text(n: int, duration_s: float) -> str:
+    """A ring of ``n`` on a 300 m grid flying north at 3 km, Eq. 21 between all pairs,
+    a constant 0.5 s delay; a V, then a line abreast from ``duration_s / 2``."""
+    columns = max(1, int(np.ceil(np.sqrt(n))))
+    lines = [
+        'name = "bench-ring"', f"duration_s = {duration_s}", "control_period_s = 0.02",
+        "physics_substeps = 2", "seed = 1", "[topology]", 'graph = "ring"',
+        "[gains]", 'collision_scope = "all"', "sigma_m = 150.0", "accel_limit_mps2 = 40.0",
+        "[delay]", "tau_s = 0.5", "[reference]", "p0 = [0.0, 0.0, 3000.0]",
+        "v0 = [150.0, 0.0, 0.0]", "[formations.v]", 'shape = "v"', "spacing_m = 300.0",
+        "[formations.line]", 'shape = "line"', "spacing_m = 300.0", "[[schedule]]", "t_s = 0.0",
+        'formation = "v"', "[[schedule]]", f"t_s = {duration_s / 2}", 'formation = "line"',
+    ]  # fmt: skip
+    for i in range(n):
+        x, y = -(i // columns) * 300.0, (i % columns - columns / 2) * 300.0
+        lines += ["[[vehicles]]", f"id = {i + 1}", f"position = [{x}, {y}, 3000.0]",
+                  "speed_mps = 150.0", "heading_deg = 0.0"]  # fmt: skip
+    return "\n".join(lines) + "\n"

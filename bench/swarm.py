@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import cpu_steal, stolen_fraction, write_result
+from benchlib import cpu_steal, ring_text, stolen_fraction, write_result
 
 from uavlink.bus.keys import key
 from uavlink.bus.messages import Clock, State, decode
@@ -38,26 +38,6 @@ from uavlink.scenario import Scenario, load_scenario, parse_scenario
 
 # simulated seconds flown per size: enough ticks for a steady figure, bounded wall time
 DEFAULT_DURATION_S = {3: 40.0, 6: 20.0, 12: 20.0, 24: 10.0, 48: 6.0, 100: 4.0}
-
-
-def ring_text(n: int, duration_s: float) -> str:
-    """A ring of ``n`` on a 300 m grid flying north at 3 km, Eq. 21 between all pairs,
-    a constant 0.5 s delay; a V, then a line abreast from ``duration_s / 2``."""
-    columns = max(1, int(np.ceil(np.sqrt(n))))
-    lines = [
-        'name = "bench-ring"', f"duration_s = {duration_s}", "control_period_s = 0.02",
-        "physics_substeps = 2", "seed = 1", "[topology]", 'graph = "ring"',
-        "[gains]", 'collision_scope = "all"', "sigma_m = 150.0", "accel_limit_mps2 = 40.0",
-        "[delay]", "tau_s = 0.5", "[reference]", "p0 = [0.0, 0.0, 3000.0]",
-        "v0 = [150.0, 0.0, 0.0]", "[formations.v]", 'shape = "v"', "spacing_m = 300.0",
-        "[formations.line]", 'shape = "line"', "spacing_m = 300.0", "[[schedule]]", "t_s = 0.0",
-        'formation = "v"', "[[schedule]]", f"t_s = {duration_s / 2}", 'formation = "line"',
-    ]  # fmt: skip
-    for i in range(n):
-        x, y = -(i // columns) * 300.0, (i % columns - columns / 2) * 300.0
-        lines += ["[[vehicles]]", f"id = {i + 1}", f"position = [{x}, {y}, 3000.0]",
-                  "speed_mps = 150.0", "heading_deg = 0.0"]  # fmt: skip
-    return "\n".join(lines) + "\n"
 
 
 def _proc_figures(pid: int) -> tuple[float, int] | None:

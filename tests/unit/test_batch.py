@@ -7,10 +7,11 @@ import json
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from uavlink.analysis.report import compute_report, load_run
+from uavlink.analysis.report import compute_report, flight_run, load_run
 from uavlink.bus.keys import parse_key
 from uavlink.engines.batch import run_batch
 from uavlink.log.reader import read_messages, read_run_metadata
@@ -58,6 +59,35 @@ def test_paper_fig6_without_the_obstacle_term_enters_a_sphere(tmp_path: Path) ->
     path = tmp_path / "no-obstacle-term.mcap"
     run_batch(sc, str(path))
     assert compute_report(load_run(path))["min_obstacle_clearance_m"] < 0.0
+
+
+@pytest.mark.parametrize("name", ["paper-fig6", "ring12-v-to-line"])
+def test_the_flight_kept_in_memory_is_what_the_log_reads_back(tmp_path: Path, name: str) -> None:
+    """`uavlink run --engine batch` reports from the engine's Flight, not a second pass over
+    the log: the same RunData, array for array, so the same report (obstacles, a
+    reconfiguration, saturation counts)."""
+    sc = load_scenario(name)
+    sc = sc.replace(duration_s=min(sc.duration_s, 70.0))
+    path = tmp_path / "run.mcap"
+    result = run_batch(sc, str(path))
+    assert result.flight is not None
+    kept, read = flight_run(result.flight), load_run(path)
+    for name_ in (
+        "ids",
+        "formations",
+        "control_samples",
+        "saturated_samples",
+        "t_span",
+        "metadata",
+    ):
+        assert getattr(kept, name_) == getattr(read, name_), name_
+    for name_ in ("t", "p", "v"):
+        np.testing.assert_array_equal(getattr(kept, name_), getattr(read, name_))
+    assert [(c.tolist(), r) for c, r in kept.obstacles] == [
+        (c.tolist(), r) for c, r in read.obstacles
+    ]
+    assert compute_report(kept) == compute_report(read)
+    assert len(read.formations) >= 1 and read.control_samples == sc.ticks * len(read.ids)
 
 
 def test_log_layout_schemas_and_metadata(fig3_log: Path) -> None:

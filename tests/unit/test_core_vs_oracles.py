@@ -126,7 +126,12 @@ def test_invert_matches_vectorised_with_same_flags(af: Airframe, state: tuple, u
     axes = frames.wind_axes(np.array([state[4]]), np.array([state[5]]))
     e_chi, e_gamma = axes[1][0], axes[2][0]
     a = np.array(u) + np.array([0.0, 0.0, G])
-    assume(math.hypot(float(a @ e_chi), float(a @ e_gamma)) > 1e-6)
+    a_chi, a_gamma = float(a @ e_chi), float(a @ e_gamma)
+    assume(math.hypot(a_chi, a_gamma) > 1e-6)
+    # Nor where a points straight down the wind plane's −e_γ: φ = ±π there, the sign of
+    # a zero a_χ picks the side, and the two computations may round it to −0.0 and +0.0
+    # (hypothesis found u = (0, 0, −10) with γ = 1 rad: φ clipped to +bank_max and −bank_max).
+    assume(abs(a_chi) > 1e-9 or a_gamma > 0.0)
     expected = inversion.invert(np.array([u]), np.array([state]), af)
     got = core_inversion.invert(u, state, af)
     assert got.saturation == int(expected.saturation[0]), (

@@ -25,15 +25,18 @@ PYPROJECT = Path(__file__).resolve().parents[2] / "pyproject.toml"
 
 
 def _write_run(
-    path: Path, *, fast: bool
+    path: Path, *, fast: bool, many: bool = False
 ) -> tuple[LogWriter, list[tuple[str, int, int, int, bytes]]]:
     """Write one fixed sequence; return the writer and the messages as (topic, sequence,
-    log time, publish time, data) in the order written."""
+    log time, publish time, data) in the order written. ``many``: each tick's states
+    through one ``write_many``, not ``write`` each."""
     written: list[tuple[str, int, int, int, bytes]] = []
     with LogWriter(path, epoch_ns=EPOCH_NS, chunk_size=CHUNK_SIZE, fast=fast) as log:
         log.metadata("uavlink.run", {"scenario": "byte-identity", "seed": "7"})
         raw = log.register_channel("vehicle/1/mavlink/down", "mavlink2", metadata={"a": "b"})
         blob = log.register_channel("blob", "octets")
+        for sysid in (1, 2, 3):  # before any message, so that `many` changes no record order
+            log.channel(f"vehicle/{sysid}/state", State)
         sequences: dict[str, int] = {}
 
         def note(topic: str, log_time: int, publish_time: int, data: bytes) -> None:
@@ -43,12 +46,18 @@ def _write_run(
 
         for k in range(400):
             t = 0.02 * k
+            tick: list[tuple[int, bytes]] = []
             for sysid in (1, 2, 3):
                 topic = f"vehicle/{sysid}/state"
                 state = State(sysid=sysid, seq=k, t=t, p=[1.5 * k, -2.0, sysid], v=[20.0, 0, 0])
-                log.write(topic, state, t)
                 data = ulog.encode(state)
+                if many:
+                    tick.append((log.channel(topic, State), data))
+                else:
+                    log.write(topic, state, t)
                 note(topic, EPOCH_NS + ulog.sim_time_ns(t), EPOCH_NS + ulog.sim_time_ns(t), data)
+            if many:
+                log.write_many([c for c, _ in tick], t, [d for _, d in tick])
             frame = bytes([0xFD, 9, 0, 0, k % 256, 1, 1]) + bytes(k % 37)
             # Out of order in log time (earlier than the chunk's first message) now and then,
             # and a publish time of its own: the chunk's and the file's start times move back.
@@ -76,6 +85,29 @@ def _write_run(
                 note("blob", EPOCH_NS + k, EPOCH_NS + k, b"")
         log.metadata("uavlink.end", {"ticks": "400"})
     return log, written
+
+
+def test_many_messages_at_once_write_the_bytes_add_message_writes(tmp_path: Path) -> None:
+    """write_many, fast path and fallback, against one add_message per message: the same
+    file, chunk boundaries (CHUNK_SIZE is crossed in the middle of a tick's batch) too."""
+    _, written = _write_run(tmp_path / "slow.mcap", fast=False)
+    _, written_many = _write_run(tmp_path / "many.mcap", fast=True, many=True)
+    _, written_many_slow = _write_run(tmp_path / "many-slow.mcap", fast=False, many=True)
+    assert written == written_many == written_many_slow
+    slow_bytes = (tmp_path / "slow.mcap").read_bytes()
+    assert (tmp_path / "many.mcap").read_bytes() == slow_bytes
+    assert (tmp_path / "many-slow.mcap").read_bytes() == slow_bytes
+    messages, _ = _read_back(tmp_path / "many.mcap")
+    assert len(messages) == len(written)
+
+
+def test_write_many_wants_one_channel_per_payload(tmp_path: Path) -> None:
+    with LogWriter(tmp_path / "a.mcap") as log:
+        channel = log.register_channel("blob", "octets")
+        with pytest.raises(ValueError, match="one channel id per payload"):
+            log.write_many([channel], 0.0, [b"a", b"b"])
+        log.write_many([], 0.0, [])
+        assert log.message_count == 0
 
 
 def _read_back(path: Path) -> tuple[list[tuple[str, int, int, int, bytes]], object]:

@@ -9,7 +9,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,7 +17,17 @@ from numpy.typing import NDArray
 from uavlink.bus.messages import FormationCommand, Obstacles
 from uavlink.log.walk import LogWalk
 
-__all__ = ["SETTLE_THRESHOLD_M", "RunData", "compute_report", "load_run", "write_plots"]
+if TYPE_CHECKING:
+    from uavlink.engines.batch import Flight
+
+__all__ = [
+    "SETTLE_THRESHOLD_M",
+    "RunData",
+    "compute_report",
+    "flight_run",
+    "load_run",
+    "write_plots",
+]
 
 FloatArray = NDArray[np.float64]
 SETTLE_THRESHOLD_M = 1.0  # docs/logs.md: settled once the shape error stays below 1 m
@@ -138,6 +148,24 @@ def load_run(path: str | Path) -> RunData:
         warnings=left_out.warnings(),
         damage=list(walk.scan.problems),
         t_span=_t_span(states),
+    )
+
+
+def flight_run(flight: Flight) -> RunData:
+    """The :class:`RunData` of a batch run from what it kept in memory as it logged
+    (:class:`uavlink.engines.batch.Flight`): what :func:`load_run` reads back from that
+    log, without the second pass over it (for a 100-vehicle run, longer than the flight)."""
+    return RunData(
+        metadata=flight.metadata,
+        ids=flight.ids,
+        t=flight.t,
+        p=flight.p,
+        v=flight.v,
+        formations=sorted(flight.formations, key=lambda f: f.t_start),
+        obstacles=[(np.array(sp.c, dtype=np.float64), sp.r) for sp in flight.obstacles],
+        control_samples=flight.control_samples,
+        saturated_samples=flight.saturated_samples,
+        t_span=(float(flight.t[0]), float(flight.t[-1])),
     )
 
 

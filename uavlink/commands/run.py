@@ -10,11 +10,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, default_log_path, writable_log_path
 from uavlink.errors import UserError
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+
+if TYPE_CHECKING:
+    from uavlink.engines.batch import Flight
 
 ENGINES = ("swarm", "batch")
 
@@ -85,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from uavlink.analysis.report import compute_report, load_run
+    from uavlink.analysis.report import compute_report, flight_run, load_run
     from uavlink.commands.summary import print_summary
     from uavlink.engines.batch import run_batch
 
@@ -98,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     if args.engine == "swarm":
         check_speed(args.speed)
     problems: list[str] = []  # what makes the exit status 1, one line each
+    flight: Flight | None = None  # the batch engine's logged flight, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
     with Progress(
@@ -122,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
             flown = f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time"
+            flight = result.flight
             summary.update(ticks=result.ticks, wall_s=result.wall_s, processes={}, lost=[])
         else:
             from uavlink.engines.swarm import SwarmOptions, run_swarm
@@ -180,7 +185,8 @@ def run(args: argparse.Namespace) -> int:
             )
     report: dict[str, Any] | None = None
     try:
-        report = compute_report(load_run(log_path))
+        # The batch engine kept what its log holds; a swarm's log is read back.
+        report = compute_report(flight_run(flight) if flight is not None else load_run(log_path))
     except (OSError, ValueError) as exc:  # nothing flown was logged (the recorder died early)
         problems.append(f"no report: {log_path}: {exc}")
     status = 1 if problems else 0

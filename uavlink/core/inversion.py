@@ -71,7 +71,17 @@ class Saturation(enum.IntFlag):
     @staticmethod
     def names(mask: int) -> list[str]:
         """Flag names set in ``mask``, lowest bit first (``[]`` for none)."""
+        if 0 <= mask < len(_NAMES):
+            return list(_NAMES[mask])
         return [flag.name.lower() for flag in Saturation if flag and mask & flag and flag.name]
+
+
+# Saturation.names of every mask of the defined flags, looked up once per control payload
+# (enum.Flag operations cost ~1 µs each, nine per call).
+_NAMES: tuple[tuple[str, ...], ...] = tuple(
+    tuple(f.name.lower() for f in Saturation if f and mask & f.value and f.name)
+    for mask in range(2 * int(Saturation.ACCEL_NORM))
+)
 
 
 # The flags as plain ints, which compiled code takes.

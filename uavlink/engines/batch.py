@@ -15,11 +15,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.bus.keys import key, vehicle_key
-from uavlink.bus.messages import FormationCommand, Obstacles, Sphere, State
+from uavlink.bus.messages import Control, FormationCommand, Link, Obstacles, Sphere, State, encode
 from uavlink.core.delay import DelayBuffer, LinkDelays, choose_samples, history_ticks, link_keys
 from uavlink.core.law import LawGains, NeighbourSamples
 from uavlink.core.topology import law_links
@@ -28,21 +29,46 @@ from uavlink.log.foxglove_writer import FoxgloveWriter
 from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario
 
-__all__ = ["BatchEngine", "BatchResult", "run_batch"]
+__all__ = ["BatchEngine", "BatchResult", "Flight", "run_batch"]
 
 FloatArray = NDArray[np.float64]
 ProgressFn = Callable[[int, int], None]
+_CHUNK_BYTES_PER_VEHICLE = 10 * 1024  # of the log's uncompressed chunks (run_batch)
+
+
+@dataclass(frozen=True, slots=True)
+class Flight:
+    """What a logged batch run wrote that its report reads, kept in memory as it flew, so
+    the report needs no second pass over the log (``uavlink.analysis.report.flight_run``
+    makes the same ``RunData`` as reading the log back).
+
+    ``metadata``: the log's ``uavlink.run`` record; ``t`` ``(K,)`` the times of the logged
+    states, ``p``, ``v`` ``(K, N, 3)`` those states; ``formations`` the commands logged on
+    ``ground/formation``, ``obstacles`` the spheres logged on ``obstacles``.
+    """
+
+    metadata: dict[str, str]
+    ids: list[int]
+    t: FloatArray
+    p: FloatArray
+    v: FloatArray
+    formations: list[FormationCommand]
+    obstacles: list[Sphere]
+    control_samples: int
+    saturated_samples: int
 
 
 @dataclass(frozen=True, slots=True)
 class BatchResult:
-    """Outcome of a batch run: final state ``(N, 6)``, ticks flown, wall time, saturation."""
+    """Outcome of a batch run: final state ``(N, 6)``, ticks flown, wall time, saturation;
+    with a log, the :class:`Flight` it holds."""
 
     final_state: FloatArray
     ticks: int
     wall_s: float
     saturated_samples: int
     control_samples: int
+    flight: Flight | None = None
 
 
 class BatchEngine:
@@ -100,10 +126,21 @@ class BatchEngine:
         self.u0 = np.zeros(3)
         self.tick = 0
         self.saturated_samples = 0
-        # Per receiver, the consensus links to log on vehicle/<id>/link.
-        self._logged_links = [
-            np.flatnonzero((self.receiver == i) & (self.consensus_w > 0)) for i in range(n)
-        ]
+        # The consensus links logged on vehicle/<id>/link: their indexes, receiver by
+        # receiver, and each receiver's range of them.
+        logged = [np.flatnonzero((self.receiver == i) & (self.consensus_w > 0)) for i in range(n)]
+        self._logged_flat = np.concatenate(logged).astype(np.int64)
+        ends = np.cumsum([len(links) for links in logged]).tolist()
+        self._logged_ranges = list(zip([0, *ends[:-1]], ends, strict=True))
+        self._logged_senders = self.ids[self.sender[self._logged_flat]].tolist()
+        self._logged_sysids = self.ids.tolist()
+        self._channel_ids: dict[str, list[int]] = {}
+        # What the log holds for the report (Flight), kept as it is written.
+        self._logged_t: list[float] = []
+        self._logged_p: list[FloatArray] = []
+        self._logged_v: list[FloatArray] = []
+        self._logged_formations: list[FormationCommand] = []
+        self._logged_spheres: list[Sphere] = []
 
     def _command_formations(self, t: float) -> None:
         sc = self.scenario
@@ -134,6 +171,7 @@ class BatchEngine:
                 v0=v0.tolist(),
             )
             self.log.write(key(self.swarm, "ground/formation"), cmd, t)
+            self._logged_formations.append(cmd)
 
     def run(self, progress: ProgressFn | None = None) -> BatchResult:
         """Fly from the current tick to the end of the scenario; log the final state."""
@@ -141,6 +179,7 @@ class BatchEngine:
         total = self.scenario.ticks
         if self.log is not None and self.tick == 0:
             spheres = [Sphere(c=list(o.centre_m), r=o.radius_m) for o in self.scenario.obstacles]
+            self._logged_spheres = spheres
             self.log.write(key(self.swarm, "obstacles"), Obstacles(t=0.0, spheres=spheres), 0.0)
             self._foxglove().obstacles([(s.c, s.r) for s in spheres])
         while self.tick < total:
@@ -156,6 +195,22 @@ class BatchEngine:
             wall_s=time.perf_counter() - started,
             saturated_samples=self.saturated_samples,
             control_samples=total * len(self.ids),
+            flight=None if self.log is None else self._flight(),
+        )
+
+    def _flight(self) -> Flight:
+        assert self.log is not None
+        n = len(self.ids)
+        return Flight(
+            metadata=dict(self.log.metadata_of("uavlink.run")),
+            ids=self.ids.tolist(),
+            t=np.array(self._logged_t),
+            p=np.array(self._logged_p).reshape(-1, n, 3),
+            v=np.array(self._logged_v).reshape(-1, n, 3),
+            formations=list(self._logged_formations),
+            obstacles=list(self._logged_spheres),
+            control_samples=self.tick * n,
+            saturated_samples=self.saturated_samples,
         )
 
     def advance(self, ticks: int) -> None:
@@ -221,6 +276,19 @@ class BatchEngine:
             self._foxglove_formation = -1
         return writer
 
+    def _channels(self, channel: str, payload_type: type[msgspec.Struct]) -> list[int]:
+        """The log's channel id of ``vehicle/<id>/<channel>`` for every vehicle, in order
+        (registered on first use)."""
+        ids = self._channel_ids.get(channel)
+        if ids is None:
+            assert self.log is not None
+            ids = [
+                self.log.channel(vehicle_key(self.swarm, sysid, channel), payload_type)
+                for sysid in self.ids.tolist()
+            ]
+            self._channel_ids[channel] = ids
+        return ids
+
     def _log_state(self, k: int, t: float, vel: FloatArray) -> None:
         assert self.log is not None
         pos = self.state[:, :3].tolist()
@@ -236,10 +304,16 @@ class BatchEngine:
                 v0.tolist(),
                 dict(zip(self.ids.tolist(), self.offsets.tolist(), strict=True)),
             )
-        for i, sysid in enumerate(self.ids.tolist()):
-            msg = State(sysid=sysid, seq=k, t=t, p=pos[i], v=vl[i])
-            self.log.write(vehicle_key(self.swarm, sysid, "state"), msg, t)
-            fox.state(sysid, t, pos[i], vl[i])
+        sysids = self.ids.tolist()
+        payloads = [
+            encode(State(sysid=sysid, seq=k, t=t, p=p, v=v))
+            for sysid, p, v in zip(sysids, pos, vl, strict=True)
+        ]
+        self._logged_t.append(t)
+        self._logged_p.append(self.state[:, :3])
+        self._logged_v.append(vel)
+        fox.states(t, sysids, pos, vl)  # first: it may write the frame of the last tick
+        self.log.write_many(self._channels("state", State), t, payloads)
 
     def _log_control(
         self,
@@ -252,14 +326,15 @@ class BatchEngine:
     ) -> None:
         assert self.log is not None
         u, u_g, u_o, u_r = (law_out[:, part].tolist() for part in range(4))
-        ach = achieved.tolist()
-        inp = inputs.tolist()
         fid = self.formation_index + 1
-        for i, sysid in enumerate(self.ids.tolist()):
-            msg = control_payload(
-                sysid, k, t, fid, (u[i], u_g[i], u_o[i], u_r[i]), inp[i], ach[i], int(flags[i])
+        payloads = [
+            encode(control_payload(sysid, k, t, fid, (ui, gi, oi, ri), inp, ach, flag))
+            for sysid, ui, gi, oi, ri, inp, ach, flag in zip(
+                self.ids.tolist(), u, u_g, u_o, u_r, inputs.tolist(), achieved.tolist(),
+                flags.tolist(), strict=True,
             )
-            self.log.write(vehicle_key(self.swarm, sysid, "control"), msg, t)
+        ]  # fmt: skip
+        self.log.write_many(self._channels("control", Control), t, payloads)
 
     def _log_links(
         self,
@@ -271,13 +346,15 @@ class BatchEngine:
     ) -> None:
         assert self.log is not None
         period_ms = self.scenario.period_ms
-        for i, sysid in enumerate(self.ids.tolist()):
-            logged = self._logged_links[i].tolist()
-            msg = link_payload(
-                sysid, k, t, period_ms, self.ids[self.sender[logged]].tolist(),
-                sample_tick[logged].tolist(), tau[logged].tolist(), lost[logged].tolist(),
-            )  # fmt: skip
-            self.log.write(vehicle_key(self.swarm, sysid, "link"), msg, t)
+        logged = self._logged_flat
+        senders, ticks = self._logged_senders, sample_tick[logged].tolist()
+        taus, losts = tau[logged].tolist(), lost[logged].tolist()
+        payloads = []
+        for sysid, (a, b) in zip(self._logged_sysids, self._logged_ranges, strict=True):
+            payloads.append(encode(link_payload(
+                sysid, k, t, period_ms, senders[a:b], ticks[a:b], taus[a:b], losts[a:b]
+            )))  # fmt: skip
+        self.log.write_many(self._channels("link", Link), t, payloads)
 
 
 def run_batch(
@@ -290,7 +367,10 @@ def run_batch(
     """Fly ``scenario`` with the batch engine, writing an MCAP log to ``log_path`` if given."""
     if log_path is None:
         return BatchEngine(scenario, swarm=swarm).run(progress)
-    with LogWriter(log_path) as log:
+    # Chunks of about twenty ticks whatever the swarm's size: at 256 KiB a 100-vehicle
+    # run ended a chunk every three ticks, each with a message index per channel (300).
+    chunk_size = max(256 * 1024, len(scenario.vehicle_ids) * _CHUNK_BYTES_PER_VEHICLE)
+    with LogWriter(log_path, chunk_size=chunk_size) as log:
         log.metadata(
             "uavlink.run",
             run_metadata(

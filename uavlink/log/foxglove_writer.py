@@ -156,6 +156,16 @@ class FoxgloveWriter:
         self._latest[sysid] = (t, p, v)
         self._pending.pop(sysid, None)
 
+    def states(
+        self, t: float, sysids: Sequence[int], ps: Sequence[Vec3], vs: Sequence[Vec3]
+    ) -> None:
+        """:meth:`state` of several vehicles at one time ``t``."""
+        self._advance(t)
+        latest, pending = self._latest, self._pending
+        for sysid, p, v in zip(sysids, ps, vs, strict=True):
+            latest[sysid] = (t, p, v)
+            pending.pop(sysid, None)
+
     def state_payload(self, sysid: int, t: float, payload: bytes) -> None:
         """:meth:`state` from the JSON of a ``state`` message, decoded only if a frame
         uses it: the recorder calls this for every sample, and most are superseded by the

@@ -16,6 +16,7 @@ import json
 import struct
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -168,9 +169,12 @@ class LogWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
+        self._metadata: dict[str, dict[str, str]] = {}
         self.message_count = 0
         self._closed = False
-        self._fast = self._fast_path() if fast else None
+        self._fast: Any
+        self._fast_many: Any
+        self._fast, self._fast_many = self._fast_path() if fast else (None, None)
 
     @property
     def fast_path(self) -> bool:
@@ -186,7 +190,13 @@ class LogWriter:
         return self._schemas[name]
 
     def _schema_id(self, payload_type: type[msgspec.Struct]) -> int:
-        return self.schema(schema_name(payload_type), "jsonschema", schema_bytes(payload_type))
+        name = schema_name(payload_type)
+        known = self._schemas.get(name)  # the schema's JSON only for a new one (~0.4 ms)
+        return (
+            known
+            if known is not None
+            else self.schema(name, "jsonschema", schema_bytes(payload_type))
+        )
 
     def channel(self, topic: str, payload_type: type[msgspec.Struct]) -> int:
         """Channel id of a JSON topic carrying ``payload_type``."""
@@ -235,8 +245,9 @@ class LogWriter:
             sequence=seq,
         )
 
-    def _fast_path(self) -> Any:
-        """``Writer.add_message`` without its per-field record building, or None.
+    def _fast_path(self) -> tuple[Any, Any]:
+        """``Writer.add_message`` without its per-field record building, for one message
+        and for many of one log time; (None, None) where it cannot be used.
 
         The mcap writer builds every Message record field by field (about 9 µs a message
         in Python); this packs the record header with one ``struct`` call into the open
@@ -246,12 +257,12 @@ class LogWriter:
         """
         writer = self._writer
         if fast_path_refusal(writer, mcap_version()) is not None:
-            return None
+            return None, None
         stats = writer._Writer__statistics  # type: ignore[attr-defined]
         builder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
         finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
         chunk_size: int = writer._Writer__chunk_size  # type: ignore[attr-defined]
-        header = _MESSAGE_HEADER.pack
+        header, header_size = _MESSAGE_HEADER.pack, _MESSAGE_HEADER.size
         counts = stats.channel_message_counts
 
         def add(channel_id: int, log_time: int, publish_time: int, data: bytes, seq: int) -> None:
@@ -280,7 +291,55 @@ class LogWriter:
             if buffer.tell() > chunk_size:  # the writer's own test (__maybe_finalize_chunk)
                 finalize()  # tests it again and ends the chunk
 
-        return add
+        def add_many(
+            channel_ids: Sequence[int], log_time: int, datas: Sequence[bytes], seqs: list[int]
+        ) -> None:
+            """``add`` for each message in turn (publish time = log time), with the
+            statistics updated once and each chunk's records written with one call."""
+            n = len(datas)
+            if n == 0:
+                return
+            if stats.message_count == 0 or log_time < stats.message_start_time:
+                stats.message_start_time = log_time
+            if log_time > stats.message_end_time:  # noqa: PLR1730
+                stats.message_end_time = log_time
+            stats.message_count += n
+            indices = builder.message_indices
+            i = 0
+            while i < n:  # one pass per chunk: the chunk ends after the record that fills it
+                if builder.num_messages == 0 or log_time < builder.message_start_time:
+                    builder.message_start_time = log_time
+                if log_time > builder.message_end_time:  # noqa: PLR1730
+                    builder.message_end_time = log_time
+                buffer = builder.record_writer._buffer
+                position = buffer.tell()
+                first = i
+                parts = []
+                while i < n:
+                    channel_id, data = channel_ids[i], datas[i]
+                    counts[channel_id] += 1
+                    index = indices.get(channel_id)
+                    if index is None:
+                        index = indices[channel_id] = _PackedMessageIndex(
+                            channel_id=channel_id, records=[]
+                        )
+                    index.records.append((log_time, position))
+                    parts.append(
+                        header(
+                            _OPCODE_MESSAGE, 22 + len(data), channel_id, seqs[i], log_time, log_time
+                        )
+                    )
+                    parts.append(data)
+                    position += header_size + len(data)
+                    i += 1
+                    if position > chunk_size:
+                        break
+                builder.num_messages += i - first
+                buffer.write(b"".join(parts))
+                if position > chunk_size:
+                    finalize()
+
+        return add, add_many
 
     def write_raw(
         self, channel_id: int, t_s: float, data: bytes, publish_time_ns: int | None = None
@@ -291,12 +350,38 @@ class LogWriter:
             channel_id, log_time, log_time if publish_time_ns is None else publish_time_ns, data
         )
 
+    def write_many(self, channel_ids: Sequence[int], t_s: float, payloads: Sequence[bytes]) -> None:
+        """Messages of one simulation time ``t_s``, ``payloads[i]`` on the registered channel
+        ``channel_ids[i]``, in that order: what :meth:`write_raw` does for each, the same
+        bytes, in one pass (the batch engine logs each tick so)."""
+        if len(channel_ids) != len(payloads):
+            raise ValueError("write_many: one channel id per payload")
+        log_time = self.epoch_ns + sim_time_ns(t_s)
+        if self._fast_many is None:
+            for channel_id, data in zip(channel_ids, payloads, strict=True):
+                self.write_message(channel_id, log_time, log_time, data)
+            return
+        sequence = self._sequence
+        seqs = []
+        for channel_id in channel_ids:
+            seq = sequence.get(channel_id, 0)
+            sequence[channel_id] = seq + 1
+            seqs.append(seq)
+        self.message_count += len(payloads)
+        self._fast_many(channel_ids, log_time, payloads, seqs)
+
     def write(self, topic: str, payload: msgspec.Struct, t_s: float) -> None:
         """Encode ``payload`` as JSON on ``topic`` at simulation time ``t_s``."""
         self.write_raw(self.channel(topic, type(payload)), t_s, encode(payload))
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         self._writer.add_metadata(name=name, data=values)
+        self._metadata.setdefault(name, dict(values))
+
+    def metadata_of(self, name: str) -> dict[str, str]:
+        """The first metadata record named ``name`` written (empty if none), as a reader
+        of this log sees it."""
+        return self._metadata.get(name, {})
 
     def attachment(
         self, name: str, media_type: str, data: bytes, *, create_time_ns: int | None = None
