@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
-from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, lockstep_window, run_swarm
 from uavlink.log.reader import read_messages
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
 from uavlink.scenario import load_scenario
@@ -114,9 +114,12 @@ def _payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
     return out
 
 
-def test_two_lockstep_runs_are_byte_identical(tmp_path: Path) -> None:
+def test_two_lockstep_runs_are_byte_identical_whatever_the_window(tmp_path: Path) -> None:
+    """One run with the scenario's window (25 ticks: τ = 0.5 s), one with a barrier every
+    tick: the same state and control payloads, in the same order."""
+    assert lockstep_window(load_scenario("paper-fig3")) == 25
     a_path, _ = _fly(tmp_path, "a", duration=3.0)
-    b_path, _ = _fly(tmp_path, "b", duration=3.0)
+    b_path, _ = _fly(tmp_path, "b", duration=3.0, window=1)
     a, b = _payloads(a_path), _payloads(b_path)
     assert len(a) == 6
     assert a.keys() == b.keys()

@@ -103,6 +103,59 @@ def test_realtime_clock_gives_up_on_a_silent_final_tick(sessions: tuple[Any, Any
     assert took >= 0.6 + 0.2 + 0.5  # to the final tick, a period late, then the tick timeout
 
 
+def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
+    sessions: tuple[Any, Any, str],
+) -> None:
+    """W = 4 over ticks 0…10: the clock publishes a window at once, marks every tick but
+    the window's last ``report: false``; the participant reports only 3, 7 and the final
+    10; and no tick of a window is published before the last one of the window before it
+    was reported (the participant holds each report for 0.3 s)."""
+    clock_session, agent_session, swarm = sessions
+    participant = Participant(agent_session, swarm, "agent", 1)
+    seen: list[tuple[int, bool, float]] = []  # tick, report, when it arrived
+    reported: dict[int, float] = {}
+
+    def run() -> None:
+        participant.ready()
+        while True:
+            tick = participant.next_tick(timeout_s=10.0)
+            if tick is None:
+                return
+            seen.append((tick.tick, tick.report, time.monotonic()))
+            if tick.report or tick.final:
+                time.sleep(0.3)
+                reported[tick.tick] = time.monotonic()  # noted before the report goes out
+            participant.done(tick.tick)  # a silent tick's report is not sent
+            if tick.final:
+                return
+
+    agent = threading.Thread(target=run, daemon=True)
+    agent.start()
+    clock = LockstepClock(
+        clock_session, swarm, period_ms=20, ticks=10, expected={("agent", 1)},
+        start_timeout_s=10.0, tick_timeout_s=30.0, window=4,
+    )  # fmt: skip
+    try:
+        assert clock.wait_for_participants() == set()
+        stats = clock.run()
+    finally:
+        clock.close()
+        agent.join(10.0)
+        participant.close()
+    assert [k for k, _, _ in seen] == list(range(11))
+    assert [k for k, report, _ in seen if report] == [3, 7, 10]
+    assert sorted(reported) == [3, 7, 10]
+    arrived = {k: at for k, _, at in seen}
+    assert arrived[4] >= reported[3] and arrived[8] >= reported[7]
+    assert stats.deadline_misses == 0 and stats.ticks_published == 11
+
+
+def test_a_window_below_one_tick_is_refused(sessions: tuple[Any, Any, str]) -> None:
+    clock_session, _, swarm = sessions
+    with pytest.raises(ValueError, match="at least one tick"):
+        LockstepClock(clock_session, swarm, period_ms=20, ticks=1, expected=set(), window=0)
+
+
 # -- forged clock traffic (docs/swarm.md "Bad input") -------------------------------------
 
 

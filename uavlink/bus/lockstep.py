@@ -6,10 +6,13 @@ Protocol, all under ``uavlink/<swarm>/``:
   ``alive/<role>/<id>`` once it is ready, follows ``clock`` ticks in order, and after
   finishing tick ``k`` publishes ``lockstep/<role>/<id>`` = ``LockstepDone{tick: k}``.
 - The clock owner waits until every expected participant is alive, then publishes
-  ``clock`` = ``{tick, t}`` for k = 0, 1, …; in lockstep it publishes k + 1 only when every
-  live participant has reported k done. A participant whose token disappears is lost: it
-  is reported and no longer waited for, so a dead process never hangs the run. The last
-  tick carries ``final: true``.
+  ``clock`` = ``{tick, t}`` for k = 0, 1, …; in lockstep it grants a *window* of W ticks
+  at a time: it publishes k … k + W − 1 at once, the ticks before the window's last
+  marked ``report: false``, and publishes the next window only when every live
+  participant has reported the window's last tick done (W = 1: a barrier every tick).
+  Participants report only ticks without ``report: false``. A participant whose token
+  disappears is lost: it is reported and no longer waited for, so a dead process never
+  hangs the run. The last tick carries ``final: true``.
 - In real-time mode the clock publishes tick k at ``k Δt / speed`` of wall time, whatever
   the participants do; a participant that has not reported tick k by then has missed a
   deadline, which the clock counts.
@@ -134,6 +137,7 @@ class Participant:
         self.role = role
         self.ident = ident
         self._ticks: deque[Clock] = deque()
+        self._silent: set[int] = set()  # ticks inside a window: not reported done
         self._cond = threading.Condition()
         self._done_pub = declare_publisher(session, key(swarm, f"lockstep/{role}/{ident}"))
         self._sub = session.declare_subscriber(key(swarm, "clock"), self._on_clock)
@@ -158,6 +162,8 @@ class Participant:
             self.bad_clock_messages = self._bad_decode + self._filter.bad
             if not accepted:
                 return
+            if not tick.report and not tick.final:
+                self._silent.add(tick.tick)
             self._ticks.append(tick)
             self._cond.notify_all()
         if self.on_tick is not None:
@@ -187,6 +193,11 @@ class Participant:
                 self._cond.wait(remaining)
 
     def done(self, tick: int, deadline_misses: int = 0) -> None:
+        """Report ``tick`` done, unless the clock marked it as inside a window."""
+        with self._cond:
+            if tick in self._silent:
+                self._silent.discard(tick)
+                return
         msg = LockstepDone(
             role=self.role, id=self.ident, tick=tick, deadline_misses=deadline_misses
         )
@@ -229,8 +240,9 @@ class LockstepClock:
     """The clock owner. ``run()`` publishes ticks 0 … ``ticks`` and returns statistics.
 
     ``expected`` participants must all be alive before tick 0 (``start_timeout_s``).
-    ``tick_timeout_s`` bounds how long a lockstep tick waits for a live participant that
+    ``tick_timeout_s`` bounds how long a lockstep window waits for a live participant that
     does not answer (counted as a deadline miss, reported, then the clock moves on).
+    ``window``: ticks granted at once in lockstep (real time paces every tick: 1).
     """
 
     def __init__(
@@ -245,9 +257,13 @@ class LockstepClock:
         speed: float = 1.0,
         start_timeout_s: float = 60.0,
         tick_timeout_s: float = 10.0,
+        window: int = 1,
         on_tick: Callable[[int, float], None] | None = None,
         on_lost: Callable[[Role, int], None] | None = None,
     ) -> None:
+        if window < 1:
+            raise ValueError(f"window must be at least one tick, got {window}")
+        self.window = 1 if realtime else window
         self.session = session
         self.swarm = swarm
         self.period_ms = period_ms
@@ -377,13 +393,16 @@ class LockstepClock:
             if k == self.ticks:
                 with self._cond:  # from the final tick on, leaving is not being lost
                     self._finished = True
+            # The window's last tick is reported: it ends where k + 1 is a multiple of W.
+            report = self.realtime or (k + 1) % self.window == 0 or k == self.ticks
             self._pub.put(
-                encode(Clock(tick=k, t=t, final=k == self.ticks)), attachment=sim_time_attachment(t)
+                encode(Clock(tick=k, t=t, final=k == self.ticks, report=report)),
+                attachment=sim_time_attachment(t),
             )
             self.stats.ticks_published += 1
             if self.on_tick is not None:
                 self.on_tick(k, t)
-            if not self.realtime:
+            if report and not self.realtime:
                 self._wait_done(k)
         if self.realtime and not self._stop.is_set():
             # The last tick has no next tick to be late for: who has not finished it within a

@@ -159,11 +159,14 @@ class Obstacles(msgspec.Struct, kw_only=True):
 
 
 class Clock(msgspec.Struct, kw_only=True, omit_defaults=True):
-    """``clock``: the lockstep tick and its simulation time; ``final`` marks the run's end."""
+    """``clock``: the lockstep tick and its simulation time; ``final`` marks the run's end;
+    ``report`` false: a tick inside a lockstep window, which participants do not report
+    done (the window's last tick is reported; docs/swarm.md "Lockstep windows")."""
 
     tick: Count
     t: Time
     final: bool = False
+    report: bool = True
 
 
 class LockstepDone(msgspec.Struct, kw_only=True):

@@ -8,7 +8,12 @@ import sys
 from uavlink.bus.lockstep import LockstepClock
 from uavlink.bus.session import add_zenoh_arguments, options_from_args, process_session
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR
-from uavlink.commands.run import add_pacing_arguments, apply_overrides, check_speed
+from uavlink.commands.run import (
+    add_pacing_arguments,
+    apply_overrides,
+    check_speed,
+    lockstep_window_of,
+)
 from uavlink.errors import UserError
 from uavlink.scenario import load_scenario
 
@@ -59,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
             session, args.swarm, period_ms=scenario.period_ms, ticks=scenario.ticks,
             expected=_expected(args.expect, scenario.vehicle_ids), realtime=args.realtime,
             speed=args.speed, start_timeout_s=args.start_timeout,
+            window=lockstep_window_of(args, scenario),
         )  # fmt: skip
         stop.then(lambda _name: clock.stop())
         try:

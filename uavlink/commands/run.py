@@ -60,6 +60,22 @@ def add_pacing_arguments(parser: argparse.ArgumentParser, *, realtime_help: str)
         metavar="X",
         help="with --realtime: X times the wall clock (default 1)",
     )
+    parser.add_argument(
+        "--window", type=int, metavar="W",
+        help="lockstep: ticks the clock grants at once (default: the scenario's smallest delay "
+        "in ticks, at most 1 s; 1: a barrier every tick); results do not depend on it",
+    )  # fmt: skip
+
+
+def lockstep_window_of(args: argparse.Namespace, scenario: Scenario) -> int:
+    """``--window`` if given and at least 1 (else a UserError), or the scenario's default."""
+    from uavlink.engines.swarm import lockstep_window
+
+    if args.window is None:
+        return lockstep_window(scenario)
+    if args.window < 1:
+        raise UserError(f"--window must be at least 1 tick, got {args.window}")
+    return int(args.window)
 
 
 def check_speed(speed: float) -> float:
@@ -100,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
     log_path = writable_log_path(args.log or default_log_path(scenario.name))
     if args.engine == "swarm":
         check_speed(args.speed)
+    window = lockstep_window_of(args, scenario)  # (checked for the batch engine too)
     problems: list[str] = []  # what makes the exit status 1, one line each
     flight: Flight | None = None  # the batch engine's logged flight, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
@@ -136,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
                 realtime=args.realtime,
                 speed=args.speed,
                 seed=args.seed,
+                window=window,
             )
             swarm = run_swarm(scenario, log_path, options, progress=on_progress)
             tails = swarm.tails

@@ -28,6 +28,7 @@ __all__ = [
     "hash_uniform",
     "history_ticks",
     "link_keys",
+    "min_delay_s",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -94,6 +95,18 @@ class DelayProfile:
         if self.kind == "random-walk":
             return self.max_s
         return max((tau for _, tau in self.trace), default=self.tau_s)
+
+
+def min_delay_s(profile: DelayProfile) -> float:
+    """A lower bound of τ(t) over all time and links (before the engine raises τ to one
+    period): how old, at least, every neighbour sample an agent uses is."""
+    if profile.kind == "constant":
+        return profile.tau_s
+    if profile.kind == "sinusoid":
+        return profile.tau_s - abs(profile.amplitude_s)
+    if profile.kind == "random-walk":
+        return min(profile.min_s, profile.tau_s)
+    return min((tau for _, tau in profile.trace), default=profile.tau_s)
 
 
 def history_ticks(profile: DelayProfile, period_s: float) -> int:

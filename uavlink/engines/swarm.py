@@ -33,12 +33,21 @@ from typing import Any
 from uavlink.bus.keys import key
 from uavlink.bus.lockstep import ClockStats, LockstepClock
 from uavlink.bus.session import ZenohOptions, open_session
+from uavlink.core.delay import min_delay_s
 from uavlink.engines.children import Child, stop_all
 from uavlink.errors import UserError
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import Scenario
 
-__all__ = ["SwarmError", "SwarmHandles", "SwarmOptions", "SwarmResult", "run_swarm"]
+__all__ = [
+    "WINDOW_MAX_S",
+    "SwarmError",
+    "SwarmHandles",
+    "SwarmOptions",
+    "SwarmResult",
+    "lockstep_window",
+    "run_swarm",
+]
 
 log = logging.getLogger("uavlink.engines.swarm")
 ProgressFn = Callable[[int, int], None]
@@ -76,6 +85,7 @@ class SwarmOptions:
     tick_timeout_s: float = 10.0
     keep_logs: bool = False
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
+    window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
 
 
 @dataclass
@@ -97,6 +107,25 @@ class SwarmResult:
     def clean(self) -> bool:
         """Every tick flown, nobody lost, every child exited 0."""
         return not self.lost and self.failure is None and not self.failed
+
+
+# A window is at most this long: half the lead with which the ground station publishes a
+# formation command (2 s of simulation time, docs/ground.md), so that a command is always
+# out a second before any agent can be at its start.
+WINDOW_MAX_S = 1.0
+
+
+def lockstep_window(scenario: Scenario) -> int:
+    """Ticks the lockstep clock grants at once: W = ⌊τ_min / Δt⌋ (at least 1), the
+    smallest delay the scenario's profile can produce in ticks, so that every neighbour
+    sample an agent uses inside a window was published before the window began (Chandy–
+    Misra–Bryant lookahead); at most :data:`WINDOW_MAX_S` of simulation time. Results do not
+    depend on W (agents wait for samples by ``seq``); only how often processes wait does."""
+    period_s = scenario.period_ms / 1000.0
+    tau_min = max(min_delay_s(scenario.delay), period_s)
+    return max(
+        1, min(math.floor(tau_min / period_s + 1e-9), math.floor(WINDOW_MAX_S / period_s + 1e-9))
+    )
 
 
 def _router_session(port: int) -> Any:
@@ -312,6 +341,7 @@ def run_swarm(
             session, swarm, period_ms=scenario.period_ms, ticks=scenario.ticks, expected=expected,
             realtime=options.realtime, speed=options.speed, start_timeout_s=options.start_timeout_s,
             tick_timeout_s=options.tick_timeout_s,
+            window=options.window if options.window is not None else lockstep_window(scenario),
             on_tick=on_tick,
             on_lost=on_lost,
         )  # fmt: skip
