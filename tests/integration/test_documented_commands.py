@@ -375,22 +375,24 @@ def test_the_hand_started_swarm_flies_and_takes_a_formation_on_the_fly(
             words += ["--port-base", str(port_base)]
         if command == "clock":
             assert not line.background  # the foreground process: the run ends with it
-            words += ["--duration", "8", "--start-timeout", "120"]
+            # The formation commands (another terminal) start first: each waits, up to its
+            # --timeout, for a clock tick, so it cannot miss a swarm that flies fast. And
+            # 30 s of simulation, several times their start-up even at the swarm's best pace.
+            senders = []
+            for formation in formations:
+                argv = formation.argv[1:]
+                named = [swarm if i and argv[i - 1] == "--swarm" else w for i, w in enumerate(argv)]
+                sent = [*_zenoh_endpoints(named, router), "--timeout", "120", "--in", "1"]
+                senders.append((formation, procs.start(f"formation-{len(senders)}", sent)))
+            words += ["--duration", "30", "--start-timeout", "120"]
             clock = procs.start("clock", words)
             break
         assert line.background, line.text
         procs.start(f"{n}-{command}", words)
     assert clock is not None and log is not None
-    for line in formations:  # in another terminal, while the swarm flies
-        argv = line.argv[1:]
-        named = [swarm if i and argv[i - 1] == "--swarm" else w for i, w in enumerate(argv)]
-        words = _zenoh_endpoints(named, router)
-        out = subprocess.run(
-            [sys.executable, "-m", "uavlink", *words, "--timeout", "120", "--in", "1"],
-            cwd=tmp_path, capture_output=True, text=True, timeout=300,
-        )  # fmt: skip
-        assert out.returncode == 0, f"{line.where}: {out.stderr}"
-        assert "adopted by the ground station" in out.stdout
+    for n, (formation, sender) in enumerate(senders):
+        assert sender.wait(300) == 0, f"{formation.where}: {procs.stderr(f'formation-{n}')}"
+        assert "adopted by the ground station" in procs.stdout(f"formation-{n}")
     assert clock.wait(300) == 0, procs.stderr("clock")
     deadline = time.monotonic() + 60
     for name, proc, _ in procs.procs:
