@@ -18,7 +18,7 @@ import pytest
 from uavlink.bus.keys import key, parse_key, vehicle_key
 from uavlink.bus.messages import FormationCommand, Obstacles, Sphere, State
 from uavlink.engines.agent_tick import AgentCore, check_state
-from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, lockstep_window, run_swarm
 from uavlink.log.reader import read_messages
 from uavlink.scenario import load_scenario
 
@@ -169,7 +169,8 @@ def _formation(**changes: object) -> bytes:
     return msgspec.json.encode(_command(**changes))
 
 
-# (key, payload) sent once each at tick 20; what every agent must count, per kind.
+# (key, payload) sent once each when the second lockstep window is granted (see _fly);
+# what every agent must count, per kind.
 def _attack(swarm: str) -> tuple[list[tuple[str, bytes]], dict[str, int]]:
     good_p = [0.0, 0.0, 3000.0]
     states = [
@@ -225,8 +226,14 @@ def _fly(
     expected: dict[str, int] = {}
     sent: set[bytes] = set()
 
+    # The clock grants 25 ticks at once (docs/swarm.md "Lockstep windows"): tick 25 is
+    # published only when every participant has finished tick 24, so by then each agent
+    # has received every sample of ticks 0–24 and the replays below are of seqs already
+    # delivered (at tick 20 the processes could still be at tick 1).
+    attack_tick = lockstep_window(sc)
+
     def hook(tick: int, h: SwarmHandles) -> None:
-        if attack and tick == 20:
+        if attack and tick == attack_tick:
             messages, counts = _attack(h.swarm)
             expected.update(counts)
             for key_expr, payload in messages:
