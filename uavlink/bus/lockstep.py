@@ -240,8 +240,9 @@ class LockstepClock:
     """The clock owner. ``run()`` publishes ticks 0 … ``ticks`` and returns statistics.
 
     ``expected`` participants must all be alive before tick 0 (``start_timeout_s``).
-    ``tick_timeout_s`` bounds how long a lockstep window waits for a live participant that
-    does not answer (counted as a deadline miss, reported, then the clock moves on).
+    ``tick_timeout_s`` bounds, per tick of a lockstep window, how long the window waits for
+    a live participant that does not answer (counted as a deadline miss, reported, then the
+    clock moves on).
     ``window``: ticks granted at once in lockstep (real time paces every tick: 1).
     """
 
@@ -377,6 +378,7 @@ class LockstepClock:
 
     def run(self) -> ClockStats:
         started = time.monotonic()
+        window_start = 0
         for k in range(self.ticks + 1):
             if self._stop.is_set():
                 break
@@ -403,7 +405,8 @@ class LockstepClock:
             if self.on_tick is not None:
                 self.on_tick(k, t)
             if report and not self.realtime:
-                self._wait_done(k)
+                self._wait_done(k, ticks=k - window_start + 1)
+                window_start = k + 1
         if self.realtime and not self._stop.is_set():
             # The last tick has no next tick to be late for: who has not finished it within a
             # period is late (counted as at every tick), and is then waited for like a lockstep
@@ -429,8 +432,11 @@ class LockstepClock:
         self._stats_pub.put(encode(summary), attachment=sim_time_attachment(t))
         return wait_recorded(self.session, self.swarm, timeout_s)
 
-    def _wait_done(self, k: int, count_misses: bool = True) -> None:
-        deadline = time.monotonic() + self.tick_timeout_s
+    def _wait_done(self, k: int, count_misses: bool = True, ticks: int = 1) -> None:
+        """Wait until every live participant has reported ``k``, at most the tick timeout
+        for each of the ``ticks`` ticks they fly to get there (a window's)."""
+        timeout_s = self.tick_timeout_s * ticks
+        deadline = time.monotonic() + timeout_s
         with self._cond:
             while not self._stop.is_set():
                 waiting = self._waiting_for(k)
@@ -442,10 +448,7 @@ class LockstepClock:
                         self.stats.deadline_misses += len(waiting)
                     names = ", ".join(f"{r[0]} {r[1]}" for r in sorted(waiting))
                     log.warning(
-                        "tick %d: no answer from %s within %.1f s; moving on",
-                        k,
-                        names,
-                        self.tick_timeout_s,
+                        "tick %d: no answer from %s within %.1f s; moving on", k, names, timeout_s
                     )
                     return
                 self._cond.wait(min(remaining, 0.5))
