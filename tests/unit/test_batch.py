@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from uavlink.analysis.report import compute_report, flight_run, load_run
+from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
 from uavlink.engines.batch import run_batch
 from uavlink.log.reader import read_messages, read_run_metadata
@@ -62,16 +62,16 @@ def test_paper_fig6_without_the_obstacle_term_enters_a_sphere(tmp_path: Path) ->
 
 
 @pytest.mark.parametrize("name", ["paper-fig6", "ring12-v-to-line"])
-def test_the_flight_kept_in_memory_is_what_the_log_reads_back(tmp_path: Path, name: str) -> None:
-    """`uavlink run --engine batch` reports from the engine's Flight, not a second pass over
+def test_the_run_kept_in_memory_is_what_the_log_reads_back(tmp_path: Path, name: str) -> None:
+    """`uavlink run --engine batch` reports from the engine's RunData, not a second pass over
     the log: the same RunData, array for array, so the same report (obstacles, a
     reconfiguration, saturation counts)."""
     sc = load_scenario(name)
     sc = sc.replace(duration_s=min(sc.duration_s, 70.0))
     path = tmp_path / "run.mcap"
     result = run_batch(sc, str(path))
-    assert result.flight is not None
-    kept, read = flight_run(result.flight), load_run(path)
+    kept, read = result.run, load_run(path)
+    assert kept is not None
     for name_ in (
         "ids",
         "formations",

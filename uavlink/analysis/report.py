@@ -7,24 +7,20 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.bus.messages import FormationCommand, Obstacles
+from uavlink.log.run_data import RunData
 from uavlink.log.walk import LogWalk
-
-if TYPE_CHECKING:
-    from uavlink.engines.batch import Flight
 
 __all__ = [
     "SETTLE_THRESHOLD_M",
     "RunData",
     "compute_report",
-    "flight_run",
     "load_run",
     "write_plots",
 ]
@@ -45,29 +41,6 @@ def _scenario_ids(metadata: dict[str, str]) -> set[int] | None:
         return set(parse_scenario(text, "the log's scenario").vehicle_ids)
     except Exception:  # a scenario this version cannot parse: fall back on the states
         return None
-
-
-@dataclass
-class RunData:
-    """What a log holds about a run, as arrays on a common time grid.
-
-    ``t`` ``(K,)`` are the state sample times shared by every vehicle; ``p``, ``v``
-    ``(K, N, 3)``; ``ids`` the sysids in column order.
-    """
-
-    metadata: dict[str, str]
-    ids: list[int]
-    t: FloatArray
-    p: FloatArray
-    v: FloatArray
-    formations: list[FormationCommand]
-    obstacles: list[tuple[FloatArray, float]]
-    control_samples: int = 0
-    saturated_samples: int = 0
-    deadline_misses: int = 0
-    warnings: list[str] = field(default_factory=list)
-    damage: list[str] = field(default_factory=list)  # what a damaged log lost (LogScan.problems)
-    t_span: tuple[float, float] | None = None  # first and last state time of any vehicle
 
 
 def load_run(path: str | Path) -> RunData:
@@ -148,24 +121,6 @@ def load_run(path: str | Path) -> RunData:
         warnings=left_out.warnings(),
         damage=list(walk.scan.problems),
         t_span=_t_span(states),
-    )
-
-
-def flight_run(flight: Flight) -> RunData:
-    """The :class:`RunData` of a batch run from what it kept in memory as it logged
-    (:class:`uavlink.engines.batch.Flight`): what :func:`load_run` reads back from that
-    log, without the second pass over it (for a 100-vehicle run, longer than the flight)."""
-    return RunData(
-        metadata=flight.metadata,
-        ids=flight.ids,
-        t=flight.t,
-        p=flight.p,
-        v=flight.v,
-        formations=sorted(flight.formations, key=lambda f: f.t_start),
-        obstacles=[(np.array(sp.c, dtype=np.float64), sp.r) for sp in flight.obstacles],
-        control_samples=flight.control_samples,
-        saturated_samples=flight.saturated_samples,
-        t_span=(float(flight.t[0]), float(flight.t[-1])),
     )
 
 

@@ -17,7 +17,7 @@ from uavlink.errors import UserError
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 
 if TYPE_CHECKING:
-    from uavlink.engines.batch import Flight
+    from uavlink.log.run_data import RunData
 
 ENGINES = ("swarm", "batch")
 
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from uavlink.analysis.report import compute_report, flight_run, load_run
+    from uavlink.analysis.report import compute_report, load_run
     from uavlink.commands.summary import print_summary
     from uavlink.engines.batch import run_batch
 
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         check_speed(args.speed)
     window = lockstep_window_of(args, scenario)  # (checked for the batch engine too)
     problems: list[str] = []  # what makes the exit status 1, one line each
-    flight: Flight | None = None  # the batch engine's logged flight, for the report
+    kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
     with Progress(
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
             flown = f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time"
-            flight = result.flight
+            kept = result.run
             summary.update(ticks=result.ticks, wall_s=result.wall_s, processes={}, lost=[])
         else:
             from uavlink.engines.swarm import SwarmOptions, run_swarm
@@ -204,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     report: dict[str, Any] | None = None
     try:
         # The batch engine kept what its log holds; a swarm's log is read back.
-        report = compute_report(flight_run(flight) if flight is not None else load_run(log_path))
+        report = compute_report(kept if kept is not None else load_run(log_path))
     except (OSError, ValueError) as exc:  # nothing flown was logged (the recorder died early)
         problems.append(f"no report: {log_path}: {exc}")
     status = 1 if problems else 0

@@ -26,10 +26,11 @@ from uavlink.core.law import LawGains, NeighbourSamples
 from uavlink.core.topology import law_links
 from uavlink.engines.agent_tick import control_payload, link_payload
 from uavlink.log.foxglove_writer import FoxgloveWriter
+from uavlink.log.run_data import RunData
 from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario
 
-__all__ = ["BatchEngine", "BatchResult", "Flight", "run_batch"]
+__all__ = ["BatchEngine", "BatchResult", "run_batch"]
 
 FloatArray = NDArray[np.float64]
 ProgressFn = Callable[[int, int], None]
@@ -37,38 +38,18 @@ _CHUNK_BYTES_PER_VEHICLE = 10 * 1024  # of the log's uncompressed chunks (run_ba
 
 
 @dataclass(frozen=True, slots=True)
-class Flight:
-    """What a logged batch run wrote that its report reads, kept in memory as it flew, so
-    the report needs no second pass over the log (``uavlink.analysis.report.flight_run``
-    makes the same ``RunData`` as reading the log back).
-
-    ``metadata``: the log's ``uavlink.run`` record; ``t`` ``(K,)`` the times of the logged
-    states, ``p``, ``v`` ``(K, N, 3)`` those states; ``formations`` the commands logged on
-    ``ground/formation``, ``obstacles`` the spheres logged on ``obstacles``.
-    """
-
-    metadata: dict[str, str]
-    ids: list[int]
-    t: FloatArray
-    p: FloatArray
-    v: FloatArray
-    formations: list[FormationCommand]
-    obstacles: list[Sphere]
-    control_samples: int
-    saturated_samples: int
-
-
-@dataclass(frozen=True, slots=True)
 class BatchResult:
     """Outcome of a batch run: final state ``(N, 6)``, ticks flown, wall time, saturation;
-    with a log, the :class:`Flight` it holds."""
+    with a log, ``run``: what the log holds for the report, kept in memory as it was
+    written (the same :class:`RunData` as reading the log back, so the report needs no
+    second pass over it)."""
 
     final_state: FloatArray
     ticks: int
     wall_s: float
     saturated_samples: int
     control_samples: int
-    flight: Flight | None = None
+    run: RunData | None = None
 
 
 class BatchEngine:
@@ -135,7 +116,7 @@ class BatchEngine:
         self._logged_senders = self.ids[self.sender[self._logged_flat]].tolist()
         self._logged_sysids = self.ids.tolist()
         self._channel_ids: dict[str, list[int]] = {}
-        # What the log holds for the report (Flight), kept as it is written.
+        # What the log holds for the report (RunData), kept as it is written.
         self._logged_t: list[float] = []
         self._logged_p: list[FloatArray] = []
         self._logged_v: list[FloatArray] = []
@@ -195,22 +176,25 @@ class BatchEngine:
             wall_s=time.perf_counter() - started,
             saturated_samples=self.saturated_samples,
             control_samples=total * len(self.ids),
-            flight=None if self.log is None else self._flight(),
+            run=None if self.log is None else self._run_data(),
         )
 
-    def _flight(self) -> Flight:
+    def _run_data(self) -> RunData:
+        """What :func:`uavlink.analysis.report.load_run` reads from this run's log."""
         assert self.log is not None
         n = len(self.ids)
-        return Flight(
+        t = np.array(self._logged_t)
+        return RunData(
             metadata=dict(self.log.metadata_of("uavlink.run")),
             ids=self.ids.tolist(),
-            t=np.array(self._logged_t),
+            t=t,
             p=np.array(self._logged_p).reshape(-1, n, 3),
             v=np.array(self._logged_v).reshape(-1, n, 3),
-            formations=list(self._logged_formations),
-            obstacles=list(self._logged_spheres),
+            formations=sorted(self._logged_formations, key=lambda f: f.t_start),
+            obstacles=[(np.array(sp.c, dtype=np.float64), sp.r) for sp in self._logged_spheres],
             control_samples=self.tick * n,
             saturated_samples=self.saturated_samples,
+            t_span=(float(t[0]), float(t[-1])),
         )
 
     def advance(self, ticks: int) -> None:
