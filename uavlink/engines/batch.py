@@ -114,7 +114,7 @@ class BatchEngine:
         ends = np.cumsum([len(links) for links in logged]).tolist()
         self._logged_ranges = list(zip([0, *ends[:-1]], ends, strict=True))
         self._logged_senders = self.ids[self.sender[self._logged_flat]].tolist()
-        self._logged_sysids = self.ids.tolist()
+        self._sysids: list[int] = self.ids.tolist()  # for the payloads
         self._channel_ids: dict[str, list[int]] = {}
         # What the log holds for the report (RunData), kept as it is written.
         self._logged_t: list[float] = []
@@ -186,7 +186,7 @@ class BatchEngine:
         t = np.array(self._logged_t)
         return RunData(
             metadata=dict(self.log.metadata_of("uavlink.run")),
-            ids=self.ids.tolist(),
+            ids=list(self._sysids),
             t=t,
             p=np.array(self._logged_p).reshape(-1, n, 3),
             v=np.array(self._logged_v).reshape(-1, n, 3),
@@ -268,7 +268,7 @@ class BatchEngine:
             assert self.log is not None
             ids = [
                 self.log.channel(vehicle_key(self.swarm, sysid, channel), payload_type)
-                for sysid in self.ids.tolist()
+                for sysid in self._sysids
             ]
             self._channel_ids[channel] = ids
         return ids
@@ -286,9 +286,9 @@ class BatchEngine:
                 item.t_s,
                 p0.tolist(),
                 v0.tolist(),
-                dict(zip(self.ids.tolist(), self.offsets.tolist(), strict=True)),
+                dict(zip(self._sysids, self.offsets.tolist(), strict=True)),
             )
-        sysids = self.ids.tolist()
+        sysids = self._sysids
         payloads = [
             encode(State(sysid=sysid, seq=k, t=t, p=p, v=v))
             for sysid, p, v in zip(sysids, pos, vl, strict=True)
@@ -314,7 +314,7 @@ class BatchEngine:
         payloads = [
             encode(control_payload(sysid, k, t, fid, (ui, gi, oi, ri), inp, ach, flag))
             for sysid, ui, gi, oi, ri, inp, ach, flag in zip(
-                self.ids.tolist(), u, u_g, u_o, u_r, inputs.tolist(), achieved.tolist(),
+                self._sysids, u, u_g, u_o, u_r, inputs.tolist(), achieved.tolist(),
                 flags.tolist(), strict=True,
             )
         ]  # fmt: skip
@@ -334,7 +334,7 @@ class BatchEngine:
         senders, ticks = self._logged_senders, sample_tick[logged].tolist()
         taus, losts = tau[logged].tolist(), lost[logged].tolist()
         payloads = []
-        for sysid, (a, b) in zip(self._logged_sysids, self._logged_ranges, strict=True):
+        for sysid, (a, b) in zip(self._sysids, self._logged_ranges, strict=True):
             payloads.append(encode(link_payload(
                 sysid, k, t, period_ms, senders[a:b], ticks[a:b], taus[a:b], losts[a:b]
             )))  # fmt: skip

@@ -265,37 +265,17 @@ class LogWriter:
         header, header_size = _MESSAGE_HEADER.pack, _MESSAGE_HEADER.size
         counts = stats.channel_message_counts
 
-        def add(channel_id: int, log_time: int, publish_time: int, data: bytes, seq: int) -> None:
-            if stats.message_count == 0 or log_time < stats.message_start_time:
-                stats.message_start_time = log_time
-            if log_time > stats.message_end_time:  # noqa: PLR1730 (cheaper than max() here)
-                stats.message_end_time = log_time
-            counts[channel_id] += 1
-            stats.message_count += 1
-            if builder.num_messages == 0 or log_time < builder.message_start_time:
-                builder.message_start_time = log_time
-            if log_time > builder.message_end_time:  # noqa: PLR1730
-                builder.message_end_time = log_time
-            index = builder.message_indices.get(channel_id)
-            if index is None:
-                index = builder.message_indices[channel_id] = _PackedMessageIndex(
-                    channel_id=channel_id, records=[]
-                )
-            buffer = builder.record_writer._buffer
-            index.records.append((log_time, buffer.tell()))
-            builder.num_messages += 1
-            buffer.write(
-                header(_OPCODE_MESSAGE, 22 + len(data), channel_id, seq, log_time, publish_time)
-            )
-            buffer.write(data)
-            if buffer.tell() > chunk_size:  # the writer's own test (__maybe_finalize_chunk)
-                finalize()  # tests it again and ends the chunk
-
         def add_many(
-            channel_ids: Sequence[int], log_time: int, datas: Sequence[bytes], seqs: list[int]
+            channel_ids: Sequence[int],
+            log_time: int,
+            publish_time: int,
+            datas: Sequence[bytes],
+            seqs: Sequence[int],
         ) -> None:
-            """``add`` for each message in turn (publish time = log time), with the
-            statistics updated once and each chunk's records written with one call."""
+            """``add_message`` for each message in turn, all of one log and publish time:
+            the statistics updated once, each chunk's records written with one call, and
+            the chunk ended after the record that fills it, as the writer's own test
+            (``__maybe_finalize_chunk``) ends it."""
             n = len(datas)
             if n == 0:
                 return
@@ -326,7 +306,12 @@ class LogWriter:
                     index.records.append((log_time, position))
                     parts.append(
                         header(
-                            _OPCODE_MESSAGE, 22 + len(data), channel_id, seqs[i], log_time, log_time
+                            _OPCODE_MESSAGE,
+                            22 + len(data),
+                            channel_id,
+                            seqs[i],
+                            log_time,
+                            publish_time,
                         )
                     )
                     parts.append(data)
@@ -337,7 +322,10 @@ class LogWriter:
                 builder.num_messages += i - first
                 buffer.write(b"".join(parts))
                 if position > chunk_size:
-                    finalize()
+                    finalize()  # tests it again and ends the chunk
+
+        def add(channel_id: int, log_time: int, publish_time: int, data: bytes, seq: int) -> None:
+            add_many((channel_id,), log_time, publish_time, (data,), (seq,))
 
         return add, add_many
 
@@ -368,7 +356,7 @@ class LogWriter:
             sequence[channel_id] = seq + 1
             seqs.append(seq)
         self.message_count += len(payloads)
-        self._fast_many(channel_ids, log_time, payloads, seqs)
+        self._fast_many(channel_ids, log_time, log_time, payloads, seqs)
 
     def write(self, topic: str, payload: msgspec.Struct, t_s: float) -> None:
         """Encode ``payload`` as JSON on ``topic`` at simulation time ``t_s``."""
