@@ -13,7 +13,8 @@ participants) and the state-exchange latency: from the clock's tick ``k`` to veh
 Writes JSON and reports the CPU time the host took meanwhile (``benchlib``).
 
     python bench/swarm.py [--sizes 3,6,12,24,48,100] [--realtime-sizes 3,24] [--speed 5]
-                          [--duration S] [--out bench/results/swarm.json]
+                          [--vehicles-per-process auto,1] [--duration S]
+                          [--out bench/results/swarm.json]
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from benchlib import cpu_steal, ring_text, stolen_fraction, write_result
 
 from uavlink.bus.keys import key
 from uavlink.bus.messages import Clock, State, decode
-from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm, vehicles_per_process
 from uavlink.scenario import Scenario, load_scenario, parse_scenario
 
 # simulated seconds flown per size: enough ticks for a steady figure, bounded wall time
@@ -121,7 +122,13 @@ class ExchangeLatency:
 
 
 def fly(
-    n: int, scenario: Scenario, ref: str, folder: Path, realtime: bool, speed: float
+    n: int,
+    scenario: Scenario,
+    ref: str,
+    folder: Path,
+    realtime: bool,
+    speed: float,
+    per_process: int | None = None,
 ) -> dict[str, Any]:
     usage0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
@@ -133,10 +140,13 @@ def fly(
             latency.attach(handles.session, handles.swarm)
         watch(tick, handles)
 
-    options = SwarmOptions(scenario_ref=ref, realtime=realtime, speed=speed)
+    options = SwarmOptions(
+        scenario_ref=ref, realtime=realtime, speed=speed, vehicles_per_process=per_process
+    )
     result = run_swarm(
         scenario, folder / f"n{n}-{'rt' if realtime else 'ls'}.mcap", options, hook=hook
     )
+    k = vehicles_per_process(scenario, per_process)
     whole_s = time.perf_counter() - started
     latency.close()
     usage1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -148,6 +158,7 @@ def fly(
     peaks = {name: rss for name, (_, rss) in watch.figures.items()}
     row: dict[str, Any] = {
         "n": n, "mode": "realtime" if realtime else "lockstep", "speed": speed if realtime else None,
+        "vehicles_per_process": k, "processes": len(result.exit_codes),
         "ticks": result.ticks, "clean": result.clean, "tick_phase_wall_s": result.clock.wall_s,
         "whole_wall_s": whole_s, "tick_phase_rtf": sim_s / max(result.clock.wall_s, 1e-9),
         "whole_rtf": sim_s / whole_s,
@@ -175,18 +186,24 @@ def main() -> int:
     parser.add_argument("--realtime-sizes", default="3,24", help="sizes also flown in real time")
     parser.add_argument("--speed", type=float, default=5.0, help="real-time speed factor")
     parser.add_argument("--duration", type=float, help="simulated seconds for every size")
+    parser.add_argument(
+        "--vehicles-per-process", default="auto", metavar="K[,K...]",
+        help="vehicles (and agents) per process, 'auto' the engine's choice; several: each size"
+        " flown with each (default auto)",
+    )  # fmt: skip
     parser.add_argument("--out", default="bench/results/swarm.json")
     args = parser.parse_args()
-    runs = [(int(s), False) for s in args.sizes.split(",") if s] + [
-        (int(s), True) for s in args.realtime_sizes.split(",") if s
+    packings = [None if k == "auto" else int(k) for k in args.vehicles_per_process.split(",")]
+    runs = [(int(s), False, k) for s in args.sizes.split(",") if s for k in packings] + [
+        (int(s), True, k) for s in args.realtime_sizes.split(",") if s for k in packings
     ]
-    print(f"{'N':>4} {'mode':>9} {'ticks':>6} {'tick RTF':>9} {'whole RTF':>10} {'start s':>8} "
+    print(f"{'N':>4} {'K':>3} {'mode':>9} {'ticks':>6} {'tick RTF':>9} {'whole RTF':>10} {'start s':>8} "
           f"{'CPU ms/veh-tick':>16} {'RSS max MB':>11} {'RSS sum MB':>11} {'late':>7} {'latency ms':>14}")  # fmt: skip
     rows = []
     steal0 = cpu_steal()
     with tempfile.TemporaryDirectory(prefix="uavlink-bench-swarm-") as tmp:
         folder = Path(tmp)
-        for n, realtime in runs:
+        for n, realtime, per_process in runs:
             duration = args.duration or DEFAULT_DURATION_S.get(n, 4.0)
             if n == 3:
                 scenario, ref = (
@@ -197,11 +214,11 @@ def main() -> int:
                 path = folder / f"ring{n}.toml"
                 path.write_text(ring_text(n, duration))
                 scenario, ref = parse_scenario(path.read_text(), source=str(path)), str(path)
-            row = fly(n, scenario, ref, folder, realtime, args.speed)
+            row = fly(n, scenario, ref, folder, realtime, args.speed, per_process)
             rows.append(row)
             lat = row.get("exchange_latency_ms")
             lat_text = f"{lat['median']:.1f} / {lat['p99']:.1f}" if lat else "-"
-            print(f"{n:>4} {row['mode']:>9} {row['ticks']:>6} {row['tick_phase_rtf']:>9.2f} {row['whole_rtf']:>10.2f} "
+            print(f"{n:>4} {row['vehicles_per_process']:>3} {row['mode']:>9} {row['ticks']:>6} {row['tick_phase_rtf']:>9.2f} {row['whole_rtf']:>10.2f} "
                   f"{row['startup_s']:>8.1f} {row['cpu_ms_per_vehicle_tick']:>16.2f} {row['peak_rss_mb_max']:>11.0f} "
                   f"{row['peak_rss_mb_total']:>11.0f} {row['late_share']:>7.1%} {lat_text:>14}", flush=True)  # fmt: skip
     stolen = stolen_fraction(steal0, cpu_steal())

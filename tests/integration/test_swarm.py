@@ -23,7 +23,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
-from uavlink.engines.swarm import SwarmHandles, SwarmOptions, lockstep_window, run_swarm
+from uavlink.engines.swarm import (
+    SwarmHandles,
+    SwarmOptions,
+    lockstep_window,
+    run_swarm,
+    vehicles_per_process,
+)
 from uavlink.log.reader import read_messages
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
 from uavlink.scenario import load_scenario
@@ -114,18 +120,75 @@ def _payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
     return out
 
 
-def test_two_lockstep_runs_are_byte_identical_whatever_the_window(tmp_path: Path) -> None:
-    """One run with the scenario's window (25 ticks: τ = 0.5 s), one with a barrier every
-    tick: the same state and control payloads, in the same order."""
+def _fly_ring12(tmp_path: Path, name: str, duration: float, hook=None, **options):
+    sc = load_scenario("ring12-v-to-line").replace(duration_s=duration)
+    path = tmp_path / f"{name}.mcap"
+    result = run_swarm(
+        sc, path, SwarmOptions(scenario_ref="ring12-v-to-line", **options), hook=hook
+    )
+    if result.process_logs is not None:
+        shutil.rmtree(result.process_logs, ignore_errors=True)
+    return path, result
+
+
+def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> None:
+    """ring12 (sinusoidal delays, 5 % loss, Eq. 21 between all pairs) three ways: a process
+    per vehicle and per agent with a barrier every tick; four vehicles (and agents) per
+    process with the scenario's window; the automatic packing and window. The same state
+    and control payloads, in the same order."""
+    sc = load_scenario("ring12-v-to-line")
+    assert lockstep_window(sc) == 15  # τ ≥ 0.3 s at 20 ms
     assert lockstep_window(load_scenario("paper-fig3")) == 25
-    a_path, _ = _fly(tmp_path, "a", duration=3.0)
-    b_path, _ = _fly(tmp_path, "b", duration=3.0, window=1)
-    a, b = _payloads(a_path), _payloads(b_path)
-    assert len(a) == 6
-    assert a.keys() == b.keys()
-    for channel in a:
-        assert len(a[channel]) == (151 if channel[1] == "state" else 150)
-        assert a[channel] == b[channel], channel
+    assert vehicles_per_process(sc) == 3
+    runs = {
+        "k1-w1": {"vehicles_per_process": 1, "window": 1},
+        "k4": {"vehicles_per_process": 4},
+        "auto": {},
+    }
+    payloads = {}
+    for name, options in runs.items():
+        path, result = _fly_ring12(tmp_path, name, 2.0, **options)
+        assert result.clean, (name, result.failed, result.lost)
+        payloads[name] = _payloads(path)
+    assert sorted(payloads["k4"]) == sorted(
+        (i, kind) for i in range(1, 13) for kind in ("state", "control")
+    )
+    a = payloads["k1-w1"]
+    for name in ("k4", "auto"):
+        b = payloads[name]
+        assert a.keys() == b.keys()
+        for channel in a:
+            assert len(a[channel]) == (101 if channel[1] == "state" else 100)
+            assert a[channel] == b[channel], (name, channel)
+
+
+def test_a_killed_process_of_several_vehicles_or_agents_takes_only_its_own(tmp_path: Path) -> None:
+    """Four per process: SIGKILL of the agents of 1-4 puts vehicles 1-4 in CRUISE, SIGKILL of
+    the vehicles 9-12 makes their agents report a lost link; 5-8 fly to the end."""
+    seen: dict[str, int | None] = {}
+
+    def hook(tick: int, h: SwarmHandles) -> None:
+        if tick == 100:
+            h.children["agents-1-4"].signal(signal.SIGKILL)
+            h.children["vehicles-9-12"].signal(signal.SIGKILL)
+        if tick == 250:  # 3 s later: past the vehicles' 1 s setpoint timeout
+            seen["mode 2"] = _heartbeat_of(h.port_base + 2, 2)
+
+    path, result = _fly_ring12(tmp_path, "kill-packs", 6.0, hook=hook, vehicles_per_process=4)
+    assert seen["mode 2"] == CUSTOM_MODE[Mode.CRUISE]
+    lost = {" ".join(entry.split()[:2]) for entry in result.lost}
+    assert lost == {f"agent {i}" for i in range(1, 5)} | {f"vehicle {i}" for i in range(9, 13)}
+    assert result.failure is None and result.ticks == 300
+    assert result.exit_codes["agents-1-4"] == -9 and result.exit_codes["vehicles-9-12"] == -9
+    kinds = _by_kind(path)
+    for sysid in range(5, 9):  # the others flew to the end, nothing missing
+        seqs = [json.loads(m.data)["seq"] for m in kinds[(sysid, "state")]]
+        assert seqs == list(range(301))
+    for sysid in range(9, 13):  # their agents live on and say why they have no vehicle
+        statuses = [json.loads(m.data) for m in kinds[(sysid, "status")]]
+        assert any("vehicle link lost" in " ".join(s["errors"]) for s in statuses), sysid
+    for sysid in range(1, 5):  # the vehicles fly on (CRUISE), teeing their telemetry
+        assert kinds[(sysid, "mavlink/down")][-1].log_time_ns >= 5.5e9
 
 
 def _heartbeat_of(port: int, sysid: int, timeout_s: float = 5.0) -> int | None:

@@ -29,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--engine", choices=ENGINES, default="swarm",
-        help="swarm: one process per vehicle and agent over MAVLink and Zenoh (default); batch: all in one process",
+        help="swarm: vehicles and agents as processes over MAVLink and Zenoh (default); batch: all in one process",
     )  # fmt: skip
     parser.add_argument(
         "--log", metavar="PATH", help="MCAP log to write (default logs/<scenario>-<time>.mcap)"
@@ -41,6 +41,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_pacing_arguments(
         parser, realtime_help="swarm engine: pace by the wall clock instead of lockstep"
     )
+    parser.add_argument(
+        "--vehicles-per-process", type=int, metavar="K",
+        help="swarm engine: vehicles one vehicle process hosts, each still its own MAVLink"
+        " endpoint, and agents one agent process runs (default: the swarm in at most four of"
+        " each; 1: a process per vehicle and per agent); results do not depend on it",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
@@ -117,6 +123,11 @@ def run(args: argparse.Namespace) -> int:
     if args.engine == "swarm":
         check_speed(args.speed)
     window = lockstep_window_of(args, scenario)  # (checked for the batch engine too)
+    per_process = args.vehicles_per_process
+    if per_process is not None:  # (checked for the batch engine too)
+        from uavlink.engines.swarm import vehicles_per_process
+
+        vehicles_per_process(scenario, per_process)
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
@@ -154,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
                 speed=args.speed,
                 seed=args.seed,
                 window=window,
+                vehicles_per_process=per_process,
             )
             swarm = run_swarm(scenario, log_path, options, progress=on_progress)
             tails = swarm.tails
@@ -176,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
                 )
             flown = (
                 f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time as "
-                f"{2 * len(scenario.vehicles) + 2} processes (swarm {swarm.swarm}; "
+                f"{len(swarm.exit_codes) or 2 * len(scenario.vehicles) + 2} processes (swarm {swarm.swarm}; "
                 f"{swarm.clock.deadline_misses} late answers at the clock"
                 + (f"; lost: {', '.join(swarm.lost)}" if swarm.lost else "")
                 + (

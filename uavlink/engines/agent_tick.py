@@ -216,6 +216,7 @@ class AgentCore:
         self.obstacle_r = np.zeros(0)
         self.u0 = np.zeros(3)
         self._plan: tuple[int, FloatArray, SampleChoice] | None = None
+        self._oldest = 0  # the oldest sample tick the delay rule may still choose
 
     # -- inputs ---------------------------------------------------------------------------
 
@@ -223,8 +224,8 @@ class AgentCore:
         """Store a neighbour's state sample; False if it is not a neighbour's, or if a sample
         of that tick is stored already (the first one stays: the delay rule picks by tick)."""
         store = self._samples.get(sender)
-        if store is None or tick in store:
-            return False
+        if store is None or tick in store or tick < self._oldest:
+            return False  # (older than the oldest tick: it can no longer be chosen)
         store[tick] = (p, v)
         return True
 
@@ -280,13 +281,17 @@ class AgentCore:
         ValueError unless ``tick`` is :attr:`next_tick` (the agent checks ticks first)."""
         tau = np.maximum(self.delays.advance(tick), self.dt)
         seed, loss = self.scenario.seed, self.scenario.delay.loss
-        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, self.oldest_tick(tick))
+        oldest = self.oldest_tick(tick)
+        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest)
         self._plan = (tick, tau, choice)
-        for store in self._samples.values():  # forget what can no longer be chosen
-            for old in [s for s in store if s < self.oldest_tick(tick)]:
-                del store[old]
+        # Forget what can no longer be chosen: the oldest tick moves one tick a tick, and
+        # add_sample refuses anything older, so only the ticks it passed can be stored.
+        for expired in range(self._oldest, oldest):
+            for store in self._samples.values():
+                store.pop(expired, None)
+        self._oldest = oldest
         return [
-            (j, int(s)) for j, s in zip(self.senders, choice.sample_tick, strict=True) if s >= 0
+            (j, s) for j, s in zip(self.senders, choice.sample_tick.tolist(), strict=True) if s >= 0
         ]
 
     def missing(self, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:

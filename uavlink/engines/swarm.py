@@ -36,6 +36,7 @@ from uavlink.bus.session import ZenohOptions, open_session
 from uavlink.core.delay import min_delay_s
 from uavlink.engines.children import Child, stop_all
 from uavlink.errors import UserError
+from uavlink.process.addresses import ids_text, parse_ids
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import Scenario
 
@@ -47,6 +48,7 @@ __all__ = [
     "SwarmResult",
     "lockstep_window",
     "run_swarm",
+    "vehicles_per_process",
 ]
 
 log = logging.getLogger("uavlink.engines.swarm")
@@ -86,6 +88,7 @@ class SwarmOptions:
     keep_logs: bool = False
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
+    vehicles_per_process: int | None = None  # K; None: vehicles_per_process()'s choice
 
 
 @dataclass
@@ -109,6 +112,9 @@ class SwarmResult:
         return not self.lost and self.failure is None and not self.failed
 
 
+# The automatic packing: this many vehicle processes (and as many agent processes) at most.
+AUTO_PROCESSES_PER_ROLE = 4
+
 # A window is at most this long: half the lead with which the ground station publishes a
 # formation command (2 s of simulation time, docs/ground.md), so that a command is always
 # out a second before any agent can be at its start.
@@ -126,6 +132,18 @@ def lockstep_window(scenario: Scenario) -> int:
     return max(
         1, min(math.floor(tau_min / period_s + 1e-9), math.floor(WINDOW_MAX_S / period_s + 1e-9))
     )
+
+
+def vehicles_per_process(scenario: Scenario, requested: int | None = None) -> int:
+    """K, the vehicles one vehicle process hosts (and the agents one agent process runs):
+    ``requested`` if given (at least 1, at most the swarm), else the automatic choice
+    (docs/swarm.md "Packing")."""
+    n = len(scenario.vehicle_ids)
+    if requested is not None:
+        if requested < 1:
+            raise UserError(f"--vehicles-per-process must be at least 1, got {requested}")
+        return min(requested, n)
+    return max(1, math.ceil(n / AUTO_PROCESSES_PER_ROLE))
 
 
 def _router_session(port: int) -> Any:
@@ -148,10 +166,24 @@ def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[C
 _SELF_STOP_WAIT_S = 5.0  # how long the end of a run waits for children that end by themselves
 
 
-def _role_of(child: Child) -> tuple[str, int] | None:
-    """``("vehicle", 2)`` for ``vehicle-2``; None for the recorder and the ground station."""
-    role, _, ident = child.name.partition("-")
-    return (role, int(ident)) if role in ("vehicle", "agent") and ident.isdigit() else None
+def _roles_of(child: Child) -> list[tuple[str, int]]:
+    """The participants a child hosts: ``[("vehicle", 2)]`` for ``vehicle-2``,
+    ``[("agent", 1), …, ("agent", 4)]`` for ``agents-1-4``; none for the recorder and the
+    ground station."""
+    role, _, idents = child.name.partition("-")
+    if role not in ("vehicle", "agent", "vehicles", "agents"):
+        return []
+    return [(role.rstrip("s"), i) for i in parse_ids(idents, child.name)]
+
+
+def _packs(ids: list[int], per_process: int) -> list[list[int]]:
+    """The vehicle ids in consecutive groups of ``per_process``, one group per process."""
+    return [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
+
+
+def _child_name(role: str, ids: list[int]) -> str:
+    """``vehicle-3`` for one vehicle, ``vehicles-1-4`` for a process hosting 1 … 4."""
+    return f"{role}-{ids[0]}" if len(ids) == 1 else f"{role}s-{ids_text(ids)}"
 
 
 def _exited(child: Child) -> str:
@@ -190,7 +222,7 @@ class _Watcher:
                 tick = self.current_tick()
                 if tick >= self.final_tick:  # the final tick is out: everybody may leave
                     return
-                if self.phase == "run" and _role_of(child) is not None:
+                if self.phase == "run" and _roles_of(child):
                     self.exited_at[child.name] = tick
                     log.warning("%s at tick %d; the others fly on", _exited(child), tick)
                     continue
@@ -202,21 +234,6 @@ class _Watcher:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
-
-
-def _vehicle_args(scenario: Scenario, options: SwarmOptions) -> dict[int, list[str]]:
-    """Per vehicle, what it needs beyond ``--scenario``: a seed override moves the headings
-    the scenario draws from its seed, and a vehicle takes no ``--seed``, so it gets its
-    initial state spelled out (``--init``, as the agents compute it from the seed)."""
-    if options.seed is None:
-        return {i: [] for i in scenario.vehicle_ids}
-    out = {}
-    for sysid, (x, y, z, v, chi, gamma) in zip(
-        scenario.vehicle_ids, scenario.initial_states(), strict=True
-    ):
-        values = (x, y, z, v, math.degrees(chi), math.degrees(gamma))
-        out[sysid] = ["--init", ",".join(repr(float(value)) for value in values)]
-    return out
 
 
 def run_swarm(
@@ -246,9 +263,10 @@ def run_swarm(
     proc_dir = Path(tempfile.mkdtemp(prefix=f"uavlink-{swarm}-"))
     zenoh_args = ["--swarm", swarm, "--zenoh-mode", "client", "--zenoh-connect", endpoint]
     scenario_args = ["--scenario", options.scenario_ref]
-    # Only the recorder (metadata) and the agents (delays) take a seed; vehicles get --init.
+    # The seed: the recorder's metadata, the agents' delays, the vehicles' initial headings.
     seeded = [*scenario_args, *(["--seed", str(options.seed)] if options.seed is not None else [])]
-    vehicle_args = _vehicle_args(scenario, options)
+    per_process = vehicles_per_process(scenario, options.vehicles_per_process)
+    packs = _packs(list(scenario.vehicle_ids), per_process)
     session = _router_session(port)
     children: list[Child] = []
     clock: LockstepClock | None = None
@@ -298,14 +316,14 @@ def run_swarm(
         tick_wall_s = scenario.period_ms / 1000.0 / options.speed
         clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
         tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
-        for sysid in scenario.vehicle_ids:
-            children.append(Child(f"vehicle-{sysid}", [
-                "vehicle", "--sysid", str(sysid), "--port-base", str(port_base), "--mode", "OFFBOARD",
-                *scenario_args, *vehicle_args[sysid], *clock_args, "--quiet", *zenoh_args,
+        for ids in packs:
+            children.append(Child(_child_name("vehicle", ids), [
+                "vehicle", "--sysid", ids_text(ids), "--port-base", str(port_base), "--mode", "OFFBOARD",
+                *seeded, *clock_args, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
-        for sysid in scenario.vehicle_ids:
-            children.append(Child(f"agent-{sysid}", [
-                "agent", "--sysid", str(sysid), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
+        for ids in packs:
+            children.append(Child(_child_name("agent", ids), [
+                "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
             ], proc_dir))  # fmt: skip
         children.append(
             Child(
@@ -381,13 +399,16 @@ def run_swarm(
         codes = stop_all([c for c in children if c is not recorder], grace_s=15.0)
         codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
         recorder_died = ended_early is recorder or codes.get("recorder") != 0
+        exit_of: dict[tuple[str, int], int | None] = {}
+        for child in children:
+            for role in _roles_of(child):
+                exit_of[role] = codes.get(child.name)
         for name, tick in watcher.exited_at.items():
-            role = _role_of(handles.children[name])
-            if role is not None:
+            for role in _roles_of(handles.children[name]):
                 lost_at.setdefault(role, tick)
         lost = [
             f"{role} {ident} at tick {tick}"
-            + (f" (exit {codes.get(f'{role}-{ident}')})" if codes.get(f"{role}-{ident}") else "")
+            + (f" (exit {exit_of[(role, ident)]})" if exit_of.get((role, ident)) else "")
             for (role, ident), tick in sorted(lost_at.items(), key=lambda item: item[1])
         ]
         failure = failure_tail = None

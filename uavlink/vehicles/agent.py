@@ -26,7 +26,7 @@ import msgspec
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.bus.keys import vehicle_key
-from uavlink.bus.lockstep import Participant
+from uavlink.bus.lockstep import Member, Participant
 from uavlink.bus.messages import State, Status, encode
 from uavlink.bus.session import (
     add_zenoh_arguments,
@@ -38,12 +38,12 @@ from uavlink.bus.session import (
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.engines.agent_tick import AgentCore
 from uavlink.errors import UserError
-from uavlink.process.addresses import parse_udp
+from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
 from uavlink.scenario import Scenario, load_scenario
-from uavlink.vehicles.agent_inputs import PeerInputs
+from uavlink.vehicles.agent_inputs import PeerInputs, StateHub
 from uavlink.vehicles.agent_link import VehicleLink
 
-__all__ = ["AgentConfig", "configure", "run", "run_agent"]
+__all__ = ["AgentConfig", "configure", "run", "run_agent", "run_agents"]
 
 _log = logging.getLogger("uavlink.agent")
 DEFAULT_PORT_BASE = 14560
@@ -61,9 +61,19 @@ class AgentConfig:
 
 
 class Agent:
-    """The running agent: owns the core, the vehicle link, the Zenoh entities."""
+    """The running agent: owns the core, the vehicle link, the Zenoh entities.
 
-    def __init__(self, config: AgentConfig, session: Any) -> None:
+    ``participant``: its side of the clock, when the process hosts several agents (one
+    :class:`Participant` for them all) and ``hub`` their one state subscription; by default
+    its own."""
+
+    def __init__(
+        self,
+        config: AgentConfig,
+        session: Any,
+        participant: Participant | Member | None = None,
+        hub: StateHub | None = None,
+    ) -> None:
         self.config = config
         self.session = session
         sc = config.scenario
@@ -76,10 +86,10 @@ class Agent:
             kind: declare_publisher(session, vehicle_key(self.swarm, self.sysid, kind))
             for kind in ("state", "control", "link", "status")
         }
-        self.inputs = PeerInputs(session, self.swarm, self.sysid, sc, self.link.forward)
+        self.inputs = PeerInputs(session, self.swarm, self.sysid, sc, self.link.forward, hub)
         # Ticks in order from 0 at the scenario's period; the Participant refuses and counts
         # anything else (a forged or corrupt clock message).
-        self.participant = Participant(
+        self.participant = participant or Participant(
             session, self.swarm, "agent", self.sysid, period_s=sc.period_ms / 1000.0
         )
         self.status_seq = 0
@@ -266,24 +276,66 @@ class Agent:
 def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> int:
     """Fly one agent until its final tick or a stop (SIGINT/SIGTERM in the main thread, or
     ``stop``); its session closes once the recorder has what it published."""
-    with process_session(config.zenoh, stop) as (session, request):
-        agent = Agent(config, session)
+    return run_agents([config], stop)
+
+
+def run_agents(configs: list[AgentConfig], stop: threading.Event | None = None) -> int:
+    """Fly the agents of one process (one Zenoh session, one clock subscription), each in
+    its own thread, until their final tick or a stop; a UserError of one (its vehicle
+    refused it) stops them all and is raised."""
+    zenoh = configs[0].zenoh
+    period_s = configs[0].scenario.period_ms / 1000.0
+    with process_session(zenoh, stop) as (session, request):
+        participant = Participant(
+            session, zenoh.swarm, "agent", [c.sysid for c in configs], period_s=period_s
+        )
+        hub = StateHub(session, zenoh.swarm, configs[0].scenario)
+        agents = [Agent(c, session, participant.member(c.sysid), hub) for c in configs]
+        failures: list[BaseException] = []
+
+        def fly(agent: Agent) -> None:
+            try:
+                agent.setup(request.event)
+                if not request.event.is_set():
+                    agent.run_ticks(request.event)
+            except BaseException as exc:  # reported by the main thread
+                failures.append(exc)
+                request.event.set()
+            finally:
+                _log.info(
+                    "agent %d: %d deadline misses, bad input %s",
+                    agent.sysid, agent.deadline_misses, agent.bad_input_counts() or "none",
+                )  # fmt: skip
+                agent.close()
+
         try:
-            agent.setup(request.event)
-            if request.event.is_set():
-                return 0
-            return agent.run_ticks(request.event)
+            if len(agents) == 1:
+                fly(agents[0])
+            else:
+                threads = [
+                    threading.Thread(target=fly, args=(a,), name=f"agent-{a.sysid}", daemon=True)
+                    for a in agents
+                ]
+                for thread in threads:
+                    thread.start()
+                for thread in threads:
+                    while thread.is_alive():
+                        thread.join(0.5)
         finally:
-            _log.info(
-                "agent %d: %d deadline misses, bad input %s",
-                config.sysid, agent.deadline_misses, agent.bad_input_counts() or "none",
-            )  # fmt: skip
-            agent.close()
+            hub.undeclare()
+            participant.close()
+        if failures:
+            raise failures[0]
+        return 0
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--sysid", type=int, required=True, help="vehicle id (MAVLink system id 1-255)"
+        "--sysid",
+        required=True,
+        metavar=IDS_METAVAR,
+        help="vehicle id (MAVLink system id 1-255); several (1-4, or 1-4,7) are flown by"
+        " one process, one agent each",
     )
     parser.add_argument(
         "--scenario",
@@ -328,33 +380,39 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
 
 
-def _config_from_args(args: argparse.Namespace) -> AgentConfig:
-    if not 1 <= args.sysid <= 255:
-        raise UserError(f"--sysid must be 1-255, got {args.sysid}")
+def _configs_from_args(args: argparse.Namespace) -> list[AgentConfig]:
+    ids = parse_ids(args.sysid, "--sysid")
+    if args.vehicle and len(ids) > 1:
+        raise UserError(f"--vehicle names one vehicle; --sysid {args.sysid} is {len(ids)}")
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = scenario.replace(seed=args.seed)
-    if args.sysid not in scenario.vehicle_ids:
+    others = [i for i in ids if i not in scenario.vehicle_ids]
+    if others:
         raise UserError(
-            f"--sysid {args.sysid}: not a vehicle of scenario {scenario.name} (ids {scenario.vehicle_ids})"
+            f"--sysid {others[0]}: not a vehicle of scenario {scenario.name} (ids {scenario.vehicle_ids})"
         )
     if args.tick_timeout <= 0:
         raise UserError("--tick-timeout must be positive")
-    vehicle = (
-        parse_udp(args.vehicle, "--vehicle")
-        if args.vehicle
-        else ("127.0.0.1", args.port_base + args.sysid)
-    )
-    return AgentConfig(
-        sysid=args.sysid, scenario=scenario, vehicle=vehicle, zenoh=options_from_args(args),
-        tick_timeout_s=args.tick_timeout, realtime=args.clock == "realtime",
-    )  # fmt: skip
+    zenoh = options_from_args(args)
+    configs = []
+    for sysid in ids:
+        vehicle = (
+            parse_udp(args.vehicle, "--vehicle")
+            if args.vehicle
+            else ("127.0.0.1", args.port_base + sysid)
+        )
+        configs.append(AgentConfig(
+            sysid=sysid, scenario=scenario, vehicle=vehicle, zenoh=zenoh,
+            tick_timeout_s=args.tick_timeout, realtime=args.clock == "realtime",
+        ))  # fmt: skip
+    return configs
 
 
 def run(args: argparse.Namespace) -> int:
-    config = _config_from_args(args)
+    configs = _configs_from_args(args)
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(
-        level=level, format=f"agent[{config.sysid}] %(levelname)s %(message)s", stream=sys.stderr
+        level=level, format=f"agent[{args.sysid}] %(levelname)s %(message)s", stream=sys.stderr
     )
-    return run_agent(config)
+    return run_agents(configs)

@@ -24,7 +24,7 @@ from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import MAX_FRAME_BYTES, frame_source
 from uavlink.scenario import Scenario
 
-__all__ = ["MAX_PENDING", "SILENT_AFTER_MISSES", "PeerInputs"]
+__all__ = ["MAX_PENDING", "SILENT_AFTER_MISSES", "PeerInputs", "StateHub"]
 
 _log = logging.getLogger("uavlink.agent")
 MAX_PENDING = 4096  # samples/commands held before the agent's core exists
@@ -36,7 +36,9 @@ class PeerInputs:
     """The agent's subscriptions, and what they have brought, under :attr:`lock` (a
     :class:`threading.Condition` notified on every accepted input).
 
-    ``forward`` passes a frame from ``mavlink/up`` to the vehicle.
+    ``forward`` passes a frame from ``mavlink/up`` to the vehicle. ``hub``: the process's
+    one subscription to the swarm's states, when it hosts several agents (by default the
+    agent subscribes itself).
     """
 
     def __init__(
@@ -46,6 +48,7 @@ class PeerInputs:
         sysid: int,
         scenario: Scenario,
         forward: Callable[[bytes], None],
+        hub: StateHub | None = None,
     ) -> None:
         import zenoh
 
@@ -67,8 +70,13 @@ class PeerInputs:
         # SILENT_AFTER_MISSES ticks in a row (cleared by their next sample).
         self.gone: set[int] = set()
         self.stale: dict[int, int] = {}
-        self._entities = [
-            session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_state),
+        if hub is None:
+            hub = StateHub(session, swarm, scenario)
+            self._entities = [hub]
+        else:
+            self._entities = []
+        hub.add(self)
+        self._entities += [
             session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
             session.declare_subscriber(key(swarm, "obstacles"), self._on_obstacles),
             session.declare_subscriber(
@@ -186,13 +194,10 @@ class PeerInputs:
             return None
         return payload
 
-    def _on_state(self, sample: Any) -> None:
-        self._guarded("state", self._take_state, sample)
-
-    def _take_state(self, sample: Any) -> None:
-        state = self._decoded("state", sample, State, self._check_state(sample))
-        if state is None or state.sysid == self.sysid:
-            return  # bad, or our own publication
+    def take_state(self, state: State) -> None:
+        """A neighbour's state that passed the checks (:class:`StateHub`)."""
+        if state.sysid == self.sysid:
+            return  # our own publication
         with self.lock:
             newest = self._newest_seq.get(state.sysid, -1)
             if state.seq <= newest:  # a repeat or an older one: the first sample stays
@@ -208,15 +213,6 @@ class PeerInputs:
                 self.core.add_sample(state.sysid, state.seq, state.p, state.v)
             self.stale.pop(state.sysid, None)
             self.lock.notify_all()
-
-    def _check_state(self, sample: Any) -> Callable[[State], str | None]:
-        def check(state: State) -> str | None:
-            parsed = parse_key(str(sample.key_expr))
-            if parsed is None or parsed.sysid != state.sysid:
-                return f"sysid {state.sysid} on key {str(sample.key_expr)[:80]}"
-            return check_state(state, self.scenario)
-
-        return check
 
     def _on_alive(self, sample: Any) -> None:
         import zenoh
@@ -276,3 +272,51 @@ class PeerInputs:
         if source == (self.sysid, COMPANION_COMPONENT):
             return  # our own frame, teed back by the vehicle: never sent twice
         self._forward(frame)
+
+
+class StateHub:
+    """One subscription to ``vehicle/*/state`` for the agents of a process: each sample is
+    decoded and checked once and handed to every agent (:meth:`PeerInputs.take_state`); a
+    bad one is counted by every agent, as if each had subscribed itself."""
+
+    def __init__(self, session: Any, swarm: str, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self._agents: list[PeerInputs] = []
+        self._sub = session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_state)
+
+    def add(self, inputs: PeerInputs) -> None:
+        self._agents.append(inputs)
+
+    def _bad(self, why: str) -> None:
+        for inputs in self._agents:
+            inputs.bad("state", why)
+
+    def _on_state(self, sample: Any) -> None:
+        try:
+            state = self._checked(sample)
+            if state is None:
+                return
+            for inputs in self._agents:
+                inputs.take_state(state)
+        except Exception as exc:  # a payload that got past validation: still never fatal
+            _log.debug("state handler failed", exc_info=True)
+            self._bad(f"{type(exc).__name__}: {exc}")
+
+    def _checked(self, sample: Any) -> State | None:
+        try:
+            state = decode(sample.payload.to_bytes(), State)
+        except msgspec.MsgspecError as exc:
+            self._bad(str(exc))
+            return None
+        parsed = parse_key(str(sample.key_expr))
+        if parsed is None or parsed.sysid != state.sysid:
+            problem: str | None = f"sysid {state.sysid} on key {str(sample.key_expr)[:80]}"
+        else:
+            problem = check_state(state, self.scenario)
+        if problem is not None:
+            self._bad(problem)
+            return None
+        return state
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()

@@ -26,7 +26,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from uavlink.bus.keys import vehicle_key
-from uavlink.bus.lockstep import Participant
+from uavlink.bus.lockstep import Member, Participant
 from uavlink.bus.session import declare_publisher, sim_time_attachment
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source
@@ -39,7 +39,7 @@ _POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-
 
 class LockstepVehicleClock:
     def __init__(
-        self, participant: Participant, period_ms: int, *, setpoint_wait_s: float = 2.0
+        self, participant: Participant | Member, period_ms: int, *, setpoint_wait_s: float = 2.0
     ) -> None:
         self.participant = participant
         self.period_ms = period_ms
@@ -53,10 +53,10 @@ class LockstepVehicleClock:
         self.final_done = False
         self.overruns = 0
 
-    def bind(self, setpoint_ready: Callable[[int], bool], wake: Callable[[], None]) -> None:
-        """``setpoint_ready(t_ms)``: may the vehicle leave t_ms; ``wake()``: interrupt its I/O wait."""
+    def bind(self, setpoint_ready: Callable[[int], bool]) -> None:
+        """``setpoint_ready(t_ms)``: may the vehicle leave t_ms. (The process wakes its I/O
+        wait on a tick: the participant's ``on_tick``.)"""
         self._setpoint_ready = setpoint_ready
-        self.participant.on_tick = lambda _tick: wake()
 
     def now(self) -> float:
         return self._t

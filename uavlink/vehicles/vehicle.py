@@ -18,7 +18,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 from uavlink.bus.lockstep import Participant
 from uavlink.bus.session import options_from_args, process_session
@@ -32,11 +32,13 @@ from uavlink.process.pacing import Clock, RealTimeClock
 from uavlink.process.signals import install_stop_signals
 from uavlink.vehicles.lockstep_clock import LockstepVehicleClock, MavlinkTee
 from uavlink.vehicles.sim import VehicleSim
-from uavlink.vehicles.vehicle_config import Address, VehicleConfig, config_from_args, configure
+from uavlink.vehicles.vehicle_config import Address, VehicleConfig, configs_from_args, configure
 
 __all__ = [
+    "Flight",
     "UdpTransport",
     "configure",
+    "fly",
     "run",
     "run_vehicle",
 ]
@@ -76,10 +78,22 @@ class UdpTransport:
         if timeout_s > 0:
             ready, _, _ = select.select([self.sock, self._wake_r], [], [], timeout_s)
             if self._wake_r in ready:
-                with contextlib.suppress(BlockingIOError):
-                    self._wake_r.recv(4096)
+                self.clear_wake()
             if self.sock not in ready:
                 return []
+        return self.drain(limit)
+
+    @property
+    def wake_socket(self) -> socket.socket:
+        """Readable after :meth:`wake` (for a ``select`` over several transports)."""
+        return self._wake_r
+
+    def clear_wake(self) -> None:
+        with contextlib.suppress(BlockingIOError):
+            self._wake_r.recv(4096)
+
+    def drain(self, limit: int = 256) -> list[tuple[bytes, Address]]:
+        """The datagrams waiting now (at most ``limit``), without blocking."""
         out: list[tuple[bytes, Address]] = []
         while len(out) < limit:
             try:
@@ -122,6 +136,148 @@ class UdpTransport:
         self._wake_w.close()
 
 
+class Flight:
+    """One vehicle in a vehicle process's loop: its endpoint, simulation, transport and
+    clock, and the loop's steps for it (:func:`fly`). ``tee`` (a lockstep vehicle's): its
+    frames also go onto Zenoh, for the log."""
+
+    def __init__(
+        self,
+        config: VehicleConfig,
+        clock: Clock,
+        transport: UdpTransport,
+        *,
+        unix_epoch_s: float | None = None,
+        tee: MavlinkTee | None = None,
+    ) -> None:
+        self.config = config
+        self.clock = clock
+        self.transport = transport
+        self.tee = tee
+        settings = config.settings or VehicleSettings(airframe=airframe_presets()["default"])
+        self.t = t = clock.now()
+        self.endpoint = VehicleEndpoint(
+            EndpointConfig(
+                sysid=config.sysid,
+                signing_key=config.signing_key,
+                unix_epoch_s=time.time() - t if unix_epoch_s is None else unix_epoch_s,
+            ),
+            settings,
+            mode=config.mode,
+            armed=config.armed,
+            t_s=t,
+        )
+        self.sim = VehicleSim(config.initial_state, settings, substeps=config.physics_substeps)
+        self._t0 = t
+        self._period_ms = round(config.control_period_s * 1000)
+        self._tick = 0
+        # The newest SET_ATTITUDE_TARGET time_boot_ms: a lockstep clock waits for the one of t_k.
+        self._last_stamp_ms = -1
+
+    @property
+    def finished(self) -> bool:
+        duration = self.config.duration_s
+        return duration is not None and self.t >= duration - 1e-9
+
+    @property
+    def t_next(self) -> float:
+        # by tick count: no accumulated rounding
+        return self._t0 + (self._tick + 1) * self._period_ms / 1000.0
+
+    def start(self) -> None:
+        """Announce the vehicle (its first telemetry) and, in a swarm, join the clock."""
+        config, endpoint, t = self.config, self.endpoint, self.t
+        listen = self.transport.address
+        _log.info(
+            "sysid %d listening on udp:%s:%d%s, %s, %s, speed %gx",
+            config.sysid, listen[0], listen[1], "".join(f", out udp:{h}:{p}" for h, p in config.outs),
+            endpoint.mode.value, "armed" if endpoint.armed else "disarmed", config.speed,
+        )  # fmt: skip
+        self.sim.update_control(endpoint.mode, endpoint.armed)
+        self._send(endpoint.tick(t, self.sim.telemetry(t)), t)
+        if isinstance(self.clock, LockstepVehicleClock):
+            self.clock.bind(self._setpoint_ready)
+            self.clock.participant.ready()
+
+    def _setpoint_ready(self, t_ms: int) -> bool:
+        return self.endpoint.mode is not Mode.OFFBOARD or self._last_stamp_ms >= t_ms
+
+    def _send(self, frames: list[bytes], t_s: float) -> None:
+        self.transport.send(frames)
+        if self.tee is not None:
+            self.tee.sent(frames, t_s)
+
+    def wait_s(self) -> float:
+        """Wall seconds until the next tick may be flown (0: now)."""
+        return self.clock.time_until(self.t_next)
+
+    def serve(self, datagrams: Iterable[tuple[bytes, Address]]) -> None:
+        """What the vehicle's socket brought: through the endpoint, answers sent."""
+        endpoint, sim, tee = self.endpoint, self.sim, self.tee
+        t_next = self.t_next
+        for data, addr in datagrams:
+            t_rx = min(self.clock.now(), t_next)
+            if endpoint.receive(data, t_rx) > 0:
+                self.transport.add_peer(addr)
+                if tee is not None:
+                    tee.received(data, t_rx)
+            for event in endpoint.next_events():
+                if isinstance(event, AttitudeSetpoint) and event.stamp_ms is not None:
+                    self._last_stamp_ms = max(self._last_stamp_ms, event.stamp_ms)
+                sim.handle(event)
+            self._send(endpoint.data_to_send(), t_rx)
+
+    def step(self) -> None:
+        """Fly one tick: the zero-order hold over [t, t_next] of what the setpoints received
+        until now ask for, then the new telemetry."""
+        endpoint, sim = self.endpoint, self.sim
+        t_next = self.t_next
+        sim.update_control(endpoint.mode, endpoint.armed)
+        sim.advance(self.config.control_period_s)
+        self._tick += 1
+        self.t = t_next
+        frames = endpoint.tick(t_next, sim.telemetry(t_next))
+        for event in endpoint.next_events():  # a failsafe changes the mode in tick()
+            sim.handle(event)
+        self._send(frames, t_next)
+        self.clock.tick_done(t_next)
+
+    def log_stop(self) -> None:
+        c = self.endpoint.counters
+        _log.info(
+            "sysid %d stopped at t=%.2f s: %d datagrams, %d frames, %d errors (%d signature),"
+            " %d clock overruns, %d bad clock messages",
+            self.config.sysid, self.t, c.datagrams, c.frames, c.errors, c.bad_signature,
+            getattr(self.clock, "overruns", 0),
+            getattr(getattr(self.clock, "participant", None), "bad_clock_messages", 0),
+        )  # fmt: skip
+
+
+Receive = Callable[[float], Iterable[tuple[Flight, list[tuple[bytes, Address]]]]]
+
+
+def fly(flights: Sequence[Flight], receive: Receive, stop: threading.Event) -> None:
+    """The loop of a vehicle process, over one or several vehicles: serve I/O until a
+    vehicle's clock says its next tick is due, fly that tick, repeat; until ``stop`` or
+    every vehicle has flown its ``duration_s``. Each vehicle keeps its own clock: in a
+    lockstep swarm one waits for its agent's setpoint while the others fly on.
+    ``receive(timeout_s)``: the datagrams that arrived, per vehicle."""
+    for flight in flights:
+        flight.start()
+    while not stop.is_set():
+        active = [f for f in flights if not f.finished]
+        if not active:
+            break
+        waits = [f.wait_s() for f in active]
+        for flight, datagrams in receive(max(0.0, min(waits))):
+            flight.serve(datagrams)
+        if stop.is_set():
+            break
+        for flight, wait in zip(active, waits, strict=True):
+            if wait <= 0:
+                flight.step()
+
+
 def run_vehicle(
     config: VehicleConfig,
     *,
@@ -131,105 +287,40 @@ def run_vehicle(
     unix_epoch_s: float | None = None,
     tee: MavlinkTee | None = None,
 ) -> int:
-    """Fly one vehicle until stopped (SIGINT/SIGTERM) or ``config.duration_s`` has passed.
-
-    ``tee`` (a lockstep vehicle's): its frames also go onto Zenoh, for the log."""
-    settings = config.settings or VehicleSettings(airframe=airframe_presets()["default"])
-    clock = clock or RealTimeClock(config.speed)
+    """Fly one vehicle until stopped (SIGINT/SIGTERM) or ``config.duration_s`` has passed."""
     stop = stop or threading.Event()
     own_transport = transport is None
     transport = transport or UdpTransport(config.listen, config.outs, config.peer_timeout_s)
-    t = clock.now()
-    endpoint = VehicleEndpoint(
-        EndpointConfig(
-            sysid=config.sysid,
-            signing_key=config.signing_key,
-            unix_epoch_s=time.time() - t if unix_epoch_s is None else unix_epoch_s,
-        ),
-        settings,
-        mode=config.mode,
-        armed=config.armed,
-        t_s=t,
+    flight = Flight(
+        config, clock or RealTimeClock(config.speed), transport, unix_epoch_s=unix_epoch_s, tee=tee
     )
-    sim = VehicleSim(config.initial_state, settings, substeps=config.physics_substeps)
-    period = config.control_period_s
-    listen = transport.address
-    _log.info(
-        "sysid %d listening on udp:%s:%d%s, %s, %s, speed %gx",
-        config.sysid,
-        listen[0],
-        listen[1],
-        "".join(f", out udp:{h}:{p}" for h, p in config.outs),
-        endpoint.mode.value,
-        "armed" if endpoint.armed else "disarmed",
-        config.speed,
-    )
-    sim.update_control(endpoint.mode, endpoint.armed)
-
-    def send(frames: list[bytes], t_s: float) -> None:
-        transport.send(frames)
-        if tee is not None:
-            tee.sent(frames, t_s)
-
-    send(endpoint.tick(t, sim.telemetry(t)), t)
-    # The newest SET_ATTITUDE_TARGET time_boot_ms: a lockstep clock waits for the one of t_k.
-    last_stamp_ms = [-1]
-    if isinstance(clock, LockstepVehicleClock):
-        clock.bind(
-            lambda t_ms: endpoint.mode is not Mode.OFFBOARD or last_stamp_ms[0] >= t_ms,
-            transport.wake,
-        )
-        clock.participant.ready()
-    t0 = t
-    period_ms = round(period * 1000)
-    tick = 0
     try:
-        while not stop.is_set():
-            if config.duration_s is not None and t >= config.duration_s - 1e-9:
-                break
-            tick += 1
-            t_next = t0 + tick * period_ms / 1000.0  # by tick count: no accumulated rounding
-            while True:
-                wait = clock.time_until(t_next)
-                for data, addr in transport.receive(wait):
-                    t_rx = min(clock.now(), t_next)
-                    if endpoint.receive(data, t_rx) > 0:
-                        transport.add_peer(addr)
-                        if tee is not None:
-                            tee.received(data, t_rx)
-                    for event in endpoint.next_events():
-                        if isinstance(event, AttitudeSetpoint) and event.stamp_ms is not None:
-                            last_stamp_ms[0] = max(last_stamp_ms[0], event.stamp_ms)
-                        sim.handle(event)
-                    send(endpoint.data_to_send(), t_rx)
-                if wait <= 0 or stop.is_set():
-                    break
-            # Zero-order hold over [t, t_next] of what the setpoints received until now ask for.
-            sim.update_control(endpoint.mode, endpoint.armed)
-            sim.advance(period)
-            t = t_next
-            frames = endpoint.tick(t, sim.telemetry(t))
-            for event in endpoint.next_events():  # a failsafe changes the mode in tick()
-                sim.handle(event)
-            send(frames, t)
-            clock.tick_done(t)
+        fly([flight], lambda timeout_s: [(flight, transport.receive(timeout_s))], stop)
     finally:
-        c = endpoint.counters
-        _log.info(
-            "sysid %d stopped at t=%.2f s: %d datagrams, %d frames, %d errors (%d signature),"
-            " %d clock overruns, %d bad clock messages",
-            config.sysid,
-            t,
-            c.datagrams,
-            c.frames,
-            c.errors,
-            c.bad_signature,
-            getattr(clock, "overruns", 0),
-            getattr(getattr(clock, "participant", None), "bad_clock_messages", 0),
-        )
+        flight.log_stop()
         if own_transport:
             transport.close()
     return 0
+
+
+def _receive_any(flights: Sequence[Flight], waker: UdpTransport) -> Receive:
+    """``receive`` over several vehicles' sockets at once (one ``select``); ``waker``'s
+    wake-up (a lockstep tick arrived) ends the wait."""
+    by_socket = {f.transport.sock: f for f in flights}
+    watched = [*by_socket, waker.wake_socket]
+
+    def receive(timeout_s: float) -> list[tuple[Flight, list[tuple[bytes, Address]]]]:
+        ready, _, _ = select.select(watched, [], [], timeout_s)
+        out = []
+        for sock in ready:
+            flight = by_socket.get(sock)
+            if flight is None:
+                waker.clear_wake()
+            else:
+                out.append((flight, flight.transport.drain()))
+        return out
+
+    return receive
 
 
 # --- command line ------------------------------------------------------------------------
@@ -245,28 +336,64 @@ def _setup_logging(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``configure``'d arguments → run the vehicle (UserError for bad input)."""
-    config = config_from_args(args)
+    """``configure``'d arguments → fly the vehicle(s) (UserError for bad input)."""
+    configs = configs_from_args(args)
     zenoh_options = options_from_args(args)
     _setup_logging(args)
-    if args.clock == "free":  # no swarm clock, no Zenoh session
-        stop = threading.Event()
-        install_stop_signals(stop)
-        return run_vehicle(config, stop=stop)
     setpoint_wait = args.setpoint_wait
     if setpoint_wait is None:
         setpoint_wait = 0.0 if args.clock == "realtime" else 2.0
     if not setpoint_wait >= 0:
         raise UserError(f"--setpoint-wait must not be negative, got {setpoint_wait:g}")
-    period_ms = round(config.control_period_s * 1000)
-    with process_session(zenoh_options) as (session, request):
-        # Ticks in order from 0 at the period; the Participant refuses and counts anything else.
-        participant = Participant(
-            session, zenoh_options.swarm, "vehicle", config.sysid, period_s=period_ms / 1000
-        )
-        clock = LockstepVehicleClock(participant, period_ms, setpoint_wait_s=setpoint_wait)
-        tee = MavlinkTee(session, zenoh_options.swarm, config.sysid)
-        try:
-            return run_vehicle(config, clock=clock, stop=request.event, tee=tee)
-        finally:
-            participant.close()
+    transports: list[UdpTransport] = []
+    try:
+        for config in configs:  # every socket first: a port in use is one line, nothing flown
+            transports.append(UdpTransport(config.listen, config.outs, config.peer_timeout_s))
+        if args.clock == "free":  # no swarm clock, no Zenoh session
+            stop = threading.Event()
+            install_stop_signals(stop)
+            clocks: list[Clock] = [RealTimeClock(c.speed) for c in configs]
+            return _fly_all(configs, clocks, transports, [None] * len(configs), stop)
+        period_ms = round(configs[0].control_period_s * 1000)
+        ids = [c.sysid for c in configs]
+        with process_session(zenoh_options) as (session, request):
+            # Ticks in order from 0 at the period; the Participant refuses and counts the rest.
+            participant = Participant(
+                session, zenoh_options.swarm, "vehicle", ids, period_s=period_ms / 1000
+            )
+            participant.on_tick = lambda _tick: transports[0].wake()
+            clocks = [
+                LockstepVehicleClock(
+                    participant.member(i), period_ms, setpoint_wait_s=setpoint_wait
+                )
+                for i in ids
+            ]
+            tees = [MavlinkTee(session, zenoh_options.swarm, i) for i in ids]
+            try:
+                return _fly_all(configs, clocks, transports, tees, request.event)
+            finally:
+                participant.close()
+    finally:
+        for transport in transports:
+            transport.close()
+
+
+def _fly_all(
+    configs: Sequence[VehicleConfig],
+    clocks: Sequence[Clock],
+    transports: Sequence[UdpTransport],
+    tees: Sequence[MavlinkTee | None],
+    stop: threading.Event,
+) -> int:
+    """The vehicles of one process in one loop, on one epoch: their ``SYSTEM_TIME``s agree."""
+    epoch = time.time()
+    flights = [
+        Flight(config, clock, transport, unix_epoch_s=epoch - clock.now(), tee=tee)
+        for config, clock, transport, tee in zip(configs, clocks, transports, tees, strict=True)
+    ]
+    try:
+        fly(flights, _receive_any(flights, transports[0]), stop)
+    finally:
+        for flight in flights:
+            flight.log_stop()
+    return 0

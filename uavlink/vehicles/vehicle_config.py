@@ -20,7 +20,7 @@ from uavlink.core.airframe import Airframe, airframe_presets
 from uavlink.errors import UserError
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
-from uavlink.process.addresses import parse_udp
+from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
 
 __all__ = [
     "DEFAULT_INIT",
@@ -28,6 +28,7 @@ __all__ = [
     "Address",
     "VehicleConfig",
     "config_from_args",
+    "configs_from_args",
     "configure",
 ]
 
@@ -58,7 +59,11 @@ class VehicleConfig:
 def configure(parser: argparse.ArgumentParser) -> None:
     """Options of ``uavlink vehicle`` (docs/vehicle.md)."""
     parser.add_argument(
-        "--sysid", type=int, required=True, help="MAVLink system id = vehicle id (1-255)"
+        "--sysid",
+        required=True,
+        metavar=IDS_METAVAR,
+        help="MAVLink system id = vehicle id (1-255); several (1-4, or 1-4,7) fly in one"
+        " process, each its own MAVLink endpoint on PORT_BASE+SYSID",
     )
     parser.add_argument(
         "--listen",
@@ -87,6 +92,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--scenario",
         metavar=SCENARIO_METAVAR,
         help=f"take the initial state (and airframe, period) of SYSID from {SCENARIO_HELP}",
+    )
+    parser.add_argument(
+        "--seed", type=int, help="with --scenario: override its seed (it draws the headings)"
     )
     parser.add_argument(
         "--airframe",
@@ -171,11 +179,18 @@ def _floats(text: str, count: int, option: str) -> list[float]:
     return values
 
 
-def _scenario_start(name: str, sysid: int) -> tuple[tuple[float, ...], Airframe, float, int]:
-    """Vehicle ``sysid``'s initial state, the airframe, period and sub-steps of scenario ``name``."""
+def _scenario_start(
+    name: str, sysid: int, seed: int | None
+) -> tuple[tuple[float, ...], Airframe, float, int]:
+    """Vehicle ``sysid``'s initial state, the airframe, period and sub-steps of scenario
+    ``name`` (with its seed replaced by ``seed``, if given)."""
     from uavlink.scenario import load_scenario  # only with --scenario: numpy's maths, TOML
 
     scenario = load_scenario(name)
+    if seed is not None:
+        if seed < 0:
+            raise UserError(f"--seed must not be negative, got {seed}")
+        scenario = scenario.replace(seed=seed)
     ids = scenario.vehicle_ids
     if sysid not in ids:
         raise UserError(f"--scenario {name}: no vehicle {sysid} (has {', '.join(map(str, ids))})")
@@ -189,18 +204,34 @@ def _scenario_start(name: str, sysid: int) -> tuple[tuple[float, ...], Airframe,
     )
 
 
-def config_from_args(args: argparse.Namespace) -> VehicleConfig:
-    """Validate the CLI options into a :class:`VehicleConfig` (UserError on bad input)."""
-    if not 1 <= args.sysid <= 255:
-        raise UserError(f"--sysid must be within 1..255, got {args.sysid}")
+def configs_from_args(args: argparse.Namespace) -> list[VehicleConfig]:
+    """Validate the CLI options into one :class:`VehicleConfig` per ``--sysid`` (UserError
+    on bad input): several vehicles listen on PORT_BASE+SYSID each, from the scenario's
+    initial states."""
+    ids = parse_ids(args.sysid, "--sysid")
+    if len(ids) > 1:
+        for option, given in (("--listen", args.listen), ("--init", args.init)):
+            if given:
+                raise UserError(f"{option} names one vehicle; --sysid {args.sysid} is {len(ids)}")
+    return [config_from_args(args, sysid) for sysid in ids]
+
+
+def config_from_args(args: argparse.Namespace, sysid: int | None = None) -> VehicleConfig:
+    """Validate the CLI options into a :class:`VehicleConfig` (UserError on bad input), for
+    ``sysid`` (default: the one ``--sysid``)."""
+    if sysid is None:
+        ids = parse_ids(args.sysid, "--sysid")
+        if len(ids) != 1:
+            raise UserError(f"--sysid: one vehicle expected, got {args.sysid!r}")
+        sysid = ids[0]
+    if args.seed is not None and not args.scenario:
+        raise UserError("--seed needs --scenario (it changes the scenario's initial headings)")
     if args.listen:
         listen = parse_udp(args.listen, "--listen", listen=True)
     else:
-        port = args.port_base + args.sysid
+        port = args.port_base + sysid
         if not args.port_base >= 0 or port > 65535:
-            raise UserError(
-                f"--port-base {args.port_base} + sysid {args.sysid} is not a valid UDP port"
-            )
+            raise UserError(f"--port-base {args.port_base} + sysid {sysid} is not a valid UDP port")
         listen = ("127.0.0.1", port)
     outs = [parse_udp(o, "--out") for o in args.out]
     if not (math.isfinite(args.speed) and args.speed > 0):
@@ -209,7 +240,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     period, substeps = 0.02, 2
     initial: tuple[float, ...] = DEFAULT_INIT
     if args.scenario:
-        initial, airframe, period, substeps = _scenario_start(args.scenario, args.sysid)
+        initial, airframe, period, substeps = _scenario_start(args.scenario, sysid, args.seed)
     if args.init:
         x, y, z, v, chi_deg, gamma_deg = _floats(args.init, 6, "--init")
         initial = (x, y, z, v, math.radians(chi_deg), math.radians(gamma_deg))
@@ -249,7 +280,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be positive, got {args.duration}")
     return VehicleConfig(
-        sysid=args.sysid,
+        sysid=sysid,
         listen=listen,
         outs=outs,
         initial_state=initial,
