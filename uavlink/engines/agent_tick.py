@@ -53,12 +53,15 @@ MAX_NAME = 256
 
 
 def _vec3(value: object, bound: float) -> bool:
-    """A list of three finite floats within ``±bound``."""
-    return (
-        isinstance(value, list)
-        and len(value) == 3
-        and all(isinstance(x, float | int) and math.isfinite(x) and abs(x) <= bound for x in value)
-    )
+    """A list of three finite numbers within ``±bound`` (NaN fails every comparison; a
+    non-number raises TypeError in it). Unrolled: it runs for every sample an agent takes."""
+    if type(value) is not list or len(value) != 3:
+        return False
+    x, y, z = value
+    try:
+        return -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound
+    except TypeError:
+        return False
 
 
 def check_state(state: State, scenario: Scenario) -> str | None:

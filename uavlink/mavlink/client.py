@@ -65,6 +65,7 @@ class VehicleClient:
             signing_unix_s=signing_unix_s,
         )
         self.positions: dict[int, Position] = {}  # time_boot_ms → sample, in arrival order
+        self.newest_ms = -1  # the latest time_boot_ms of a sample (the newest is always kept)
         self.params: dict[str, float] = {}
         self.param_count: int | None = None
         self.custom_mode: int | None = None  # of the last HEARTBEAT
@@ -111,6 +112,7 @@ class VehicleClient:
         if not all(math.isfinite(x) for x in values):
             return
         self.positions[msg.time_boot_ms] = ([msg.x, msg.y, -msg.z], [msg.vx, msg.vy, -msg.vz])
+        self.newest_ms = max(self.newest_ms, msg.time_boot_ms)
         if len(self.positions) > 2 * POSITIONS_KEPT:
             for old in sorted(self.positions)[:-POSITIONS_KEPT]:
                 del self.positions[old]
@@ -123,7 +125,7 @@ class VehicleClient:
 
     def moved_past(self, time_ms: int) -> bool:
         """Has a sample later than ``time_ms`` come (so that one will not)?"""
-        return any(t > time_ms for t in self.positions)
+        return self.newest_ms > time_ms
 
     def first_position(self) -> Position | None:
         """The earliest sample still kept, in arrival order."""
@@ -136,7 +138,7 @@ class VehicleClient:
         before ``now``."""
         if not self.positions or self.last_heard is None or now - self.last_heard > max_age_s:
             return None
-        newest = max(self.positions)
+        newest = self.newest_ms
         p, v = self.positions[newest]
         return newest, p, v
 

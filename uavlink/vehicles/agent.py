@@ -139,7 +139,7 @@ class Agent:
             while not core.commands:
                 if stop.is_set():
                     return
-                if not inputs.lock.wait(5.0):
+                if not inputs.wait(5.0):
                     _log.info(
                         "agent %d: waiting for the ground station's first formation command",
                         self.sysid,
@@ -264,7 +264,7 @@ class Agent:
                         "agent %d: neighbour %d is silent; not waiting for it", self.sysid, j
                     )
                 return
-            inputs.lock.wait(remaining)
+            inputs.wait(remaining)
 
     def close(self) -> None:
         """Stop the Zenoh callbacks and the clock, then the link (reader and heartbeat)."""

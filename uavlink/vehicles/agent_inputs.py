@@ -58,6 +58,7 @@ class PeerInputs:
         self.scenario = scenario
         self._forward = forward
         self.lock = threading.Condition()
+        self._waiting = 0  # threads in wait(): an input wakes them, and only when there are
         self.core: AgentCore | None = None
         # A peer's bad input, dropped and counted per kind (reported in the status payload).
         self.bad_input: dict[str, int] = {}
@@ -102,6 +103,18 @@ class PeerInputs:
     def bad_counts(self) -> dict[str, int]:
         with self._count_lock:
             return dict(self.bad_input)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait (lock held) until an input is taken or ``timeout_s`` has passed."""
+        self._waiting += 1
+        try:
+            return self.lock.wait(timeout_s)
+        finally:
+            self._waiting -= 1
+
+    def _wake(self) -> None:
+        if self._waiting:
+            self.lock.notify_all()
 
     # -- the core -------------------------------------------------------------------------
 
@@ -212,7 +225,7 @@ class PeerInputs:
             else:
                 self.core.add_sample(state.sysid, state.seq, state.p, state.v)
             self.stale.pop(state.sysid, None)
-            self.lock.notify_all()
+            self._wake()
 
     def _on_alive(self, sample: Any) -> None:
         import zenoh
@@ -225,7 +238,7 @@ class PeerInputs:
                 self.gone.add(int(ident))
             else:
                 self.gone.discard(int(ident))
-            self.lock.notify_all()
+            self._wake()
 
     def _on_formation(self, sample: Any) -> None:
         self._guarded("formation", self._take_formation, sample)
@@ -246,7 +259,7 @@ class PeerInputs:
                 refused = self.core.add_command(command)
                 if refused is not None:
                     self.bad("formation", refused)
-            self.lock.notify_all()
+            self._wake()
 
     def _on_obstacles(self, sample: Any) -> None:
         self._guarded("obstacles", self._take_obstacles, sample)
