@@ -155,3 +155,34 @@ def test_the_sans_io_client_reads_what_an_endpoint_says_and_sends_in_sequence() 
     assert client.newest_position(2.0, 1.0) is None  # the vehicle has not spoken for 1.6 s
     assert client.bad_frames == 0
     assert [frame[4] for frame in sent] == list(range(len(sent)))  # MAVLink 2 seq byte
+
+
+def test_the_client_decodes_only_what_it_reads() -> None:
+    """Streams the agent ignores (ATTITUDE, VFR_HUD, …) are heard, not decoded: they leave
+    no message and no wake-up, while a LOCAL_POSITION_NED and a STATUSTEXT are read, signed
+    or not, and a datagram of two frames is parsed whole."""
+    from uavlink.mavlink.client import READ_MESSAGES, VehicleClient
+    from uavlink.mavlink.wire import new_codec, pack_next, single_frame
+
+    key = bytes(range(32))
+    for signing_key in (None, key):
+        vehicle = new_codec(3, 1, signing_key=signing_key, signing_unix_s=1.8e9)
+        client = VehicleClient(3, signing_key=signing_key, signing_unix_s=1.8e9)
+        attitude = pack_next(vehicle, vehicle.attitude_encode(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+        position = pack_next(
+            vehicle, vehicle.local_position_ned_encode(20, 1.0, 2.0, -3.0, 4.0, 5.0, -6.0)
+        )
+        text = pack_next(vehicle, vehicle.statustext_encode(6, b"hello"))
+        assert single_frame(attitude) and single_frame(position)
+        assert not single_frame(attitude + position) and not single_frame(attitude[:-1])
+        assert mavlink.MAVLINK_MSG_ID_ATTITUDE not in READ_MESSAGES
+        assert client.receive(attitude, 1.0) == [] and client.last_heard == 1.0
+        assert [m.get_type() for m in client.receive(position, 2.0)] == ["LOCAL_POSITION_NED"]
+        assert client.position_at(20) == ([1.0, 2.0, 3.0], [4.0, 5.0, 6.0])
+        assert [m.get_type() for m in client.receive(text, 3.0)] == ["STATUSTEXT"]
+        # (new frames: a signed frame seen before is a replay, refused)
+        pair = [pack_next(vehicle, vehicle.attitude_encode(40, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+                pack_next(vehicle, vehicle.local_position_ned_encode(40, 1, 2, -3, 4, 5, -6))]  # fmt: skip
+        both = client.receive(pair[0] + pair[1], 4.0)
+        assert [m.get_type() for m in both] == ["ATTITUDE", "LOCAL_POSITION_NED"]
+        assert client.bad_frames == 0

@@ -25,13 +25,31 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.core.airframe import Airframe
 from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
-from uavlink.mavlink.wire import new_codec, pack_next, parse_datagram
+from uavlink.mavlink.wire import (
+    frame_message_id,
+    new_codec,
+    pack_next,
+    parse_datagram,
+    single_frame,
+)
 
-__all__ = ["ATTITUDE_TYPE_MASK", "COMPANION_COMPONENT", "Position", "VehicleClient"]
+__all__ = [
+    "ATTITUDE_TYPE_MASK",
+    "COMPANION_COMPONENT",
+    "READ_MESSAGES",
+    "Position",
+    "VehicleClient",
+]
 
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 ATTITUDE_TYPE_MASK = 0b0000_0111  # ignore body roll/pitch/yaw rates: attitude + thrust
+# The messages the client reads (the rest of what a vehicle streams is not decoded).
+READ_MESSAGES = frozenset({
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+    mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+    mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+})  # fmt: skip
 POSITIONS_KEPT = 128  # LOCAL_POSITION_NED samples kept (pruned to this above twice as many)
 
 # (p, v) in the model frame (x north, y east, z up): LOCAL_POSITION_NED with z and vz negated
@@ -78,7 +96,15 @@ class VehicleClient:
 
     def receive(self, data: bytes, now: float) -> list[mavlink.MAVLink_message]:
         """Take one datagram from the vehicle, received at ``now``; return its messages from
-        the vehicle's system (bad frames are counted in :attr:`bad_frames`, never raised)."""
+        the vehicle's system (bad frames are counted in :attr:`bad_frames`, never raised).
+
+        A datagram that is one frame of a message the client does not read
+        (:data:`READ_MESSAGES`: the vehicle streams ATTITUDE, VFR_HUD … to every peer) is
+        not decoded: it only counts as the vehicle being heard. Decoding is most of what a
+        pymavlink client costs."""
+        if single_frame(data) and frame_message_id(data) not in READ_MESSAGES:
+            self.last_heard = now
+            return []
         try:
             messages, _ = parse_datagram(self.codec, data)
         except Exception:  # a peer's bad bytes never escape (counted)

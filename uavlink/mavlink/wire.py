@@ -20,6 +20,7 @@ __all__ = [
     "parse_datagram",
     "reset_parser",
     "signing_timestamp",
+    "single_frame",
 ]
 
 MAX_DATAGRAM_BYTES = 2048  # larger datagrams are dropped unparsed (a MAVLink 2 frame is ≤ 280 B)
@@ -41,6 +42,13 @@ def frame_message_id(frame: bytes) -> int:
     if len(frame) < 10 or frame[0] != 0xFD:
         return -1
     return frame[7] | frame[8] << 8 | frame[9] << 16
+
+
+def single_frame(datagram: bytes) -> bool:
+    """Is ``datagram`` exactly one MAVLink 2 frame, by its header's length (signed or not)?"""
+    if len(datagram) < 12 or datagram[0] != 0xFD:
+        return False
+    return len(datagram) == 12 + datagram[1] + (13 if datagram[2] & 0x01 else 0)
 
 
 def signing_timestamp(unix_s: float) -> int:

@@ -129,7 +129,8 @@ class VehicleLink:
             for msg in messages:
                 if msg.get_type() == "STATUSTEXT":
                     _log.info("vehicle %d says: %s", self.sysid, msg.text)
-            self.cond.notify_all()
+            if messages:  # (a frame the client does not read satisfies no wait)
+                self.cond.notify_all()
 
     # -- the waits of setup and tick ------------------------------------------------------
 
