@@ -107,7 +107,7 @@ def test_a_duplicate_sample_does_not_replace_the_first() -> None:
     core = _core()
     assert core.add_sample(1, 5, [1.0, 2.0, 3.0], [160.0, 0.0, 0.0])
     assert not core.add_sample(1, 5, [9.0, 9.0, 9.0], [0.0, 0.0, 0.0])
-    assert core._samples[1][5] == ([1.0, 2.0, 3.0], [160.0, 0.0, 0.0])
+    assert core.store.get(1, 5) == ([1.0, 2.0, 3.0], [160.0, 0.0, 0.0])
 
 
 @pytest.mark.parametrize(
@@ -184,8 +184,9 @@ def _attack(swarm: str) -> tuple[list[tuple[str, bytes]], dict[str, int]]:
         (vehicle_key(swarm, 1, "state"), b'{"sysid": 1, "seq": "x"}'),
         (vehicle_key(swarm, 3, "state"), b"\xff\xfe garbage"),
     ]
-    # seqs already delivered (a duplicate of the first sample, an older one): per agent,
-    # the two vehicles that are not its own
+    # seqs already delivered (a duplicate of the first sample, an older one), of every
+    # vehicle: the process's one state subscription checks every sender's seq order, its
+    # agent's own too
     replays = [(vehicle_key(swarm, i, "state"), _state(i, s, [5.0, 5.0, 3000.0])) for i in (1, 2, 3) for s in (0, 3)]  # fmt: skip
     formations = [
         (key(swarm, "ground/formation"), _formation(offsets=_offsets_with("x"))),
@@ -210,7 +211,7 @@ def _attack(swarm: str) -> tuple[list[tuple[str, bytes]], dict[str, int]]:
         for frame in (b"\xfd" * 300, b"hello, vehicle")
     ]
     counts = {
-        "state": len(states) + 4,  # + the replays of its two neighbours
+        "state": len(states) + 6,  # + the replays
         "formation": len(formations),
         "obstacles": len(obstacles),
         "clock": len(clock),

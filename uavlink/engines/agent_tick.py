@@ -13,6 +13,7 @@ payloads of docs/logs.md for both engines.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,7 @@ __all__ = [
     "MAX_SPEED_MPS",
     "AgentCore",
     "AgentStep",
+    "SampleStore",
     "check_command",
     "check_obstacles",
     "check_state",
@@ -184,14 +186,82 @@ class AgentStep:
     formation_id: int
 
 
+Sample = tuple[list[float], list[float]]
+
+
+class SampleStore:
+    """Neighbours' state samples by sender and tick: one agent's, or one for all the agents
+    of a process (they take every sample once). The first sample of a (sender, tick) stays.
+
+    Each agent that reads it is a *member* and says, as it plans each tick, the oldest tick
+    its delay rule may still choose (:meth:`advance`); a sample older than every member's
+    is forgotten, and one that old is refused. Before any member exists the store holds at
+    most ``max_pending`` samples."""
+
+    def __init__(self, max_pending: int = 4096) -> None:
+        self._by_sender: dict[int, dict[int, Sample]] = {}
+        self._lock = threading.Lock()  # adding and forgetting (reading needs none)
+        self._oldest: dict[int, int] = {}  # member → its oldest tick
+        self._floor = 0  # min over the members: nothing older is kept
+        self.max_pending = max_pending
+        self._pending = 0
+
+    def add(self, sender: int, tick: int, p: list[float], v: list[float]) -> bool:
+        """Store a sample; False if one of that (sender, tick) is held, it is older than
+        every member's window, or the store is full before any member exists."""
+        with self._lock:
+            if tick < self._floor:
+                return False
+            store = self._by_sender.setdefault(sender, {})
+            if tick in store:
+                return False
+            if not self._oldest:
+                if self._pending >= self.max_pending:
+                    return False
+                self._pending += 1
+            store[tick] = (p, v)
+            return True
+
+    def full(self) -> bool:
+        """No member yet, and ``max_pending`` samples held."""
+        return not self._oldest and self._pending >= self.max_pending
+
+    def get(self, sender: int, tick: int) -> Sample | None:
+        return self._by_sender.get(sender, {}).get(tick)
+
+    def newest_at_or_before(self, sender: int, tick: int, oldest: int) -> int:
+        """The newest tick of ``sender``'s samples in ``[oldest, tick]``, or −1."""
+        # (list(): a copy taken at once, while another thread may add or forget samples)
+        held = [s for s in list(self._by_sender.get(sender, {})) if oldest <= s <= tick]
+        return max(held) if held else -1
+
+    def advance(self, member: int, oldest: int) -> None:
+        """``member`` (an agent's id) no longer chooses ticks before ``oldest``."""
+        with self._lock:
+            self._oldest[member] = oldest
+            floor = min(self._oldest.values())
+            for expired in range(self._floor, floor):
+                for store in self._by_sender.values():
+                    store.pop(expired, None)
+            self._floor = max(self._floor, floor)
+
+    def leave(self, member: int) -> None:
+        """``member`` reads no more (its agent has stopped)."""
+        with self._lock:
+            self._oldest.pop(member, None)
+
+
 class AgentCore:
     """One vehicle's formation agent state: neighbour history, delays, commands, obstacles.
 
     Call :meth:`plan` once per tick, in tick order (it advances the seeded delays), then
     make sure the samples it names are present (:meth:`add_sample`), then :meth:`step`.
+    ``store``: the samples, when the agents of a process share theirs (default its own).
     """
 
-    def __init__(self, scenario: Scenario, sysid: int, airframe: Airframe) -> None:
+    def __init__(
+        self, scenario: Scenario, sysid: int, airframe: Airframe, store: SampleStore | None = None
+    ) -> None:
         if sysid not in scenario.vehicle_ids:
             raise ValueError(f"vehicle {sysid} is not in scenario {scenario.name}")
         self.scenario = scenario
@@ -211,26 +281,24 @@ class AgentCore:
         self.delays = LinkDelays(scenario.delay, self.keys, scenario.seed, self.dt)
         self.history_ticks = history_ticks(scenario.delay, self.dt)  # as the batch engine
         self._gains = LawGains.of(scenario.gains)
-        self._samples: dict[int, dict[int, tuple[list[float], list[float]]]] = {
-            j: {} for j in self.senders
-        }
+        self.store = store if store is not None else SampleStore()
+        self._senders = frozenset(self.senders)
         self.commands: dict[int, FormationCommand] = {}
         self.obstacle_c = np.zeros((0, 3))
         self.obstacle_r = np.zeros(0)
         self.u0 = np.zeros(3)
         self._plan: tuple[int, FloatArray, SampleChoice] | None = None
         self._oldest = 0  # the oldest sample tick the delay rule may still choose
+        self.store.advance(sysid, 0)  # a member from now on, at tick 0
 
     # -- inputs ---------------------------------------------------------------------------
 
     def add_sample(self, sender: int, tick: int, p: list[float], v: list[float]) -> bool:
         """Store a neighbour's state sample; False if it is not a neighbour's, or if a sample
         of that tick is stored already (the first one stays: the delay rule picks by tick)."""
-        store = self._samples.get(sender)
-        if store is None or tick in store or tick < self._oldest:
-            return False  # (older than the oldest tick: it can no longer be chosen)
-        store[tick] = (p, v)
-        return True
+        if sender not in self._senders:
+            return False
+        return self.store.add(sender, tick, p, v)  # (refused when it can no longer be chosen)
 
     def add_command(self, command: FormationCommand) -> str | None:
         """Hold a formation command; else say why not (None: held, or an identical repeat).
@@ -287,18 +355,15 @@ class AgentCore:
         oldest = self.oldest_tick(tick)
         choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest)
         self._plan = (tick, tau, choice)
-        # Forget what can no longer be chosen: the oldest tick moves one tick a tick, and
-        # add_sample refuses anything older, so only the ticks it passed can be stored.
-        for expired in range(self._oldest, oldest):
-            for store in self._samples.values():
-                store.pop(expired, None)
         self._oldest = oldest
+        self.store.advance(self.sysid, oldest)  # forget what can no longer be chosen
         return [
             (j, s) for j, s in zip(self.senders, choice.sample_tick.tolist(), strict=True) if s >= 0
         ]
 
     def missing(self, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
-        return [(j, s) for j, s in needed if s not in self._samples[j]]
+        get = self.store.get
+        return [(j, s) for j, s in needed if get(j, s) is None]
 
     def step(self, tick: int, p: list[float], v: list[float]) -> AgentStep | None:
         """Control law and inversion at ``tick`` for own state ``p``, ``v``; None without a command.
@@ -316,15 +381,16 @@ class AgentCore:
         used = choice.sample_tick.copy()
         n_links = len(self.senders)
         pv = np.zeros((n_links, 6))
+        get = self.store.get
         for e, sender in enumerate(self.senders):
             s = int(used[e])
-            store = self._samples[sender]
-            if s >= 0 and s not in store:
-                older = [x for x in store if x <= s]
-                s = max(older) if older else -1
+            sample = get(sender, s) if s >= 0 else None
+            if s >= 0 and sample is None:
+                s = self.store.newest_at_or_before(sender, s, self._oldest)
                 used[e] = s
-            if s >= 0:
-                pv[e, :3], pv[e, 3:] = store[s]
+                sample = get(sender, s) if s >= 0 else None
+            if sample is not None:
+                pv[e, :3], pv[e, 3:] = sample
         sampled = (used >= 0).astype(np.float64)
         offsets = command.offsets
         links = NeighbourSamples(

@@ -131,7 +131,7 @@ class Agent:
             )
         # The start state: a vehicle waiting for tick 0 streams nothing, so ask for it.
         link.wait_start_position(stop, cfg.setup_timeout_s)
-        core = AgentCore(cfg.scenario, self.sysid, airframe)
+        core = AgentCore(cfg.scenario, self.sysid, airframe, store=self.inputs.store)
         inputs = self.inputs
         inputs.attach(core)
         inputs.query_ground()
@@ -269,6 +269,7 @@ class Agent:
     def close(self) -> None:
         """Stop the Zenoh callbacks and the clock, then the link (reader and heartbeat)."""
         self.inputs.close()
+        self.inputs.store.leave(self.sysid)  # (the process's other agents read on)
         self.participant.close()
         self.link.close()
 

@@ -19,7 +19,13 @@ import msgspec
 
 from uavlink.bus.keys import key, parse_key, vehicle_key
 from uavlink.bus.messages import FormationCommand, Obstacles, State, decode
-from uavlink.engines.agent_tick import AgentCore, check_command, check_obstacles, check_state
+from uavlink.engines.agent_tick import (
+    AgentCore,
+    SampleStore,
+    check_command,
+    check_obstacles,
+    check_state,
+)
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import MAX_FRAME_BYTES, frame_source
 from uavlink.scenario import Scenario
@@ -63,8 +69,6 @@ class PeerInputs:
         # A peer's bad input, dropped and counted per kind (reported in the status payload).
         self.bad_input: dict[str, int] = {}
         self._count_lock = threading.Lock()
-        self._newest_seq: dict[int, int] = {}  # per neighbour: its states come in seq order
-        self._pending_samples: list[tuple[int, int, list[float], list[float]]] = []
         self._pending_commands: list[FormationCommand] = []
         self._obstacles: Obstacles | None = None
         # Neighbours not worth waiting for: their agent's token is gone, or they missed
@@ -76,6 +80,7 @@ class PeerInputs:
             self._entities = [hub]
         else:
             self._entities = []
+        self.store = hub.store  # the neighbour samples (the core reads them from here)
         hub.add(self)
         self._entities += [
             session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
@@ -126,10 +131,7 @@ class PeerInputs:
                 refused = core.add_command(cmd)
                 if refused is not None:
                     self.bad("formation", refused)
-            for sender, seq, p, v in self._pending_samples:
-                core.add_sample(sender, seq, p, v)
             self._pending_commands.clear()
-            self._pending_samples.clear()
             if self._obstacles is not None:
                 core.set_obstacles(self._obstacles)
 
@@ -207,25 +209,13 @@ class PeerInputs:
             return None
         return payload
 
-    def take_state(self, state: State) -> None:
-        """A neighbour's state that passed the checks (:class:`StateHub`)."""
-        if state.sysid == self.sysid:
-            return  # our own publication
-        with self.lock:
-            newest = self._newest_seq.get(state.sysid, -1)
-            if state.seq <= newest:  # a repeat or an older one: the first sample stays
-                self.bad("state", f"seq {state.seq} of {state.sysid} after seq {newest}")
-                return
-            self._newest_seq[state.sysid] = state.seq
-            if self.core is None:
-                if len(self._pending_samples) >= MAX_PENDING:
-                    self.bad("state", "too many samples before the agent is ready")
-                    return
-                self._pending_samples.append((state.sysid, state.seq, state.p, state.v))
-            else:
-                self.core.add_sample(state.sysid, state.seq, state.p, state.v)
-            self.stale.pop(state.sysid, None)
-            self._wake()
+    def heard(self, sender: int) -> None:
+        """A sample of ``sender`` is in the store (:class:`StateHub`): it is not silent, and a
+        wait for it may be over."""
+        if sender in self.stale or self._waiting:
+            with self.lock:
+                self.stale.pop(sender, None)
+                self._wake()
 
     def _on_alive(self, sample: Any) -> None:
         import zenoh
@@ -289,12 +279,17 @@ class PeerInputs:
 
 class StateHub:
     """One subscription to ``vehicle/*/state`` for the agents of a process: each sample is
-    decoded and checked once and handed to every agent (:meth:`PeerInputs.take_state`); a
-    bad one is counted by every agent, as if each had subscribed itself."""
+    decoded, checked and stored once (:attr:`store`, which their cores read), then every
+    agent hears of it (:meth:`PeerInputs.heard`); a bad one is counted by every agent, as if
+    each had subscribed itself. A sender's states must come in ``seq`` order: a repeat or an
+    older one is refused (the first sample stays)."""
 
     def __init__(self, session: Any, swarm: str, scenario: Scenario) -> None:
         self.scenario = scenario
+        self.store = SampleStore(max_pending=MAX_PENDING)
         self._agents: list[PeerInputs] = []
+        self._lock = threading.Lock()
+        self._newest_seq: dict[int, int] = {}
         self._sub = session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_state)
 
     def add(self, inputs: PeerInputs) -> None:
@@ -309,8 +304,21 @@ class StateHub:
             state = self._checked(sample)
             if state is None:
                 return
+            sender, seq = state.sysid, state.seq
+            with self._lock:
+                newest = self._newest_seq.get(sender, -1)
+                if seq <= newest:
+                    refused: str | None = f"seq {seq} of {sender} after seq {newest}"
+                else:
+                    self._newest_seq[sender] = seq
+                    refused = None
+                    if not self.store.add(sender, seq, state.p, state.v) and self.store.full():
+                        refused = "too many samples before the agent is ready"
+            if refused is not None:
+                self._bad(refused)
+                return
             for inputs in self._agents:
-                inputs.take_state(state)
+                inputs.heard(sender)
         except Exception as exc:  # a payload that got past validation: still never fatal
             _log.debug("state handler failed", exc_info=True)
             self._bad(f"{type(exc).__name__}: {exc}")
