@@ -187,6 +187,7 @@ class AgentStep:
 
 
 Sample = tuple[list[float], list[float]]
+_NO_SAMPLE = [0.0] * 6  # a link without a sample this tick (its weights are zero)
 
 
 class SampleStore:
@@ -228,6 +229,14 @@ class SampleStore:
 
     def get(self, sender: int, tick: int) -> Sample | None:
         return self._by_sender.get(sender, {}).get(tick)
+
+    def samples_of(self, sender: int) -> dict[int, Sample]:
+        """``sender``'s samples by tick (to read, not to change)."""
+        store = self._by_sender.get(sender)
+        if store is None:
+            with self._lock:
+                store = self._by_sender.setdefault(sender, {})
+        return store
 
     def newest_at_or_before(self, sender: int, tick: int, oldest: int) -> int:
         """The newest tick of ``sender``'s samples in ``[oldest, tick]``, or −1."""
@@ -289,6 +298,7 @@ class AgentCore:
         self.u0 = np.zeros(3)
         self._plan: tuple[int, FloatArray, SampleChoice] | None = None
         self._oldest = 0  # the oldest sample tick the delay rule may still choose
+        self._offsets: dict[int, tuple[FormationCommand, FloatArray]] = {}
         self.store.advance(sysid, 0)  # a member from now on, at tick 0
 
     # -- inputs ---------------------------------------------------------------------------
@@ -362,8 +372,16 @@ class AgentCore:
         ]
 
     def missing(self, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
-        get = self.store.get
-        return [(j, s) for j, s in needed if get(j, s) is None]
+        of = self.store.samples_of
+        return [(j, s) for j, s in needed if s not in of(j)]
+
+    def _link_offsets(self, command: FormationCommand) -> FloatArray:
+        """The senders' offsets of ``command`` ``(links, 3)``, built once per command."""
+        cached = self._offsets.get(command.id)
+        if cached is None or cached[0] is not command:
+            array = np.array([command.offsets[str(j)] for j in self.senders], dtype=np.float64)
+            cached = self._offsets[command.id] = (command, array.reshape(-1, 3))
+        return cached[1]
 
     def step(self, tick: int, p: list[float], v: list[float]) -> AgentStep | None:
         """Control law and inversion at ``tick`` for own state ``p``, ``v``; None without a command.
@@ -378,26 +396,26 @@ class AgentCore:
         command = self.active_command(t)
         if command is None:
             return None
-        used = choice.sample_tick.copy()
+        ticks = choice.sample_tick.tolist()
         n_links = len(self.senders)
-        pv = np.zeros((n_links, 6))
-        get = self.store.get
+        rows: list[list[float]] = []
+        of = self.store.samples_of
         for e, sender in enumerate(self.senders):
-            s = int(used[e])
-            sample = get(sender, s) if s >= 0 else None
+            s = ticks[e]
+            store = of(sender)
+            sample = store.get(s) if s >= 0 else None
             if s >= 0 and sample is None:
                 s = self.store.newest_at_or_before(sender, s, self._oldest)
-                used[e] = s
-                sample = get(sender, s) if s >= 0 else None
-            if sample is not None:
-                pv[e, :3], pv[e, 3:] = sample
+                ticks[e] = s
+                sample = store.get(s) if s >= 0 else None
+            rows.append(sample[0] + sample[1] if sample is not None else _NO_SAMPLE)
+        pv = np.array(rows, dtype=np.float64).reshape(n_links, 6)
+        used = np.array(ticks, dtype=np.int64)
         sampled = (used >= 0).astype(np.float64)
         offsets = command.offsets
         links = NeighbourSamples(
             pv=pv,
-            offsets=np.array([offsets[str(j)] for j in self.senders], dtype=np.float64).reshape(
-                -1, 3
-            ),
+            offsets=self._link_offsets(command),
             consensus=self.consensus_w * sampled,
             collision=self.collision_w * sampled,
             age_s=((tick - used) * self.dt).astype(np.float64),
