@@ -60,6 +60,12 @@ def set_mode(conn, custom: int) -> int | None:  # type: ignore[no-untyped-def]
         ["--sysid", "1", "--airframe", "zeppelin"],
         ["--sysid", "1", "--speed", "-3"],
         ["--sysid", "1", "--home", "95,0,0"],
+        ["--sysid", "1-3", "--init", "0,0,3000,120,0,0"],  # one state for three vehicles
+        ["--sysid", "1-3", "--listen", "udp:127.0.0.1:0"],
+        ["--sysid", "3-1"],
+        ["--sysid", "1,2,2"],
+        ["--sysid", "1-300"],
+        ["--sysid", "1", "--seed", "4"],  # a seed without a scenario
     ],
 )
 def test_bad_arguments_give_one_line_and_status_2(args: list[str]) -> None:
@@ -75,6 +81,32 @@ def test_bad_arguments_give_one_line_and_status_2(args: list[str]) -> None:
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
     assert "error" in lines[0]
+
+
+def test_one_process_of_three_vehicles_is_three_mavlink_endpoints() -> None:
+    """``--sysid 1-3``: each vehicle on its own port with its own system id and parameters;
+    a PARAM_SET reaches only the vehicle it was sent to."""
+    base = free_port_base(3)
+    with running_vehicle("--sysid", "1-3", "--port-base", str(base), "--speed", "2"):
+        conns = {i: connect(base + i) for i in (1, 2, 3)}
+        try:
+            for i, conn in conns.items():
+                hb = wait_for(conn, "HEARTBEAT", condition=lambda m, i=i: m.get_srcSystem() == i)
+                assert hb is not None and hb.custom_mode == CRUISE, i
+            two = conns[2]
+            two.mav.param_set_send(2, 1, b"SP_TIMEOUT_S", 4.5, mavlink.MAV_PARAM_TYPE_REAL32)
+            echo = wait_for(two, "PARAM_VALUE", condition=lambda m: m.param_id == "SP_TIMEOUT_S")
+            assert echo is not None and echo.param_value == pytest.approx(4.5)
+            for i, conn in conns.items():
+                conn.mav.param_request_read_send(i, 1, b"SP_TIMEOUT_S", -1)
+                value = wait_for(
+                    conn, "PARAM_VALUE", condition=lambda m: m.param_id == "SP_TIMEOUT_S"
+                )
+                assert value is not None and value.get_srcSystem() == i
+                assert (value.param_value == pytest.approx(4.5)) == (i == 2), i
+        finally:
+            for conn in conns.values():
+                conn.close()
 
 
 @pytest.fixture(scope="module")

@@ -150,6 +150,62 @@ def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
     assert stats.deadline_misses == 0 and stats.ticks_published == 11
 
 
+def test_one_participant_object_hosts_several_each_waited_for_and_lost_on_its_own(
+    sessions: tuple[Any, Any, str],
+) -> None:
+    """``Participant(ident=[1, 2, 3])``, as a process of three vehicles: one clock
+    subscription, three tokens, three queues and three done reports. The clock waits for
+    each member (member 2 holds the window's end until it reports); a member that leaves is
+    lost alone, and the others are still waited for."""
+    clock_session, agent_session, swarm = sessions
+    group = Participant(agent_session, swarm, "vehicle", [1, 2, 3], period_s=0.02)
+    members = {i: group.member(i) for i in (1, 2, 3)}
+    with pytest.raises(ValueError, match="not hosted here"):
+        group.member(4)
+    reported: dict[tuple[int, int], float] = {}
+
+    def run(i: int) -> None:
+        member = members[i]
+        member.ready()
+        while True:
+            tick = member.next_tick(timeout_s=10.0)
+            if tick is None:
+                return
+            if i == 3 and tick.tick == 4:  # vehicle 3 goes away inside the second window
+                member.close()
+                return
+            if i == 2 and tick.report:
+                time.sleep(0.3)
+            if tick.report or tick.final:
+                reported[(i, tick.tick)] = time.monotonic()
+            member.done(tick.tick)
+            if tick.final:
+                return
+
+    threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in (1, 2, 3)]
+    for thread in threads:
+        thread.start()
+    arrived: dict[int, float] = {}
+    clock = LockstepClock(
+        clock_session, swarm, period_ms=20, ticks=11, start_timeout_s=10.0, tick_timeout_s=30.0,
+        expected={("vehicle", 1), ("vehicle", 2), ("vehicle", 3)}, window=4,
+        on_tick=lambda k, t: arrived.setdefault(k, time.monotonic()),
+    )  # fmt: skip
+    try:
+        assert clock.wait_for_participants() == set()
+        stats = clock.run()
+    finally:
+        clock.close()
+        for thread in threads:
+            thread.join(10.0)
+        group.close()
+    assert stats.ticks_published == 12 and stats.deadline_misses == 0
+    assert stats.lost == [("vehicle", 3)]  # (during the second window, before the final tick)
+    assert sorted(k for k in reported if k[0] != 3) == [(i, k) for i in (1, 2) for k in (3, 7, 11)]
+    assert (3, 3) in reported and (3, 7) not in reported
+    assert arrived[4] >= reported[(2, 3)]  # the next window waited for the slowest member
+
+
 def test_a_window_below_one_tick_is_refused(sessions: tuple[Any, Any, str]) -> None:
     clock_session, _, swarm = sessions
     with pytest.raises(ValueError, match="at least one tick"):

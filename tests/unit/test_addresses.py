@@ -11,7 +11,7 @@ import pytest
 
 from uavlink.cli import main
 from uavlink.errors import UserError
-from uavlink.process.addresses import parse_udp
+from uavlink.process.addresses import ids_text, parse_ids, parse_udp
 from uavlink.process.ports import free_tcp_port
 
 VALID = [
@@ -115,3 +115,22 @@ def test_every_address_option_says_the_same_in_one_line(
     assert err.count("\n") == 1, err
     assert f"{option}: expected udp:HOST:PORT with PORT " in err, err
     assert "docs/reference/cli.md" in err
+
+
+@pytest.mark.parametrize(
+    ("text", "ids"),
+    [("3", [3]), ("1-4", [1, 2, 3, 4]), ("1-4,7,9", [1, 2, 3, 4, 7, 9]), (" 2 , 5-6", [2, 5, 6]),
+     ("255", [255])],
+)  # fmt: skip
+def test_vehicle_id_lists(text: str, ids: list[int]) -> None:
+    assert parse_ids(text, "--sysid") == ids
+    assert parse_ids(ids_text(ids), "--sysid") == ids  # the launcher's spelling reads back
+
+
+@pytest.mark.parametrize(
+    "text", ["", "0", "256", "1-256", "4-1", "1,1", "1-3,2", "a", "1-", "-3", "1.5"]
+)
+def test_bad_vehicle_id_lists_are_one_line(text: str) -> None:
+    with pytest.raises(UserError, match="--sysid") as caught:
+        parse_ids(text, "--sysid")
+    assert "\n" not in str(caught.value)
