@@ -40,6 +40,7 @@ import pytest
 from uavlink.cli import COMMANDS, main
 from uavlink.engines.batch import run_batch
 from uavlink.log.reader import read_messages
+from uavlink.process.addresses import parse_ids
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import load_scenario
 
@@ -349,7 +350,12 @@ def test_the_hand_started_swarm_flies_and_takes_a_formation_on_the_fly(
     port = free_tcp_port()
     router = f"tcp/127.0.0.1:{port}"
     swarm = f"hand-{time.monotonic_ns() % 10**9}"
-    sysids = [int(d.argv[d.argv.index("--sysid") + 1]) for d in block if d.command == "vehicle"]
+    sysids = [
+        i
+        for d in block
+        if d.command == "vehicle"
+        for i in parse_ids(d.argv[d.argv.index("--sysid") + 1], "--sysid")
+    ]
     port_base = free_udp_base(sysids)
     log = None
     clock = None
