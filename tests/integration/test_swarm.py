@@ -40,13 +40,18 @@ SAFETY_DISTANCE_M = 20.0
 
 
 def _fly(
-    tmp_path: Path, name: str, duration: float | None = None, hook=None, **options
+    tmp_path: Path,
+    name: str,
+    duration: float | None = None,
+    hook=None,
+    scenario: str = "paper-fig3",
+    **options,
 ) -> tuple[Path, object]:
-    sc = load_scenario("paper-fig3")
+    sc = load_scenario(scenario)
     if duration is not None:
         sc = sc.replace(duration_s=duration)
     path = tmp_path / f"{name}.mcap"
-    result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3", **options), hook=hook)
+    result = run_swarm(sc, path, SwarmOptions(scenario_ref=scenario, **options), hook=hook)
     if result.process_logs is not None:  # kept after a fault; the tests read the log only
         shutil.rmtree(result.process_logs, ignore_errors=True)
     return path, result
@@ -120,17 +125,6 @@ def _payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
     return out
 
 
-def _fly_ring12(tmp_path: Path, name: str, duration: float, hook=None, **options):
-    sc = load_scenario("ring12-v-to-line").replace(duration_s=duration)
-    path = tmp_path / f"{name}.mcap"
-    result = run_swarm(
-        sc, path, SwarmOptions(scenario_ref="ring12-v-to-line", **options), hook=hook
-    )
-    if result.process_logs is not None:
-        shutil.rmtree(result.process_logs, ignore_errors=True)
-    return path, result
-
-
 def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> None:
     """ring12 (sinusoidal delays, 5 % loss, Eq. 21 between all pairs) three ways: a process
     per vehicle and per agent with a barrier every tick; four vehicles (and agents) per
@@ -147,7 +141,7 @@ def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> N
     }
     payloads = {}
     for name, options in runs.items():
-        path, result = _fly_ring12(tmp_path, name, 2.0, **options)
+        path, result = _fly(tmp_path, name, 2.0, scenario="ring12-v-to-line", **options)
         assert result.clean, (name, result.failed, result.lost)
         payloads[name] = _payloads(path)
     assert sorted(payloads["k4"]) == sorted(
@@ -174,7 +168,9 @@ def test_a_killed_process_of_several_vehicles_or_agents_takes_only_its_own(tmp_p
         if tick == 250:  # 3 s later: past the vehicles' 1 s setpoint timeout
             seen["mode 2"] = _heartbeat_of(h.port_base + 2, 2)
 
-    path, result = _fly_ring12(tmp_path, "kill-packs", 6.0, hook=hook, vehicles_per_process=4)
+    path, result = _fly(
+        tmp_path, "kill-packs", 6.0, hook, scenario="ring12-v-to-line", vehicles_per_process=4
+    )
     assert seen["mode 2"] == CUSTOM_MODE[Mode.CRUISE]
     lost = {" ".join(entry.split()[:2]) for entry in result.lost}
     assert lost == {f"agent {i}" for i in range(1, 5)} | {f"vehicle {i}" for i in range(9, 13)}

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from uavlink.bus.lockstep import LockstepClock, Participant
+from uavlink.bus.lockstep import ClockStats, LockstepClock, Participant
 from uavlink.bus.session import ZenohOptions, zenoh_config
 
 TICKS = 3  # 0.2 s apart: ample for an in-process participant on a loaded machine
@@ -103,6 +103,17 @@ def test_realtime_clock_gives_up_on_a_silent_final_tick(sessions: tuple[Any, Any
     assert took >= 0.6 + 0.2 + 0.5  # to the final tick, a period late, then the tick timeout
 
 
+def _run_to_the_end(clock: LockstepClock, *threads: threading.Thread) -> ClockStats:
+    """Run ``clock`` once its participants are up; close it and join ``threads``."""
+    try:
+        assert clock.wait_for_participants() == set()
+        return clock.run()
+    finally:
+        clock.close()
+        for thread in threads:
+            thread.join(10.0)
+
+
 def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
     sessions: tuple[Any, Any, str],
 ) -> None:
@@ -136,11 +147,8 @@ def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
         start_timeout_s=10.0, tick_timeout_s=30.0, window=4,
     )  # fmt: skip
     try:
-        assert clock.wait_for_participants() == set()
-        stats = clock.run()
+        stats = _run_to_the_end(clock, agent)
     finally:
-        clock.close()
-        agent.join(10.0)
         participant.close()
     assert [k for k, _, _ in seen] == list(range(11))
     assert [k for k, report, _ in seen if report] == [3, 7, 10]
@@ -192,12 +200,8 @@ def test_one_participant_object_hosts_several_each_waited_for_and_lost_on_its_ow
         on_tick=lambda k, t: arrived.setdefault(k, time.monotonic()),
     )  # fmt: skip
     try:
-        assert clock.wait_for_participants() == set()
-        stats = clock.run()
+        stats = _run_to_the_end(clock, *threads)
     finally:
-        clock.close()
-        for thread in threads:
-            thread.join(10.0)
         group.close()
     assert stats.ticks_published == 12 and stats.deadline_misses == 0
     assert stats.lost == [("vehicle", 3)]  # (during the second window, before the final tick)
