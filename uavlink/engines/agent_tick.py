@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +24,7 @@ from uavlink.bus.messages import Control, FormationCommand, Link, LinkSample, Ob
 from uavlink.core.airframe import Airframe
 from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, history_ticks, link_keys
 from uavlink.core.inversion import Inversion, Saturation, attitude_setpoint, invert
-from uavlink.core.law import LawGains, LawOutput, NeighbourSamples, Reference, vehicle_law
+from uavlink.core.law import LawGains, LawOutput, NeighbourSamples, Reference
 from uavlink.core.model import state_from_pv
 from uavlink.core.topology import law_links
 from uavlink.scenario import Scenario
@@ -43,6 +44,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 # What a peer's payload may hold (validated at the edge, docs/swarm.md "Bad input"): far
 # beyond any scenario, small enough that the control law's arithmetic stays finite.
@@ -299,6 +301,8 @@ class AgentCore:
         self._plan: tuple[int, FloatArray, SampleChoice] | None = None
         self._oldest = 0  # the oldest sample tick the delay rule may still choose
         self._offsets: dict[int, tuple[FormationCommand, FloatArray]] = {}
+        self._compiled: Any = None
+        self._warm_up()
         self.store.advance(sysid, 0)  # a member from now on, at tick 0
 
     # -- inputs ---------------------------------------------------------------------------
@@ -375,6 +379,48 @@ class AgentCore:
         of = self.store.samples_of
         return [(j, s) for j, s in needed if s not in of(j)]
 
+    def _links(
+        self, tick: int, rows: list[list[float]], used: IntArray, offsets: FloatArray
+    ) -> NeighbourSamples:
+        """The links' samples of ``tick`` as the law takes them: ``rows`` ``[p, v]`` per
+        link, ``used`` the sample ticks (−1: none), ``offsets`` the senders' ``d_j``."""
+        sampled = (used >= 0).astype(np.float64)
+        return NeighbourSamples(
+            pv=np.array(rows, dtype=np.float64).reshape(len(self.senders), 6),
+            offsets=offsets,
+            consensus=self.consensus_w * sampled,
+            collision=self.collision_w * sampled,
+            age_s=((tick - used) * self.dt).astype(np.float64),
+        )
+
+    def _law(
+        self,
+        p: tuple[float, ...],
+        v: tuple[float, ...],
+        offset: tuple[float, ...],
+        reference: Reference,
+        links: NeighbourSamples,
+    ) -> LawOutput:
+        """Eq. 11 (``core.law.vehicle_law``) over the agent's links, compiled: the same
+        function the batch engine compiles, bit for bit the interpreted one, without its
+        per-link interpretation (at N = 100 with Eq. 21 between all pairs, 99 links)."""
+        out: LawOutput = self._compiled.agent_law(
+            p, v, offset, reference, links, self._gains, self.obstacle_c, self.obstacle_r
+        )
+        return out
+
+    def _warm_up(self) -> None:
+        """Compile, or load from the cache, the law for the argument types :meth:`step`
+        passes, before the first tick: a compile inside a lockstep tick would hold the
+        vehicle past its setpoint wait."""
+        from uavlink.engines import compiled
+
+        self._compiled = compiled
+        n = len(self.senders)
+        links = self._links(0, [_NO_SAMPLE] * n, np.full(n, -1, dtype=np.int64), np.zeros((n, 3)))
+        zero = (0.0, 0.0, 0.0)
+        self._law((0.0, 0.0, 3000.0), (100.0, 0.0, 0.0), zero, Reference(zero, zero, zero), links)
+
     def _link_offsets(self, command: FormationCommand) -> FloatArray:
         """The senders' offsets of ``command`` ``(links, 3)``, built once per command."""
         cached = self._offsets.get(command.id)
@@ -409,26 +455,17 @@ class AgentCore:
                 ticks[e] = s
                 sample = store.get(s) if s >= 0 else None
             rows.append(sample[0] + sample[1] if sample is not None else _NO_SAMPLE)
-        pv = np.array(rows, dtype=np.float64).reshape(n_links, 6)
         used = np.array(ticks, dtype=np.int64)
-        sampled = (used >= 0).astype(np.float64)
-        offsets = command.offsets
-        links = NeighbourSamples(
-            pv=pv,
-            offsets=self._link_offsets(command),
-            consensus=self.consensus_w * sampled,
-            collision=self.collision_w * sampled,
-            age_s=((tick - used) * self.dt).astype(np.float64),
-        )
+        links = self._links(tick, rows, used, self._link_offsets(command))
         v0 = np.asarray(command.v0, dtype=np.float64)
         p0 = np.asarray(command.p0, dtype=np.float64) + v0 * (t - command.t_start)
         reference = Reference(tuple(p0.tolist()), tuple(v0.tolist()), tuple(self.u0.tolist()))
         state = state_from_pv(p, v)
-        own_offset = [float(x) for x in offsets[str(self.sysid)]]
-        out = vehicle_law(
-            state[:3], v, own_offset, reference, links, 0, n_links, self._gains, self.obstacle_c,
-            self.obstacle_r,
-        )  # fmt: skip
+        own_offset = tuple(float(x) for x in command.offsets[str(self.sysid)])
+        own_p = (float(p[0]), float(p[1]), float(p[2]))
+        out = self._law(
+            own_p, (float(v[0]), float(v[1]), float(v[2])), own_offset, reference, links
+        )
         u, u_g, u_o, u_r = ([float(x) for x in part] for part in out[:4])
         inv = invert(u, state, self.airframe)
         q, thrust = attitude_setpoint(state, inv.inputs, self.airframe)

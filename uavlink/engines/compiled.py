@@ -37,6 +37,7 @@ from uavlink.core.law import LawGains, NeighbourSamples, Reference
 __all__ = [
     "LinkInputs",
     "TickOutputs",
+    "agent_law",
     "airframe_constants",
     "cache_dir",
     "control_tick",
@@ -258,6 +259,25 @@ def _vehicle_law(
     return result.limited
 
 
+@numba.njit
+def _agent_law(
+    p: tuple,
+    v: tuple,
+    offset: tuple,
+    reference: Reference,
+    links: NeighbourSamples,
+    gains: LawGains,
+    obstacle_c: FloatArray,
+    obstacle_r: FloatArray,
+) -> law.LawOutput:
+    """:func:`uavlink.core.law.vehicle_law` over every row of ``links``: a formation
+    agent's law, compiled (the agent calls it once per tick; tests compare it bit for bit
+    with the interpreted law)."""
+    return law.vehicle_law(
+        p, v, offset, reference, links, 0, links.pv.shape[0], gains, obstacle_c, obstacle_r
+    )
+
+
 @numba.njit(parallel=True)
 def _control_tick(
     state: FloatArray,
@@ -335,7 +355,7 @@ def _velocities(state: FloatArray, vel: FloatArray, trig: FloatArray) -> None:
 
 # Compiled with a cache that _enable_caching sets up on first use (not at import).
 _DISPATCHERS: tuple[Any, ...] = (
-    _gather_links, _vehicle_law, _control_tick, _velocity_row, _velocities
+    _gather_links, _vehicle_law, _agent_law, _control_tick, _velocity_row, _velocities
 )  # fmt: skip
 
 
@@ -353,5 +373,6 @@ def _caching_on_first_call(dispatcher: Any) -> Any:
 
 # The public kernels (arguments and results: the compiled functions' docstrings).
 vehicle_law = _caching_on_first_call(_vehicle_law)
+agent_law = _caching_on_first_call(_agent_law)
 control_tick = _caching_on_first_call(_control_tick)
 velocities = _caching_on_first_call(_velocities)
