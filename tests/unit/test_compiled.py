@@ -138,6 +138,16 @@ def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
         # tobytes: the sign of a zero counts too (it reaches the log's JSON).
         assert out[:, part].tobytes() == expected.tobytes(), name
     assert flags == [r.limited for r in interpreted]
+    # The agent's compiled call (its own links only, rows 0 … e_i) is the same, bit for bit.
+    for i in range(n):
+        rows = slice(int(first[i]), int(first[i + 1]))
+        own = NeighbourSamples(*(np.ascontiguousarray(a[rows]) for a in samples))
+        agent = kernels.agent_law(
+            tuple(x["p"][i].tolist()), tuple(x["v"][i].tolist()), tuple(x["offsets"][i].tolist()),
+            _reference(x), own, law_gains, x["centres"], x["radii"],
+        )  # fmt: skip
+        assert np.array(agent[:4]).tobytes() == np.array(interpreted[i][:4]).tobytes(), i
+        assert agent.limited == interpreted[i].limited
     # ... and the numpy oracle, within rounding.
     oracle = formation_law(
         x["p"], x["v"], x["offsets"], x["p0"], x["v0"], x["u0"],

@@ -4,7 +4,8 @@ One compiled loop (numba, parallel over vehicles on every core) evaluates, per v
 the control law, :func:`uavlink.core.law.vehicle_law`; the inversion,
 :func:`uavlink.core.inversion.invert_from_trig`; and RK4,
 :func:`uavlink.core.model.step_from_velocity`. Those are the core's scalar functions, the
-ones the SITL vehicle and the formation agent run interpreted, compiled here unchanged
+ones the SITL vehicle runs interpreted (the formation agent too, but for the law, which it
+calls compiled: :func:`agent_law`), compiled here unchanged
 (registered with numba below): one copy of the maths for every engine. Compilation
 changes no arithmetic (``tests/unit/test_compiled.py`` checks it), so the batch engine's ``u``
 is the agent's bit for bit, which ``uavlink verify`` relies on for batch logs.
@@ -12,7 +13,7 @@ is the agent's bit for bit, which ``uavlink verify`` relies on for batch logs.
 Importing this module imports numba (~0.4 s) and touches nothing else: no file is read or
 written and numba's configuration is left alone. The first call of a kernel sets up the
 cache (:func:`cache_dir`, :func:`_enable_caching`) and compiles (~10 s, then cached). The
-batch engine imports it when it starts.
+batch engine imports it when it starts, the formation agent when its core is made.
 """
 
 from __future__ import annotations
