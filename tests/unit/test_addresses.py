@@ -134,3 +134,16 @@ def test_bad_vehicle_id_lists_are_one_line(text: str) -> None:
     with pytest.raises(UserError, match="--sysid") as caught:
         parse_ids(text, "--sysid")
     assert "\n" not in str(caught.value)
+
+
+def test_a_port_range_is_picked_below_the_kernels_ephemeral_ports() -> None:
+    """A swarm's vehicle ports are found free, then bound seconds later, while its agents
+    bind sockets to port 0: picked among the ephemeral ports, one could be taken meanwhile
+    (a 100-vehicle run once failed to start so)."""
+    from uavlink.process.ports import ephemeral_ports, free_udp_base
+
+    low, high = ephemeral_ports()
+    assert 1024 <= low <= high <= 65535
+    for _ in range(20):
+        base = free_udp_base(range(1, 101))
+        assert 20000 <= base and base + 100 < low
