@@ -172,7 +172,8 @@ def fly(
         "peak_rss_mb_max": max(peaks.values(), default=0) / 2**20,
         "peak_rss_mb_total": sum(peaks.values()) / 2**20,
         "late_participant_ticks": result.clock.deadline_misses,
-        "late_share": result.clock.deadline_misses / max(1, participants * result.ticks),
+        # ticks 0 … final: each can be late once per participant
+        "late_share": result.clock.deadline_misses / max(1, participants * (result.ticks + 1)),
     }  # fmt: skip
     if realtime and latency.latencies:
         lat = np.array(latency.latencies) * 1000.0
