@@ -107,7 +107,7 @@ def test_a_duplicate_sample_does_not_replace_the_first() -> None:
     core = _core()
     assert core.add_sample(1, 5, [1.0, 2.0, 3.0], [160.0, 0.0, 0.0])
     assert not core.add_sample(1, 5, [9.0, 9.0, 9.0], [0.0, 0.0, 0.0])
-    assert core.store.get(1, 5) == ([1.0, 2.0, 3.0], [160.0, 0.0, 0.0])
+    assert core.store.samples_of(1)[5] == ([1.0, 2.0, 3.0], [160.0, 0.0, 0.0])
 
 
 @pytest.mark.parametrize(

@@ -155,7 +155,6 @@ class Participant:
         self._filter = ClockFilter(period_s, join_late=join_late)
         self._bad_decode = 0
         self.bad_clock_messages = 0  # ticks that did not decode or were refused
-        self.granted = -1  # the newest tick taken from the clock
         self._last = dict.fromkeys(self.idents, -1)  # per member, the newest tick it took
         self.last_tick_time = 0.0  # the newest tick's time any member took
         self.on_tick: Callable[[Clock], None] | None = None  # called from Zenoh's thread
@@ -178,7 +177,6 @@ class Participant:
                 if silent:
                     self._silent[ident].add(tick.tick)
                 self._ticks[ident].append(tick)
-            self.granted = tick.tick
             self._cond.notify_all()
         if self.on_tick is not None:
             self.on_tick(tick)
@@ -256,10 +254,6 @@ class Member:
     @property
     def bad_clock_messages(self) -> int:
         return self.group.bad_clock_messages
-
-    @property
-    def granted(self) -> int:
-        return self.group.granted
 
     def ready(self) -> None:
         self.group.ready(self.ident)

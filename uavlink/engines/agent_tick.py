@@ -229,9 +229,6 @@ class SampleStore:
         """No member yet, and ``max_pending`` samples held."""
         return not self._oldest and self._pending >= self.max_pending
 
-    def get(self, sender: int, tick: int) -> Sample | None:
-        return self._by_sender.get(sender, {}).get(tick)
-
     def samples_of(self, sender: int) -> dict[int, Sample]:
         """``sender``'s samples by tick (to read, not to change)."""
         store = self._by_sender.get(sender)

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +23,9 @@ from uavlink.errors import UserError
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
 from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
+
+if TYPE_CHECKING:
+    from uavlink.scenario import Scenario
 
 __all__ = [
     "DEFAULT_INIT",
@@ -179,11 +184,10 @@ def _floats(text: str, count: int, option: str) -> list[float]:
     return values
 
 
-def _scenario_start(
-    name: str, sysid: int, seed: int | None
-) -> tuple[tuple[float, ...], Airframe, float, int]:
-    """Vehicle ``sysid``'s initial state, the airframe, period and sub-steps of scenario
-    ``name`` (with its seed replaced by ``seed``, if given)."""
+@functools.lru_cache(maxsize=4)
+def _seeded_scenario(name: str, seed: int | None) -> tuple[Scenario, np.ndarray]:
+    """Scenario ``name`` (its seed replaced by ``seed``, if given) and its initial states:
+    read once for all the vehicles of a process."""
     from uavlink.scenario import load_scenario  # only with --scenario: numpy's maths, TOML
 
     scenario = load_scenario(name)
@@ -191,10 +195,18 @@ def _scenario_start(
         if seed < 0:
             raise UserError(f"--seed must not be negative, got {seed}")
         scenario = scenario.replace(seed=seed)
+    return scenario, np.asarray(scenario.initial_states())
+
+
+def _scenario_start(
+    name: str, sysid: int, seed: int | None
+) -> tuple[tuple[float, ...], Airframe, float, int]:
+    """Vehicle ``sysid``'s initial state, the airframe, period and sub-steps of scenario
+    ``name`` (with its seed replaced by ``seed``, if given)."""
+    scenario, states = _seeded_scenario(name, seed)
     ids = scenario.vehicle_ids
     if sysid not in ids:
         raise UserError(f"--scenario {name}: no vehicle {sysid} (has {', '.join(map(str, ids))})")
-    states = np.asarray(scenario.initial_states())
     row = states[ids.index(sysid)]
     return (
         tuple(float(v) for v in row),
