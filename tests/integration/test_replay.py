@@ -233,7 +233,8 @@ def test_rerecorded_replay_has_the_same_state_payloads_in_order(
     states = per_vehicle(original, "state")
     assert len(states) == 3 and all(len(v) == 301 for v in states.values())
     assert per_vehicle(again, "state") == states  # payloads, order and simulation times
-    assert per_vehicle(again, "mavlink/down") == per_vehicle(original, "mavlink/down")
+    frames, frames_again = per_vehicle(original, "mavlink/down"), per_vehicle(again, "mavlink/down")
+    assert frames_again == frames, _frame_differences(frames, frames_again)
     assert Counter(s for s, _, _ in again) == Counter(s for s, _, _ in original)
     # Paced at 5x: never early (no sample before the pace allows, counted from the replay's
     # launch: late deliveries cannot fail this), and the recorder's receive time advances
@@ -253,6 +254,24 @@ def test_rerecorded_replay_has_the_same_state_payloads_in_order(
     slope = fit_slope(received)
     assert 0.75 / speed <= slope <= 3.0 / speed, slope
     assert "replayed" in replay.stdout() and "stopped: end of the log" in replay.stdout()
+
+
+def _frame_differences(expected: dict[str, list], got: dict[str, list]) -> str:
+    """Per topic, which recorded frames are missing, extra or out of order (MAVLink seq and
+    simulation time), to tell a loss from a reordering when the comparison fails."""
+    lines = []
+    for topic in sorted(set(expected) | set(got)):
+        want, have = expected.get(topic, []), got.get(topic, [])
+        if want == have:
+            continue
+        missing = [(p[4], t) for p, t in want if (p, t) not in have]
+        extra = [(p[4], t) for p, t in have if (p, t) not in want]
+        first = next((i for i, (a, b) in enumerate(zip(want, have, strict=False)) if a != b), None)
+        lines.append(
+            f"{topic}: {len(want)} recorded, {len(have)} re-recorded; missing (seq, t_ns)"
+            f" {missing[:20]}; extra {extra[:20]}; first difference at index {first}"
+        )
+    return "\n".join(lines)
 
 
 @pytest.mark.slow
