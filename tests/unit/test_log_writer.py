@@ -4,11 +4,17 @@ guard that falls back to ``add_message`` when mcap is not the release it was wri
 from __future__ import annotations
 
 import io
+import struct
 import tomllib
+import zlib
 from pathlib import Path
 
+import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
+from mcap.records import Chunk, MessageIndex
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
@@ -25,13 +31,15 @@ PYPROJECT = Path(__file__).resolve().parents[2] / "pyproject.toml"
 
 
 def _write_run(
-    path: Path, *, fast: bool, many: bool = False
+    path: Path, *, fast: bool, many: bool = False, background: bool = False
 ) -> tuple[LogWriter, list[tuple[str, int, int, int, bytes]]]:
     """Write one fixed sequence; return the writer and the messages as (topic, sequence,
     log time, publish time, data) in the order written. ``many``: each tick's states
     through one ``write_many``, not ``write`` each."""
     written: list[tuple[str, int, int, int, bytes]] = []
-    with LogWriter(path, epoch_ns=EPOCH_NS, chunk_size=CHUNK_SIZE, fast=fast) as log:
+    with LogWriter(
+        path, epoch_ns=EPOCH_NS, chunk_size=CHUNK_SIZE, fast=fast, background=background
+    ) as log:
         log.metadata("uavlink.run", {"scenario": "byte-identity", "seed": "7"})
         raw = log.register_channel("vehicle/1/mavlink/down", "mavlink2", metadata={"a": "b"})
         blob = log.register_channel("blob", "octets")
@@ -228,3 +236,133 @@ def test_mcap_pin_is_the_fast_path_range_and_holds_the_installed_release() -> No
     # the last one inside.
     assert Version(f"{high[0]}.{high[1]}.0") not in pin
     assert Version(f"{high[0]}.{high[1] - 1}.99") in pin
+
+
+def test_background_compression_writes_the_bytes_add_message_writes(tmp_path: Path) -> None:
+    """Chunks ended by LogWriter and compressed in its worker thread (zstd's default level,
+    mcap's): the file add_message writes, byte for byte, chunk boundaries and all."""
+    log, written = _write_run(tmp_path / "bg.mcap", fast=True, many=True, background=True)
+    assert log.background
+    _, written_slow = _write_run(tmp_path / "slow.mcap", fast=False)
+    assert written == written_slow
+    assert (tmp_path / "bg.mcap").read_bytes() == (tmp_path / "slow.mcap").read_bytes()
+    with LogWriter(tmp_path / "x.mcap", fast=False, background=True) as slow:
+        assert not slow.background
+
+
+def _framed(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """``payloads`` framed for write_framed: each after MESSAGE_HEADER_SIZE free bytes."""
+    size = ulog.MESSAGE_HEADER_SIZE
+    ends = np.cumsum([size + len(p) for p in payloads])
+    buf = np.zeros(int(ends[-1]), dtype=np.uint8)
+    for end, p in zip(ends, payloads, strict=True):
+        buf[int(end) - len(p) : int(end)] = np.frombuffer(p, dtype=np.uint8)
+    return buf, ends
+
+
+def _framed_run(path: Path, *, framed: bool, background: bool, level: int | None = None) -> None:
+    """Ticks of 3 states and 3 odd-sized blobs (one larger than a chunk), and a Foxglove-like
+    message per 7 ticks through write_message: through write_framed or write_many."""
+    with LogWriter(
+        path, epoch_ns=EPOCH_NS, chunk_size=CHUNK_SIZE, background=background,
+        compression_level=level,
+    ) as log:  # fmt: skip
+        log.metadata("uavlink.run", {"scenario": "framed"})
+        states = [log.channel(f"vehicle/{i}/state", State) for i in (1, 2, 3)]
+        blobs = [log.register_channel(f"blob/{i}", "octets") for i in (1, 2, 3)]
+        other = log.register_channel("other", "octets")
+        for k in range(300):
+            t = 0.02 * k
+            datas = [
+                ulog.encode(State(sysid=i, seq=k, t=t, p=[1.5 * k, -2.0, i], v=[0.1, 0, 0]))
+                for i in (1, 2, 3)
+            ] + [
+                bytes([k % 256]) * ((k * 37 + 11 * i) % (3000 if i == 2 else 300))
+                for i in (1, 2, 3)
+            ]
+            ids = states + blobs
+            if framed:
+                buf, ends = _framed(datas)
+                log.write_framed(np.array(ids), t, buf, ends)
+            else:
+                log.write_many(ids, t, datas)
+            if k % 7 == 0:
+                log.write_raw(other, t - 0.1, b"x" * (k % 50))
+            if k == 100:
+                log.flush()
+                log.attachment("a.bin", "application/octet-stream", b"a", create_time_ns=1)
+            if k == 200:
+                log.register_channel("late", "octets")
+        log.metadata("uavlink.end", {"ticks": "300"})
+
+
+@pytest.mark.parametrize("background", [True, False])
+def test_write_framed_writes_what_write_many_writes(tmp_path: Path, background: bool) -> None:
+    """The same messages, sequences, times, statistics and chunk layout as write_many; without
+    background it is write_many, byte for byte. The file reads back with mcap's reader, in
+    log-time order too (by its indexes), and uavlink's."""
+    _framed_run(tmp_path / "many.mcap", framed=False, background=False)
+    _framed_run(tmp_path / "framed.mcap", framed=True, background=background)
+    if not background:
+        assert (tmp_path / "framed.mcap").read_bytes() == (tmp_path / "many.mcap").read_bytes()
+    messages, summary = _read_back(tmp_path / "framed.mcap")
+    expected, expected_summary = _read_back(tmp_path / "many.mcap")
+    assert messages == expected
+    assert summary.statistics == expected_summary.statistics  # type: ignore[attr-defined]
+    got = [(c.message_start_time, c.message_end_time, c.uncompressed_size)
+           for c in summary.chunk_indexes]  # type: ignore[attr-defined]  # fmt: skip
+    want = [(c.message_start_time, c.message_end_time, c.uncompressed_size)
+            for c in expected_summary.chunk_indexes]  # type: ignore[attr-defined]  # fmt: skip
+    assert got == want
+    with open(tmp_path / "framed.mcap", "rb") as f:
+        in_order = [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+    with open(tmp_path / "many.mcap", "rb") as f:
+        want_order = [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+    assert in_order == want_order
+    assert [m.data for m in read_messages(tmp_path / "framed.mcap")] == [
+        m.data for m in read_messages(tmp_path / "many.mcap")
+    ]
+    assert read_metadata(tmp_path / "framed.mcap") == read_metadata(tmp_path / "many.mcap")
+
+
+def test_framed_message_indexes_point_at_their_messages(tmp_path: Path) -> None:
+    """Each chunk's message index entries (of framed and other messages) give the offset
+    and log time of a message record of their channel, every message exactly once."""
+    path = tmp_path / "framed.mcap"
+    _framed_run(path, framed=True, background=True, level=1)
+    with open(path, "rb") as f:
+        records = list(StreamReader(f, emit_chunks=True).records)
+    seen = 0
+    chunk: bytes | None = None
+    for record in records:
+        if isinstance(record, Chunk):
+            chunk = zstandard.ZstdDecompressor().decompress(
+                record.data, max_output_size=record.uncompressed_size
+            )
+            assert zlib.crc32(chunk) == record.uncompressed_crc
+        elif isinstance(record, MessageIndex):
+            assert chunk is not None
+            for log_time, offset in record.records:
+                opcode, _, channel, _, lt = struct.unpack_from("<BQHIQ", chunk, offset)
+                assert (opcode, channel, lt) == (0x05, record.channel_id, log_time)
+                seen += 1
+    assert seen == len(_read_back(path)[0])
+
+
+def test_write_framed_refuses_bad_input(tmp_path: Path) -> None:
+    with LogWriter(tmp_path / "a.mcap", background=True) as log:
+        a, b = log.register_channel("a", "octets"), log.register_channel("b", "octets")
+        buf, ends = _framed([b"1", b"2"])
+        with pytest.raises(ValueError, match="one channel id per message"):
+            log.write_framed(np.array([a]), 0.0, buf, ends)
+        with pytest.raises(ValueError, match="twice"):
+            log.write_framed(np.array([a, a]), 0.0, buf, ends)
+        with pytest.raises(ValueError, match="shorter than its header"):
+            log.write_framed(np.array([a, b]), 0.0, buf, np.array([3, 40]))
+        log.write_framed(np.array([a, b]), 0.0, buf, ends)
+        with pytest.raises(ValueError, match="write_framed only"):
+            log.write_raw(a, 0.0, b"x")
+        log.write_raw(log.register_channel("c", "octets"), 0.0, b"x")
+        c = log.channel_id("c")
+        with pytest.raises(ValueError, match="written by write_message"):
+            log.write_framed(np.array([b, c]), 0.0, buf, ends)

@@ -4,7 +4,10 @@ Topic = Zenoh key; ``log_time`` = run epoch + simulation time (ns); JSON channel
 ``message_encoding: json`` with ``jsonschema`` schemas named ``uavlink.<Type>``. Files are
 chunked and zstd-compressed; the summary and indexes are written on close. A guarded fast
 path (:func:`fast_path_refusal`) writes messages straight into mcap's private writer state,
-byte for byte as ``Writer.add_message`` would.
+byte for byte as ``Writer.add_message`` would. With ``background=True`` the writer also
+ends its chunks itself, compressing them in a worker thread (zstd releases the GIL) and
+writing them in order; :meth:`LogWriter.write_framed` takes a whole batch of messages framed
+in one buffer (the batch engine's per-tick payloads, :mod:`uavlink.engines.compiled`).
 """
 
 from __future__ import annotations
@@ -15,14 +18,19 @@ import itertools
 import json
 import struct
 import time
-from collections import defaultdict
+import zlib
+from collections import defaultdict, deque
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
 import msgspec
+import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import MessageIndex, Statistics
+from mcap.records import Chunk, ChunkIndex, MessageIndex, Statistics
 from mcap.writer import CompressionType, IndexType, Writer
 
 from uavlink import __version__
@@ -30,6 +38,7 @@ from uavlink.bus.messages import encode, schema_bytes, schema_name
 
 __all__ = [
     "MCAP_FAST_PATH_VERSIONS",
+    "MESSAGE_HEADER_SIZE",
     "LogWriter",
     "end_chunk",
     "fast_path_refusal",
@@ -73,6 +82,21 @@ _OPCODE_MESSAGE = 0x05
 _WRITER_STATE = ("statistics", "chunk_builder", "maybe_finalize_chunk", "chunk_size")
 _STATISTICS_FIELDS = ("message_count", "message_start_time", "message_end_time")
 _BUILDER_FIELDS = ("num_messages", "message_start_time", "message_end_time")
+# What ending chunks in LogWriter (background=True) uses besides: mcap's own chunk writing.
+_CHUNK_STATE = ("record_builder", "stream", "chunk_indices", "flush", "compression")
+MESSAGE_HEADER_SIZE = _MESSAGE_HEADER.size  # 31: the bytes before each payload (write_framed)
+# The same header as a packed numpy record, to fill many at once (write_framed).
+_HEADER_DTYPE = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+     ("log_time", "<u8"), ("publish_time", "<u8")]
+)  # fmt: skip
+_HEADER_BYTES = np.arange(MESSAGE_HEADER_SIZE)
+_MAX_PENDING_CHUNKS = 4  # compressed chunks in flight before LogWriter waits for the oldest
+
+
+def _compress(data: bytes, level: int, crc: bool) -> tuple[bytes, int]:
+    """A chunk's zstd frame and the CRC-32 of its records (both release the GIL)."""
+    return zstandard.ZstdCompressor(level=level).compress(data), zlib.crc32(data) if crc else 0
 
 
 class _PackedMessageIndex(MessageIndex):
@@ -86,6 +110,13 @@ class _PackedMessageIndex(MessageIndex):
         stream.write(_INDEX_HEADER.pack(self.channel_id, 16 * n))
         stream.write(struct.pack(f"<{2 * n}Q", *itertools.chain.from_iterable(self.records)))
         stream.finish_record()
+
+
+def record_bytes(record: Any) -> bytes:
+    """One mcap record (anything with ``write(RecordBuilder)``) as bytes."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
 
 
 def mcap_version() -> tuple[int, int] | None:
@@ -139,6 +170,22 @@ def fast_path_refusal(writer: Any, version: tuple[int, int] | None) -> str | Non
     return None
 
 
+def _chunk_refusal(writer: Any) -> str | None:
+    """Why :class:`LogWriter` cannot end ``writer``'s chunks itself (``background``); None
+    if it can: the private state that mcap's ``__finalize_chunk`` uses is there, zstd."""
+    state = {name: getattr(writer, f"_Writer__{name}", None) for name in _CHUNK_STATE}
+    missing = [name for name, value in state.items() if value is None]
+    if missing:
+        return f"the mcap writer has no private {', '.join(missing)}"
+    if not isinstance(state["chunk_indices"], list) or not callable(state["flush"]):
+        return "the mcap writer's chunk indexes are not what they were"
+    if state["compression"] != CompressionType.ZSTD:
+        return "the mcap writer does not compress with zstd"
+    if not isinstance(getattr(writer, "_Writer__enable_crcs", None), bool):
+        return "the mcap writer has no CRC setting"
+    return None
+
+
 class LogWriter:
     """Writes one run's MCAP file. Channels are registered on first use of a topic.
 
@@ -150,6 +197,14 @@ class LogWriter:
     :func:`fast_path_refusal` finds it as expected (``fast=False``: never), else through
     ``Writer.add_message``; the file's bytes are the same either way. :attr:`fast_path`
     says which is in use.
+
+    ``background=True`` (on the fast path only; :attr:`background` says if it is in use):
+    the writer ends its chunks itself, as mcap's ``Writer`` would (same records, same
+    chunk boundaries), but compresses each one in a worker thread, at zstd
+    ``compression_level`` (None: zstd's default 3, what mcap writes), and writes it to the
+    file when it is done, in order, before anything else reaches the file. Only then can
+    :meth:`write_framed` add many messages in one buffer. The default (``False``) is mcap's
+    own chunking, byte for byte.
     """
 
     def __init__(
@@ -159,6 +214,8 @@ class LogWriter:
         epoch_ns: int | None = None,
         chunk_size: int = 256 * 1024,
         fast: bool = True,
+        background: bool = False,
+        compression_level: int | None = None,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -174,18 +231,36 @@ class LogWriter:
         self._closed = False
         self._fast: Any
         self._fast_many: Any
+        self._level = 3 if compression_level is None else int(compression_level)
+        # Chunks this writer ends itself (background): compressing in the worker, then
+        # written in order; the framed messages' index entries of the open chunk.
+        self._own_chunks = bool(background) and fast and _chunk_refusal(self._writer) is None
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: deque[tuple[Future[tuple[bytes, int]], int, int, int, list[bytes]]]
+        self._pending = deque()
+        self._framed_index: list[tuple[Any, int, Any]] = []  # (channel ids, log time, offsets)
+        self._framed_channels: set[int] = set()
+        self._framed_groups: set[bytes] = set()  # the channel-id arrays checked
+        self._framed_sequence = np.zeros(0, dtype=np.int64)  # by channel id
         self._fast, self._fast_many = self._fast_path() if fast else (None, None)
+        if self._fast is None:
+            self._own_chunks = False
 
     @property
     def fast_path(self) -> bool:
         """True if messages bypass ``Writer.add_message`` (see :func:`fast_path_refusal`)."""
         return self._fast is not None
 
+    @property
+    def background(self) -> bool:
+        """True if this writer ends its chunks and compresses them in a worker thread."""
+        return self._own_chunks
+
     def schema(self, name: str, encoding: str, data: bytes) -> int:
         """Id of a schema, registered on first use of ``name``."""
         if name not in self._schemas:
-            self._schemas[name] = self._writer.register_schema(
-                name=name, encoding=encoding, data=data
+            self._schemas[name] = self._register(
+                self._writer.register_schema, name=name, encoding=encoding, data=data
             )
         return self._schemas[name]
 
@@ -215,7 +290,8 @@ class LogWriter:
         """Register a channel of any encoding (``schema_id`` 0: no schema)."""
         if topic in self._channels:
             raise ValueError(f"channel {topic!r} is already registered")
-        channel_id = self._writer.register_channel(
+        channel_id = self._register(
+            self._writer.register_channel,
             topic=topic,
             message_encoding=message_encoding,
             schema_id=schema_id,
@@ -231,6 +307,8 @@ class LogWriter:
         self, channel_id: int, log_time_ns: int, publish_time_ns: int, data: bytes
     ) -> None:
         """One message with absolute times (ns) on a registered channel."""
+        if self._framed_channels and channel_id in self._framed_channels:
+            raise ValueError(f"channel {channel_id} is written by write_framed only")
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + 1
         self.message_count += 1
@@ -260,7 +338,9 @@ class LogWriter:
             return None, None
         stats = writer._Writer__statistics  # type: ignore[attr-defined]
         builder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
-        finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        finalize = (
+            self._maybe_end_chunk if self._own_chunks else writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        )
         chunk_size: int = writer._Writer__chunk_size  # type: ignore[attr-defined]
         header, header_size = _MESSAGE_HEADER.pack, _MESSAGE_HEADER.size
         counts = stats.channel_message_counts
@@ -329,6 +409,217 @@ class LogWriter:
 
         return add, add_many
 
+    # -- chunks ended by this writer (background) ----------------------------------------
+
+    def _before_record(self, *, end_chunk: bool = False) -> None:
+        """Before mcap writes a record to the file itself: with ``background``, write every
+        pending chunk first (the record comes after them); ``end_chunk``: end the open chunk
+        too, as mcap's ``flush`` and ``finish`` would."""
+        if self._own_chunks:
+            if end_chunk:
+                self._end_chunk()
+            self._write_pending(0)
+
+    def _register(self, register: Any, **fields: Any) -> int:
+        """``register(**fields)`` (a schema or channel record, which mcap puts in the open
+        chunk): with ``background``, mcap must not end the chunk (with its compression and
+        without the framed messages' indexes); this writer ends it as mcap would have."""
+        if not self._own_chunks:
+            return int(register(**fields))
+        writer = self._writer
+        limit = writer._Writer__chunk_size  # type: ignore[attr-defined]
+        writer._Writer__chunk_size = 1 << 62  # type: ignore[attr-defined]
+        try:
+            record_id = int(register(**fields))
+        finally:
+            writer._Writer__chunk_size = limit  # type: ignore[attr-defined]
+        self._maybe_end_chunk()
+        return record_id
+
+    def _maybe_end_chunk(self) -> None:
+        """``Writer.__maybe_finalize_chunk``, with :meth:`_end_chunk`."""
+        writer = self._writer
+        builder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        if builder.count > writer._Writer__chunk_size:  # type: ignore[attr-defined]
+            self._end_chunk()
+
+    def _end_chunk(self) -> None:
+        """End the open chunk as ``Writer.__finalize_chunk`` does, its compression and CRC
+        handed to the worker thread; it is written by :meth:`_write_pending`."""
+        writer = self._writer
+        builder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        if builder.num_messages == 0:
+            return
+        writer._Writer__statistics.chunk_count += 1  # type: ignore[attr-defined]
+        data = builder.end()
+        indexes = [record_bytes(index) for index in builder.message_indices.values()]
+        indexes += self._framed_indexes()
+        start, end = builder.message_start_time, builder.message_end_time
+        builder.reset()
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-zstd")
+        crc = bool(writer._Writer__enable_crcs)  # type: ignore[attr-defined]
+        future = self._pool.submit(_compress, data, self._level, crc)
+        self._pending.append((future, start, end, len(data), indexes))
+        self._write_pending(_MAX_PENDING_CHUNKS)
+
+    def _framed_indexes(self) -> list[bytes]:
+        """The MessageIndex records of the open chunk's framed messages, one per channel
+        (by channel id), entries in the order written."""
+        if not self._framed_index:
+            return []
+        ids = np.concatenate([c for c, _, _ in self._framed_index])
+        offsets = np.concatenate([o for _, _, o in self._framed_index])
+        times = np.concatenate(
+            [np.full(len(c), t, dtype=np.uint64) for c, t, _ in self._framed_index]
+        )
+        self._framed_index = []
+        order = np.argsort(ids, kind="stable")
+        entries = np.empty((len(ids), 2), dtype="<u8")
+        entries[:, 0], entries[:, 1] = times[order], offsets[order]
+        raw = entries.tobytes()
+        channels, first, counts = np.unique(ids[order], return_index=True, return_counts=True)
+        out = []
+        for channel, a, n in zip(channels.tolist(), first.tolist(), counts.tolist(), strict=True):
+            out.append(
+                struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + 16 * n, channel, 16 * n)
+                + raw[16 * a : 16 * (a + n)]
+            )
+        return out
+
+    def _write_pending(self, keep: int) -> None:
+        """Write the compressed chunks in order (each with its message indexes and chunk
+        index, as ``Writer.__finalize_chunk``), the finished ones and then, waiting, all
+        but the last ``keep``."""
+        pending = self._pending
+        if not pending:
+            return
+        writer = self._writer
+        flush = writer._Writer__flush  # type: ignore[attr-defined]
+        records = writer._Writer__record_builder  # type: ignore[attr-defined]
+        stream = writer._Writer__stream  # type: ignore[attr-defined]
+        while pending and (len(pending) > keep or pending[0][0].done()):
+            future, start, end, size, indexes = pending.popleft()
+            compressed, crc = future.result()
+            chunk = Chunk(
+                compression="zstd", data=compressed, message_start_time=start,
+                message_end_time=end, uncompressed_crc=crc, uncompressed_size=size,
+            )  # fmt: skip
+            flush()
+            chunk_start = stream.tell()
+            chunk.write(records)
+            index = ChunkIndex(
+                message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
+                chunk_length=records.count, message_index_offsets={}, message_index_length=0,
+                compression="zstd", compressed_size=len(compressed), uncompressed_size=size,
+            )  # fmt: skip
+            flush()
+            index_start = stream.tell()
+            for record in indexes:
+                channel = struct.unpack_from("<H", record, 9)[0]
+                index.message_index_offsets[channel] = index_start + records.count
+                records.write(record)
+            index.message_index_length = records.count
+            flush()
+            writer._Writer__chunk_indices.append(index)  # type: ignore[attr-defined]
+
+    def write_framed(self, channel_ids: Any, t_s: float, records: Any, ends: Any) -> None:
+        """Messages of one simulation time ``t_s``, framed in one buffer: message ``i`` on
+        channel ``channel_ids[i]`` (all different) is ``records[start_i : ends[i]]``
+        (``start_0 = 0``, then ``ends[i - 1]``), whose first :data:`MESSAGE_HEADER_SIZE`
+        bytes are left for its record header and the rest is the payload. ``records`` is a
+        writable ``uint8`` array; this fills in the headers. The file gets what
+        :meth:`write_many` would write, with each channel's message index entries built
+        together at the end of the chunk; a channel written so is written so only.
+
+        Without ``background`` (see :class:`LogWriter`) it is :meth:`write_many` of the
+        payloads."""
+        ids = np.asarray(channel_ids, dtype=np.int64)
+        ends = np.asarray(ends, dtype=np.int64)
+        n = len(ids)
+        if len(ends) != n:
+            raise ValueError("write_framed: one channel id per message")
+        if n == 0:
+            return
+        starts = np.empty(n, dtype=np.int64)
+        starts[0] = 0
+        starts[1:] = ends[:-1]
+        lengths = ends - starts - MESSAGE_HEADER_SIZE
+        if lengths.min() < 0 or ends[-1] > len(records):
+            raise ValueError(
+                "write_framed: a message is shorter than its header or out of the buffer"
+            )
+        if not self._own_chunks:
+            view = memoryview(records)
+            payloads = [
+                bytes(view[a + MESSAGE_HEADER_SIZE : b])
+                for a, b in zip(starts.tolist(), ends.tolist(), strict=True)
+            ]
+            self.write_many(ids.tolist(), t_s, payloads)
+            return
+        self._framed_channels_add(ids)
+        log_time = self.epoch_ns + sim_time_ns(t_s)
+        sequence = self._framed_sequence
+        header = np.empty(n, dtype=_HEADER_DTYPE)
+        header["op"] = _OPCODE_MESSAGE
+        header["length"] = lengths + 22
+        header["channel"] = ids
+        header["sequence"] = sequence[ids]
+        header["log_time"] = log_time
+        header["publish_time"] = log_time
+        sequence[ids] += 1
+        records[starts[:, None] + _HEADER_BYTES] = header.view(np.uint8).reshape(
+            n, MESSAGE_HEADER_SIZE
+        )
+        self.message_count += n
+        writer = self._writer
+        stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        builder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        chunk_size: int = writer._Writer__chunk_size  # type: ignore[attr-defined]
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:  # noqa: PLR1730
+            stats.message_end_time = log_time
+        stats.message_count += n
+        view = memoryview(records)
+        i = 0
+        while i < n:  # one pass per chunk: the chunk ends after the record that fills it
+            if builder.num_messages == 0 or log_time < builder.message_start_time:
+                builder.message_start_time = log_time
+            if log_time > builder.message_end_time:  # noqa: PLR1730
+                builder.message_end_time = log_time
+            buffer = builder.record_writer._buffer
+            base = buffer.tell() - int(starts[i])  # where records[0] would be in the chunk
+            last = max(i, int(np.searchsorted(ends, chunk_size - base, side="right")))
+            stop = min(last + 1, n)
+            buffer.write(view[int(starts[i]) : int(ends[stop - 1])])
+            self._framed_index.append(
+                (ids[i:stop], log_time, (starts[i:stop] + base).astype(np.uint64))
+            )
+            builder.num_messages += stop - i
+            i = stop
+            if buffer.tell() > chunk_size:
+                self._end_chunk()
+
+    def _framed_channels_add(self, ids: Any) -> None:
+        """Note the channels of a :meth:`write_framed` call (their sequences are counted
+        there), checked once per set of channels."""
+        key = ids.tobytes()
+        if key in self._framed_groups:
+            return
+        if len(np.unique(ids)) != len(ids):
+            raise ValueError("write_framed: a channel twice in one call")
+        for channel in ids.tolist():
+            if self._sequence.get(channel):
+                raise ValueError(f"channel {channel} was written by write_message")
+            self._framed_channels.add(channel)
+        top = int(ids.max()) + 1
+        if top > len(self._framed_sequence):
+            grown = np.zeros(max(top, 2 * len(self._framed_sequence)), dtype=np.int64)
+            grown[: len(self._framed_sequence)] = self._framed_sequence
+            self._framed_sequence = grown
+        self._framed_groups.add(key)
+
     def write_raw(
         self, channel_id: int, t_s: float, data: bytes, publish_time_ns: int | None = None
     ) -> None:
@@ -344,6 +635,8 @@ class LogWriter:
         bytes, in one pass (the batch engine logs each tick so)."""
         if len(channel_ids) != len(payloads):
             raise ValueError("write_many: one channel id per payload")
+        if self._framed_channels and not self._framed_channels.isdisjoint(channel_ids):
+            raise ValueError("write_many: a channel written by write_framed")
         log_time = self.epoch_ns + sim_time_ns(t_s)
         if self._fast_many is None:
             for channel_id, data in zip(channel_ids, payloads, strict=True):
@@ -363,6 +656,7 @@ class LogWriter:
         self.write_raw(self.channel(topic, type(payload)), t_s, encode(payload))
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
+        self._before_record()
         self._writer.add_metadata(name=name, data=values)
         self._metadata.setdefault(name, dict(values))
 
@@ -375,6 +669,7 @@ class LogWriter:
         self, name: str, media_type: str, data: bytes, *, create_time_ns: int | None = None
     ) -> None:
         """An attachment logged at the run's epoch, created now (or at ``create_time_ns``)."""
+        self._before_record()
         self._writer.add_attachment(
             create_time=time.time_ns() if create_time_ns is None else create_time_ns,
             log_time=self.epoch_ns,
@@ -386,18 +681,31 @@ class LogWriter:
     def flush(self) -> None:
         """End the open chunk and hand everything to the OS (see :func:`end_chunk`)."""
         if not self._closed:
+            self._before_record(end_chunk=True)
             end_chunk(self._writer)
 
     @property
     def bytes_written(self) -> int:
+        """Bytes in the file so far (with ``background``, after the chunks still being
+        compressed are written)."""
+        self._write_pending(0)
         return self._stream.tell()
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()
-        self._stream.close()
+        try:
+            self._before_record(end_chunk=True)
+            if self._framed_channels:  # (their counts were kept here, not per message)
+                stats = self._writer._Writer__statistics  # type: ignore[attr-defined]
+                for channel in sorted(self._framed_channels):
+                    stats.channel_message_counts[channel] += int(self._framed_sequence[channel])
+            self._writer.finish()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+            self._stream.close()
 
     def __enter__(self) -> LogWriter:
         return self
