@@ -250,3 +250,26 @@ def test_report_json_caps_the_warnings_of_a_log_full_of_garbage(tmp_path: Path) 
     warnings = json.loads(proc.stdout)["warnings"]
     assert len(warnings) <= 6
     assert "2000 undecodable messages on state left out" in warnings
+
+
+@pytest.mark.parametrize(("t", "n"), [(1, 2), (7, 3), (600, 12), (300, 1)])
+def test_separations_are_norms_pair_by_pair_bit_for_bit(t: int, n: int) -> None:
+    """The report's pair distances and least separation (squared distances of all pairs at
+    once, in blocks of time samples) against np.linalg.norm of each pair's difference, the
+    way the report computed them before: equal to the last bit, positions of any magnitude."""
+    import itertools
+    import math
+
+    import numpy as np
+
+    from uavlink.analysis import report
+
+    rng = np.random.default_rng(t * 100 + n)
+    p = rng.normal(size=(t, n, 3)) * 10.0 ** rng.integers(-3, 5, size=(t, n, 3))
+    least = math.inf
+    last = report._pair_distances(p[-1:])[0]
+    for a, b in itertools.combinations(range(n), 2):
+        dist = np.linalg.norm(p[:, a] - p[:, b], axis=1)
+        assert float(last[a][b - a - 1]) == float(dist[-1])
+        least = min(least, float(dist.min()))
+    assert report._min_separation(p) == least

@@ -172,16 +172,57 @@ def _settle_time(run: RunData, shape: FloatArray, idx: int) -> float | None:
     return float(run.t[sel[last_above + 1]] - cmd.t_start)
 
 
+# Time samples per block of _squared_separations (their arrays stay in the CPU's cache).
+_SEPARATION_BLOCK = 256
+
+
+def _squared_separations(p: FloatArray) -> Any:
+    """For each vehicle ``a`` of ``p`` ``(T, N, 3)``, ``(T, N - a - 1)`` squared distances
+    to every later vehicle: ``(dx² + dy²) + dz²``, in the order ``np.linalg.norm`` sums
+    them (``tests/unit/test_report.py`` checks the distances are norm's, bit for bit)."""
+    px, py, pz = (np.ascontiguousarray(p[:, :, k]) for k in range(3))
+    for a in range(p.shape[1] - 1):
+        dx = px[:, a + 1 :] - px[:, a : a + 1]
+        dx *= dx
+        dy = py[:, a + 1 :] - py[:, a : a + 1]
+        dy *= dy
+        dx += dy
+        dz = pz[:, a + 1 :] - pz[:, a : a + 1]
+        dz *= dz
+        dx += dz
+        yield dx
+
+
+def _pair_distances(p: FloatArray) -> list[list[FloatArray]]:
+    """Per time sample of ``p`` ``(T, N, 3)``, per vehicle ``a``, its distances to the
+    later vehicles (``np.linalg.norm`` of the difference)."""
+    rows = [np.sqrt(d2) for d2 in _squared_separations(p)]
+    return [[row[t] for row in rows] for t in range(p.shape[0])]
+
+
+def _min_separation(p: FloatArray) -> float:
+    """The least distance between two vehicles over all time samples of ``p``
+    ``(T, N, 3)`` (inf for fewer than two): the square root of the least squared distance,
+    which is the least of norm's distances (the root is monotonic and correctly rounded).
+    Blocks of time samples keep the arrays small: a second at 100 vehicles and 12,000
+    samples pair by pair, 0.4 s so."""
+    least = math.inf
+    for start in range(0, p.shape[0], _SEPARATION_BLOCK):
+        for d2 in _squared_separations(p[start : start + _SEPARATION_BLOCK]):
+            if d2.size:
+                least = min(least, float(d2.min()))
+    return math.sqrt(least) if math.isfinite(least) else math.inf
+
+
 def compute_report(run: RunData) -> dict[str, Any]:
     """The report of a run (docs/reference/report-json.md) (plus ``warnings``)."""
     shape, tracking, _ = _errors(run)
     final_v = np.linalg.norm(run.v[-1], axis=1)
     pairs = {}
-    min_sep = math.inf
+    last = _pair_distances(run.p[-1:])[0]
     for a, b in itertools.combinations(range(len(run.ids)), 2):
-        dist = np.linalg.norm(run.p[:, a] - run.p[:, b], axis=1)
-        pairs[f"{run.ids[a]}-{run.ids[b]}"] = float(dist[-1])
-        min_sep = min(min_sep, float(dist.min()))
+        pairs[f"{run.ids[a]}-{run.ids[b]}"] = float(last[a][b - a - 1])
+    min_sep = _min_separation(run.p)
     clearance: float | None = None
     for centre, radius in run.obstacles:
         c = float((np.linalg.norm(run.p - centre[None, None, :], axis=2) - radius).min())
