@@ -36,6 +36,13 @@ from uavlink.core.airframe import Airframe, AirframeParams
 from uavlink.core.law import LawGains, NeighbourSamples, Reference
 
 __all__ = [
+    "JSON_BOOL",
+    "JSON_END",
+    "JSON_FLOAT",
+    "JSON_INT",
+    "JSON_INTEGRAL_LIMIT",
+    "JSON_LITERAL",
+    "JSON_TABLE",
     "LinkInputs",
     "TickOutputs",
     "agent_law",
@@ -43,6 +50,7 @@ __all__ = [
     "cache_dir",
     "control_tick",
     "is_cached",
+    "json_records",
     "vehicle_law",
     "velocities",
 ]
@@ -354,9 +362,103 @@ def _velocities(state: FloatArray, vel: FloatArray, trig: FloatArray) -> None:
         _velocity_row(s, vel, trig, i)
 
 
+# -- the batch engine's log payloads (json_records) ------------------------------------------
+
+# The operations of a JSON template (json_records): each writes a literal, the next float,
+# int, boolean (the next int > 0) or table entry (indexed by the next int), or ends a message.
+JSON_LITERAL, JSON_FLOAT, JSON_INT, JSON_BOOL, JSON_TABLE, JSON_END = range(6)
+# Integral floats below this magnitude are written as the integer and ".0", which is
+# msgspec's shortest round-trip form of them (tests/unit/test_batch_log.py checks it).
+JSON_INTEGRAL_LIMIT = 1e15
+
+
+@numba.njit
+def _write_int(out: NDArray[np.uint8], pos: int, value: int) -> int:
+    if value < 0:
+        out[pos] = 45  # "-"
+        pos += 1
+        value = -value
+    digits = 1
+    rest = value // 10
+    while rest:
+        digits += 1
+        rest //= 10
+    for d in range(digits - 1, -1, -1):
+        out[pos + d] = 48 + value % 10
+        value //= 10
+    return pos + digits
+
+
+@numba.njit
+def _json_records(
+    ops: IntArray, literals: NDArray[np.uint8], floats: FloatArray,
+    integral: NDArray[np.bool_], float_json: NDArray[np.uint8], ints: IntArray,
+    table: NDArray[np.uint8], table_ends: IntArray, gap: int, out: NDArray[np.uint8],
+    ends: IntArray,
+) -> int:  # fmt: skip
+    """Messages of a JSON template into ``out``, each after ``gap`` bytes left free (for its
+    record header); ``ends[m]``: the end of message ``m``. Returns how many.
+
+    ``ops`` ``(K, 3)``: (operation, a, b) with ``JSON_LITERAL`` writing
+    ``literals[a:b]``, ``JSON_FLOAT`` the next of ``floats`` (as the integer and ".0" where
+    ``integral``, else the next number of ``float_json``, msgspec's JSON array of the other
+    floats in order), ``JSON_INT`` the next of ``ints``, ``JSON_BOOL`` ``true`` if the next
+    int is positive, else ``false``, ``JSON_TABLE`` entry ``i`` (the next int) of ``table``,
+    ``table[table_ends[i - 1]:table_ends[i]]``, and ``JSON_END`` ending a message."""
+    pos = gap
+    nf = 0  # next float
+    cursor = 1  # in float_json, after its "["
+    ni = 0  # next int
+    m = 0
+    for k in range(ops.shape[0]):
+        op = ops[k, 0]
+        if op == 0:
+            a, b = ops[k, 1], ops[k, 2]
+            out[pos : pos + b - a] = literals[a:b]
+            pos += b - a
+        elif op == 1:
+            if integral[nf]:
+                pos = _write_int(out, pos, int(floats[nf]))
+                out[pos] = 46  # "."
+                out[pos + 1] = 48  # "0"
+                pos += 2
+            else:
+                end = cursor
+                while float_json[end] != 44 and float_json[end] != 93:  # "," "]"
+                    end += 1
+                out[pos : pos + end - cursor] = float_json[cursor:end]
+                pos += end - cursor
+                cursor = end + 1
+            nf += 1
+        elif op == 2:
+            pos = _write_int(out, pos, ints[ni])
+            ni += 1
+        elif op == 3:
+            if ints[ni] > 0:
+                out[pos : pos + 4] = literals[ops[k, 1] : ops[k, 1] + 4]
+                pos += 4
+            else:
+                out[pos : pos + 5] = literals[ops[k, 2] : ops[k, 2] + 5]
+                pos += 5
+            ni += 1
+        elif op == 4:
+            i = ints[ni]
+            a = table_ends[i - 1] if i > 0 else 0
+            b = table_ends[i]
+            out[pos : pos + b - a] = table[a:b]
+            pos += b - a
+            ni += 1
+        else:
+            ends[m] = pos
+            m += 1
+            pos += gap
+    return m
+
+
 # Compiled with a cache that _enable_caching sets up on first use (not at import).
 _DISPATCHERS: tuple[Any, ...] = (
-    _gather_links, _vehicle_law, _agent_law, _control_tick, _velocity_row, _velocities
+    _gather_links, _vehicle_law, _agent_law, _control_tick, _velocity_row, _velocities,
+    _write_int, _json_records,
 )  # fmt: skip
 
 
@@ -377,3 +479,4 @@ vehicle_law = _caching_on_first_call(_vehicle_law)
 agent_law = _caching_on_first_call(_agent_law)
 control_tick = _caching_on_first_call(_control_tick)
 velocities = _caching_on_first_call(_velocities)
+json_records = _caching_on_first_call(_json_records)
