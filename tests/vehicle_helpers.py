@@ -22,6 +22,7 @@ from oracles.inversion import attitude_setpoint
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from uavlink import testing
 from uavlink.core.airframe import load_airframe
 from uavlink.mavlink.endpoint import EndpointConfig, VehicleEndpoint
 from uavlink.mavlink.params import VehicleSettings
@@ -199,20 +200,10 @@ def connect(
     port: int, *, sysid: int = 255, key: bytes | None = None, timeout_s: float = 10.0
 ) -> mavutil.mavfile:
     """A mavutil client that has heard the vehicle on ``port`` (heartbeats sent until it
-    answers)."""
-    conn = mavutil.mavlink_connection(
-        f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=190
+    answers): the plugin's :func:`uavlink.testing.connect`."""
+    return testing.connect(
+        f"udpout:127.0.0.1:{port}", source_system=sysid, signing_key=key, timeout_s=timeout_s
     )
-    if key is not None:
-        conn.setup_signing(key, sign_outgoing=True)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-        if hb is not None:
-            return conn
-    conn.close()
-    raise TimeoutError(f"no heartbeat from udp:127.0.0.1:{port}")
 
 
 def wait_for(

@@ -167,6 +167,7 @@ ROOMS: dict[str, set[str]] = {
         "cli",
         "errors",
     },
+    "testing": {"bus", "log", "process", "analysis", "scenario", "errors"},
     "cli": {"errors"},
     "errors": set(),
 }

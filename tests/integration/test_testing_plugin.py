@@ -1,0 +1,141 @@
+"""The pytest plugin users get with uavlink (docs/testing.md), run as a user's project runs
+it: test files in a scratch directory, pytest in a subprocess that finds the plugin by its
+``pytest11`` entry point (nothing in the scratch project names it)."""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+from pathlib import Path
+
+import pytest
+
+pytest_plugins = ["pytester"]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+REPO = Path(__file__).resolve().parents[2]
+DOC = REPO / "docs" / "testing.md"
+
+
+def _example(name: str) -> str:
+    """The example file ``name`` of docs/testing.md (between its example markers)."""
+    text = DOC.read_text(encoding="utf-8")
+    found = re.search(
+        rf"<!-- example: {re.escape(name)} -->\n```python\n(.*?)```\n<!-- end example -->",
+        text,
+        re.DOTALL,
+    )
+    assert found is not None, f"docs/testing.md has no example {name}"
+    return found.group(1)
+
+
+def _run(pytester: pytest.Pytester, *args: str) -> pytest.RunResult:
+    # A user's project: no conftest, no ini naming the plugin; -p no:cacheprovider keeps
+    # the scratch directory as the test wrote it.
+    return pytester.runpytest_subprocess("-p", "no:cacheprovider", "-v", *args, timeout=240)
+
+
+def test_the_documented_example_passes_in_a_scratch_project(pytester: pytest.Pytester) -> None:
+    pytester.makepyfile(test_against_uavlink=_example("test_against_uavlink.py"))
+    result = _run(pytester)
+    result.assert_outcomes(passed=3)
+
+
+def _gone(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return True
+    return "State:\tZ" in status  # exited, not yet reaped by its new parent
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def test_a_failing_test_leaves_no_process_or_port_behind(pytester: pytest.Pytester) -> None:
+    record = pytester.path / "vehicles.json"
+    pytester.makepyfile(
+        test_fails=f"""
+import json
+
+def test_fails_with_two_vehicles(uavlink_vehicle, uavlink_vehicle_factory):
+    other = uavlink_vehicle_factory(sysid=2, speed=5.0)
+    vehicles = [uavlink_vehicle, other]
+    assert all(v.running() for v in vehicles)
+    with open({str(record)!r}, "w") as f:
+        json.dump([[v.pid, v.port, v.push_port] for v in vehicles], f)
+    assert False, "the user's test fails here"
+"""
+    )
+    result = _run(pytester)
+    result.assert_outcomes(failed=1)
+    result.stdout.fnmatch_lines(["*the user's test fails here*"])
+    vehicles = json.loads(record.read_text())
+    assert len(vehicles) == 2
+    for pid, port, push_port in vehicles:
+        assert _gone(pid), f"vehicle process {pid} is still running"
+        assert _port_free(port) and _port_free(push_port)
+
+
+def test_a_vehicle_that_dies_during_a_test_fails_its_teardown(pytester: pytest.Pytester) -> None:
+    pytester.makepyfile(
+        test_dies="""
+import os, signal, time
+
+def test_kills_its_vehicle(uavlink_vehicle):
+    os.kill(uavlink_vehicle.pid, signal.SIGKILL)
+    while uavlink_vehicle.running():
+        time.sleep(0.01)
+"""
+    )
+    result = _run(pytester)
+    result.assert_outcomes(passed=1, errors=1)
+    result.stdout.fnmatch_lines(["*vehicle 1 exited -9*"])
+
+
+def test_a_vehicle_that_cannot_start_says_why(pytester: pytest.Pytester) -> None:
+    pytester.makepyfile(
+        test_bad="""
+import pytest
+from uavlink.testing import VehicleStartError
+
+def test_bad_airframe(uavlink_vehicle_factory):
+    with pytest.raises(VehicleStartError, match="airframe") as info:
+        uavlink_vehicle_factory(airframe="no-such-airframe")
+    print("REASON", info.value)
+"""
+    )
+    result = _run(pytester, "-s")
+    result.assert_outcomes(passed=1)
+    result.stdout.fnmatch_lines(
+        [
+            "*REASON uavlink vehicle --sysid 1: exited with status 2: *unknown preset 'no-such-airframe'*"
+        ]
+    )
+    result.stdout.fnmatch_lines(["plugins: *uavlink-*"])  # found by its entry point
+
+
+def test_read_channel_gives_typed_records_of_one_vehicle(fig3_log: Path) -> None:
+    from mcap.reader import make_reader
+
+    from uavlink.bus.messages import State
+    from uavlink.testing import read_channel
+
+    states = read_channel(fig3_log, "state", sysid=2)
+    assert states and all(isinstance(s, State) and s.sysid == 2 for s in states)
+    assert [s.seq for s in states] == list(range(len(states)))  # every tick, in order
+    with open(fig3_log, "rb") as f:  # as many as the log's own channel holds
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    (channel_id,) = [i for i, c in summary.channels.items() if c.topic.endswith("/2/state")]
+    assert len(states) == summary.statistics.channel_message_counts[channel_id]
+    assert {s.sysid for s in read_channel(fig3_log, "state")} == {1, 2, 3}
+    with pytest.raises(KeyError):
+        read_channel(fig3_log, "mavlink/down")
