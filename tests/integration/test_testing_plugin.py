@@ -39,7 +39,7 @@ def _run(pytester: pytest.Pytester, *args: str) -> pytest.RunResult:
 def test_the_documented_example_passes_in_a_scratch_project(pytester: pytest.Pytester) -> None:
     pytester.makepyfile(test_against_uavlink=_example("test_against_uavlink.py"))
     result = _run(pytester)
-    result.assert_outcomes(passed=3)
+    result.assert_outcomes(passed=4)
 
 
 def _gone(pid: int) -> bool:

@@ -167,7 +167,7 @@ ROOMS: dict[str, set[str]] = {
         "cli",
         "errors",
     },
-    "testing": {"bus", "log", "process", "analysis", "scenario", "errors"},
+    "testing": {"bus", "log", "process", "engines", "analysis", "ground", "scenario", "errors"},
     "cli": {"errors"},
     "errors": set(),
 }

@@ -299,6 +299,10 @@ class LockstepClock:
     a live participant that does not answer (counted as a deadline miss, reported, then the
     clock moves on).
     ``window``: ticks granted at once in lockstep (real time paces every tick: 1).
+    ``hold``: publish no tick until :meth:`release` allows it (lockstep only): the swarm
+    waits at t = 0, flies the ticks released, every participant reports the last of them,
+    and it waits again (:meth:`wait_held`; ``uavlink.testing``'s swarm ``advance``). Where it
+    is held changes no result: participants wait for ticks by their number.
     """
 
     def __init__(
@@ -316,9 +320,12 @@ class LockstepClock:
         window: int = 1,
         on_tick: Callable[[int, float], None] | None = None,
         on_lost: Callable[[Role, int], None] | None = None,
+        hold: bool = False,
     ) -> None:
         if window < 1:
             raise ValueError(f"window must be at least one tick, got {window}")
+        if hold and realtime:
+            raise ValueError("a real-time clock cannot be held")
         self.window = 1 if realtime else window
         self.session = session
         self.swarm = swarm
@@ -352,6 +359,39 @@ class LockstepClock:
         )
         self.current_tick = -1
         self._finished = False
+        self._limit: int | None = -1 if hold else None  # the last tick it may publish
+        self._held_at: int | None = None  # the tick it waits to publish, while held
+
+    def release(self, last_tick: int) -> None:
+        """A held clock may publish ticks up to ``last_tick`` (it never goes back)."""
+        with self._cond:
+            if self._limit is None:
+                raise RuntimeError("this clock is not held")
+            self._limit = max(self._limit, min(last_tick, self.ticks))
+            self._cond.notify_all()
+
+    def wait_held(self, timeout_s: float) -> int | None:
+        """Wait until a held clock has flown every released tick (each participant reported
+        the last) and waits for the next release; the next tick it would publish, or None
+        on timeout, once stopped, or once past the final tick."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                limit, held = self._limit, self._held_at
+                if limit is not None and held is not None and held == limit + 1:
+                    return held
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or self._stop.is_set() or self._finished:
+                    return None
+                self._cond.wait(min(remaining, 0.2))
+
+    def _wait_for_release(self, k: int) -> None:
+        with self._cond:
+            self._held_at = k
+            self._cond.notify_all()
+            while self._limit is not None and k > self._limit and not self._stop.is_set():
+                self._cond.wait(0.5)
+            self._held_at = None
 
     def _on_forged_clock(self, sample: Any) -> None:
         with self._cond:
@@ -401,7 +441,9 @@ class LockstepClock:
                 self._ever_alive.add(role)
             else:
                 self._alive.discard(role)
-                if self._finished:  # participants leaving after the last tick are not lost
+                # participants leaving after the last tick, or once the clock is stopped
+                # (the run ends early: they are stopped), are not lost
+                if self._finished or self._stop.is_set():
                     return
                 if role in self._ever_alive and role not in self.stats.lost:
                     self.stats.lost.append(role)
@@ -435,6 +477,8 @@ class LockstepClock:
         started = time.monotonic()
         window_start = 0
         for k in range(self.ticks + 1):
+            if self._limit is not None:
+                self._wait_for_release(k)
             if self._stop.is_set():
                 break
             self.current_tick = k
@@ -451,7 +495,8 @@ class LockstepClock:
                 with self._cond:  # from the final tick on, leaving is not being lost
                     self._finished = True
             # The window's last tick is reported: it ends where k + 1 is a multiple of W.
-            report = self.realtime or (k + 1) % self.window == 0 or k == self.ticks
+            # Held, the last released tick is reported too, so the swarm is at rest there.
+            report = self.realtime or (k + 1) % self.window == 0 or k in (self.ticks, self._limit)
             self._pub.put(
                 encode(Clock(tick=k, t=t, final=k == self.ticks, report=report)),
                 attachment=sim_time_attachment(t),

@@ -72,6 +72,7 @@ class SwarmHandles:
     zenoh_endpoint: str
     children: dict[str, Child]
     session: Any
+    clock: LockstepClock | None = None  # set before the hook's tick -1
 
 
 TickHook = Callable[[int, SwarmHandles], None]
@@ -89,6 +90,7 @@ class SwarmOptions:
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
     vehicles_per_process: int | None = None  # K; None: vehicles_per_process()'s choice
+    hold: bool = False  # the clock waits for LockstepClock.release (uavlink.testing's swarm)
 
 
 @dataclass
@@ -166,7 +168,7 @@ def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[C
 _SELF_STOP_WAIT_S = 5.0  # how long the end of a run waits for children that end by themselves
 
 
-def _roles_of(child: Child) -> list[tuple[str, int]]:
+def roles_of(child: Child) -> list[tuple[str, int]]:
     """The participants a child hosts: ``[("vehicle", 2)]`` for ``vehicle-2``,
     ``[("agent", 1), …, ("agent", 4)]`` for ``agents-1-4``; none for the recorder and the
     ground station."""
@@ -222,7 +224,7 @@ class _Watcher:
                 tick = self.current_tick()
                 if tick >= self.final_tick:  # the final tick is out: everybody may leave
                     return
-                if self.phase == "run" and _roles_of(child):
+                if self.phase == "run" and roles_of(child):
                     self.exited_at[child.name] = tick
                     log.warning("%s at tick %d; the others fly on", _exited(child), tick)
                     continue
@@ -362,8 +364,9 @@ def run_swarm(
             window=options.window if options.window is not None else lockstep_window(scenario),
             on_tick=on_tick,
             on_lost=on_lost,
+            hold=options.hold,
         )  # fmt: skip
-        the_clock = clock
+        handles.clock = the_clock = clock
         stop_if_interrupted()
         watcher = _Watcher(children, lambda: the_clock.current_tick, scenario.ticks)
         watcher.on_failure = clock.stop
@@ -401,10 +404,10 @@ def run_swarm(
         recorder_died = ended_early is recorder or codes.get("recorder") != 0
         exit_of: dict[tuple[str, int], int | None] = {}
         for child in children:
-            for role in _roles_of(child):
+            for role in roles_of(child):
                 exit_of[role] = codes.get(child.name)
         for name, tick in watcher.exited_at.items():
-            for role in _roles_of(handles.children[name]):
+            for role in roles_of(handles.children[name]):
                 lost_at.setdefault(role, tick)
         lost = [
             f"{role} {ident} at tick {tick}"

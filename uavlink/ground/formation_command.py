@@ -63,6 +63,9 @@ class FormationRequest:
     lead_s: float = DEFAULT_LEAD_S  # used when neither is given
     timeout_s: float = 5.0
     as_json: bool = False  # --json: the adopted command as one JSON object
+    # The simulation time if the caller knows it (a held swarm, uavlink.testing, publishes
+    # no tick to learn it from); None: the newest clock tick's.
+    now_s: float | None = None
 
 
 def _matches(ev: GroundEvent, ident: int) -> bool:
@@ -98,6 +101,8 @@ def send_formation(request: FormationRequest, out: Callable[[str], None] = print
         session.declare_subscriber(key(swarm, "clock"), keep(Clock, newest_tick)),
         session.declare_subscriber(key(swarm, "ground/event"), keep(GroundEvent, events.append)),
     ]
+    if request.now_s is not None:
+        latest.append(Clock(tick=0, t=request.now_s))
     try:
         with cond:
             if not cond.wait_for(lambda: latest, timeout=timeout):

@@ -1,28 +1,38 @@
 """Test your own MAVLink and Zenoh software against uavlink (docs/testing.md).
 
 The pytest plugin (:mod:`uavlink.testing.plugin`, installed with uavlink under the
-``pytest11`` entry point) gives the fixtures ``uavlink_vehicle`` and
-``uavlink_vehicle_factory``; this package holds what they are made of, for use without
+``pytest11`` entry point) gives the fixtures ``uavlink_vehicle``,
+``uavlink_vehicle_factory`` and ``uavlink_swarm``; this package holds what they are made of, for use without
 pytest too:
 
 - :class:`SitlVehicle`: one ``uavlink vehicle`` process on fresh loopback ports, with the
   addresses a client needs (``connection`` for pymavlink, ``mavsdk_address`` for MAVSDK),
   stopped by its process id;
+- :class:`Swarm`: a whole swarm engine run held by its lockstep clock, advanced by the
+  test (``advance``, ``formation``, ``kill``, ``stop``, ``report``);
 - :func:`connect`: a pymavlink connection that has heard the vehicle;
 - :func:`wait_for_message`: the first message of a type matching a condition within a
   budget of *simulation* time (the vehicle's ``time_boot_ms``), whatever ``--speed``;
+- :func:`watch`: a connection read by a thread of its own, keeping the newest messages
+  of each type (for a vehicle that flies while the test waits elsewhere);
 - :func:`read_channel`: a log's channel (``state``, ``control``, …) as typed records.
 """
 
 from uavlink.testing.logs import read_channel
-from uavlink.testing.mavlink import MessageTimeoutError, connect, wait_for_message
+from uavlink.testing.mavlink import MessageTimeoutError, Watcher, connect, wait_for_message, watch
+from uavlink.testing.swarm import Swarm, SwarmError, SwarmVehicle
 from uavlink.testing.vehicle import SitlVehicle, VehicleStartError
 
 __all__ = [
     "MessageTimeoutError",
     "SitlVehicle",
+    "Swarm",
+    "SwarmError",
+    "SwarmVehicle",
     "VehicleStartError",
+    "Watcher",
     "connect",
     "read_channel",
     "wait_for_message",
+    "watch",
 ]

@@ -7,7 +7,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["MessageTimeoutError", "connect", "wait_for_message"]
+__all__ = ["MessageTimeoutError", "Watcher", "connect", "wait_for_message", "watch"]
 
 _HEARTBEAT_EVERY_S = 1.0  # wall seconds: a client that goes quiet stops getting telemetry
 
@@ -114,3 +114,80 @@ def _send_heartbeat(conn: Any) -> None:
     from pymavlink.dialects.v20 import common as mavlink
 
     conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
+class Watcher:
+    """A pymavlink connection read by a thread of its own, keeping the newest messages of
+    each type, and sending a GCS HEARTBEAT every wall second so the vehicle keeps streaming.
+
+    For a vehicle that flies while the test does something else (a held swarm's vehicle
+    during ``advance``): a socket that is not read keeps only its first few hundred
+    datagrams, and the newest are the ones a test wants. Use :func:`watch`."""
+
+    def __init__(self, conn: Any, *, keep: int = 1000) -> None:
+        import threading
+        from collections import deque
+
+        self.conn = conn
+        self._keep = keep
+        self._deque = deque
+        self._lock = threading.Lock()
+        self._by_type: dict[str, Any] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="uavlink-watch", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        next_heartbeat = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_heartbeat:
+                _send_heartbeat(self.conn)
+                next_heartbeat = now + _HEARTBEAT_EVERY_S
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            except OSError:  # the connection was closed under it
+                return
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            with self._lock:
+                kept = self._by_type.get(msg.get_type())
+                if kept is None:
+                    kept = self._by_type[msg.get_type()] = self._deque(maxlen=self._keep)
+                kept.append(msg)
+
+    def messages(self, type: str) -> list[Any]:  # pymavlink's own name for it
+        """The messages of ``type`` received so far, oldest first (the newest ``keep``)."""
+        with self._lock:
+            return list(self._by_type.get(type, ()))
+
+    def latest(self, type: str) -> Any | None:  # pymavlink's own name for it
+        with self._lock:
+            kept = self._by_type.get(type)
+            return kept[-1] if kept else None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.conn.close()
+
+    def __enter__(self) -> Watcher:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def watch(target: Any, *, source_system: int = 255, keep: int = 1000) -> Watcher:
+    """A :class:`Watcher` on ``target`` (a vehicle of a swarm or a :class:`SitlVehicle`, or a
+    pymavlink address). It does not wait for the vehicle: a held swarm's vehicles send
+    nothing until the swarm advances."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(
+        _address(target), source_system=source_system, source_component=190
+    )
+    key = getattr(target, "signing_key", None)
+    if key is not None:
+        conn.setup_signing(key, sign_outgoing=True)
+    return Watcher(conn, keep=keep)

@@ -5,7 +5,10 @@ is installed). Fixtures (docs/testing.md):
   fresh loopback ports, started for the test and stopped after it;
 - ``uavlink_vehicle_factory``: ``factory(sysid=..., airframe=..., signing_key=...,
   speed=..., args=[...])`` starts more, or other, vehicles; all are stopped after the test,
-  passed or failed.
+  passed or failed;
+- ``uavlink_swarm``: ``factory(scenario, seed=..., vehicles_per_process=...)`` starts a
+  whole swarm held at t = 0 (:class:`uavlink.testing.Swarm`); stopped after the test, its
+  log kept in the test's ``tmp_path``.
 
 A vehicle whose process exits with an error while the test runs makes the test's teardown
 report it, with the vehicle's stderr.
@@ -14,9 +17,11 @@ report it, with the vehicle's stderr.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 
 import pytest
 
+from uavlink.testing.swarm import Swarm
 from uavlink.testing.vehicle import SitlVehicle
 
 VehicleFactory = Callable[..., SitlVehicle]
@@ -57,3 +62,26 @@ def uavlink_vehicle_factory() -> Iterator[VehicleFactory]:
 @pytest.fixture
 def uavlink_vehicle(uavlink_vehicle_factory: VehicleFactory) -> SitlVehicle:
     return uavlink_vehicle_factory()
+
+
+SwarmFactory = Callable[..., Swarm]
+
+
+@pytest.fixture
+def uavlink_swarm(tmp_path: Path) -> Iterator[SwarmFactory]:
+    started: list[Swarm] = []
+
+    def factory(
+        scenario: str | Path,
+        *,
+        seed: int | None = None,
+        vehicles_per_process: int | None = None,
+    ) -> Swarm:
+        log = tmp_path / f"swarm-{len(started) + 1}.mcap"
+        swarm = Swarm(scenario, seed=seed, vehicles_per_process=vehicles_per_process, log=log)
+        started.append(swarm)
+        return swarm.start()
+
+    yield factory
+    for swarm in started:
+        swarm.stop()

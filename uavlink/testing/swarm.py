@@ -1,0 +1,299 @@
+"""A whole uavlink swarm for a test, held by its lockstep clock between steps the test
+asks for (docs/testing.md).
+
+:class:`Swarm` runs the swarm engine's launcher (``uavlink run``'s: a Zenoh router, the
+lockstep clock, vehicle, agent, ground-station and recorder processes on loopback) in a
+thread of the test's process, with the clock held: nothing flies until :meth:`Swarm.advance`
+releases some ticks; then every participant flies them and reports the last, and the
+swarm waits again. Where it is held changes no result (participants wait for ticks by
+their number), so a test that advances 10 s at a time logs what one ``uavlink run`` of the
+same scenario and seed logs.
+"""
+
+from __future__ import annotations
+
+import signal
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from uavlink.bus.session import ZenohOptions
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, SwarmResult, run_swarm
+from uavlink.errors import UserError
+from uavlink.scenario import Scenario, load_scenario
+
+__all__ = ["Swarm", "SwarmError", "SwarmVehicle"]
+
+_ROLES = ("vehicle", "agent")
+
+
+class SwarmError(RuntimeError):
+    """The swarm did not start, ended while the test drove it, or was used wrongly after
+    it stopped; the launcher's reason (and its children's last output) is in the message."""
+
+
+@dataclass(frozen=True)
+class SwarmVehicle:
+    """One vehicle of a running swarm, as a MAVLink client reaches it.
+
+    ``connection`` is a pymavlink address (``udpout:127.0.0.1:PORT``). A vehicle of a held
+    swarm sends nothing (it sends on ticks): send it a HEARTBEAT, then advance the swarm,
+    and it streams to you meanwhile (it forgets a client silent for 10 wall seconds)."""
+
+    sysid: int
+    port: int
+
+    @property
+    def connection(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+
+class Swarm:
+    """A swarm engine run held by its clock (docs/testing.md). Use :meth:`start` (or the
+    ``uavlink_swarm`` fixture), then :meth:`advance`, :meth:`formation`, :meth:`kill`;
+    :meth:`stop`, then :attr:`log` and :meth:`report`."""
+
+    def __init__(
+        self,
+        scenario: str | Path,
+        *,
+        seed: int | None = None,
+        vehicles_per_process: int | None = None,
+        log: str | Path | None = None,
+        start_timeout_s: float = 120.0,
+    ) -> None:
+        self.scenario_ref = str(scenario)
+        try:
+            loaded = load_scenario(self.scenario_ref)
+            if seed is not None:
+                loaded = loaded.replace(seed=seed)
+        except UserError as exc:
+            raise SwarmError(str(exc)) from None
+        self.scenario: Scenario = loaded
+        self.seed = seed
+        self.vehicles_per_process = vehicles_per_process
+        self._own_dir: tempfile.TemporaryDirectory[str] | None = None
+        if log is None:
+            self._own_dir = tempfile.TemporaryDirectory(prefix="uavlink-swarm-")
+            log = Path(self._own_dir.name) / f"{loaded.name}.mcap"
+        self.log = Path(log)
+        self.start_timeout_s = start_timeout_s
+        self._handles: SwarmHandles | None = None
+        self._ready = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._result: SwarmResult | None = None
+        self._error: BaseException | None = None
+        self._next_tick = 0  # the next tick the clock will publish
+        self._report: dict[str, Any] | None = None
+
+    # -- state --------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        """The swarm's name: every Zenoh key of it is under ``uavlink/<name>/``."""
+        return self._live().swarm
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        """Its router's endpoint (``tcp/127.0.0.1:PORT``), for a Zenoh client of your own."""
+        return self._live().zenoh_endpoint
+
+    @property
+    def t(self) -> float:
+        """Simulation time (s): the vehicles have flown up to here."""
+        return self._next_tick * self.scenario.period_ms / 1000.0
+
+    @property
+    def lost(self) -> list[str]:
+        """Participants the clock lost so far (``"agent 2"``)."""
+        handles = self._live()
+        return [] if handles.clock is None else list(handles.clock.stats.summary().lost)
+
+    @property
+    def result(self) -> SwarmResult | None:
+        """The launcher's result, once stopped."""
+        return self._result
+
+    def vehicle(self, sysid: int) -> SwarmVehicle:
+        if sysid not in self.scenario.vehicle_ids:
+            raise KeyError(f"vehicle {sysid}: the scenario has {list(self.scenario.vehicle_ids)}")
+        return SwarmVehicle(sysid, self._live().port_base + sysid)
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def start(self) -> Swarm:
+        """Start every process and return once all are up, held at t = 0."""
+        if self._thread is not None:
+            raise SwarmError("this swarm was started already")
+        self._thread = threading.Thread(target=self._run, name="uavlink-swarm", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + self.start_timeout_s
+        while not self._ready.is_set():
+            if not self._thread.is_alive():
+                self._thread.join()
+                raise SwarmError(f"the swarm did not start: {self._why()}")
+            if time.monotonic() > deadline:
+                self.stop()
+                raise SwarmError(f"the swarm did not start within {self.start_timeout_s} s")
+            self._ready.wait(0.1)
+        clock = self._live().clock
+        assert clock is not None
+        if clock.wait_held(max(1.0, deadline - time.monotonic())) != 0:
+            why = self._why() if not self._thread.is_alive() else "not held at t = 0 in time"
+            self.stop()
+            raise SwarmError(f"the swarm did not start: {why}")
+        return self
+
+    def _run(self) -> None:
+        def hook(tick: int, handles: SwarmHandles) -> None:
+            if tick == -1:
+                self._handles = handles
+                self._ready.set()
+
+        options = SwarmOptions(
+            scenario_ref=self.scenario_ref,
+            seed=self.seed,
+            vehicles_per_process=self.vehicles_per_process,
+            hold=True,
+        )
+        try:
+            self._result = run_swarm(self.scenario, self.log, options, hook=hook)
+        except BaseException as exc:  # reported by start/advance/stop in the test's thread
+            self._error = exc
+
+    def _why(self) -> str:
+        if self._error is not None:
+            return str(self._error)
+        result = self._result
+        if result is None:
+            return "the launcher ended without a result"
+        parts = [result.failure] if result.failure else []
+        parts += [f"lost {', '.join(result.lost)}"] if result.lost else []
+        parts += [
+            f"{name} exited {code}:\n{result.tails.get(name, '')}"
+            for name, code in result.failed.items()
+        ]
+        return "; ".join(p for p in parts if p) or "it ended"
+
+    def _live(self) -> SwarmHandles:
+        if self._handles is None:
+            raise SwarmError("the swarm is not started")
+        return self._handles
+
+    def advance(self, seconds: float, *, timeout_s: float | None = None) -> float:
+        """Fly ``seconds`` of simulation time in lockstep (whole control periods), then hold;
+        the new :attr:`t`. Up to the scenario's end: the swarm then ends by itself (as a run
+        does) and :meth:`stop` collects it. ``timeout_s`` (wall) defaults to 60 s + 10 × seconds."""
+        handles = self._live()
+        clock = handles.clock
+        assert clock is not None
+        assert self._thread is not None
+        period = self.scenario.period_ms / 1000.0
+        ticks = round(seconds / period)
+        if ticks < 1:
+            raise ValueError(f"advance({seconds}): at least one control period ({period:g} s)")
+        final = self.scenario.ticks
+        if self._next_tick > final:
+            raise SwarmError(f"the swarm is at its end, t = {self.t:g} s")
+        last = self._next_tick + ticks - 1
+        if last > final:
+            raise ValueError(
+                f"advance({seconds}): the scenario ends at t = {self.scenario.duration_s:g} s"
+                f" (now t = {self.t:g} s)"
+            )
+        wall = 60.0 + 10.0 * seconds if timeout_s is None else timeout_s
+        clock.release(last)
+        if last == final:  # the final tick: the run ends, as `uavlink run` ends
+            self._thread.join(wall)
+            if self._thread.is_alive():
+                raise SwarmError(f"the swarm did not finish within {wall:g} s")
+            self._next_tick = final + 1
+            return self.t
+        held = clock.wait_held(wall)
+        if held != last + 1:
+            if not self._thread.is_alive():
+                raise SwarmError(f"the swarm ended at t ≈ {self.t:g} s: {self._why()}")
+            raise SwarmError(
+                f"the swarm did not fly to t = {(last + 1) * period:g} s within {wall:g} s"
+            )
+        self._next_tick = held
+        return self.t
+
+    def formation(self, name: str, *, in_s: float = 2.0) -> dict[str, Any]:
+        """Command formation ``name`` through the ground station, starting ``in_s`` seconds
+        of simulation time from now (the station's usual lead); the adopted command."""
+        import json
+
+        from uavlink.ground.formation_command import FormationRequest, send_formation
+
+        handles = self._live()
+        lines: list[str] = []
+        request = FormationRequest(
+            scenario=self.scenario,
+            zenoh=ZenohOptions(swarm=handles.swarm, connect=(handles.zenoh_endpoint,)),
+            name=name,
+            in_s=in_s,
+            now_s=self.t,
+            timeout_s=10.0,
+            as_json=True,
+        )
+        try:
+            send_formation(request, out=lines.append)
+        except UserError as exc:
+            raise SwarmError(f"formation {name!r}: {exc}") from None
+        adopted: dict[str, Any] = json.loads(lines[-1])["command"]
+        return adopted
+
+    def kill(self, role: str, sysid: int) -> None:
+        """SIGKILL the process of ``role`` (``"vehicle"`` or ``"agent"``) ``sysid`` — with
+        ``vehicles_per_process`` above 1, the vehicles or agents it shares a process with
+        go too. The others fly on: a vehicle without its agent falls back to CRUISE."""
+        if role not in _ROLES:
+            raise ValueError(f"role {role!r}: one of {', '.join(_ROLES)}")
+        from uavlink.engines.swarm import roles_of
+
+        children = self._live().children
+        child = next((c for c in children.values() if (role, sysid) in roles_of(c)), None)
+        if child is None:
+            raise KeyError(f"no {role} {sysid} in this swarm")
+        child.signal(signal.SIGKILL)
+        child.proc.wait(10.0)
+
+    def stop(self) -> SwarmResult | None:
+        """End the run now (or collect a run that ended), stop every process, close the
+        log; the launcher's result. Safe to call twice."""
+        thread = self._thread
+        if thread is None:
+            return None
+        handles = self._handles
+        if thread.is_alive() and handles is not None and handles.clock is not None:
+            handles.clock.stop()
+        thread.join(300.0)
+        if thread.is_alive():
+            raise SwarmError("the swarm did not stop within 300 s")
+        return self._result
+
+    def report(self) -> dict[str, Any]:
+        """The run's report (docs/reference/report-json.md), computed from its log; after
+        :meth:`stop`."""
+        if self._thread is None or self._thread.is_alive():
+            raise SwarmError("report() reads the finished log: stop() the swarm first")
+        if self._report is None:
+            from uavlink.analysis.report import compute_report, load_run
+
+            self._report = compute_report(load_run(self.log))
+        return self._report
+
+    def close(self) -> None:
+        """:meth:`stop`, and remove the log if the swarm made its own directory for it."""
+        self.stop()
+        if self._own_dir is not None:
+            self._own_dir.cleanup()
+            self._own_dir = None
+
+    def __enter__(self) -> Swarm:
+        return self.start() if self._thread is None else self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
