@@ -39,7 +39,7 @@ def _run(pytester: pytest.Pytester, *args: str) -> pytest.RunResult:
 def test_the_documented_example_passes_in_a_scratch_project(pytester: pytest.Pytester) -> None:
     pytester.makepyfile(test_against_uavlink=_example("test_against_uavlink.py"))
     result = _run(pytester)
-    result.assert_outcomes(passed=4)
+    result.assert_outcomes(passed=5)
 
 
 def _gone(pid: int) -> bool:
@@ -139,3 +139,40 @@ def test_read_channel_gives_typed_records_of_one_vehicle(fig3_log: Path) -> None
     assert {s.sysid for s in read_channel(fig3_log, "state")} == {1, 2, 3}
     with pytest.raises(KeyError):
         read_channel(fig3_log, "mavlink/down")
+
+
+def test_a_held_swarm_logs_what_one_run_logs(tmp_path: Path) -> None:
+    """ring12 (sinusoidal delays, 5 % loss) advanced in uneven steps that cut its lockstep
+    windows (15 ticks) anywhere: the same state and control payloads, in the same order, as
+    one run of the scenario — a prefix of them, since the held swarm stops at t = 1.02 s."""
+    from collections import defaultdict
+
+    from uavlink.bus.keys import parse_key
+    from uavlink.engines.swarm import SwarmOptions, run_swarm
+    from uavlink.log.reader import read_messages
+    from uavlink.scenario import load_scenario
+    from uavlink.testing import Swarm
+
+    def payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
+        out: dict[tuple[int | None, str], list[bytes]] = defaultdict(list)
+        for msg in read_messages(path):
+            parsed = parse_key(msg.topic)
+            if parsed is not None and parsed.kind in ("state", "control"):
+                out[(parsed.sysid, parsed.kind)].append(msg.data)
+        return out
+
+    name = "ring12-v-to-line"
+    one = run_swarm(
+        load_scenario(name).replace(duration_s=2.0), tmp_path / "one.mcap",
+        SwarmOptions(scenario_ref=name),
+    )  # fmt: skip
+    assert one.clean, (one.failed, one.lost)
+    with Swarm(name, log=tmp_path / "held.mcap") as swarm:
+        for step in (0.3, 0.02, 0.7):
+            swarm.advance(step)
+        assert swarm.t == pytest.approx(1.02)
+    a, b = payloads(tmp_path / "one.mcap"), payloads(tmp_path / "held.mcap")
+    assert sorted(b) == sorted((i, kind) for i in range(1, 13) for kind in ("state", "control"))
+    for channel, held in b.items():
+        assert len(held) >= 51, channel  # ticks 0-50 flown
+        assert held == a[channel][: len(held)], channel

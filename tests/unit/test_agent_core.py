@@ -102,3 +102,54 @@ def test_missing_neighbour_sample_falls_back_to_an_older_one() -> None:
     by_id = {n.id: n for n in step.link.neighbours}
     assert by_id[1].sample_t == pytest.approx(3 * 0.02)  # the newest it still holds
     assert by_id[2].sample_t == pytest.approx((29 - 25) * 0.02)
+
+
+def test_set_link_changes_one_links_delay_and_loss_from_the_next_tick() -> None:
+    """paper-fig3's agent 3 (neighbours 1 and 2, τ = 0.5 s = 25 ticks, no loss): from tick
+    40 the link from 1 has τ = 1 s and 60 % loss; the link from 2 is untouched. The history
+    grows from then on without going back (the samples before tick 15 were forgotten)."""
+    sc = load_scenario("paper-fig3")
+    core = AgentCore(sc, 3, sc.airframe)
+    assert core.senders == [1, 2]
+    for k in range(40):
+        assert core.plan(k) == [(j, k - 25) for j in (1, 2) if k >= 25]
+    assert core.set_link(1, delay_s=1.0, loss=0.6) is None
+    assert core.oldest_tick(40) == 14  # as before the change: 40 - 27 + 1
+    lost, no_sample = [], []
+    for k in range(40, 400):
+        chosen = dict(core.plan(k))
+        assert chosen[2] == k - 25  # untouched
+        if 1 in chosen:
+            assert chosen[1] <= k - 50 and chosen[1] >= core.oldest_tick(k)
+            lost.append(k - 50 - chosen[1])
+        else:
+            no_sample.append(k)
+        assert core.oldest_tick(k) == max(14, k - core.history_ticks + 1)
+    assert core.history_ticks == 115  # 51 ticks for the delay, 64 older ones for the losses
+    # Until tick 64 the sample 1 s old is older than the history kept before the change
+    # (tick 14): no sample then; once 64 older ones are kept, the rule always finds one.
+    assert set(range(40, 64)) <= set(no_sample)
+    assert [k for k in no_sample if k >= 64 + 64] == []
+    assert 0.5 < np.mean([n > 0 for n in lost]) < 0.7
+
+
+@pytest.mark.parametrize(
+    ("sender", "delay_s", "loss", "why"),
+    [
+        (4, 0.5, 0.0, "vehicle 4 is not a neighbour of vehicle 3"),
+        (3, 0.5, 0.0, "vehicle 3 is not a neighbour of vehicle 3"),
+        (1, -0.1, 0.0, "delay -0.1 s: 0 to 10 s"),
+        (1, float("nan"), 0.0, "delay nan s"),
+        (1, 11.0, 0.0, "delay 11.0 s"),
+        (1, 0.5, 1.0, "loss 1.0: a probability below 1"),
+        (1, 0.5, -0.5, "loss -0.5"),
+    ],
+)
+def test_set_link_refuses_what_it_cannot_fly(
+    sender: int, delay_s: float, loss: float, why: str
+) -> None:
+    sc = load_scenario("paper-fig3")
+    core = AgentCore(sc, 3, sc.airframe)
+    reason = core.set_link(sender, delay_s, loss)
+    assert reason is not None and reason.startswith(why)
+    assert [core.plan(k) for k in range(31)][-1] == [(1, 5), (2, 5)]  # nothing changed

@@ -44,6 +44,19 @@ def test_loss_skips_to_older_samples_deterministically() -> None:
     assert (a.lost != c.lost).any()  # another seed, other losses
 
 
+def test_a_loss_per_link_draws_what_one_loss_for_all_draws() -> None:
+    keys = link_keys(np.arange(1, 201), np.full(200, 300))
+    tau = np.full(200, 0.1)
+    one = choose_samples(500, tau, DT, keys, seed=3, loss=0.3, oldest_tick=400)
+    each = choose_samples(500, tau, DT, keys, seed=3, loss=np.full(200, 0.3), oldest_tick=400)
+    np.testing.assert_array_equal(one.sample_tick, each.sample_tick)
+    np.testing.assert_array_equal(one.lost, each.lost)
+    half = np.where(np.arange(200) < 100, 0.3, 0.0)  # links 100-199 lose nothing
+    mixed = choose_samples(500, tau, DT, keys, seed=3, loss=half, oldest_tick=400)
+    np.testing.assert_array_equal(mixed.lost[:100], one.lost[:100])
+    assert (mixed.lost[100:] == 0).all() and (mixed.sample_tick[100:] == 495).all()
+
+
 def test_loss_never_reaches_past_the_history() -> None:
     keys = link_keys(np.arange(1, 50), np.full(49, 99))
     choice = choose_samples(10, np.full(49, 0.02), DT, keys, seed=1, loss=0.95, oldest_tick=5)

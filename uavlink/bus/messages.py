@@ -24,6 +24,7 @@ __all__ = [
     "FormationCommand",
     "GroundEvent",
     "Link",
+    "LinkChange",
     "LinkSample",
     "LockstepDone",
     "Obstacles",
@@ -197,6 +198,18 @@ class GroundEvent(msgspec.Struct, kw_only=True):
     kind: ShortText
     sysid: SysId | None = None
     detail: Text = ""
+
+
+class LinkChange(msgspec.Struct, kw_only=True, omit_defaults=True):
+    """A query to ``vehicle/<id>/link/set`` (agents started with ``--link-changes``, as
+    ``uavlink.testing``'s swarm starts them; docs/testing.md): from the agent's next tick
+    on, its link from ``sender`` has the constant delay ``delay_s`` and the loss
+    probability ``loss``. The agent's reply is the change with ``from_tick``, that tick."""
+
+    sender: SysId
+    delay_s: Annotated[float, Meta(ge=0.0, le=10.0)]
+    loss: Annotated[float, Meta(ge=0.0, lt=1.0)] = 0.0
+    from_tick: Count | None = None
 
 
 PAYLOAD_TYPES: tuple[type[msgspec.Struct], ...] = (

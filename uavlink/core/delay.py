@@ -186,23 +186,27 @@ def choose_samples(
     period_s: float,
     keys: IntArray,
     seed: int,
-    loss: float,
+    loss: float | FloatArray,
     oldest_tick: int = 0,
 ) -> SampleChoice:
     """The selection rule of the module docstring, vectorised over links.
 
-    A sample stamped at tick ``s`` on a link is lost with probability ``loss``
-    (``hash(seed, link, s)``); lost samples are skipped toward older ones, but never past
-    ``oldest_tick`` (the receiver's history), where the link reports no sample (−1).
+    A sample stamped at tick ``s`` on a link is lost with probability ``loss`` (one for
+    every link, or one per link) (``hash(seed, link, s)``); lost samples are skipped toward
+    older ones, but never past ``oldest_tick`` (the receiver's history), where the link
+    reports no sample (−1).
     """
     lag = np.maximum(1, np.ceil(np.asarray(tau_s) / period_s - 1e-9).astype(np.int64))
     s = tick - lag
     lost = np.zeros(len(s), dtype=np.int64)
-    if loss > 0.0:
+    p_loss = np.broadcast_to(np.asarray(loss, dtype=np.float64), s.shape)
+    if (p_loss > 0.0).any():
         pending = s >= oldest_tick
         while pending.any():
             gone = np.zeros(len(s), dtype=bool)
-            gone[pending] = hash_uniform(seed, _SALT_LOSS, keys[pending], s[pending]) < loss
+            gone[pending] = (
+                hash_uniform(seed, _SALT_LOSS, keys[pending], s[pending]) < p_loss[pending]
+            )
             s = np.where(gone, s - 1, s)
             lost += gone
             pending = gone & (s >= oldest_tick)

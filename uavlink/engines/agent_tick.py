@@ -22,7 +22,14 @@ from numpy.typing import NDArray
 
 from uavlink.bus.messages import Control, FormationCommand, Link, LinkSample, Obstacles, State
 from uavlink.core.airframe import Airframe
-from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, history_ticks, link_keys
+from uavlink.core.delay import (
+    DelayProfile,
+    LinkDelays,
+    SampleChoice,
+    choose_samples,
+    history_ticks,
+    link_keys,
+)
 from uavlink.core.inversion import Inversion, Saturation, attitude_setpoint, invert
 from uavlink.core.law import LawGains, LawOutput, NeighbourSamples, Reference
 from uavlink.core.model import state_from_pv
@@ -52,6 +59,7 @@ MAX_POSITION_M = 1e7
 MAX_SPEED_MPS = 1e4
 MAX_FORMATION_ID = 2**31 - 1
 MAX_COMMANDS = 256  # distinct formation ids an agent keeps
+MAX_LINK_DELAY_S = 10.0  # the longest delay set_link gives a link (its history grows with it)
 MAX_SPHERES = 4096
 MAX_NAME = 256
 
@@ -288,6 +296,9 @@ class AgentCore:
         )
         self.delays = LinkDelays(scenario.delay, self.keys, scenario.seed, self.dt)
         self.history_ticks = history_ticks(scenario.delay, self.dt)  # as the batch engine
+        # set_link: link index → (from tick, τ, loss), and the history floor it left
+        self._changes: dict[int, tuple[int, float, float]] = {}
+        self._floor = 0
         self._gains = LawGains.of(scenario.gains)
         self.store = store if store is not None else SampleStore()
         self._senders = frozenset(self.senders)
@@ -349,8 +360,29 @@ class AgentCore:
 
     # -- per tick -------------------------------------------------------------------------
 
+    def set_link(self, sender: int, delay_s: float, loss: float) -> str | None:
+        """From :attr:`next_tick` on, the link from ``sender`` has the constant delay
+        ``delay_s`` and the loss probability ``loss`` instead of the scenario's (a test's
+        fault injection, docs/testing.md); None, or why it was refused.
+
+        A longer delay or a loss keeps more history from then on; samples already
+        forgotten stay forgotten (the oldest tick the rule may choose never goes back), so
+        which samples are chosen depends only on the tick the change takes effect."""
+        if sender not in self._senders:
+            return f"vehicle {sender} is not a neighbour of vehicle {self.sysid}"
+        if not (math.isfinite(delay_s) and 0.0 <= delay_s <= MAX_LINK_DELAY_S):
+            return f"delay {delay_s} s: 0 to {MAX_LINK_DELAY_S:g} s"
+        if not (math.isfinite(loss) and 0.0 <= loss < 1.0):
+            return f"loss {loss}: a probability below 1"
+        needed = history_ticks(DelayProfile(tau_s=delay_s, loss=loss), self.dt)
+        if needed > self.history_ticks:
+            self._floor = self.oldest_tick(self.next_tick)
+            self.history_ticks = needed
+        self._changes[self.senders.index(sender)] = (self.next_tick, delay_s, loss)
+        return None
+
     def oldest_tick(self, tick: int) -> int:
-        return max(0, tick - self.history_ticks + 1)
+        return max(0, tick - self.history_ticks + 1, self._floor)
 
     @property
     def next_tick(self) -> int:
@@ -363,6 +395,12 @@ class AgentCore:
         ValueError unless ``tick`` is :attr:`next_tick` (the agent checks ticks first)."""
         tau = np.maximum(self.delays.advance(tick), self.dt)
         seed, loss = self.scenario.seed, self.scenario.delay.loss
+        if self._changes:  # set_link's links, from their tick on
+            losses = np.full(len(tau), loss)
+            for at, (from_tick, delay_s, p) in self._changes.items():
+                if tick >= from_tick:
+                    tau[at], losses[at] = max(delay_s, self.dt), p
+            loss = losses  # type: ignore[assignment]
         oldest = self.oldest_tick(tick)
         choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest)
         self._plan = (tick, tau, choice)

@@ -90,7 +90,9 @@ class SwarmOptions:
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
     vehicles_per_process: int | None = None  # K; None: vehicles_per_process()'s choice
-    hold: bool = False  # the clock waits for LockstepClock.release (uavlink.testing's swarm)
+    # The clock waits for LockstepClock.release, and agents take LinkChange queries
+    # (uavlink.testing's swarm; docs/testing.md).
+    hold: bool = False
 
 
 @dataclass
@@ -326,6 +328,7 @@ def run_swarm(
         for ids in packs:
             children.append(Child(_child_name("agent", ids), [
                 "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
+                *(["--link-changes"] if options.hold else []),
             ], proc_dir))  # fmt: skip
         children.append(
             Child(

@@ -245,6 +245,42 @@ class Swarm:
         adopted: dict[str, Any] = json.loads(lines[-1])["command"]
         return adopted
 
+    def set_link(
+        self, i: int, j: int, *, delay_s: float, loss: float = 0.0, directed: bool = False
+    ) -> None:
+        """From now on, the link between vehicles ``i`` and ``j`` has the constant delay
+        ``delay_s`` (0-10 s) and the loss probability ``loss`` (0 to below 1) in place of
+        the scenario's: what agent ``i`` receives from ``j``, and (unless ``directed``)
+        agent ``j`` from ``i``. Each agent applies it from the next tick and says so; a
+        refused change (not neighbours, a bad value, a dead agent) raises
+        :class:`SwarmError`. The log's ``link`` channel shows the delays and losses flown."""
+        from uavlink.bus.keys import vehicle_key
+        from uavlink.bus.messages import LinkChange, decode, encode
+
+        handles = self._live()
+        for receiver, sender in [(i, j)] if directed else [(i, j), (j, i)]:
+            change = LinkChange(sender=sender, delay_s=float(delay_s), loss=float(loss))
+            replies = list(
+                handles.session.get(
+                    vehicle_key(handles.swarm, receiver, "link/set"),
+                    payload=encode(change),
+                    timeout=10.0,
+                )
+            )
+            if not replies:
+                raise SwarmError(f"set_link: agent {receiver} did not answer")
+            reply = replies[0]
+            if reply.ok is None:
+                raise SwarmError(
+                    f"set_link: agent {receiver} refused: {reply.err.payload.to_bytes().decode()}"
+                )
+            applied = decode(reply.ok.payload.to_bytes(), LinkChange)
+            if applied.from_tick != self._next_tick:
+                raise SwarmError(
+                    f"set_link: agent {receiver} applies it from tick {applied.from_tick},"
+                    f" the swarm is at tick {self._next_tick}"
+                )
+
     def kill(self, role: str, sysid: int) -> None:
         """SIGKILL the process of ``role`` (``"vehicle"`` or ``"agent"``) ``sysid`` — with
         ``vehicles_per_process`` above 1, the vehicles or agents it shares a process with

@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Member, Participant
-from uavlink.bus.messages import State, Status, encode
+from uavlink.bus.messages import LinkChange, State, Status, decode, encode
 from uavlink.bus.session import (
     add_zenoh_arguments,
     declare_publisher,
@@ -58,6 +58,7 @@ class AgentConfig:
     tick_timeout_s: float = 2.0
     setup_timeout_s: float = 60.0
     realtime: bool = False  # real-time swarm: never wait for a neighbour sample
+    link_changes: bool = False  # answer LinkChange queries (uavlink.testing's swarms only)
 
 
 class Agent:
@@ -94,6 +95,44 @@ class Agent:
         )
         self.status_seq = 0
         self._last_status: tuple[Any, ...] | None = None
+        self.bad_link_changes = 0
+        self._link_queryable = (
+            session.declare_queryable(
+                vehicle_key(self.swarm, self.sysid, "link/set"), self._on_link_change
+            )
+            if config.link_changes
+            else None
+        )
+
+    def _on_link_change(self, query: Any) -> None:
+        """A LinkChange query (``--link-changes``): applied from the next tick, answered with
+        that tick; a malformed or refused one is answered with the reason, and counted."""
+        try:
+            change = decode(query.payload.to_bytes() if query.payload else b"", LinkChange)
+        except msgspec.MsgspecError as exc:
+            self.bad_link_changes += 1
+            query.reply_err(f"not a LinkChange: {exc}".encode())
+            return
+        with self.inputs.lock:
+            core = self.inputs.core
+            reason = (
+                "the agent is not flying yet"
+                if core is None
+                else core.set_link(change.sender, change.delay_s, change.loss)
+            )
+            from_tick = None if core is None else core.next_tick
+        if reason is not None:
+            self.bad_link_changes += 1
+            query.reply_err(reason.encode())
+            return
+        _log.info(
+            "agent %d: link from %d: τ = %g s, loss %g from tick %s",
+            self.sysid, change.sender, change.delay_s, change.loss, from_tick,
+        )  # fmt: skip
+        applied = LinkChange(
+            sender=change.sender, delay_s=change.delay_s, loss=change.loss, from_tick=from_tick
+        )
+        query.reply(query.key_expr, encode(applied))
 
     def bad_input_counts(self) -> dict[str, int]:
         """Per kind, the inputs dropped so far; ``clock`` includes the Participant's count
@@ -104,6 +143,8 @@ class Agent:
             counts["clock"] = clock
         if self.link.client.bad_frames:
             counts["vehicle"] = self.link.client.bad_frames
+        if self.bad_link_changes:
+            counts["link/set"] = self.bad_link_changes
         return dict(sorted(counts.items()))
 
     @property
@@ -268,6 +309,8 @@ class Agent:
 
     def close(self) -> None:
         """Stop the Zenoh callbacks and the clock, then the link (reader and heartbeat)."""
+        if self._link_queryable is not None:
+            self._link_queryable.undeclare()
         self.inputs.close()
         self.inputs.store.leave(self.sysid)  # (the process's other agents read on)
         self.participant.close()
@@ -375,6 +418,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(  # the old spelling of --clock realtime
         "--realtime", dest="clock", action="store_const", const="realtime", help=argparse.SUPPRESS
     )
+    parser.add_argument(
+        "--link-changes",
+        action="store_true",
+        help="answer LinkChange queries on vehicle/<id>/link/set: anyone on the swarm's"
+        " router may then change this agent's link delays and losses (uavlink.testing's"
+        " swarms; docs/testing.md)",
+    )
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only")
     verbosity.add_argument("--verbose", "-v", action="store_true", help="debug output")
@@ -406,6 +456,7 @@ def _configs_from_args(args: argparse.Namespace) -> list[AgentConfig]:
         configs.append(AgentConfig(
             sysid=sysid, scenario=scenario, vehicle=vehicle, zenoh=zenoh,
             tick_timeout_s=args.tick_timeout, realtime=args.clock == "realtime",
+            link_changes=args.link_changes,
         ))  # fmt: skip
     return configs
 
