@@ -52,6 +52,8 @@ SCENARIO_FILE = REPO / "uavlink" / "scenario" / "bundled" / "paper-fig3.toml"
 NOT_RUN = {
     "python -m pip install -e '.[dev]'": "installs the package (the test runs from the install)",
     "python -m pytest": "runs the test suite itself",
+    "python -m pip install /path/to/uavlink": "installs uavlink into a user's project"
+    " (tests/integration/test_testing_plugin.py runs the plugin as such a project does)",
 }
 ONE_SHOT = {"scenarios", "run", "report", "log", "replay", "verify"}
 LONG_LIVED = {"router", "record", "vehicle", "agent", "ground", "clock"}

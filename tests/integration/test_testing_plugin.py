@@ -9,6 +9,7 @@ import re
 import socket
 from pathlib import Path
 
+import msgspec
 import pytest
 
 pytest_plugins = ["pytester"]
@@ -39,7 +40,7 @@ def _run(pytester: pytest.Pytester, *args: str) -> pytest.RunResult:
 def test_the_documented_example_passes_in_a_scratch_project(pytester: pytest.Pytester) -> None:
     pytester.makepyfile(test_against_uavlink=_example("test_against_uavlink.py"))
     result = _run(pytester)
-    result.assert_outcomes(passed=5)
+    result.assert_outcomes(passed=6)
 
 
 def _gone(pid: int) -> bool:
@@ -176,3 +177,45 @@ def test_a_held_swarm_logs_what_one_run_logs(tmp_path: Path) -> None:
     for channel, held in b.items():
         assert len(held) >= 51, channel  # ticks 0-50 flown
         assert held == a[channel][: len(held)], channel
+
+
+def test_an_external_agent_that_stamps_its_ticks_is_followed_deterministically(
+    tmp_path: Path,
+) -> None:
+    """docs/testing.md's SlotKeeper flies vehicle 2 of its TRIO scenario twice, advanced in
+    different steps: the same state and control payloads, in the same order."""
+    import importlib.util
+
+    from uavlink.testing import Swarm, read_channel
+
+    module_path = tmp_path / "example_module.py"
+    module_path.write_text(_example("test_against_uavlink.py"))
+    spec = importlib.util.spec_from_file_location("example_module", module_path)
+    assert spec is not None and spec.loader is not None
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    scenario = tmp_path / "trio.toml"
+    scenario.write_text(example.TRIO)
+    runs = []
+    for name, steps in (("a", (10.0,)), ("b", (0.5, 3.02, 6.48))):
+        with Swarm(scenario, external_agents=[2], log=tmp_path / f"{name}.mcap") as swarm:
+            keeper = example.SlotKeeper(
+                swarm.vehicle(2), [-28.868, -50.0, 0.0], [0.0, 0.0, 3000.0], [160.0, 0.0, 0.0]
+            )
+            keeper.start()
+            for step in steps:
+                swarm.advance(step)
+            keeper.halt.set()
+            keeper.join()
+        assert swarm.result is not None and swarm.result.clock.deadline_misses == 0
+        runs.append(
+            {
+                (i, kind): [msgspec.json.encode(r) for r in read_channel(swarm.log, kind, sysid=i)]
+                for i in (1, 2, 3)
+                for kind in ("state", "control")
+            }
+        )
+    a, b = runs
+    assert len(a[(2, "state")]) == 500 and a[(2, "control")] == []  # no uavlink agent for 2
+    assert len(a[(1, "control")]) == 500
+    assert a == b

@@ -47,6 +47,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         " endpoint, and agents one agent process runs (default: the swarm in at most four of"
         " each; 1: a process per vehicle and per agent); results do not depend on it",
     )  # fmt: skip
+    parser.add_argument(
+        "--external-agent", metavar="IDS", action="append", default=[],
+        help="swarm engine: fly these vehicles (1-4, or 2,5; repeatable) without a uavlink agent:"
+        " software of yours flies them over MAVLink (their address is printed at start) and the"
+        " vehicle publishes its own state (docs/testing.md)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
@@ -82,6 +88,21 @@ def lockstep_window_of(args: argparse.Namespace, scenario: Scenario) -> int:
     if args.window < 1:
         raise UserError(f"--window must be at least 1 tick, got {args.window}")
     return int(args.window)
+
+
+def external_agents_of(args: argparse.Namespace, scenario: Scenario) -> tuple[int, ...]:
+    """``--external-agent`` ids (vehicles of the scenario, the swarm engine only)."""
+    from uavlink.process.addresses import parse_ids
+
+    ids = [i for text in args.external_agent for i in parse_ids(text, "--external-agent")]
+    if ids and args.engine != "swarm":
+        raise UserError("--external-agent needs the swarm engine (--engine swarm)")
+    unknown = [i for i in ids if i not in scenario.vehicle_ids]
+    if unknown:
+        raise UserError(
+            f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
+        )
+    return tuple(sorted(set(ids)))
 
 
 def check_speed(speed: float) -> float:
@@ -128,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         from uavlink.engines.swarm import vehicles_per_process
 
         vehicles_per_process(scenario, per_process)
+    external = external_agents_of(args, scenario)
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
@@ -157,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
             kept = result.run
             summary.update(ticks=result.ticks, wall_s=result.wall_s, processes={}, lost=[])
         else:
-            from uavlink.engines.swarm import SwarmOptions, run_swarm
+            from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 
             options = SwarmOptions(
                 scenario_ref=str(args.scenario),
@@ -166,8 +188,22 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 window=window,
                 vehicles_per_process=per_process,
+                external_agents=external,
             )
-            swarm = run_swarm(scenario, log_path, options, progress=on_progress)
+
+            def announce(tick: int, handles: SwarmHandles) -> None:
+                if tick != -1:  # once, when every process is started
+                    return
+                lines = [f"swarm {handles.swarm} on router {handles.zenoh_endpoint}"]
+                lines += [
+                    f"vehicle {i} has no uavlink agent: fly it over MAVLink at"
+                    f" udp:127.0.0.1:{handles.port_base + i} (pymavlink: udpout:127.0.0.1:{handles.port_base + i})"
+                    for i in external
+                ]
+                for line in lines:
+                    progress.console.print(line, markup=False, highlight=False, soft_wrap=True)
+
+            swarm = run_swarm(scenario, log_path, options, progress=on_progress, hook=announce)
             tails = swarm.tails
             if swarm.failure is not None:
                 problems.append(f"the run ended early: {swarm.failure}")

@@ -93,6 +93,9 @@ class SwarmOptions:
     # The clock waits for LockstepClock.release, and agents take LinkChange queries
     # (uavlink.testing's swarm; docs/testing.md).
     hold: bool = False
+    # Vehicles that no uavlink agent flies: outside software does, over MAVLink
+    # (`uavlink run --external-agent`); each is a process of its own that publishes its state.
+    external_agents: tuple[int, ...] = ()
 
 
 @dataclass
@@ -115,6 +118,10 @@ class SwarmResult:
         """Every tick flown, nobody lost, every child exited 0."""
         return not self.lost and self.failure is None and not self.failed
 
+
+# Wall seconds an external agent's vehicle waits for the setpoint of each lockstep tick
+# before it flies the last one and counts a miss (docs/testing.md, "Bring your own agent").
+EXTERNAL_SETPOINT_WAIT_S = 5.0
 
 # The automatic packing: this many vehicle processes (and as many agent processes) at most.
 AUTO_PROCESSES_PER_ROLE = 4
@@ -270,7 +277,13 @@ def run_swarm(
     # The seed: the recorder's metadata, the agents' delays, the vehicles' initial headings.
     seeded = [*scenario_args, *(["--seed", str(options.seed)] if options.seed is not None else [])]
     per_process = vehicles_per_process(scenario, options.vehicles_per_process)
-    packs = _packs(list(scenario.vehicle_ids), per_process)
+    external = sorted(set(options.external_agents))
+    unknown = [i for i in external if i not in scenario.vehicle_ids]
+    if unknown:
+        raise UserError(
+            f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
+        )
+    packs = _packs([i for i in scenario.vehicle_ids if i not in external], per_process)
     session = _router_session(port)
     children: list[Child] = []
     clock: LockstepClock | None = None
@@ -320,10 +333,15 @@ def run_swarm(
         tick_wall_s = scenario.period_ms / 1000.0 / options.speed
         clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
         tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
+        vehicle_args = ["--port-base", str(port_base), "--mode", "OFFBOARD", *seeded, *clock_args, "--quiet", *zenoh_args]  # fmt: skip
         for ids in packs:
             children.append(Child(_child_name("vehicle", ids), [
-                "vehicle", "--sysid", ids_text(ids), "--port-base", str(port_base), "--mode", "OFFBOARD",
-                *seeded, *clock_args, "--quiet", *zenoh_args,
+                "vehicle", "--sysid", ids_text(ids), *vehicle_args,
+            ], proc_dir))  # fmt: skip
+        for i in external:  # its own process: its setpoint wait is the external agent's
+            wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
+            children.append(Child(_child_name("vehicle", [i]), [
+                "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
             ], proc_dir))  # fmt: skip
         for ids in packs:
             children.append(Child(_child_name("agent", ids), [
@@ -345,7 +363,7 @@ def run_swarm(
         )
         expected = (
             {("vehicle", i) for i in scenario.vehicle_ids}
-            | {("agent", i) for i in scenario.vehicle_ids}
+            | {("agent", i) for i in scenario.vehicle_ids if i not in external}
             | {("ground", 0)}
         )
         lost_at: dict[tuple[str, int], int] = {}

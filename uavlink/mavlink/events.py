@@ -39,6 +39,7 @@ class AccelerationSetpoint:
 
     t_s: float
     u: tuple[float, float, float]
+    stamp_ms: int | None = None  # the message's time_boot_ms (lockstep matches it to ticks)
 
 
 @dataclass(frozen=True, slots=True)

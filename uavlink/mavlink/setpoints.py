@@ -92,4 +92,4 @@ def acceleration_setpoint(
         problem = Problem("clamped", "clamped", f"acceleration {norm:.3g} m/s2 scaled down")
         k = ACCEL_MAX_MPS2 / norm
         north, east, down = k * north, k * east, k * down
-    return AccelerationSetpoint(t_s, (north, east, -down)), problem
+    return AccelerationSetpoint(t_s, (north, east, -down), int(msg.time_boot_ms)), problem

@@ -6,7 +6,7 @@ is installed). Fixtures (docs/testing.md):
 - ``uavlink_vehicle_factory``: ``factory(sysid=..., airframe=..., signing_key=...,
   speed=..., args=[...])`` starts more, or other, vehicles; all are stopped after the test,
   passed or failed;
-- ``uavlink_swarm``: ``factory(scenario, seed=..., vehicles_per_process=...)`` starts a
+- ``uavlink_swarm``: ``factory(scenario, seed=..., vehicles_per_process=..., external_agents=[...])`` starts a
   whole swarm held at t = 0 (:class:`uavlink.testing.Swarm`); stopped after the test, its
   log kept in the test's ``tmp_path``.
 
@@ -76,9 +76,13 @@ def uavlink_swarm(tmp_path: Path) -> Iterator[SwarmFactory]:
         *,
         seed: int | None = None,
         vehicles_per_process: int | None = None,
+        external_agents: Sequence[int] = (),
     ) -> Swarm:
         log = tmp_path / f"swarm-{len(started) + 1}.mcap"
-        swarm = Swarm(scenario, seed=seed, vehicles_per_process=vehicles_per_process, log=log)
+        swarm = Swarm(
+            scenario, seed=seed, vehicles_per_process=vehicles_per_process,
+            external_agents=external_agents, log=log,
+        )  # fmt: skip
         started.append(swarm)
         return swarm.start()
 

@@ -16,6 +16,7 @@ import signal
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -62,6 +63,7 @@ class Swarm:
         *,
         seed: int | None = None,
         vehicles_per_process: int | None = None,
+        external_agents: Sequence[int] = (),
         log: str | Path | None = None,
         start_timeout_s: float = 120.0,
     ) -> None:
@@ -75,6 +77,10 @@ class Swarm:
         self.scenario: Scenario = loaded
         self.seed = seed
         self.vehicles_per_process = vehicles_per_process
+        self.external_agents = tuple(int(i) for i in external_agents)
+        unknown = [i for i in self.external_agents if i not in loaded.vehicle_ids]
+        if unknown:
+            raise SwarmError(f"external_agents: {unknown[0]} is not a vehicle of {loaded.name}")
         self._own_dir: tempfile.TemporaryDirectory[str] | None = None
         if log is None:
             self._own_dir = tempfile.TemporaryDirectory(prefix="uavlink-swarm-")
@@ -156,6 +162,7 @@ class Swarm:
             seed=self.seed,
             vehicles_per_process=self.vehicles_per_process,
             hold=True,
+            external_agents=self.external_agents,
         )
         try:
             self._result = run_swarm(self.scenario, self.log, options, hook=hook)

@@ -21,17 +21,19 @@ vehicle (and its CRUISE fallback) when the agent is gone.
 from __future__ import annotations
 
 import logging
+import struct
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Member, Participant
+from uavlink.bus.messages import State, encode
 from uavlink.bus.session import declare_publisher, sim_time_attachment
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source
 
-__all__ = ["LockstepVehicleClock", "MavlinkTee"]
+__all__ = ["LockstepVehicleClock", "MavlinkTee", "StatePublisher"]
 
 _log = logging.getLogger("uavlink.vehicle")
 _POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-up
@@ -60,6 +62,11 @@ class LockstepVehicleClock:
 
     def now(self) -> float:
         return self._t
+
+    @property
+    def granted(self) -> int:
+        """The newest tick the swarm clock has granted (−1: none yet)."""
+        return self._granted
 
     def _tick_of(self, t_next: float) -> int:
         return round(t_next * 1000.0 / self.period_ms) - 1
@@ -95,6 +102,41 @@ class LockstepVehicleClock:
     def tick_done(self, t: float) -> None:
         self._t = t
         self.participant.done(self._tick_of(t), self.deadline_misses)
+
+
+def _float32(x: float) -> float:
+    """``x`` as a MAVLink ``float`` field carries it (what the agent reads back)."""
+    return float(struct.unpack("<f", struct.pack("<f", x))[0])
+
+
+class StatePublisher:
+    """The Zenoh side of a vehicle that no uavlink agent flies (``--publish-state``; the
+    software of ``uavlink run --external-agent`` flies it over MAVLink): its ``state`` each
+    tick, as its agent would publish it — the tick's LOCAL_POSITION_NED values, so float32
+    — and its agent's liveliness token, so that the other agents wait for its samples, and
+    see it gone, as they do for an agent's."""
+
+    def __init__(self, session: Any, swarm: str, sysid: int) -> None:
+        from uavlink.bus.keys import key
+
+        self.sysid = sysid
+        self.published = -1  # the last tick published
+        self._pub = declare_publisher(session, vehicle_key(swarm, sysid, "state"))
+        self._token = session.liveliness().declare_token(key(swarm, f"alive/agent/{sysid}"))
+
+    def publish(self, tick: int, t: float, p: Sequence[float], v_ned: Sequence[float]) -> None:
+        state = State(
+            sysid=self.sysid,
+            seq=tick,
+            t=t,
+            p=[_float32(float(x)) for x in p],
+            v=[_float32(float(v_ned[0])), _float32(float(v_ned[1])), -_float32(float(v_ned[2]))],
+        )
+        try:
+            self._pub.put(encode(state), attachment=sim_time_attachment(t))
+        except Exception:  # the session is closing: the flight goes on
+            _log.debug("state put failed", exc_info=True)
+        self.published = tick
 
 
 class MavlinkTee:

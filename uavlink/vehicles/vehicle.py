@@ -25,12 +25,12 @@ from uavlink.bus.session import options_from_args, process_session
 from uavlink.core.airframe import airframe_presets
 from uavlink.errors import UserError
 from uavlink.mavlink.endpoint import EndpointConfig, VehicleEndpoint
-from uavlink.mavlink.events import AttitudeSetpoint
+from uavlink.mavlink.events import AccelerationSetpoint, AttitudeSetpoint
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
 from uavlink.process.pacing import Clock, RealTimeClock
 from uavlink.process.signals import install_stop_signals
-from uavlink.vehicles.lockstep_clock import LockstepVehicleClock, MavlinkTee
+from uavlink.vehicles.lockstep_clock import LockstepVehicleClock, MavlinkTee, StatePublisher
 from uavlink.vehicles.sim import VehicleSim
 from uavlink.vehicles.vehicle_config import Address, VehicleConfig, configs_from_args, configure
 
@@ -149,11 +149,13 @@ class Flight:
         *,
         unix_epoch_s: float | None = None,
         tee: MavlinkTee | None = None,
+        state_out: StatePublisher | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
         self.transport = transport
         self.tee = tee
+        self.state_out = state_out  # --publish-state: its agent's state samples, by the vehicle
         settings = config.settings or VehicleSettings(airframe=airframe_presets()["default"])
         self.t = t = clock.now()
         self.endpoint = VehicleEndpoint(
@@ -209,7 +211,19 @@ class Flight:
 
     def wait_s(self) -> float:
         """Wall seconds until the next tick may be flown (0: now)."""
-        return self.clock.time_until(self.t_next)
+        wait = self.clock.time_until(self.t_next)
+        out = self.state_out
+        if (
+            out is not None
+            and out.published < self._tick
+            and isinstance(self.clock, LockstepVehicleClock)
+            and self.clock.granted >= self._tick
+        ):
+            # As an agent publishes it: the state of t_k once tick k is granted (the
+            # software flying the vehicle needs only its telemetry, which came before).
+            tel = self.sim.telemetry(self.t)
+            out.publish(self._tick, self.t, tel.state[:3], tel.velocity_ned)
+        return wait
 
     def serve(self, datagrams: Iterable[tuple[bytes, Address]]) -> None:
         """What the vehicle's socket brought: through the endpoint, answers sent."""
@@ -222,7 +236,10 @@ class Flight:
                 if tee is not None:
                     tee.received(data, t_rx)
             for event in endpoint.next_events():
-                if isinstance(event, AttitudeSetpoint) and event.stamp_ms is not None:
+                if (
+                    isinstance(event, (AttitudeSetpoint, AccelerationSetpoint))
+                    and event.stamp_ms is not None
+                ):
                     self._last_stamp_ms = max(self._last_stamp_ms, event.stamp_ms)
                 sim.handle(event)
             self._send(endpoint.data_to_send(), t_rx)
@@ -349,6 +366,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         for config in configs:  # every socket first: a port in use is one line, nothing flown
             transports.append(UdpTransport(config.listen, config.outs, config.peer_timeout_s))
+        if args.publish_state and args.clock == "free":
+            raise UserError("--publish-state needs a swarm clock: --clock lockstep or realtime")
         if args.clock == "free":  # no swarm clock, no Zenoh session
             stop = threading.Event()
             install_stop_signals(stop)
@@ -369,8 +388,12 @@ def run(args: argparse.Namespace) -> int:
                 for i in ids
             ]
             tees = [MavlinkTee(session, zenoh_options.swarm, i) for i in ids]
+            states = [
+                StatePublisher(session, zenoh_options.swarm, i) if args.publish_state else None
+                for i in ids
+            ]
             try:
-                return _fly_all(configs, clocks, transports, tees, request.event)
+                return _fly_all(configs, clocks, transports, tees, request.event, states)
             finally:
                 participant.close()
     finally:
@@ -384,12 +407,16 @@ def _fly_all(
     transports: Sequence[UdpTransport],
     tees: Sequence[MavlinkTee | None],
     stop: threading.Event,
+    states: Sequence[StatePublisher | None] | None = None,
 ) -> int:
     """The vehicles of one process in one loop, on one epoch: their ``SYSTEM_TIME``s agree."""
     epoch = time.time()
+    outs = states if states is not None else [None] * len(configs)
     flights = [
-        Flight(config, clock, transport, unix_epoch_s=epoch - clock.now(), tee=tee)
-        for config, clock, transport, tee in zip(configs, clocks, transports, tees, strict=True)
+        Flight(config, clock, transport, unix_epoch_s=epoch - clock.now(), tee=tee, state_out=out)
+        for config, clock, transport, tee, out in zip(
+            configs, clocks, transports, tees, outs, strict=True
+        )
     ]
     try:
         fly(flights, _receive_any(flights, transports[0]), stop)

@@ -167,6 +167,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="with --clock lockstep or realtime, in OFFBOARD: wall seconds to wait for the"
         " setpoint of each tick (default 2 in lockstep, 0 = never wait in realtime)",
     )
+    parser.add_argument(
+        "--publish-state",
+        action="store_true",
+        help="with --clock lockstep or realtime: no uavlink agent flies this vehicle (software"
+        " of yours does, over MAVLink): publish its state on Zenoh each tick as its agent"
+        " would, with its agent's liveliness token (uavlink run --external-agent)",
+    )
     add_zenoh_arguments(parser)
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only")
