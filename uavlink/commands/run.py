@@ -53,6 +53,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         " software of yours flies them over MAVLink (their address is printed at start) and the"
         " vehicle publishes its own state (docs/testing.md)",
     )  # fmt: skip
+    parser.add_argument(
+        "--gcs", metavar="udp:HOST:PORT", action="append", default=[],
+        help="swarm engine: every vehicle's MAVLink to a ground station there, through the"
+        " ground station's GCS bridge (repeatable; docs/bridge.md)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
@@ -105,6 +110,17 @@ def external_agents_of(args: argparse.Namespace, scenario: Scenario) -> tuple[in
     return tuple(sorted(set(ids)))
 
 
+def gcs_addresses_of(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--gcs`` addresses, checked here (one line, exit 2) rather than by the station."""
+    from uavlink.process.addresses import parse_udp
+
+    if args.gcs and args.engine != "swarm":
+        raise UserError("--gcs needs the swarm engine (--engine swarm)")
+    for address in args.gcs:
+        parse_udp(address, "--gcs")
+    return tuple(args.gcs)
+
+
 def check_speed(speed: float) -> float:
     """``--speed`` if positive; else a UserError."""
     if not speed > 0:
@@ -150,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
 
         vehicles_per_process(scenario, per_process)
     external = external_agents_of(args, scenario)
+    gcs = gcs_addresses_of(args)
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
@@ -189,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
                 window=window,
                 vehicles_per_process=per_process,
                 external_agents=external,
+                gcs=gcs,
             )
 
             def announce(tick: int, handles: SwarmHandles) -> None:

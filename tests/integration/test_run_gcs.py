@@ -1,0 +1,82 @@
+"""``uavlink run --gcs``: a ground station (pymavlink, as MAVProxy listens: ``udpin``) sees
+every vehicle of a running swarm on one port, and a PARAM_SET it sends reaches the vehicle
+it names and no other; ``uavlink run`` says where its swarm is."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.process.ports import free_udp_port
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+
+
+def test_a_gcs_on_the_run_port_sees_every_vehicle_and_sets_a_parameter_on_one(
+    tmp_path: Path,
+) -> None:
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+    )
+    run = subprocess.Popen(
+        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "60", "--quiet",
+         "--log", str(tmp_path / "run.mcap"), "--gcs", f"udp:127.0.0.1:{port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    heartbeats: set[int] = set()
+    echoes: list[tuple[int, float]] = []  # (system, AF_MASS_KG) of every PARAM_VALUE
+    sent = False
+    try:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and run.poll() is None:
+            msg = gcs.recv_match(blocking=True, timeout=0.5)
+            if msg is None:
+                continue
+            source = msg.get_srcSystem()
+            if msg.get_type() == "HEARTBEAT":
+                heartbeats.add(source)
+                gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            elif msg.get_type() == "PARAM_VALUE" and msg.param_id == "AF_MASS_KG":
+                echoes.append((source, msg.param_value))
+            if not sent and {1, 2, 3} <= heartbeats:
+                gcs.mav.param_set_send(2, 1, b"AF_MASS_KG", 523.0, mavlink.MAV_PARAM_TYPE_REAL32)
+                sent = True
+            if any(v == pytest.approx(523.0) for _, v in echoes):
+                break
+        stdout, stderr = run.communicate(timeout=120.0)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        gcs.close()
+    assert run.returncode == 0, stderr
+    assert {1, 2, 3} <= heartbeats
+    assert [s for s, v in echoes if v == pytest.approx(523.0)] == [2]  # vehicle 2 only
+    assert re.search(r"^swarm run-[0-9a-f]{8} on router tcp/127\.0\.0\.1:\d+$", stderr, re.M)
+    assert "log:" in stdout
+
+
+def test_gcs_and_external_agent_need_the_swarm_engine() -> None:
+    for option in (["--gcs", "udp:127.0.0.1:14550"], ["--external-agent", "2"]):
+        done = subprocess.run(
+            [sys.executable, "-m", "uavlink", "run", "--engine", "batch", *option],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert done.returncode == 2
+        assert done.stderr.strip().splitlines() == [
+            f"uavlink run: error: {option[0]} needs the swarm engine (--engine swarm)"
+        ]
+    done = subprocess.run(
+        [sys.executable, "-m", "uavlink", "run", "--gcs", "udp:nowhere"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
+    assert "--gcs" in done.stderr
