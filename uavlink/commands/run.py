@@ -58,6 +58,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="swarm engine: every vehicle's MAVLink to a ground station there, through the"
         " ground station's GCS bridge (repeatable; docs/bridge.md)",
     )  # fmt: skip
+    parser.add_argument(
+        "--monitor", action="store_true",
+        help="swarm engine: the ground station's live table of the swarm on the terminal"
+        " instead of the progress bar (one line per event when stderr is not a terminal)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
@@ -167,13 +172,16 @@ def run(args: argparse.Namespace) -> int:
         vehicles_per_process(scenario, per_process)
     external = external_agents_of(args, scenario)
     gcs = gcs_addresses_of(args)
+    if args.monitor and args.engine != "swarm":
+        raise UserError("--monitor needs the swarm engine (--engine swarm)")
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
-        TimeElapsedColumn(), console=err, disable=args.quiet or not err.is_terminal, transient=True,
+        TimeElapsedColumn(), console=err, transient=True,
+        disable=args.quiet or args.monitor or not err.is_terminal,
     ) as progress:  # fmt: skip
         task = progress.add_task(f"{scenario.name} ({args.engine})", total=scenario.ticks, sim="")
 
@@ -207,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
                 vehicles_per_process=per_process,
                 external_agents=external,
                 gcs=gcs,
+                monitor=args.monitor,
             )
 
             def announce(tick: int, handles: SwarmHandles) -> None:

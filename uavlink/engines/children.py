@@ -54,8 +54,16 @@ class Child:
     """A ``python -m uavlink.cli ...`` child in its own process group, stderr to a file."""
 
     def __init__(
-        self, name: str, argv: Sequence[str], log_dir: Path, *, env: dict[str, str] | None = None
+        self,
+        name: str,
+        argv: Sequence[str],
+        log_dir: Path,
+        *,
+        env: dict[str, str] | None = None,
+        terminal: bool = False,
     ) -> None:
+        """``terminal``: its stderr is the launcher's (``uavlink run --monitor``: the ground
+        station draws on the terminal), so its log file stays empty."""
         self.name = name
         self.argv = [sys.executable, "-m", "uavlink.cli", *argv]
         self.log_path = log_dir / f"{name}.log"
@@ -65,7 +73,7 @@ class Child:
             self.argv,
             stdin=subprocess.DEVNULL,
             stdout=self._log,
-            stderr=subprocess.STDOUT,
+            stderr=None if terminal else subprocess.STDOUT,
             start_new_session=True,
             preexec_fn=_die_with_parent,  # noqa: PLW1509 (one foreign call, no Python locks)
             env=dict(

@@ -96,6 +96,9 @@ class SwarmOptions:
     # Vehicles that no uavlink agent flies: outside software does, over MAVLink
     # (`uavlink run --external-agent`); each is a process of its own that publishes its state.
     external_agents: tuple[int, ...] = ()
+    # The ground station on the launcher's stderr: its live monitor on a terminal, else one
+    # line per event (`uavlink run --monitor`).
+    monitor: bool = False
 
 
 @dataclass
@@ -354,11 +357,12 @@ def run_swarm(
                 [
                     "ground",
                     *scenario_args,
-                    "--quiet",
+                    *([] if options.monitor else ["--quiet"]),
                     *(arg for address in options.gcs for arg in ("--gcs", address)),
                     *zenoh_args,
                 ],
                 proc_dir,
+                terminal=options.monitor,
             )
         )
         expected = (

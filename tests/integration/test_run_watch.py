@@ -1,10 +1,14 @@
-"""``uavlink run --gcs``: a ground station (pymavlink, as MAVProxy listens: ``udpin``) sees
-every vehicle of a running swarm on one port, and a PARAM_SET it sends reaches the vehicle
-it names and no other; ``uavlink run`` says where its swarm is."""
+"""Watching a running ``uavlink run``: with ``--gcs`` a ground station (pymavlink, as
+MAVProxy listens: ``udpin``) sees every vehicle on one port, and a PARAM_SET it sends
+reaches the vehicle it names and no other; ``--monitor`` puts the ground station's live
+table on the terminal (a real pseudo-terminal here); the run says where its swarm is."""
 
 from __future__ import annotations
 
+import os
+import pty
 import re
+import select
 import subprocess
 import sys
 import time
@@ -64,8 +68,46 @@ def test_a_gcs_on_the_run_port_sees_every_vehicle_and_sets_a_parameter_on_one(
     assert "log:" in stdout
 
 
-def test_gcs_and_external_agent_need_the_swarm_engine() -> None:
-    for option in (["--gcs", "udp:127.0.0.1:14550"], ["--external-agent", "2"]):
+def test_monitor_draws_the_ground_stations_table_on_a_terminal(tmp_path: Path) -> None:
+    main, child = pty.openpty()
+    run = subprocess.Popen(
+        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "20", "--monitor",
+         "--log", str(tmp_path / "run.mcap")],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=child, start_new_session=True,
+        env=dict(os.environ, COLUMNS="120", LINES="40", TERM="xterm"),
+    )  # fmt: skip
+    os.close(child)
+    screen = bytearray()
+    try:
+        deadline = time.monotonic() + 150.0
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([main], [], [], 0.5)
+            if ready:
+                try:
+                    chunk = os.read(main, 65536)
+                except OSError:  # the terminal closed: every writer exited
+                    break
+                if not chunk:
+                    break
+                screen += chunk
+            elif run.poll() is not None:
+                break
+        stdout = run.communicate(timeout=60.0)[0].decode()
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        os.close(main)
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", screen.decode(errors="replace"))  # styles
+    assert run.returncode == 0, text[-2000:]
+    for heading in ("UAV", "x, y, z m", "|v| m/s", "mode", "formation: 1 triangle"):
+        assert heading in text, heading
+    assert "OFFBOARD" in text
+    assert "log:" in stdout
+
+
+def test_gcs_external_agent_and_monitor_need_the_swarm_engine() -> None:
+    for option in (["--gcs", "udp:127.0.0.1:14550"], ["--external-agent", "2"], ["--monitor"]):
         done = subprocess.run(
             [sys.executable, "-m", "uavlink", "run", "--engine", "batch", *option],
             capture_output=True, text=True, timeout=60,
