@@ -150,7 +150,7 @@ ROOMS: dict[str, set[str]] = {
     "scenario": {"core", "errors"},
     "bus": {"process", "errors"},
     "mavlink": {"core"},
-    "log": {"core", "bus"},
+    "log": {"core", "bus", "errors"},
     "process": {"errors"},
     "engines": {"core", "scenario", "bus", "log", "process", "errors"},
     "analysis": {"core", "scenario", "bus", "log", "engines", "errors"},

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, default_log_path, writable_log_path
 from uavlink.errors import UserError
+from uavlink.log.live import add_foxglove_argument, check_foxglove_port
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 
 if TYPE_CHECKING:
@@ -63,6 +64,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="swarm engine: the ground station's live table of the swarm on the terminal"
         " instead of the progress bar (one line per event when stderr is not a terminal)",
     )  # fmt: skip
+    add_foxglove_argument(
+        parser, "swarm engine: serve the log's channels live, as they are recorded,"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
@@ -172,8 +176,10 @@ def run(args: argparse.Namespace) -> int:
         vehicles_per_process(scenario, per_process)
     external = external_agents_of(args, scenario)
     gcs = gcs_addresses_of(args)
-    if args.monitor and args.engine != "swarm":
-        raise UserError("--monitor needs the swarm engine (--engine swarm)")
+    for flag, given in (("--monitor", args.monitor), ("--foxglove", args.foxglove is not None)):
+        if given and args.engine != "swarm":
+            raise UserError(f"{flag} needs the swarm engine (--engine swarm)")
+    check_foxglove_port(args.foxglove)
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
@@ -216,12 +222,18 @@ def run(args: argparse.Namespace) -> int:
                 external_agents=external,
                 gcs=gcs,
                 monitor=args.monitor,
+                foxglove=args.foxglove,
             )
 
             def announce(tick: int, handles: SwarmHandles) -> None:
                 if tick != -1:  # once, when every process is started
                     return
                 lines = [f"swarm {handles.swarm} on router {handles.zenoh_endpoint}"]
+                if args.foxglove is not None:
+                    lines.append(
+                        f"Foxglove: open a connection to ws://127.0.0.1:{args.foxglove}"
+                        " (Foxglove WebSocket)"
+                    )
                 lines += [
                     f"vehicle {i} has no uavlink agent: fly it over MAVLink at"
                     f" udp:127.0.0.1:{handles.port_base + i} (pymavlink: udpout:127.0.0.1:{handles.port_base + i})"

@@ -99,6 +99,7 @@ class SwarmOptions:
     # The ground station on the launcher's stderr: its live monitor on a terminal, else one
     # line per event (`uavlink run --monitor`).
     monitor: bool = False
+    foxglove: int | None = None  # the recorder serves the log live on this port (--foxglove)
 
 
 @dataclass
@@ -322,6 +323,7 @@ def run_swarm(
                 "swarm",
                 "--quiet",
                 *zenoh_args,
+                *([] if options.foxglove is None else ["--foxglove", str(options.foxglove)]),
             ],
             proc_dir,
         )

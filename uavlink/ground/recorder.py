@@ -45,6 +45,7 @@ from uavlink.ground.record_writer import (
     dialect_files,
 )
 from uavlink.log.layout import RUN_METADATA
+from uavlink.log.live import FoxgloveLive, add_foxglove_argument, check_foxglove_port
 from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario, load_scenario
 
@@ -75,6 +76,7 @@ class RecorderConfig:
     chunk_size: int = 1024 * 1024
     queue_capacity: int = 1 << 18
     quiet: bool = False
+    foxglove_port: int | None = None  # serve the log's JSON channels live (uavlink.log.live)
 
 
 class Recorder:
@@ -89,7 +91,18 @@ class Recorder:
         self.config = config
         self.session = session
         self.epoch_ns = time.time_ns()
+        self.live: FoxgloveLive | None = None
+        if config.foxglove_port is not None:
+            try:
+                self.live = FoxgloveLive(config.foxglove_port)
+            except OSError as exc:
+                raise UserError(f"--foxglove {config.foxglove_port}: {exc}") from None
+            print(
+                f"record: Foxglove WebSocket server on {self.live.url}", file=sys.stderr, flush=True
+            )
         self.log = LogWriter(config.log_path, epoch_ns=self.epoch_ns, chunk_size=config.chunk_size)
+        if self.live is not None:
+            self.log.add_sink(self.live)
         self.summary = RecordSummary(path=config.log_path)
         # Flush markers (uavlink.bus.wait_recorded): publisher zid -> the last nonce written.
         self._recorded_prefix = f"{swarm_prefix(config.zenoh.swarm)}/_recorded/"
@@ -191,6 +204,8 @@ class Recorder:
             if self.summary.clock:
                 self.log.metadata(CLOCK_METADATA, self.summary.clock)
         self.log.close()
+        if self.live is not None:
+            self.live.close()
         self.summary.bytes = self.config.log_path.stat().st_size
         return self.summary
 
@@ -313,6 +328,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="end the open chunk and flush at least this often, in wall time and in log time"
         " (default %(default)s s)",
     )
+    add_foxglove_argument(parser, "also serve the log's channels live")
     parser.add_argument("--quiet", action="store_true", help="no summary line")
 
 
@@ -332,6 +348,7 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
         stop_at_final=args.stop_at_final,
         flush_interval_s=args.flush_interval,
         quiet=args.quiet,
+        foxglove_port=check_foxglove_port(args.foxglove),
     )
 
 

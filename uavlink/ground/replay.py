@@ -48,6 +48,7 @@ from uavlink.ground.replay_outputs import (
 )
 from uavlink.ground.replay_pacing import ClockTicks, Keyboard, Pacer, Progress, wait_until_due
 from uavlink.log.layout import run_epoch_ns
+from uavlink.log.live import FoxgloveLive, add_foxglove_argument, check_foxglove_port, serve_channel
 from uavlink.log.reader import LogError, LogScan, read_run_metadata
 from uavlink.log.walk import LogWalk
 from uavlink.process.addresses import parse_udp
@@ -166,6 +167,7 @@ class ReplayConfig:
     # no endpoint was given: if no router answers on the default one, publish as a loopback
     # peer instead of failing (a replay to a MAVLink port works on its own)
     peer_fallback: bool = False
+    foxglove: int | None = None  # also serve the log's JSON channels live on this port
 
 
 @dataclass
@@ -173,6 +175,7 @@ class ReplaySummary:
     """What a replay did (:meth:`line`: the summary line it prints) and what it found lost."""
 
     published: int = 0
+    served: int = 0  # messages served live to Foxglove (--foxglove)
     mavlink_frames: int = 0
     clock_ticks: int = 0
     passes: int = 0
@@ -204,6 +207,8 @@ class ReplaySummary:
             parts.append(f"{self.clock_ticks} clock ticks")
         if self.mavlink_frames:
             parts.append(f"{self.mavlink_frames} MAVLink frames to UDP")
+        if self.served:
+            parts.append(f"{self.served} messages served to Foxglove")
         parts.append(f"stopped: {self.stopped_by}")
         return "; ".join(parts)
 
@@ -224,7 +229,20 @@ def replay(
     summary = ReplaySummary(problems=list(overview.problems), data_lost=overview.data_lost)
     if config.swarm is not None:
         summary.prefix = swarm_prefix(config.swarm)
-    session = open_replay_session(config.zenoh, peer_fallback=config.peer_fallback)
+    live = None
+    if config.foxglove is not None:
+        try:
+            live = FoxgloveLive(config.foxglove)
+        except OSError as exc:
+            raise UserError(f"--foxglove {config.foxglove}: {exc}") from None
+        if not config.quiet:
+            print(f"replay: Foxglove WebSocket server on {live.url}", file=sys.stderr, flush=True)
+    try:
+        session = open_replay_session(config.zenoh, peer_fallback=config.peer_fallback)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     sockets = udp_sockets(config.mavlink)
     restore_signals = install_stop_signals(stop, lambda name: setattr(summary, "stopped_by", name))
     try:
@@ -234,10 +252,12 @@ def replay(
         ):
             _run_passes(
                 config, overview, session, sockets, start_ns, end_ns, stop, keyboard, progress,
-                summary,
+                summary, live,
             )  # fmt: skip
     finally:
         restore_signals()
+        if live is not None:
+            live.close()
         for sock, _ in sockets:
             sock.close()
         if session is not None:
@@ -256,6 +276,7 @@ def _run_passes(
     keyboard: Keyboard,
     progress: Progress,
     summary: ReplaySummary,
+    live: FoxgloveLive | None = None,
 ) -> None:
     pacer = Pacer(config.rate)
     epoch = overview.epoch_ns
@@ -267,6 +288,7 @@ def _run_passes(
         clock_pub = declare_publisher(session, f"{swarm_prefix(swarm)}/clock")
     routes: dict[str, Route] = {}
     publishers: dict[str, Any] = {}
+    served: dict[str, int | None] = {}  # topic → its live channel (None: not served)
     monotonic = time.monotonic
     started = monotonic()
     seen_problems = set(summary.problems)
@@ -291,7 +313,17 @@ def _run_passes(
                         topics=config.topics, mavlink=bool(config.mavlink),
                         own_clock=ticks is not None,
                     )  # fmt: skip
-                if route.publisher is None and not route.mavlink and tick is None:
+                live_id = None
+                if live is not None:
+                    live_id = served.get(msg.topic, -1)
+                    if live_id == -1:
+                        live_id = served[msg.topic] = serve_channel(live, len(served), msg)
+                if (
+                    route.publisher is None
+                    and not route.mavlink
+                    and tick is None
+                    and live_id is None
+                ):
                     continue
                 now = monotonic()
                 wait = pacer.delay(log_ns, now)
@@ -309,6 +341,9 @@ def _run_passes(
                     route.publisher.put(msg.data, attachment=attachment)
                     summary.published += 1
                     summary.topics.add(msg.topic)
+                if live is not None and live_id is not None:
+                    live.message(live_id, log_ns, msg.data)
+                    summary.served += 1
                 if route.mavlink:
                     for sock, address in sockets:
                         with contextlib.suppress(OSError):  # nobody listening yet: UDP drops
@@ -374,6 +409,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--no-zenoh", action="store_true",
         help="publish nothing on Zenoh (with --mavlink: a ground-station-only replay)",
     )  # fmt: skip
+    add_foxglove_argument(parser, "also serve the log's channels, paced as replayed,")
     parser.add_argument(
         "--quiet", action="store_true", help="no progress line, no summary (problems still shown)"
     )
@@ -393,8 +429,11 @@ def config_from_args(args: argparse.Namespace) -> tuple[ReplayConfig, LogOvervie
     if not args.max and not (math.isfinite(args.speed) and args.speed > 0):
         raise UserError(f"--speed must be a positive number, got {args.speed:g}")
     targets = tuple(parse_udp(text, "--mavlink") for text in args.mavlink)
-    if args.no_zenoh and not targets:
-        raise UserError("--no-zenoh needs --mavlink udp:HOST:PORT: there would be nothing to do")
+    foxglove = check_foxglove_port(args.foxglove)
+    if args.no_zenoh and not targets and foxglove is None:
+        raise UserError(
+            "--no-zenoh needs --mavlink udp:HOST:PORT or --foxglove: there would be nothing to do"
+        )
     path = Path(args.log)
     overview = inspect_log(path)
     span_s = (overview.end_ns - overview.start_ns) / 1e9
@@ -420,6 +459,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[ReplayConfig, LogOvervie
         clock=args.clock,
         mavlink=targets,
         quiet=args.quiet,
+        foxglove=foxglove,
         peer_fallback=(
             not args.zenoh_connect
             and not args.zenoh_listen

@@ -23,7 +23,7 @@ from collections import defaultdict, deque
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import msgspec
 import numpy as np
@@ -35,10 +35,12 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from uavlink import __version__
 from uavlink.bus.messages import encode, schema_bytes, schema_name
+from uavlink.log.live import LiveChannel
 
 __all__ = [
     "MCAP_FAST_PATH_VERSIONS",
     "MESSAGE_HEADER_SIZE",
+    "LogSink",
     "LogWriter",
     "end_chunk",
     "fast_path_refusal",
@@ -186,6 +188,15 @@ def _chunk_refusal(writer: Any) -> str | None:
     return None
 
 
+class LogSink(Protocol):
+    """What else gets a log's channels and messages as they are written
+    (:meth:`LogWriter.add_sink`; :class:`uavlink.log.live.FoxgloveLive`)."""
+
+    def channel(self, channel_id: int, channel: LiveChannel) -> None: ...
+
+    def message(self, channel_id: int, log_time_ns: int, data: bytes) -> None: ...
+
+
 class LogWriter:
     """Writes one run's MCAP file. Channels are registered on first use of a topic.
 
@@ -227,6 +238,10 @@ class LogWriter:
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
         self._metadata: dict[str, dict[str, str]] = {}
+        # Who else gets what is written (add_sink: a live Foxglove server, uavlink.log.live)
+        self._sinks: list[LogSink] = []
+        self._schema_info: dict[int, tuple[str, str, bytes]] = {}
+        self._channel_info: dict[int, LiveChannel] = {}
         self.message_count = 0
         self._closed = False
         self._fast: Any
@@ -262,6 +277,7 @@ class LogWriter:
             self._schemas[name] = self._register(
                 self._writer.register_schema, name=name, encoding=encoding, data=data
             )
+            self._schema_info[self._schemas[name]] = (name, encoding, data)
         return self._schemas[name]
 
     def _schema_id(self, payload_type: type[msgspec.Struct]) -> int:
@@ -298,7 +314,21 @@ class LogWriter:
             metadata=dict(metadata or {}),
         )
         self._channels[topic] = channel_id
+        info = LiveChannel(
+            topic, message_encoding, *self._schema_info.get(schema_id, ("", "", b""))
+        )
+        self._channel_info[channel_id] = info
+        for sink in self._sinks:
+            sink.channel(channel_id, info)
         return channel_id
+
+    def add_sink(self, sink: LogSink) -> None:
+        """From now on ``sink`` gets every channel registered (those already, at once) and
+        every message written by :meth:`write_message` and :meth:`write_many` (not by
+        :meth:`write_framed`, the batch engine's)."""
+        for channel_id, info in self._channel_info.items():
+            sink.channel(channel_id, info)
+        self._sinks.append(sink)
 
     def channel_id(self, topic: str) -> int | None:
         return self._channels.get(topic)
@@ -312,6 +342,9 @@ class LogWriter:
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + 1
         self.message_count += 1
+        if self._sinks:
+            for sink in self._sinks:
+                sink.message(channel_id, log_time_ns, data)
         if self._fast is not None:
             self._fast(channel_id, log_time_ns, publish_time_ns, data, seq)
             return
@@ -638,7 +671,7 @@ class LogWriter:
         if self._framed_channels and not self._framed_channels.isdisjoint(channel_ids):
             raise ValueError("write_many: a channel written by write_framed")
         log_time = self.epoch_ns + sim_time_ns(t_s)
-        if self._fast_many is None:
+        if self._fast_many is None or self._sinks:
             for channel_id, data in zip(channel_ids, payloads, strict=True):
                 self.write_message(channel_id, log_time, log_time, data)
             return
