@@ -5,6 +5,7 @@ table on the terminal (a real pseudo-terminal here); the run says where its swar
 
 from __future__ import annotations
 
+import json
 import os
 import pty
 import re
@@ -122,3 +123,44 @@ def test_gcs_external_agent_and_monitor_need_the_swarm_engine() -> None:
     )  # fmt: skip
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
     assert "--gcs" in done.stderr
+
+
+def test_a_second_terminal_watches_a_run_without_touching_it(tmp_path: Path) -> None:
+    """``uavlink ground --watch`` joined to the swarm a run prints: it sees the vehicles and
+    agents (liveliness history), the commands the run's station holds and issues, and ends
+    with the run; the run stays clean (the watcher publishes nothing, is no participant)."""
+    run = subprocess.Popen(
+        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "130", "--quiet",
+         "--log", str(tmp_path / "run.mcap"), "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    watcher = None
+    try:
+        assert run.stderr is not None
+        found = None
+        while found is None:
+            line = run.stderr.readline()
+            assert line, "the run ended before saying where its swarm is"
+            found = re.match(r"^swarm (run-[0-9a-f]{8}) on router (tcp/127\.0\.0\.1:\d+)$", line)
+        swarm, endpoint = found.groups()
+        watcher = subprocess.Popen(
+            [sys.executable, "-m", "uavlink", "ground", "--watch", "--scenario", "paper-fig3",
+             "--swarm", swarm, "--zenoh-connect", endpoint],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        )  # fmt: skip
+        watched = watcher.communicate(timeout=170.0)[1]
+        out, rest = run.communicate(timeout=60.0)
+    finally:
+        for proc in (watcher, run):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert watcher.returncode == 0, watched
+    assert run.returncode == 0, rest
+    for sysid in (1, 2, 3):
+        assert f"joined UAV {sysid}: vehicle joined" in watched
+        assert f"joined UAV {sysid}: agent joined" in watched
+    assert "command: formation 1 triangle t_start 0" in watched  # held before it joined
+    assert "command: formation 2 line t_start 120" in watched  # issued while it watched
+    summary = json.loads(out)
+    assert summary["lost"] == [] and summary["problems"] == []

@@ -82,6 +82,9 @@ class StationConfig:
     monitor: bool = False  # rich Live on stderr; otherwise one line per event
     gcs: tuple[str, ...] = ()  # --gcs udp:HOST:PORT: ground stations the bridge sends to
     gcs_listen: str | None = None  # --gcs-listen udp:HOST:PORT (default udp:127.0.0.1:0)
+    # --watch: only watch a running swarm (its own station commands it): publish nothing,
+    # answer no query, take no part in lockstep; the commands held come from that station
+    watch: bool = False
 
 
 class GroundStation:
@@ -108,29 +111,40 @@ class GroundStation:
             config.scenario.vehicle_ids, title=f"uavlink ground · {swarm} · {config.scenario.name}"
         )
         self.pending: deque[FormationCommand] = deque(
-            sorted(scheduled_commands(config.scenario), key=lambda c: (c.t_start, c.id))
+            []
+            if config.watch
+            else sorted(scheduled_commands(config.scenario), key=lambda c: (c.t_start, c.id))
         )
         self.reserved_ids = {c.id for c in self.pending}
         self.view.pending_commands = len(self.pending)
         self.obstacles = obstacles_payload(config.scenario)
         self._outbox: deque[tuple[str, msgspec.Struct]] = deque()
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK}
-        self._pubs = {
-            kind: session.declare_publisher(key(swarm, kind), **reliable)
-            for kind in ("ground/formation", "ground/event", "obstacles")
-        }
+        self._pubs = (
+            {}
+            if config.watch
+            else {
+                kind: session.declare_publisher(key(swarm, kind), **reliable)
+                for kind in ("ground/formation", "ground/event", "obstacles")
+            }
+        )
         self._entities: list[Any] = list(self._pubs.values())
         self._entities += [
             session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
             session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_vehicle),
             session.declare_subscriber(key(swarm, "vehicle/*/status"), self._on_vehicle),
             session.declare_subscriber(key(swarm, "vehicle/*/link"), self._on_vehicle),
-            session.declare_queryable(key(swarm, "ground/formation"), self._answer_formations),
-            session.declare_queryable(key(swarm, "obstacles"), self._answer_obstacles),
+        ]
+        if not config.watch:
+            self._entities += [
+                session.declare_queryable(key(swarm, "ground/formation"), self._answer_formations),
+                session.declare_queryable(key(swarm, "obstacles"), self._answer_obstacles),
+            ]
+        self._entities.append(
             session.liveliness().declare_subscriber(
                 key(swarm, "alive/**"), self._on_alive, history=True
-            ),
-        ]
+            )
+        )
         # Ticks at the scenario's period, from 0 (in lockstep the clock waits for this
         # station; without it, the station may join a run already going).
         self.participant = Participant(
@@ -244,7 +258,9 @@ class GroundStation:
                     return
                 kind, payload = self._outbox.popleft()
                 t = self.view.t
-            self._pubs[kind].put(encode(payload), attachment=sim_time_attachment(t))
+            publisher = self._pubs.get(kind)  # (none when watching: the events only shown)
+            if publisher is not None:
+                publisher.put(encode(payload), attachment=sim_time_attachment(t))
             if kind == "ground/event" and self.on_event is not None:
                 self.on_event(payload)  # type: ignore[arg-type]
 
@@ -276,10 +292,14 @@ class GroundStation:
         self.flush()
 
     def serve(self, stop: threading.Event) -> None:
-        """Command 1 and the obstacles, then follow the clock until the final tick or ``stop``."""
-        self.issue_due(0.0)
-        self.publish_obstacles()
-        if self.config.lockstep:
+        """Command 1 and the obstacles, then follow the clock until the final tick or ``stop``
+        (watching: the commands the swarm's station holds, then follow the clock)."""
+        if self.config.watch:
+            self._query_commands()
+        else:
+            self.issue_due(0.0)
+            self.publish_obstacles()
+        if self.config.lockstep and not self.config.watch:
             self.participant.ready()
         while not stop.is_set():
             tick = self.participant.next_tick(timeout_s=_POLL_S)
@@ -290,6 +310,20 @@ class GroundStation:
             if tick.final:
                 break
         self.report_bad_input()
+
+    def _query_commands(self) -> None:
+        """The commands the swarm's own station holds (its ``ground/formation`` queryable),
+        held as any command heard: a watcher that joins late shows the active formation."""
+        import zenoh
+
+        replies = self.session.get(
+            key(self.swarm, "ground/formation"), timeout=5.0,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )  # fmt: skip
+        for reply in replies:
+            if reply.ok is not None:
+                self._on_formation(reply.ok)
+        self.flush()
 
     def bad_input(self) -> dict[str, int]:
         """Peer input refused so far, by key kind (``clock``: the participant's count)."""
@@ -315,7 +349,7 @@ class GroundStation:
             self.view.t, self.view.tick, self.view.final = tick.t, tick.tick, tick.final
             self._note_bad_clock()
         self.issue_due(tick.t)
-        if self.config.lockstep:
+        if self.config.lockstep and not self.config.watch:
             self.participant.done(tick.tick)
 
     def close(self) -> None:
@@ -404,6 +438,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="send the swarm's MAVLink to this ground station, repeatable (e.g. udp:127.0.0.1:14550)")  # fmt: skip
     bridge.add_argument("--gcs-listen", metavar="udp:HOST:PORT",
                         help="the bridge's UDP port; GCS peers that send to it are learned (default udp:127.0.0.1:0)")  # fmt: skip
+    parser.add_argument("--watch", action="store_true",
+                        help="only watch a running swarm (its own station commands it): the live monitor,"
+                        " publishing nothing, no lockstep part (--swarm and --zenoh-connect name it)")  # fmt: skip
     bridge.add_argument("--bridge-only", action="store_true",
                         help="run only the GCS bridge (no schedule, no lockstep; --scenario optional)")  # fmt: skip
     add_formation_parser(parser)
@@ -426,6 +463,16 @@ def run(args: argparse.Namespace) -> int:
     gcs = tuple(getattr(args, "gcs", ()))
     gcs_listen = getattr(args, "gcs_listen", None)
     bridge_addresses(gcs, gcs_listen)  # bad addresses: one line before anything starts
+    watch = bool(getattr(args, "watch", False))
     return run_station(
-        StationConfig(scenario, zenoh_options, lead, args.clock != "free", monitor, gcs, gcs_listen)
+        StationConfig(
+            scenario,
+            zenoh_options,
+            lead,
+            lockstep=args.clock != "free" and not watch,
+            monitor=monitor,
+            gcs=gcs,
+            gcs_listen=gcs_listen,
+            watch=watch,
+        )
     )
