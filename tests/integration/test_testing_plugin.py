@@ -219,3 +219,33 @@ def test_an_external_agent_that_stamps_its_ticks_is_followed_deterministically(
     assert len(a[(2, "state")]) == 500 and a[(2, "control")] == []  # no uavlink agent for 2
     assert len(a[(1, "control")]) == 500
     assert a == b
+
+
+def test_mavsdk_finds_a_swarm_vehicle_while_the_swarm_advances() -> None:
+    pytest.importorskip("mavsdk.asyncio", reason="needs the native mavsdk >= 4 binding")
+    import asyncio
+    import threading
+
+    from uavlink.testing import Swarm
+
+    async def system_id(address: str) -> int | None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as sdk:
+            await sdk.add_any_connection(address)
+            system = await sdk.first_autopilot(timeout_s=60.0)
+            return None if system is None else int(await system.get_system_id())
+
+    found: list[int | None] = []
+    swarm = Swarm("paper-fig3")
+    with swarm:
+        address = swarm.vehicle(2).mavsdk_address
+        finder = threading.Thread(target=lambda: found.append(asyncio.run(system_id(address))))
+        finder.start()
+        while finder.is_alive() and swarm.t < 60.0:  # a held vehicle sends nothing
+            swarm.advance(1.0)
+        finder.join()
+    swarm.close()  # (its log was in a directory of its own)
+    assert not swarm.log.exists()
+    assert found == [2]

@@ -12,6 +12,7 @@ same scenario and seed logs.
 
 from __future__ import annotations
 
+import shutil
 import signal
 import tempfile
 import threading
@@ -51,6 +52,12 @@ class SwarmVehicle:
     def connection(self) -> str:
         return f"udpout:127.0.0.1:{self.port}"
 
+    @property
+    def mavsdk_address(self) -> str:
+        """For MAVSDK's ``add_any_connection``: it sends first (heartbeats), as pymavlink's
+        ``udpout``; discovery needs the swarm to advance meanwhile."""
+        return f"udpout://127.0.0.1:{self.port}"
+
 
 class Swarm:
     """A swarm engine run held by its clock (docs/testing.md). Use :meth:`start` (or the
@@ -81,10 +88,10 @@ class Swarm:
         unknown = [i for i in self.external_agents if i not in loaded.vehicle_ids]
         if unknown:
             raise SwarmError(f"external_agents: {unknown[0]} is not a vehicle of {loaded.name}")
-        self._own_dir: tempfile.TemporaryDirectory[str] | None = None
+        self._own_dir: Path | None = None  # without ``log``: a directory of its own for it
         if log is None:
-            self._own_dir = tempfile.TemporaryDirectory(prefix="uavlink-swarm-")
-            log = Path(self._own_dir.name) / f"{loaded.name}.mcap"
+            self._own_dir = Path(tempfile.mkdtemp(prefix="uavlink-swarm-"))
+            log = self._own_dir / f"{loaded.name}.mcap"
         self.log = Path(log)
         self.start_timeout_s = start_timeout_s
         self._handles: SwarmHandles | None = None
@@ -329,10 +336,11 @@ class Swarm:
         return self._report
 
     def close(self) -> None:
-        """:meth:`stop`, and remove the log if the swarm made its own directory for it."""
+        """:meth:`stop`, and remove the log if the swarm made its own directory for it
+        (no ``log`` given: the log stays readable after :meth:`stop` until this)."""
         self.stop()
         if self._own_dir is not None:
-            self._own_dir.cleanup()
+            shutil.rmtree(self._own_dir, ignore_errors=True)
             self._own_dir = None
 
     def __enter__(self) -> Swarm:
