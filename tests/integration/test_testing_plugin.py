@@ -197,7 +197,7 @@ def test_an_external_agent_that_stamps_its_ticks_is_followed_deterministically(
     scenario = tmp_path / "trio.toml"
     scenario.write_text(example.TRIO)
     runs = []
-    for name, steps in (("a", (10.0,)), ("b", (0.5, 3.02, 6.48))):
+    for name, steps in (("a", (4.0,)), ("b", (0.5, 1.02, 2.48))):
         with Swarm(scenario, external_agents=[2], log=tmp_path / f"{name}.mcap") as swarm:
             keeper = example.SlotKeeper(
                 swarm.vehicle(2), [-28.868, -50.0, 0.0], [0.0, 0.0, 3000.0], [160.0, 0.0, 0.0]
@@ -216,8 +216,8 @@ def test_an_external_agent_that_stamps_its_ticks_is_followed_deterministically(
             }
         )
     a, b = runs
-    assert len(a[(2, "state")]) == 500 and a[(2, "control")] == []  # no uavlink agent for 2
-    assert len(a[(1, "control")]) == 500
+    assert len(a[(2, "state")]) == 200 and a[(2, "control")] == []  # no uavlink agent for 2
+    assert len(a[(1, "control")]) == 200
     assert a == b
 
 
