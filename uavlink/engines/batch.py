@@ -373,8 +373,6 @@ class BatchEngine:
 
     def _log_state(self, k: int, t: float, vel: FloatArray) -> None:
         assert self.log is not None
-        pos = self.state[:, :3].tolist()
-        vl = vel.tolist()
         fox = self._foxglove()
         if self.formation_index != self._foxglove_formation:  # commanded after the last tick
             self._foxglove_formation = self.formation_index
@@ -390,7 +388,7 @@ class BatchEngine:
         self._logged_t.append(t)
         self._logged_p.append(self.state[:, :3])
         self._logged_v.append(vel)
-        fox.states(t, sysids, pos, vl)  # first: it may write the frame of the last tick
+        fox.states_array(t, sysids, self.state[:, :3], vel)  # first: it may write the last frame
         tm = self._log_templates()
         f = tm.state_floats
         f[:, 0] = t

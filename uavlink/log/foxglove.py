@@ -47,6 +47,7 @@ __all__ = [
     "Home",
     "VehicleSample",
     "attitude_enu",
+    "attitudes_enu",
     "enu",
     "fix_topic",
     "frame_transforms",
@@ -139,6 +140,35 @@ def attitude_enu(chi: float, gamma: float, phi: float = 0.0) -> tuple[float, flo
     if w < 0:
         w, x, y, z = -w, -x, -y, -z
     return x, y, z, w
+
+
+def attitudes_enu(
+    vx: Sequence[float], vy: Sequence[float], vz: Sequence[float], phi: Sequence[float]
+) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
+    """:func:`heading_and_flight_path` and :func:`attitude_enu` of many velocities at once:
+    ``(chi, x, y, z, w)`` lists, bit for bit the scalar functions' (``phi`` 0.0 where no
+    bank is known).
+
+    χ, γ (the inverse of Eqs. 1–3) and the sines and cosines go through :mod:`math`
+    element by element (numpy's may differ from them in the last bit on some builds); the
+    quaternion products and the ENU re-expression are the scalar functions' own
+    operations, in the same order, on numpy arrays (IEEE arithmetic: the same bits).
+    """
+    import numpy as np
+
+    sin, cos = math.sin, math.cos
+    chi = list(map(math.atan2, vy, vx))
+    gamma = list(map(math.atan2, vz, map(math.hypot, vx, vy)))
+    hy, hp, hr = ([0.5 * a for a in angles] for angles in (chi, gamma, phi))
+    q_yaw = (np.array(list(map(cos, hy))), 0.0, 0.0, np.array(list(map(sin, hy))))
+    q_pitch = (np.array(list(map(cos, hp))), 0.0, np.array(list(map(sin, hp))), 0.0)
+    q_roll = (np.array(list(map(cos, hr))), np.array(list(map(sin, hr))), 0.0, 0.0)
+    w, x, y, z = frames.quaternion_multiply(frames.quaternion_multiply(q_yaw, q_pitch), q_roll)
+    s = _SQRT_HALF
+    w, x, y, z = -s * (w + z), -s * (x + y), s * (y - x), s * (z - w)
+    flip = w < 0
+    w, x, y, z = (np.where(flip, -c, c) for c in (w, x, y, z))
+    return chi, x.tolist(), y.tolist(), z.tolist(), w.tolist()
 
 
 def enu(p: Vec3) -> dict[str, float]:

@@ -12,23 +12,25 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
 from uavlink.bus.messages import State
+from uavlink.core.geodesy import location as geodetic_location
 from uavlink.log.foxglove import (
     FRAME_TRANSFORMS,
     HOME,
     LOCATION_FIX,
     SCENE_UPDATE,
+    WORLD_FRAME,
     Home,
     Vec3,
-    VehicleSample,
+    _color,
+    _NO_COVARIANCE,
+    attitudes_enu,
     enu,
     fix_topic,
-    frame_transforms,
-    location_fix,
     obstacle_entity,
     scene_topic,
     schema_data,
@@ -37,8 +39,13 @@ from uavlink.log.foxglove import (
     timestamp,
     trail_entity,
     vehicle_entity,
+    vehicle_frame,
 )
 from uavlink.log.writer import LogWriter
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
 __all__ = ["SCENE_EVERY", "FoxgloveWriter"]
 
@@ -92,6 +99,83 @@ def _stamped(ts_json: bytes, untimed: bytes) -> bytes:
     return b'{"timestamp":' + ts_json + b"," + untimed[1:]
 
 
+_SLOT = b"%b"  # a value slot of the message templates below (filled with bytes % values)
+
+
+def _template(message: dict[str, Any]) -> bytes:
+    """The JSON of ``message`` whose ``msgspec.Raw(_SLOT)`` values are ``%b`` slots."""
+    data = _json.encode(message)
+    if data.count(b"%") != data.count(_SLOT):  # (ids and colours never hold a %)
+        raise ValueError(f"a literal % in a message template: {data!r}")
+    return data
+
+
+_RAW_SLOT = msgspec.Raw(_SLOT)
+_VEC_SLOT = {"x": _RAW_SLOT, "y": _RAW_SLOT, "z": _RAW_SLOT}
+
+
+def _transform_template(sysid: int) -> bytes:
+    """One transform of :func:`~uavlink.log.foxglove.frame_transforms`, slots: timestamp,
+    translation x, y, z, rotation x, y, z, w."""
+    return _template({
+        "timestamp": _RAW_SLOT,
+        "parent_frame_id": WORLD_FRAME,
+        "child_frame_id": vehicle_frame(sysid),
+        "translation": _VEC_SLOT,
+        "rotation": {"x": _RAW_SLOT, "y": _RAW_SLOT, "z": _RAW_SLOT, "w": _RAW_SLOT},
+    })  # fmt: skip
+
+
+def _fix_template(sysid: int) -> bytes:
+    """:func:`~uavlink.log.foxglove.location_fix`, slots: timestamp, latitude, longitude,
+    altitude, heading, velocity x, y, z."""
+    return _template({
+        "timestamp": _RAW_SLOT,
+        "frame_id": vehicle_frame(sysid),
+        "latitude": _RAW_SLOT,
+        "longitude": _RAW_SLOT,
+        "altitude": _RAW_SLOT,
+        "position_covariance": _NO_COVARIANCE,
+        "position_covariance_type": 0,
+        "heading": _RAW_SLOT,
+        "velocity": _VEC_SLOT,
+        "color": _color(sysid),
+    })  # fmt: skip
+
+
+def _float_parts(columns: Sequence[Sequence[float]]) -> list[bytes]:
+    """msgspec's JSON of each float of ``columns`` (equal lengths), row by row: one encode
+    of them all, split (a float's JSON holds no comma)."""
+    n = len(columns[0])
+    flat: list[float] = [0.0] * (n * len(columns))
+    for k, column in enumerate(columns):
+        flat[k :: len(columns)] = column
+    if not flat:
+        return []
+    return _json.encode(flat)[1:-1].split(b",")
+
+
+def _fill(template: bytes, ts_json: bytes, parts: list[bytes], per_row: int) -> bytes:
+    """``template`` (rows of one timestamp slot then ``per_row`` float slots) filled."""
+    rows = len(parts) // per_row
+    values: list[bytes] = [ts_json] * (rows * (per_row + 1))
+    for k in range(per_row):
+        values[k + 1 :: per_row + 1] = parts[k::per_row]
+    return template % tuple(values)
+
+
+class _Frame:
+    """One frame's vehicles, by sysid: positions and velocities ``(n, 3)`` (model frame),
+    banks (0.0 where none is known, as :meth:`VehicleSample.rotation` takes it)."""
+
+    __slots__ = ("ids", "p", "phi", "v")
+
+    def __init__(
+        self, ids: list[int], p: NDArray[np.float64], v: NDArray[np.float64], phi: list[float]
+    ) -> None:
+        self.ids, self.p, self.v, self.phi = ids, p, v, phi
+
+
 class FoxgloveWriter:
     """Decimated Foxglove frames of one swarm, written into a :class:`LogWriter`.
 
@@ -119,6 +203,10 @@ class FoxgloveWriter:
         self.log, self.swarm, self.rate_hz, self.home = log, swarm, rate_hz, home
         self.frames = 0
         self._latest: dict[int, tuple[float, Vec3, Vec3]] = {}  # sysid → (t, p, v)
+        # states_array's newest arrays (t, sysids, p, v), while they are all there is
+        self._array: tuple[float, Sequence[int], Any, Any] | None = None
+        self._order: tuple[Sequence[int], list[int], Any] | None = None  # sysids, sorted, argsort
+        self._templates: dict[tuple[str, tuple[int, ...]], bytes] = {}
         self._pending: dict[int, tuple[float, bytes]] = {}  # sysid → (t, state JSON)
         self._phi: dict[int, float] = {}
         self._trails: dict[int, _Trail] = {}
@@ -153,6 +241,8 @@ class FoxgloveWriter:
 
     def state(self, sysid: int, t: float, p: Vec3, v: Vec3) -> None:
         self._advance(t)
+        if self._array is not None:
+            self._unarray()
         self._latest[sysid] = (t, p, v)
         self._pending.pop(sysid, None)
 
@@ -161,10 +251,36 @@ class FoxgloveWriter:
     ) -> None:
         """:meth:`state` of several vehicles at one time ``t``."""
         self._advance(t)
+        if self._array is not None:
+            self._unarray()
         latest, pending = self._latest, self._pending
         for sysid, p, v in zip(sysids, ps, vs, strict=True):
             latest[sysid] = (t, p, v)
             pending.pop(sysid, None)
+
+    def states_array(self, t: float, sysids: Sequence[int], p: Any, v: Any) -> None:
+        """:meth:`states` from arrays ``(n, 3)`` of positions and velocities, kept by
+        reference (the caller must not change them afterwards) and read only if a frame
+        uses them: the batch engine calls this every tick, and a frame is due every
+        fifth. The same frames as :meth:`states` of the same values."""
+        self._advance(t)
+        if self._latest or self._pending or (
+            self._array is not None and self._array[1] is not sysids
+        ):
+            self._unarray()
+            self.states(t, sysids, p.tolist(), v.tolist())
+            return
+        self._array = (t, sysids, p, v)
+
+    def _unarray(self) -> None:
+        """Move the kept arrays' samples into the per-vehicle ones (other inputs came)."""
+        if self._array is not None:
+            t, sysids, p, v = self._array
+            self._array = None
+            latest = self._latest
+            for sysid, pi, vi in zip(sysids, p.tolist(), v.tolist(), strict=True):
+                latest[sysid] = (t, pi, vi)
+                self._pending.pop(sysid, None)
 
     def state_payload(self, sysid: int, t: float, payload: bytes) -> None:
         """:meth:`state` from the JSON of a ``state`` message, decoded only if a frame
@@ -172,6 +288,8 @@ class FoxgloveWriter:
         vehicle's next one before a frame is written. A payload that does not decode to a
         state leaves the vehicle's previous sample in the frames."""
         self._advance(t)
+        if self._array is not None:
+            self._unarray()
         self._pending[sysid] = (t, payload)
 
     def _advance(self, t: float) -> None:
@@ -236,67 +354,121 @@ class FoxgloveWriter:
     def _put_bytes(self, topic: str, schema: str, log_time_ns: int, data: bytes) -> None:
         self.log.write_message(self._channel(topic, schema), log_time_ns, log_time_ns, data)
 
-    def _scene(self, t: float, vehicles: Sequence[VehicleSample], log_time_ns: int) -> bytes:
+    def _cached(self, kind: str, ids: list[int]) -> bytes:
+        """The whole message template of ``kind`` for these vehicles (made once per set)."""
+        key = (kind, tuple(ids))
+        template = self._templates.get(key)
+        if template is None:
+            if kind == "tf":
+                rows = b",".join(_transform_template(i) for i in ids)
+                template = b'{"transforms":[' + rows + b"]}"
+            else:  # "fix": one message per vehicle, joined by NUL (not in any JSON)
+                template = b"\0".join(_fix_template(i) for i in ids)
+            self._templates[key] = template
+        return template
+
+    def _frame(self) -> _Frame:
+        """The newest sample of every vehicle, by sysid."""
+        import numpy as np
+
+        if self._pending:
+            self._decode_pending()
+        if self._array is not None:
+            _, sysids, p, v = self._array
+            order = self._order
+            if order is None or order[0] is not sysids:
+                perm = sorted(range(len(sysids)), key=sysids.__getitem__)
+                order = self._order = (sysids, [int(sysids[i]) for i in perm], np.array(perm, dtype=np.intp))
+            _, ids, index = order
+            phi = [self._phi.get(i) or 0.0 for i in ids]
+            return _Frame(ids, np.asarray(p, dtype=float)[index], np.asarray(v, dtype=float)[index], phi)
+        items = sorted(self._latest.items())
+        ids = [sysid for sysid, _ in items]
+        p = np.array([_vec(pi) for _, (_, pi, _) in items], dtype=float).reshape(-1, 3)
+        v = np.array([_vec(vi) for _, (_, _, vi) in items], dtype=float).reshape(-1, 3)
+        return _Frame(ids, p, v, [self._phi.get(i) or 0.0 for i in ids])
+
+    def _scene(
+        self, t: float, frame: _Frame, points: list[tuple[float, float, float]], log_time_ns: int
+    ) -> bytes:
         """:func:`scene_update`'s JSON for this frame. The vehicle and obstacle entities
         only change with the set of vehicles or obstacles: their JSON is kept, and only
         the timestamp is spliced in."""
         ts = timestamp(log_time_ns)
-        key = tuple(s.sysid for s in vehicles)
+        key = tuple(frame.ids)
         if self._static_key != key:
             untimed = [vehicle_entity(ts, i, _SIZE_M) for i in key]
             untimed += [
                 obstacle_entity(ts, n, c, r) for n, (c, r) in enumerate(self._obstacles, start=1)
             ]
             self._static, self._static_key = [_untimed(e) for e in untimed], key
+            # each trail's entity around its points: (before, after)
+            self._trail_parts = {
+                i: tuple(_untimed(trail_entity(ts, i, msgspec.Raw(b"\0"))).split(b"\0"))
+                for i in key
+            }
         ts_json = _json.encode(ts)
         parts = [_stamped(ts_json, u) for u in self._static]
         slots = self._slots(t)
         parts += [_json.encode(slot_entity(ts, i, slots[i], _SIZE_M)) for i in sorted(slots)]
-        for s in vehicles:
-            raw = self._trails[s.sysid].encoded(s.p)
+        trails, trail_parts = self._trails, self._trail_parts
+        for sysid, p in zip(frame.ids, points, strict=True):
+            raw = trails[sysid].encoded(p)
             if raw is not None:
-                parts.append(_json.encode(trail_entity(ts, s.sysid, raw)))
+                before, after = trail_parts[sysid]
+                parts.append(_stamped(ts_json, before + bytes(raw) + after))
         return b'{"deletions":[],"entities":[' + b",".join(parts) + b"]}"
 
     def _write(self, t: float) -> None:
-        if self._pending:
-            self._decode_pending()
-        phis = self._phi
-        vehicles = [
-            VehicleSample(sysid, float(ts), _vec(p), _vec(v), phis.get(sysid))
-            for sysid, (ts, p, v) in sorted(self._latest.items())
-        ]
+        frame = self._frame()
+        ids = frame.ids
+        points: list[tuple[float, float, float]] | None = None
         sample_trail = t + 1e-9 >= self._trail_due
         if sample_trail:
             self._trail_due = t + self._trail_interval_s
-        for s in vehicles:
-            trail = self._trails.get(s.sysid)
-            if trail is None:
-                trail = self._trails[s.sysid] = _Trail(self._trail_length)
-            if sample_trail:
-                trail.append(s.p)
+        trails = self._trails
+        if sample_trail or any(i not in trails for i in ids):
+            points = [tuple(p) for p in frame.p.tolist()]  # type: ignore[misc]
+            for sysid, p in zip(ids, points, strict=True):
+                trail = trails.get(sysid)
+                if trail is None:
+                    trail = trails[sysid] = _Trail(self._trail_length)
+                if sample_trail:
+                    trail.append(p)
         log_time_ns = self.log.epoch_ns + round(t * 1e9)
-        self._put(
-            tf_topic(self.swarm),
-            FRAME_TRANSFORMS,
-            log_time_ns,
-            frame_transforms(vehicles, log_time_ns),
-        )
+        ts_json = _json.encode(timestamp(log_time_ns))
+        # frame_transforms: ENU translation (y, x, z) and attitude_enu of every vehicle
+        pv, vv = frame.p.T.tolist(), frame.v.T.tolist()
+        chi, qx, qy, qz, qw = attitudes_enu(vv[0], vv[1], vv[2], frame.phi)
+        floats = _float_parts(pv[1:2] + pv[0:1] + pv[2:3] + [qx, qy, qz, qw]) if ids else []
+        self._put_bytes(
+            tf_topic(self.swarm), FRAME_TRANSFORMS, log_time_ns,
+            _fill(self._cached("tf", ids), ts_json, floats, 7),
+        )  # fmt: skip
         # The scene (obstacles, slots, trails; vehicles are frame-locked to their tf frames,
         # so they move at the full rate) is redrawn every SCENE_EVERY frames: it is the
         # costly message, and world-fixed things change slowly.
         if self.frames % SCENE_EVERY == 0:
+            if points is None:
+                points = [tuple(p) for p in frame.p.tolist()]  # type: ignore[misc]
             self._put_bytes(
                 scene_topic(self.swarm),
                 SCENE_UPDATE,
                 log_time_ns,
-                self._scene(t, vehicles, log_time_ns),
+                self._scene(t, frame, points, log_time_ns),
             )
             # Fixes at the scene's rate too (2 Hz, a GNSS receiver's): the map needs no more,
             # and twelve messages a frame were a third of a frame's cost.
-            ts = timestamp(log_time_ns)
-            for s in vehicles:
-                fix = location_fix(s, log_time_ns, self.home, ts)
-                self._put(self._fix_topic(s.sysid), LOCATION_FIX, log_time_ns, fix)
+            if ids:
+                home = self.home
+                lla = [geodetic_location(home, p) for p in points]
+                two_pi = 2.0 * math.pi
+                fix_floats = _float_parts([
+                    [a[0] for a in lla], [a[1] for a in lla], [a[2] for a in lla],
+                    [c % two_pi for c in chi], vv[1], vv[0], vv[2],
+                ])  # fmt: skip
+                fixes = _fill(self._cached("fix", ids), ts_json, fix_floats, 7).split(b"\0")
+                channels = [self._channel(self._fix_topic(i), LOCATION_FIX) for i in ids]
+                self.log.write_many(channels, t, fixes)
         self._written_t = t
         self.frames += 1
