@@ -167,7 +167,15 @@ def test_batch_log_payloads_are_those_encoded_one_by_one(
     assert len(before) > 500
     assert after == before
     kinds = {topic.rsplit("/", 1)[-1] for topic, *_ in after}
-    assert {"state", "control", "link", "formation", "obstacles", "tf", "scene"} <= kinds
+    assert {"state", "control", "link", "formation", "obstacles", "tf", "scene", "fix"} <= kinds
+    # several Foxglove frames (10 Hz), scenes and fixes (2 Hz) of every vehicle, with trails
+    counts = {
+        kind: sum(t.endswith("/" + kind) for t, *_ in after) for kind in ("tf", "scene", "fix")
+    }
+    assert counts["tf"] >= 10 * duration_s and counts["scene"] >= 2 * duration_s
+    assert counts["fix"] == counts["scene"] * len(scenario.vehicle_ids)
+    scenes = [msgspec.json.decode(d) for t, _, _, _, d in after if t.endswith("/scene")]
+    assert any(e["id"].startswith("trail/") for e in scenes[-1]["entities"])
     with open(tmp_path / "before.mcap", "rb") as a, open(tmp_path / "after.mcap", "rb") as b:
         sa, sb = make_reader(a).get_summary(), make_reader(b).get_summary()
     assert sa is not None and sb is not None

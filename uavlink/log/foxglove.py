@@ -160,10 +160,11 @@ def attitudes_enu(
     chi = list(map(math.atan2, vy, vx))
     gamma = list(map(math.atan2, vz, map(math.hypot, vx, vy)))
     hy, hp, hr = ([0.5 * a for a in angles] for angles in (chi, gamma, phi))
-    q_yaw = (np.array(list(map(cos, hy))), 0.0, 0.0, np.array(list(map(sin, hy))))
-    q_pitch = (np.array(list(map(cos, hp))), 0.0, np.array(list(map(sin, hp))), 0.0)
-    q_roll = (np.array(list(map(cos, hr))), np.array(list(map(sin, hr))), 0.0, 0.0)
-    w, x, y, z = frames.quaternion_multiply(frames.quaternion_multiply(q_yaw, q_pitch), q_roll)
+    q_yaw: Any = (np.array(list(map(cos, hy))), 0.0, 0.0, np.array(list(map(sin, hy))))
+    q_pitch: Any = (np.array(list(map(cos, hp))), 0.0, np.array(list(map(sin, hp))), 0.0)
+    q_roll: Any = (np.array(list(map(cos, hr))), np.array(list(map(sin, hr))), 0.0, 0.0)
+    q: Any = frames.quaternion_multiply(frames.quaternion_multiply(q_yaw, q_pitch), q_roll)
+    w, x, y, z = q
     s = _SQRT_HALF
     w, x, y, z = -s * (w + z), -s * (x + y), s * (y - x), s * (z - w)
     flip = w < 0

@@ -19,6 +19,7 @@ import msgspec
 from uavlink.bus.messages import State
 from uavlink.core.geodesy import location as geodetic_location
 from uavlink.log.foxglove import (
+    _NO_COVARIANCE,
     FRAME_TRANSFORMS,
     HOME,
     LOCATION_FIX,
@@ -27,7 +28,6 @@ from uavlink.log.foxglove import (
     Home,
     Vec3,
     _color,
-    _NO_COVARIANCE,
     attitudes_enu,
     enu,
     fix_topic,
@@ -264,8 +264,10 @@ class FoxgloveWriter:
         uses them: the batch engine calls this every tick, and a frame is due every
         fifth. The same frames as :meth:`states` of the same values."""
         self._advance(t)
-        if self._latest or self._pending or (
-            self._array is not None and self._array[1] is not sysids
+        if (
+            self._latest
+            or self._pending
+            or (self._array is not None and self._array[1] is not sysids)
         ):
             self._unarray()
             self.states(t, sysids, p.tolist(), v.tolist())
@@ -378,10 +380,16 @@ class FoxgloveWriter:
             order = self._order
             if order is None or order[0] is not sysids:
                 perm = sorted(range(len(sysids)), key=sysids.__getitem__)
-                order = self._order = (sysids, [int(sysids[i]) for i in perm], np.array(perm, dtype=np.intp))
+                order = self._order = (
+                    sysids,
+                    [int(sysids[i]) for i in perm],
+                    np.array(perm, dtype=np.intp),
+                )
             _, ids, index = order
             phi = [self._phi.get(i) or 0.0 for i in ids]
-            return _Frame(ids, np.asarray(p, dtype=float)[index], np.asarray(v, dtype=float)[index], phi)
+            return _Frame(
+                ids, np.asarray(p, dtype=float)[index], np.asarray(v, dtype=float)[index], phi
+            )
         items = sorted(self._latest.items())
         ids = [sysid for sysid, _ in items]
         p = np.array([_vec(pi) for _, (_, pi, _) in items], dtype=float).reshape(-1, 3)
@@ -428,7 +436,7 @@ class FoxgloveWriter:
             self._trail_due = t + self._trail_interval_s
         trails = self._trails
         if sample_trail or any(i not in trails for i in ids):
-            points = [tuple(p) for p in frame.p.tolist()]  # type: ignore[misc]
+            points = [tuple(p) for p in frame.p.tolist()]
             for sysid, p in zip(ids, points, strict=True):
                 trail = trails.get(sysid)
                 if trail is None:
@@ -450,7 +458,7 @@ class FoxgloveWriter:
         # costly message, and world-fixed things change slowly.
         if self.frames % SCENE_EVERY == 0:
             if points is None:
-                points = [tuple(p) for p in frame.p.tolist()]  # type: ignore[misc]
+                points = [tuple(p) for p in frame.p.tolist()]
             self._put_bytes(
                 scene_topic(self.swarm),
                 SCENE_UPDATE,
