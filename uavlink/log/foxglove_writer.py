@@ -19,18 +19,18 @@ import msgspec
 from uavlink.bus.messages import State
 from uavlink.core.geodesy import location as geodetic_location
 from uavlink.log.foxglove import (
-    _NO_COVARIANCE,
     FRAME_TRANSFORMS,
     HOME,
     LOCATION_FIX,
     SCENE_UPDATE,
-    WORLD_FRAME,
     Home,
     Vec3,
-    _color,
+    VehicleSample,
     attitudes_enu,
     enu,
     fix_topic,
+    frame_transforms,
+    location_fix,
     obstacle_entity,
     scene_topic,
     schema_data,
@@ -39,7 +39,6 @@ from uavlink.log.foxglove import (
     timestamp,
     trail_entity,
     vehicle_entity,
-    vehicle_frame,
 )
 from uavlink.log.writer import LogWriter
 
@@ -73,20 +72,25 @@ class _Trail:
     def __init__(self, length: int) -> None:
         self.points: deque[tuple[float, float, float]] = deque(maxlen=length)
         self._encoded: deque[bytes] = deque(maxlen=length)
+        self._joined: bytes | None = None  # b",".join(self._encoded), until the next point
 
     def append(self, p: tuple[float, float, float]) -> None:
         self.points.append(p)
         self._encoded.append(_json.encode(enu(p)))
+        self._joined = None
 
-    def encoded(self, current: tuple[float, float, float]) -> msgspec.Raw | None:
+    def encoded(self, current: tuple[float, float, float]) -> bytes | None:
         """The JSON array of the ENU points plus ``current`` (if it is not the last one);
         None below two points."""
-        parts = list(self._encoded)
-        if self.points and self.points[-1] != current:
-            parts.append(_json.encode(enu(current)))
-        if len(parts) < 2:
+        if not self._encoded:
             return None
-        return msgspec.Raw(b"[" + b",".join(parts) + b"]")
+        if self._joined is None:
+            self._joined = b",".join(self._encoded)
+        if self.points[-1] != current:
+            return b"[" + self._joined + b"," + _json.encode(enu(current)) + b"]"
+        if len(self._encoded) < 2:
+            return None
+        return b"[" + self._joined + b"]"
 
 
 def _untimed(entity: dict[str, Any]) -> bytes:
@@ -112,35 +116,34 @@ def _template(message: dict[str, Any]) -> bytes:
 
 _RAW_SLOT = msgspec.Raw(_SLOT)
 _VEC_SLOT = {"x": _RAW_SLOT, "y": _RAW_SLOT, "z": _RAW_SLOT}
+_SAMPLE = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))  # any p, v: the templates replace the values
 
 
 def _transform_template(sysid: int) -> bytes:
     """One transform of :func:`~uavlink.log.foxglove.frame_transforms`, slots: timestamp,
     translation x, y, z, rotation x, y, z, w."""
-    return _template({
-        "timestamp": _RAW_SLOT,
-        "parent_frame_id": WORLD_FRAME,
-        "child_frame_id": vehicle_frame(sysid),
-        "translation": _VEC_SLOT,
-        "rotation": {"x": _RAW_SLOT, "y": _RAW_SLOT, "z": _RAW_SLOT, "w": _RAW_SLOT},
-    })  # fmt: skip
+    (transform,) = frame_transforms([VehicleSample(sysid, 0.0, *_SAMPLE)], 0)["transforms"]
+    transform["timestamp"], transform["translation"] = _RAW_SLOT, _VEC_SLOT
+    transform["rotation"] = dict.fromkeys(transform["rotation"], _RAW_SLOT)  # x, y, z, w
+    return _template(transform)
 
 
 def _fix_template(sysid: int) -> bytes:
     """:func:`~uavlink.log.foxglove.location_fix`, slots: timestamp, latitude, longitude,
     altitude, heading, velocity x, y, z."""
-    return _template({
-        "timestamp": _RAW_SLOT,
-        "frame_id": vehicle_frame(sysid),
-        "latitude": _RAW_SLOT,
-        "longitude": _RAW_SLOT,
-        "altitude": _RAW_SLOT,
-        "position_covariance": _NO_COVARIANCE,
-        "position_covariance_type": 0,
-        "heading": _RAW_SLOT,
-        "velocity": _VEC_SLOT,
-        "color": _color(sysid),
-    })  # fmt: skip
+    fix = location_fix(VehicleSample(sysid, 0.0, *_SAMPLE), 0)
+    for name in ("timestamp", "latitude", "longitude", "altitude", "heading"):
+        fix[name] = _RAW_SLOT
+    fix["velocity"] = _VEC_SLOT
+    return _template(fix)
+
+
+def _slot_template(sysid: int) -> bytes:
+    """:func:`~uavlink.log.foxglove.slot_entity`, slots: timestamp, ENU position x, y, z."""
+    entity = slot_entity(timestamp(0), sysid, (0.0, 0.0, 0.0), _SIZE_M)
+    entity["timestamp"] = _RAW_SLOT
+    entity["cubes"][0]["pose"]["position"] = _VEC_SLOT
+    return _template(entity)
 
 
 def _float_parts(columns: Sequence[Sequence[float]]) -> list[bytes]:
@@ -221,6 +224,7 @@ class FoxgloveWriter:
         self._channels: dict[str, int] = {}
         self._fix_topics: dict[int, str] = {}
         self._static: list[bytes] = []  # untimed JSON of the vehicle and obstacle entities
+        self._trail_parts: dict[int, tuple[bytes, bytes]] = {}
         self._static_key: tuple[int, ...] | None = None  # the vehicles they were made for
 
     # inputs ----------------------------------------------------------------------------
@@ -364,6 +368,8 @@ class FoxgloveWriter:
             if kind == "tf":
                 rows = b",".join(_transform_template(i) for i in ids)
                 template = b'{"transforms":[' + rows + b"]}"
+            elif kind == "slot":  # the slot entities of a scene, joined
+                template = b",".join(_slot_template(i) for i in ids)
             else:  # "fix": one message per vehicle, joined by NUL (not in any JSON)
                 template = b"\0".join(_fix_template(i) for i in ids)
             self._templates[key] = template
@@ -401,7 +407,8 @@ class FoxgloveWriter:
     ) -> bytes:
         """:func:`scene_update`'s JSON for this frame. The vehicle and obstacle entities
         only change with the set of vehicles or obstacles: their JSON is kept, and only
-        the timestamp is spliced in."""
+        the timestamp is spliced in; slots and trails are filled into their entities'
+        JSON (made once per vehicle)."""
         ts = timestamp(log_time_ns)
         key = tuple(frame.ids)
         if self._static_key != key:
@@ -409,23 +416,37 @@ class FoxgloveWriter:
             untimed += [
                 obstacle_entity(ts, n, c, r) for n, (c, r) in enumerate(self._obstacles, start=1)
             ]
-            self._static, self._static_key = [_untimed(e) for e in untimed], key
+            # each entity's JSON after its '{"timestamp":<ts>,'
+            self._static = [_untimed(e)[1:] for e in untimed]
+            self._static_key = key
             # each trail's entity around its points: (before, after)
-            self._trail_parts = {
-                i: tuple(_untimed(trail_entity(ts, i, msgspec.Raw(b"\0"))).split(b"\0"))
-                for i in key
-            }
+            self._trail_parts = {}
+            for i in key:
+                raw = _untimed(trail_entity(ts, i, msgspec.Raw(b"\0")))[1:]
+                before, after = raw.split(b"\0")
+                self._trail_parts[i] = (before, after)
         ts_json = _json.encode(ts)
-        parts = [_stamped(ts_json, u) for u in self._static]
+        head = b'{"timestamp":' + ts_json + b","
+        pieces: list[bytes] = []
+        for tail in self._static:
+            pieces += (b",", head, tail)
         slots = self._slots(t)
-        parts += [_json.encode(slot_entity(ts, i, slots[i], _SIZE_M)) for i in sorted(slots)]
+        if slots:
+            ids = sorted(slots)
+            enu_slots = [[slots[i][k] for i in ids] for k in (1, 0, 2)]  # ENU: y, x, z
+            floats = _float_parts(enu_slots)
+            pieces += (b",", _fill(self._cached("slot", ids), ts_json, floats, 3))
         trails, trail_parts = self._trails, self._trail_parts
         for sysid, p in zip(frame.ids, points, strict=True):
-            raw = trails[sysid].encoded(p)
-            if raw is not None:
+            points_json = trails[sysid].encoded(p)
+            if points_json is not None:
                 before, after = trail_parts[sysid]
-                parts.append(_stamped(ts_json, before + bytes(raw) + after))
-        return b'{"deletions":[],"entities":[' + b",".join(parts) + b"]}"
+                pieces += (b",", head, before, points_json, after)
+        if pieces:
+            pieces[0] = b'{"deletions":[],"entities":['
+            pieces.append(b"]}")
+            return b"".join(pieces)
+        return b'{"deletions":[],"entities":[]}'
 
     def _write(self, t: float) -> None:
         frame = self._frame()
