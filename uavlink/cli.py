@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -29,6 +30,7 @@ __all__ = [
     "default_log_path",
     "existing_file",
     "exit_status_epilog",
+    "log_every_of",
     "main",
     "writable_log_path",
 ]
@@ -148,6 +150,27 @@ def writable_log_path(path: str | Path) -> Path:
     except OSError as exc:
         raise UserError(f"--log {p}: cannot create its folder: {exc.strerror or exc}") from None
     return p
+
+
+def log_every_of(rate_hz: float | None, period_ms: float) -> int:
+    """M of ``--log-rate HZ`` (``uavlink run``, ``uavlink record``): log the per-tick
+    channels every M-th tick, M = round(1 / (HZ · control period)); HZ must divide the
+    control rate evenly (else one :class:`UserError`). 1 (every tick) without it."""
+    if rate_hz is None:
+        return 1
+    period_s = period_ms / 1000.0
+    control_hz = 1.0 / period_s
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise UserError(f"--log-rate must be a positive number of Hz, got {rate_hz:g}")
+    if rate_hz > control_hz * (1 + 1e-9):
+        raise UserError(f"--log-rate {rate_hz:g} Hz is above the control rate ({control_hz:g} Hz)")
+    every = round(1.0 / (rate_hz * period_s))
+    if every < 1 or abs(every * rate_hz * period_s - 1.0) > 1e-9:
+        raise UserError(
+            f"--log-rate {rate_hz:g} Hz does not divide the control rate ({control_hz:g} Hz)"
+            f" evenly: use {control_hz:g}/M Hz for a whole number M"
+        )
+    return int(every)
 
 
 # name -> (module, one-line help)

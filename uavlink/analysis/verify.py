@@ -24,6 +24,7 @@ What "exact" means per engine (docs/verify.md):
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections import defaultdict
 from dataclasses import dataclass, field, fields
@@ -36,7 +37,8 @@ from uavlink.bus.messages import FormationCommand, Obstacles, encode
 from uavlink.core.airframe import Airframe
 from uavlink.core.model import G
 from uavlink.engines.agent_tick import AgentCore
-from uavlink.log.reader import LogError
+from uavlink.log.reader import LogError, read_run_metadata
+from uavlink.log.run_data import LOG_RATE_KEY, log_every_ticks
 from uavlink.log.walk import KEPT_RAW, LogWalk
 from uavlink.scenario import Scenario, parse_scenario
 
@@ -166,10 +168,24 @@ def _ns_text(ns: int, epoch_ns: int) -> str:
     return f"t = {(ns - epoch_ns) / 1e9:.3f} s"
 
 
+def _check_every_tick(path: Path, meta: dict[str, str]) -> None:
+    """VerifyError for a log of ``uavlink run --log-rate``: the law needs every tick's
+    samples (each agent's own and its neighbours' delayed ones)."""
+    every = log_every_ticks(meta)
+    if every > 1:
+        rate = meta.get(LOG_RATE_KEY, "?")
+        raise VerifyError(
+            f"{path}: a decimated log (one tick in {every}, --log-rate {rate} Hz) cannot be"
+            " verified: verify needs every tick; record the run with the full log"
+        )
+
+
 def load_inputs(path: str | Path) -> LogInputs:
     """Read a log (tolerantly, :mod:`uavlink.log.walk`) into what :func:`verify_log` needs;
     VerifyError if impossible."""
     path = Path(path)
+    with contextlib.suppress(LogError, OSError):  # (the walk below says what is wrong)
+        _check_every_tick(path, read_run_metadata(path))
     walk = LogWalk(path, VERIFY_KINDS)
     states: dict[int, dict[int, tuple[list[float], list[float]]]] = defaultdict(dict)
     controls: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
@@ -189,6 +205,7 @@ def load_inputs(path: str | Path) -> LogInputs:
     except (LogError, OSError) as exc:
         raise VerifyError(str(exc)) from None
     meta = walk.metadata
+    _check_every_tick(path, meta)
     if not meta.get("scenario_text"):
         raise VerifyError(f"{path}: no uavlink.run metadata with the scenario text")
     try:

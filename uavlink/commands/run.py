@@ -12,7 +12,13 @@ import json
 import sys
 from typing import TYPE_CHECKING, Any
 
-from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, default_log_path, writable_log_path
+from uavlink.cli import (
+    SCENARIO_HELP,
+    SCENARIO_METAVAR,
+    default_log_path,
+    log_every_of,
+    writable_log_path,
+)
 from uavlink.errors import UserError
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 
@@ -46,6 +52,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="swarm engine: vehicles one vehicle process hosts, each still its own MAVLink"
         " endpoint, and agents one agent process runs (default: the swarm in at most four of"
         " each; 1: a process per vehicle and per agent); results do not depend on it",
+    )  # fmt: skip
+    parser.add_argument(
+        "--log-rate", type=float, metavar="HZ",
+        help="log the per-tick channels (state, control, link) at HZ only: every M-th tick,"
+        " M = control rate / HZ, which must be a whole number (default: every tick, the"
+        " full log; `uavlink verify` needs the full log)",
     )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -115,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     from uavlink.engines.batch import run_batch
 
     scenario = apply_overrides(load_scenario(args.scenario), args.seed, args.duration)
+    log_every = log_every_of(getattr(args, "log_rate", None), scenario.period_ms)
     as_json = bool(getattr(args, "json", False))
     err = Console(stderr=True)
     for warning in scenario.warnings:
@@ -150,7 +163,9 @@ def run(args: argparse.Namespace) -> int:
                     "compiling the batch engine (once per install or change of its maths, about 10 s)"
                 )
             try:
-                result = run_batch(scenario, str(log_path), progress=on_progress)
+                result = run_batch(
+                    scenario, str(log_path), progress=on_progress, log_every=log_every
+                )
             except OSError as exc:
                 raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
             flown = f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time"
@@ -166,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 window=window,
                 vehicles_per_process=per_process,
+                log_rate_hz=None if log_every == 1 else args.log_rate,
             )
             swarm = run_swarm(scenario, log_path, options, progress=on_progress)
             tails = swarm.tails

@@ -28,7 +28,7 @@ from uavlink.core.law import LawGains, NeighbourSamples
 from uavlink.core.topology import law_links
 from uavlink.engines.agent_tick import control_payload, link_payload
 from uavlink.log.foxglove_writer import FoxgloveWriter
-from uavlink.log.run_data import RunData
+from uavlink.log.run_data import RunData, log_rate_metadata
 from uavlink.log.writer import MESSAGE_HEADER_SIZE, LogWriter, run_metadata
 from uavlink.scenario import Scenario
 
@@ -154,11 +154,21 @@ class BatchEngine:
     """Holds the evolving state of one batch run; :meth:`run` flies it to the end."""
 
     def __init__(
-        self, scenario: Scenario, *, log: LogWriter | None = None, swarm: str = "batch"
+        self,
+        scenario: Scenario,
+        *,
+        log: LogWriter | None = None,
+        swarm: str = "batch",
+        log_every: int = 1,
     ) -> None:
+        """``log_every`` M: log the per-tick channels (state, control, link; docs/logs.md)
+        of the ticks ``k`` that are multiples of M only (``uavlink run --log-rate``)."""
+        if log_every < 1:
+            raise ValueError(f"log_every must be at least 1, got {log_every}")
         self.scenario = scenario
         self.log = log
         self.swarm = swarm
+        self.log_every = int(log_every)
         sc = scenario
         self.ids = np.array(sc.vehicle_ids, dtype=np.int64)
         n = len(self.ids)
@@ -221,6 +231,8 @@ class BatchEngine:
         self._logged_v: list[FloatArray] = []
         self._logged_formations: list[FormationCommand] = []
         self._logged_spheres: list[Sphere] = []
+        self._logged_controls = 0  # control samples logged, and of them saturated
+        self._logged_saturated = 0
 
     def _command_formations(self, t: float) -> None:
         sc = self.scenario
@@ -267,7 +279,8 @@ class BatchEngine:
             if progress is not None:
                 progress(self.tick, total)
         if self.log is not None:
-            self._log_state(self.tick, self.tick * self.dt, self._velocity())
+            if self.tick % self.log_every == 0:
+                self._log_state(self.tick, self.tick * self.dt, self._velocity())
             self._foxglove().finish()
         return BatchResult(
             final_state=self.state,
@@ -291,21 +304,22 @@ class BatchEngine:
             v=np.array(self._logged_v).reshape(-1, n, 3),
             formations=sorted(self._logged_formations, key=lambda f: f.t_start),
             obstacles=[(np.array(sp.c, dtype=np.float64), sp.r) for sp in self._logged_spheres],
-            control_samples=self.tick * n,
-            saturated_samples=self.saturated_samples,
+            control_samples=self._logged_controls,
+            saturated_samples=self._logged_saturated,
             t_span=(float(t[0]), float(t[-1])),
         )
 
     def advance(self, ticks: int) -> None:
         """Fly ``ticks`` control ticks: publish, delay, control law, inversion, RK4."""
         sc = self.scenario
-        log = self.log
+        every = self.log_every
         for _ in range(ticks):
             k = self.tick
             t = k * sc.period_ms / 1000.0
             vel = self._velocity()
             self.buffer.push(k, np.concatenate([self.state[:, :3], vel], axis=1))
-            if log is not None:
+            logged = self.log is not None and k % every == 0
+            if logged:
                 self._log_state(k, t, vel)
             self._command_formations(t)
             tau = np.maximum(self.delays.advance(k), self.dt)
@@ -329,9 +343,12 @@ class BatchEngine:
                 self.state, vel, self._trig, self.offsets, reference, links, self._samples, self._gains,
                 self.obstacle_c, self.obstacle_r, self._airframe, sc.physics_substeps, out,
             )  # fmt: skip
-            self.saturated_samples += int(np.count_nonzero(out.flags))
-            if log is not None:
+            saturated = int(np.count_nonzero(out.flags))
+            self.saturated_samples += saturated
+            if logged:
                 self._log_control_links(k, t, out, tau, choice.sample_tick, choice.lost)
+                self._logged_controls += len(out.flags)
+                self._logged_saturated += saturated
             self.state = out.state
             self._vel, self._trig, self._vel_of = out.vel, out.trig, out.state
             self.tick = k + 1
@@ -622,8 +639,10 @@ def run_batch(
     *,
     progress: ProgressFn | None = None,
     swarm: str = "batch",
+    log_every: int = 1,
 ) -> BatchResult:
-    """Fly ``scenario`` with the batch engine, writing an MCAP log to ``log_path`` if given."""
+    """Fly ``scenario`` with the batch engine, writing an MCAP log to ``log_path`` if given
+    (the per-tick channels of every ``log_every``-th tick, :class:`BatchEngine`)."""
     if log_path is None:
         return BatchEngine(scenario, swarm=swarm).run(progress)
     # Chunks of about twenty ticks whatever the swarm's size: at 256 KiB a 100-vehicle
@@ -638,13 +657,18 @@ def run_batch(
     threads = numba.get_num_threads()
     numba.set_num_threads(max(1, threads - 1))
     try:
-        return _run_logged(scenario, log_path, chunk_size, progress, swarm)
+        return _run_logged(scenario, log_path, chunk_size, progress, swarm, log_every)
     finally:
         numba.set_num_threads(threads)
 
 
 def _run_logged(
-    scenario: Scenario, log_path: str, chunk_size: int, progress: ProgressFn | None, swarm: str
+    scenario: Scenario,
+    log_path: str,
+    chunk_size: int,
+    progress: ProgressFn | None,
+    swarm: str,
+    log_every: int,
 ) -> BatchResult:
     with LogWriter(log_path, chunk_size=chunk_size, background=True, compression_level=1) as log:
         log.metadata(
@@ -653,6 +677,7 @@ def _run_logged(
                 scenario_name=scenario.name, scenario_text=scenario.text, seed=scenario.seed, engine="batch",
                 swarm=swarm, epoch_ns=log.epoch_ns, duration_s=scenario.duration_s,
                 control_period_s=scenario.control_period_s,
+                **log_rate_metadata(scenario.period_ms, log_every),
             ),
         )  # fmt: skip
-        return BatchEngine(scenario, log=log, swarm=swarm).run(progress)
+        return BatchEngine(scenario, log=log, swarm=swarm, log_every=log_every).run(progress)

@@ -89,6 +89,7 @@ class SwarmOptions:
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
     vehicles_per_process: int | None = None  # K; None: vehicles_per_process()'s choice
+    log_rate_hz: float | None = None  # --log-rate: the recorder's; None: every tick
 
 
 @dataclass
@@ -300,6 +301,7 @@ def run_swarm(
                 *seeded,
                 "--engine",
                 "swarm",
+                *(["--log-rate", repr(options.log_rate_hz)] if options.log_rate_hz else []),
                 "--quiet",
                 *zenoh_args,
             ],

@@ -146,6 +146,9 @@ class _Channel:
     payload_type: type[msgspec.Struct] | None = None
 
 
+_PER_TICK_KINDS = frozenset(("state", "control", "link"))  # what --log-rate decimates
+
+
 class SampleWriter:
     """The samples of one recording into its log (see the module's docstring).
 
@@ -163,8 +166,13 @@ class SampleWriter:
         *,
         on_marker: Callable[[str, bytes], None],
         on_final_tick: Callable[[], None] | None = None,
+        log_every: int = 1,
     ) -> None:
         self.log = log
+        # uavlink run --log-rate: the per-tick kinds' samples of the ticks (seq) that are
+        # multiples of log_every only; the others are counted in decimated, not written
+        self.log_every = log_every
+        self.decimated = 0
         self.epoch_ns = epoch_ns
         self.summary = summary
         self.clock_filter = ClockFilter(join_late=True)
@@ -270,6 +278,10 @@ class SampleWriter:
             sysid = getattr(msg, "sysid", channel.sysid)
             if msg is None or (channel.sysid is not None and sysid != channel.sysid):
                 self._write_invalid(topic, kind, payload, sim_ns, received_ns)
+                return
+            every = self.log_every
+            if every > 1 and kind in _PER_TICK_KINDS and getattr(msg, "seq", 0) % every:
+                self.decimated += 1
                 return
             if kind == "clock":
                 self._on_clock(msg, sim_ns)  # type: ignore[arg-type]

@@ -35,7 +35,13 @@ from uavlink.bus.session import (
     options_from_args,
     process_session,
 )
-from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, default_log_path, writable_log_path
+from uavlink.cli import (
+    SCENARIO_HELP,
+    SCENARIO_METAVAR,
+    default_log_path,
+    log_every_of,
+    writable_log_path,
+)
 from uavlink.errors import UserError
 from uavlink.ground.record_writer import (
     MAVLINK_DIALECT,
@@ -45,6 +51,7 @@ from uavlink.ground.record_writer import (
     dialect_files,
 )
 from uavlink.log.layout import RUN_METADATA
+from uavlink.log.run_data import log_rate_metadata
 from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario, load_scenario
 
@@ -75,6 +82,7 @@ class RecorderConfig:
     chunk_size: int = 1024 * 1024
     queue_capacity: int = 1 << 18
     quiet: bool = False
+    log_every: int = 1  # --log-rate: the per-tick channels of every log_every-th tick
 
 
 class Recorder:
@@ -105,6 +113,7 @@ class Recorder:
             self.log, self.epoch_ns, config.zenoh.swarm, self.summary,
             on_marker=self._on_marker,
             on_final_tick=(lambda: self.stop("final clock tick")) if config.stop_at_final else None,
+            log_every=config.log_every,
         )  # fmt: skip
         self._write = self.samples.write  # one sample (the hot path: no call in between)
         self._write_header()
@@ -121,6 +130,7 @@ class Recorder:
             extra |= {
                 "duration_s": scenario.duration_s,
                 "control_period_s": scenario.control_period_s,
+                **log_rate_metadata(scenario.period_ms, self.config.log_every),
             }
         self.log.metadata(
             RUN_METADATA,
@@ -313,6 +323,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="end the open chunk and flush at least this often, in wall time and in log time"
         " (default %(default)s s)",
     )
+    parser.add_argument(
+        "--log-rate", type=float, metavar="HZ",
+        help="with --scenario: record the per-tick channels (state, control, link) of every"
+        " M-th tick only (their seq a multiple of M), M = control rate / HZ, a whole number"
+        " (default: every tick)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no summary line")
 
 
@@ -321,6 +337,10 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
     scenario = load_scenario(args.scenario) if args.scenario else None
     if not 0.01 <= args.flush_interval <= 60:
         raise UserError(f"--flush-interval must be within 0.01..60 s, got {args.flush_interval}")
+    log_rate = getattr(args, "log_rate", None)
+    if log_rate is not None and scenario is None:
+        raise UserError("--log-rate needs --scenario (its control rate)")
+    log_every = log_every_of(log_rate, scenario.period_ms) if scenario is not None else 1
     path = writable_log_path(args.log or default_log_path(f"record-{options.swarm}"))
     seed = args.seed if args.seed is not None else (scenario.seed if scenario else 0)
     return RecorderConfig(
@@ -332,6 +352,7 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
         stop_at_final=args.stop_at_final,
         flush_interval_s=args.flush_interval,
         quiet=args.quiet,
+        log_every=log_every,
     )
 
 

@@ -14,7 +14,12 @@ from numpy.typing import NDArray
 
 from uavlink.bus.messages import FormationCommand
 
-__all__ = ["RunData"]
+__all__ = ["LOG_EVERY_KEY", "LOG_RATE_KEY", "RunData", "log_every_ticks", "log_rate_metadata"]
+
+# ``uavlink.run`` metadata keys of ``uavlink run --log-rate`` (docs/logs.md): the per-tick
+# channels (state, control, link) hold the ticks whose seq is a multiple of this many ticks
+LOG_EVERY_KEY = "log_every_ticks"
+LOG_RATE_KEY = "log_rate_hz"  # the same as a rate: 1 / (log_every_ticks · control period)
 
 FloatArray = NDArray[np.float64]
 
@@ -40,3 +45,15 @@ class RunData:
     warnings: list[str] = field(default_factory=list)
     damage: list[str] = field(default_factory=list)  # what a damaged log lost (LogScan.problems)
     t_span: tuple[float, float] | None = None  # first and last state time of any vehicle
+
+
+def log_rate_metadata(period_ms: int | float, every: int) -> dict[str, str]:
+    """The ``uavlink.run`` entries saying which ticks the per-tick channels hold."""
+    return {LOG_EVERY_KEY: str(int(every)), LOG_RATE_KEY: repr(1000.0 / (period_ms * every))}
+
+
+def log_every_ticks(metadata: dict[str, str]) -> int:
+    """M of a log's ``uavlink.run`` metadata (1, every tick, for logs that do not say, or
+    say something that is not a positive integer)."""
+    value = metadata.get(LOG_EVERY_KEY, "1")
+    return int(value) if value.isdigit() and int(value) >= 1 else 1
