@@ -88,7 +88,7 @@ EXIT_STATUS: dict[str, tuple[str, ...]] = {
     "verify": (
         "0  every recorded control came out again (with --scenario: compared on an intact log)",
         "1  a divergence, or data lost from the log (what was intact is verified)",
-        _USAGE + "; not an MCAP log",
+        _USAGE + "; not an MCAP log; a decimated log (uavlink run --log-rate)",
     ),
 }
 
