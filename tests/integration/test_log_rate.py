@@ -178,3 +178,20 @@ def test_record_refuses_a_log_rate_without_its_scenario(tmp_path: Path) -> None:
     out = _uavlink("record", "--swarm", "x", "--log", str(tmp_path / "x.mcap"), "--log-rate", "10")
     assert out.returncode == 2
     assert out.stderr == "uavlink record: error: --log-rate needs --scenario (its control rate)\n"
+
+
+@pytest.mark.slow
+def test_a_swarm_run_at_10_hz(tmp_path: Path) -> None:
+    """`uavlink run --log-rate 10` with the swarm engine: its recorder writes every fifth
+    tick's state, control and link, and nothing else is missing from them."""
+    path = tmp_path / "swarm.mcap"
+    run = _uavlink("run", "paper-fig3", "--duration", "2", "--log", str(path), "--log-rate", "10",
+                   "--quiet", "--json")  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    seqs = _seqs(path)
+    assert {kind for _, kind in seqs} == {"state", "control", "link"}
+    for (sysid, kind), got in seqs.items():
+        last = 100 if kind == "state" else 95
+        assert sorted(got) == list(range(0, last + 1, 5)), (sysid, kind)
+    assert read_run_metadata(path)["log_every_ticks"] == "5"
+    assert _uavlink("verify", str(path)).returncode == 2
