@@ -167,6 +167,7 @@ ROOMS: dict[str, set[str]] = {
         "cli",
         "errors",
     },
+    "testing": {"bus", "log", "process", "engines", "analysis", "ground", "scenario", "errors"},
     "cli": {"errors"},
     "errors": set(),
 }

@@ -59,6 +59,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
         " M = control rate / HZ, which must be a whole number (default: every tick, the"
         " full log; `uavlink verify` needs the full log)",
     )  # fmt: skip
+    parser.add_argument(
+        "--external-agent", metavar="IDS", action="append", default=[],
+        help="swarm engine: fly these vehicles (1-4, or 2,5; repeatable) without a uavlink agent:"
+        " software of yours flies them over MAVLink (their address is printed at start) and the"
+        " vehicle publishes its own state (docs/testing.md)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--gcs", metavar="udp:HOST:PORT", action="append", default=[],
+        help="swarm engine: every vehicle's MAVLink to a ground station there, through the"
+        " ground station's GCS bridge (repeatable; docs/bridge.md)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--monitor", action="store_true",
+        help="swarm engine: the ground station's live table of the swarm on the terminal"
+        " instead of the progress bar (one line per event when stderr is not a terminal)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
@@ -94,6 +110,32 @@ def lockstep_window_of(args: argparse.Namespace, scenario: Scenario) -> int:
     if args.window < 1:
         raise UserError(f"--window must be at least 1 tick, got {args.window}")
     return int(args.window)
+
+
+def external_agents_of(args: argparse.Namespace, scenario: Scenario) -> tuple[int, ...]:
+    """``--external-agent`` ids (vehicles of the scenario, the swarm engine only)."""
+    from uavlink.process.addresses import parse_ids
+
+    ids = [i for text in args.external_agent for i in parse_ids(text, "--external-agent")]
+    if ids and args.engine != "swarm":
+        raise UserError("--external-agent needs the swarm engine (--engine swarm)")
+    unknown = [i for i in ids if i not in scenario.vehicle_ids]
+    if unknown:
+        raise UserError(
+            f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
+        )
+    return tuple(sorted(set(ids)))
+
+
+def gcs_addresses_of(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--gcs`` addresses, checked here (one line, exit 2) rather than by the station."""
+    from uavlink.process.addresses import parse_udp
+
+    if args.gcs and args.engine != "swarm":
+        raise UserError("--gcs needs the swarm engine (--engine swarm)")
+    for address in args.gcs:
+        parse_udp(address, "--gcs")
+    return tuple(args.gcs)
 
 
 def check_speed(speed: float) -> float:
@@ -141,13 +183,18 @@ def run(args: argparse.Namespace) -> int:
         from uavlink.engines.swarm import vehicles_per_process
 
         vehicles_per_process(scenario, per_process)
+    external = external_agents_of(args, scenario)
+    gcs = gcs_addresses_of(args)
+    if args.monitor and args.engine != "swarm":
+        raise UserError("--monitor needs the swarm engine (--engine swarm)")
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
-        TimeElapsedColumn(), console=err, disable=args.quiet or not err.is_terminal, transient=True,
+        TimeElapsedColumn(), console=err, transient=True,
+        disable=args.quiet or args.monitor or not err.is_terminal,
     ) as progress:  # fmt: skip
         task = progress.add_task(f"{scenario.name} ({args.engine})", total=scenario.ticks, sim="")
 
@@ -172,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
             kept = result.run
             summary.update(ticks=result.ticks, wall_s=result.wall_s, processes={}, lost=[])
         else:
-            from uavlink.engines.swarm import SwarmOptions, run_swarm
+            from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 
             options = SwarmOptions(
                 scenario_ref=str(args.scenario),
@@ -182,8 +229,24 @@ def run(args: argparse.Namespace) -> int:
                 window=window,
                 vehicles_per_process=per_process,
                 log_rate_hz=None if log_every == 1 else args.log_rate,
+                external_agents=external,
+                gcs=gcs,
+                monitor=args.monitor,
             )
-            swarm = run_swarm(scenario, log_path, options, progress=on_progress)
+
+            def announce(tick: int, handles: SwarmHandles) -> None:
+                if tick != -1:  # once, when every process is started
+                    return
+                lines = [f"swarm {handles.swarm} on router {handles.zenoh_endpoint}"]
+                lines += [
+                    f"vehicle {i} has no uavlink agent: fly it over MAVLink at"
+                    f" udp:127.0.0.1:{handles.port_base + i} (pymavlink: udpout:127.0.0.1:{handles.port_base + i})"
+                    for i in external
+                ]
+                for line in lines:
+                    progress.console.print(line, markup=False, highlight=False, soft_wrap=True)
+
+            swarm = run_swarm(scenario, log_path, options, progress=on_progress, hook=announce)
             tails = swarm.tails
             if swarm.failure is not None:
                 problems.append(f"the run ended early: {swarm.failure}")

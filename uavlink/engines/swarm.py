@@ -72,6 +72,7 @@ class SwarmHandles:
     zenoh_endpoint: str
     children: dict[str, Child]
     session: Any
+    clock: LockstepClock | None = None  # set before the hook's tick -1
 
 
 TickHook = Callable[[int, SwarmHandles], None]
@@ -90,6 +91,15 @@ class SwarmOptions:
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
     vehicles_per_process: int | None = None  # K; None: vehicles_per_process()'s choice
     log_rate_hz: float | None = None  # --log-rate: the recorder's; None: every tick
+    # The clock waits for LockstepClock.release, and agents take LinkChange queries
+    # (uavlink.testing's swarm; docs/testing.md).
+    hold: bool = False
+    # Vehicles that no uavlink agent flies: outside software does, over MAVLink
+    # (`uavlink run --external-agent`); each is a process of its own that publishes its state.
+    external_agents: tuple[int, ...] = ()
+    # The ground station on the launcher's stderr: its live monitor on a terminal, else one
+    # line per event (`uavlink run --monitor`).
+    monitor: bool = False
 
 
 @dataclass
@@ -112,6 +122,10 @@ class SwarmResult:
         """Every tick flown, nobody lost, every child exited 0."""
         return not self.lost and self.failure is None and not self.failed
 
+
+# Wall seconds an external agent's vehicle waits for the setpoint of each lockstep tick
+# before it flies the last one and counts a miss (docs/testing.md, "Bring your own agent").
+EXTERNAL_SETPOINT_WAIT_S = 5.0
 
 # The automatic packing: this many vehicle processes (and as many agent processes) at most.
 AUTO_PROCESSES_PER_ROLE = 4
@@ -167,7 +181,7 @@ def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[C
 _SELF_STOP_WAIT_S = 5.0  # how long the end of a run waits for children that end by themselves
 
 
-def _roles_of(child: Child) -> list[tuple[str, int]]:
+def roles_of(child: Child) -> list[tuple[str, int]]:
     """The participants a child hosts: ``[("vehicle", 2)]`` for ``vehicle-2``,
     ``[("agent", 1), …, ("agent", 4)]`` for ``agents-1-4``; none for the recorder and the
     ground station."""
@@ -223,7 +237,7 @@ class _Watcher:
                 tick = self.current_tick()
                 if tick >= self.final_tick:  # the final tick is out: everybody may leave
                     return
-                if self.phase == "run" and _roles_of(child):
+                if self.phase == "run" and roles_of(child):
                     self.exited_at[child.name] = tick
                     log.warning("%s at tick %d; the others fly on", _exited(child), tick)
                     continue
@@ -267,7 +281,13 @@ def run_swarm(
     # The seed: the recorder's metadata, the agents' delays, the vehicles' initial headings.
     seeded = [*scenario_args, *(["--seed", str(options.seed)] if options.seed is not None else [])]
     per_process = vehicles_per_process(scenario, options.vehicles_per_process)
-    packs = _packs(list(scenario.vehicle_ids), per_process)
+    external = sorted(set(options.external_agents))
+    unknown = [i for i in external if i not in scenario.vehicle_ids]
+    if unknown:
+        raise UserError(
+            f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
+        )
+    packs = _packs([i for i in scenario.vehicle_ids if i not in external], per_process)
     session = _router_session(port)
     children: list[Child] = []
     clock: LockstepClock | None = None
@@ -318,14 +338,20 @@ def run_swarm(
         tick_wall_s = scenario.period_ms / 1000.0 / options.speed
         clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
         tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
+        vehicle_args = ["--port-base", str(port_base), "--mode", "OFFBOARD", *seeded, *clock_args, "--quiet", *zenoh_args]  # fmt: skip
         for ids in packs:
             children.append(Child(_child_name("vehicle", ids), [
-                "vehicle", "--sysid", ids_text(ids), "--port-base", str(port_base), "--mode", "OFFBOARD",
-                *seeded, *clock_args, "--quiet", *zenoh_args,
+                "vehicle", "--sysid", ids_text(ids), *vehicle_args,
+            ], proc_dir))  # fmt: skip
+        for i in external:  # its own process: its setpoint wait is the external agent's
+            wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
+            children.append(Child(_child_name("vehicle", [i]), [
+                "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
             ], proc_dir))  # fmt: skip
         for ids in packs:
             children.append(Child(_child_name("agent", ids), [
                 "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
+                *(["--link-changes"] if options.hold else []),
             ], proc_dir))  # fmt: skip
         children.append(
             Child(
@@ -333,16 +359,17 @@ def run_swarm(
                 [
                     "ground",
                     *scenario_args,
-                    "--quiet",
+                    *([] if options.monitor else ["--quiet"]),
                     *(arg for address in options.gcs for arg in ("--gcs", address)),
                     *zenoh_args,
                 ],
                 proc_dir,
+                terminal=options.monitor,
             )
         )
         expected = (
             {("vehicle", i) for i in scenario.vehicle_ids}
-            | {("agent", i) for i in scenario.vehicle_ids}
+            | {("agent", i) for i in scenario.vehicle_ids if i not in external}
             | {("ground", 0)}
         )
         lost_at: dict[tuple[str, int], int] = {}
@@ -364,8 +391,9 @@ def run_swarm(
             window=options.window if options.window is not None else lockstep_window(scenario),
             on_tick=on_tick,
             on_lost=on_lost,
+            hold=options.hold,
         )  # fmt: skip
-        the_clock = clock
+        handles.clock = the_clock = clock
         stop_if_interrupted()
         watcher = _Watcher(children, lambda: the_clock.current_tick, scenario.ticks)
         watcher.on_failure = clock.stop
@@ -403,10 +431,10 @@ def run_swarm(
         recorder_died = ended_early is recorder or codes.get("recorder") != 0
         exit_of: dict[tuple[str, int], int | None] = {}
         for child in children:
-            for role in _roles_of(child):
+            for role in roles_of(child):
                 exit_of[role] = codes.get(child.name)
         for name, tick in watcher.exited_at.items():
-            for role in _roles_of(handles.children[name]):
+            for role in roles_of(handles.children[name]):
                 lost_at.setdefault(role, tick)
         lost = [
             f"{role} {ident} at tick {tick}"
