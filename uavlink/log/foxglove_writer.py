@@ -94,13 +94,9 @@ class _Trail:
 
 
 def _untimed(entity: dict[str, Any]) -> bytes:
-    """An entity's JSON without its ``timestamp`` (its first key), for :func:`_stamped`."""
+    """An entity's JSON without its ``timestamp`` (its first key); the scene puts
+    ``{"timestamp":<ts>,`` before all but its first byte."""
     return _json.encode({k: v for k, v in entity.items() if k != "timestamp"})
-
-
-def _stamped(ts_json: bytes, untimed: bytes) -> bytes:
-    """The entity's JSON with ``timestamp`` first, as :func:`_entity` orders it."""
-    return b'{"timestamp":' + ts_json + b"," + untimed[1:]
 
 
 _SLOT = b"%b"  # a value slot of the message templates below (filled with bytes % values)
@@ -353,9 +349,6 @@ class FoxgloveWriter:
         if topic is None:
             topic = self._fix_topics[sysid] = fix_topic(self.swarm, sysid)
         return topic
-
-    def _put(self, topic: str, schema: str, log_time_ns: int, message: dict[str, Any]) -> None:
-        self._put_bytes(topic, schema, log_time_ns, _json.encode(message))
 
     def _put_bytes(self, topic: str, schema: str, log_time_ns: int, data: bytes) -> None:
         self.log.write_message(self._channel(topic, schema), log_time_ns, log_time_ns, data)
