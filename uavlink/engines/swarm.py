@@ -100,6 +100,7 @@ class SwarmOptions:
     # The ground station on the launcher's stderr: its live monitor on a terminal, else one
     # line per event (`uavlink run --monitor`).
     monitor: bool = False
+    foxglove: int | None = None  # the recorder serves the log live on this port (--foxglove)
 
 
 @dataclass
@@ -324,6 +325,7 @@ def run_swarm(
                 *(["--log-rate", repr(options.log_rate_hz)] if options.log_rate_hz else []),
                 "--quiet",
                 *zenoh_args,
+                *([] if options.foxglove is None else ["--foxglove", str(options.foxglove)]),
             ],
             proc_dir,
         )
