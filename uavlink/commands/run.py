@@ -12,7 +12,13 @@ import json
 import sys
 from typing import TYPE_CHECKING, Any
 
-from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, default_log_path, writable_log_path
+from uavlink.cli import (
+    SCENARIO_HELP,
+    SCENARIO_METAVAR,
+    default_log_path,
+    log_every_of,
+    writable_log_path,
+)
 from uavlink.errors import UserError
 from uavlink.log.live import add_foxglove_argument, check_foxglove_port
 from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
@@ -47,6 +53,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="swarm engine: vehicles one vehicle process hosts, each still its own MAVLink"
         " endpoint, and agents one agent process runs (default: the swarm in at most four of"
         " each; 1: a process per vehicle and per agent); results do not depend on it",
+    )  # fmt: skip
+    parser.add_argument(
+        "--log-rate", type=float, metavar="HZ",
+        help="log the per-tick channels (state, control, link) at HZ only: every M-th tick,"
+        " M = control rate / HZ, which must be a whole number (default: every tick, the"
+        " full log; `uavlink verify` needs the full log)",
     )  # fmt: skip
     parser.add_argument(
         "--external-agent", metavar="IDS", action="append", default=[],
@@ -161,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
     from uavlink.engines.batch import run_batch
 
     scenario = apply_overrides(load_scenario(args.scenario), args.seed, args.duration)
+    log_every = log_every_of(getattr(args, "log_rate", None), scenario.period_ms)
     as_json = bool(getattr(args, "json", False))
     err = Console(stderr=True)
     for warning in scenario.warnings:
@@ -203,7 +216,9 @@ def run(args: argparse.Namespace) -> int:
                     "compiling the batch engine (once per install or change of its maths, about 10 s)"
                 )
             try:
-                result = run_batch(scenario, str(log_path), progress=on_progress)
+                result = run_batch(
+                    scenario, str(log_path), progress=on_progress, log_every=log_every
+                )
             except OSError as exc:
                 raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
             flown = f"flew {result.ticks} ticks in {result.wall_s:.1f} s wall time"
@@ -219,6 +234,7 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 window=window,
                 vehicles_per_process=per_process,
+                log_rate_hz=None if log_every == 1 else args.log_rate,
                 external_agents=external,
                 gcs=gcs,
                 monitor=args.monitor,
