@@ -1,18 +1,22 @@
 """A recorded log made in-process: the recorder's own write path (``Recorder._write``) fed
 samples shaped like Zenoh's, without a router (tests/protocol/test_recorder.py covers the
-Zenoh side). Used by the Foxglove and `uavlink log` tests."""
+Zenoh side). Used by the Foxglove and `uavlink log` tests. And :func:`state_control_payloads`,
+what two swarm logs are compared by."""
 
 from __future__ import annotations
 
 import math
+from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import Control, FormationCommand, Obstacles, Sphere, State, encode
 from uavlink.bus.session import ZenohOptions, sim_time_attachment
 from uavlink.ground.recorder import Recorder, RecorderConfig
+from uavlink.log.reader import read_messages
 
 JUNK_FRAME = b"\xfd\x20not a whole frame"  # recorded raw on vehicle 1's mavlink/down, not decoded
 
@@ -79,3 +83,14 @@ def make_recorded_log(path: Path, swarm: str = "fx", seconds: float = 1.0) -> di
     put(f"{p}/vehicle/1/mavlink/down", JUNK_FRAME, 1.0)  # recorded raw, not decoded
     rec.close()
     return sent
+
+
+def state_control_payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
+    """The ``state`` and ``control`` payloads of a log per (vehicle, kind), in log order
+    (topics differ by the swarm name; the payloads of two deterministic runs do not)."""
+    out: dict[tuple[int | None, str], list[bytes]] = defaultdict(list)
+    for msg in read_messages(path):
+        parsed = parse_key(msg.topic)
+        if parsed is not None and parsed.kind in ("state", "control"):
+            out[(parsed.sysid, parsed.kind)].append(msg.data)
+    return out

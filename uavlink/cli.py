@@ -152,6 +152,16 @@ def writable_log_path(path: str | Path) -> Path:
     return p
 
 
+def add_log_rate_argument(parser: argparse.ArgumentParser, condition: str = "") -> None:
+    """``--log-rate HZ`` (``uavlink run``, ``uavlink record``; :func:`log_every_of`)."""
+    parser.add_argument(
+        "--log-rate", type=float, metavar="HZ",
+        help=f"{condition}log the per-tick channels (state, control, link) of every M-th tick"
+        " only, M = control rate / HZ, a whole number (default: every tick, the full log;"
+        " `uavlink verify` needs the full log)",
+    )  # fmt: skip
+
+
 def log_every_of(rate_hz: float | None, period_ms: float) -> int:
     """M of ``--log-rate HZ`` (``uavlink run``, ``uavlink record``): log the per-tick
     channels every M-th tick, M = round(1 / (HZ · control period)); HZ must divide the

@@ -84,48 +84,45 @@ def _check(channels: dict[str, dict], first: dict[str, tuple[int, object]]) -> N
     assert channels["/foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
 
 
-def test_a_run_serves_its_log_live(tmp_path: Path) -> None:
-    port = free_tcp_port()
-    run = subprocess.Popen(
-        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "60", "--quiet",
-         "--log", str(tmp_path / "run.mcap"), "--foxglove", str(port)],
+def _serve(argv: list[str], port: int, timeout_s: float) -> tuple[str, str]:
+    """Start ``uavlink ARGV``, take the first state and tf messages it serves on ``port``
+    (checked), let it finish; its stdout and stderr (it must exit 0)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uavlink", *argv],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     try:
         channels, first = _first_messages(
             f"ws://127.0.0.1:{port}", ["/vehicle/1/state", "/foxglove/tf"]
         )
-        stdout, stderr = run.communicate(timeout=150.0)
+        stdout, stderr = proc.communicate(timeout=timeout_s)
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-    assert run.returncode == 0, stderr
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    _check(channels, first)
+    return stdout, stderr
+
+
+def test_a_run_serves_its_log_live(tmp_path: Path) -> None:
+    port = free_tcp_port()
+    stdout, stderr = _serve(
+        ["run", "paper-fig3", "--duration", "60", "--quiet", "--log", str(tmp_path / "run.mcap"),
+         "--foxglove", str(port)],
+        port, 150.0,
+    )  # fmt: skip
     assert "log:" in stdout
     assert f"Foxglove: open a connection to ws://127.0.0.1:{port}" in stderr
-    _check(channels, first)
 
 
 def test_a_replay_serves_the_log_paced(tmp_path: Path) -> None:
     log = tmp_path / "batch.mcap"
     run_batch(load_scenario("paper-fig3").replace(duration_s=30.0), str(log))
     port = free_tcp_port()
-    replay = subprocess.Popen(
-        [sys.executable, "-m", "uavlink", "replay", str(log), "--no-zenoh", "--speed", "5",
-         "--foxglove", str(port)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
-    try:
-        channels, first = _first_messages(
-            f"ws://127.0.0.1:{port}", ["/vehicle/1/state", "/foxglove/tf"]
-        )
-        stdout, stderr = replay.communicate(timeout=60.0)
-    finally:
-        if replay.poll() is None:
-            replay.kill()
-            replay.wait()
-    assert replay.returncode == 0, stderr
-    _check(channels, first)
+    stdout, _ = _serve(
+        ["replay", str(log), "--no-zenoh", "--speed", "5", "--foxglove", str(port)], port, 60.0
+    )
     assert "messages served to Foxglove" in stdout
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from log_helpers import state_control_payloads
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from pymavlink import mavutil
@@ -115,16 +116,6 @@ def test_swarm_log_holds_every_vehicle_channel_without_gaps(swarm_fig3) -> None:
     assert {(a["kind"], a["sysid"]) for a in acks} >= {("ack", 1), ("ack", 2), ("ack", 3)}
 
 
-def _payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
-    """state and control payloads per (vehicle, kind): topics differ by the swarm name."""
-    out: dict[tuple[int | None, str], list[bytes]] = defaultdict(list)
-    for msg in read_messages(path):
-        parsed = parse_key(msg.topic)
-        if parsed is not None and parsed.kind in ("state", "control"):
-            out[(parsed.sysid, parsed.kind)].append(msg.data)
-    return out
-
-
 def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> None:
     """ring12 (sinusoidal delays, 5 % loss, Eq. 21 between all pairs) three ways: a process
     per vehicle and per agent with a barrier every tick; four vehicles (and agents) per
@@ -143,7 +134,7 @@ def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> N
     for name, options in runs.items():
         path, result = _fly(tmp_path, name, 2.0, scenario="ring12-v-to-line", **options)
         assert result.clean, (name, result.failed, result.lost)
-        payloads[name] = _payloads(path)
+        payloads[name] = state_control_payloads(path)
     assert sorted(payloads["k4"]) == sorted(
         (i, kind) for i in range(1, 13) for kind in ("state", "control")
     )

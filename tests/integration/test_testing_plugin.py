@@ -146,21 +146,11 @@ def test_a_held_swarm_logs_what_one_run_logs(tmp_path: Path) -> None:
     """ring12 (sinusoidal delays, 5 % loss) advanced in uneven steps that cut its lockstep
     windows (15 ticks) anywhere: the same state and control payloads, in the same order, as
     one run of the scenario — a prefix of them, since the held swarm stops at t = 1.02 s."""
-    from collections import defaultdict
+    from log_helpers import state_control_payloads as payloads
 
-    from uavlink.bus.keys import parse_key
     from uavlink.engines.swarm import SwarmOptions, run_swarm
-    from uavlink.log.reader import read_messages
     from uavlink.scenario import load_scenario
     from uavlink.testing import Swarm
-
-    def payloads(path: Path) -> dict[tuple[int | None, str], list[bytes]]:
-        out: dict[tuple[int | None, str], list[bytes]] = defaultdict(list)
-        for msg in read_messages(path):
-            parsed = parse_key(msg.topic)
-            if parsed is not None and parsed.kind in ("state", "control"):
-                out[(parsed.sysid, parsed.kind)].append(msg.data)
-        return out
 
     name = "ring12-v-to-line"
     one = run_swarm(

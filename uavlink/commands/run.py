@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from uavlink.cli import (
     SCENARIO_HELP,
     SCENARIO_METAVAR,
+    add_log_rate_argument,
     default_log_path,
     log_every_of,
     writable_log_path,
@@ -54,12 +55,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         " endpoint, and agents one agent process runs (default: the swarm in at most four of"
         " each; 1: a process per vehicle and per agent); results do not depend on it",
     )  # fmt: skip
-    parser.add_argument(
-        "--log-rate", type=float, metavar="HZ",
-        help="log the per-tick channels (state, control, link) at HZ only: every M-th tick,"
-        " M = control rate / HZ, which must be a whole number (default: every tick, the"
-        " full log; `uavlink verify` needs the full log)",
-    )  # fmt: skip
+    add_log_rate_argument(parser)
     parser.add_argument(
         "--external-agent", metavar="IDS", action="append", default=[],
         help="swarm engine: fly these vehicles (1-4, or 2,5; repeatable) without a uavlink agent:"

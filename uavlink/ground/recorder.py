@@ -38,6 +38,7 @@ from uavlink.bus.session import (
 from uavlink.cli import (
     SCENARIO_HELP,
     SCENARIO_METAVAR,
+    add_log_rate_argument,
     default_log_path,
     log_every_of,
     writable_log_path,
@@ -338,12 +339,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="end the open chunk and flush at least this often, in wall time and in log time"
         " (default %(default)s s)",
     )
-    parser.add_argument(
-        "--log-rate", type=float, metavar="HZ",
-        help="with --scenario: record the per-tick channels (state, control, link) of every"
-        " M-th tick only (their seq a multiple of M), M = control rate / HZ, a whole number"
-        " (default: every tick)",
-    )  # fmt: skip
+    add_log_rate_argument(parser, "with --scenario: ")
     add_foxglove_argument(parser, "also serve the log's channels live")
     parser.add_argument("--quiet", action="store_true", help="no summary line")
 
