@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from log_helpers import state_control_payloads
 from websockets.sync.client import connect
 
 from uavlink.engines.batch import run_batch
@@ -82,18 +83,23 @@ def _check(channels: dict[str, dict], first: dict[str, tuple[int, object]]) -> N
     frames = {t["child_frame_id"] for t in tf["transforms"]}
     assert frames == {"uav1", "uav2", "uav3"}
     assert channels["/foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    scene = first["/foxglove/scene"][1]
+    assert isinstance(scene, dict)
+    entities = {e["id"] for e in scene["entities"]}
+    assert {"uav1", "uav2", "uav3"} <= entities
+    assert channels["/foxglove/scene"]["schemaName"] == "foxglove.SceneUpdate"
 
 
 def _serve(argv: list[str], port: int, timeout_s: float) -> tuple[str, str]:
-    """Start ``uavlink ARGV``, take the first state and tf messages it serves on ``port``
-    (checked), let it finish; its stdout and stderr (it must exit 0)."""
+    """Start ``uavlink ARGV``, take the first state, tf and scene messages it serves on
+    ``port`` (checked), let it finish; its stdout and stderr (it must exit 0)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "uavlink", *argv],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     try:
         channels, first = _first_messages(
-            f"ws://127.0.0.1:{port}", ["/vehicle/1/state", "/foxglove/tf"]
+            f"ws://127.0.0.1:{port}", ["/vehicle/1/state", "/foxglove/tf", "/foxglove/scene"]
         )
         stdout, stderr = proc.communicate(timeout=timeout_s)
     finally:
@@ -105,15 +111,23 @@ def _serve(argv: list[str], port: int, timeout_s: float) -> tuple[str, str]:
     return stdout, stderr
 
 
-def test_a_run_serves_its_log_live(tmp_path: Path) -> None:
+def test_a_run_serves_its_log_live_and_logs_the_same(tmp_path: Path) -> None:
     port = free_tcp_port()
     stdout, stderr = _serve(
-        ["run", "paper-fig3", "--duration", "60", "--quiet", "--log", str(tmp_path / "run.mcap"),
+        ["run", "paper-fig3", "--duration", "20", "--quiet", "--log", str(tmp_path / "live.mcap"),
          "--foxglove", str(port)],
         port, 150.0,
     )  # fmt: skip
     assert "log:" in stdout
     assert f"Foxglove: open a connection to ws://127.0.0.1:{port}" in stderr
+    subprocess.run(
+        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "20", "--quiet",
+         "--log", str(tmp_path / "plain.mcap")],
+        check=True, capture_output=True, timeout=150,
+    )  # fmt: skip
+    live, plain = (state_control_payloads(tmp_path / f"{n}.mcap") for n in ("live", "plain"))
+    assert len(live[(1, "state")]) == 1001
+    assert live == plain  # the live view changes nothing the log holds
 
 
 def test_a_replay_serves_the_log_paced(tmp_path: Path) -> None:

@@ -10,12 +10,15 @@ import os
 import pty
 import re
 import select
+import shutil
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from log_helpers import state_control_payloads
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -67,6 +70,44 @@ def test_a_gcs_on_the_run_port_sees_every_vehicle_and_sets_a_parameter_on_one(
     assert [s for s, v in echoes if v == pytest.approx(523.0)] == [2]  # vehicle 2 only
     assert re.search(r"^swarm run-[0-9a-f]{8} on router tcp/127\.0\.0\.1:\d+$", stderr, re.M)
     assert "log:" in stdout
+
+
+def test_mavproxy_sees_every_vehicle_and_leaves_the_run_unchanged(tmp_path: Path) -> None:
+    """An unchanged MAVProxy (non-interactive) on the run's GCS port from before the start:
+    it detects vehicles 1, 2 and 3 (it asks for streams and parameters meanwhile), and the
+    run logs the same states and controls as one without it."""
+    mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
+    if mavproxy is None:
+        pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
+    port = free_udp_port()
+    state_dir = tmp_path / "mavproxy"
+    state_dir.mkdir()
+    gcs = subprocess.Popen(
+        [mavproxy, "--master", f"udpin:127.0.0.1:{port}", "--non-interactive",
+         "--state-basedir", str(state_dir)],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        time.sleep(2.0)  # (it listens once started; the run's first frames come later still)
+        for name, extra in (("watched", ["--gcs", f"udp:127.0.0.1:{port}"]), ("plain", [])):
+            subprocess.run(
+                [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "20",
+                 "--quiet", "--log", str(tmp_path / f"{name}.mcap"), *extra],
+                check=True, capture_output=True, timeout=150,
+            )  # fmt: skip
+    finally:
+        os.killpg(gcs.pid, signal.SIGTERM)
+        try:
+            said = gcs.communicate(timeout=20.0)[0]
+        except subprocess.TimeoutExpired:
+            os.killpg(gcs.pid, signal.SIGKILL)
+            said = gcs.communicate()[0]
+    for sysid in (1, 2, 3):
+        assert f"Detected vehicle {sysid}:1 on link 0" in said, said[-2000:]
+    watched, plain = (state_control_payloads(tmp_path / f"{n}.mcap") for n in ("watched", "plain"))
+    assert len(watched[(1, "control")]) == 1000
+    assert watched == plain
 
 
 def test_monitor_draws_the_ground_stations_table_on_a_terminal(tmp_path: Path) -> None:
