@@ -18,11 +18,12 @@ import time
 from pathlib import Path
 
 import pytest
+from foxglove_client import check_served, first_messages
 from log_helpers import state_control_payloads
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.process.ports import free_udp_port
+from uavlink.process.ports import free_tcp_port, free_udp_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
@@ -35,7 +36,7 @@ def test_a_gcs_on_the_run_port_sees_every_vehicle_and_sets_a_parameter_on_one(
         f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
     )
     run = subprocess.Popen(
-        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "60", "--quiet",
+        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "30", "--quiet",
          "--log", str(tmp_path / "run.mcap"), "--gcs", f"udp:127.0.0.1:{port}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
@@ -72,48 +73,97 @@ def test_a_gcs_on_the_run_port_sees_every_vehicle_and_sets_a_parameter_on_one(
     assert "log:" in stdout
 
 
-def test_mavproxy_sees_every_vehicle_and_leaves_the_run_unchanged(tmp_path: Path) -> None:
-    """An unchanged MAVProxy (non-interactive) on the run's GCS port from before the start:
-    it detects vehicles 1, 2 and 3 (it asks for streams and parameters meanwhile), and the
-    run logs the same states and controls as one without it."""
+def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None:
+    """One run watched three ways at once: an unchanged MAVProxy (non-interactive) on its
+    ``--gcs`` port from before the start, which detects vehicles 1, 2 and 3 (asking for
+    streams and parameters meanwhile); a WebSocket client on its ``--foxglove`` server,
+    which decodes live state, transforms and scene; ``uavlink ground --watch`` from another
+    terminal, joined to the swarm and router the run prints, which sees the vehicles and
+    agents and the commands the run's station holds, and ends with the run. The run then
+    logs the same states and controls as one that nobody watched."""
     mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
     if mavproxy is None:
         pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
-    port = free_udp_port()
+    gcs_port, foxglove_port = free_udp_port(), free_tcp_port()
     state_dir = tmp_path / "mavproxy"
     state_dir.mkdir()
-    gcs = subprocess.Popen(
-        [mavproxy, "--master", f"udpin:127.0.0.1:{port}", "--non-interactive",
-         "--state-basedir", str(state_dir)],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        start_new_session=True,
-    )  # fmt: skip
+    started: list[subprocess.Popen[str]] = []
+
+    def start(argv: list[str], **kwargs: object) -> subprocess.Popen[str]:
+        proc = subprocess.Popen(
+            argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True,
+            start_new_session=True, **kwargs,  # type: ignore[call-overload]
+        )  # fmt: skip
+        started.append(proc)
+        return proc
+
     try:
+        gcs = start(
+            [mavproxy, "--master", f"udpin:127.0.0.1:{gcs_port}", "--non-interactive",
+             "--state-basedir", str(state_dir)],
+            stderr=subprocess.STDOUT,
+        )  # fmt: skip
         time.sleep(2.0)  # (it listens once started; the run's first frames come later still)
-        for name, extra in (("watched", ["--gcs", f"udp:127.0.0.1:{port}"]), ("plain", [])):
-            subprocess.run(
-                [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "20",
-                 "--quiet", "--log", str(tmp_path / f"{name}.mcap"), *extra],
-                check=True, capture_output=True, timeout=150,
-            )  # fmt: skip
-    finally:
+        run = start(
+            [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "30", "--quiet",
+             "--log", str(tmp_path / "watched.mcap"), "--json",
+             "--gcs", f"udp:127.0.0.1:{gcs_port}", "--foxglove", str(foxglove_port)],
+            stderr=subprocess.PIPE,
+        )  # fmt: skip
+        assert run.stderr is not None
+        found = None
+        while found is None:
+            line = run.stderr.readline()
+            assert line, "the run ended before saying where its swarm is"
+            found = re.match(r"^swarm (run-[0-9a-f]{8}) on router (tcp/127\.0\.0\.1:\d+)$", line)
+        swarm, endpoint = found.groups()
+        said_foxglove = run.stderr.readline()  # printed right after
+        watcher = start(
+            [sys.executable, "-m", "uavlink", "ground", "--watch", "--scenario", "paper-fig3",
+             "--swarm", swarm, "--zenoh-connect", endpoint],
+            stderr=subprocess.PIPE,
+        )  # fmt: skip
+        channels, first = first_messages(
+            f"ws://127.0.0.1:{foxglove_port}",
+            ["/vehicle/1/state", "/foxglove/tf", "/foxglove/scene"],
+        )
+        watched = watcher.communicate(timeout=170.0)[1]  # returns: it saw the final tick
+        out, rest = run.communicate(timeout=60.0)
         os.killpg(gcs.pid, signal.SIGTERM)
-        try:
-            said = gcs.communicate(timeout=20.0)[0]
-        except subprocess.TimeoutExpired:
-            os.killpg(gcs.pid, signal.SIGKILL)
-            said = gcs.communicate()[0]
+        said = gcs.communicate(timeout=20.0)[0]
+        subprocess.run(
+            [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "30", "--quiet",
+             "--log", str(tmp_path / "plain.mcap")],
+            check=True, capture_output=True, timeout=150,
+        )  # fmt: skip
+    finally:
+        for proc in started:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    assert run.returncode == 0, rest
+    assert said_foxglove.startswith(
+        f"Foxglove: open a connection to ws://127.0.0.1:{foxglove_port}"
+    )
+    summary = json.loads(out)
+    assert summary["lost"] == [] and summary["problems"] == []
     for sysid in (1, 2, 3):
         assert f"Detected vehicle {sysid}:1 on link 0" in said, said[-2000:]
-    watched, plain = (state_control_payloads(tmp_path / f"{n}.mcap") for n in ("watched", "plain"))
-    assert len(watched[(1, "control")]) == 1000
-    assert watched == plain
+    check_served(channels, first)
+    assert watcher.returncode == 0, watched
+    for sysid in (1, 2, 3):
+        assert f"joined UAV {sysid}: vehicle joined" in watched
+        assert f"joined UAV {sysid}: agent joined" in watched
+    assert "command: formation 1 triangle t_start 0" in watched  # held before it joined
+    logged, plain = (state_control_payloads(tmp_path / f"{n}.mcap") for n in ("watched", "plain"))
+    assert len(logged[(1, "control")]) == 1500
+    assert logged == plain
 
 
 def test_monitor_draws_the_ground_stations_table_on_a_terminal(tmp_path: Path) -> None:
     main, child = pty.openpty()
     run = subprocess.Popen(
-        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "20", "--monitor",
+        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "10", "--monitor",
          "--log", str(tmp_path / "run.mcap")],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=child, start_new_session=True,
         env=dict(os.environ, COLUMNS="120", LINES="40", TERM="xterm"),
@@ -164,43 +214,3 @@ def test_gcs_external_agent_and_monitor_need_the_swarm_engine() -> None:
     )  # fmt: skip
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
     assert "--gcs" in done.stderr
-
-
-def test_a_second_terminal_watches_a_run_without_touching_it(tmp_path: Path) -> None:
-    """``uavlink ground --watch`` joined to the swarm a run prints: it sees the vehicles and
-    agents (liveliness history), the commands the run's station holds and issues, and ends
-    with the run; the run stays clean (the watcher publishes nothing, is no participant)."""
-    run = subprocess.Popen(
-        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "40", "--quiet",
-         "--log", str(tmp_path / "run.mcap"), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
-    watcher = None
-    try:
-        assert run.stderr is not None
-        found = None
-        while found is None:
-            line = run.stderr.readline()
-            assert line, "the run ended before saying where its swarm is"
-            found = re.match(r"^swarm (run-[0-9a-f]{8}) on router (tcp/127\.0\.0\.1:\d+)$", line)
-        swarm, endpoint = found.groups()
-        watcher = subprocess.Popen(
-            [sys.executable, "-m", "uavlink", "ground", "--watch", "--scenario", "paper-fig3",
-             "--swarm", swarm, "--zenoh-connect", endpoint],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        )  # fmt: skip
-        watched = watcher.communicate(timeout=170.0)[1]  # returns: it saw the final tick
-        out, rest = run.communicate(timeout=60.0)
-    finally:
-        for proc in (watcher, run):
-            if proc is not None and proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    assert watcher.returncode == 0, watched
-    assert run.returncode == 0, rest
-    for sysid in (1, 2, 3):
-        assert f"joined UAV {sysid}: vehicle joined" in watched
-        assert f"joined UAV {sysid}: agent joined" in watched
-    assert "command: formation 1 triangle t_start 0" in watched  # held before it joined
-    summary = json.loads(out)
-    assert summary["lost"] == [] and summary["problems"] == []

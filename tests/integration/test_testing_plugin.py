@@ -144,8 +144,9 @@ def test_read_channel_gives_typed_records_of_one_vehicle(fig3_log: Path) -> None
 
 def test_a_held_swarm_logs_what_one_run_logs(tmp_path: Path) -> None:
     """ring12 (sinusoidal delays, 5 % loss) advanced in uneven steps that cut its lockstep
-    windows (15 ticks) anywhere: the same state and control payloads, in the same order, as
-    one run of the scenario — a prefix of them, since the held swarm stops at t = 1.02 s."""
+    windows (15 ticks) anywhere, packed otherwise too: the same state and control payloads,
+    in the same order, as one run of the scenario — a prefix of them, since the held swarm
+    stops at t = 1.02 s."""
     from log_helpers import state_control_payloads as payloads
 
     from uavlink.engines.swarm import SwarmOptions, run_swarm
@@ -155,10 +156,10 @@ def test_a_held_swarm_logs_what_one_run_logs(tmp_path: Path) -> None:
     name = "ring12-v-to-line"
     one = run_swarm(
         load_scenario(name).replace(duration_s=2.0), tmp_path / "one.mcap",
-        SwarmOptions(scenario_ref=name),
+        SwarmOptions(scenario_ref=name, vehicles_per_process=4),
     )  # fmt: skip
     assert one.clean, (one.failed, one.lost)
-    with Swarm(name, log=tmp_path / "held.mcap") as swarm:
+    with Swarm(name, log=tmp_path / "held.mcap", vehicles_per_process=6) as swarm:
         for step in (0.3, 0.02, 0.7):
             swarm.advance(step)
         assert swarm.t == pytest.approx(1.02)

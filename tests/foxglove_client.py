@@ -1,0 +1,77 @@
+"""A Foxglove WebSocket client for the live Foxglove tests: the ``websockets`` package
+speaking the protocol as Foxglove does (advertise, subscribe, binary message frames)."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+
+from websockets.sync.client import connect
+
+SUBPROTOCOL = "foxglove.sdk.v1"  # what the foxglove-sdk server speaks
+MESSAGE_DATA = 0x01  # binary opcode: subscription id (u32), log time (u64 ns), payload
+
+
+def first_messages(
+    url: str, suffixes: list[str], timeout_s: float = 90.0
+) -> tuple[dict[str, dict], dict[str, tuple[int, object]]]:
+    """Connect (retrying while the server starts), subscribe to the first advertised
+    channel ending with each suffix, and return the channels and each one's first message
+    (log time, decoded JSON)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5)  # type: ignore[list-item]
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    channels: dict[str, dict] = {}
+    subscribed: dict[int, str] = {}  # subscription id → suffix
+    first: dict[str, tuple[int, object]] = {}
+    with ws:
+        assert ws.subprotocol == SUBPROTOCOL
+        while len(first) < len(suffixes) and time.monotonic() < deadline:
+            try:
+                frame = ws.recv(timeout=1.0)
+            except TimeoutError:
+                continue
+            if isinstance(frame, str):
+                message = json.loads(frame)
+                if message.get("op") != "advertise":
+                    continue
+                subscriptions = []
+                for channel in message["channels"]:
+                    for suffix in suffixes:
+                        if channel["topic"].endswith(suffix) and suffix not in channels:
+                            channels[suffix] = channel
+                            sub_id = len(subscribed) + 1
+                            subscribed[sub_id] = suffix
+                            subscriptions.append({"id": sub_id, "channelId": channel["id"]})
+                if subscriptions:
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+            elif frame[0] == MESSAGE_DATA:
+                sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+                suffix = subscribed[sub_id]
+                first.setdefault(suffix, (log_time, json.loads(frame[13:])))
+    return channels, first
+
+
+def check_served(channels: dict[str, dict], first: dict[str, tuple[int, object]]) -> None:
+    state = first["/vehicle/1/state"][1]
+    assert isinstance(state, dict) and state["sysid"] == 1
+    assert len(state["p"]) == 3 and len(state["v"]) == 3
+    assert channels["/vehicle/1/state"]["schemaName"] == "uavlink.State"
+    assert json.loads(channels["/vehicle/1/state"]["schema"])["title"] == "State"
+    tf = first["/foxglove/tf"][1]
+    assert isinstance(tf, dict)
+    frames = {t["child_frame_id"] for t in tf["transforms"]}
+    assert frames == {"uav1", "uav2", "uav3"}
+    assert channels["/foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    scene = first["/foxglove/scene"][1]
+    assert isinstance(scene, dict)
+    entities = {e["id"] for e in scene["entities"]}
+    assert {"uav1", "uav2", "uav3"} <= entities
+    assert channels["/foxglove/scene"]["schemaName"] == "foxglove.SceneUpdate"
