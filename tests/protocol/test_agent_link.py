@@ -150,9 +150,10 @@ def test_the_sans_io_client_reads_what_an_endpoint_says_and_sends_in_sequence() 
             client.receive(frame, 0.4)
     assert client.offboard and client.heartbeats >= 1
     assert client.position_at(60) is not None and client.moved_past(40)
-    newest = client.newest_position(0.5, 1.0)
+    newest = client.newest_position_at(80, 1000)  # the tick after: late, not lost
     assert newest is not None and newest[0] == 60
-    assert client.newest_position(2.0, 1.0) is None  # the vehicle has not spoken for 1.6 s
+    assert client.newest_position_at(1060, 1000) is not None  # 1 s of simulation time old
+    assert client.newest_position_at(1061, 1000) is None  # older: the vehicle is gone
     assert client.bad_frames == 0
     assert [frame[4] for frame in sent] == list(range(len(sent)))  # MAVLink 2 seq byte
 

@@ -157,16 +157,16 @@ class VehicleClient:
         """The earliest sample still kept, in arrival order."""
         return next(iter(self.positions.values()), None)
 
-    def newest_position(
-        self, now: float, max_age_s: float
+    def newest_position_at(
+        self, time_ms: int, max_age_ms: int
     ) -> tuple[int, list[float], list[float]] | None:
-        """The newest sample (time_boot_ms, p, v), if the vehicle spoke within ``max_age_s``
-        before ``now``."""
-        if not self.positions or self.last_heard is None or now - self.last_heard > max_age_s:
+        """The newest sample (time_boot_ms, p, v) if it is at most ``max_age_ms`` of
+        simulation time older than ``time_ms``, however long ago it came: a vehicle waiting
+        for a swarm's start sends nothing for a while, and is not lost for that."""
+        if not self.positions or time_ms - self.newest_ms > max_age_ms:
             return None
-        newest = self.newest_ms
-        p, v = self.positions[newest]
-        return newest, p, v
+        p, v = self.positions[self.newest_ms]
+        return self.newest_ms, p, v
 
     def heard_within(self, now: float, max_age_s: float) -> bool:
         return self.last_heard is not None and now - self.last_heard < max_age_s

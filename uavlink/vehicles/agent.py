@@ -235,8 +235,11 @@ class Agent:
                 wait_s = 0.05 if link.heard_within(1.0) else 0.0
             own = link.wait_position(round(t * 1000), wait_s)
             t_state = t
-            if own is None and cfg.realtime:  # real time: a late sample is not a lost link
-                newest = link.newest_position()
+            if own is None and cfg.realtime:
+                # Real time: a late sample is not a lost link; one older than 1 s of
+                # simulation time is. (Not by wall time: before the first ticks a vehicle
+                # has sent nothing since the agent's set-up, however long the start took.)
+                newest = link.newest_position_at(round(t * 1000))
                 if newest is not None:
                     t_state, own = newest[0] / 1000.0, (newest[1], newest[2])
             if own is None:

@@ -199,12 +199,13 @@ class VehicleLink:
                 start = self.client.first_position()
         return start
 
-    def newest_position(
-        self, max_age_s: float = 1.0
+    def newest_position_at(
+        self, time_ms: int, max_age_ms: int = 1000
     ) -> tuple[int, list[float], list[float]] | None:
-        """The newest LOCAL_POSITION_NED (time_boot_ms, p, v) if the vehicle spoke lately."""
+        """The newest LOCAL_POSITION_NED at most ``max_age_ms`` of simulation time older than
+        ``time_ms`` (:meth:`VehicleClient.newest_position_at`)."""
         with self.cond:
-            return self.client.newest_position(time.monotonic(), max_age_s)
+            return self.client.newest_position_at(time_ms, max_age_ms)
 
     def heard_within(self, max_age_s: float) -> bool:
         with self.cond:

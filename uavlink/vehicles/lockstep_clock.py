@@ -49,6 +49,7 @@ class LockstepVehicleClock:
         self._t = 0.0
         self._granted = -1
         self._granted_at = 0.0
+        self._final_tick: int | None = None  # the run's last tick, once granted
         self._setpoint_ready: Callable[[int], bool] = lambda _ms: True
         self.deadline_misses = 0
         self._consecutive_misses = 0
@@ -79,8 +80,12 @@ class LockstepVehicleClock:
                 return _POLL_S
             self._granted = tick.tick
             self._granted_at = time.monotonic()
+            if tick.final:
+                self._final_tick = tick.tick
         t_ms = k * self.period_ms
         if self.setpoint_wait_s <= 0:  # a real-time swarm: fly whatever setpoint has arrived
+            return 0.0
+        if k == self._final_tick:  # agents command nothing on the final tick: none will come
             return 0.0
         if self._setpoint_ready(t_ms):
             self._consecutive_misses = 0
