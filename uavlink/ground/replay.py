@@ -315,9 +315,9 @@ def _run_passes(
                     )  # fmt: skip
                 live_id = None
                 if live is not None:
-                    live_id = served.get(msg.topic, -1)
-                    if live_id == -1:
-                        live_id = served[msg.topic] = serve_channel(live, len(served), msg)
+                    if msg.topic not in served:
+                        served[msg.topic] = serve_channel(live, len(served), msg)
+                    live_id = served[msg.topic]
                 if (
                     route.publisher is None
                     and not route.mavlink

@@ -3,7 +3,9 @@ message within a budget of simulation time (docs/testing.md)."""
 
 from __future__ import annotations
 
+import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -35,7 +37,6 @@ def connect(
     vehicle streams to the addresses it hears from. ``signing_key`` signs what it sends
     (the vehicle's key, for a vehicle started with one)."""
     from pymavlink import mavutil
-    from pymavlink.dialects.v20 import common as mavlink
 
     conn = mavutil.mavlink_connection(
         _address(target), source_system=source_system, source_component=source_component
@@ -45,7 +46,7 @@ def connect(
         conn.setup_signing(key, sign_outgoing=True)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        _send_heartbeat(conn)
         if conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5) is not None:
             return conn
     conn.close()
@@ -125,14 +126,10 @@ class Watcher:
     datagrams, and the newest are the ones a test wants. Use :func:`watch`."""
 
     def __init__(self, conn: Any, *, keep: int = 1000) -> None:
-        import threading
-        from collections import deque
-
         self.conn = conn
         self._keep = keep
-        self._deque = deque
         self._lock = threading.Lock()
-        self._by_type: dict[str, Any] = {}
+        self._by_type: dict[str, deque[Any]] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name="uavlink-watch", daemon=True)
         self._thread.start()
@@ -153,7 +150,7 @@ class Watcher:
             with self._lock:
                 kept = self._by_type.get(msg.get_type())
                 if kept is None:
-                    kept = self._by_type[msg.get_type()] = self._deque(maxlen=self._keep)
+                    kept = self._by_type[msg.get_type()] = deque(maxlen=self._keep)
                 kept.append(msg)
 
     def messages(self, type: str) -> list[Any]:  # pymavlink's own name for it

@@ -51,9 +51,8 @@ def uavlink_vehicle_factory() -> Iterator[VehicleFactory]:
     yield factory
     failed = []
     for vehicle in started:
-        crashed = not vehicle.running() and vehicle.proc is not None and vehicle.proc.returncode
-        status = vehicle.stop()
-        if crashed or status not in (0, None):
+        status = vehicle.stop()  # (a vehicle that died meanwhile: its exit status)
+        if status not in (0, None):
             failed.append(f"vehicle {vehicle.sysid} exited {status}:\n{vehicle.stderr()}")
     if failed:
         pytest.fail("\n".join(failed), pytrace=False)
