@@ -86,14 +86,27 @@ def test_default_session_config_is_loopback_without_multicast(command: str) -> N
     assert all(LOOPBACK.match(e) for e in json.loads(config.get_json("connect/endpoints")))
 
 
-def test_user_config_file_cannot_turn_multicast_back_on(tmp_path: Path) -> None:
-    path = tmp_path / "z.json5"
-    path.write_text(
-        '{ scouting: { multicast: { enabled: true } }, connect: { endpoints: ["tcp/127.0.0.1:7999"] } }'
-    )
-    config = zenoh_config(ZenohOptions(swarm="x", config_file=str(path)))
+def test_only_the_users_own_config_file_turns_multicast_on(tmp_path: Path) -> None:
+    """A file that says nothing of scouting (Zenoh's default: on) leaves it off; a file
+    that turns it on, on purpose, is the user's choice (issue 13)."""
+    silent = tmp_path / "auth.json5"
+    silent.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:7999"] } }')
+    config = zenoh_config(ZenohOptions(swarm="x", config_file=str(silent)))
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7999"]
+    commented = tmp_path / "commented.json5"
+    commented.write_text("{ scouting: { multicast: { /* enabled: true */ enabled: false } } }")
+    config = zenoh_config(ZenohOptions(swarm="x", config_file=str(commented)))
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    scouting = tmp_path / "scouting.json5"
+    scouting.write_text(
+        '{ scouting: { multicast: { enabled: true } }, connect: { endpoints: ["tcp/127.0.0.1:7999"] } }'
+    )
+    assert "scouting/multicast/enabled" not in config_dict(
+        ZenohOptions(swarm="x", config_file=str(scouting))
+    )
+    config = zenoh_config(ZenohOptions(swarm="x", config_file=str(scouting)))
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is True
 
 
 def test_bad_zenoh_options_are_user_errors() -> None:

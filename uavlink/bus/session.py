@@ -4,7 +4,7 @@ Keys, payloads and the options: docs/reference/zenoh-keys.md.
 
 Every process that opens a session takes ``--swarm``, ``--zenoh-connect``,
 ``--zenoh-listen`` (repeatable), ``--zenoh-mode`` and ``--zenoh-config FILE``. Multicast
-scouting is always off; with no endpoint given a process connects to
+scouting is off unless the user's own config file turns it on; with no endpoint given a process connects to
 ``tcp/127.0.0.1:7447`` (a router, e.g. ``uavlink router``, or ``uavlink run``'s own).
 The default mode is ``client``: with Zenoh 1.10, two ``peer`` sessions that only connect
 to a router (and listen on nothing) do not see each other's liveliness tokens.
@@ -41,6 +41,7 @@ __all__ = [
     "close_session",
     "config_dict",
     "declare_publisher",
+    "file_enables_scouting",
     "flush_marker_key",
     "open_session",
     "options_from_args",
@@ -140,13 +141,13 @@ def config_dict(options: ZenohOptions) -> dict[str, Any]:
     """The settings uavlink applies to a Zenoh config (also inspected by the tests).
 
     Endpoints: the command line's; with none given, a ``--zenoh-config`` file's own; with
-    neither, a connection to ``tcp/127.0.0.1:7447``. Multicast scouting is always off.
+    neither, a connection to ``tcp/127.0.0.1:7447``. Multicast scouting is off unless the
+    user's ``--zenoh-config`` file turns it on itself (:func:`file_enables_scouting`).
     """
-    settings: dict[str, Any] = {
-        "mode": options.mode,
-        "scouting/multicast/enabled": False,
-        "scouting/multicast/autoconnect": {"router": [], "peer": []},
-    }
+    settings: dict[str, Any] = {"mode": options.mode}
+    if not (options.config_file and file_enables_scouting(options.config_file)):
+        settings["scouting/multicast/enabled"] = False
+        settings["scouting/multicast/autoconnect"] = {"router": [], "peer": []}
     connect = list(options.connect)
     listen = list(options.listen)
     if connect or listen or not options.config_file:
@@ -156,6 +157,23 @@ def config_dict(options: ZenohOptions) -> dict[str, Any]:
         settings["listen/endpoints"] = listen
     settings.update(options.extra)
     return settings
+
+
+_SCOUTING_ON = re.compile(
+    r"""\bmulticast["']?\s*:\s*\{[^{}]*\benabled["']?\s*:\s*true\b""", re.IGNORECASE
+)
+
+
+def file_enables_scouting(path: str) -> bool:
+    """Whether the Zenoh config file at ``path`` itself says ``scouting: { multicast: {
+    enabled: true } }`` (JSON/JSON5 spelling; Zenoh's own default, on, does not count, and
+    neither does a file that cannot be read: uavlink then turns multicast scouting off)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    text = re.sub(r"//[^\n]*|/\*.*?\*/", "", text, flags=re.DOTALL)  # JSON5 comments
+    return bool(_SCOUTING_ON.search(text))
 
 
 def zenoh_config(options: ZenohOptions) -> Any:

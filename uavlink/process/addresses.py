@@ -6,16 +6,36 @@ name, PORT 1-65535, or 0 (a free port) for an option that listens. Two shorthand
 (``udp::14550``, ``udp:14550``). IPv6 and other schemes (``tcp:``, ``udpin:``) are refused:
 every socket of uavlink is IPv4 UDP.
 
+A bare HOST (``--bind HOST``, the host of a ``--port-base`` pack's sockets) is the HOST
+part of that syntax alone (:func:`parse_host`). A socket that talks to one peer binds the
+local address the kernel routes to that peer from (:func:`local_address_towards`): loopback
+for a peer on loopback, the interface's own address for a peer on another host.
+
 Vehicle ids (``--sysid`` of a process hosting several): ``3``, ``1-4`` or ``1-4,7,9``.
 """
 
 from __future__ import annotations
 
+import socket
+
 from uavlink.errors import UserError
 
-__all__ = ["DEFAULT_HOST", "IDS_METAVAR", "ids_text", "parse_ids", "parse_udp"]
+__all__ = [
+    "DEFAULT_HOST",
+    "IDS_METAVAR",
+    "ids_text",
+    "local_address_towards",
+    "parse_host",
+    "parse_ids",
+    "parse_udp",
+    "resolve_udp",
+]
 
 DEFAULT_HOST = "127.0.0.1"
+
+
+def _valid_host(host: str) -> bool:
+    return not any(c in host for c in ":[]/") and not any(c.isspace() for c in host)
 
 
 def parse_udp(text: str, option: str, *, listen: bool = False) -> tuple[str, int]:
@@ -30,7 +50,7 @@ def parse_udp(text: str, option: str, *, listen: bool = False) -> tuple[str, int
     if not sep and not prefixed:
         port_text = ""  # a bare HOST or PORT: not an address
     lowest = 0 if listen else 1
-    valid_host = not any(c in host for c in ":[]/") and not any(c.isspace() for c in host)
+    valid_host = _valid_host(host)
     valid_port = port_text.isascii() and port_text.isdigit() and len(port_text) <= 5
     if not (valid_host and valid_port and lowest <= int(port_text) <= 65535):
         raise UserError(
@@ -38,6 +58,39 @@ def parse_udp(text: str, option: str, *, listen: bool = False) -> tuple[str, int
             f" udp:127.0.0.1:14550 (docs/reference/cli.md, UDP addresses), got {text!r}"
         )
     return host or DEFAULT_HOST, int(port_text)
+
+
+def parse_host(text: str, option: str) -> str:
+    """``HOST`` (an IPv4 address or a host name, the HOST of ``udp:HOST:PORT``) → itself;
+    a :class:`UserError` naming ``option`` otherwise (a port, a scheme, IPv6)."""
+    if not text or not _valid_host(text):
+        raise UserError(
+            f"{option}: expected a HOST (an IPv4 address or a host name, e.g. 127.0.0.1), got {text!r}"
+        )
+    return text
+
+
+def resolve_udp(address: tuple[str, int], option: str) -> tuple[str, int]:
+    """``(host, port)`` with the host resolved to its IPv4 address (a UserError naming
+    ``option`` if it does not resolve): datagrams arrive from addresses, not names."""
+    host, port = address
+    try:
+        return socket.gethostbyname(host), port
+    except OSError as exc:
+        raise UserError(f"{option}: cannot resolve {host!r}: {exc.strerror or exc}") from None
+
+
+def local_address_towards(host: str) -> str:
+    """The local IPv4 address the kernel sends from to ``host`` (an address): 127.0.0.1 for
+    a peer on loopback, the outgoing interface's own for another host. A UDP ``connect``
+    picks the route and sends nothing; with no route at all, 127.0.0.1 (the send fails
+    later and is counted, as for a vehicle that has gone)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.connect((host, 9))
+        except OSError:
+            return DEFAULT_HOST
+        return str(probe.getsockname()[0])
 
 
 IDS_METAVAR = "IDS"

@@ -38,7 +38,7 @@ from uavlink.bus.session import (
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.engines.agent_tick import AgentCore
 from uavlink.errors import UserError
-from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
+from uavlink.process.addresses import IDS_METAVAR, parse_host, parse_ids, parse_udp, resolve_udp
 from uavlink.scenario import Scenario, load_scenario
 from uavlink.vehicles.agent_inputs import PeerInputs, StateHub
 from uavlink.vehicles.agent_link import VehicleLink
@@ -59,6 +59,7 @@ class AgentConfig:
     setup_timeout_s: float = 60.0
     realtime: bool = False  # real-time swarm: never wait for a neighbour sample
     link_changes: bool = False  # answer LinkChange queries (uavlink.testing's swarms only)
+    bind: str | None = None  # the MAVLink socket's host; None: the route's to the vehicle
 
 
 class Agent:
@@ -80,7 +81,7 @@ class Agent:
         sc = config.scenario
         self.swarm = config.zenoh.swarm
         self.sysid = config.sysid
-        self.link = VehicleLink(config.sysid, config.vehicle)
+        self.link = VehicleLink(config.sysid, config.vehicle, config.bind)
         self.deadline_misses = 0
         self.errors: list[str] = []
         self._publishers = {
@@ -393,8 +394,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--vehicle",
         metavar="udp:HOST:PORT",
-        help="the vehicle's MAVLink address (default 127.0.0.1:PORT_BASE+N)",
+        help="the vehicle's MAVLink address (default udp:VEHICLE_HOST:PORT_BASE+N)",
     )
+    parser.add_argument(
+        "--vehicle-host", metavar="HOST", default="127.0.0.1",
+        help="where the vehicles of --sysid listen, each on PORT_BASE+N (default %(default)s)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--bind", metavar="HOST",
+        help="the host of each agent's MAVLink socket (a free port; default: the local address"
+        " the kernel routes to its vehicle from: 127.0.0.1 for a vehicle on loopback)",
+    )  # fmt: skip
     parser.add_argument(
         "--port-base",
         type=int,
@@ -449,17 +459,23 @@ def _configs_from_args(args: argparse.Namespace) -> list[AgentConfig]:
     if args.tick_timeout <= 0:
         raise UserError("--tick-timeout must be positive")
     zenoh = options_from_args(args)
+    vehicle_host = parse_host(args.vehicle_host, "--vehicle-host")
+    bind = None if args.bind is None else parse_host(args.bind, "--bind")
     configs = []
     for sysid in ids:
-        vehicle = (
-            parse_udp(args.vehicle, "--vehicle")
-            if args.vehicle
-            else ("127.0.0.1", args.port_base + sysid)
-        )
+        if args.vehicle:
+            vehicle = resolve_udp(parse_udp(args.vehicle, "--vehicle"), "--vehicle")
+        else:
+            port = args.port_base + sysid
+            if not args.port_base >= 0 or port > 65535:
+                raise UserError(
+                    f"--port-base {args.port_base} + sysid {sysid} is not a valid UDP port"
+                )
+            vehicle = resolve_udp((vehicle_host, port), "--vehicle-host")
         configs.append(AgentConfig(
             sysid=sysid, scenario=scenario, vehicle=vehicle, zenoh=zenoh,
             tick_timeout_s=args.tick_timeout, realtime=args.clock == "realtime",
-            link_changes=args.link_changes,
+            link_changes=args.link_changes, bind=bind,
         ))  # fmt: skip
     return configs
 

@@ -25,6 +25,7 @@ from uavlink.errors import UserError
 from uavlink.mavlink.client import Position, VehicleClient
 from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
 from uavlink.mavlink.states import Mode
+from uavlink.process.addresses import local_address_towards
 from uavlink.process.datagrams import start_receiver
 
 __all__ = ["VehicleLink"]
@@ -34,15 +35,26 @@ _LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 
 class VehicleLink:
-    """UDP to the vehicle at ``vehicle`` (host, port), as the companion computer of
-    ``sysid``; :attr:`client` holds what the vehicle said (read it under :attr:`cond`)."""
+    """UDP to the vehicle at ``vehicle`` (an IPv4 address and port), as the companion
+    computer of ``sysid``; :attr:`client` holds what the vehicle said (read it under
+    :attr:`cond`).
 
-    def __init__(self, sysid: int, vehicle: tuple[str, int]) -> None:
+    The socket binds ``bind`` (a free port), by default the local address the kernel routes
+    to the vehicle from: 127.0.0.1 for a vehicle on loopback (Linux refuses to send from
+    loopback to another host), the interface's own address for a vehicle elsewhere
+    (docs/multihost.md)."""
+
+    def __init__(self, sysid: int, vehicle: tuple[str, int], bind: str | None = None) -> None:
         self.sysid = sysid
         self.vehicle = vehicle
         self.client = VehicleClient(sysid)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
+        host = bind if bind is not None else local_address_towards(vehicle[0])
+        try:
+            self.sock.bind((host, 0))
+        except OSError as exc:
+            self.sock.close()
+            raise UserError(f"--bind {host}: cannot bind: {exc.strerror or exc}") from None
         self.sock.settimeout(0.2)
         self.cond = threading.Condition()  # an RLock: senders may hold it already
         self.send_errors = 0

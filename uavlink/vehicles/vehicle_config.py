@@ -22,7 +22,7 @@ from uavlink.core.airframe import Airframe, airframe_presets
 from uavlink.errors import UserError
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
-from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
+from uavlink.process.addresses import IDS_METAVAR, parse_host, parse_ids, parse_udp
 
 if TYPE_CHECKING:
     from uavlink.scenario import Scenario
@@ -81,6 +81,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_PORT_BASE,
         help="default listen port is this + sysid (14560)",
     )
+    parser.add_argument(
+        "--bind", metavar="HOST", default="127.0.0.1",
+        help="the host the PORT_BASE+SYSID sockets listen on (default %(default)s; an"
+        " address of this host's, or 0.0.0.0 for every interface)",
+    )  # fmt: skip
     parser.add_argument(
         "--out",
         metavar="udp:HOST:PORT",
@@ -251,7 +256,7 @@ def config_from_args(args: argparse.Namespace, sysid: int | None = None) -> Vehi
         port = args.port_base + sysid
         if not args.port_base >= 0 or port > 65535:
             raise UserError(f"--port-base {args.port_base} + sysid {sysid} is not a valid UDP port")
-        listen = ("127.0.0.1", port)
+        listen = (parse_host(args.bind, "--bind"), port)
     outs = [parse_udp(o, "--out") for o in args.out]
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise UserError(f"--speed must be a positive number, got {args.speed}")
