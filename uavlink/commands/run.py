@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from uavlink.cli import (
@@ -75,12 +76,81 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_foxglove_argument(
         parser, "swarm engine: serve the log's channels live, as they are recorded,"
     )
+    parser.add_argument(
+        "--gcs-listen", metavar="udp:HOST:PORT",
+        help="swarm engine, with --gcs: where the GCS bridge listens (default udp:127.0.0.1:0;"
+        " docs/bridge.md)",
+    )  # fmt: skip
+    add_router_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
         action="store_true",
         help="print the run's summary as one JSON document on stdout instead of text",
     )
+
+
+def add_router_arguments(parser: argparse.ArgumentParser) -> None:
+    """The swarm engine's router and hosts (docs/multihost.md)."""
+    from uavlink.bus.session import add_endpoint_option
+
+    group = parser.add_argument_group(
+        "the run's Zenoh router, and one run over several hosts (docs/multihost.md)"
+    )
+    add_endpoint_option(
+        group, "--zenoh-listen",
+        "swarm engine: the run's router also listens here, for other hosts' routers (repeatable;"
+        " it always listens on a free loopback port for its own processes)",
+    )  # fmt: skip
+    add_endpoint_option(
+        group, "--zenoh-connect", "swarm engine: the run's router joins the router there (repeatable)"
+    )  # fmt: skip
+    group.add_argument(
+        "--zenoh-config", metavar="FILE",
+        help="swarm engine: a Zenoh JSON5 config for the run's router (TLS, auth, ACL); the"
+        " endpoints above replace its own",
+    )  # fmt: skip
+    group.add_argument(
+        "--hosts", metavar="FILE",
+        help="swarm engine: a host file (TOML) spreading the scenario over hosts; needs --host",
+    )  # fmt: skip
+    group.add_argument(
+        "--host", metavar="NAME",
+        help="with --hosts: the host this is; it runs that host's vehicles and agents, and the"
+        " clock, ground station and recorder if it is the services host",
+    )  # fmt: skip
+
+
+def router_options_of(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
+    """``--zenoh-*``, ``--hosts`` and ``--host`` checked (one line, exit 2): the
+    :class:`~uavlink.engines.swarm.SwarmOptions` fields they give."""
+    from uavlink.bus.session import check_endpoint
+    from uavlink.engines.hosts import load_host_file
+
+    given = [flag for flag, value in (
+        ("--zenoh-listen", args.zenoh_listen), ("--zenoh-connect", args.zenoh_connect),
+        ("--zenoh-config", args.zenoh_config), ("--hosts", args.hosts), ("--host", args.host),
+    ) if value]  # fmt: skip
+    if given and args.engine != "swarm":
+        raise UserError(f"{given[0]} needs the swarm engine (--engine swarm)")
+    for flag, endpoints in (("--zenoh-listen", args.zenoh_listen), ("--zenoh-connect", args.zenoh_connect)):  # fmt: skip
+        for endpoint in endpoints:
+            check_endpoint(endpoint, flag)
+    if args.zenoh_config and not Path(args.zenoh_config).is_file():
+        raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
+    if bool(args.hosts) != bool(args.host):
+        raise UserError("--hosts FILE and --host NAME go together")
+    hosts = None
+    if args.hosts:
+        hosts = load_host_file(args.hosts, scenario.vehicle_ids)
+        hosts.host(args.host)  # (a UserError for a name the file does not have)
+    return {
+        "zenoh_listen": tuple(args.zenoh_listen),
+        "zenoh_connect": tuple(args.zenoh_connect),
+        "zenoh_config": args.zenoh_config,
+        "hosts": hosts,
+        "host": args.host,
+    }
 
 
 def add_pacing_arguments(parser: argparse.ArgumentParser, *, realtime_help: str) -> None:
@@ -135,6 +205,11 @@ def gcs_addresses_of(args: argparse.Namespace) -> tuple[str, ...]:
         raise UserError("--gcs needs the swarm engine (--engine swarm)")
     for address in args.gcs:
         parse_udp(address, "--gcs")
+    gcs_listen = getattr(args, "gcs_listen", None)
+    if gcs_listen:
+        if not args.gcs:
+            raise UserError("--gcs-listen needs --gcs udp:HOST:PORT")
+        parse_udp(gcs_listen, "--gcs-listen", listen=True)
     return tuple(args.gcs)
 
 
@@ -174,7 +249,7 @@ def run(args: argparse.Namespace) -> int:
     err = Console(stderr=True)
     for warning in scenario.warnings:
         err.print(f"[yellow]warning:[/yellow] {scenario.source}: {warning}")
-    log_path = writable_log_path(args.log or default_log_path(scenario.name))
+    log_path = Path(args.log or default_log_path(scenario.name))
     if args.engine == "swarm":
         check_speed(args.speed)
     window = lockstep_window_of(args, scenario)  # (checked for the batch engine too)
@@ -189,6 +264,15 @@ def run(args: argparse.Namespace) -> int:
         if given and args.engine != "swarm":
             raise UserError(f"{flag} needs the swarm engine (--engine swarm)")
     check_foxglove_port(args.foxglove)
+    router = router_options_of(args, scenario)
+    member = router["hosts"] is not None and not router["hosts"].host(args.host).services
+    if member and (args.log or args.foxglove is not None or args.gcs or args.monitor):
+        raise UserError(
+            f"--host {args.host} runs no services: --log, --foxglove, --gcs and --monitor belong"
+            " on the services host"
+        )
+    if not member:
+        log_path = writable_log_path(log_path)
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
@@ -235,12 +319,16 @@ def run(args: argparse.Namespace) -> int:
                 gcs=gcs,
                 monitor=args.monitor,
                 foxglove=args.foxglove,
+                gcs_listen=args.gcs_listen,
+                **router,
             )
 
             def announce(tick: int, handles: SwarmHandles) -> None:
                 if tick != -1:  # once, when every process is started
                     return
                 lines = [f"swarm {handles.swarm} on router {handles.zenoh_endpoint}"]
+                if args.host:
+                    lines[0] += f" (host {args.host} of {args.hosts})"
                 if args.foxglove is not None:
                     lines.append(
                         f"Foxglove: open a connection to ws://127.0.0.1:{args.foxglove}"
@@ -273,8 +361,9 @@ def run(args: argparse.Namespace) -> int:
                     "processes that did not exit 0: "
                     + ", ".join(f"{name} ({code})" for name, code in stray.items())
                 )
+            on_host = f" on host {args.host}" if args.host else ""
             flown = (
-                f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time as "
+                f"flew {swarm.ticks} ticks in {swarm.wall_s:.1f} s wall time{on_host} as "
                 f"{len(swarm.exit_codes) or 2 * len(scenario.vehicles) + 2} processes (swarm {swarm.swarm}; "
                 f"{swarm.clock.deadline_misses} late answers at the clock"
                 + (f"; lost: {', '.join(swarm.lost)}" if swarm.lost else "")
@@ -302,15 +391,18 @@ def run(args: argparse.Namespace) -> int:
             )
     report: dict[str, Any] | None = None
     try:
-        # The batch engine kept what its log holds; a swarm's log is read back.
-        report = compute_report(kept if kept is not None else load_run(log_path))
+        # The batch engine kept what its log holds; a swarm's log is read back; a host
+        # without the services has neither (the services host writes and reports the run).
+        if not member:
+            report = compute_report(kept if kept is not None else load_run(log_path))
     except (OSError, ValueError) as exc:  # nothing flown was logged (the recorder died early)
         problems.append(f"no report: {log_path}: {exc}")
     status = 1 if problems else 0
     summary.update(
         report=report,
         deadline_misses=None if report is None else report["deadline_misses"],
-        log=str(log_path),
+        log=None if member else str(log_path),
+        host=args.host,
         problems=problems,
         exit_status=status,
     )
@@ -320,7 +412,10 @@ def run(args: argparse.Namespace) -> int:
         if report is not None:
             print_summary(report, Console())
         print(flown)
-        print(f"log: {log_path}")
+        if member:
+            print(f"log and report: on the services host of {args.hosts}")
+        else:
+            print(f"log: {log_path}")
     sys.stdout.flush()
     for problem in problems:  # plain text: a child's output may hold anything
         print(f"uavlink run: error: {problem}", file=sys.stderr)

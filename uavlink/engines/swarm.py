@@ -35,8 +35,10 @@ from uavlink.bus.lockstep import ClockStats, LockstepClock
 from uavlink.bus.session import ZenohOptions, open_session
 from uavlink.core.delay import min_delay_s
 from uavlink.engines.children import Child, stop_all
+from uavlink.engines.hosts import HostFile, HostPlan
+from uavlink.engines.member import follow_services
 from uavlink.errors import UserError
-from uavlink.process.addresses import ids_text, parse_ids
+from uavlink.process.addresses import DEFAULT_HOST, ids_text, parse_ids
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import Scenario
 
@@ -88,6 +90,7 @@ class SwarmOptions:
     tick_timeout_s: float = 10.0
     keep_logs: bool = False
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
+    gcs_listen: str | None = None  # `--gcs-listen udp:HOST:PORT`: where that bridge listens
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
     vehicles_per_process: int | None = None  # K; None: vehicles_per_process()'s choice
     log_rate_hz: float | None = None  # --log-rate: the recorder's; None: every tick
@@ -101,6 +104,15 @@ class SwarmOptions:
     # line per event (`uavlink run --monitor`).
     monitor: bool = False
     foxglove: int | None = None  # the recorder serves the log live on this port (--foxglove)
+    # The run's router (`uavlink run --zenoh-listen/--zenoh-connect/--zenoh-config`): it
+    # always listens on a free loopback port for the children, and here too.
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_config: str | None = None
+    # One scenario over several hosts (`--hosts FILE --host NAME`; docs/multihost.md):
+    # this host runs its plan's vehicles and agents, and the services only if it says so.
+    hosts: HostFile | None = None
+    host: str | None = None
 
 
 @dataclass
@@ -117,6 +129,9 @@ class SwarmResult:
     failure_tail: str = ""  # the last lines that child wrote
     failed: dict[str, int | None] = field(default_factory=dict)  # children that did not exit 0
     tails: dict[str, str] = field(default_factory=dict)  # their last output lines, by name
+    # A host of a multi-host run without the services (docs/multihost.md): its name. Its
+    # log and report are the services host's; ``clock`` holds the ticks it saw.
+    host: str | None = None
 
     @property
     def clean(self) -> bool:
@@ -162,9 +177,25 @@ def vehicles_per_process(scenario: Scenario, requested: int | None = None) -> in
     return max(1, math.ceil(n / AUTO_PROCESSES_PER_ROLE))
 
 
-def _router_session(port: int) -> Any:
-    options = ZenohOptions(swarm="router", listen=(f"tcp/127.0.0.1:{port}",), mode="router")
-    return open_session(options)
+def _router_session(port: int, options: SwarmOptions, plan: HostPlan | None = None) -> Any:
+    """The run's Zenoh router, hosted in the launcher: it listens on
+    ``tcp/127.0.0.1:PORT`` for this host's children, and on ``--zenoh-listen`` and the host
+    file's ``router`` endpoints for other hosts' routers; it joins ``--zenoh-connect`` and
+    the host file's ``connect`` routers; ``--zenoh-config`` (TLS, auth, ACL) is the base
+    (docs/multihost.md). The one place a run's router config is built."""
+    listen = [f"tcp/127.0.0.1:{port}", *options.zenoh_listen]
+    connect = [*options.zenoh_connect]
+    if plan is not None:
+        listen += [e for e in plan.router if e not in listen]
+        connect += [e for e in plan.connect if e not in connect]
+    router = ZenohOptions(
+        swarm="router",
+        listen=tuple(listen),
+        connect=tuple(connect),
+        mode="router",
+        config_file=options.zenoh_config,
+    )
+    return open_session(router)
 
 
 def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[Child]) -> bool:
@@ -195,6 +226,28 @@ def roles_of(child: Child) -> list[tuple[str, int]]:
 def _packs(ids: list[int], per_process: int) -> list[list[int]]:
     """The vehicle ids in consecutive groups of ``per_process``, one group per process."""
     return [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
+
+
+def _host_packs(
+    scenario: Scenario,
+    external: list[int],
+    per_process: int,
+    hosts: HostFile | None,
+    plan: HostPlan | None,
+) -> tuple[list[list[int]], list[tuple[list[int], str]]]:
+    """This host's vehicle packs, and its agent packs each with the address its vehicles
+    listen on: the whole swarm on loopback without a host file; with one, the plan's
+    vehicles and agents, the agents grouped by the host of their vehicles."""
+    if hosts is None or plan is None:
+        ids = [i for i in scenario.vehicle_ids if i not in external]
+        return _packs(ids, per_process), [(p, DEFAULT_HOST) for p in _packs(ids, per_process)]
+    vehicles = [i for i in scenario.vehicle_ids if i in plan.vehicles]
+    agent_packs: list[tuple[list[int], str]] = []
+    for other in hosts.hosts:  # in the file's order: the same packs on every run
+        ids = [i for i in scenario.vehicle_ids if i in plan.agents and i in other.vehicles]
+        where = DEFAULT_HOST if other is plan else other.address
+        agent_packs += [(p, where) for p in _packs(ids, per_process)]
+    return _packs(vehicles, per_process), agent_packs
 
 
 def _child_name(role: str, ids: list[int]) -> str:
@@ -272,10 +325,12 @@ def run_swarm(
         raise UserError(
             f"{scenario.source}: the swarm engine needs MAVLink system ids 1-255 (got {bad_ids[:5]})"
         )
-    swarm = f"run-{secrets.token_hex(4)}"
+    hosts = options.hosts
+    plan = hosts.host(options.host or "") if hosts is not None else None
+    swarm = hosts.swarm if hosts is not None else f"run-{secrets.token_hex(4)}"
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    port_base = free_udp_base(scenario.vehicle_ids)
+    port_base = hosts.port_base if hosts is not None else free_udp_base(scenario.vehicle_ids)
     proc_dir = Path(tempfile.mkdtemp(prefix=f"uavlink-{swarm}-"))
     zenoh_args = ["--swarm", swarm, "--zenoh-mode", "client", "--zenoh-connect", endpoint]
     scenario_args = ["--scenario", options.scenario_ref]
@@ -288,8 +343,12 @@ def run_swarm(
         raise UserError(
             f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
         )
-    packs = _packs([i for i in scenario.vehicle_ids if i not in external], per_process)
-    session = _router_session(port)
+    if hosts is not None and external:
+        raise UserError(
+            "--external-agent and --hosts do not go together (a host file names every agent)"
+        )
+    vehicle_packs, agent_packs = _host_packs(scenario, external, per_process, hosts, plan)
+    session = _router_session(port, options, plan)
     children: list[Child] = []
     clock: LockstepClock | None = None
     watcher: _Watcher | None = None
@@ -310,9 +369,51 @@ def run_swarm(
         if interrupted.is_set():
             raise KeyboardInterrupt
 
+    # Real time: nobody waits for anybody beyond a tick's wall budget
+    # (docs/swarm.md, "Real time").
+    tick_wall_s = scenario.period_ms / 1000.0 / options.speed
+    clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
+    tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
+    bind = [] if plan is None else ["--bind", plan.address]
+    vehicle_args = ["--port-base", str(port_base), *bind, "--mode", "OFFBOARD", *seeded, *clock_args, "--quiet", *zenoh_args]  # fmt: skip
+
+    def start_parts() -> None:
+        """This host's vehicles and agents (all of them on one host)."""
+        for ids in vehicle_packs:
+            children.append(Child(_child_name("vehicle", ids), [
+                "vehicle", "--sysid", ids_text(ids), *vehicle_args,
+            ], proc_dir))  # fmt: skip
+        for i in external:  # its own process: its setpoint wait is the external agent's
+            wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
+            children.append(Child(_child_name("vehicle", [i]), [
+                "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
+            ], proc_dir))  # fmt: skip
+        for ids, vehicle_host in agent_packs:
+            where = [] if vehicle_host == DEFAULT_HOST else ["--vehicle-host", vehicle_host]
+            children.append(Child(_child_name("agent", ids), [
+                "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *where, *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
+                *(["--link-changes"] if options.hold else []),
+            ], proc_dir))  # fmt: skip
+
     in_main_thread = threading.current_thread() is threading.main_thread()
     previous_handler = signal.signal(signal.SIGINT, on_interrupt) if in_main_thread else None
     try:
+        if plan is not None and not plan.services:
+            start_parts()
+            outcome = follow_services(
+                session, swarm, scenario, children, interrupted, options.start_timeout_s, progress
+            )
+            stop_if_interrupted()
+            member = SwarmResult(
+                ticks=outcome.ticks, wall_s=time.monotonic() - started,
+                clock=ClockStats(ticks_published=outcome.ticks + 1, bad_clock_messages=outcome.bad_clock_messages),
+                swarm=swarm, exit_codes=outcome.exit_codes, process_logs=proc_dir, lost=outcome.lost,
+                failure=outcome.failure, failed=outcome.failed, tails=outcome.tails, host=plan.name,
+            )  # fmt: skip
+            clean = member.clean
+            if clean:
+                member.process_logs = None
+            return member
         recorder = Child(
             "recorder",
             [
@@ -335,26 +436,7 @@ def run_swarm(
             raise SwarmError(
                 f"the swarm did not start: {state}:\n{recorder.tail()}\nprocess logs: {proc_dir}"
             )
-        # Real time: nobody waits for anybody beyond a tick's wall budget
-        # (docs/swarm.md, "Real time").
-        tick_wall_s = scenario.period_ms / 1000.0 / options.speed
-        clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
-        tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
-        vehicle_args = ["--port-base", str(port_base), "--mode", "OFFBOARD", *seeded, *clock_args, "--quiet", *zenoh_args]  # fmt: skip
-        for ids in packs:
-            children.append(Child(_child_name("vehicle", ids), [
-                "vehicle", "--sysid", ids_text(ids), *vehicle_args,
-            ], proc_dir))  # fmt: skip
-        for i in external:  # its own process: its setpoint wait is the external agent's
-            wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
-            children.append(Child(_child_name("vehicle", [i]), [
-                "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
-            ], proc_dir))  # fmt: skip
-        for ids in packs:
-            children.append(Child(_child_name("agent", ids), [
-                "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
-                *(["--link-changes"] if options.hold else []),
-            ], proc_dir))  # fmt: skip
+        start_parts()
         children.append(
             Child(
                 "ground",
@@ -363,6 +445,7 @@ def run_swarm(
                     *scenario_args,
                     *([] if options.monitor else ["--quiet"]),
                     *(arg for address in options.gcs for arg in ("--gcs", address)),
+                    *(["--gcs-listen", options.gcs_listen] if options.gcs_listen else []),
                     *zenoh_args,
                 ],
                 proc_dir,
