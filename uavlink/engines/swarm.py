@@ -245,8 +245,7 @@ def _host_packs(
     agent_packs: list[tuple[list[int], str]] = []
     for other in hosts.hosts:  # in the file's order: the same packs on every run
         ids = [i for i in scenario.vehicle_ids if i in plan.agents and i in other.vehicles]
-        where = DEFAULT_HOST if other is plan else other.address
-        agent_packs += [(p, where) for p in _packs(ids, per_process)]
+        agent_packs += [(p, other.address) for p in _packs(ids, per_process)]
     return _packs(vehicles, per_process), agent_packs
 
 

@@ -1,0 +1,158 @@
+"""One swarm over several hosts (docs/multihost.md), the hosts being Linux network
+namespaces this test makes and removes itself (tests/netns_helpers.py): joined by veth
+pairs whose link-local addresses (169.254.0.0/16) exist only on those pairs; a `uavlink
+run --hosts FILE --host NAME` in each (its own router, joined to the others'); agents in
+one namespace flying vehicles in another. In lockstep the runs log byte-identical `state`
+and `control` payloads to a single-host run of the same scenario and seed: with two hosts,
+with three in a chain (the third host's traffic crosses two routers), and with a 50 ms
+`tc netem` delay on a veth pair where the kernel has netem (skipped with the reason where
+it has not). A host without the services ends, unclean, when the services host dies.
+
+Skipped as a whole, with the reason, where namespaces cannot be made (not root, no `ip`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from log_helpers import state_control_payloads
+from netns_helpers import Lab, host_file_text, netns_unavailable
+
+_UNAVAILABLE = netns_unavailable()
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(_UNAVAILABLE is not None, reason=f"no network namespaces: {_UNAVAILABLE}"),
+]
+
+DURATION = "1.0"  # simulated seconds of paper-fig3 (50 ticks): enough to compare payloads
+SEED = "7"
+RUN_TIMEOUT_S = 120.0
+Payloads = dict[tuple[int | None, str], list[bytes]]
+
+
+def _run_args(log: Path | None = None, duration: str = DURATION) -> list[str]:
+    logged = ["--log", str(log)] if log is not None else []
+    return [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", duration,
+            "--seed", SEED, "--quiet", *logged]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def single_host(tmp_path_factory: pytest.TempPathFactory) -> Payloads:
+    """The same scenario and seed flown on one host (loopback), as every user runs it."""
+    log = tmp_path_factory.mktemp("single") / "single.mcap"
+    done = subprocess.run(_run_args(log), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout + done.stderr
+    payloads = state_control_payloads(log)
+    assert len(payloads) == 6 and all(len(v) >= 50 for v in payloads.values())
+    return payloads
+
+
+def _two_hosts(lab: Lab) -> list[dict[str, object]]:
+    a, b = lab.hosts
+    return [
+        {"name": "a", "address": a.addresses[0], "router": [f"tcp/{a.addresses[0]}:7447"],
+         "vehicles": "1", "agents": "2-3", "services": True},
+        {"name": "b", "address": b.addresses[0], "vehicles": "2-3", "agents": "1"},
+    ]  # fmt: skip
+
+
+def _three_hosts(lab: Lab) -> list[dict[str, object]]:
+    """A chain a - b - c: c's router joins b's, b's joins a's (the services host)."""
+    a, b, c = lab.hosts
+    return [
+        {"name": "a", "address": a.addresses[0], "router": [f"tcp/{a.addresses[0]}:7447"],
+         "vehicles": "1", "agents": "1", "services": True},
+        {"name": "b", "address": b.addresses[1], "router": [f"tcp/{b.addresses[1]}:7447"],
+         "connect": [f"tcp/{a.addresses[0]}:7447"], "vehicles": "2", "agents": "3"},
+        {"name": "c", "address": c.addresses[0], "connect": [f"tcp/{b.addresses[1]}:7447"],
+         "vehicles": "3", "agents": "2"},
+    ]  # fmt: skip
+
+
+def _start(
+    lab: Lab, hosts: list[dict[str, object]], tmp_path: Path, swarm: str, duration: str = DURATION
+) -> tuple[Path, list[tuple[str, subprocess.Popen[bytes], Path]]]:
+    """Every host's `uavlink run` in its namespace; the services host's log path."""
+    host_file = tmp_path / "hosts.toml"
+    host_file.write_text(host_file_text(swarm, 15000, hosts))
+    log = tmp_path / "multi.mcap"
+    started = []
+    for i, host in enumerate(hosts):
+        name = str(host["name"])
+        argv = [*_run_args(log if host.get("services") else None, duration), "--hosts", str(host_file), "--host", name]  # fmt: skip
+        output = tmp_path / f"host-{name}.out"
+        started.append((name, lab.popen(i, argv, output), output))
+    return log, started
+
+
+def _wait_all(started: list[tuple[str, subprocess.Popen[bytes], Path]]) -> dict[str, int | None]:
+    deadline = time.monotonic() + RUN_TIMEOUT_S
+    for _, proc, _ in started:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(max(0.1, deadline - time.monotonic()))
+    return {name: proc.poll() for name, proc, _ in started}
+
+
+def _outputs(started: list[tuple[str, subprocess.Popen[bytes], Path]]) -> str:
+    return "".join(f"\n--- host {name}:\n{out.read_text(errors='replace')}" for name, _, out in started)  # fmt: skip
+
+
+def _fly(
+    count: int,
+    hosts_of: Callable[[Lab], list[dict[str, object]]],
+    tmp_path: Path,
+    netem_ms: float | None = None,
+) -> Payloads:
+    lab = Lab(count)
+    try:
+        if netem_ms is not None:
+            reason = lab.netem(0, netem_ms)
+            if reason is not None:
+                pytest.skip(f"no {netem_ms:g} ms delay on the veth pair: {reason}")
+        log, started = _start(lab, hosts_of(lab), tmp_path, f"mh-{tmp_path.name[-12:]}")
+        codes = _wait_all(started)
+        assert all(code == 0 for code in codes.values()), f"{codes}{_outputs(started)}"
+        return state_control_payloads(log)
+    finally:
+        lab.close()
+
+
+def test_two_hosts_fly_as_one(single_host: Payloads, tmp_path: Path) -> None:
+    assert _fly(2, _two_hosts, tmp_path) == single_host
+
+
+def test_three_hosts_in_a_chain_fly_as_one(single_host: Payloads, tmp_path: Path) -> None:
+    assert _fly(3, _three_hosts, tmp_path) == single_host
+
+
+def test_a_50_ms_link_delay_changes_nothing_in_lockstep(
+    single_host: Payloads, tmp_path: Path
+) -> None:
+    assert _fly(2, _two_hosts, tmp_path, netem_ms=50.0) == single_host
+
+
+def test_a_host_ends_when_the_services_host_dies(tmp_path: Path) -> None:
+    """The services host killed outright mid-run: host b does not hang; it stops its
+    processes and exits 1, saying why."""
+    lab = Lab(2)
+    try:
+        _, started = _start(lab, _two_hosts(lab), tmp_path, f"mh-{tmp_path.name[-12:]}", "60")
+        (_, services, services_out), (_, member, member_out) = started
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while "on router" not in services_out.read_text():  # its processes are starting
+            assert time.monotonic() < deadline and services.poll() is None, _outputs(started)
+            time.sleep(0.2)
+        time.sleep(5.0)  # (whether the ticks have begun or not: b must end either way)
+        services.send_signal(signal.SIGKILL)  # its children follow (their lifelines)
+        code = member.wait(60.0)
+        assert code == 1, _outputs(started)
+        assert "the services host went away" in member_out.read_text()
+    finally:
+        lab.close()
