@@ -11,7 +11,7 @@ import pytest
 
 from uavlink.cli import main
 from uavlink.errors import UserError
-from uavlink.process.addresses import ids_text, parse_ids, parse_udp
+from uavlink.process.addresses import ids_text, parse_host, parse_ids, parse_udp
 from uavlink.process.ports import free_tcp_port
 
 VALID = [
@@ -147,3 +147,36 @@ def test_a_port_range_is_picked_below_the_kernels_ephemeral_ports() -> None:
     for _ in range(20):
         base = free_udp_base(range(1, 101))
         assert 20000 <= base and base + 100 < low
+
+
+@pytest.mark.parametrize("text", ["127.0.0.1", "169.254.10.1", "0.0.0.0", "host-a.lab"])
+def test_a_bare_host(text: str) -> None:
+    assert parse_host(text, "--bind") == text
+
+
+@pytest.mark.parametrize("text", ["", "udp:1.2.3.4", "1.2.3.4:5", "::1", "a b", "tcp/1.2.3.4"])
+def test_a_bad_bare_host_is_one_user_error(text: str) -> None:
+    with pytest.raises(UserError, match=r"^--bind: expected a HOST \(an IPv4 address"):
+        parse_host(text, "--bind")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["vehicle", "--sysid", "1-2", "--bind", "udp:1.2.3.4:5", "--clock", "free", "--duration", "0.1"], "--bind: expected a HOST"),  # fmt: skip
+        ([*AGENT, "--bind", "1.2.3.4:5"], "--bind: expected a HOST"),
+        ([*AGENT, "--vehicle-host", "udp:h:1"], "--vehicle-host: expected a HOST"),
+        (["run", "--zenoh-listen", "127.0.0.1:7447"], "--zenoh-listen '127.0.0.1:7447': expected PROTOCOL/ADDRESS"),  # fmt: skip
+        (["run", "--hosts", "hosts.toml"], "--hosts FILE and --host NAME go together"),
+        (["run", "--engine", "batch", "--zenoh-connect", "tcp/127.0.0.1:7447"], "--zenoh-connect needs the swarm engine"),  # fmt: skip
+        (["run", "--gcs-listen", "udp:127.0.0.1:0"], "--gcs-listen needs --gcs"),
+    ],
+)
+def test_the_multihost_options_refuse_bad_values_in_one_line(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"
+    assert main([dead if a == "DEAD" else a for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert message in err, err
