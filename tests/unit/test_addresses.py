@@ -163,12 +163,31 @@ def test_a_bad_bare_host_is_one_user_error(text: str) -> None:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["vehicle", "--sysid", "1-2", "--bind", "udp:1.2.3.4:5", "--clock", "free", "--duration", "0.1"], "--bind: expected a HOST"),  # fmt: skip
+        (
+            [
+                "vehicle",
+                "--sysid",
+                "1-2",
+                "--bind",
+                "udp:1.2.3.4:5",
+                "--clock",
+                "free",
+                "--duration",
+                "0.1",
+            ],
+            "--bind: expected a HOST",
+        ),
         ([*AGENT, "--bind", "1.2.3.4:5"], "--bind: expected a HOST"),
         ([*AGENT, "--vehicle-host", "udp:h:1"], "--vehicle-host: expected a HOST"),
-        (["run", "--zenoh-listen", "127.0.0.1:7447"], "--zenoh-listen '127.0.0.1:7447': expected PROTOCOL/ADDRESS"),  # fmt: skip
+        (
+            ["run", "--zenoh-listen", "127.0.0.1:7447"],
+            "--zenoh-listen '127.0.0.1:7447': expected PROTOCOL/ADDRESS",
+        ),
         (["run", "--hosts", "hosts.toml"], "--hosts FILE and --host NAME go together"),
-        (["run", "--engine", "batch", "--zenoh-connect", "tcp/127.0.0.1:7447"], "--zenoh-connect needs the swarm engine"),  # fmt: skip
+        (
+            ["run", "--engine", "batch", "--zenoh-connect", "tcp/127.0.0.1:7447"],
+            "--zenoh-connect needs the swarm engine",
+        ),
         (["run", "--gcs-listen", "udp:127.0.0.1:0"], "--gcs-listen needs --gcs"),
     ],
 )

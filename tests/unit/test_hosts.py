@@ -62,9 +62,18 @@ def test_a_host_file_says_what_each_host_runs(tmp_path: Path) -> None:
         (('agents = "1"', 'agents = ""'), "agents [1] run on no host"),
         (('vehicles = "1"', 'vehicles = "1,4"'), "hosts.a.vehicles: 4 is not a vehicle"),
         (("services = true", "services = false"), "exactly one host must have services = true"),
-        (('address = "169.254.10.2"', 'address = "udp:1.2.3.4:5"'), "hosts.b.address: expected a HOST"),  # fmt: skip
-        (('router = ["tcp/169.254.10.1:7447"]', 'router = ["169.254.10.1:7447"]'), "hosts.a.router"),  # fmt: skip
-        (('router = ["tcp/169.254.10.1:7447"]', "router = []"), "hosts.b.connect: give the routers"),  # fmt: skip
+        (
+            ('address = "169.254.10.2"', 'address = "udp:1.2.3.4:5"'),
+            "hosts.b.address: expected a HOST",
+        ),
+        (
+            ('router = ["tcp/169.254.10.1:7447"]', 'router = ["169.254.10.1:7447"]'),
+            "hosts.a.router",
+        ),
+        (
+            ('router = ["tcp/169.254.10.1:7447"]', "router = []"),
+            "hosts.b.connect: give the routers",
+        ),
         (("[hosts.c]", "[hosts.c]\nservices = 1"), "hosts.c.services: expected true or false"),
         (("port_base = 15000", "port_base = [1"), "not valid TOML"),
     ],
