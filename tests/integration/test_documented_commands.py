@@ -5,7 +5,9 @@ or ``python -m ``), so a newly documented command is covered without touching th
 a line that no rule below knows how to run fails :func:`test_every_documented_line_is_covered`.
 
 - A synopsis line (``[...]``, ``A | B``, ``...``, placeholders such as ``LOG`` or
-  ``SCENARIO``) must name only options that its command's ``--help`` lists.
+  ``SCENARIO``) must name only options that its command's ``--help`` lists; so must one
+  host's line of a run over several (``--hosts``, docs/multihost.md), which
+  tests/integration/test_multihost.py flies in network namespaces.
 - A concrete one-shot command (``scenarios``, ``run``, ``report``, ``log``, ``replay``,
   ``verify``) is run for real, with shortened durations (``--duration``), scratch paths
   (``out.mcap`` is a short batch-engine log, written files go under ``tmp_path``), fresh
@@ -147,6 +149,8 @@ def _kind(line: DocLine) -> str:
         return "not run"
     if line.synopsis:
         return "synopsis"
+    if "--hosts" in line.argv:  # one host's share of a run over several (docs/multihost.md)
+        return "multi-host"  # (tests/integration/test_multihost.py flies it in namespaces)
     if line.argv[0] == "python":
         return "unknown"
     if line in _hand_started_block():
@@ -190,7 +194,9 @@ def _command_path(argv: list[str]) -> list[str]:
 
 
 @pytest.mark.parametrize(
-    "line", [d for d in documented_lines() if _kind(d) == "synopsis"], ids=lambda d: d.where
+    "line",
+    [d for d in documented_lines() if _kind(d) in ("synopsis", "multi-host")],
+    ids=lambda d: d.where,
 )
 def test_a_synopsis_names_only_real_options(line: DocLine) -> None:
     if line.argv[0] == "python":
