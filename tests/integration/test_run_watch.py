@@ -117,10 +117,15 @@ def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None
             assert line, "the run ended before saying where its swarm is"
             found = re.match(r"^swarm (run-[0-9a-f]{8}) on router (tcp/127\.0\.0\.1:\d+)$", line)
         swarm, endpoint = found.groups()
-        said_foxglove = run.stderr.readline()  # printed right after
+        access = re.match(  # printed right after: the router takes only the run's credentials
+            r"^watch with --zenoh-config (\S+); command with --zenoh-config (\S+)$",
+            run.stderr.readline(),
+        )
+        assert access is not None
+        said_foxglove = run.stderr.readline()  # and then
         watcher = start(
             [sys.executable, "-m", "uavlink", "ground", "--watch", "--scenario", "paper-fig3",
-             "--swarm", swarm, "--zenoh-connect", endpoint],
+             "--swarm", swarm, "--zenoh-connect", endpoint, "--zenoh-config", access[1]],
             stderr=subprocess.PIPE,
         )  # fmt: skip
         channels, first = first_messages(

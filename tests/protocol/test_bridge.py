@@ -243,11 +243,11 @@ def test_live_swarm_through_the_bridge(tmp_path: Path) -> None:
     log_dir = Path(tempfile.mkdtemp(prefix="uavlink-bridge-"))
 
     def hook(tick: int, handles: SwarmHandles) -> None:
-        if tick == 0:  # a bridge-only station, as on another machine
+        if tick == 0:  # a bridge-only station, as on another machine, in the ground role
             extra.append(Child("bridge-only", [
                 "ground", "--bridge-only", "--gcs", f"udp:127.0.0.1:{remote_client.port}",
                 "--swarm", handles.swarm, "--zenoh-connect", handles.zenoh_endpoint,
-            ], log_dir))  # fmt: skip
+            ], log_dir, env=handles.access.credentials["ground"].env()))  # fmt: skip
         if tick == 100:  # hold the clock (vehicles and agents keep serving MAVLink) until
             threads[0].join(timeout=120.0)  # the GCS exchange is over, however loaded the machine
 

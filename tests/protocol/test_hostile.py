@@ -1,7 +1,11 @@
 """A bounded hostile Zenoh client against a running swarm (docs/swarm.md "Bad input").
 
-The client is a plain Zenoh session on the swarm's own loopback router (the launcher's,
-port and swarm name fresh per run), started from the run's tick hook. Over ten rounds
+The client is a Zenoh session on the swarm's own loopback router (the launcher's, port and
+swarm name fresh per run), started from the run's tick hook. It is an insider: it holds a
+peer's credentials (a user of the run's `--zenoh-config` dictionary, allowed everything
+under the swarm, docs/security.md), so what it sends reaches every process, and this tests
+the validation at each process's edge behind the router's access control
+(tests/integration/test_trust.py tests the access control). Over ten rounds
 (ticks 20–56 of 150, a few hundred messages in all) it sends garbage bytes, wrong types,
 NaN/inf/1e308, deeply nested JSON, states of unknown ids, replayed (duplicate-seq) states,
 forged clock ticks and lockstep reports, malformed formations and obstacles. None of it
@@ -24,6 +28,7 @@ from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import Clock, FormationCommand, LockstepDone, State, encode
 from uavlink.bus.session import ZenohOptions, zenoh_config
+from uavlink.bus.trust import Credentials
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, SwarmResult, run_swarm
 from uavlink.log.reader import read_messages, read_metadata
 from uavlink.scenario import load_scenario
@@ -34,6 +39,7 @@ DURATION_S = 3.0
 ATTACK_TICKS = range(20, 60, 4)  # ten rounds
 NESTED = b"[" * 9000 + b"]" * 9000  # 18 KB: deeper than msgspec decodes
 IDS = (1, 2, 3)
+INSIDER = Credentials("insider", "a-peer-password-for-the-test")
 
 
 class Attacker:
@@ -60,7 +66,9 @@ class Attacker:
 
     def __call__(self, tick: int, h: SwarmHandles) -> None:
         if self.session is None:
-            options = ZenohOptions(swarm=h.swarm, mode="client", connect=(h.zenoh_endpoint,))
+            options = ZenohOptions(
+                swarm=h.swarm, mode="client", connect=(h.zenoh_endpoint,), credentials=INSIDER
+            )
             self.session = zenoh.open(zenoh_config(options))
             self.session.declare_subscriber(f"uavlink/{h.swarm}/vehicle/*/state", self._on_state)
             self.token = self.session.liveliness().declare_token(
@@ -135,7 +143,14 @@ class Attacker:
 def _fly(tmp_path: Path, name: str, hook: Any = None) -> tuple[Path, SwarmResult]:
     sc = load_scenario("paper-fig3").replace(duration_s=DURATION_S)
     path = tmp_path / f"{name}.mcap"
-    result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3"), hook=hook)
+    dictionary = tmp_path / "peers.txt"
+    dictionary.write_text(f"{INSIDER.user}:{INSIDER.password}\n")
+    config = tmp_path / "router.json5"
+    config.write_text(
+        json.dumps({"transport": {"auth": {"usrpwd": {"dictionary_file": str(dictionary)}}}})
+    )
+    options = SwarmOptions(scenario_ref="paper-fig3", zenoh_config=str(config))
+    result = run_swarm(sc, path, options, hook=hook)
     return path, result
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from uavlink.bus.keys import swarm_prefix
+from uavlink.bus.trust import Credentials, credentials_from_env
 from uavlink.errors import UserError
 from uavlink.process.signals import StopRequest, install_stop_signals
 
@@ -66,6 +67,8 @@ class ZenohOptions:
     mode: str = "client"
     config_file: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    # Username/password for the router (a `uavlink run` child's, from UAVLINK_ZENOH_AUTH).
+    credentials: Credentials | None = None
 
     def child_args(self) -> list[str]:
         """Command-line options that give a child process the same session setup."""
@@ -133,6 +136,7 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
         listen=tuple(args.zenoh_listen),
         mode=args.zenoh_mode,
         config_file=args.zenoh_config,
+        credentials=credentials_from_env(),
     )
 
 
@@ -141,6 +145,7 @@ def config_dict(options: ZenohOptions) -> dict[str, Any]:
 
     Endpoints: the command line's; with none given, a ``--zenoh-config`` file's own; with
     neither, a connection to ``tcp/127.0.0.1:7447``. Multicast scouting is always off.
+    Credentials (``UAVLINK_ZENOH_AUTH``, docs/security.md) authenticate the session.
     """
     settings: dict[str, Any] = {
         "mode": options.mode,
@@ -154,6 +159,8 @@ def config_dict(options: ZenohOptions) -> dict[str, Any]:
             connect = [DEFAULT_ENDPOINT]
         settings["connect/endpoints"] = connect
         settings["listen/endpoints"] = listen
+    if options.credentials is not None:
+        settings.update(options.credentials.config())
     settings.update(options.extra)
     return settings
 

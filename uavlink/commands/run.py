@@ -240,7 +240,13 @@ def run(args: argparse.Namespace) -> int:
             def announce(tick: int, handles: SwarmHandles) -> None:
                 if tick != -1:  # once, when every process is started
                     return
-                lines = [f"swarm {handles.swarm} on router {handles.zenoh_endpoint}"]
+                endpoint = handles.zenoh_endpoint
+                lines = [
+                    f"swarm {handles.swarm} on router {endpoint}",
+                    # The router takes only the run's credentials (docs/security.md).
+                    f"watch with --zenoh-config {handles.access.client_config('guest', endpoint)};"
+                    f" command with --zenoh-config {handles.access.client_config('operator', endpoint)}",
+                ]
                 if args.foxglove is not None:
                     lines.append(
                         f"Foxglove: open a connection to ws://127.0.0.1:{args.foxglove}"

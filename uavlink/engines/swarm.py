@@ -33,6 +33,7 @@ from typing import Any
 from uavlink.bus.keys import key
 from uavlink.bus.lockstep import ClockStats, LockstepClock
 from uavlink.bus.session import ZenohOptions, open_session
+from uavlink.bus.trust import RunAccess
 from uavlink.core.delay import min_delay_s
 from uavlink.engines.children import Child, stop_all
 from uavlink.errors import UserError
@@ -72,6 +73,7 @@ class SwarmHandles:
     zenoh_endpoint: str
     children: dict[str, Child]
     session: Any
+    access: RunAccess  # the run's credentials (docs/security.md): client configs for outsiders
     clock: LockstepClock | None = None  # set before the hook's tick -1
 
 
@@ -86,7 +88,7 @@ class SwarmOptions:
     seed: int | None = None
     start_timeout_s: float = 90.0
     tick_timeout_s: float = 10.0
-    keep_logs: bool = False
+    keep_logs: bool = False  # keep the children's output folder after a clean run too
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
     vehicles_per_process: int | None = None  # K; None: vehicles_per_process()'s choice
@@ -101,6 +103,12 @@ class SwarmOptions:
     # line per event (`uavlink run --monitor`).
     monitor: bool = False
     foxglove: int | None = None  # the recorder serves the log live on this port (--foxglove)
+    # The run's router (docs/security.md, docs/multihost.md): more endpoints to listen on,
+    # other routers to join, and the user's own Zenoh config (TLS, auth of other hosts,
+    # ACL), merged with the run's credentials and access control.
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_config: str | None = None
 
 
 @dataclass
@@ -162,9 +170,19 @@ def vehicles_per_process(scenario: Scenario, requested: int | None = None) -> in
     return max(1, math.ceil(n / AUTO_PROCESSES_PER_ROLE))
 
 
-def _router_session(port: int) -> Any:
-    options = ZenohOptions(swarm="router", listen=(f"tcp/127.0.0.1:{port}",), mode="router")
-    return open_session(options)
+def _router_session(port: int, access: RunAccess, options: SwarmOptions) -> Any:
+    """The run's router: on loopback ``port`` (its children's) and ``options.zenoh_listen``,
+    joined to ``options.zenoh_connect``, with the run's authentication and access control
+    merged into the user's ``options.zenoh_config`` (:mod:`uavlink.bus.trust`)."""
+    router = ZenohOptions(
+        swarm="router",
+        listen=(f"tcp/127.0.0.1:{port}", *options.zenoh_listen),
+        connect=options.zenoh_connect,
+        mode="router",
+        config_file=options.zenoh_config,
+        extra=access.router_settings(),
+    )
+    return open_session(router)
 
 
 def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[Child]) -> bool:
@@ -289,7 +307,9 @@ def run_swarm(
             f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
         )
     packs = _packs([i for i in scenario.vehicle_ids if i not in external], per_process)
-    session = _router_session(port)
+    access = RunAccess(swarm, proc_dir, config_file=options.zenoh_config)
+    env = {role: creds.env() for role, creds in access.credentials.items()}
+    session = _router_session(port, access, options)
     children: list[Child] = []
     clock: LockstepClock | None = None
     watcher: _Watcher | None = None
@@ -328,6 +348,7 @@ def run_swarm(
                 *([] if options.foxglove is None else ["--foxglove", str(options.foxglove)]),
             ],
             proc_dir,
+            env=env["recorder"],
         )
         children.append(recorder)
         if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
@@ -344,17 +365,17 @@ def run_swarm(
         for ids in packs:
             children.append(Child(_child_name("vehicle", ids), [
                 "vehicle", "--sysid", ids_text(ids), *vehicle_args,
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=env["vehicle"]))  # fmt: skip
         for i in external:  # its own process: its setpoint wait is the external agent's
             wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
             children.append(Child(_child_name("vehicle", [i]), [
                 "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=env["vehicle"]))  # fmt: skip
         for ids in packs:
             children.append(Child(_child_name("agent", ids), [
                 "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
                 *(["--link-changes"] if options.hold else []),
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=env["agent"]))  # fmt: skip
         children.append(
             Child(
                 "ground",
@@ -366,6 +387,7 @@ def run_swarm(
                     *zenoh_args,
                 ],
                 proc_dir,
+                env=env["ground"],
                 terminal=options.monitor,
             )
         )
@@ -375,7 +397,9 @@ def run_swarm(
             | {("ground", 0)}
         )
         lost_at: dict[tuple[str, int], int] = {}
-        handles = SwarmHandles(swarm, port_base, endpoint, {c.name: c for c in children}, session)
+        handles = SwarmHandles(
+            swarm, port_base, endpoint, {c.name: c for c in children}, session, access
+        )
 
         def on_lost(role: tuple[str, int], tick: int) -> None:
             lost_at.setdefault(role, tick)
@@ -456,7 +480,7 @@ def run_swarm(
         )  # fmt: skip
         stop_if_interrupted()
         clean = result.clean
-        if clean:
+        if clean and not options.keep_logs:
             result.process_logs = None
         return result
     finally:
@@ -473,7 +497,7 @@ def run_swarm(
         if clock is not None:
             clock.close()
         session.close()
-        if clean:
+        if clean and not options.keep_logs:
             shutil.rmtree(proc_dir, ignore_errors=True)
         else:
             summary = {c.name: c.proc.returncode for c in children}

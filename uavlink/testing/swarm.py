@@ -113,6 +113,15 @@ class Swarm:
         """Its router's endpoint (``tcp/127.0.0.1:PORT``), for a Zenoh client of your own."""
         return self._live().zenoh_endpoint
 
+    def zenoh_config(self, role: str = "guest") -> Path:
+        """A Zenoh client config (JSON5) that joins its router as ``role``: ``"guest"``
+        watches, ``"operator"`` may also command formations (docs/security.md). Pass it as
+        ``--zenoh-config``, or to ``zenoh.Config.from_file``."""
+        handles = self._live()
+        if role not in ("guest", "operator"):
+            raise ValueError(f"role must be 'guest' or 'operator', got {role!r}")
+        return handles.access.client_config(role, handles.zenoh_endpoint)
+
     @property
     def t(self) -> float:
         """Simulation time (s): the vehicles have flown up to here."""
@@ -245,7 +254,11 @@ class Swarm:
         lines: list[str] = []
         request = FormationRequest(
             scenario=self.scenario,
-            zenoh=ZenohOptions(swarm=handles.swarm, connect=(handles.zenoh_endpoint,)),
+            zenoh=ZenohOptions(
+                swarm=handles.swarm,
+                connect=(handles.zenoh_endpoint,),
+                credentials=handles.access.credentials["operator"],
+            ),
             name=name,
             in_s=in_s,
             now_s=self.t,

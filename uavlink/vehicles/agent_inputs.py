@@ -27,15 +27,43 @@ from uavlink.engines.agent_tick import (
     check_state,
 )
 from uavlink.mavlink.client import COMPANION_COMPONENT
-from uavlink.mavlink.wire import MAX_FRAME_BYTES, frame_source
+from uavlink.mavlink.wire import MAX_FRAME_BYTES, frame_message_id, frame_source
 from uavlink.scenario import Scenario
 
-__all__ = ["MAX_PENDING", "SILENT_AFTER_MISSES", "PeerInputs", "StateHub"]
+__all__ = ["MAX_PENDING", "SILENT_AFTER_MISSES", "PeerInputs", "StateHub", "vehicle_command"]
 
 _log = logging.getLogger("uavlink.agent")
 MAX_PENDING = 4096  # samples/commands held before the agent's core exists
 SILENT_AFTER_MISSES = 3  # a neighbour late this many ticks in a row is not waited for
 _Payload = TypeVar("_Payload", State, FormationCommand, Obstacles)
+
+
+# MAV_CMD values of COMMAND_LONG/INT that arm, disarm, end or redirect a flight.
+_VEHICLE_COMMANDS = {
+    400: "COMPONENT_ARM_DISARM",
+    176: "DO_SET_MODE",
+    185: "DO_FLIGHTTERMINATION",
+    20: "NAV_RETURN_TO_LAUNCH",
+    21: "NAV_LAND",
+}
+_SET_MODE, _COMMAND_INT, _COMMAND_LONG = 11, 75, 76
+
+
+def vehicle_command(frame: bytes) -> str | None:
+    """``"COMMAND_LONG COMPONENT_ARM_DISARM"``, ``"SET_MODE"``, … for a MAVLink 2 frame that
+    arms, disarms or changes the mode of a vehicle (the agent logs those it forwards from
+    the bus, docs/security.md); None for any other frame."""
+    msgid = frame_message_id(frame)
+    if msgid == _SET_MODE:
+        return "SET_MODE"
+    if msgid not in (_COMMAND_INT, _COMMAND_LONG):
+        return None
+    # Both carry `command` (uint16) at payload offset 28; MAVLink 2 trims trailing zeros.
+    payload = frame[10 : 10 + frame[1]].ljust(30, b"\0")
+    name = _VEHICLE_COMMANDS.get(int.from_bytes(payload[28:30], "little"))
+    if name is None:
+        return None
+    return f"{'COMMAND_LONG' if msgid == _COMMAND_LONG else 'COMMAND_INT'} {name}"
 
 
 class PeerInputs:
@@ -69,6 +97,7 @@ class PeerInputs:
         # A peer's bad input, dropped and counted per kind (reported in the status payload).
         self.bad_input: dict[str, int] = {}
         self._count_lock = threading.Lock()
+        self.commands_forwarded = 0  # arming and mode commands from the bus (vehicle_command)
         self._pending_commands: list[FormationCommand] = []
         self._obstacles: Obstacles | None = None
         # Neighbours not worth waiting for: their agent's token is gone, or they missed
@@ -274,6 +303,15 @@ class PeerInputs:
             return
         if source == (self.sysid, COMPANION_COMPONENT):
             return  # our own frame, teed back by the vehicle: never sent twice
+        command = vehicle_command(frame)
+        if command is not None:  # a peer arms, disarms or switches the vehicle: say who
+            self.commands_forwarded += 1
+            n = self.commands_forwarded
+            if n <= 10 or n % 100 == 0:
+                _log.warning(
+                    "agent %d: forwarding %s from %d:%d on the bus to vehicle %d (%d so far)",
+                    self.sysid, command, source[0], source[1], self.sysid, n,
+                )  # fmt: skip
         self._forward(frame)
 
 
