@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["Lab", "LabHost", "host_file_text", "netns_unavailable"]
+__all__ = ["Lab", "LabHost", "host_file_text", "netns_unavailable", "router_auth_config"]
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -64,6 +64,21 @@ def host_file_text(swarm: str, port_base: int, hosts: Sequence[dict[str, object]
             value = list(value) if isinstance(value, tuple) else value
             lines.append(f"{field} = {json.dumps(value)}")  # (TOML's strings, lists, booleans)
     return "\n".join(lines) + "\n"
+
+
+def router_auth_config(folder: Path) -> Path:
+    """The ``--zenoh-config`` every host's ``uavlink run`` takes (docs/multihost.md, "Router
+    configs"): a fresh user and password that the hosts' routers present to one another,
+    and the dictionary that accepts it (a ``peer`` of each run's access control)."""
+    user, password = f"lab-{secrets.token_hex(3)}", secrets.token_urlsafe(18)
+    users = folder / "lab-users.txt"
+    users.write_text(f"{user}:{password}\n")
+    users.chmod(0o600)
+    config = folder / "lab-routers.json5"
+    auth = {"usrpwd": {"user": user, "password": password, "dictionary_file": str(users)}}
+    config.write_text(json.dumps({"transport": {"auth": auth}}, indent=2) + "\n")
+    config.chmod(0o600)
+    return config
 
 
 class Lab:

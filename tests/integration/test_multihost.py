@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 from log_helpers import state_control_payloads
-from netns_helpers import Lab, host_file_text, netns_unavailable
+from netns_helpers import Lab, host_file_text, netns_unavailable, router_auth_config
 
 _UNAVAILABLE = netns_unavailable()
 pytestmark = [
@@ -83,10 +83,11 @@ def _start(
     host_file = tmp_path / "hosts.toml"
     host_file.write_text(host_file_text(swarm, 15000, hosts))
     log = tmp_path / "multi.mcap"
+    auth = ["--zenoh-config", str(router_auth_config(tmp_path))]  # the routers join with it
     started = []
     for i, host in enumerate(hosts):
         name = str(host["name"])
-        argv = [*_run_args(log if host.get("services") else None, duration), "--hosts", str(host_file), "--host", name]  # fmt: skip
+        argv = [*_run_args(log if host.get("services") else None, duration), "--hosts", str(host_file), "--host", name, *auth]  # fmt: skip
         output = tmp_path / f"host-{name}.out"
         started.append((name, lab.popen(i, argv, output), output))
     return log, started

@@ -326,9 +326,14 @@ def run(args: argparse.Namespace) -> int:
             def announce(tick: int, handles: SwarmHandles) -> None:
                 if tick != -1:  # once, when every process is started
                     return
-                lines = [f"swarm {handles.swarm} on router {handles.zenoh_endpoint}"]
-                if args.host:
-                    lines[0] += f" (host {args.host} of {args.hosts})"
+                endpoint = handles.zenoh_endpoint
+                lines = [
+                    f"swarm {handles.swarm} on router {endpoint}"
+                    + (f" (host {args.host} of {args.hosts})" if args.host else ""),
+                    # The router takes only the run's credentials (docs/security.md).
+                    f"watch with --zenoh-config {handles.access.client_config('guest', endpoint)};"
+                    f" command with --zenoh-config {handles.access.client_config('operator', endpoint)}",
+                ]
                 if args.foxglove is not None:
                     lines.append(
                         f"Foxglove: open a connection to ws://127.0.0.1:{args.foxglove}"

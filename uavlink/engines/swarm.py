@@ -21,6 +21,7 @@ import math
 import secrets
 import shutil
 import signal
+import socket
 import sys
 import tempfile
 import threading
@@ -33,12 +34,13 @@ from typing import Any
 from uavlink.bus.keys import key
 from uavlink.bus.lockstep import ClockStats, LockstepClock
 from uavlink.bus.session import ZenohOptions, open_session
+from uavlink.bus.trust import RunAccess
 from uavlink.core.delay import min_delay_s
 from uavlink.engines.children import Child, stop_all
 from uavlink.engines.hosts import HostFile, HostPlan
 from uavlink.engines.member import follow_services
 from uavlink.errors import UserError
-from uavlink.process.addresses import DEFAULT_HOST, ids_text, parse_ids
+from uavlink.process.addresses import DEFAULT_HOST, ids_text, interface_towards, parse_ids
 from uavlink.process.ports import free_tcp_port, free_udp_base
 from uavlink.scenario import Scenario
 
@@ -74,6 +76,7 @@ class SwarmHandles:
     zenoh_endpoint: str
     children: dict[str, Child]
     session: Any
+    access: RunAccess  # the run's credentials (docs/security.md): client configs for outsiders
     clock: LockstepClock | None = None  # set before the hook's tick -1
 
 
@@ -88,7 +91,7 @@ class SwarmOptions:
     seed: int | None = None
     start_timeout_s: float = 90.0
     tick_timeout_s: float = 10.0
-    keep_logs: bool = False
+    keep_logs: bool = False  # keep the children's output folder after a clean run too
     gcs: tuple[str, ...] = ()  # `--gcs udp:HOST:PORT` for the ground station's bridge
     gcs_listen: str | None = None  # `--gcs-listen udp:HOST:PORT`: where that bridge listens
     window: int | None = None  # lockstep ticks granted at once; None: lockstep_window()
@@ -104,8 +107,9 @@ class SwarmOptions:
     # line per event (`uavlink run --monitor`).
     monitor: bool = False
     foxglove: int | None = None  # the recorder serves the log live on this port (--foxglove)
-    # The run's router (`uavlink run --zenoh-listen/--zenoh-connect/--zenoh-config`): it
-    # always listens on a free loopback port for the children, and here too.
+    # The run's router (docs/security.md, docs/multihost.md): more endpoints to listen on,
+    # other routers to join, and the user's own Zenoh config (TLS, auth of other hosts,
+    # ACL), merged with the run's credentials and access control.
     zenoh_listen: tuple[str, ...] = ()
     zenoh_connect: tuple[str, ...] = ()
     zenoh_config: str | None = None
@@ -177,25 +181,71 @@ def vehicles_per_process(scenario: Scenario, requested: int | None = None) -> in
     return max(1, math.ceil(n / AUTO_PROCESSES_PER_ROLE))
 
 
-def _router_session(port: int, options: SwarmOptions, plan: HostPlan | None = None) -> Any:
-    """The run's Zenoh router, hosted in the launcher: it listens on
-    ``tcp/127.0.0.1:PORT`` for this host's children, and on ``--zenoh-listen`` and the host
-    file's ``router`` endpoints for other hosts' routers; it joins ``--zenoh-connect`` and
-    the host file's ``connect`` routers; ``--zenoh-config`` (TLS, auth, ACL) is the base
-    (docs/multihost.md). The one place a run's router config is built."""
+def _router_session(
+    port: int, access: RunAccess, options: SwarmOptions, plan: HostPlan | None = None
+) -> Any:
+    """The run's router, hosted in the launcher; the one place its config is built. It
+    listens on loopback ``port`` (this host's children), ``options.zenoh_listen`` and the
+    host file's ``router`` endpoints (other hosts' routers, docs/multihost.md); it joins
+    ``options.zenoh_connect`` and the host file's ``connect`` routers; the run's
+    authentication and access control are merged into the user's ``options.zenoh_config``
+    (:mod:`uavlink.bus.trust`), whose own user/password the router presents to the routers
+    it joins."""
     listen = [f"tcp/127.0.0.1:{port}", *options.zenoh_listen]
     connect = [*options.zenoh_connect]
     if plan is not None:
         listen += [e for e in plan.router if e not in listen]
         connect += [e for e in plan.connect if e not in connect]
+    settings = access.router_settings()
+    _let_joined_routers_in(settings["access_control"], access.swarm, connect)
     router = ZenohOptions(
         swarm="router",
         listen=tuple(listen),
         connect=tuple(connect),
         mode="router",
         config_file=options.zenoh_config,
+        extra=settings,
     )
     return open_session(router)
+
+
+def _let_joined_routers_in(acl: dict[str, Any], swarm: str, connect: list[str]) -> None:
+    """Let the routers this one joins (``connect``) exchange the swarm's keys with it.
+
+    Zenoh's user/password authentication is one way: the router a link is opened to knows
+    the opener's user name (a ``peer`` of its access control, :mod:`uavlink.bus.trust`),
+    but the opener knows nothing of it, so the opener's access control, which denies by
+    default, would block everything on that link. The opener's side of such a link is
+    matched by the network interface it goes out on instead (docs/multihost.md, "Router
+    configs"), never loopback, where this host's own processes connect.
+    """
+    interfaces = set()
+    for endpoint in connect:
+        address = endpoint.partition("/")[2].split("#")[0]
+        host = address.rpartition(":")[0].strip("[]")
+        try:
+            interface = interface_towards(socket.gethostbyname(host))
+        except OSError:
+            interface = None
+        if interface is None or interface == "lo":
+            log.warning("%s: the link to that router is not matched by interface", endpoint)
+            continue
+        interfaces.add(interface)
+    if not interfaces:
+        return
+    prefix = f"uavlink/{swarm}/**"
+    acl["rules"].append({
+        "id": "uavlink-joined", "messages": list(_ACL_MESSAGES), "flows": ["ingress", "egress"],
+        "permission": "allow", "key_exprs": [prefix],
+    })  # fmt: skip
+    acl["subjects"].append({"id": "uavlink-joined", "interfaces": sorted(interfaces)})
+    acl["policies"].append({"rules": ["uavlink-joined"], "subjects": ["uavlink-joined"]})
+
+
+_ACL_MESSAGES = (
+    "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
+)  # fmt: skip
 
 
 def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[Child]) -> bool:
@@ -347,7 +397,9 @@ def run_swarm(
             "--external-agent and --hosts do not go together (a host file names every agent)"
         )
     vehicle_packs, agent_packs = _host_packs(scenario, external, per_process, hosts, plan)
-    session = _router_session(port, options, plan)
+    access = RunAccess(swarm, proc_dir, config_file=options.zenoh_config)
+    env = {role: creds.env() for role, creds in access.credentials.items()}
+    session = _router_session(port, access, options, plan)
     children: list[Child] = []
     clock: LockstepClock | None = None
     watcher: _Watcher | None = None
@@ -377,22 +429,22 @@ def run_swarm(
     vehicle_args = ["--port-base", str(port_base), *bind, "--mode", "OFFBOARD", *seeded, *clock_args, "--quiet", *zenoh_args]  # fmt: skip
 
     def start_parts() -> None:
-        """This host's vehicles and agents (all of them on one host)."""
+        """This host's vehicles and agents (without a host file: the whole swarm)."""
         for ids in vehicle_packs:
             children.append(Child(_child_name("vehicle", ids), [
                 "vehicle", "--sysid", ids_text(ids), *vehicle_args,
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=env["vehicle"]))  # fmt: skip
         for i in external:  # its own process: its setpoint wait is the external agent's
             wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
             children.append(Child(_child_name("vehicle", [i]), [
                 "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=env["vehicle"]))  # fmt: skip
         for ids, vehicle_host in agent_packs:
             where = [] if vehicle_host == DEFAULT_HOST else ["--vehicle-host", vehicle_host]
             children.append(Child(_child_name("agent", ids), [
                 "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *where, *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
                 *(["--link-changes"] if options.hold else []),
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=env["agent"]))  # fmt: skip
 
     in_main_thread = threading.current_thread() is threading.main_thread()
     previous_handler = signal.signal(signal.SIGINT, on_interrupt) if in_main_thread else None
@@ -428,6 +480,7 @@ def run_swarm(
                 *([] if options.foxglove is None else ["--foxglove", str(options.foxglove)]),
             ],
             proc_dir,
+            env=env["recorder"],
         )
         children.append(recorder)
         if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
@@ -448,6 +501,7 @@ def run_swarm(
                     *zenoh_args,
                 ],
                 proc_dir,
+                env=env["ground"],
                 terminal=options.monitor,
             )
         )
@@ -457,7 +511,9 @@ def run_swarm(
             | {("ground", 0)}
         )
         lost_at: dict[tuple[str, int], int] = {}
-        handles = SwarmHandles(swarm, port_base, endpoint, {c.name: c for c in children}, session)
+        handles = SwarmHandles(
+            swarm, port_base, endpoint, {c.name: c for c in children}, session, access
+        )
 
         def on_lost(role: tuple[str, int], tick: int) -> None:
             lost_at.setdefault(role, tick)
@@ -538,7 +594,7 @@ def run_swarm(
         )  # fmt: skip
         stop_if_interrupted()
         clean = result.clean
-        if clean:
+        if clean and not options.keep_logs:
             result.process_logs = None
         return result
     finally:
@@ -555,7 +611,7 @@ def run_swarm(
         if clock is not None:
             clock.close()
         session.close()
-        if clean:
+        if clean and not options.keep_logs:
             shutil.rmtree(proc_dir, ignore_errors=True)
         else:
             summary = {c.name: c.proc.returncode for c in children}

@@ -17,6 +17,8 @@ Vehicle ids (``--sysid`` of a process hosting several): ``3``, ``1-4`` or ``1-4,
 from __future__ import annotations
 
 import socket
+import struct
+import sys
 
 from uavlink.errors import UserError
 
@@ -24,6 +26,7 @@ __all__ = [
     "DEFAULT_HOST",
     "IDS_METAVAR",
     "ids_text",
+    "interface_towards",
     "local_address_towards",
     "parse_host",
     "parse_ids",
@@ -91,6 +94,31 @@ def local_address_towards(host: str) -> str:
         except OSError:
             return DEFAULT_HOST
         return str(probe.getsockname()[0])
+
+
+_SIOCGIFADDR = 0x8915  # Linux: an interface's IPv4 address
+
+
+def interface_towards(host: str) -> str | None:
+    """The name of the local network interface the kernel sends to ``host`` (an IPv4
+    address) through (``lo`` for loopback), or None where that cannot be told (no route,
+    not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import fcntl
+
+    local = local_address_towards(host)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        for _, name in socket.if_nameindex():
+            try:
+                reply = fcntl.ioctl(
+                    probe.fileno(), _SIOCGIFADDR, struct.pack("256s", name.encode()[:15])
+                )
+            except OSError:  # no IPv4 address on it
+                continue
+            if socket.inet_ntoa(reply[20:24]) == local:
+                return name
+    return None
 
 
 IDS_METAVAR = "IDS"
