@@ -7,6 +7,8 @@ that takes an address, through the real CLI: one line naming the option, exit st
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from uavlink.cli import main
@@ -184,6 +186,10 @@ def test_a_bad_bare_host_is_one_user_error(text: str) -> None:
             "--zenoh-listen '127.0.0.1:7447': expected PROTOCOL/ADDRESS",
         ),
         (["run", "--hosts", "hosts.toml"], "--hosts FILE and --host NAME go together"),
+        (
+            ["run", "--hosts", str(Path(__file__).with_name("hosts-example.toml")), "--host", "b"],
+            "--hosts: the hosts' routers authenticate one another",
+        ),
         (
             ["run", "--engine", "batch", "--zenoh-connect", "tcp/127.0.0.1:7447"],
             "--zenoh-connect needs the swarm engine",

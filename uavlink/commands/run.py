@@ -144,6 +144,7 @@ def router_options_of(args: argparse.Namespace, scenario: Scenario) -> dict[str,
     if args.hosts:
         hosts = load_host_file(args.hosts, scenario.vehicle_ids)
         hosts.host(args.host)  # (a UserError for a name the file does not have)
+        check_router_auth(args.zenoh_config)
     return {
         "zenoh_listen": tuple(args.zenoh_listen),
         "zenoh_connect": tuple(args.zenoh_connect),
@@ -151,6 +152,23 @@ def router_options_of(args: argparse.Namespace, scenario: Scenario) -> dict[str,
         "hosts": hosts,
         "host": args.host,
     }
+
+
+def check_router_auth(config_file: str | None) -> None:
+    """A run over several hosts: every host's router authenticates the routers that join
+    it, and presents its own user to those it joins (docs/multihost.md, "Router configs"),
+    so ``--zenoh-config`` must give ``transport/auth/usrpwd`` a user, a password and a
+    dictionary file (the same file on every host); a UserError line otherwise."""
+    from uavlink.bus.trust import user_settings
+
+    usrpwd = user_settings(config_file)[0] if config_file else {}
+    missing = [k for k in ("user", "password", "dictionary_file") if not usrpwd.get(k)]
+    if missing:
+        raise UserError(
+            "--hosts: the hosts' routers authenticate one another: give every host"
+            " --zenoh-config FILE whose transport.auth.usrpwd has a user, a password and a"
+            f" dictionary_file (missing: {', '.join(missing)}; docs/multihost.md, Router configs)"
+        )
 
 
 def add_pacing_arguments(parser: argparse.ArgumentParser, *, realtime_help: str) -> None:
