@@ -38,7 +38,9 @@ LOOPBACK = re.compile(r"^(tcp|udp)/127\.0\.0\.1:\d+$")
 def _zenoh_commands() -> list[str]:
     names = []
     for name, (module, _) in COMMANDS.items():
-        if name == "router":  # no swarm: checked on its own below
+        # router: no swarm, checked on its own below; run: the options are its router's,
+        # whose sockets the running swarm below checks
+        if name in ("router", "run"):
             continue
         parser = argparse.ArgumentParser()
         importlib.import_module(module).configure(parser)

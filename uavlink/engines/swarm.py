@@ -451,6 +451,9 @@ def run_swarm(
     try:
         if plan is not None and not plan.services:
             start_parts()
+            if hook is not None:  # (once, tick -1: every process of this host is started)
+                children_of = {c.name: c for c in children}
+                hook(-1, SwarmHandles(swarm, port_base, endpoint, children_of, session, access))
             outcome = follow_services(
                 session, swarm, scenario, children, interrupted, options.start_timeout_s, progress
             )
