@@ -155,7 +155,7 @@ ROOMS: dict[str, set[str]] = {
     "engines": {"core", "scenario", "bus", "log", "process", "errors"},
     "analysis": {"core", "scenario", "bus", "log", "engines", "errors"},
     "vehicles": {"core", "scenario", "bus", "mavlink", "engines", "process", "cli", "errors"},
-    "ground": {"core", "scenario", "bus", "log", "process", "cli", "errors"},
+    "ground": {"core", "scenario", "bus", "log", "mavlink", "process", "cli", "errors"},
     "commands": {
         "core",
         "scenario",

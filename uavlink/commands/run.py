@@ -75,6 +75,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_foxglove_argument(
         parser, "swarm engine: serve the log's channels live, as they are recorded,"
     )
+    from uavlink.process.signing import add_signing_key_argument
+
+    add_signing_key_argument(
+        parser,
+        "swarm engine: every vehicle, agent and the GCS bridge sign with it and refuse"
+        " what is not signed with it; the children get it in their environment",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
         "--json",
@@ -138,6 +145,19 @@ def gcs_addresses_of(args: argparse.Namespace) -> tuple[str, ...]:
     return tuple(args.gcs)
 
 
+def signing_key_of(args: argparse.Namespace) -> bytes | None:
+    """``--signing-key`` (or ``$UAVLINK_SIGNING_KEY``) for a swarm run; the option with the
+    batch engine is a UserError (the variable is ignored there: it has no MAVLink)."""
+    from uavlink.process.signing import signing_key_from_args
+
+    value = getattr(args, "signing_key", None)
+    if args.engine != "swarm":
+        if value is not None:
+            raise UserError("--signing-key needs the swarm engine (--engine swarm)")
+        return None
+    return signing_key_from_args(value)
+
+
 def check_speed(speed: float) -> float:
     """``--speed`` if positive; else a UserError."""
     if not speed > 0:
@@ -189,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
         if given and args.engine != "swarm":
             raise UserError(f"{flag} needs the swarm engine (--engine swarm)")
     check_foxglove_port(args.foxglove)
+    signing_key = signing_key_of(args)
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
@@ -235,6 +256,7 @@ def run(args: argparse.Namespace) -> int:
                 gcs=gcs,
                 monitor=args.monitor,
                 foxglove=args.foxglove,
+                signing_key=signing_key,
             )
 
             def announce(tick: int, handles: SwarmHandles) -> None:

@@ -38,6 +38,7 @@ from uavlink.engines.children import Child, stop_all
 from uavlink.errors import UserError
 from uavlink.process.addresses import ids_text, parse_ids
 from uavlink.process.ports import free_tcp_port, free_udp_base
+from uavlink.process.signing import child_environment
 from uavlink.scenario import Scenario
 
 __all__ = [
@@ -101,6 +102,9 @@ class SwarmOptions:
     # line per event (`uavlink run --monitor`).
     monitor: bool = False
     foxglove: int | None = None  # the recorder serves the log live on this port (--foxglove)
+    # MAVLink 2 signing of every vehicle, agent and the GCS bridge (--signing-key): handed to
+    # them in their environment, never on a command line; the recorder never gets it.
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -277,6 +281,8 @@ def run_swarm(
     endpoint = f"tcp/127.0.0.1:{port}"
     port_base = free_udp_base(scenario.vehicle_ids)
     proc_dir = Path(tempfile.mkdtemp(prefix=f"uavlink-{swarm}-"))
+    signed = child_environment(options.signing_key)  # (empty without a key: no child signs)
+    unsigned = child_environment(None)
     zenoh_args = ["--swarm", swarm, "--zenoh-mode", "client", "--zenoh-connect", endpoint]
     scenario_args = ["--scenario", options.scenario_ref]
     # The seed: the recorder's metadata, the agents' delays, the vehicles' initial headings.
@@ -328,6 +334,7 @@ def run_swarm(
                 *([] if options.foxglove is None else ["--foxglove", str(options.foxglove)]),
             ],
             proc_dir,
+            env=unsigned,
         )
         children.append(recorder)
         if not _wait_token(session, key(swarm, "alive/recorder/0"), 30.0, children):
@@ -344,17 +351,17 @@ def run_swarm(
         for ids in packs:
             children.append(Child(_child_name("vehicle", ids), [
                 "vehicle", "--sysid", ids_text(ids), *vehicle_args,
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=signed))  # fmt: skip
         for i in external:  # its own process: its setpoint wait is the external agent's
             wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
             children.append(Child(_child_name("vehicle", [i]), [
                 "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=signed))  # fmt: skip
         for ids in packs:
             children.append(Child(_child_name("agent", ids), [
                 "agent", "--sysid", ids_text(ids), "--port-base", str(port_base), *seeded, *clock_args, *tick_timeout, "--quiet", *zenoh_args,
                 *(["--link-changes"] if options.hold else []),
-            ], proc_dir))  # fmt: skip
+            ], proc_dir, env=signed))  # fmt: skip
         children.append(
             Child(
                 "ground",
@@ -366,6 +373,7 @@ def run_swarm(
                     *zenoh_args,
                 ],
                 proc_dir,
+                env=signed,
                 terminal=options.monitor,
             )
         )

@@ -18,6 +18,12 @@ dialect (which have no CRC to check) are counted and dropped, the intact frames 
 same datagram still routed. Frames are forwarded as received (bytes untouched, so
 MAVLink 2 signatures survive).
 
+With a signing key (``uavlink ground --signing-key``) a GCS's frames must be signed with
+it: unsigned, wrongly signed and replayed frames (a stream's timestamps must increase; one
+bridge-wide codec keeps them) are dropped and counted (``bad_signature``), and a sender
+with nothing else is not learned as a peer. Vehicle frames are passed on unchecked: the
+GCS checks their signatures itself.
+
 GCS peers are the configured ``--gcs`` addresses (static) plus every address that sent a
 valid MAVLink frame (learned, like mavlink-router's UDP server endpoints); a learned peer
 is forgotten after :data:`PEER_TIMEOUT_S` of silence.
@@ -30,6 +36,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.mavlink.wire import new_codec, reset_parser
 
 __all__ = ["PEER_TIMEOUT_S", "Bridge", "BridgeCounters", "GcsRoute"]
 
@@ -46,6 +54,7 @@ class BridgeCounters:
     bad_frames: int = 0  # bad frames/bytes seen (GCS side and vehicle side)
     unknown_target: int = 0  # targeted at a system seen nowhere: dropped
     no_peer: int = 0  # vehicle frames with no GCS peer to go to
+    bad_signature: int = 0  # with a key: GCS frames unsigned, wrongly signed or replayed
 
 
 @dataclass(frozen=True)
@@ -71,23 +80,30 @@ def _target_system(msg: Any) -> int:
     return int(value) if isinstance(value, int) else 0
 
 
-def _parse(data: bytes) -> tuple[list[Any], int]:
-    """Messages of one datagram (fresh parser) and how many bad chunks it held."""
-    codec = mavlink.MAVLink(None)
-    codec.robust_parsing = True
-    good, bad = [], 0
+def _parse(data: bytes, codec: mavlink.MAVLink | None = None) -> tuple[list[Any], int, int]:
+    """Messages of one datagram, how many bad chunks it held, and how many of those failed
+    the signature check. ``codec``: a signing codec whose parser is reset first (its
+    stream timestamps persist); by default a fresh one without a key."""
+    if codec is None:
+        codec = mavlink.MAVLink(None)
+        codec.robust_parsing = True
+    else:
+        reset_parser(codec)
+    good, bad, unsigned = [], 0, 0
     try:
         messages = codec.parse_buffer(data) or []
     except Exception:  # robust parsing should not raise; anything that does is bad input
-        return [], 1
+        return [], 1, 0
     for msg in messages:
-        if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink.MAVLink_unknown):
+        if msg.get_type() == "BAD_DATA" and "signature" in str(getattr(msg, "reason", "")):
+            unsigned += 1
+        elif msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink.MAVLink_unknown):
             bad += 1  # an unknown message id has no CRC to check: treat as garbage
         else:
             good.append(msg)
     if codec.buf_len() > 0:  # a truncated frame at the end of the datagram
         bad += 1
-    return good, bad
+    return good, bad, unsigned
 
 
 class Bridge:
@@ -95,6 +111,8 @@ class Bridge:
 
     ``vehicles`` are the ids known from the start (a scenario's); others are learned from
     the frames they send. Peers are any hashable address, typically ``(host, port)``.
+    ``signing_key``: GCS frames must be signed with it; ``signing_unix_s`` (the Unix time
+    now) bounds how old the first frame of a new signed stream may be (one minute).
     """
 
     def __init__(
@@ -102,11 +120,24 @@ class Bridge:
         vehicles: Iterable[int] = (),
         gcs: Iterable[Hashable] = (),
         peer_timeout_s: float = PEER_TIMEOUT_S,
+        *,
+        signing_key: bytes | None = None,
+        signing_unix_s: float = 0.0,
     ) -> None:
         self.vehicles: set[int] = set(vehicles)
         self.peers: dict[Hashable, _Peer] = {peer: _Peer(static=True) for peer in gcs}
         self.peer_timeout_s = peer_timeout_s
         self.counters = BridgeCounters()
+        self._signing = (
+            None
+            if signing_key is None
+            else new_codec(255, 0, signing_key=signing_key, signing_unix_s=signing_unix_s)
+        )
+
+    @property
+    def signed(self) -> bool:
+        """Does the bridge take only signed GCS frames?"""
+        return self._signing is not None
 
     # -- GCS → vehicles -------------------------------------------------------------------
 
@@ -114,10 +145,11 @@ class Bridge:
         """Route one datagram a GCS peer sent; learns the peer and its system ids."""
         c = self.counters
         c.datagrams += 1
-        messages, bad = _parse(datagram)
+        messages, bad, unsigned = _parse(datagram, self._signing)
+        c.bad_signature += unsigned
         if bad or not messages:
             c.bad_datagrams += 1
-            c.bad_frames += max(bad, 1)
+            c.bad_frames += bad if unsigned else max(bad, 1)
         if not messages:
             return []  # nothing valid: the sender is not learned either
         self.expire(now)
@@ -151,7 +183,7 @@ class Bridge:
         if not 0 < len(frame) <= MAX_FRAME:
             self.counters.bad_frames += 1
             return []
-        messages, bad = _parse(frame)
+        messages, bad, _ = _parse(frame)
         if bad or len(messages) != 1 or messages[0].get_srcSystem() != sysid:
             self.counters.bad_frames += 1
             return []

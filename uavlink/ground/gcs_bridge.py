@@ -3,7 +3,9 @@
 One UDP socket for every ground station (GCS): the swarm's MAVLink from Zenoh
 ``vehicle/<id>/mavlink/down`` goes out on it, and what the GCS peers send is routed to
 ``vehicle/<id>/mavlink/up``. It runs inside the station (``uavlink ground --gcs ...``) or
-alone (``uavlink ground --bridge-only``, :func:`run_bridge`).
+alone (``uavlink ground --bridge-only``, :func:`run_bridge`). With a signing key, what a GCS
+sends must be signed with it (:class:`~uavlink.ground.bridge.Bridge` drops and counts the
+rest: the bridge is the swarm's edge for GCS input).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from uavlink.errors import UserError
 from uavlink.ground.bridge import Bridge
 from uavlink.process.addresses import parse_udp
 from uavlink.process.datagrams import start_receiver
+from uavlink.process.signing import signing_key_from_args
 from uavlink.scenario import load_scenario
 
 __all__ = ["GcsBridge", "announce_bridge", "bridge_addresses", "run_bridge", "run_bridge_only"]
@@ -43,7 +46,8 @@ class GcsBridge:
 
     Zenoh delivers vehicle frames on its own threads (:meth:`_on_down` sends them on the
     socket); a reader thread routes what the GCS peers send. ``sim_time`` stamps the
-    published frames; without it the bridge follows the swarm's ``clock``.
+    published frames; without it the bridge follows the swarm's ``clock``. ``signing_key``:
+    GCS frames must be signed with it (docs/bridge.md, "Signing").
     """
 
     def __init__(
@@ -54,6 +58,7 @@ class GcsBridge:
         gcs: Iterable[tuple[str, int]] = (),
         vehicles: Iterable[int] = (),
         sim_time: Callable[[], float] | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.session = session
         self.swarm = swarm
@@ -65,7 +70,10 @@ class GcsBridge:
             raise UserError(f"--gcs-listen udp:{listen[0]}:{listen[1]}: {exc.strerror}") from None
         self.sock.settimeout(0.2)
         self.gcs = [self._resolve(a) for a in gcs]
-        self.bridge = Bridge(vehicles, self.gcs)
+        self.bridge = Bridge(
+            vehicles, self.gcs, signing_key=signing_key, signing_unix_s=time.time()
+        )
+        self._warned_unsigned = 0  # bad_signature when last warned about
         self.lock = threading.Lock()
         self._t = 0.0
         self._sim_time = sim_time or (lambda: self._t)
@@ -126,6 +134,13 @@ class GcsBridge:
         """A GCS peer's datagram (on the receiver thread): routed to vehicles and peers."""
         with self.lock:
             routes = self.bridge.from_gcs(addr[:2], data, time.monotonic())
+            refused = self.bridge.counters.bad_signature
+        if refused > self._warned_unsigned and (self._warned_unsigned == 0 or refused % 1000 == 0):
+            self._warned_unsigned = refused  # once, then every thousandth
+            _log.warning(
+                "GCS bridge: dropped %d unsigned, badly signed or replayed frames (last from"
+                " udp:%s:%d)", refused, addr[0], addr[1],
+            )  # fmt: skip
         for route in routes:
             for sysid in route.vehicles:
                 self._publisher(sysid).put(
@@ -165,11 +180,14 @@ def run_bridge(
     listen: str | None = None,
     vehicles: Iterable[int] = (),
     stop: threading.Event | None = None,
+    signing_key: bytes | None = None,
 ) -> int:
     """Only the bridge (``uavlink ground --bridge-only``): until SIGINT/SIGTERM or ``stop``."""
     address, targets = bridge_addresses(gcs, listen)
     with process_session(zenoh, stop) as (session, request):
-        bridge = GcsBridge(session, zenoh.swarm, address, targets, vehicles)
+        bridge = GcsBridge(
+            session, zenoh.swarm, address, targets, vehicles, signing_key=signing_key
+        )
         try:
             announce_bridge(bridge)
             while not request.event.wait(0.2):
@@ -177,7 +195,8 @@ def run_bridge(
             c = bridge.bridge.counters
             print(
                 f"ground: GCS bridge: {c.frames_down} frames to the GCS, {c.frames_up} from it, "
-                f"{c.bad_datagrams} bad datagrams, {c.unknown_target} for unknown systems",
+                f"{c.bad_datagrams} bad datagrams, {c.unknown_target} for unknown systems"
+                + (f", {c.bad_signature} refused signatures" if bridge.bridge.signed else ""),
                 file=sys.stderr,
             )
             return 0
@@ -190,5 +209,6 @@ def run_bridge_only(args: argparse.Namespace, zenoh: ZenohOptions) -> int:
     if not args.gcs and not args.gcs_listen:
         raise UserError("--bridge-only needs --gcs udp:HOST:PORT and/or --gcs-listen udp:HOST:PORT")
     ids = load_scenario(args.scenario).vehicle_ids if args.scenario else []
+    key = signing_key_from_args(getattr(args, "signing_key", None))
     logging.basicConfig(level=logging.WARNING, format="ground: %(message)s", stream=sys.stderr)
-    return run_bridge(zenoh, tuple(args.gcs), args.gcs_listen, ids)
+    return run_bridge(zenoh, tuple(args.gcs), args.gcs_listen, ids, signing_key=key)

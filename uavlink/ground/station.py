@@ -22,7 +22,7 @@ import sys
 import threading
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import msgspec
@@ -57,6 +57,7 @@ from uavlink.ground.schedule import (
     obstacles_payload,
     scheduled_commands,
 )
+from uavlink.process.signing import add_signing_key_argument, signing_key_from_args
 from uavlink.scenario import Scenario, load_scenario
 
 __all__ = ["GroundStation", "StationConfig", "configure", "run", "run_station"]
@@ -82,6 +83,8 @@ class StationConfig:
     monitor: bool = False  # rich Live on stderr; otherwise one line per event
     gcs: tuple[str, ...] = ()  # --gcs udp:HOST:PORT: ground stations the bridge sends to
     gcs_listen: str | None = None  # --gcs-listen udp:HOST:PORT (default udp:127.0.0.1:0)
+    # --signing-key: the bridge takes only GCS frames signed with it (never shown)
+    signing_key: bytes | None = field(default=None, repr=False)
     # --watch: only watch a running swarm (its own station commands it): publish nothing,
     # answer no query, take no part in lockstep; the commands held come from that station
     watch: bool = False
@@ -384,6 +387,7 @@ def run_station(config: StationConfig, stop: threading.Event | None = None) -> i
                 bridge = GcsBridge(
                     session, config.zenoh.swarm, gcs_bridge[0], gcs_bridge[1],
                     config.scenario.vehicle_ids, sim_time=lambda: view.t,
+                    signing_key=config.signing_key,
                 )  # fmt: skip
                 announce_bridge(bridge)
             if config.monitor:
@@ -441,6 +445,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--watch", action="store_true",
                         help="only watch a running swarm (its own station commands it): the live monitor,"
                         " publishing nothing, no lockstep part (--swarm and --zenoh-connect name it)")  # fmt: skip
+    add_signing_key_argument(
+        bridge,
+        "the bridge's: what a GCS sends must be signed with it; unsigned, badly signed"
+        " and replayed frames are dropped and counted",
+    )
     bridge.add_argument("--bridge-only", action="store_true",
                         help="run only the GCS bridge (no schedule, no lockstep; --scenario optional)")  # fmt: skip
     add_formation_parser(parser)
@@ -463,6 +472,7 @@ def run(args: argparse.Namespace) -> int:
     gcs = tuple(getattr(args, "gcs", ()))
     gcs_listen = getattr(args, "gcs_listen", None)
     bridge_addresses(gcs, gcs_listen)  # bad addresses: one line before anything starts
+    signing_key = signing_key_from_args(getattr(args, "signing_key", None))
     watch = bool(getattr(args, "watch", False))
     return run_station(
         StationConfig(
@@ -473,6 +483,7 @@ def run(args: argparse.Namespace) -> int:
             monitor=monitor,
             gcs=gcs,
             gcs_listen=gcs_listen,
+            signing_key=signing_key,
             watch=watch,
         )
     )

@@ -31,17 +31,20 @@ from uavlink.mavlink.wire import (
     pack_next,
     parse_datagram,
     single_frame,
+    verify_signed_frame,
 )
 
 __all__ = [
     "ATTITUDE_TYPE_MASK",
     "COMPANION_COMPONENT",
+    "COMPANION_LINK_ID",
     "READ_MESSAGES",
     "Position",
     "VehicleClient",
 ]
 
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+COMPANION_LINK_ID = 1  # the signing link id of a companion's frames (the vehicle signs with 0)
 VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 ATTITUDE_TYPE_MASK = 0b0000_0111  # ignore body roll/pitch/yaw rates: attitude + thrust
 # The messages the client reads (the rest of what a vehicle streams is not decoded).
@@ -61,7 +64,9 @@ class VehicleClient:
 
     ``vehicle_sysid`` is the vehicle's system id; the client sends as ``sysid`` (by default
     the vehicle's, as its companion computer does) and ``compid``, and its HEARTBEATs say
-    ``mav_type``. Only messages from the vehicle's system are taken.
+    ``mav_type``. Only messages from the vehicle's system are taken. With ``signing_key``
+    it signs what it sends (link id ``signing_link_id``, timestamps from ``signing_unix_s``)
+    and takes only frames signed with the key, the ones it does not decode too.
     """
 
     def __init__(
@@ -72,14 +77,17 @@ class VehicleClient:
         compid: int = COMPANION_COMPONENT,
         mav_type: int = mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
         signing_key: bytes | None = None,
+        signing_link_id: int = COMPANION_LINK_ID,
         signing_unix_s: float = 0.0,
     ) -> None:
         self.vehicle_sysid = vehicle_sysid
         self.mav_type = mav_type
+        self.signed = signing_key is not None
         self.codec = new_codec(
             vehicle_sysid if sysid is None else sysid,
             compid,
             signing_key=signing_key,
+            signing_link_id=signing_link_id,
             signing_unix_s=signing_unix_s,
         )
         self.positions: dict[int, Position] = {}  # time_boot_ms → sample, in arrival order
@@ -101,8 +109,12 @@ class VehicleClient:
         A datagram that is one frame of a message the client does not read
         (:data:`READ_MESSAGES`: the vehicle streams ATTITUDE, VFR_HUD … to every peer) is
         not decoded: it only counts as the vehicle being heard. Decoding is most of what a
-        pymavlink client costs."""
+        pymavlink client costs. With a key its signature is still checked (a frame that
+        fails is a bad frame, and the vehicle not heard)."""
         if single_frame(data) and frame_message_id(data) not in READ_MESSAGES:
+            if self.signed and not verify_signed_frame(self.codec, data):
+                self.bad_frames += 1
+                return []
             self.last_heard = now
             return []
         try:
@@ -111,7 +123,8 @@ class VehicleClient:
             self.bad_frames += 1
             return []
         taken = [msg for msg in messages if self._take(msg)]
-        self.last_heard = now
+        if taken or not self.signed:  # (signed: only a frame with the key is the vehicle's)
+            self.last_heard = now
         return taken
 
     def _take(self, msg: mavlink.MAVLink_message) -> bool:

@@ -203,13 +203,19 @@ class VehicleEndpoint:
             self.warn("truncated", f"datagram ends in a truncated frame ({truncated} bytes)")
         return sum(self._dispatch(msg) for msg in messages)
 
-    def tick(self, t_s: float, telemetry: Telemetry) -> list[bytes]:
-        """Advance protocol time to ``t_s``: failsafe, due streams, queued parameters."""
+    def tick(self, t_s: float, telemetry: Telemetry, *, unix_s: float | None = None) -> list[bytes]:
+        """Advance protocol time to ``t_s``: failsafe, due streams, queued parameters.
+
+        ``unix_s``: the wall clock's Unix time now, which signing timestamps follow (they
+        never go back); without it, ``unix_epoch_s + t_s`` (reproducible frames). A vehicle
+        flying faster or slower than the wall clock passes it: the one-minute window in
+        which a peer takes a new signed stream is wall time."""
         self._now = t_s
         self._telemetry = telemetry
         if self.config.signing_key is not None:
             sig = self._codec.signing
-            sig.timestamp = max(sig.timestamp, signing_timestamp(self.config.unix_epoch_s + t_s))
+            now = self.config.unix_epoch_s + t_s if unix_s is None else unix_s
+            sig.timestamp = max(sig.timestamp, signing_timestamp(now))
         self._check_setpoint_timeout(t_s)
         for name, rate in self.settings.stream_rates_hz.items():
             if rate <= 0.0 or t_s + 1e-9 < self._next_due[name]:

@@ -8,12 +8,17 @@ Both ends of a vehicle's link use these: the vehicle's endpoint
 
 from __future__ import annotations
 
+import hashlib
+import hmac
+
 from pymavlink.dialects.v20 import common as mavlink
 
 __all__ = [
     "MAX_DATAGRAM_BYTES",
     "MAX_FRAME_BYTES",
+    "NEW_STREAM_WINDOW",
     "frame_message_id",
+    "frame_signed",
     "frame_source",
     "new_codec",
     "pack_next",
@@ -21,11 +26,16 @@ __all__ = [
     "reset_parser",
     "signing_timestamp",
     "single_frame",
+    "verify_signed_frame",
 ]
 
 MAX_DATAGRAM_BYTES = 2048  # larger datagrams are dropped unparsed (a MAVLink 2 frame is ≤ 280 B)
 MAX_FRAME_BYTES = 280  # the longest MAVLink 2 frame (signed, 255-byte payload)
 _SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
+# A new signed stream is taken if its timestamp is at most this far (10 µs units: one
+# minute) behind the receiver's own: the MAVLink 2 signing rule, as pymavlink has it.
+NEW_STREAM_WINDOW = 6_000_000
+_SIGNATURE_BYTES = 13  # link id (1), timestamp (6), signature (6)
 
 
 def frame_source(frame: bytes) -> tuple[int, int] | None:
@@ -51,6 +61,11 @@ def single_frame(datagram: bytes) -> bool:
     return len(datagram) == 12 + datagram[1] + (13 if datagram[2] & 0x01 else 0)
 
 
+def frame_signed(frame: bytes) -> bool:
+    """Does a MAVLink 2 frame's header say it is signed?"""
+    return len(frame) >= 10 and frame[0] == 0xFD and bool(frame[2] & 0x01)
+
+
 def signing_timestamp(unix_s: float) -> int:
     """MAVLink 2 signing timestamp (10 µs units since 2015-01-01) of a Unix time."""
     return max(int((unix_s - _SIGNING_EPOCH_UNIX_S) * 100_000), 0)
@@ -69,7 +84,7 @@ def new_codec(
     With ``signing_key`` it signs what it packs, from the signing timestamp of
     ``signing_unix_s``, and rejects unsigned input.
     """
-    codec = mavlink.MAVLink(None, sysid, compid)
+    codec = _Codec(None, sysid, compid)
     codec.robust_parsing = True
     if signing_key is not None:
         sig = codec.signing
@@ -79,6 +94,50 @@ def new_codec(
         sig.allow_unsigned_callback = None  # unsigned input is rejected
         sig.timestamp = signing_timestamp(signing_unix_s)
     return codec
+
+
+def verify_signed_frame(codec: mavlink.MAVLink, frame: bytes) -> bool:
+    """Is ``frame`` one MAVLink 2 frame signed with ``codec``'s key, and not a replay? Checked
+    without decoding it (its timestamp then counts for its stream, as a parsed frame's
+    would). False for anything else, and always without a key."""
+    if codec.signing.secret_key is None or not single_frame(frame) or not frame_signed(frame):
+        return False
+    return bool(codec.check_signature(bytearray(frame), frame[5], frame[6]))
+
+
+class _Codec(mavlink.MAVLink):
+    """pymavlink's codec with the signature checked before the timestamp is believed.
+
+    pymavlink's own ``check_signature`` (2.4.x) records a frame's timestamp as its
+    stream's newest *before* it compares the signature: one forged frame with the source
+    of a real stream (say the agent's) and the largest timestamp would make every later
+    genuine frame of that stream "old", and the link would be cut by anyone who can send
+    it a datagram. Here a frame's timestamp counts only once its signature is right
+    (compared in constant time); the rules are otherwise MAVLink 2's: a known stream's
+    timestamps must increase, a new stream may start at most :data:`NEW_STREAM_WINDOW`
+    behind the receiver's own timestamp, which then follows the newest accepted one.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        key = signing.secret_key
+        if key is None or len(msgbuf) < _SIGNATURE_BYTES:
+            return False
+        expected = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+            return False
+        link_id = msgbuf[-13]
+        timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+        stream = (link_id, srcSystem, srcComponent)
+        newest = signing.stream_timestamps.get(stream)
+        if newest is not None:
+            if timestamp <= newest:
+                return False  # replayed, or older than what this stream sent already
+        elif timestamp + NEW_STREAM_WINDOW < signing.timestamp:
+            return False  # a "new" stream from over a minute ago: a replay
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
 
 
 def pack_next(codec: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:

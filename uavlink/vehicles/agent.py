@@ -19,7 +19,7 @@ import logging
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import msgspec
@@ -38,7 +38,10 @@ from uavlink.bus.session import (
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.engines.agent_tick import AgentCore
 from uavlink.errors import UserError
+from uavlink.mavlink.client import COMPANION_COMPONENT
+from uavlink.mavlink.wire import new_codec, verify_signed_frame
 from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
+from uavlink.process.signing import add_signing_key_argument, signing_key_from_args
 from uavlink.scenario import Scenario, load_scenario
 from uavlink.vehicles.agent_inputs import PeerInputs, StateHub
 from uavlink.vehicles.agent_link import VehicleLink
@@ -59,6 +62,9 @@ class AgentConfig:
     setup_timeout_s: float = 60.0
     realtime: bool = False  # real-time swarm: never wait for a neighbour sample
     link_changes: bool = False  # answer LinkChange queries (uavlink.testing's swarms only)
+    # MAVLink 2 signing: what the agent sends its vehicle is signed, what it takes (from the
+    # vehicle, and from mavlink/up for it) must be (docs/vehicle.md, "Signing"). Never shown.
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 class Agent:
@@ -80,14 +86,26 @@ class Agent:
         sc = config.scenario
         self.swarm = config.zenoh.swarm
         self.sysid = config.sysid
-        self.link = VehicleLink(config.sysid, config.vehicle)
+        self.link = VehicleLink(config.sysid, config.vehicle, config.signing_key)
+        # With a key, frames from mavlink/up are checked here, at the edge, before they are
+        # forwarded: signed with the key, and no replay (this codec's stream timestamps).
+        self._up_check = (
+            None
+            if config.signing_key is None
+            else new_codec(
+                config.sysid, COMPANION_COMPONENT, signing_key=config.signing_key,
+                signing_unix_s=time.time(),
+            )
+        )  # fmt: skip
+        self._up_lock = threading.Lock()
+        self.bad_up_signatures = 0
         self.deadline_misses = 0
         self.errors: list[str] = []
         self._publishers = {
             kind: declare_publisher(session, vehicle_key(self.swarm, self.sysid, kind))
             for kind in ("state", "control", "link", "status")
         }
-        self.inputs = PeerInputs(session, self.swarm, self.sysid, sc, self.link.forward, hub)
+        self.inputs = PeerInputs(session, self.swarm, self.sysid, sc, self._forward_up, hub)
         # Ticks in order from 0 at the scenario's period; the Participant refuses and counts
         # anything else (a forged or corrupt clock message).
         self.participant = participant or Participant(
@@ -103,6 +121,24 @@ class Agent:
             if config.link_changes
             else None
         )
+
+    def _forward_up(self, frame: bytes) -> None:
+        """A frame from our ``mavlink/up`` (a GCS's, through a bridge): to the vehicle, if
+        it is signed with the key when there is one (else dropped and counted as bad
+        ``mavlink/up`` input: the vehicle would refuse it too)."""
+        check = self._up_check
+        if check is not None:
+            with self._up_lock:
+                if not verify_signed_frame(check, frame):
+                    self.bad_up_signatures += 1
+                    n = self.bad_up_signatures
+                    if n == 1 or n % 1000 == 0:  # once, then every thousandth (as PeerInputs)
+                        _log.warning(
+                            "agent %d: dropped %d unsigned, badly signed or replayed frames"
+                            " from mavlink/up", self.sysid, n,
+                        )  # fmt: skip
+                    return
+        self.link.forward(frame)
 
     def _on_link_change(self, query: Any) -> None:
         """A LinkChange query (``--link-changes``): applied from the next tick, answered with
@@ -145,6 +181,8 @@ class Agent:
             counts["vehicle"] = self.link.client.bad_frames
         if self.bad_link_changes:
             counts["link/set"] = self.bad_link_changes
+        if self.bad_up_signatures:
+            counts["mavlink/up"] = counts.get("mavlink/up", 0) + self.bad_up_signatures
         return dict(sorted(counts.items()))
 
     @property
@@ -428,6 +466,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         " router may then change this agent's link delays and losses (uavlink.testing's"
         " swarms; docs/testing.md)",
     )
+    add_signing_key_argument(
+        parser,
+        "signs what the agent sends its vehicle; frames from the vehicle, and from"
+        " mavlink/up for it, must be signed with it",
+    )
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only")
     verbosity.add_argument("--verbose", "-v", action="store_true", help="debug output")
@@ -449,6 +492,7 @@ def _configs_from_args(args: argparse.Namespace) -> list[AgentConfig]:
     if args.tick_timeout <= 0:
         raise UserError("--tick-timeout must be positive")
     zenoh = options_from_args(args)
+    signing_key = signing_key_from_args(args.signing_key)
     configs = []
     for sysid in ids:
         vehicle = (
@@ -459,7 +503,7 @@ def _configs_from_args(args: argparse.Namespace) -> list[AgentConfig]:
         configs.append(AgentConfig(
             sysid=sysid, scenario=scenario, vehicle=vehicle, zenoh=zenoh,
             tick_timeout_s=args.tick_timeout, realtime=args.clock == "realtime",
-            link_changes=args.link_changes,
+            link_changes=args.link_changes, signing_key=signing_key,
         ))  # fmt: skip
     return configs
 

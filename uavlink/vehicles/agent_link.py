@@ -35,12 +35,15 @@ _LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 class VehicleLink:
     """UDP to the vehicle at ``vehicle`` (host, port), as the companion computer of
-    ``sysid``; :attr:`client` holds what the vehicle said (read it under :attr:`cond`)."""
+    ``sysid``; :attr:`client` holds what the vehicle said (read it under :attr:`cond`).
+    With ``signing_key`` it signs what it sends and takes only frames signed with it."""
 
-    def __init__(self, sysid: int, vehicle: tuple[str, int]) -> None:
+    def __init__(
+        self, sysid: int, vehicle: tuple[str, int], signing_key: bytes | None = None
+    ) -> None:
         self.sysid = sysid
         self.vehicle = vehicle
-        self.client = VehicleClient(sysid)
+        self.client = VehicleClient(sysid, signing_key=signing_key, signing_unix_s=time.time())
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.2)

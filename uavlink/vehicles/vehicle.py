@@ -196,7 +196,7 @@ class Flight:
             endpoint.mode.value, "armed" if endpoint.armed else "disarmed", config.speed,
         )  # fmt: skip
         self.sim.update_control(endpoint.mode, endpoint.armed)
-        self._send(endpoint.tick(t, self.sim.telemetry(t)), t)
+        self._send(endpoint.tick(t, self.sim.telemetry(t), unix_s=time.time()), t)
         if isinstance(self.clock, LockstepVehicleClock):
             self.clock.bind(self._setpoint_ready)
             self.clock.participant.ready()
@@ -253,7 +253,7 @@ class Flight:
         sim.advance(self.config.control_period_s)
         self._tick += 1
         self.t = t_next
-        frames = endpoint.tick(t_next, sim.telemetry(t_next))
+        frames = endpoint.tick(t_next, sim.telemetry(t_next), unix_s=time.time())
         for event in endpoint.next_events():  # a failsafe changes the mode in tick()
             sim.handle(event)
         self._send(frames, t_next)

@@ -23,6 +23,7 @@ from uavlink.errors import UserError
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
 from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
+from uavlink.process.signing import add_signing_key_argument, signing_key_from_args
 
 if TYPE_CHECKING:
     from uavlink.scenario import Scenario
@@ -54,7 +55,7 @@ class VehicleConfig:
     control_period_s: float = 0.02
     physics_substeps: int = 2
     speed: float = 1.0
-    signing_key: bytes | None = None
+    signing_key: bytes | None = field(default=None, repr=False)  # never shown (docs/vehicle.md)
     armed: bool = True
     mode: Mode = Mode.CRUISE
     peer_timeout_s: float = 10.0  # wall seconds a silent peer keeps receiving telemetry
@@ -117,8 +118,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         help="control period in whole milliseconds (default 20, or the scenario's)",
     )
-    parser.add_argument(
-        "--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits (32 bytes)"
+    add_signing_key_argument(
+        parser, "signs every frame the vehicle sends; unsigned or badly signed input is refused"
     )
     parser.add_argument(
         "--home", metavar="LAT,LON,ALT", help="home position: degrees, degrees, metres AMSL"
@@ -288,14 +289,7 @@ def config_from_args(args: argparse.Namespace, sysid: int | None = None) -> Vehi
         changes["setpoint_timeout_s"] = args.setpoint_timeout
     if changes:
         settings = dataclasses.replace(settings, **changes)  # type: ignore[arg-type]  # float fields
-    key = None
-    if args.signing_key is not None:
-        try:
-            key = bytes.fromhex(args.signing_key)
-        except ValueError:
-            key = b""
-        if len(key) != 32:
-            raise UserError("--signing-key must be 64 hex digits (a 32-byte key)")
+    key = signing_key_from_args(args.signing_key)
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be positive, got {args.duration}")
     return VehicleConfig(
