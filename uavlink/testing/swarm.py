@@ -18,7 +18,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,8 @@ class SwarmVehicle:
 
     sysid: int
     port: int
+    # the swarm's MAVLink 2 signing key, if it has one: uavlink.testing.connect signs with it
+    signing_key: bytes | None = field(default=None, repr=False)
 
     @property
     def connection(self) -> str:
@@ -73,8 +75,15 @@ class Swarm:
         external_agents: Sequence[int] = (),
         log: str | Path | None = None,
         start_timeout_s: float = 120.0,
+        signing_key: bytes | str | None = None,
+        gcs: Sequence[str] = (),
     ) -> None:
         self.scenario_ref = str(scenario)
+        key = bytes.fromhex(signing_key) if isinstance(signing_key, str) else signing_key
+        if key is not None and len(key) != 32:
+            raise SwarmError("signing_key: 32 bytes (64 hex digits)")
+        self.signing_key = key  # every vehicle, agent and the GCS bridge sign with it
+        self.gcs = tuple(gcs)  # the ground station's GCS bridge sends to these (docs/bridge.md)
         try:
             loaded = load_scenario(self.scenario_ref)
             if seed is not None:
@@ -132,7 +141,7 @@ class Swarm:
     def vehicle(self, sysid: int) -> SwarmVehicle:
         if sysid not in self.scenario.vehicle_ids:
             raise KeyError(f"vehicle {sysid}: the scenario has {list(self.scenario.vehicle_ids)}")
-        return SwarmVehicle(sysid, self._live().port_base + sysid)
+        return SwarmVehicle(sysid, self._live().port_base + sysid, self.signing_key)
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self) -> Swarm:
@@ -170,6 +179,8 @@ class Swarm:
             vehicles_per_process=self.vehicles_per_process,
             hold=True,
             external_agents=self.external_agents,
+            signing_key=self.signing_key,
+            gcs=self.gcs,
         )
         try:
             self._result = run_swarm(self.scenario, self.log, options, hook=hook)

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from typing import IO, Any
 
 from uavlink.process.ports import free_udp_base
+from uavlink.process.signing import child_environment
 
 __all__ = ["SitlVehicle", "VehicleStartError"]
 
@@ -91,9 +92,7 @@ class SitlVehicle:
         argv += ["--out", f"udp:127.0.0.1:{self.push_port}", "--speed", repr(self.speed)]
         if self.airframe is not None:
             argv += ["--airframe", self.airframe]
-        if self.signing_key is not None:
-            argv += ["--signing-key", self.signing_key.hex()]
-        return argv + self.extra_args
+        return argv + self.extra_args  # (the signing key goes in the environment: _launch)
 
     def start(self) -> SitlVehicle:
         """Start the process and return once it listens (:class:`VehicleStartError` if it
@@ -121,7 +120,7 @@ class SitlVehicle:
             stdout=subprocess.DEVNULL,
             stderr=self._stderr,
             start_new_session=True,  # its own process group: stopped with whatever it starts
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            env=dict(os.environ, PYTHONUNBUFFERED="1", **child_environment(self.signing_key)),
         )
         deadline = time.monotonic() + self.start_timeout_s
         while time.monotonic() < deadline:
