@@ -15,11 +15,19 @@ pytest too:
   budget of *simulation* time (the vehicle's ``time_boot_ms``), whatever ``--speed``;
 - :func:`watch`: a connection read by a thread of its own, keeping the newest messages
   of each type (for a vehicle that flies while the test waits elsewhere);
-- :func:`read_channel`: a log's channel (``state``, ``control``, …) as typed records.
+- :func:`read_channel`: a log's channel (``state``, ``control``, …) as typed records;
+- :func:`use_mavlink2`: pymavlink's ``mavutil`` on MAVLink 2 (signing needs it).
 """
 
 from uavlink.testing.logs import read_channel
-from uavlink.testing.mavlink import MessageTimeoutError, Watcher, connect, wait_for_message, watch
+from uavlink.testing.mavlink import (
+    MessageTimeoutError,
+    Watcher,
+    connect,
+    use_mavlink2,
+    wait_for_message,
+    watch,
+)
 from uavlink.testing.swarm import Swarm, SwarmError, SwarmVehicle
 from uavlink.testing.vehicle import SitlVehicle, VehicleStartError
 
@@ -33,6 +41,7 @@ __all__ = [
     "Watcher",
     "connect",
     "read_channel",
+    "use_mavlink2",
     "wait_for_message",
     "watch",
 ]

@@ -9,9 +9,31 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["MessageTimeoutError", "Watcher", "connect", "wait_for_message", "watch"]
+__all__ = [
+    "MessageTimeoutError",
+    "Watcher",
+    "connect",
+    "use_mavlink2",
+    "wait_for_message",
+    "watch",
+]
 
 _HEARTBEAT_EVERY_S = 1.0  # wall seconds: a client that goes quiet stops getting telemetry
+
+
+def use_mavlink2() -> None:
+    """Make pymavlink's ``mavutil`` speak MAVLink 2 from now on (this process): signing is
+    MAVLink 2 only, and a ``mavutil`` connection starts as MAVLink 1 unless ``MAVLINK20`` is
+    set. It switches by itself once it hears a MAVLink 2 frame; a signed vehicle says nothing
+    to a client it cannot verify, so a signing client must switch first. This is what
+    ``mavutil`` does when it switches: the variable, then its dialect again."""
+    import os
+
+    from pymavlink import mavutil
+
+    if "MAVLINK20" not in os.environ or not mavutil.mavlink.WIRE_PROTOCOL_VERSION.startswith("2"):
+        os.environ["MAVLINK20"] = "1"
+        mavutil.set_dialect(mavutil.current_dialect)
 
 
 class MessageTimeoutError(TimeoutError):
@@ -38,10 +60,12 @@ def connect(
     (the vehicle's key, for a vehicle started with one)."""
     from pymavlink import mavutil
 
+    key = signing_key if signing_key is not None else getattr(target, "signing_key", None)
+    if key is not None:
+        use_mavlink2()
     conn = mavutil.mavlink_connection(
         _address(target), source_system=source_system, source_component=source_component
     )
-    key = signing_key if signing_key is not None else getattr(target, "signing_key", None)
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True)
     deadline = time.monotonic() + timeout_s
@@ -181,10 +205,12 @@ def watch(target: Any, *, source_system: int = 255, keep: int = 1000) -> Watcher
     nothing until the swarm advances."""
     from pymavlink import mavutil
 
+    key = getattr(target, "signing_key", None)
+    if key is not None:
+        use_mavlink2()
     conn = mavutil.mavlink_connection(
         _address(target), source_system=source_system, source_component=190
     )
-    key = getattr(target, "signing_key", None)
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True)
     return Watcher(conn, keep=keep)
