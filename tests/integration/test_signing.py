@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pytest
 from log_helpers import state_control_payloads
@@ -37,7 +38,7 @@ from uavlink.bus.keys import parse_key, vehicle_key
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 from uavlink.log.reader import read_messages
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
-from uavlink.mavlink.wire import new_codec, pack_next
+from uavlink.mavlink.wire import frame_signed, new_codec, pack_next
 from uavlink.process.ports import free_udp_port
 from uavlink.process.signing import SIGNING_KEY_ENV
 from uavlink.scenario import load_scenario
@@ -160,6 +161,7 @@ class _Attack:
     param_signed: bool = False
     stranger_answered: bool = False
     done: bool = False
+    gcs: Any = None  # the GCS with the key (a mavutil connection), from tick -1 to 50
 
 
 def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
@@ -171,21 +173,27 @@ def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
         for name, child in handles.children.items():
             state.cmdlines[name] = _cmdline(child.pid)
             state.environs[name] = _environ(child.pid)
+        # the GCS listens from the start (the bridge sends the vehicles' frames here)
+        state.gcs = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{state.gcs_port}", source_system=255
+        )
+        state.gcs.setup_signing(state.key, sign_outgoing=True)
         return
     if tick != 50:
         return
     children = handles.children
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{state.gcs_port}", source_system=255)
-    gcs.setup_signing(state.key, sign_outgoing=True)
+    gcs = state.gcs
     try:
         heartbeat = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=WAIT_S)
         assert heartbeat is not None, "no HEARTBEAT through the bridge"
         state.heartbeat_signed = bool(heartbeat._signed)
-        bridge = gcs.last_address  # the bridge's socket: vehicle frames came from it
+        (bridge,) = gcs.clients  # the bridge's socket: the vehicle frames came from it
+        while gcs.recv_match(blocking=True, timeout=0.5) is not None:
+            pass  # what came before (the clock waits for us: no more ticks, no streams)
         gcs.mav.param_request_read_send(2, 1, b"AF_MASS_KG", -1)
         value = gcs.recv_match(
-            type="PARAM_VALUE", condition="PARAM_VALUE.param_id=='AF_MASS_KG'",
-            blocking=True, timeout=WAIT_S,
+            type="PARAM_VALUE", blocking=True, timeout=WAIT_S,
+            condition="PARAM_VALUE.param_id=='AF_MASS_KG' and PARAM_VALUE.get_srcSystem()==2",
         )  # fmt: skip
         assert value is not None and value.get_srcSystem() == 2, "no PARAM_VALUE of vehicle 2"
         state.param_value, state.param_signed = float(value.param_value), bool(value._signed)
@@ -252,14 +260,18 @@ def _record_bytes(path: Path) -> bytes:
     return b"\n".join(parts)
 
 
-def _frames(path: Path, sysid: int, kind: str) -> list[mavlink.MAVLink_message]:
+def _frames(path: Path, sysid: int, kind: str) -> list[tuple[mavlink.MAVLink_message, bool]]:
+    """The logged MAVLink messages of a vehicle's ``kind`` channel, each with whether its
+    frame was signed (read without the key: the log is not the place to check them)."""
     codec = mavlink.MAVLink(None)
     codec.robust_parsing = True
     out = []
     for msg in read_messages(path):
         parsed = parse_key(msg.topic)
         if parsed is not None and parsed.sysid == sysid and parsed.kind == kind:
-            out += [m for m in codec.parse_buffer(msg.data) or [] if m.get_type() != "BAD_DATA"]
+            for m in codec.parse_buffer(msg.data) or []:
+                if m.get_type() != "BAD_DATA":
+                    out.append((m, frame_signed(bytes(m.get_msgbuf()))))
     return out
 
 
@@ -276,6 +288,7 @@ def _last_status(path: Path, sysid: int) -> dict:
 def signed_and_unsigned(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> tuple[Path, Path, _Attack, object]:
+    use_mavlink2()  # (before the function-scoped fixture: this one comes first)
     tmp = tmp_path_factory.mktemp("signing")
     scenario = load_scenario("paper-fig3").replace(duration_s=3.0)
     state = _Attack(key=secrets.token_bytes(32), gcs_port=free_udp_port())
@@ -286,6 +299,8 @@ def signed_and_unsigned(
                      gcs=(f"udp:127.0.0.1:{state.gcs_port}",)),
         hook=lambda tick, handles: _attack(state, tick, handles),
     )  # fmt: skip
+    if state.gcs is not None:
+        state.gcs.close()  # (closed already, unless the run ended before tick 50)
     unsigned = tmp / "unsigned.mcap"
     reference = run_swarm(scenario, unsigned, SwarmOptions(scenario_ref="paper-fig3"))
     for run in (result, reference):
@@ -307,9 +322,10 @@ def test_a_signed_swarm_logs_what_the_unsigned_one_logs(signed_and_unsigned) -> 
     # and it was signed: every frame the vehicles sent, and their agents' frames
     for sysid in (1, 2, 3):
         down, up = _frames(signed, sysid, "mavlink/down"), _frames(signed, sysid, "mavlink/up")
-        assert down and all(m._signed for m in down)
-        agents = [m for m in up if m.get_srcComponent() == mavlink.MAV_COMP_ID_ONBOARD_COMPUTER]
-        assert agents and all(m._signed for m in agents)
+        assert down and all(was_signed for _, was_signed in down)
+        agents = [s for m, s in up if m.get_srcComponent() == mavlink.MAV_COMP_ID_ONBOARD_COMPUTER]
+        assert agents and all(agents)
+        assert not any(s for _, s in _frames(unsigned, sysid, "mavlink/down"))
 
 
 @pytest.mark.slow
@@ -320,10 +336,10 @@ def test_outside_frames_are_refused_and_counted_and_change_nothing(signed_and_un
     assert state.param_value == pytest.approx(load_scenario("paper-fig3").airframe.mass_kg)
     assert not state.stranger_answered  # the unsigned GCS was not learned as a peer
     # vehicle 2 counted the outside client's 51 frames as bad signatures (SYS_STATUS)
-    statuses = [m for m in _frames(signed, 2, "mavlink/down") if m.get_type() == "SYS_STATUS"]
+    statuses = [m for m, _ in _frames(signed, 2, "mavlink/down") if m.get_type() == "SYS_STATUS"]
     assert statuses[-1].errors_count1 >= 51
     for sysid in (2, 3):  # nobody disarmed them, nor took them out of OFFBOARD
-        heartbeat = [m for m in _frames(signed, sysid, "mavlink/down") if m.get_type() == "HEARTBEAT"][-1]  # fmt: skip
+        heartbeat = [m for m, _ in _frames(signed, sysid, "mavlink/down") if m.get_type() == "HEARTBEAT"][-1]  # fmt: skip
         assert heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         assert heartbeat.custom_mode == CUSTOM_MODE[Mode.OFFBOARD]
     # agent 3 dropped the three forged mavlink/up frames at the edge, and says so
@@ -381,5 +397,5 @@ def test_a_signed_paper_fig3_run_meets_its_criteria(tmp_path: Path) -> None:
     assert report["min_separation_m"] > 20.0
     assert report["deadline_misses"] == 0
     down = _frames(log, 1, "mavlink/down")
-    assert down and all(m._signed for m in down)  # it was signed
+    assert down and all(was_signed for _, was_signed in down)  # it was signed
     assert all(form not in log.read_bytes() for form in _key_forms(key))
