@@ -76,11 +76,13 @@ def uavlink_swarm(tmp_path: Path) -> Iterator[SwarmFactory]:
         seed: int | None = None,
         vehicles_per_process: int | None = None,
         external_agents: Sequence[int] = (),
+        signing_key: bytes | str | None = None,
+        gcs: Sequence[str] = (),
     ) -> Swarm:
         log = tmp_path / f"swarm-{len(started) + 1}.mcap"
         swarm = Swarm(
             scenario, seed=seed, vehicles_per_process=vehicles_per_process,
-            external_agents=external_agents, log=log,
+            external_agents=external_agents, log=log, signing_key=signing_key, gcs=gcs,
         )  # fmt: skip
         started.append(swarm)
         return swarm.start()
