@@ -239,7 +239,10 @@ def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
             frame = pack_next(sender, sender.command_long_encode(3, 1, ARM, 0, 0, 0, 0, 0, 0, 0, 0))
             handles.session.put(up, frame)
         agent_log = children["agent-3"]
-        _until(lambda: "from mavlink/up" in agent_log.tail(50), "agent 3 refusing")
+        _until(
+            lambda: "signed or replayed frames from mavlink/up" in agent_log.tail(50),
+            "agent 3 refusing",
+        )
         state.done = True
     finally:
         gcs.close()
