@@ -42,6 +42,7 @@ from uavlink.engines.member import follow_services
 from uavlink.errors import UserError
 from uavlink.process.addresses import DEFAULT_HOST, ids_text, interface_towards, parse_ids
 from uavlink.process.ports import free_tcp_port, free_udp_base
+from uavlink.process.signing import child_environment
 from uavlink.scenario import Scenario
 
 __all__ = [
@@ -107,6 +108,9 @@ class SwarmOptions:
     # line per event (`uavlink run --monitor`).
     monitor: bool = False
     foxglove: int | None = None  # the recorder serves the log live on this port (--foxglove)
+    # MAVLink 2 signing of every vehicle, agent and the GCS bridge (--signing-key): handed to
+    # them in their environment, never on a command line; the recorder never gets it.
+    signing_key: bytes | None = field(default=None, repr=False)
     # The run's router (docs/security.md, docs/multihost.md): more endpoints to listen on,
     # other routers to join, and the user's own Zenoh config (TLS, auth of other hosts,
     # ACL), merged with the run's credentials and access control.
@@ -399,6 +403,13 @@ def run_swarm(
     vehicle_packs, agent_packs = _host_packs(scenario, external, per_process, hosts, plan)
     access = RunAccess(swarm, proc_dir, config_file=options.zenoh_config)
     env = {role: creds.env() for role, creds in access.credentials.items()}
+    # The signing key in the environment of those that sign; the variable empty for the
+    # recorder (and for everyone without a key): no child signs with a stray key.
+    signs = {"vehicle", "agent", "ground"}
+    env = {
+        name: {**entries, **child_environment(options.signing_key if name in signs else None)}
+        for name, entries in env.items()
+    }
     session = _router_session(port, access, options, plan)
     children: list[Child] = []
     clock: LockstepClock | None = None

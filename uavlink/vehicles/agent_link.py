@@ -37,17 +37,24 @@ _LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 class VehicleLink:
     """UDP to the vehicle at ``vehicle`` (an IPv4 address and port), as the companion
     computer of ``sysid``; :attr:`client` holds what the vehicle said (read it under
-    :attr:`cond`).
+    :attr:`cond`). With ``signing_key`` it signs what it sends and takes only frames signed
+    with it.
 
     The socket binds ``bind`` (a free port), by default the local address the kernel routes
     to the vehicle from: 127.0.0.1 for a vehicle on loopback (Linux refuses to send from
     loopback to another host), the interface's own address for a vehicle elsewhere
     (docs/multihost.md)."""
 
-    def __init__(self, sysid: int, vehicle: tuple[str, int], bind: str | None = None) -> None:
+    def __init__(
+        self,
+        sysid: int,
+        vehicle: tuple[str, int],
+        signing_key: bytes | None = None,
+        bind: str | None = None,
+    ) -> None:
         self.sysid = sysid
         self.vehicle = vehicle
-        self.client = VehicleClient(sysid)
+        self.client = VehicleClient(sysid, signing_key=signing_key, signing_unix_s=time.time())
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         host = bind if bind is not None else local_address_towards(vehicle[0])
         try:
