@@ -31,7 +31,7 @@ from benchlib import cpu_steal, ring_text, stolen_fraction, write_result
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from log_helpers import state_control_payloads
-from netns_helpers import Lab, host_file_text, netns_unavailable
+from netns_helpers import Lab, host_file_text, netns_unavailable, router_auth_config
 
 Split = list[dict[str, object]]
 
@@ -89,10 +89,11 @@ def fly(
         else:
             host_file = folder / f"{tag}.toml"
             host_file.write_text(host_file_text(f"bench-{tag}", 15000, _splits(lab, n)))
+            auth = ["--zenoh-config", str(router_auth_config(folder))]  # the routers join with it
             for i, name in enumerate("abc"[:host_count]):
                 services = ["--log", str(log), "--json"] if i == 0 else []
                 out = folder / f"{tag}-{name}.out"
-                argv = [*base, *services, "--hosts", str(host_file), "--host", name]
+                argv = [*base, *services, "--hosts", str(host_file), "--host", name, *auth]
                 procs.append((out, lab.popen(i, argv, out)))
         codes = [proc.wait(600) for _, proc in procs]
         whole_s = time.perf_counter() - started
@@ -122,6 +123,7 @@ def main() -> int:
         print(f"bench/multihost.py: {reason}", file=sys.stderr)
         return 2
     rows = []
+    load0 = os.getloadavg()
     steal0 = cpu_steal()
     print(f"{'scenario':>12} {'hosts':>5} {'netem':>6} {'ticks':>6} {'whole s':>8} {'services s':>11} {'vs 1 host':>10} {'identical':>10}")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="uavlink-bench-multihost-") as tmp:
@@ -149,10 +151,15 @@ def main() -> int:
                 print(f"{row['scenario']:>12} {host_count:>5} {netem or 0:>6g} {row['ticks']:>6} {row['whole_wall_s']:>8.1f} "
                       f"{row['services_wall_s']:>11.1f} {ratio:>9.2f}x {'yes' if row['identical_to_one_host'] else 'NO':>10}", flush=True)  # fmt: skip
     stolen = stolen_fraction(steal0, cpu_steal())
+    load1 = os.getloadavg()
     print(f"CPU time stolen by the host during the run: {stolen:.1%}")
+    print(
+        f"load average (1 min) before and after: {load0[0]:.2f}, {load1[0]:.2f} on {os.cpu_count()} CPUs"
+    )
     write_result(args.out, {
         "benchmark": "multihost", "unit": "wall seconds, launch of every host to the last exit",
         "cpu_stolen_fraction": stolen, "cpus": os.cpu_count(),
+        "load_average_1min": {"before": load0[0], "after": load1[0]},
         "durations_s": {"paper-fig3": args.fig3_duration, "ring-24": args.ring_duration},
         "results": rows,
     })  # fmt: skip
