@@ -131,8 +131,14 @@ def formation_law(
     goal = p0[None, :] + offsets
     own_rel = p - offsets  # p_i − d_i
     their_p = neighbours.p
-    if gains.delay_compensation == "reference":
+    paper = gains.law == "paper"  # as printed: no prediction, no look-ahead, no limit
+    compensation = "none" if paper else gains.delay_compensation
+    lookahead_s = 0.0 if paper else gains.goal_lookahead_s
+    accel_limit = np.inf if paper else gains.accel_limit_mps2
+    if compensation == "reference":
         their_p = their_p + neighbours.age_s[:, None] * v0[None, :]
+    elif compensation == "velocity":
+        their_p = their_p + neighbours.age_s[:, None] * neighbours.v
 
     # Eq. 23, delayed consensus: Σ_j a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
     cons = (their_p - neighbours.offsets) - own_rel[recv] + gains.gamma * (neighbours.v - v[recv])
@@ -157,12 +163,12 @@ def formation_law(
         (own_rel - p0[None, :]) + gains.gamma * (v - v0[None, :])
     )
     u_r = collision + consensus + navigation
-    target = goal + gains.goal_lookahead_s * v0[None, :]  # p_g, the slot T_g ahead
-    u_g = gains.k_goal * (target - p) if gains.k_goal else np.zeros_like(p)  # Eq. 13: k ρ(p, p_g)
+    target = goal + lookahead_s * v0[None, :]  # Eq. 14's p_g, the slot T_g ahead
+    u_g = gains.k_goal * (goal - p) if gains.k_goal else np.zeros_like(p)  # Eq. 13, to the slot
     u_o = obstacle_field(p, target, obstacle_centres, obstacle_radii, gains)
     # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
     # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
-    nav, over = limit_norm(u_g + consensus + navigation, gains.accel_limit_mps2)
+    nav, over = limit_norm(u_g + consensus + navigation, accel_limit)
     limited = np.where(over, int(Saturation.ACCEL_NORM), 0).astype(np.int64)
     return ControlOutput(u=nav + collision + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
 

@@ -86,8 +86,9 @@ def _interpreted_samples(x: dict, dt: float) -> NeighbourSamples:
     n_obstacles=st.integers(0, 4),
     n_exp=st.sampled_from([0.5, 1.0, 2.0, 0.3, 1.7]),
     k_goal=st.sampled_from([0.0, 0.02]),
-    compensation=st.sampled_from(["reference", "none"]),
+    compensation=st.sampled_from(["velocity", "reference", "none"]),
     accel_limit=st.sampled_from([2.0, 25.0, 1e9]),
+    law_name=st.sampled_from(["uavlink", "paper"]),
 )
 def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
     seed: int,
@@ -98,11 +99,12 @@ def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
     k_goal: float,
     compensation: str,
     accel_limit: float,
+    law_name: str,
 ) -> None:
     x = _law_inputs(np.random.default_rng(seed), n, graph, n_obstacles)
     gains = Gains(
         n=n_exp, k_goal=k_goal, delay_compensation=compensation, accel_limit_mps2=accel_limit,
-        k1=0.8, sigma_m=400.0, rho0_m=250.0,
+        k1=0.8, sigma_m=400.0, rho0_m=250.0, law=law_name,
     )  # fmt: skip
     law_gains = LawGains.of(gains)
     send, recv = x["send"], x["recv"]

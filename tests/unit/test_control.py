@@ -149,9 +149,12 @@ def test_consensus_matches_the_linearised_closed_loop() -> None:
     np.testing.assert_allclose(v[:, 0], expected[3:], atol=1e-6)
 
 
-@pytest.mark.parametrize(("compensation", "converges"), [("reference", True), ("none", False)])
+@pytest.mark.parametrize(
+    ("compensation", "converges"), [("velocity", True), ("reference", True), ("none", False)]
+)
 def test_delayed_consensus_with_a_moving_reference(compensation: str, converges: bool) -> None:
-    """τ = 0.5 s, v0 = 160 m/s: compensated samples converge to p0 + d; raw ones lag."""
+    """τ = 0.5 s, v0 = 160 m/s: compensated samples converge to p0 + d (by v_j or v_0: the
+    same once v_j = v_0); raw ones lag."""
     gains = Gains(
         alpha=1.0, gamma=1.0, k1=0.0, accel_limit_mps2=1e12, delay_compensation=compensation
     )
@@ -219,3 +222,58 @@ def test_batched_law_equals_each_agent_alone() -> None:
         )
         np.testing.assert_allclose(alone.u[0], batched.u[i], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(alone.u_R[0], batched.u_R[i], rtol=1e-12, atol=1e-12)
+
+
+def _fly_double_integrator(gains: Gains, seconds: float = 120.0) -> np.ndarray:
+    """Three point masses (p̈ = u, Eq. 7) on the paper's graph with fresh samples (τ = 0),
+    a reference at 160 m/s: where each vehicle ends relative to its slot ``(3, 3)``."""
+    recv, send = links(PAPER_ADJACENCY)
+    offsets = np.array([[57.7, 0, 0], [-28.9, -50.0, 0], [-28.9, 50.0, 0]])
+    v0 = np.array([160.0, 0.0, 0.0])
+    p = offsets + np.array([[300.0, -200, 50], [-400, 100, 0], [0, 350, -50]])
+    v = np.tile(v0, (3, 1)) * 0.7
+    dt = 0.02
+    steps = round(seconds / dt)
+    for k in range(steps):
+        one = np.ones(len(recv))
+        samples = NeighbourSamples(recv, p[send], v[send], offsets[send], one, one, 0.0 * one)
+        u = formation_law(p, v, offsets, v0 * k * dt, v0, ZERO3, samples, gains, *NO_OBST).u
+        v = v + dt * u
+        p = p + dt * v
+    return np.asarray(p - offsets - v0 * steps * dt)
+
+
+@pytest.mark.parametrize("k_goal", [0.1, 0.5])
+def test_goal_term_settles_on_the_slots(k_goal: float) -> None:
+    """Eq. 13 attracts to the slot itself (paper-notes «Goal term»): with k > 0 the formation
+    settles on its slots. With the 10 s look-ahead target it settled k T_g v_0 / (α + k)
+    ahead (+145 m at k = 0.1); here every vehicle ends within a millimetre (the loop is
+    exponentially stable, its slowest mode e^(−0.3 t) or faster: after 120 s, 1e-15 of the
+    initial 500 m)."""
+    gains = Gains(alpha=1.0, gamma=1.0, k1=0.0, k_goal=k_goal, accel_limit_mps2=1e12)
+    assert np.linalg.norm(_fly_double_integrator(gains), axis=1).max() < 1e-3
+
+
+def test_paper_law_is_the_printed_equations() -> None:
+    """``law = "paper"``: no prediction (the sample as it is), no look-ahead (Eq. 14's p_g
+    is the slot), no limit, whatever the other options say."""
+    rng = np.random.default_rng(5)
+    p = rng.normal(0.0, 80.0, (3, 3))
+    v = rng.normal(0.0, 5.0, (3, 3)) + np.array([160.0, 0, 0])
+    offsets = np.array([[57.7, 0, 0], [-28.9, -50.0, 0], [-28.9, 50.0, 0]])
+    samples = _samples(p, v, offsets, PAPER_ADJACENCY, age=0.5)
+    obstacles = (np.array([[100.0, 0.0, 0.0]]), np.array([30.0]))
+    v0, p0 = np.array([160.0, 0, 0]), np.zeros(3)
+    options = {"k_goal": 0.2, "eta": 1e6, "accel_limit_mps2": 1.0, "goal_lookahead_s": 10.0}
+    paper = formation_law(
+        p, v, offsets, p0, v0, ZERO3, samples,
+        Gains(law="paper", delay_compensation="velocity", **options), *obstacles,
+    )  # fmt: skip
+    literal = formation_law(
+        p, v, offsets, p0, v0, ZERO3, samples,
+        Gains(**{**options, "accel_limit_mps2": np.inf, "goal_lookahead_s": 0.0}, delay_compensation="none"),
+        *obstacles,
+    )  # fmt: skip
+    np.testing.assert_array_equal(paper.u, literal.u)
+    assert not paper.limited.any()
+    assert np.linalg.norm(paper.u, axis=1).max() > 1.0  # the limit would have bound

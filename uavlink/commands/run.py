@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 from typing import TYPE_CHECKING, Any
 
 from uavlink.cli import (
@@ -20,9 +22,10 @@ from uavlink.cli import (
     log_every_of,
     writable_log_path,
 )
+from uavlink.core.law import LAWS
 from uavlink.errors import UserError
 from uavlink.log.live import add_foxglove_argument, check_foxglove_port
-from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario, with_law
 
 if TYPE_CHECKING:
     from uavlink.log.run_data import RunData
@@ -43,6 +46,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--log", metavar="PATH", help="MCAP log to write (default logs/<scenario>-<time>.mcap)"
     )
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument(
+        "--law", choices=LAWS,
+        help="override the scenario's control law: uavlink (the project's, the default) or"
+        " paper (Eqs. 11-23 as printed: no prediction, look-ahead or limit; docs/paper-notes.md)",
+    )  # fmt: skip
     parser.add_argument(
         "--duration", type=float, metavar="S", help="override the scenario's duration (s)"
     )
@@ -169,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
     from uavlink.engines.batch import run_batch
 
     scenario = apply_overrides(load_scenario(args.scenario), args.seed, args.duration)
+    if args.law is not None:
+        scenario = with_law(scenario, args.law)
     log_every = log_every_of(getattr(args, "log_rate", None), scenario.period_ms)
     as_json = bool(getattr(args, "json", False))
     err = Console(stderr=True)
@@ -193,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
+    law_dir: tempfile.TemporaryDirectory[str] | None = None  # a --law scenario for children
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
         TimeElapsedColumn(), console=err, transient=True,
@@ -223,8 +234,15 @@ def run(args: argparse.Namespace) -> int:
         else:
             from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 
+            scenario_ref = str(args.scenario)
+            if scenario.text != load_scenario(args.scenario).text:  # --law: children load this
+                # (removed when the run ends, or by its finaliser if the run raises)
+                law_dir = tempfile.TemporaryDirectory(prefix="uavlink-law-")
+                scenario_ref = os.path.join(law_dir.name, f"{scenario.name}.toml")
+                with open(scenario_ref, "w", encoding="utf-8") as out:
+                    out.write(scenario.text)
             options = SwarmOptions(
-                scenario_ref=str(args.scenario),
+                scenario_ref=scenario_ref,
                 realtime=args.realtime,
                 speed=args.speed,
                 seed=args.seed,
@@ -300,6 +318,8 @@ def run(args: argparse.Namespace) -> int:
                 failure=swarm.failure,
                 process_logs=None if swarm.process_logs is None else str(swarm.process_logs),
             )
+    if law_dir is not None:
+        law_dir.cleanup()
     report: dict[str, Any] | None = None
     try:
         # The batch engine kept what its log holds; a swarm's log is read back.

@@ -25,6 +25,11 @@ from uavlink.core.inversion import Saturation
 from uavlink.core.model import Vec3
 
 __all__ = [
+    "COMPENSATE_NONE",
+    "COMPENSATE_REFERENCE",
+    "COMPENSATE_VELOCITY",
+    "DELAY_COMPENSATIONS",
+    "LAWS",
     "MIN_DISTANCE_M",
     "Gains",
     "LawGains",
@@ -55,12 +60,18 @@ class Gains:
     are added, so avoidance keeps priority (paper-notes "Limits").
     ``collision_scope``: which pairs Eq. 21 sums over: ``"neighbours"`` (N_i, the paper)
     or ``"all"`` (every other vehicle, as if sensed on board).
-    ``goal_lookahead_s``: the target ``p_g`` of Eqs. 13–14 is the vehicle's slot this far
-    ahead on the reference, ``p_0(t + T_g) + d_i`` (paper-notes "Obstacle target").
-    ``delay_compensation``: ``"reference"`` moves a neighbour sample of age ``a`` forward by
-    ``v_0 a`` (what the shared reference moved meanwhile) before Eqs. 21 and 23 use it;
-    ``"none"`` uses it as is, the literal Eq. 23, which leaves a steady lag of order
-    ``v_0 τ`` behind ``p_0`` and a shape error where degrees differ (paper-notes "Delay").
+    ``goal_lookahead_s``: the target ``p_g`` of Eq. 14 is the vehicle's slot this far
+    ahead on the reference, ``p_0(t + T_g) + d_i`` (paper-notes "Obstacle target"); Eq. 13
+    attracts to the slot itself, ``p_0(t) + d_i`` (paper-notes "Goal term").
+    ``delay_compensation``: ``"velocity"`` moves a neighbour sample of age ``a`` forward by
+    the sample's own velocity, ``v_j a``, before Eqs. 21 and 23 use it; ``"reference"`` by
+    ``v_0 a`` (what the shared reference moved meanwhile); ``"none"`` uses it as is, the
+    literal Eq. 23, which leaves a steady lag of order ``v_0 τ`` behind ``p_0`` and a shape
+    error where degrees differ (paper-notes "Delay", "Prediction").
+    ``law``: ``"uavlink"`` (the project's law, with the options above) or ``"paper"``:
+    Eqs. 11, 13, 14–16, 21 and 23 as printed — no prediction, no look-ahead, no limit, so
+    ``delay_compensation``, ``goal_lookahead_s`` and ``accel_limit_mps2`` are ignored
+    (paper-notes "The paper's law").
     """
 
     alpha: float = 1.0
@@ -76,12 +87,26 @@ class Gains:
     collision_scope: str = "neighbours"
     delay_compensation: str = "reference"
     goal_lookahead_s: float = 10.0
+    law: str = "uavlink"
+
+
+LAWS = ("uavlink", "paper")
+DELAY_COMPENSATIONS = ("velocity", "reference", "none")
+# LawGains.compensation: how a neighbour sample is moved forward by its age
+COMPENSATE_NONE, COMPENSATE_REFERENCE, COMPENSATE_VELOCITY = 0, 1, 2
+_COMPENSATION_CODES = {
+    "none": COMPENSATE_NONE,
+    "reference": COMPENSATE_REFERENCE,
+    "velocity": COMPENSATE_VELOCITY,
+}
 
 
 class LawGains(NamedTuple):
     """:class:`Gains` as numbers, which compiled code takes (the string options become
-    flags: ``obstacles`` = ``obstacles_enabled``, ``compensate`` = ``delay_compensation ==
-    "reference"``)."""
+    numbers: ``obstacles`` = ``obstacles_enabled``, ``compensation`` one of the
+    ``COMPENSATE_*`` codes of ``delay_compensation``). ``law = "paper"`` is resolved here:
+    no compensation, no look-ahead and an infinite limit, so :func:`vehicle_law` computes
+    the printed equations with no branch of its own."""
 
     alpha: float
     gamma: float
@@ -94,15 +119,23 @@ class LawGains(NamedTuple):
     accel_limit_mps2: float
     goal_lookahead_s: float
     obstacles: bool
-    compensate: bool
+    compensation: int
 
     @classmethod
     def of(cls, gains: Gains) -> LawGains:
+        if gains.law not in LAWS:
+            raise ValueError(f"law must be one of {', '.join(LAWS)}, got {gains.law!r}")
+        if gains.delay_compensation not in DELAY_COMPENSATIONS:
+            raise ValueError(f"unknown delay_compensation {gains.delay_compensation!r}")
+        paper = gains.law == "paper"
+        compensation = _COMPENSATION_CODES[gains.delay_compensation]
         return cls(
             float(gains.alpha), float(gains.gamma), float(gains.k1), float(gains.sigma_m),
             float(gains.k_goal), float(gains.eta), float(gains.rho0_m), float(gains.n),
-            float(gains.accel_limit_mps2), float(gains.goal_lookahead_s),
-            bool(gains.obstacles_enabled), gains.delay_compensation == "reference",
+            math.inf if paper else float(gains.accel_limit_mps2),
+            0.0 if paper else float(gains.goal_lookahead_s),
+            bool(gains.obstacles_enabled),
+            COMPENSATE_NONE if paper else compensation,
         )  # fmt: skip
 
 
@@ -226,8 +259,10 @@ def vehicle_law(
     collision_x = collision_y = collision_z = 0.0
     for e in range(first, last):
         qx, qy, qz = pv[e, 0], pv[e, 1], pv[e, 2]  # p_j(t − τ)
-        if gains.compensate:  # moved on by what the reference moved since (paper-notes "Delay")
-            age = links.age_s[e]
+        age = links.age_s[e]
+        if gains.compensation == COMPENSATE_VELOCITY:  # by its own v_j (paper-notes "Prediction")
+            qx, qy, qz = qx + age * pv[e, 3], qy + age * pv[e, 4], qz + age * pv[e, 5]
+        elif gains.compensation == COMPENSATE_REFERENCE:  # by v_0 (paper-notes "Delay")
             qx, qy, qz = qx + age * v0[0], qy + age * v0[1], qz + age * v0[2]
         jx, jy, jz = link_offsets[e, 0], link_offsets[e, 1], link_offsets[e, 2]  # d_j
         # Eq. 23, delayed consensus: a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
@@ -252,15 +287,15 @@ def vehicle_law(
     nav_x = u0[0] - alpha * ((rx - p0[0]) + gamma * (vx - v0[0]))
     nav_y = u0[1] - alpha * ((ry - p0[1]) + gamma * (vy - v0[1]))
     nav_z = u0[2] - alpha * ((rz - p0[2]) + gamma * (vz - v0[2]))
-    # p_g, the slot T_g ahead: p_0 + d_i + T_g v_0 (paper-notes "Obstacle target")
+    u_goal = (0.0, 0.0, 0.0)
+    if gains.k_goal != 0.0:  # Eq. 13: k ρ(p, p_g), p_g the slot p_0 + d_i (paper-notes "Goal term")
+        k = gains.k_goal
+        u_goal = (k * (p0[0] + ox - px), k * (p0[1] + oy - py), k * (p0[2] + oz - pz))
+    # Eq. 14's p_g, the slot T_g ahead: p_0 + d_i + T_g v_0 (paper-notes "Obstacle target")
     look = gains.goal_lookahead_s
     gx = (p0[0] + ox) + look * v0[0]
     gy = (p0[1] + oy) + look * v0[1]
     gz = (p0[2] + oz) + look * v0[2]
-    u_goal = (0.0, 0.0, 0.0)
-    if gains.k_goal != 0.0:  # Eq. 13: k ρ(p, p_g)
-        k = gains.k_goal
-        u_goal = (k * (gx - px), k * (gy - py), k * (gz - pz))
     u_obstacle = (0.0, 0.0, 0.0)
     if gains.obstacles and len(obstacle_radii) > 0:  # no call at all without obstacles
         u_obstacle = obstacle_field(p, (gx, gy, gz), obstacle_centres, obstacle_radii, gains)

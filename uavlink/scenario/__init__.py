@@ -20,6 +20,7 @@ from uavlink.scenario.parser import (
     bundled_scenarios,
     load_scenario,
     parse_scenario,
+    with_law,
 )
 from uavlink.scenario.shapes import FORMATION_SHAPES
 
@@ -36,4 +37,5 @@ __all__ = [
     "bundled_scenarios",
     "load_scenario",
     "parse_scenario",
+    "with_law",
 ]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -20,7 +21,7 @@ from numpy.typing import NDArray
 
 from uavlink.core.airframe import Airframe, airframe_presets
 from uavlink.core.delay import DELAY_PROFILES, DelayProfile
-from uavlink.core.law import Gains
+from uavlink.core.law import DELAY_COMPENSATIONS, LAWS, Gains
 from uavlink.core.topology import GRAPH_NAMES, TopologyError, named_graph, validate_adjacency
 from uavlink.scenario.model import (
     MAX_VEHICLE_ID,
@@ -39,6 +40,7 @@ __all__ = [
     "bundled_scenarios",
     "load_scenario",
     "parse_scenario",
+    "with_law",
 ]
 
 DEFAULT_SCENARIO = "paper-fig3"
@@ -221,7 +223,9 @@ def _parse_gains(r: TableReader, table: dict[str, Any]) -> Gains:
         elif name == "collision_scope":
             values[name] = r.string(table, key, default, choices=("neighbours", "all"))
         elif name == "delay_compensation":
-            values[name] = r.string(table, key, default, choices=("reference", "none"))
+            values[name] = r.string(table, key, default, choices=DELAY_COMPENSATIONS)
+        elif name == "law":
+            values[name] = r.string(table, key, default, choices=LAWS)
         elif name in {"k_goal", "n", "goal_lookahead_s"}:
             values[name] = r.number(table, key, default, non_negative=True)
         else:
@@ -354,3 +358,31 @@ def _parse_obstacles(r: TableReader, value: object) -> tuple[Obstacle, ...]:
             )
         )
     return tuple(out)
+
+
+def with_law(scenario: Scenario, law: str) -> Scenario:
+    """``scenario`` flying ``law`` (``[gains] law``, docs/scenarios.md), its text rewritten
+    to say so, so that a log's recorded scenario and every process that loads the text fly
+    the same law. A :class:`ScenarioError` if ``law`` is unknown or the text cannot be
+    rewritten (then the file itself must set it)."""
+    if law not in LAWS:
+        raise ScenarioError(f"law must be one of {', '.join(LAWS)}, got {law!r}")
+    if scenario.gains.law == law:
+        return scenario
+    text = scenario.text
+    line = f'law = "{law}"  # set by --law'
+    existing = re.compile(r"^[ \t]*law[ \t]*=.*$", re.MULTILINE)
+    header = re.compile(r"^[ \t]*\[gains\][ \t]*(#.*)?$", re.MULTILINE)
+    if "law" in (tomllib.loads(text).get("gains") or {}):
+        text = existing.sub(line, text, count=1)
+    elif header.search(text):
+        text = header.sub(lambda m: f"{m.group(0)}\n{line}", text, count=1)
+    else:
+        text = f"{text.rstrip()}\n\n[gains]\n{line}\n"
+    try:
+        changed = parse_scenario(text, scenario.source)
+    except ScenarioError:
+        changed = None
+    if changed is None or changed.gains.law != law:
+        raise ScenarioError(f"{scenario.source}: cannot set the law in this file: set [gains] law")
+    return scenario.replace(text=text, gains=dataclasses.replace(scenario.gains, law=law))
