@@ -32,18 +32,19 @@ from uavlink.scenario import Scenario, load_scenario
 CASES: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("paper", "paper-fig3", {"law": "paper"}),
     ("uavlink", "paper-fig3", {}),
-    ("uavlink, reference prediction", "paper-fig3", {"delay_compensation": "reference"}),
+    ("uavlink, velocity prediction", "paper-fig3", {"delay_compensation": "velocity"}),
     ("uavlink, no prediction", "paper-fig3", {"delay_compensation": "none"}),
     ("uavlink, no limit", "paper-fig3", {"accel_limit_mps2": 1e9}),
     ("paper", "paper-fig6", {"law": "paper"}),
     ("uavlink", "paper-fig6", {}),
-    ("uavlink, reference prediction", "paper-fig6", {"delay_compensation": "reference"}),
+    ("uavlink, velocity prediction", "paper-fig6", {"delay_compensation": "velocity"}),
     ("uavlink, no prediction", "paper-fig6", {"delay_compensation": "none"}),
     ("uavlink, no look-ahead", "paper-fig6", {"goal_lookahead_s": 0.0}),
     ("uavlink, no limit", "paper-fig6", {"accel_limit_mps2": 1e9}),
     ("uavlink, obstacle term off", "paper-fig6", {"obstacles_enabled": False}),
+    ("paper, obstacle term off", "paper-fig6", {"law": "paper", "obstacles_enabled": False}),
     ("uavlink", "ring12-v-to-line", {}),
-    ("uavlink, reference prediction", "ring12-v-to-line", {"delay_compensation": "reference"}),
+    ("uavlink, velocity prediction", "ring12-v-to-line", {"delay_compensation": "velocity"}),
 )
 
 
@@ -89,11 +90,11 @@ def prediction_error(
         v0 = np.asarray(sc.reference(t)[1])
         engine.advance(1)
         samples = engine._samples  # what the law was given this tick
-        moved = {
-            "velocity": samples.pv[:, 3:],
-            "reference": np.broadcast_to(v0, samples.pv[:, 3:].shape),
-            "none": np.zeros_like(samples.pv[:, 3:]),
-        }[compensation]
+        # Eq. 21 moves a sample by its own velocity unless compensation is none (only
+        # Eq. 23's consensus moves it by v_0 under "reference": paper-notes «Prediction»)
+        moved = (
+            samples.pv[:, 3:] if compensation != "none" else np.zeros_like(v0) * samples.pv[:, 3:]
+        )
         predicted = samples.pv[:, :3] + samples.age_s[:, None] * moved
         error = np.linalg.norm(predicted - true_p[engine.sender], axis=1)
         error = np.where(samples.collision > 0, error, 0.0)

@@ -258,18 +258,22 @@ def vehicle_law(
     consensus_x = consensus_y = consensus_z = 0.0
     collision_x = collision_y = collision_z = 0.0
     for e in range(first, last):
-        qx, qy, qz = pv[e, 0], pv[e, 1], pv[e, 2]  # p_j(t − τ)
-        age = links.age_s[e]
-        if gains.compensation == COMPENSATE_VELOCITY:  # by its own v_j (paper-notes "Prediction")
+        qx, qy, qz = pv[e, 0], pv[e, 1], pv[e, 2]  # p_j(t − τ), as Eq. 21 sees it
+        cx, cy, cz = qx, qy, qz  # as Eq. 23's consensus sees it
+        if (
+            gains.compensation != COMPENSATE_NONE
+        ):  # Eq. 21: by its own v_j (paper-notes "Prediction")
+            age = links.age_s[e]
             qx, qy, qz = qx + age * pv[e, 3], qy + age * pv[e, 4], qz + age * pv[e, 5]
-        elif gains.compensation == COMPENSATE_REFERENCE:  # by v_0 (paper-notes "Delay")
-            qx, qy, qz = qx + age * v0[0], qy + age * v0[1], qz + age * v0[2]
+            cx, cy, cz = qx, qy, qz
+            if gains.compensation == COMPENSATE_REFERENCE:  # Eq. 23: by v_0 (paper-notes "Delay")
+                cx, cy, cz = pv[e, 0] + age * v0[0], pv[e, 1] + age * v0[1], pv[e, 2] + age * v0[2]
         jx, jy, jz = link_offsets[e, 0], link_offsets[e, 1], link_offsets[e, 2]  # d_j
         # Eq. 23, delayed consensus: a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
         w = links.consensus[e]
-        consensus_x += w * ((qx - jx) - rx + gamma * (pv[e, 3] - vx))
-        consensus_y += w * ((qy - jy) - ry + gamma * (pv[e, 4] - vy))
-        consensus_z += w * ((qz - jz) - rz + gamma * (pv[e, 5] - vz))
+        consensus_x += w * ((cx - jx) - rx + gamma * (pv[e, 3] - vx))
+        consensus_y += w * ((cy - jy) - ry + gamma * (pv[e, 4] - vy))
+        consensus_z += w * ((cz - jz) - rz + gamma * (pv[e, 5] - vz))
         # Eq. 21 (corrected, docs/paper-notes.md):
         # −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ, d_ij = |d_j − d_i|.
         ex, ey, ez = qx - px, qy - py, qz - pz
