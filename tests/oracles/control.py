@@ -135,13 +135,17 @@ def formation_law(
     compensation = "none" if paper else gains.delay_compensation
     lookahead_s = 0.0 if paper else gains.goal_lookahead_s
     accel_limit = np.inf if paper else gains.accel_limit_mps2
-    if compensation == "reference":
-        their_p = their_p + neighbours.age_s[:, None] * v0[None, :]
-    elif compensation == "velocity":
+    consensus_p = their_p  # where Eq. 23's consensus puts the neighbour, and Eq. 21 below
+    if compensation != "none":  # Eq. 21: moved on by its own velocity (paper-notes «Prediction»)
         their_p = their_p + neighbours.age_s[:, None] * neighbours.v
+        consensus_p = their_p
+        if compensation == "reference":  # Eq. 23: by the reference's (paper-notes «Delay»)
+            consensus_p = neighbours.p + neighbours.age_s[:, None] * v0[None, :]
 
     # Eq. 23, delayed consensus: Σ_j a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
-    cons = (their_p - neighbours.offsets) - own_rel[recv] + gains.gamma * (neighbours.v - v[recv])
+    cons = (
+        (consensus_p - neighbours.offsets) - own_rel[recv] + gains.gamma * (neighbours.v - v[recv])
+    )
     consensus = _sum_per_receiver(neighbours.consensus[:, None] * cons, recv, n)
 
     # Eq. 21 (corrected, docs/paper-notes.md):

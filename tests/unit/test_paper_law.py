@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from uavlink.analysis.report import load_run
-from uavlink.core.law import LawGains
+from uavlink.core.law import LawGains, collision_position
 from uavlink.engines.batch import BatchEngine, run_batch
 from uavlink.scenario import ScenarioError, load_scenario, parse_scenario, with_law
 
@@ -77,20 +77,21 @@ def test_with_law_adds_a_gains_table_where_there_is_none() -> None:
 
 def _prediction_errors(compensation: str, seconds: float = 10.0) -> np.ndarray:
     """paper-fig3's first ``seconds`` with ``delay_compensation``: per tick, the largest
-    distance between where Eq. 21 puts a neighbour (its sample moved on by its own velocity,
-    unless the compensation is none) and where the neighbour is."""
+    distance between where Eq. 21 puts a neighbour (:func:`collision_position`, which the
+    law calls) and where the neighbour is."""
     sc = load_scenario("paper-fig3")
     sc = sc.replace(gains=dataclasses.replace(sc.gains, delay_compensation=compensation))
     engine = BatchEngine(sc)
+    gains = LawGains.of(sc.gains)
     worst = []
     for _ in range(round(seconds / sc.control_period_s)):
         true_p = engine.state[:, :3].copy()
         engine.advance(1)
         s = engine._samples  # the samples the compiled law was given this tick
-        moved = s.pv[:, 3:] if compensation != "none" else 0.0 * s.pv[:, 3:]
-        error = np.linalg.norm(
-            s.pv[:, :3] + s.age_s[:, None] * moved - true_p[engine.sender], axis=1
+        predicted = np.array(  # by the law's own function (the compiled tick calls it)
+            [collision_position(s.pv, s.age_s, e, gains) for e in range(len(s.age_s))]
         )
+        error = np.linalg.norm(predicted - true_p[engine.sender], axis=1)
         worst.append(float(np.where(s.collision > 0, error, 0.0).max()))
     return np.array(worst)
 
@@ -103,6 +104,7 @@ def test_collision_term_sees_each_neighbour_within_a_few_metres_of_where_it_is()
     assert errors[:24].max() == 0.0  # no sample old enough before t = 0.5 s
     assert errors[25:].min() > 0.0  # in use from then on
     assert errors.max() < PREDICTION_BOUND_M
+    assert _prediction_errors("none").max() > PREDICTION_BOUND_M  # the bound can fail
 
 
 def _documented_rows() -> dict[tuple[str, str], list[str]]:

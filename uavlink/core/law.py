@@ -36,6 +36,7 @@ __all__ = [
     "LawOutput",
     "NeighbourSamples",
     "Reference",
+    "collision_position",
     "formation_frame",
     "obstacle_field",
     "vehicle_law",
@@ -63,11 +64,13 @@ class Gains:
     ``goal_lookahead_s``: the target ``p_g`` of Eq. 14 is the vehicle's slot this far
     ahead on the reference, ``p_0(t + T_g) + d_i`` (paper-notes "Obstacle target"); Eq. 13
     attracts to the slot itself, ``p_0(t) + d_i`` (paper-notes "Goal term").
-    ``delay_compensation``: ``"velocity"`` moves a neighbour sample of age ``a`` forward by
-    the sample's own velocity, ``v_j a``, before Eqs. 21 and 23 use it; ``"reference"`` by
-    ``v_0 a`` (what the shared reference moved meanwhile); ``"none"`` uses it as is, the
-    literal Eq. 23, which leaves a steady lag of order ``v_0 τ`` behind ``p_0`` and a shape
-    error where degrees differ (paper-notes "Delay", "Prediction").
+    ``delay_compensation``: how a neighbour sample of age ``a`` is moved forward before the
+    law uses it. ``"reference"`` (the default): Eq. 21 takes it moved by the sample's own
+    velocity, ``p_j + v_j a`` (where the neighbour is), Eq. 23's consensus by what the shared
+    reference moved meanwhile, ``p_j + v_0 a``; ``"velocity"``: both by ``v_j a``;
+    ``"none"``: both as it is, the literal Eqs. 21 and 23, which leave a steady lag of order
+    ``v_0 τ`` behind ``p_0`` and a shape error where degrees differ (paper-notes "Delay",
+    "Prediction").
     ``law``: ``"uavlink"`` (the project's law, with the options above) or ``"paper"``:
     Eqs. 11, 13, 14–16, 21 and 23 as printed — no prediction, no look-ahead, no limit, so
     ``delay_compensation``, ``goal_lookahead_s`` and ``accel_limit_mps2`` are ignored
@@ -233,6 +236,16 @@ def obstacle_field(
     return fx, fy, fz
 
 
+def collision_position(pv: FloatArray, age_s: FloatArray, e: int, gains: LawGains) -> Vec3:
+    """Where Eq. 21 puts the sender of link ``e``: its delayed sample ``pv[e]`` moved on by
+    its own velocity over the sample's age, ``p_j + v_j · age`` (paper-notes "Prediction"),
+    or the sample as it is for ``delay_compensation = "none"`` and the paper's law."""
+    if gains.compensation == COMPENSATE_NONE:
+        return pv[e, 0], pv[e, 1], pv[e, 2]
+    age = age_s[e]
+    return pv[e, 0] + age * pv[e, 3], pv[e, 1] + age * pv[e, 4], pv[e, 2] + age * pv[e, 5]
+
+
 def vehicle_law(
     p: Sequence[float],
     v: Sequence[float],
@@ -258,16 +271,11 @@ def vehicle_law(
     consensus_x = consensus_y = consensus_z = 0.0
     collision_x = collision_y = collision_z = 0.0
     for e in range(first, last):
-        qx, qy, qz = pv[e, 0], pv[e, 1], pv[e, 2]  # p_j(t − τ), as Eq. 21 sees it
-        cx, cy, cz = qx, qy, qz  # as Eq. 23's consensus sees it
-        if (
-            gains.compensation != COMPENSATE_NONE
-        ):  # Eq. 21: by its own v_j (paper-notes "Prediction")
+        qx, qy, qz = collision_position(pv, links.age_s, e, gains)  # where Eq. 21 sees j
+        cx, cy, cz = qx, qy, qz  # where Eq. 23's consensus sees it
+        if gains.compensation == COMPENSATE_REFERENCE:  # by v_0 (paper-notes "Delay")
             age = links.age_s[e]
-            qx, qy, qz = qx + age * pv[e, 3], qy + age * pv[e, 4], qz + age * pv[e, 5]
-            cx, cy, cz = qx, qy, qz
-            if gains.compensation == COMPENSATE_REFERENCE:  # Eq. 23: by v_0 (paper-notes "Delay")
-                cx, cy, cz = pv[e, 0] + age * v0[0], pv[e, 1] + age * v0[1], pv[e, 2] + age * v0[2]
+            cx, cy, cz = pv[e, 0] + age * v0[0], pv[e, 1] + age * v0[1], pv[e, 2] + age * v0[2]
         jx, jy, jz = link_offsets[e, 0], link_offsets[e, 1], link_offsets[e, 2]  # d_j
         # Eq. 23, delayed consensus: a_ij [((p_j(t−τ) − d_j) − (p_i − d_i)) + γ (v_j(t−τ) − v_i)]
         w = links.consensus[e]
