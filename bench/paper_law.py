@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from uavlink.analysis.report import compute_report
-from uavlink.core.law import DELAY_COMPENSATIONS
+from uavlink.core.law import DELAY_COMPENSATIONS, LawGains, collision_position
 from uavlink.engines.batch import BatchEngine, run_batch
 from uavlink.scenario import Scenario, load_scenario
 
@@ -83,19 +83,19 @@ def prediction_error(
     neighbour is, over links with a sample, and the time of it."""
     sc = with_gains(scenario, delay_compensation=compensation)
     engine = BatchEngine(sc)
+    gains = LawGains.of(sc.gains)
     worst, when = 0.0, 0.0
     for k in range(round(seconds / sc.control_period_s)):
         true_p = engine.state[:, :3].copy()
         t = k * sc.control_period_s
-        v0 = np.asarray(sc.reference(t)[1])
         engine.advance(1)
         samples = engine._samples  # what the law was given this tick
-        # Eq. 21 moves a sample by its own velocity unless compensation is none (only
-        # Eq. 23's consensus moves it by v_0 under "reference": paper-notes «Prediction»)
-        moved = (
-            samples.pv[:, 3:] if compensation != "none" else np.zeros_like(v0) * samples.pv[:, 3:]
+        predicted = np.array(  # where Eq. 21 put each neighbour: the law's own function
+            [
+                collision_position(samples.pv, samples.age_s, e, gains)
+                for e in range(len(samples.age_s))
+            ]
         )
-        predicted = samples.pv[:, :3] + samples.age_s[:, None] * moved
         error = np.linalg.norm(predicted - true_p[engine.sender], axis=1)
         error = np.where(samples.collision > 0, error, 0.0)
         if error.max() > worst:
