@@ -22,11 +22,11 @@ REPO = Path(__file__).resolve().parents[2]
 PAPER_NOTES = REPO / "docs" / "paper-notes.md"
 
 # The bound on the collision term's prediction error during paper-fig3's first 10 s
-# (paper-notes «Prediction»): moved by its own velocity, a sample is at most 5.8 m from
-# where the neighbour is (the neighbour's acceleration over the 0.5 s delay: up to ~40 m/s²
-# · τ²/2 = 5 m, the airframe's limit); by v_0, as before, 134 m (128 m at t = 1.2 s for
-# UAV1's sample of UAV3). 10 m leaves room for the last bits and fails on either of the
-# old predictions (v_0 age: 134 m; none: 64 m).
+# (paper-notes «Prediction»): moved by its own velocity, a sample was at most 5.8 m from
+# where the neighbour is (off by the neighbour's acceleration over the 0.5 s delay, a τ²/2:
+# 5-6 m for the airframe's 40-50 m/s²); by v_0, as before, 134 m (128 m at t = 1.2 s for
+# UAV1's sample of UAV3); raw, 64 m. 10 m is above what the airframe allows and far below
+# either old prediction.
 PREDICTION_BOUND_M = 10.0
 
 
