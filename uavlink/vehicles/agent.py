@@ -39,11 +39,11 @@ from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
 from uavlink.engines.agent_tick import AgentCore
 from uavlink.errors import UserError
 from uavlink.mavlink.client import COMPANION_COMPONENT
-from uavlink.mavlink.wire import new_codec, verify_signed_frame
+from uavlink.mavlink.wire import frame_source, new_codec, verify_signed_frame
 from uavlink.process.addresses import IDS_METAVAR, parse_ids, parse_udp
 from uavlink.process.signing import add_signing_key_argument, signing_key_from_args
 from uavlink.scenario import Scenario, load_scenario
-from uavlink.vehicles.agent_inputs import PeerInputs, StateHub
+from uavlink.vehicles.agent_inputs import PeerInputs, StateHub, vehicle_command
 from uavlink.vehicles.agent_link import VehicleLink
 
 __all__ = ["AgentConfig", "configure", "run", "run_agent", "run_agents"]
@@ -99,6 +99,7 @@ class Agent:
         )  # fmt: skip
         self._up_lock = threading.Lock()
         self.bad_up_signatures = 0
+        self.commands_forwarded = 0  # arming and mode commands from the bus (vehicle_command)
         self.deadline_misses = 0
         self.errors: list[str] = []
         self._publishers = {
@@ -138,6 +139,16 @@ class Agent:
                             " from mavlink/up", self.sysid, n,
                         )  # fmt: skip
                     return
+        command = vehicle_command(frame)
+        if command is not None:  # a peer arms, disarms or switches the vehicle: say who
+            self.commands_forwarded += 1
+            n = self.commands_forwarded
+            if n <= 10 or n % 100 == 0:
+                source = frame_source(frame) or (0, 0)
+                _log.warning(
+                    "agent %d: forwarding %s from %d:%d on the bus to vehicle %d (%d so far)",
+                    self.sysid, command, source[0], source[1], self.sysid, n,
+                )  # fmt: skip
         self.link.forward(frame)
 
     def _on_link_change(self, query: Any) -> None:

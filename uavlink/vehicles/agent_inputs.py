@@ -97,7 +97,6 @@ class PeerInputs:
         # A peer's bad input, dropped and counted per kind (reported in the status payload).
         self.bad_input: dict[str, int] = {}
         self._count_lock = threading.Lock()
-        self.commands_forwarded = 0  # arming and mode commands from the bus (vehicle_command)
         self._pending_commands: list[FormationCommand] = []
         self._obstacles: Obstacles | None = None
         # Neighbours not worth waiting for: their agent's token is gone, or they missed
@@ -303,15 +302,6 @@ class PeerInputs:
             return
         if source == (self.sysid, COMPANION_COMPONENT):
             return  # our own frame, teed back by the vehicle: never sent twice
-        command = vehicle_command(frame)
-        if command is not None:  # a peer arms, disarms or switches the vehicle: say who
-            self.commands_forwarded += 1
-            n = self.commands_forwarded
-            if n <= 10 or n % 100 == 0:
-                _log.warning(
-                    "agent %d: forwarding %s from %d:%d on the bus to vehicle %d (%d so far)",
-                    self.sysid, command, source[0], source[1], self.sysid, n,
-                )  # fmt: skip
         self._forward(frame)
 
 
