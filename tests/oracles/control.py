@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.inversion import Saturation
+from uavlink.core.law import MIN_CLEARANCE_M as _MIN_CLEARANCE_M
 from uavlink.core.law import MIN_DISTANCE_M as _MIN_DISTANCE_M
 from uavlink.core.law import Gains
 
@@ -72,7 +73,7 @@ def obstacle_field(
     rel = p[:, None, :] - centres[None, :, :]  # (N, M, 3)
     dist = np.maximum(np.linalg.norm(rel, axis=-1), _MIN_DISTANCE_M)
     e = rel / dist[..., None]  # Eq. 15
-    rho = np.maximum(dist - radii[None, :], _MIN_DISTANCE_M)  # |p − p_{i,j}|, Eq. 16
+    rho = np.maximum(dist - radii[None, :], _MIN_CLEARANCE_M)  # |p − p_{i,j}|, Eq. 16
     to_goal = goal - p
     rho_g = np.linalg.norm(to_goal, axis=1)
     e_g = to_goal / np.maximum(rho_g, _MIN_DISTANCE_M)[:, None]

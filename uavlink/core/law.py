@@ -30,6 +30,7 @@ __all__ = [
     "COMPENSATE_VELOCITY",
     "DELAY_COMPENSATIONS",
     "LAWS",
+    "MIN_CLEARANCE_M",
     "MIN_DISTANCE_M",
     "Gains",
     "LawGains",
@@ -46,6 +47,10 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 MIN_DISTANCE_M = 1e-3  # guards 1/ρ terms; a real vehicle never gets this close
+# Eq. 14's clearance ρ is taken as at least this: inside a sphere (ρ < 0) the printed field is
+# undefined, and 1/ρ² at a millimetre (~1e16 m/s²) is beyond any payload's range
+# (paper-notes "Inside an obstacle").
+MIN_CLEARANCE_M = 1.0
 _ACCEL_NORM = int(Saturation.ACCEL_NORM)
 
 
@@ -226,7 +231,7 @@ def obstacle_field(
     for m in range(len(radii)):
         dx, dy, dz = px - centres[m, 0], py - centres[m, 1], pz - centres[m, 2]
         dist = max(_norm(dx, dy, dz), MIN_DISTANCE_M)
-        rho = max(dist - radii[m], MIN_DISTANCE_M)  # clearance to the tangent point, Eq. 16
+        rho = max(dist - radii[m], MIN_CLEARANCE_M)  # clearance to the tangent point, Eq. 16
         inv = 1.0 / rho - 1.0 / gains.rho0_m if rho <= gains.rho0_m else 0.0
         away = gains.eta * inv * goal_factor / (rho * rho)  # F_rep1 along e (Eq. 15)
         toward = half_n_eta * (inv * inv) * goal_factor_1  # F_rep2 along e_g
