@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -96,23 +97,35 @@ def _launcher_children(launcher: subprocess.Popen, count: int) -> dict[int, list
 
 
 @contextlib.contextmanager
-def _client(endpoint: str) -> Iterator[object]:
-    session = zenoh.open(zenoh_config(ZenohOptions(swarm="t", mode="client", connect=(endpoint,))))
+def _client(endpoint: str, config: str | None = None) -> Iterator[object]:
+    options = ZenohOptions(swarm="t", mode="client", connect=(endpoint,), config_file=config)
+    session = zenoh.open(zenoh_config(options))
     try:
         yield session
     finally:
         session.close()
 
 
-def _wait_tick(endpoint: str, swarm: str, tick: int, timeout_s: float = 120.0) -> None:
-    """Block until the swarm's clock has published ``tick`` (seen on its router)."""
+def _guest_config(err: Path) -> str:
+    """The client config of the run's guest (watch only), which the launcher prints on
+    stderr once its processes are started: its router takes only the run's credentials."""
+    found = _wait_for(
+        lambda: re.search(r"watch with --zenoh-config (\S+);", err.read_text()), 120.0,
+        "the launcher's guest config",
+    )  # fmt: skip
+    return found.group(1)
+
+
+def _wait_tick(endpoint: str, swarm: str, tick: int, err: Path, timeout_s: float = 120.0) -> None:
+    """Block until the swarm's clock has published ``tick`` (seen on its router, as the
+    run's guest)."""
     seen = threading.Event()
 
     def on_clock(sample) -> None:
         if json.loads(sample.payload.to_bytes())["tick"] >= tick:
             seen.set()
 
-    with _client(endpoint) as session:
+    with _client(endpoint, _guest_config(err)) as session:
         sub = session.declare_subscriber(key(swarm, "clock"), on_clock)
         assert seen.wait(timeout_s), f"tick {tick} not seen"
         sub.undeclare()
@@ -240,7 +253,7 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
         kids = _launcher_children(launcher, 8)
         (agent,) = [p for p, a in kids.items() if "agent" in a and _option(a, "--sysid") == "2"]
         argv = kids[agent]
-        _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 100)
+        _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 100, err)
         os.kill(agent, signal.SIGKILL)
         launcher.wait(timeout=180)
     finally:
@@ -312,7 +325,7 @@ def test_ctrl_c_stops_the_run_with_130_and_keeps_the_process_logs(tmp_path: Path
     try:
         kids = _launcher_children(launcher, 8)
         argv = next(iter(kids.values()))
-        _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 20)
+        _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 20, err)
         os.kill(launcher.pid, signal.SIGINT)
         assert launcher.wait(timeout=180) == 130
         assert not any(_alive(p) for p in kids)
