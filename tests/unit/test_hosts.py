@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.engines.hosts import load_host_file
+from uavlink.engines.hosts import HostFile, load_host_file
 from uavlink.errors import UserError
 
 GOOD = """
@@ -32,7 +32,7 @@ connect = "tcp/169.254.10.2:7447"
 """
 
 
-def _load(tmp_path: Path, text: str, ids: tuple[int, ...] = (1, 2, 3)):  # type: ignore[no-untyped-def]
+def _load(tmp_path: Path, text: str, ids: tuple[int, ...] = (1, 2, 3)) -> HostFile:
     path = tmp_path / "hosts.toml"
     path.write_text(text)
     return load_host_file(path, ids)
