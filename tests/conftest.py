@@ -43,6 +43,18 @@ def fig6_report(fig6_log: Path) -> dict:
     return compute_report(load_run(fig6_log))
 
 
+@pytest.fixture(scope="session")
+def fig3_tvd_report(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """paper-fig3-tvd (time-varying delay, docs/delay.md) by the batch engine."""
+    return compute_report(load_run(_batch_log(tmp_path_factory, "paper-fig3-tvd")))
+
+
+@pytest.fixture(scope="session")
+def fig6_tvd_report(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """paper-fig6-tvd (time-varying delay, docs/delay.md) by the batch engine."""
+    return compute_report(load_run(_batch_log(tmp_path_factory, "paper-fig6-tvd")))
+
+
 @pytest.fixture
 def router() -> Iterator[str]:
     """A Zenoh router listening on a free loopback port (no scouting); its endpoint."""

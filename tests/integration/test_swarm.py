@@ -19,11 +19,13 @@ import pytest
 from log_helpers import state_control_payloads
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
+from paper_criteria import assert_meets_fig3, assert_meets_fig6
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
+from uavlink.engines.batch import run_batch
 from uavlink.engines.swarm import (
     SwarmHandles,
     SwarmOptions,
@@ -36,8 +38,6 @@ from uavlink.mavlink.states import CUSTOM_MODE, Mode
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
-
-SAFETY_DISTANCE_M = 20.0
 
 
 def _fly(
@@ -73,26 +73,44 @@ def swarm_fig3(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
     return _fly(tmp_path_factory.mktemp("swarm"), "paper-fig3")
 
 
+def _assert_agrees_with_batch(swarm_log: Path, batch_log: Path) -> None:
+    swarm_run, batch_run = load_run(swarm_log), load_run(batch_log)
+    assert swarm_run.t[-1] == batch_run.t[-1]
+    gap = np.linalg.norm(swarm_run.p[-1] - batch_run.p[-1], axis=1)
+    assert gap.max() < 5.0  # MAVLink's float32 telemetry is the only difference (docs/swarm.md)
+
+
 def test_swarm_fig3_meets_the_paper_and_agrees_with_batch(swarm_fig3, fig3_log: Path) -> None:
     path, result = swarm_fig3
     assert result.clock.deadline_misses == 0
     assert result.lost == []
     report = compute_report(load_run(path))
     assert report["engine"] == "swarm"
-    final = report["final"]
-    for speed in final["speed_mps"].values():
-        assert speed == pytest.approx(160.0, abs=0.5)
-    assert final["pair_distance_m"]["1-2"] == pytest.approx(100.0, abs=1.0)
-    assert final["pair_distance_m"]["1-3"] == pytest.approx(100.0, abs=1.0)
-    assert final["pair_distance_m"]["2-3"] == pytest.approx(200.0, abs=1.0)
-    assert final["shape_error_m"] < 1.0
-    triangle, line = report["reconfigurations"]
-    assert triangle["t_s"] + triangle["settle_time_s"] < line["t_s"]
-    assert report["min_separation_m"] > SAFETY_DISTANCE_M
-    swarm_run, batch_run = load_run(path), load_run(fig3_log)
-    assert swarm_run.t[-1] == batch_run.t[-1]
-    gap = np.linalg.norm(swarm_run.p[-1] - batch_run.p[-1], axis=1)
-    assert gap.max() < 5.0  # MAVLink's float32 telemetry is the only difference (docs/swarm.md)
+    assert_meets_fig3(report)
+    _assert_agrees_with_batch(path, fig3_log)
+
+
+@pytest.mark.parametrize(
+    ("name", "criteria"),
+    [("paper-fig3-tvd", assert_meets_fig3), ("paper-fig6-tvd", assert_meets_fig6)],
+)
+def test_swarm_meets_the_paper_with_time_varying_delays_and_agrees_with_batch(
+    tmp_path: Path, name: str, criteria
+) -> None:
+    """The paper's scenarios with τ(t) varying in [0.1, 0.5] s (docs/delay.md), flown whole
+    by the swarm engine: the criteria of their constant-delay versions, and the batch
+    engine's trajectory (every agent draws its links' delays itself, from the seed). Three
+    vehicles (and agents) to a process: the packing changes no result
+    (test_results_do_not_depend_on_the_packing_or_the_window) and halves the run's cost."""
+    path, result = _fly(tmp_path, name, scenario=name, vehicles_per_process=3)
+    assert result.clean, (result.failed, result.lost)
+    assert result.clock.deadline_misses == 0
+    report = compute_report(load_run(path))
+    assert report["engine"] == "swarm"
+    criteria(report)
+    batch_log = tmp_path / f"{name}-batch.mcap"
+    run_batch(load_scenario(name), str(batch_log))
+    _assert_agrees_with_batch(path, batch_log)
 
 
 def test_swarm_log_holds_every_vehicle_channel_without_gaps(swarm_fig3) -> None:

@@ -10,6 +10,13 @@ import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from paper_criteria import (
+    FIG3_SCENARIOS,
+    FIG6_SCENARIOS,
+    SAFETY_DISTANCE_M,
+    assert_meets_fig3,
+    assert_meets_fig6,
+)
 
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
@@ -19,37 +26,25 @@ from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
 
-SAFETY_DISTANCE_M = 20.0  # docs/paper-notes.md, "Safety distance"
+
+def _session_report(request: pytest.FixtureRequest, name: str) -> dict:
+    """The session fixture's report of bundled ``name`` (conftest: paper-fig3-tvd →
+    fig3_tvd_report), flown once by the batch engine."""
+    return request.getfixturevalue(name.removeprefix("paper-").replace("-", "_") + "_report")
 
 
-def test_paper_fig3_meets_the_papers_result(fig3_report: dict) -> None:
-    final = fig3_report["final"]
-    assert final["formation"] == "line"
-    for speed in final["speed_mps"].values():
-        assert speed == pytest.approx(160.0, abs=0.5)
-    pairs = final["pair_distance_m"]
-    assert pairs["1-2"] == pytest.approx(100.0, abs=1.0)
-    assert pairs["1-3"] == pytest.approx(100.0, abs=1.0)
-    assert pairs["2-3"] == pytest.approx(200.0, abs=1.0)
-    assert final["shape_error_m"] < 1.0
-    triangle, line = fig3_report["reconfigurations"]
-    assert triangle["formation"] == "triangle"
-    assert line["formation"] == "line"
-    assert triangle["settle_time_s"] is not None
-    assert triangle["t_s"] + triangle["settle_time_s"] < line["t_s"]  # triangle before the line
-    assert line["settle_time_s"] is not None
-    assert fig3_report["min_separation_m"] > SAFETY_DISTANCE_M
-    assert fig3_report["min_obstacle_clearance_m"] is None
+@pytest.mark.parametrize("name", FIG3_SCENARIOS)
+def test_paper_fig3_meets_the_papers_result(name: str, request: pytest.FixtureRequest) -> None:
+    """paper-fig3, and paper-fig3-tvd (a time-varying delay), meet Figs. 3-5's result."""
+    assert_meets_fig3(_session_report(request, name))
 
 
-def test_paper_fig6_avoids_every_obstacle_and_ends_in_line(fig6_report: dict) -> None:
-    final = fig6_report["final"]
-    assert final["formation"] == "line"
-    assert final["shape_error_m"] < 1.0
-    for speed in final["speed_mps"].values():
-        assert speed == pytest.approx(160.0, abs=0.5)
-    assert fig6_report["min_obstacle_clearance_m"] > 0.0  # outside every sphere, at all times
-    assert fig6_report["min_separation_m"] > SAFETY_DISTANCE_M
+@pytest.mark.parametrize("name", FIG6_SCENARIOS)
+def test_paper_fig6_avoids_every_obstacle_and_ends_in_line(
+    name: str, request: pytest.FixtureRequest
+) -> None:
+    """paper-fig6, and paper-fig6-tvd (a time-varying delay), meet Figs. 6-8's result."""
+    assert_meets_fig6(_session_report(request, name))
 
 
 def test_paper_fig6_without_the_obstacle_term_enters_a_sphere(tmp_path: Path) -> None:

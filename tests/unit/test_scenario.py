@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from uavlink.core.delay import LinkDelays, link_keys
 from uavlink.scenario import ScenarioError, bundled_scenarios, load_scenario, parse_scenario
+
+BUNDLED = Path(__file__).resolve().parents[2] / "uavlink" / "scenario" / "bundled"
 
 MINIMAL = """
 name = "mini"
@@ -33,7 +37,13 @@ speed_mps = 150.0
 
 def test_bundled_scenarios_load() -> None:
     names = bundled_scenarios()
-    assert {"paper-fig3", "paper-fig6", "ring12-v-to-line"} <= set(names)
+    assert {
+        "paper-fig3",
+        "paper-fig6",
+        "paper-fig3-tvd",
+        "paper-fig6-tvd",
+        "ring12-v-to-line",
+    } <= set(names)
     for name in names:
         sc = load_scenario(name)
         assert sc.ticks > 0
@@ -58,6 +68,45 @@ def test_paper_fig3_is_the_papers_setup() -> None:
     assert np.linalg.norm(line[0] - line[1]) == pytest.approx(100.0)
     assert np.linalg.norm(line[0] - line[2]) == pytest.approx(100.0)
     assert np.linalg.norm(line[1] - line[2]) == pytest.approx(200.0)
+
+
+@pytest.mark.parametrize(
+    ("name", "profile"), [("paper-fig3", "sinusoid"), ("paper-fig6", "random-walk")]
+)
+def test_the_tvd_scenarios_differ_from_the_papers_only_in_their_delay(
+    name: str, profile: str
+) -> None:
+    """paper-fig3-tvd and paper-fig6-tvd are their constant-delay scenario but for the
+    [delay] table (and the name and description): a change to paper-fig3/6 must be made to
+    them too (docs/delay.md, "Time-varying delay on the paper's scenarios")."""
+    base = tomllib.loads((BUNDLED / f"{name}.toml").read_text())
+    tvd = tomllib.loads((BUNDLED / f"{name}-tvd.toml").read_text())
+    assert tvd["name"] == f"{name}-tvd"
+    assert tvd["delay"]["profile"] == profile
+    assert base["delay"]["profile"] == "constant"
+    for table in (base, tvd):
+        for key in ("name", "description", "delay"):
+            del table[key]
+    assert tvd == base
+
+
+@pytest.mark.parametrize("name", ["paper-fig3-tvd", "paper-fig6-tvd"])
+def test_the_tvd_delays_vary_within_0_to_half_a_second_at_most_half_a_second_per_second(
+    name: str,
+) -> None:
+    """Issue 14: τ(t) within [0, 0.5] s and |τ̇| ≤ 0.5 on every link for the whole run
+    (the difference quotient tick to tick: the engines hold τ over a tick), and really
+    varying (each link covers at least 0.1 s of the band)."""
+    sc = load_scenario(name)
+    receiver, sender = np.nonzero(sc.adjacency)
+    ids = np.array(sc.vehicle_ids)
+    dt = sc.control_period_s
+    delays = LinkDelays(sc.delay, link_keys(ids[receiver], ids[sender]), sc.seed, dt)
+    taus = np.array([delays.advance(k).copy() for k in range(sc.ticks + 1)])
+    assert taus.min() >= 0.0 and taus.max() <= 0.5
+    assert np.abs(np.diff(taus, axis=0)).max() / dt <= 0.5
+    assert (np.ptp(taus, axis=0) >= 0.1).all()
+    assert len(taus[0]) == 4  # the paper's graph: two undirected links, four directed ones
 
 
 def test_headings_are_drawn_from_the_seed() -> None:
