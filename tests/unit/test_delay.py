@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from uavlink.core.delay import (
     DelayBuffer,
@@ -114,3 +118,29 @@ def test_delay_buffer_returns_what_was_pushed() -> None:
     assert buf.oldest == 6
     out = buf.gather(np.array([9, 6, 7]), np.array([0, 1, 2]))
     assert out[:, 0].tolist() == [9.0, 6.0, 7.0]
+
+
+# Box–Muller on 53-bit uniforms: |N| ≤ √(−2 ln 2⁻⁵³), so a random-walk step is at most
+# walk_std_s √Δt · 8.572 (reflection never lengthens a step). paper-fig6-tvd rests on it
+# for its |τ̇| ≤ 0.5 (docs/delay.md).
+WALK_NORMAL_BOUND = math.sqrt(-2.0 * math.log(2.0**-53))
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    walk_std=st.floats(0.001, 2.0),
+    lo=st.floats(0.0, 0.4),
+    width=st.floats(0.0, 1.0),
+)
+def test_random_walk_steps_are_bounded_so_is_its_rate(
+    seed: int, walk_std: float, lo: float, width: float
+) -> None:
+    prof = DelayProfile(
+        "random-walk", tau_s=lo + width / 2, walk_std_s=walk_std, min_s=lo, max_s=lo + width
+    )
+    delays = LinkDelays(prof, link_keys(np.arange(1, 9), np.arange(2, 10)), seed, DT)
+    taus = np.array([delays.advance(k).copy() for k in range(400)])
+    assert taus.min() >= lo and taus.max() <= lo + width + 1e-12
+    rate = np.abs(np.diff(taus, axis=0)).max() / DT
+    assert rate <= walk_std * WALK_NORMAL_BOUND / math.sqrt(DT) * (1 + 1e-12)
