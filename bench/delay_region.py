@@ -19,6 +19,7 @@ up, each point coloured by its shape error.
     python bench/delay_region.py [--laws uavlink,paper] [--means 0.25,0.5,...]
         [--amplitudes 0.25,0.5,1.0 (fractions of the mean)] [--rates 0.1,0.25,...]
         [--out bench/results/delay_region.json] [--plot docs/delay-region.png]
+    python bench/delay_region.py --replot RESULTS.json ... [--plot ...]   # runs together
 """
 
 from __future__ import annotations
@@ -107,7 +108,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=None, help="default: the scenario's")
     parser.add_argument("--out", default="bench/results/delay_region.json")
     parser.add_argument("--plot", default="docs/delay-region.png")
+    parser.add_argument(
+        "--replot", nargs="+", metavar="JSON", help="fly nothing: plot these results together"
+    )
     args = parser.parse_args(argv)
+    if args.replot:
+        rows = [r for name in args.replot for r in json.loads(Path(name).read_text())["results"]]
+        laws = list(dict.fromkeys(r["law"] for r in rows))
+        means = sorted({r["mean_s"] for r in rows})
+        plot(rows, laws, means, Path(args.plot))
+        print(f"wrote {args.plot}")
+        return 0
     laws = args.laws.split(",")
     means = [float(x) for x in args.means.split(",")]
     fractions = [float(x) for x in args.amplitudes.split(",")]
@@ -164,8 +175,8 @@ def plot(rows: list[dict[str, Any]], laws: list[str], means: list[float], path: 
     from matplotlib.colors import LogNorm
 
     fig, axes = plt.subplots(
-        len(laws), len(means), figsize=(2.3 * len(means) + 1.2, 2.4 * len(laws) + 0.6),
-        sharex=True, sharey=True, squeeze=False,
+        len(laws), len(means), figsize=(2.2 * len(means) + 1.4, 2.3 * len(laws) + 1.0),
+        sharex=True, sharey=True, squeeze=False, layout="constrained",
     )  # fmt: skip
     norm = LogNorm(1e-6, 1e3)
     markers = {"converged": "o", "bounded": "s", "lost": "X"}
@@ -192,17 +203,22 @@ def plot(rows: list[dict[str, Any]], laws: list[str], means: list[float], path: 
             ax.set_title(f"{law}: τ̄ = {mean:g} s", fontsize=9)
             ax.grid(alpha=0.3, which="both")
             if i == len(laws) - 1:
-                ax.set_xlabel("amplitude A / τ̄")
+                ax.set_xlabel("amplitude A / τ̄", fontsize=9)
             if j == 0:
-                ax.set_ylabel("max |dτ/dt|")
+                ax.set_ylabel("max |dτ/dt|", fontsize=9)
     handles = [
         plt.Line2D([], [], marker=m, ls="", color="grey", markeredgecolor="k", label=v)
         for v, m in markers.items()
     ]
-    fig.legend(handles=handles, loc="upper center", ncol=3, fontsize=8, frameon=False)
+    handles.append(plt.Line2D([], [], ls=":", color="r", label="|dτ/dt| = 0.5"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
     if scatter is not None:
         fig.colorbar(scatter, ax=axes, label="max shape error, last 20 s (m)", shrink=0.9)
-    fig.suptitle("paper-fig3, sinusoidal τ(t): where the formation converges", y=0.995, fontsize=10)
+    fig.suptitle(
+        "paper-fig3, sinusoidal τ(t): where the formation converges "
+        "(A = 0, the constant delay, at the bottom)",
+        fontsize=10,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)

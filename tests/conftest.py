@@ -44,15 +44,25 @@ def fig6_report(fig6_log: Path) -> dict:
 
 
 @pytest.fixture(scope="session")
-def fig3_tvd_report(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def fig3_tvd_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """paper-fig3-tvd (time-varying delay, docs/delay.md) by the batch engine."""
-    return compute_report(load_run(_batch_log(tmp_path_factory, "paper-fig3-tvd")))
+    return _batch_log(tmp_path_factory, "paper-fig3-tvd")
 
 
 @pytest.fixture(scope="session")
-def fig6_tvd_report(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def fig3_tvd_report(fig3_tvd_log: Path) -> dict:
+    return compute_report(load_run(fig3_tvd_log))
+
+
+@pytest.fixture(scope="session")
+def fig6_tvd_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """paper-fig6-tvd (time-varying delay, docs/delay.md) by the batch engine."""
-    return compute_report(load_run(_batch_log(tmp_path_factory, "paper-fig6-tvd")))
+    return _batch_log(tmp_path_factory, "paper-fig6-tvd")
+
+
+@pytest.fixture(scope="session")
+def fig6_tvd_report(fig6_tvd_log: Path) -> dict:
+    return compute_report(load_run(fig6_tvd_log))
 
 
 @pytest.fixture

@@ -25,7 +25,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
-from uavlink.engines.batch import run_batch
 from uavlink.engines.swarm import (
     SwarmHandles,
     SwarmOptions,
@@ -95,7 +94,7 @@ def test_swarm_fig3_meets_the_paper_and_agrees_with_batch(swarm_fig3, fig3_log: 
     [("paper-fig3-tvd", assert_meets_fig3), ("paper-fig6-tvd", assert_meets_fig6)],
 )
 def test_swarm_meets_the_paper_with_time_varying_delays_and_agrees_with_batch(
-    tmp_path: Path, name: str, criteria
+    tmp_path: Path, name: str, criteria, request: pytest.FixtureRequest
 ) -> None:
     """The paper's scenarios with τ(t) varying in [0.1, 0.5] s (docs/delay.md), flown whole
     by the swarm engine: the criteria of their constant-delay versions, and the batch
@@ -108,8 +107,7 @@ def test_swarm_meets_the_paper_with_time_varying_delays_and_agrees_with_batch(
     report = compute_report(load_run(path))
     assert report["engine"] == "swarm"
     criteria(report)
-    batch_log = tmp_path / f"{name}-batch.mcap"
-    run_batch(load_scenario(name), str(batch_log))
+    batch_log = request.getfixturevalue(name.removeprefix("paper-").replace("-", "_") + "_log")
     _assert_agrees_with_batch(path, batch_log)
 
 
