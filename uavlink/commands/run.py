@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 from typing import TYPE_CHECKING, Any
 
 from uavlink.cli import (
@@ -20,9 +22,10 @@ from uavlink.cli import (
     log_every_of,
     writable_log_path,
 )
+from uavlink.core.law import LAWS
 from uavlink.errors import UserError
 from uavlink.log.live import add_foxglove_argument, check_foxglove_port
-from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+from uavlink.scenario import DEFAULT_SCENARIO, Scenario, load_scenario, with_law
 
 if TYPE_CHECKING:
     from uavlink.log.run_data import RunData
@@ -43,6 +46,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--log", metavar="PATH", help="MCAP log to write (default logs/<scenario>-<time>.mcap)"
     )
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument(
+        "--law", choices=LAWS,
+        help="override the scenario's control law: uavlink (the project's, the default) or"
+        " paper (Eqs. 11-23 as printed: no prediction, look-ahead or limit; docs/paper-notes.md)",
+    )  # fmt: skip
     parser.add_argument(
         "--duration", type=float, metavar="S", help="override the scenario's duration (s)"
     )
@@ -74,6 +82,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     add_foxglove_argument(
         parser, "swarm engine: serve the log's channels live, as they are recorded,"
+    )
+    from uavlink.process.signing import add_signing_key_argument
+
+    add_signing_key_argument(
+        parser,
+        "swarm engine: every vehicle, agent and the GCS bridge sign with it and refuse"
+        " what is not signed with it; the children get it in their environment",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -138,6 +153,19 @@ def gcs_addresses_of(args: argparse.Namespace) -> tuple[str, ...]:
     return tuple(args.gcs)
 
 
+def signing_key_of(args: argparse.Namespace) -> bytes | None:
+    """``--signing-key`` (or ``$UAVLINK_SIGNING_KEY``) for a swarm run; the option with the
+    batch engine is a UserError (the variable is ignored there: it has no MAVLink)."""
+    from uavlink.process.signing import signing_key_from_args
+
+    value = getattr(args, "signing_key", None)
+    if args.engine != "swarm":
+        if value is not None:
+            raise UserError("--signing-key needs the swarm engine (--engine swarm)")
+        return None
+    return signing_key_from_args(value)
+
+
 def check_speed(speed: float) -> float:
     """``--speed`` if positive; else a UserError."""
     if not speed > 0:
@@ -169,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
     from uavlink.engines.batch import run_batch
 
     scenario = apply_overrides(load_scenario(args.scenario), args.seed, args.duration)
+    if args.law is not None:
+        scenario = with_law(scenario, args.law)
     log_every = log_every_of(getattr(args, "log_rate", None), scenario.period_ms)
     as_json = bool(getattr(args, "json", False))
     err = Console(stderr=True)
@@ -189,10 +219,12 @@ def run(args: argparse.Namespace) -> int:
         if given and args.engine != "swarm":
             raise UserError(f"{flag} needs the swarm engine (--engine swarm)")
     check_foxglove_port(args.foxglove)
+    signing_key = signing_key_of(args)
     problems: list[str] = []  # what makes the exit status 1, one line each
     kept: RunData | None = None  # what the batch engine kept of its log, for the report
     tails: dict[str, str] = {}  # the last output of children that did not exit 0
     summary: dict[str, Any] = {"scenario": scenario.name, "engine": args.engine}
+    law_dir: tempfile.TemporaryDirectory[str] | None = None  # a --law scenario for children
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
         TimeElapsedColumn(), console=err, transient=True,
@@ -223,8 +255,15 @@ def run(args: argparse.Namespace) -> int:
         else:
             from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 
+            scenario_ref = str(args.scenario)
+            if scenario.text != load_scenario(args.scenario).text:  # --law: children load this
+                # (removed when the run ends, or by its finaliser if the run raises)
+                law_dir = tempfile.TemporaryDirectory(prefix="uavlink-law-")
+                scenario_ref = os.path.join(law_dir.name, f"{scenario.name}.toml")
+                with open(scenario_ref, "w", encoding="utf-8") as out:
+                    out.write(scenario.text)
             options = SwarmOptions(
-                scenario_ref=str(args.scenario),
+                scenario_ref=scenario_ref,
                 realtime=args.realtime,
                 speed=args.speed,
                 seed=args.seed,
@@ -235,6 +274,7 @@ def run(args: argparse.Namespace) -> int:
                 gcs=gcs,
                 monitor=args.monitor,
                 foxglove=args.foxglove,
+                signing_key=signing_key,
             )
 
             def announce(tick: int, handles: SwarmHandles) -> None:
@@ -306,6 +346,8 @@ def run(args: argparse.Namespace) -> int:
                 failure=swarm.failure,
                 process_logs=None if swarm.process_logs is None else str(swarm.process_logs),
             )
+    if law_dir is not None:
+        law_dir.cleanup()
     report: dict[str, Any] | None = None
     try:
         # The batch engine kept what its log holds; a swarm's log is read back.
