@@ -3,7 +3,8 @@ link's τ(t) a sinusoid of mean τ̄, amplitude A and largest rate R = max |τ̇
 
 It extends ``bench/delay_sweep.py`` (constant τ) to time-varying τ (docs/delay.md,
 "Time-varying delay"). Each point flies the whole 200 s of paper-fig3 with the batch
-engine (no log) and the paper's gains, for each law asked (``--laws``), and judges the
+engine (no log) and the paper's gains, for each law asked (``--laws``: "uavlink", the
+project's law, and "paper", the literal law, ``law = "paper"``), and judges the
 last 20 s as the constant-delay sweep does:
 
 - converged: the largest shape error of those 20 s below 1 m and still shrinking (the
@@ -35,27 +36,13 @@ from typing import Any
 import numpy as np
 
 from uavlink.engines.batch import BatchEngine
-from uavlink.scenario import Scenario, load_scenario
+from uavlink.scenario import Scenario, load_scenario, with_law
 
 DEFAULT_MEANS = "0.25,0.5,1.0,1.5,2.0"
 DEFAULT_AMPLITUDES = "0.25,0.5,1.0"  # fractions of the mean: A = τ̄ reaches τ = 0
 DEFAULT_RATES = "0.1,0.25,0.5,1.0,2.0"
 TAIL_S = 20.0
 EDGE_S = 5.0  # the first and last 5 s of the tail, compared
-
-
-def with_law(sc: Scenario, law: str) -> Scenario:
-    """The scenario flown with ``law``: "uavlink" (the project's law, the default) or
-    "paper" (the literal law of issue 14, ``Gains.law``), refused with one line if this
-    version has no such law."""
-    if law == "uavlink":
-        return sc
-    names = {f.name for f in dataclasses.fields(sc.gains)}
-    if "law" not in names:
-        raise SystemExit(
-            f"delay_region: law {law!r}: this uavlink has no Gains.law (only 'uavlink')"
-        )
-    return sc.replace(gains=dataclasses.replace(sc.gains, law=law))
 
 
 def sinusoid(sc: Scenario, mean: float, amplitude: float, rate: float) -> Scenario:

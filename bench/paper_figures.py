@@ -1,7 +1,8 @@
 """The paper's Figs. 3-8 for the docs, from fresh runs: docs/figures/ and its manifest.
 
 Flies paper-fig3 (Figs. 3-5) and paper-fig6 (Figs. 6-8) with the batch engine, once per
-law asked (``--laws``; "paper" is the literal law of issue 14, once this uavlink has it),
+law asked (``--laws``, by default both: "uavlink", the project's law, and "paper", the
+literal law, ``law = "paper"``),
 each into an MCAP log under ``--logs``; reads every log back (``load_run``, as ``uavlink
 report`` does) and draws the report's figures from it (``write_plots``: trajectories,
 speeds, pair distances). The PNGs are named after the paper's figure and the law
@@ -25,11 +26,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from delay_region import with_law
-
 from uavlink.analysis.report import compute_report, load_run, write_plots
 from uavlink.engines.batch import run_batch
-from uavlink.scenario import load_scenario
+from uavlink.scenario import load_scenario, with_law
 
 # The paper's figure number of each plot write_plots draws, per scenario.
 FIGURES = {
@@ -91,7 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/figures", help="where the PNGs go")
     parser.add_argument("--logs", default="logs/figures", help="where the MCAP logs go")
-    parser.add_argument("--laws", default="uavlink", help="comma-separated: uavlink, paper")
+    parser.add_argument(
+        "--laws", default="uavlink,paper", help="comma-separated: uavlink, paper (default both)"
+    )
     args = parser.parse_args(argv)
     make_figures(Path(args.out), Path(args.logs), args.laws.split(","))
     return 0

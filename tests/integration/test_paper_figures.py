@@ -22,18 +22,22 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 def test_the_figure_script_draws_figs_3_to_8_from_logs_it_made(tmp_path: Path) -> None:
     out, logs = tmp_path / "figures", tmp_path / "logs"
-    done = subprocess.run(
+    done = subprocess.run(  # as the docs' figures are made: both laws (the default)
         [sys.executable, str(REPO / "bench" / "paper_figures.py"), "--out", str(out),
-         "--logs", str(logs), "--laws", "uavlink"],
+         "--logs", str(logs)],
         cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     manifest = json.loads((out / "figures.json").read_text())
     figures = manifest["figures"]
-    assert sorted(f["paper_figure"] for f in figures) == [3, 4, 5, 6, 7, 8]
-    assert sorted(p.name for p in out.glob("*.png")) == [f"fig{n}-uavlink.png" for n in range(3, 9)]
+    assert sorted(f["paper_figure"] for f in figures) == sorted([3, 4, 5, 6, 7, 8] * 2)
+    assert sorted(p.name for p in out.glob("*.png")) == sorted(
+        f"fig{n}-{law}.png" for n in range(3, 9) for law in ("paper", "uavlink")
+    )
     runs = {run["log"]: run for run in manifest["runs"]}
-    assert sorted(runs) == ["paper-fig3-uavlink.mcap", "paper-fig6-uavlink.mcap"]
+    assert sorted(runs) == sorted(
+        f"{sc}-{law}.mcap" for sc in ("paper-fig3", "paper-fig6") for law in ("paper", "uavlink")
+    )
     for name, run in runs.items():  # the logs are the script's own, as it recorded them
         log = logs / name
         assert hashlib.sha256(log.read_bytes()).hexdigest() == run["log_sha256"]
@@ -41,6 +45,8 @@ def test_the_figure_script_draws_figs_3_to_8_from_logs_it_made(tmp_path: Path) -
         assert meta["scenario"] == run["scenario"] and meta["engine"] == "batch"
     assert runs["paper-fig3-uavlink.mcap"]["report"]["final"]["formation"] == "line"
     assert runs["paper-fig6-uavlink.mcap"]["report"]["min_obstacle_clearance_m"] > 0.0
+    # the literal law really flew: it lags its slots (docs/paper-notes.md, side by side)
+    assert runs["paper-fig3-paper.mcap"]["report"]["final"]["tracking_error_m"] > 50.0
     redrawn = {}
     for name in runs:  # each PNG is exactly what the report draws from its log
         for path in write_plots(load_run(logs / name), tmp_path / name):
