@@ -187,3 +187,14 @@ def test_the_commands_an_agent_logs_when_it_forwards_them() -> None:
     )
     assert vehicle_command(_frame(m.param_set_encode(3, 1, b"SYSID_THISMAV", 2, 9))) is None
     assert vehicle_command(b"\xfd\x00") is None
+
+
+def test_the_routers_it_joins_are_let_in_by_interface_only() -> None:
+    users = {r: r for r in ROLES}
+    acl = access_control("s1", users, joined_interfaces=["veth-b", "veth-b"])
+    (joined,) = [s for s in acl["subjects"] if s["id"] == "uavlink-joined"]
+    assert joined == {"id": "uavlink-joined", "interfaces": ["veth-b"]}
+    (policy,) = [p for p in acl["policies"] if p["subjects"] == ["uavlink-joined"]]
+    (rule,) = [r for r in acl["rules"] if r["id"] in policy["rules"]]
+    assert rule["key_exprs"] == ["uavlink/s1/**"] and set(rule["flows"]) == {"ingress", "egress"}
+    assert "uavlink-joined" not in {s["id"] for s in access_control("s1", users)["subjects"]}

@@ -130,10 +130,21 @@ def _rule(
 
 
 def access_control(
-    swarm: str, users: Mapping[str, str], peers: Iterable[str] = ()
+    swarm: str,
+    users: Mapping[str, str],
+    peers: Iterable[str] = (),
+    joined_interfaces: Iterable[str] = (),
 ) -> dict[str, Any]:
     """Zenoh's ``access_control`` settings for ``swarm``: ``users`` maps a role (:data:`ROLES`)
-    to its user name; ``peers`` are user names allowed everything under the swarm."""
+    to its user name; ``peers`` are user names allowed everything under the swarm.
+
+    ``joined_interfaces``: the network interfaces on which this router opens links to the
+    routers it joins, whose traffic is allowed everything under the swarm too. Zenoh's
+    user/password authentication is one way: the router a link is opened to knows the
+    opener's user name (a peer), but the opener knows nothing of the other side, so its
+    list, which denies by default, would block everything on that link. The opener's side
+    of such a link is matched by its interface instead (docs/multihost.md), never loopback,
+    where this host's own processes connect."""
     prefix = swarm_prefix(swarm)
     everyone = [role for role in ROLES if role in users]
     rules = [
@@ -168,6 +179,11 @@ def access_control(
         rules.append(_rule("peer", _ALL_MESSAGES, ["ingress", "egress"], [f"{prefix}/**"]))
         subjects.append({"id": "uavlink-peer", "usernames": peers})
         policies.append({"rules": ["uavlink-peer"], "subjects": ["uavlink-peer"]})
+    interfaces = sorted(set(joined_interfaces))
+    if interfaces:
+        rules.append(_rule("joined", _ALL_MESSAGES, ["ingress", "egress"], [f"{prefix}/**"]))
+        subjects.append({"id": "uavlink-joined", "interfaces": interfaces})
+        policies.append({"rules": ["uavlink-joined"], "subjects": ["uavlink-joined"]})
     return {
         "enabled": True,
         "default_permission": "deny",
@@ -219,12 +235,13 @@ class RunAccess:
             out.write(text)
         return path
 
-    def router_settings(self) -> dict[str, Any]:
+    def router_settings(self, joined_interfaces: Iterable[str] = ()) -> dict[str, Any]:
         """The router's auth and ACL settings: the run's roles, merged with the user's own
         config file's (:func:`user_settings`). Its ``user``/``password`` are kept (the
         router's own outgoing connections), its ``dictionary_file`` users join the run's
         dictionary, its ACL rules, subjects and policies are kept beside the run's, and its
-        dictionary users that its ACL does not name are peers."""
+        dictionary users that its ACL does not name are peers; ``joined_interfaces`` as in
+        :func:`access_control`."""
         own, own_acl = user_settings(self.config_file)
         lines = [f"{c.user}:{c.password}" for c in self.credentials.values()]
         peers: list[str] = []
@@ -248,7 +265,7 @@ class RunAccess:
         if own.get("user") and own.get("password"):
             usrpwd.update(user=own["user"], password=own["password"])
         users = {role: c.user for role, c in self.credentials.items()}
-        acl = access_control(self.swarm, users, peers)
+        acl = access_control(self.swarm, users, peers, joined_interfaces)
         for part in ("rules", "subjects", "policies"):
             acl[part] += own_acl.get(part) or []
         return {"transport/auth/usrpwd": usrpwd, "access_control": acl}

@@ -200,8 +200,7 @@ def _router_session(
     if plan is not None:
         listen += [e for e in plan.router if e not in listen]
         connect += [e for e in plan.connect if e not in connect]
-    settings = access.router_settings()
-    _let_joined_routers_in(settings["access_control"], access.swarm, connect)
+    settings = access.router_settings(joined_interfaces=_interfaces_towards(connect))
     router = ZenohOptions(
         swarm="router",
         listen=tuple(listen),
@@ -213,16 +212,9 @@ def _router_session(
     return open_session(router)
 
 
-def _let_joined_routers_in(acl: dict[str, Any], swarm: str, connect: list[str]) -> None:
-    """Let the routers this one joins (``connect``) exchange the swarm's keys with it.
-
-    Zenoh's user/password authentication is one way: the router a link is opened to knows
-    the opener's user name (a ``peer`` of its access control, :mod:`uavlink.bus.trust`),
-    but the opener knows nothing of it, so the opener's access control, which denies by
-    default, would block everything on that link. The opener's side of such a link is
-    matched by the network interface it goes out on instead (docs/multihost.md, "Router
-    configs"), never loopback, where this host's own processes connect.
-    """
+def _interfaces_towards(connect: list[str]) -> list[str]:
+    """The network interfaces the links to the routers this one joins (``connect``) go out
+    on, loopback left out (:meth:`RunAccess.router_settings` lets those links in by them)."""
     interfaces = set()
     for endpoint in connect:
         address = endpoint.partition("/")[2].split("#")[0]
@@ -235,21 +227,7 @@ def _let_joined_routers_in(acl: dict[str, Any], swarm: str, connect: list[str]) 
             log.warning("%s: the link to that router is not matched by interface", endpoint)
             continue
         interfaces.add(interface)
-    if not interfaces:
-        return
-    prefix = f"uavlink/{swarm}/**"
-    acl["rules"].append({
-        "id": "uavlink-joined", "messages": list(_ACL_MESSAGES), "flows": ["ingress", "egress"],
-        "permission": "allow", "key_exprs": [prefix],
-    })  # fmt: skip
-    acl["subjects"].append({"id": "uavlink-joined", "interfaces": sorted(interfaces)})
-    acl["policies"].append({"rules": ["uavlink-joined"], "subjects": ["uavlink-joined"]})
-
-
-_ACL_MESSAGES = (
-    "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
-    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
-)  # fmt: skip
+    return sorted(interfaces)
 
 
 def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[Child]) -> bool:
