@@ -9,11 +9,22 @@ from __future__ import annotations
 
 import signal
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 
 import pytest
 
 from uavlink.process.signals import STOP_SIGNALS, StopRequest, install_stop_signals
+
+
+def eventually(check: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    """The callbacks run on the signals' own thread, moments after the signal."""
+    deadline = time.monotonic() + timeout_s
+    while not check():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 @pytest.fixture(autouse=True)
@@ -59,7 +70,7 @@ def test_only_a_callback() -> None:
     names: list[str] = []
     install_stop_signals(on_stop=names.append)
     signal.raise_signal(signal.SIGINT)
-    assert names == ["SIGINT"]
+    assert eventually(lambda: names == ["SIGINT"]), names
 
 
 def test_outside_the_main_thread_nothing_is_installed() -> None:
@@ -89,4 +100,19 @@ def test_a_stop_request_hands_a_signal_to_callbacks_added_later() -> None:
     request.then(names.append)  # added after the signal: called at once
     assert names == ["SIGTERM"]
     signal.raise_signal(signal.SIGINT)
-    assert names == ["SIGTERM", "SIGINT"]
+    assert eventually(lambda: names == ["SIGTERM", "SIGINT"]), names
+
+
+def test_signals_during_a_signal_and_during_the_events_own_lock_never_hang() -> None:
+    """The handler takes no lock: a signal that comes while the main thread holds the
+    stop event's lock (inside ``Event.set``/``wait``), or while another signal is being
+    handled, is still delivered, and the main thread goes on."""
+    stop = threading.Event()
+    names: list[str] = []
+    restore = install_stop_signals(stop, names.append)
+    with stop._cond:  # what Event.set and Event.wait hold  # type: ignore[attr-defined]
+        signal.raise_signal(signal.SIGTERM)  # the handler runs here, in this frame
+        signal.raise_signal(signal.SIGINT)
+    assert stop.wait(10.0)
+    assert eventually(lambda: names == ["SIGTERM", "SIGINT"]), names
+    restore()
