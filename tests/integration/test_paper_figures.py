@@ -20,6 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.long
 def test_the_figure_script_draws_figs_3_to_8_from_logs_it_made(tmp_path: Path) -> None:
     out, logs = tmp_path / "figures", tmp_path / "logs"
     done = subprocess.run(  # as the docs' figures are made: both laws (the default)

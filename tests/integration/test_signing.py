@@ -371,6 +371,7 @@ def test_the_key_is_on_no_command_line_and_not_in_the_log(signed_and_unsigned) -
 
 
 @pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.timeout(300)
 def test_a_signed_paper_fig3_run_meets_its_criteria(tmp_path: Path) -> None:
     key = secrets.token_bytes(32)

@@ -89,6 +89,7 @@ def test_swarm_fig3_meets_the_paper_and_agrees_with_batch(swarm_fig3, fig3_log: 
     _assert_agrees_with_batch(path, fig3_log)
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(
     ("name", "criteria"),
     [("paper-fig3-tvd", assert_meets_fig3), ("paper-fig6-tvd", assert_meets_fig6)],
