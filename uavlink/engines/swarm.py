@@ -1,7 +1,8 @@
 """The swarm engine: every part of a run as its own process, over MAVLink/UDP and Zenoh.
 
 ``run_swarm`` hosts a Zenoh router on a free loopback port (so concurrent runs never
-meet), allocates the vehicles' UDP ports and a unique swarm name, starts the recorder,
+meet) that takes only the run's own credentials, one role per kind of child, each allowed
+its own keys (:mod:`uavlink.bus.trust`, docs/security.md), allocates the vehicles' UDP ports and a unique swarm name, starts the recorder,
 one vehicle and one agent per scenario vehicle and the ground station, then runs the
 clock (lockstep by default, real time on request) in this process. On completion, on
 Ctrl-C or when something fails it stops every child (no orphans) and closes the log.
