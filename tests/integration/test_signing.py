@@ -156,6 +156,7 @@ class _Attack:
     gcs_port: int
     cmdlines: dict[str, bytes] = field(default_factory=dict)
     environs: dict[str, dict[str, str]] = field(default_factory=dict)
+    heartbeat: Any = None  # the first HEARTBEAT the keyed GCS got through the bridge
     heartbeat_signed: bool = False
     param_value: float | None = None
     param_signed: bool = False
@@ -165,8 +166,9 @@ class _Attack:
 
 
 def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
-    """At tick −1: every child's command line and environment. At tick 50 (the clock
-    waits for this hook): a keyed GCS reads a parameter through the bridge; an unsigned
+    """At tick −1: every child's command line and environment. From tick 0, a keyed GCS
+    reads what the bridge forwards until a HEARTBEAT has come; then, from tick 50 (the clock
+    waits for this hook), it reads a parameter through the bridge; an unsigned
     GCS, an outside UDP client and forged ``mavlink/up`` frames try to command the swarm,
     until each has been refused where it should be."""
     if tick == -1:
@@ -179,14 +181,23 @@ def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
         )
         state.gcs.setup_signing(state.key, sign_outgoing=True)
         return
-    if tick != 50:
+    if state.done:
+        return
+    gcs = state.gcs
+    if state.heartbeat is None:
+        # Read what the bridge forwarded so far, the clock flying on meanwhile (a socket
+        # left unread while the bridge forwards every vehicle's frames can overflow); from
+        # tick 100 on, hold the clock and wait, however far behind a loaded bridge is.
+        late = tick >= 100
+        state.heartbeat = gcs.recv_match(
+            type="HEARTBEAT", blocking=late, timeout=WAIT_S if late else None
+        )
+        assert state.heartbeat is not None or not late, "no HEARTBEAT through the bridge"
+    if state.heartbeat is None or tick < 50:
         return
     children = handles.children
-    gcs = state.gcs
     try:
-        heartbeat = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=WAIT_S)
-        assert heartbeat is not None, "no HEARTBEAT through the bridge"
-        state.heartbeat_signed = bool(heartbeat._signed)
+        state.heartbeat_signed = bool(state.heartbeat._signed)
         (bridge,) = gcs.clients  # the bridge's socket: the vehicle frames came from it
         while gcs.recv_match(blocking=True, timeout=0.5) is not None:
             pass  # what came before (the clock waits for us: no more ticks, no streams)
