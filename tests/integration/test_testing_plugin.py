@@ -37,6 +37,7 @@ def _run(pytester: pytest.Pytester, *args: str) -> pytest.RunResult:
     return pytester.runpytest_subprocess("-p", "no:cacheprovider", "-v", *args, timeout=240)
 
 
+@pytest.mark.long
 def test_the_documented_example_passes_in_a_scratch_project(pytester: pytest.Pytester) -> None:
     pytester.makepyfile(test_against_uavlink=_example("test_against_uavlink.py"))
     result = _run(pytester)
