@@ -23,7 +23,11 @@ from typing import Any
 
 from uavlink.process.lifeline import PARENT_ENV
 
-__all__ = ["Child", "stop_all"]
+__all__ = ["SELF_STOP_WAIT_S", "Child", "stop_all"]
+
+# After the final tick of a run: how long a launcher waits for the children that end by
+# themselves (agents, the ground station) before it stops them.
+SELF_STOP_WAIT_S = 5.0
 
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>

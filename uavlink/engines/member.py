@@ -30,13 +30,12 @@ import msgspec
 from uavlink.bus.keys import key
 from uavlink.bus.lockstep import ClockFilter
 from uavlink.bus.messages import Clock, decode
-from uavlink.engines.children import Child, stop_all
+from uavlink.engines.children import SELF_STOP_WAIT_S, Child, stop_all
 from uavlink.scenario import Scenario
 
 __all__ = ["MemberOutcome", "follow_services"]
 
 POLL_S = 0.2
-_SELF_STOP_WAIT_S = 5.0  # after the final tick: how long agents may take to end by themselves
 
 
 @dataclass
@@ -147,7 +146,7 @@ def follow_services(
     if follower.final.is_set():
         # Agents end by themselves after the final tick (their close waits, bounded, for
         # the recorder on the services host); vehicles run until stopped.
-        deadline = time.monotonic() + _SELF_STOP_WAIT_S
+        deadline = time.monotonic() + SELF_STOP_WAIT_S
         for child in children:
             if child.name.startswith("agent"):
                 child.wait(max(0.0, deadline - time.monotonic()))

@@ -37,7 +37,7 @@ from uavlink.bus.lockstep import ClockStats, LockstepClock
 from uavlink.bus.session import ZenohOptions, open_session
 from uavlink.bus.trust import RunAccess
 from uavlink.core.delay import min_delay_s
-from uavlink.engines.children import Child, stop_all
+from uavlink.engines.children import SELF_STOP_WAIT_S, Child, stop_all
 from uavlink.engines.hosts import HostFile, HostPlan
 from uavlink.engines.member import follow_services
 from uavlink.errors import UserError
@@ -241,9 +241,6 @@ def _wait_token(session: Any, token_key: str, timeout_s: float, children: list[C
             return False
         time.sleep(0.1)
     return False
-
-
-_SELF_STOP_WAIT_S = 5.0  # how long the end of a run waits for children that end by themselves
 
 
 def roles_of(child: Child) -> list[tuple[str, int]]:
@@ -555,7 +552,7 @@ def run_swarm(
             # Agents and the station end by themselves after the final tick (closing their
             # session waits for the recorder to confirm their last samples): let them,
             # bounded, before the stop signal (vehicles run until stopped).
-            deadline = time.monotonic() + _SELF_STOP_WAIT_S
+            deadline = time.monotonic() + SELF_STOP_WAIT_S
             for child in children:
                 if child.name.startswith(("agent-", "ground")):
                     child.wait(max(0.0, deadline - time.monotonic()))
