@@ -62,9 +62,9 @@ def test_a_gcs_on_the_run_port_sees_every_vehicle_and_sets_a_parameter_on_one(
                 break
         stdout, stderr = run.communicate(timeout=120.0)
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
+        with run:  # (closes its pipes)
+            if run.poll() is None:
+                run.kill()
         gcs.close()
     assert run.returncode == 0, stderr
     assert {1, 2, 3} <= heartbeats
@@ -104,9 +104,12 @@ def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None
             stderr=subprocess.STDOUT,
         )  # fmt: skip
         time.sleep(2.0)  # (it listens once started; the run's first frames come later still)
+        # Paced at twice the wall clock, the run lasts 15 s or more (unpaced, 5 s here), so
+        # the watchers see it before it ends however slowly they start; a paced lockstep logs
+        # what an unpaced one does (compared below).
         run = start(
             [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "30", "--quiet",
-             "--log", str(tmp_path / "watched.mcap"), "--json",
+             "--speed", "2", "--log", str(tmp_path / "watched.mcap"), "--json",
              "--gcs", f"udp:127.0.0.1:{gcs_port}", "--foxglove", str(foxglove_port)],
             stderr=subprocess.PIPE,
         )  # fmt: skip
@@ -143,9 +146,9 @@ def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None
         )  # fmt: skip
     finally:
         for proc in started:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            with proc:  # (closes its pipes, waits for it)
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGKILL)
     assert run.returncode == 0, rest
     assert said_foxglove.startswith(
         f"Foxglove: open a connection to ws://127.0.0.1:{foxglove_port}"
@@ -203,8 +206,11 @@ def test_monitor_draws_the_ground_stations_table_on_a_terminal(tmp_path: Path) -
     assert "log:" in stdout
 
 
-def test_gcs_external_agent_and_monitor_need_the_swarm_engine() -> None:
-    for option in (["--gcs", "udp:127.0.0.1:14550"], ["--external-agent", "2"], ["--monitor"]):
+def test_gcs_external_agent_monitor_and_pacing_need_the_swarm_engine() -> None:
+    for option in (
+        ["--gcs", "udp:127.0.0.1:14550"], ["--external-agent", "2"], ["--monitor"],
+        ["--realtime"], ["--speed", "2"],
+    ):  # fmt: skip
         done = subprocess.run(
             [sys.executable, "-m", "uavlink", "run", "--engine", "batch", *option],
             capture_output=True, text=True, timeout=60,

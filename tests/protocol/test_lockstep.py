@@ -210,10 +210,58 @@ def test_one_participant_object_hosts_several_each_waited_for_and_lost_on_its_ow
     assert arrived[4] >= reported[(2, 3)]  # the next window waited for the slowest member
 
 
-def test_a_window_below_one_tick_is_refused(sessions: tuple[Any, Any, str]) -> None:
+def test_a_paced_lockstep_waits_for_both_the_wall_clock_and_its_participants(
+    sessions: tuple[Any, Any, str],
+) -> None:
+    """``speed=2`` in lockstep (``uavlink run --speed 2``): tick k is published no earlier
+    than k·Δt/2 after the start, and still only once tick k − 1 was reported (the
+    participant holds tick 2's report for 0.5 s, far past its pace). Nothing is counted
+    late: a pace is not a deadline."""
+    clock_session, agent_session, swarm = sessions
+    participant = Participant(agent_session, swarm, "agent", 1)
+    reported: dict[int, float] = {}
+
+    def run() -> None:
+        participant.ready()
+        while True:
+            tick = participant.next_tick(timeout_s=10.0)
+            if tick is None:
+                return
+            if tick.tick == 2:
+                time.sleep(0.5)
+            reported[tick.tick] = time.monotonic()  # noted before the report goes out
+            participant.done(tick.tick)
+            if tick.final:
+                return
+
+    agent = threading.Thread(target=run, daemon=True)
+    agent.start()
+    published: dict[int, float] = {}
+    clock = LockstepClock(
+        clock_session, swarm, period_ms=200, ticks=6, expected={("agent", 1)}, speed=2.0,
+        start_timeout_s=10.0, tick_timeout_s=30.0,
+        on_tick=lambda k, t: published.setdefault(k, time.monotonic()),
+    )  # fmt: skip
+    before = time.monotonic()  # the clock starts its pace later than this
+    try:
+        stats = _run_to_the_end(clock, agent)
+    finally:
+        participant.close()
+    assert sorted(published) == list(range(7)) and sorted(reported) == list(range(7))
+    for k in range(1, 7):
+        assert published[k] - before >= k * 0.1 - 0.001  # k·Δt/2 (less a timer's grain)
+        assert published[k] >= reported[k - 1]  # and still in lockstep
+    assert stats.deadline_misses == 0 and stats.ticks_published == 7
+
+
+def test_a_window_below_one_tick_or_a_pace_below_zero_is_refused(
+    sessions: tuple[Any, Any, str],
+) -> None:
     clock_session, _, swarm = sessions
     with pytest.raises(ValueError, match="at least one tick"):
         LockstepClock(clock_session, swarm, period_ms=20, ticks=1, expected=set(), window=0)
+    with pytest.raises(ValueError, match="speed must be positive"):
+        LockstepClock(clock_session, swarm, period_ms=20, ticks=1, expected=set(), speed=0.0)
 
 
 # -- forged clock traffic (docs/swarm.md "Bad input") -------------------------------------

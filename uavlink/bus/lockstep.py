@@ -298,6 +298,11 @@ class LockstepClock:
     ``tick_timeout_s`` bounds, per tick of a lockstep window, how long the window waits for
     a live participant that does not answer (counted as a deadline miss, reported, then the
     clock moves on).
+    ``speed``: real time publishes tick k at k·Δt/``speed`` of wall time (None: 1). In
+    lockstep it is a pace, not a deadline: tick k is published no earlier than that and
+    still only when every participant has reported the ticks before it, so a paced run
+    logs what an unpaced one does, at a pace a person or a viewer can follow (None: as
+    fast as the participants answer).
     ``window``: ticks granted at once in lockstep (real time paces every tick: 1).
     ``hold``: publish no tick until :meth:`release` allows it (lockstep only): the swarm
     waits at t = 0, flies the ticks released, every participant reports the last of them,
@@ -314,7 +319,7 @@ class LockstepClock:
         ticks: int,
         expected: Iterable[Role],
         realtime: bool = False,
-        speed: float = 1.0,
+        speed: float | None = None,
         start_timeout_s: float = 60.0,
         tick_timeout_s: float = 10.0,
         window: int = 1,
@@ -324,6 +329,8 @@ class LockstepClock:
     ) -> None:
         if window < 1:
             raise ValueError(f"window must be at least one tick, got {window}")
+        if speed is not None and not speed > 0:
+            raise ValueError(f"speed must be positive, got {speed}")
         if hold and realtime:
             raise ValueError("a real-time clock cannot be held")
         self.window = 1 if realtime else window
@@ -333,7 +340,7 @@ class LockstepClock:
         self.ticks = ticks
         self.expected = set(expected)
         self.realtime = realtime
-        self.speed = speed
+        self.speed = 1.0 if realtime and speed is None else speed
         self.start_timeout_s = start_timeout_s
         self.tick_timeout_s = tick_timeout_s
         self.on_tick = on_tick
@@ -483,11 +490,11 @@ class LockstepClock:
                 break
             self.current_tick = k
             t = k * self.period_ms / 1000.0
-            if self.realtime:
-                due = started + t / self.speed
-                delay = due - time.monotonic()
+            if self.speed is not None:  # real time, or a paced lockstep
+                delay = started + t / self.speed - time.monotonic()
                 if delay > 0:
                     self._stop.wait(delay)
+            if self.realtime:
                 with self._cond:
                     late = self._waiting_for(k - 1) if k > 0 else set()
                 self.stats.deadline_misses += len(late)
@@ -514,7 +521,7 @@ class LockstepClock:
             with self._cond:
                 self._cond.wait_for(
                     lambda: not self._waiting_for(self.ticks),
-                    timeout=self.period_ms / 1000.0 / self.speed,
+                    timeout=self.period_ms / 1000.0 / (self.speed or 1.0),
                 )
                 self.stats.deadline_misses += len(self._waiting_for(self.ticks))
             self._wait_done(self.ticks, count_misses=False)

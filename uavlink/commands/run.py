@@ -193,9 +193,11 @@ def add_pacing_arguments(parser: argparse.ArgumentParser, *, realtime_help: str)
     parser.add_argument(
         "--speed",
         type=float,
-        default=1.0,
+        default=None,
         metavar="X",
-        help="with --realtime: X times the wall clock (default 1)",
+        help="with --realtime: X times the wall clock (default 1); in lockstep: no faster"
+        " than X times the wall clock, the same results at a pace one can watch"
+        " (default: as fast as it goes)",
     )
     parser.add_argument(
         "--window", type=int, metavar="W",
@@ -259,9 +261,9 @@ def signing_key_of(args: argparse.Namespace) -> bytes | None:
     return signing_key_from_args(value)
 
 
-def check_speed(speed: float) -> float:
-    """``--speed`` if positive; else a UserError."""
-    if not speed > 0:
+def check_speed(speed: float | None) -> float | None:
+    """``--speed`` if positive or not given; else a UserError."""
+    if speed is not None and not speed > 0:
         raise UserError(f"--speed must be positive, got {speed:g}")
     return speed
 
@@ -298,8 +300,7 @@ def run(args: argparse.Namespace) -> int:
     for warning in scenario.warnings:
         err.print(f"[yellow]warning:[/yellow] {scenario.source}: {warning}")
     log_path = Path(args.log or default_log_path(scenario.name))
-    if args.engine == "swarm":
-        check_speed(args.speed)
+    check_speed(args.speed)
     window = lockstep_window_of(args, scenario)  # (checked for the batch engine too)
     per_process = args.vehicles_per_process
     if per_process is not None:  # (checked for the batch engine too)
@@ -308,7 +309,12 @@ def run(args: argparse.Namespace) -> int:
         vehicles_per_process(scenario, per_process)
     external = external_agents_of(args, scenario)
     gcs = gcs_addresses_of(args)
-    for flag, given in (("--monitor", args.monitor), ("--foxglove", args.foxglove is not None)):
+    for flag, given in (
+        ("--monitor", args.monitor),
+        ("--foxglove", args.foxglove is not None),
+        ("--realtime", args.realtime),
+        ("--speed", args.speed is not None),
+    ):
         if given and args.engine != "swarm":
             raise UserError(f"{flag} needs the swarm engine (--engine swarm)")
     check_foxglove_port(args.foxglove)

@@ -89,7 +89,7 @@ TickHook = Callable[[int, SwarmHandles], None]
 class SwarmOptions:
     scenario_ref: str  # what children load: a bundled name or a TOML path
     realtime: bool = False
-    speed: float = 1.0
+    speed: float | None = None  # real time: X times the wall clock (None: 1); lockstep: at most X
     seed: int | None = None
     start_timeout_s: float = 90.0
     tick_timeout_s: float = 10.0
@@ -409,7 +409,7 @@ def run_swarm(
 
     # Real time: nobody waits for anybody beyond a tick's wall budget
     # (docs/swarm.md, "Real time").
-    tick_wall_s = scenario.period_ms / 1000.0 / options.speed
+    tick_wall_s = scenario.period_ms / 1000.0 / (options.speed or 1.0)
     clock_args = ["--clock", "realtime" if options.realtime else "lockstep"]
     tick_timeout = ["--tick-timeout", f"{tick_wall_s:g}"] if options.realtime else []
     bind = [] if plan is None else ["--bind", plan.address]
