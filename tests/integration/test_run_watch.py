@@ -35,9 +35,9 @@ def test_a_gcs_on_the_run_port_sees_every_vehicle_and_sets_a_parameter_on_one(
     gcs = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
     )
-    run = subprocess.Popen(
+    run = subprocess.Popen(  # paced (10 s or more): the echo comes back before the end
         [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "30", "--quiet",
-         "--log", str(tmp_path / "run.mcap"), "--gcs", f"udp:127.0.0.1:{port}"],
+         "--speed", "3", "--log", str(tmp_path / "run.mcap"), "--gcs", f"udp:127.0.0.1:{port}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     heartbeats: set[int] = set()

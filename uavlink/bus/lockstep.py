@@ -43,7 +43,15 @@ from uavlink.bus.keys import key
 from uavlink.bus.messages import Clock, ClockSummary, LockstepDone, decode, encode
 from uavlink.bus.session import declare_publisher, sim_time_attachment, wait_recorded
 
-__all__ = ["ClockFilter", "ClockStats", "LockstepClock", "Member", "Participant", "participant_key"]
+__all__ = [
+    "ClockFilter",
+    "ClockStats",
+    "GoneTokens",
+    "LockstepClock",
+    "Member",
+    "Participant",
+    "participant_key",
+]
 
 log = logging.getLogger("uavlink.bus.lockstep")
 Role = tuple[str, int]
@@ -59,6 +67,43 @@ def _parse_alive(swarm: str, key_expr: str) -> Role | None:
         return None
     role, _, ident = key_expr[len(prefix) :].partition("/")
     return (role, int(ident)) if ident.isdigit() else None
+
+
+class GoneTokens:
+    """The ids of ``role`` whose liveliness token (``alive/<role>/<id>``) went away and has
+    not come back: participants not worth waiting for (an agent does not wait for the
+    samples of a neighbour whose agent or vehicle is gone, a vehicle for the setpoints of
+    its gone agent). ``on_change`` runs after each change, in Zenoh's callback thread."""
+
+    def __init__(
+        self, session: Any, swarm: str, role: str, on_change: Callable[[], None] | None = None
+    ) -> None:
+        self.swarm = swarm
+        self.role = role
+        self.ids: set[int] = set()
+        self._on_change = on_change
+        self._sub = session.liveliness().declare_subscriber(
+            key(swarm, f"alive/{role}/*"), self._on_alive, history=True
+        )
+
+    def __contains__(self, ident: object) -> bool:
+        return ident in self.ids
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        parsed = _parse_alive(self.swarm, str(sample.key_expr))
+        if parsed is None or parsed[0] != self.role:
+            return
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.ids.add(parsed[1])
+        else:
+            self.ids.discard(parsed[1])
+        if self._on_change is not None:
+            self._on_change()
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
 
 
 class ClockFilter:

@@ -281,7 +281,9 @@ class Agent:
             if tick is None:
                 continue
             k, t = tick.tick, tick.t
-            if not vehicle_lost:
+            if self.sysid in self.inputs.vehicles_gone:  # its liveliness token went away
+                wait_s = 0.0
+            elif not vehicle_lost:
                 wait_s = cfg.tick_timeout_s
             else:  # a lost vehicle that is silent is not waited for at all
                 wait_s = 0.05 if link.heard_within(1.0) else 0.0

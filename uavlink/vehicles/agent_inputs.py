@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 import msgspec
 
 from uavlink.bus.keys import key, parse_key, vehicle_key
+from uavlink.bus.lockstep import GoneTokens
 from uavlink.bus.messages import FormationCommand, Obstacles, State, decode
 from uavlink.engines.agent_tick import (
     AgentCore,
@@ -99,13 +100,13 @@ class PeerInputs:
         self._count_lock = threading.Lock()
         self._pending_commands: list[FormationCommand] = []
         self._obstacles: Obstacles | None = None
-        # Neighbours not worth waiting for: their agent's token is gone, or they missed
-        # SILENT_AFTER_MISSES ticks in a row (cleared by their next sample).
-        self.gone: set[int] = set()
+        # Neighbours late SILENT_AFTER_MISSES ticks in a row are not waited for (cleared by
+        # their next sample); nor are those whose agent's token is gone, or whose vehicle's
+        # (its agent has no state to publish): self.gone, self.vehicles_gone.
         self.stale: dict[int, int] = {}
         if hub is None:
             hub = StateHub(session, swarm, scenario)
-            self._entities = [hub]
+            self._entities: list[Any] = [hub]
         else:
             self._entities = []
         self.store = hub.store  # the neighbour samples (the core reads them from here)
@@ -118,10 +119,10 @@ class PeerInputs:
                 self._on_mavlink_up,
                 allowed_origin=zenoh.Locality.REMOTE,
             ),
-            session.liveliness().declare_subscriber(
-                key(swarm, "alive/agent/*"), self._on_alive, history=True
-            ),
         ]
+        self.gone = GoneTokens(session, swarm, "agent", self._woken)
+        self.vehicles_gone = GoneTokens(session, swarm, "vehicle", self._woken)
+        self._entities += [self.gone, self.vehicles_gone]
 
     # -- bad input ------------------------------------------------------------------------
 
@@ -168,7 +169,9 @@ class PeerInputs:
         return [
             (j, s)
             for j, s in core.missing(needed)
-            if j not in self.gone and self.stale.get(j, 0) < SILENT_AFTER_MISSES
+            if j not in self.gone
+            and j not in self.vehicles_gone
+            and self.stale.get(j, 0) < SILENT_AFTER_MISSES
         ]
 
     def mark_late(self, senders: list[int]) -> list[int]:
@@ -245,17 +248,9 @@ class PeerInputs:
                 self.stale.pop(sender, None)
                 self._wake()
 
-    def _on_alive(self, sample: Any) -> None:
-        import zenoh
-
-        ident = str(sample.key_expr).rsplit("/", 1)[-1]
-        if not ident.isdigit():
-            return
+    def _woken(self) -> None:
+        """A neighbour's agent or vehicle came or went: a wait for it may be over."""
         with self.lock:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self.gone.add(int(ident))
-            else:
-                self.gone.discard(int(ident))
             self._wake()
 
     def _on_formation(self, sample: Any) -> None:

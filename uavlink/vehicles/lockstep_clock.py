@@ -7,8 +7,9 @@ while the vehicle is in OFFBOARD, until the agent's setpoint for t_k (SET_ATTITU
 with ``time_boot_ms`` = t_k) has arrived — so the vehicle advances from t_k with the
 setpoint computed from its own t_k telemetry. Past ``setpoint_wait_s`` of wall time it
 advances with the last setpoint (a counted deadline miss); after three misses in a row
-it stops waiting until its agent speaks again (a dead agent must not slow the swarm; the
-vehicle's own failsafe then falls back to CRUISE). With ``setpoint_wait_s = 0`` (a
+it stops waiting until its agent speaks again; and it does not wait at all once its
+agent's liveliness token is gone (a dead agent must not slow the swarm; the vehicle's own
+failsafe then falls back to CRUISE). With ``setpoint_wait_s = 0`` (a
 real-time swarm) it never waits: the real MAVLink latency adds to the emulated delays.
 ``tick_done`` reports the tick.
 
@@ -41,9 +42,15 @@ _POLL_S = 0.5  # the tick callback wakes the loop; this only bounds a lost wake-
 
 class LockstepVehicleClock:
     def __init__(
-        self, participant: Participant | Member, period_ms: int, *, setpoint_wait_s: float = 2.0
+        self,
+        participant: Participant | Member,
+        period_ms: int,
+        *,
+        setpoint_wait_s: float = 2.0,
+        agent_gone: Callable[[], bool] = lambda: False,
     ) -> None:
         self.participant = participant
+        self._agent_gone = agent_gone  # its agent's liveliness token went away
         self.period_ms = period_ms
         self.setpoint_wait_s = setpoint_wait_s
         self._t = 0.0
@@ -90,7 +97,7 @@ class LockstepVehicleClock:
         if self._setpoint_ready(t_ms):
             self._consecutive_misses = 0
             return 0.0
-        if self._consecutive_misses >= 3:
+        if self._agent_gone() or self._consecutive_misses >= 3:
             return 0.0  # the agent is gone; fly on (the setpoint failsafe will act)
         waited = time.monotonic() - self._granted_at
         if waited < self.setpoint_wait_s:

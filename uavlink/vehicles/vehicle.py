@@ -19,8 +19,9 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
+from functools import partial
 
-from uavlink.bus.lockstep import Participant
+from uavlink.bus.lockstep import GoneTokens, Participant
 from uavlink.bus.session import options_from_args, process_session
 from uavlink.core.airframe import airframe_presets
 from uavlink.errors import UserError
@@ -381,9 +382,14 @@ def run(args: argparse.Namespace) -> int:
                 session, zenoh_options.swarm, "vehicle", ids, period_s=period_ms / 1000
             )
             participant.on_tick = lambda _tick: transports[0].wake()
+            # An agent gone is not waited for (and the wait in progress ends at once).
+            agents_gone = GoneTokens(session, zenoh_options.swarm, "agent", transports[0].wake)
             clocks = [
                 LockstepVehicleClock(
-                    participant.member(i), period_ms, setpoint_wait_s=setpoint_wait
+                    participant.member(i),
+                    period_ms,
+                    setpoint_wait_s=setpoint_wait,
+                    agent_gone=partial(agents_gone.__contains__, i),
                 )
                 for i in ids
             ]
@@ -395,6 +401,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 return _fly_all(configs, clocks, transports, tees, request.event, states)
             finally:
+                agents_gone.undeclare()
                 participant.close()
     finally:
         for transport in transports:

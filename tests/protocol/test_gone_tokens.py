@@ -1,0 +1,152 @@
+"""Who is not waited for in lockstep, over a real Zenoh router: a neighbour whose agent's
+or vehicle's liveliness token went away (:class:`uavlink.bus.lockstep.GoneTokens`), and
+a vehicle's own agent once its token is gone. A vehicle killed mid-run used to cost each
+neighbouring agent three tick timeouts (6 s) before it stopped waiting for the samples
+that its agent, left without telemetry, never publishes; a killed agent cost its vehicle
+as much. docs/swarm.md, "Faults"."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+import zenoh
+
+from uavlink.bus.lockstep import GoneTokens, participant_key
+from uavlink.bus.session import ZenohOptions, zenoh_config
+from uavlink.scenario import load_scenario
+from uavlink.vehicles.agent_inputs import PeerInputs
+from uavlink.vehicles.lockstep_clock import LockstepVehicleClock
+
+WAIT_S = 30.0  # a bound on a token's news reaching us, not a measured time
+
+
+@pytest.fixture
+def sessions(router: str) -> Iterator[tuple[Any, Any, str]]:
+    """An observer's session, a peer's (whose tokens come and go), a fresh swarm name."""
+    swarm = f"gone-{uuid.uuid4().hex[:8]}"
+    opened = [
+        zenoh.open(zenoh_config(ZenohOptions(swarm=swarm, mode="client", connect=(router,))))
+        for _ in range(2)
+    ]
+    yield opened[0], opened[1], swarm
+    for session in opened:
+        session.close()
+
+
+def _until(predicate: Any, what: str) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while not predicate():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.01)
+
+
+def test_gone_tokens_follow_a_role_and_only_that_role(sessions: tuple[Any, Any, str]) -> None:
+    observer, peer, swarm = sessions
+    changes = threading.Semaphore(0)
+    vehicles = GoneTokens(observer, swarm, "vehicle", changes.release)
+    try:
+        vehicle_3 = peer.liveliness().declare_token(participant_key(swarm, "vehicle", 3))
+        agent_3 = peer.liveliness().declare_token(participant_key(swarm, "agent", 3))
+        assert changes.acquire(timeout=WAIT_S)  # it came: nothing is gone
+        assert 3 not in vehicles
+        agent_3.undeclare()  # another role's token: not this one's business
+        vehicle_3.undeclare()
+        assert changes.acquire(timeout=WAIT_S)
+        assert vehicles.ids == {3}
+        vehicle_3 = peer.liveliness().declare_token(participant_key(swarm, "vehicle", 3))
+        assert changes.acquire(timeout=WAIT_S)
+        assert vehicles.ids == set()  # back: waited for again
+        vehicle_3.undeclare()
+    finally:
+        vehicles.undeclare()
+
+
+class _Core:
+    """What PeerInputs asks of an agent core here: every sample asked for is missing."""
+
+    def missing(self, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        return list(needed)
+
+
+def test_an_agent_stops_waiting_for_a_neighbour_once_its_vehicle_or_agent_is_gone(
+    sessions: tuple[Any, Any, str],
+) -> None:
+    """Agent 1 waits for samples of 2 and 3. Vehicle 2's token goes: a wait in progress
+    ends (it is woken), and 2 is no longer waited for though its agent lives; agent 3's
+    token goes: neither is 3. Vehicle 2 back: 2 is waited for again."""
+    observer, peer, swarm = sessions
+    inputs = PeerInputs(observer, swarm, 1, load_scenario("paper-fig3"), lambda _frame: None)
+    core: Any = _Core()
+    needed = [(2, 10), (3, 10)]
+    tokens = {
+        (role, j): peer.liveliness().declare_token(participant_key(swarm, role, j))
+        for role in ("agent", "vehicle")
+        for j in (2, 3)
+    }
+    try:
+        with inputs.lock:
+            assert inputs.waited_for(core, needed) == needed
+        woken = threading.Event()
+
+        def wait_for_two() -> None:
+            with inputs.lock:
+                while (2, 10) in inputs.waited_for(core, needed):
+                    inputs.wait(WAIT_S)
+            woken.set()
+
+        waiter = threading.Thread(target=wait_for_two, daemon=True)
+        waiter.start()
+        tokens.pop(("vehicle", 2)).undeclare()
+        assert woken.wait(WAIT_S), "the wait for vehicle 2's agent's sample did not end"
+        waiter.join(WAIT_S)
+        with inputs.lock:
+            assert inputs.waited_for(core, needed) == [(3, 10)]
+        tokens.pop(("agent", 3)).undeclare()
+        _until(lambda: 3 in inputs.gone, "agent 3's token to go")
+        with inputs.lock:
+            assert inputs.waited_for(core, needed) == []
+        tokens[("vehicle", 2)] = peer.liveliness().declare_token(
+            participant_key(swarm, "vehicle", 2)
+        )
+        _until(lambda: 2 not in inputs.vehicles_gone, "vehicle 2's token to come back")
+        with inputs.lock:
+            assert inputs.waited_for(core, needed) == [(2, 10)]
+    finally:
+        for token in tokens.values():
+            token.undeclare()
+        inputs.close()
+
+
+class _Granted:
+    """A participant whose every tick is granted; it records the ticks reported."""
+
+    def __init__(self) -> None:
+        self.tick = 0
+        self.reported: list[int] = []
+
+    def next_tick(self, timeout_s: float | None = None) -> Any:
+        self.tick += 1
+        return type("Tick", (), {"tick": self.tick, "final": False})()
+
+    def done(self, tick: int, deadline_misses: int = 0) -> None:
+        self.reported.append(tick)
+
+
+def test_a_vehicle_does_not_wait_for_the_setpoints_of_its_gone_agent() -> None:
+    gone = False
+    clock = LockstepVehicleClock(
+        _Granted(),  # type: ignore[arg-type]
+        20,
+        setpoint_wait_s=3600.0,  # never over while the agent lives
+        agent_gone=lambda: gone,
+    )
+    clock.bind(lambda _ms: False)  # no setpoint ever comes
+    assert clock.time_until(0.04) > 0.0  # the agent lives: wait for its setpoint
+    gone = True
+    assert clock.time_until(0.04) == 0.0  # gone: fly on (its failsafe will act)
+    assert clock.deadline_misses == 0  # not a late agent: a gone one
