@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from process_helpers import children_of
 
 from uavlink.analysis.report import load_run
 from uavlink.bus.keys import key
@@ -39,23 +40,6 @@ CLI = [sys.executable, "-m", "uavlink.cli"]
 
 
 # --- processes, seen from outside -------------------------------------------------------
-
-
-def _children_of(pid: int) -> dict[int, list[str]]:
-    """Live (not zombie) processes whose parent is ``pid``: their argv."""
-    out: dict[int, list[str]] = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-            argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2 :].split()
-        if fields[0] != "Z" and int(fields[1]) == pid:
-            out[int(entry)] = [a.decode(errors="replace") for a in argv if a]
-    return out
 
 
 def _alive(pid: int) -> bool:
@@ -90,7 +74,7 @@ def _launcher_children(launcher: subprocess.Popen, count: int) -> dict[int, list
     def all_there() -> dict[int, list[str]] | None:
         if launcher.poll() is not None:
             raise AssertionError(f"the launcher exited ({launcher.returncode}) too early")
-        kids = _children_of(launcher.pid)
+        kids = children_of(launcher.pid)
         return kids if len(kids) == count else None
 
     return _wait_for(all_there, 120.0, f"{count} children of the launcher")
@@ -259,7 +243,7 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
         os.kill(agent, signal.SIGKILL)
         launcher.wait(timeout=180)
     finally:
-        _kill_all([launcher.pid, *_children_of(launcher.pid)])
+        _kill_all([launcher.pid, *children_of(launcher.pid)])
     stderr = err.read_text()
     assert launcher.returncode == 1, stderr
     summary = json.loads(out.read_text())

@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 from log_helpers import state_control_payloads
 from netns_helpers import Lab, host_file_text, netns_unavailable, router_auth_config
+from process_helpers import children_of
 
 _UNAVAILABLE = netns_unavailable()
 pytestmark = [
@@ -77,9 +78,15 @@ def _three_hosts(lab: Lab) -> list[dict[str, object]]:
 
 
 def _start(
-    lab: Lab, hosts: list[dict[str, object]], tmp_path: Path, swarm: str, duration: str = DURATION
+    lab: Lab,
+    hosts: list[dict[str, object]],
+    tmp_path: Path,
+    swarm: str,
+    duration: str = DURATION,
+    extra: dict[str, list[str]] | None = None,
 ) -> tuple[Path, list[tuple[str, subprocess.Popen[bytes], Path]]]:
-    """Every host's `uavlink run` in its namespace; the services host's log path."""
+    """Every host's `uavlink run` in its namespace (with the ``extra`` arguments of its
+    name); the services host's log path."""
     host_file = tmp_path / "hosts.toml"
     host_file.write_text(host_file_text(swarm, 15000, hosts))
     log = tmp_path / "multi.mcap"
@@ -87,7 +94,7 @@ def _start(
     started = []
     for i, host in enumerate(hosts):
         name = str(host["name"])
-        argv = [*_run_args(log if host.get("services") else None, duration), "--hosts", str(host_file), "--host", name, *auth]  # fmt: skip
+        argv = [*_run_args(log if host.get("services") else None, duration), "--hosts", str(host_file), "--host", name, *auth, *(extra or {}).get(name, [])]  # fmt: skip
         output = tmp_path / f"host-{name}.out"
         started.append((name, lab.popen(i, argv, output), output))
     return log, started
@@ -147,13 +154,42 @@ def test_a_host_ends_when_the_services_host_dies(tmp_path: Path) -> None:
         _, started = _start(lab, _two_hosts(lab), tmp_path, f"mh-{tmp_path.name[-12:]}", "60")
         (_, services, services_out), (_, member, member_out) = started
         deadline = time.monotonic() + RUN_TIMEOUT_S
-        while "on router" not in services_out.read_text():  # its processes are starting
+        # a's processes are starting, and b's (b has checked a's terms: it flies a's run)
+        while "on router" not in services_out.read_text() or not children_of(member.pid):
             assert time.monotonic() < deadline and services.poll() is None, _outputs(started)
+            assert member.poll() is None, _outputs(started)
             time.sleep(0.2)
         time.sleep(5.0)  # (whether the ticks have begun or not: b must end either way)
         services.send_signal(signal.SIGKILL)  # its children follow (their lifelines)
         code = member.wait(60.0)
         assert code == 1, _outputs(started)
         assert "the services host went away" in member_out.read_text()
+    finally:
+        lab.close()
+
+
+def test_a_host_given_another_run_says_how_it_differs_and_starts_nothing(tmp_path: Path) -> None:
+    """Host b given another seed and law than the services host (`--seed 8 --law paper`)
+    would fly another run, silently: it compares the services host's terms with its own
+    before it starts anything, and exits 2 with one line naming what differs."""
+    lab = Lab(2)
+    try:
+        _, started = _start(
+            lab, _two_hosts(lab), tmp_path, f"mh-{tmp_path.name[-12:]}", "60",
+            extra={"b": ["--seed", "8", "--law", "paper"]},
+        )  # fmt: skip
+        (_, services, _), (_, member, member_out) = started
+        code = member.wait(RUN_TIMEOUT_S)
+        assert code == 2, _outputs(started)
+        lines = member_out.read_text().strip().splitlines()
+        assert len(lines) == 1, _outputs(started)
+        (line,) = lines
+        assert line.startswith(
+            "uavlink run: error: this host's run differs from the services host's: "
+        )
+        assert "seed 8 here, 7 on the services host" in line
+        assert "law paper here, uavlink on the services host" in line
+        assert "scenario" not in line and "clock" not in line and "signing key" not in line
+        assert services.poll() is None  # it waits for b's processes, which never come
     finally:
         lab.close()

@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from uavlink.engines.hosts import HostFile, load_host_file
+from uavlink.engines.hosts import HostFile, load_host_file, run_terms
 from uavlink.errors import UserError
+from uavlink.scenario import load_scenario
+from uavlink.scenario.parser import with_law
 
 GOOD = """
 swarm = "lab"
@@ -94,3 +96,35 @@ def test_an_unknown_host_names_the_hosts(tmp_path: Path) -> None:
     hosts = _load(tmp_path, GOOD)
     with pytest.raises(UserError, match=r"--host 'd': not a host of .* \(hosts: a, b, c\)"):
         hosts.host("d")
+
+
+# -- the terms every host must share -------------------------------------------------------
+
+
+def test_run_terms_name_what_every_host_must_share_and_never_the_key() -> None:
+    scenario = load_scenario("paper-fig3")
+    key = bytes(range(32))
+    terms = run_terms(scenario, realtime=False, signing_key=key)
+    assert sorted(terms) == ["clock", "law", "scenario", "seed", "signing key"]
+    assert terms["law"] == "uavlink" and terms["clock"] == "lockstep"
+    assert terms["seed"] == str(scenario.seed)
+    assert terms["scenario"].startswith("paper-fig3 (")
+    assert key.hex() not in "".join(terms.values())
+    same = run_terms(load_scenario("paper-fig3"), realtime=False, signing_key=key)
+    assert same == terms  # what another host with the same run says
+    others = [
+        run_terms(scenario.replace(seed=scenario.seed + 1), realtime=False, signing_key=key),
+        run_terms(with_law(scenario, "paper"), realtime=False, signing_key=key),
+        run_terms(scenario, realtime=True, signing_key=key),
+        run_terms(scenario, realtime=False, signing_key=bytes(32)),
+        run_terms(scenario, realtime=False, signing_key=None),
+        run_terms(scenario.replace(duration_s=5.0), realtime=False, signing_key=key),
+    ]
+    assert [sorted(n for n in terms if other[n] != terms[n]) for other in others] == [
+        ["seed"],
+        ["law", "scenario"],
+        ["clock"],
+        ["signing key"],
+        ["signing key"],
+        [],
+    ]

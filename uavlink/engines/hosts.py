@@ -26,6 +26,9 @@ host or another one); exactly one host runs the services. Mistakes are one
 
 from __future__ import annotations
 
+import hashlib
+import json
+import time
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,7 +40,14 @@ from uavlink.bus.session import check_endpoint
 from uavlink.errors import UserError
 from uavlink.process.addresses import parse_host, parse_ids
 
-__all__ = ["HostFile", "HostPlan", "load_host_file"]
+__all__ = [
+    "HostFile",
+    "HostPlan",
+    "check_run_terms",
+    "load_host_file",
+    "run_terms",
+    "serve_run_terms",
+]
 
 
 @dataclass(frozen=True)
@@ -190,3 +200,73 @@ def load_host_file(path: str | Path, vehicle_ids: Sequence[int]) -> HostFile:
         if missing:
             raise UserError(f"{source}: {role} {missing[:5]} run on no host")
     return HostFile(source=source, swarm=swarm, port_base=port_base, hosts=tuple(hosts))
+
+
+# -- every host flies the same run --------------------------------------------------------
+
+TERMS_KIND = "run/terms"  # the services host's queryable: the terms of its run
+
+
+def run_terms(scenario: Any, *, realtime: bool, signing_key: bytes | None) -> dict[str, str]:
+    """What every host's processes must agree on, by name: the scenario they load (its
+    text, as a digest; ``--law`` rewrites it), the law, the seed (``--seed`` or the
+    scenario's), the clock, and the signing key, as a digest so that it is never sent. (Not
+    the duration: the services host's clock says which tick is the last.)"""
+
+    def digest(data: bytes) -> str:
+        return hashlib.sha256(data).hexdigest()[:16]
+
+    key = "none" if signing_key is None else digest(b"uavlink run terms" + signing_key)
+    return {
+        "scenario": f"{scenario.name} ({digest(scenario.text.encode())})",
+        "law": str(scenario.gains.law),
+        "seed": str(scenario.seed),
+        "clock": "real time" if realtime else "lockstep",
+        "signing key": key,
+    }
+
+
+def serve_run_terms(session: Any, swarm: str, terms: dict[str, str]) -> Any:
+    """The services host answers :data:`TERMS_KIND` queries with ``terms`` (JSON); the
+    queryable, to undeclare."""
+    payload = json.dumps(terms, sort_keys=True)
+
+    def reply(query: Any) -> None:
+        query.reply(query.key_expr, payload)
+
+    return session.declare_queryable(f"{swarm_prefix(swarm)}/{TERMS_KIND}", reply)
+
+
+def check_run_terms(
+    session: Any, swarm: str, terms: dict[str, str], timeout_s: float, stop: Any
+) -> bool:
+    """Wait (up to ``timeout_s``, or until ``stop`` is set) for the services host's terms
+    and compare them with this host's: True if they agree, a :class:`UserError` naming
+    every difference if not, False if no services host answered."""
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set():
+        for reply in session.get(f"{swarm_prefix(swarm)}/{TERMS_KIND}", timeout=1.0):
+            if reply.ok is None:
+                continue
+            try:
+                theirs = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if not isinstance(theirs, dict):
+                continue
+            names = [name for name, mine in terms.items() if theirs.get(name) != mine]
+            if "law" in names:  # (--law rewrites the scenario's text: say the cause only)
+                names.remove("scenario")
+            differ = [
+                f"{name} {terms[name]} here, {theirs.get(name, 'not said')} on the services host"
+                for name in names
+            ]
+            if differ:
+                raise UserError(
+                    "this host's run differs from the services host's: " + "; ".join(differ)
+                )
+            return True
+        if time.monotonic() > deadline:
+            return False
+        stop.wait(0.2)
+    return False

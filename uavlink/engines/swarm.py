@@ -38,7 +38,7 @@ from uavlink.bus.session import ZenohOptions, open_session
 from uavlink.bus.trust import RunAccess
 from uavlink.core.delay import min_delay_s
 from uavlink.engines.children import SELF_STOP_WAIT_S, Child, stop_all
-from uavlink.engines.hosts import HostFile, HostPlan
+from uavlink.engines.hosts import HostFile, HostPlan, check_run_terms, run_terms, serve_run_terms
 from uavlink.engines.member import follow_services
 from uavlink.errors import UserError
 from uavlink.process.addresses import DEFAULT_HOST, ids_text, interface_towards, parse_ids
@@ -435,8 +435,19 @@ def run_swarm(
 
     in_main_thread = threading.current_thread() is threading.main_thread()
     previous_handler = signal.signal(signal.SIGINT, on_interrupt) if in_main_thread else None
+    # Every host must fly the same run (scenario, law, seed, clock, key): the services
+    # host says its terms, each other host compares its own before it starts.
+    terms = run_terms(scenario, realtime=options.realtime, signing_key=options.signing_key)
     try:
         if plan is not None and not plan.services:
+            agreed = check_run_terms(session, swarm, terms, options.start_timeout_s, interrupted)
+            stop_if_interrupted()
+            if not agreed:
+                return SwarmResult(
+                    ticks=-1, wall_s=time.monotonic() - started, clock=ClockStats(), swarm=swarm,
+                    exit_codes={}, process_logs=None, host=plan.name,
+                    failure=f"no services host within {options.start_timeout_s:g} s",
+                )  # fmt: skip
             start_parts()
             if hook is not None:  # (once, tick -1: every process of this host is started)
                 children_of = {c.name: c for c in children}
@@ -455,6 +466,8 @@ def run_swarm(
             if clean:
                 member.process_logs = None
             return member
+        if plan is not None:  # (undeclared with the session)
+            serve_run_terms(session, swarm, terms)
         recorder = Child(
             "recorder",
             [
@@ -601,7 +614,7 @@ def run_swarm(
         if clock is not None:
             clock.close()
         session.close()
-        if clean and not options.keep_logs:
+        if (clean or not children) and not options.keep_logs:  # (none: nothing to keep)
             shutil.rmtree(proc_dir, ignore_errors=True)
         else:
             summary = {c.name: c.proc.returncode for c in children}
