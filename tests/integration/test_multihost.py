@@ -6,7 +6,9 @@ one namespace flying vehicles in another. In lockstep the runs log byte-identica
 and `control` payloads to a single-host run of the same scenario and seed: with two hosts,
 with three in a chain (the third host's traffic crosses two routers), and with a 50 ms
 `tc netem` delay on a veth pair where the kernel has netem (skipped with the reason where
-it has not). A host without the services ends, unclean, when the services host dies.
+it has not). A host without the services ends, unclean, when the services host dies;
+refuses, naming the difference, to fly another run than the services host's; and in real
+time two hosts publish and log every tick.
 
 Skipped as a whole, with the reason, where namespaces cannot be made (not root, no `ip`).
 """
@@ -14,6 +16,7 @@ Skipped as a whole, with the reason, where namespaces cannot be made (not root, 
 from __future__ import annotations
 
 import contextlib
+import json
 import signal
 import subprocess
 import sys
@@ -193,3 +196,23 @@ def test_a_host_given_another_run_says_how_it_differs_and_starts_nothing(tmp_pat
         assert services.poll() is None  # it waits for b's processes, which never come
     finally:
         lab.close()
+
+
+def test_two_hosts_in_real_time_publish_every_tick_and_lose_nothing(tmp_path: Path) -> None:
+    """`--realtime` over two hosts (agents on one, their vehicles on the other): not
+    reproducible, as on one host, but every tick is published, every vehicle's state of
+    every tick is logged, and no participant is lost; late ticks are only counted."""
+    lab = Lab(2)
+    try:
+        log, started = _start(
+            lab, _two_hosts(lab), tmp_path, f"mh-{tmp_path.name[-12:]}", "2.0",
+            extra={name: ["--realtime"] for name in ("a", "b")},
+        )  # fmt: skip
+        codes = _wait_all(started)
+        assert all(code == 0 for code in codes.values()), f"{codes}{_outputs(started)}"
+    finally:
+        lab.close()
+    states = state_control_payloads(log)
+    for sysid in (1, 2, 3):
+        seqs = sorted(json.loads(payload)["seq"] for payload in states[(sysid, "state")])
+        assert seqs == list(range(101)), sysid  # none lost, none twice
