@@ -9,33 +9,14 @@ from __future__ import annotations
 
 import threading
 import time
-import uuid
-from collections.abc import Iterator
 from typing import Any
 
-import pytest
-import zenoh
-
 from uavlink.bus.lockstep import GoneTokens, participant_key
-from uavlink.bus.session import ZenohOptions, zenoh_config
 from uavlink.scenario import load_scenario
 from uavlink.vehicles.agent_inputs import PeerInputs
 from uavlink.vehicles.lockstep_clock import LockstepVehicleClock
 
 WAIT_S = 30.0  # a bound on a token's news reaching us, not a measured time
-
-
-@pytest.fixture
-def sessions(router: str) -> Iterator[tuple[Any, Any, str]]:
-    """An observer's session, a peer's (whose tokens come and go), a fresh swarm name."""
-    swarm = f"gone-{uuid.uuid4().hex[:8]}"
-    opened = [
-        zenoh.open(zenoh_config(ZenohOptions(swarm=swarm, mode="client", connect=(router,))))
-        for _ in range(2)
-    ]
-    yield opened[0], opened[1], swarm
-    for session in opened:
-        session.close()
 
 
 def _until(predicate: Any, what: str) -> None:

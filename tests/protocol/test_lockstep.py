@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -20,19 +20,6 @@ from uavlink.bus.lockstep import ClockStats, LockstepClock, Participant
 from uavlink.bus.session import ZenohOptions, zenoh_config
 
 TICKS = 3  # 0.2 s apart: ample for an in-process participant on a loaded machine
-
-
-@pytest.fixture
-def sessions(router: str) -> Iterator[tuple[Any, Any, str]]:
-    """The clock's session, a participant's session, and a swarm name of this test's own."""
-    swarm = f"ls-{uuid.uuid4().hex[:8]}"
-    opened = [
-        zenoh.open(zenoh_config(ZenohOptions(swarm=swarm, mode="client", connect=(router,))))
-        for _ in range(2)
-    ]
-    yield opened[0], opened[1], swarm
-    for session in opened:
-        session.close()
 
 
 def _participant(
@@ -114,16 +101,13 @@ def _run_to_the_end(clock: LockstepClock, *threads: threading.Thread) -> ClockSt
             thread.join(10.0)
 
 
-def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
-    sessions: tuple[Any, Any, str],
-) -> None:
-    """W = 4 over ticks 0…10: the clock publishes a window at once, marks every tick but
-    the window's last ``report: false``; the participant reports only 3, 7 and the final
-    10; and no tick of a window is published before the last one of the window before it
-    was reported (the participant holds each report for 0.3 s)."""
-    clock_session, agent_session, swarm = sessions
-    participant = Participant(agent_session, swarm, "agent", 1)
-    seen: list[tuple[int, bool, float]] = []  # tick, report, when it arrived
+def _reporting_agent(
+    participant: Participant, hold_s: Callable[[Any], float]
+) -> tuple[list[tuple[int, bool, float]], dict[int, float], threading.Thread]:
+    """Agent 1, started: it notes each tick as it comes (tick, report, when), holds the
+    report of a reported tick for ``hold_s(tick)`` and notes when it reports (just before);
+    a silent tick inside a window is not reported."""
+    seen: list[tuple[int, bool, float]] = []
     reported: dict[int, float] = {}
 
     def run() -> None:
@@ -134,7 +118,7 @@ def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
                 return
             seen.append((tick.tick, tick.report, time.monotonic()))
             if tick.report or tick.final:
-                time.sleep(0.3)
+                time.sleep(hold_s(tick))
                 reported[tick.tick] = time.monotonic()  # noted before the report goes out
             participant.done(tick.tick)  # a silent tick's report is not sent
             if tick.final:
@@ -142,6 +126,19 @@ def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
 
     agent = threading.Thread(target=run, daemon=True)
     agent.start()
+    return seen, reported, agent
+
+
+def test_lockstep_window_grants_w_ticks_and_waits_for_the_last(
+    sessions: tuple[Any, Any, str],
+) -> None:
+    """W = 4 over ticks 0…10: the clock publishes a window at once, marks every tick but
+    the window's last ``report: false``; the participant reports only 3, 7 and the final
+    10; and no tick of a window is published before the last one of the window before it
+    was reported (the participant holds each report for 0.3 s)."""
+    clock_session, agent_session, swarm = sessions
+    participant = Participant(agent_session, swarm, "agent", 1)
+    seen, reported, agent = _reporting_agent(participant, lambda _tick: 0.3)
     clock = LockstepClock(
         clock_session, swarm, period_ms=20, ticks=10, expected={("agent", 1)},
         start_timeout_s=10.0, tick_timeout_s=30.0, window=4,
@@ -219,23 +216,7 @@ def test_a_paced_lockstep_waits_for_both_the_wall_clock_and_its_participants(
     late: a pace is not a deadline."""
     clock_session, agent_session, swarm = sessions
     participant = Participant(agent_session, swarm, "agent", 1)
-    reported: dict[int, float] = {}
-
-    def run() -> None:
-        participant.ready()
-        while True:
-            tick = participant.next_tick(timeout_s=10.0)
-            if tick is None:
-                return
-            if tick.tick == 2:
-                time.sleep(0.5)
-            reported[tick.tick] = time.monotonic()  # noted before the report goes out
-            participant.done(tick.tick)
-            if tick.final:
-                return
-
-    agent = threading.Thread(target=run, daemon=True)
-    agent.start()
+    _, reported, agent = _reporting_agent(participant, lambda tick: 0.5 if tick.tick == 2 else 0.0)
     published: dict[int, float] = {}
     clock = LockstepClock(
         clock_session, swarm, period_ms=200, ticks=6, expected={("agent", 1)}, speed=2.0,
