@@ -216,3 +216,68 @@ def test_two_hosts_in_real_time_publish_every_tick_and_lose_nothing(tmp_path: Pa
     for sysid in (1, 2, 3):
         seqs = sorted(json.loads(payload)["seq"] for payload in states[(sysid, "state")])
         assert seqs == list(range(101)), sysid  # none lost, none twice
+
+
+_EXTERNAL_AGENT = """
+import sys, time
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+conn = mavutil.mavlink_connection(sys.argv[1], source_system=250, source_component=191)
+last = time.monotonic()
+asked = False
+while time.monotonic() - last < 15.0:  # until the vehicle has been quiet for 15 s
+    if not asked or time.monotonic() - last > 1.0:
+        conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        conn.mav.command_long_send(2, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000, 0, 0, 0, 0, 0)
+        conn.mav.command_long_send(2, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                   mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0, 0, 0, 0, 0, 0)
+        asked = True
+    msg = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
+    if msg is None:
+        continue
+    last = time.monotonic()
+    # wings level, the tick's own time: the setpoint of the tick it answers (docs/testing.md)
+    conn.mav.set_attitude_target_send(msg.time_boot_ms, 2, 1, 0b111, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5)
+"""
+
+
+def test_an_external_agent_flies_its_vehicle_on_another_host(tmp_path: Path) -> None:
+    """`--external-agent 2` on every host: vehicle 2 runs on host b with no uavlink agent
+    anywhere; host b says where to fly it (its veth address), software of the user's own
+    (pymavlink, in b's namespace) flies it tick by tick, and the others fly with it: every
+    tick of every vehicle's state logged, no control of 2's, every control of 1 and 3."""
+    lab = Lab(2)
+    a, b = lab.hosts
+    hosts = [
+        {"name": "a", "address": a.addresses[0], "router": [f"tcp/{a.addresses[0]}:7447"],
+         "vehicles": "1", "agents": "3", "services": True},
+        {"name": "b", "address": b.addresses[0], "vehicles": "2-3", "agents": "1"},
+    ]  # fmt: skip
+    script = tmp_path / "external_agent.py"
+    script.write_text(_EXTERNAL_AGENT)
+    try:
+        log, started = _start(
+            lab, hosts, tmp_path, f"mh-{tmp_path.name[-12:]}", "2.0",
+            extra={"a": ["--external-agent", "2"], "b": ["--external-agent", "2"]},
+        )  # fmt: skip
+        (_, _, _), (_, member, member_out) = started
+        said = f"vehicle 2 has no uavlink agent: fly it over MAVLink at udp:{b.addresses[0]}:15002"
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while said not in member_out.read_text():
+            assert time.monotonic() < deadline and member.poll() is None, _outputs(started)
+            time.sleep(0.2)
+        lab.popen(1, [sys.executable, str(script), f"udpout:{b.addresses[0]}:15002"],
+                  tmp_path / "external-agent.out")  # fmt: skip
+        codes = _wait_all(started)
+        assert all(code == 0 for code in codes.values()), f"{codes}{_outputs(started)}"
+        assert "vehicle 2 has no uavlink agent" not in started[0][2].read_text()  # b's to say
+    finally:
+        lab.close()
+    payloads = state_control_payloads(log)
+    for sysid in (1, 2, 3):
+        seqs = sorted(json.loads(payload)["seq"] for payload in payloads[(sysid, "state")])
+        assert seqs == list(range(101)), sysid
+    assert (2, "control") not in payloads
+    assert all(len(payloads[(sysid, "control")]) == 100 for sysid in (1, 3))

@@ -98,6 +98,23 @@ def test_an_unknown_host_names_the_hosts(tmp_path: Path) -> None:
         hosts.host("d")
 
 
+def test_an_external_agent_runs_on_no_host(tmp_path: Path) -> None:
+    """`--external-agent 2`: vehicle 2 still runs on a host, its agent on none."""
+    path = tmp_path / "hosts.toml"
+    path.write_text(GOOD.replace('agents = "2-3"', 'agents = "3"'))
+    hosts = load_host_file(path, (1, 2, 3), external=(2,))
+    assert hosts.host("a").agents == (3,) and hosts.vehicle_address(2) == "169.254.10.2"
+    with pytest.raises(UserError, match=r"agents \[2\] run on no host"):
+        load_host_file(path, (1, 2, 3))  # without it, agent 2 is missing
+    path.write_text(GOOD)
+    with pytest.raises(UserError) as raised:
+        load_host_file(path, (1, 2, 3), external=(2,))
+    assert str(raised.value) == (
+        f"{path}: hosts.a.agents: 2 has an external agent (--external-agent),"
+        " so no uavlink agent on any host"
+    )
+
+
 # -- the terms every host must share -------------------------------------------------------
 
 
@@ -105,7 +122,7 @@ def test_run_terms_name_what_every_host_must_share_and_never_the_key() -> None:
     scenario = load_scenario("paper-fig3")
     key = bytes(range(32))
     terms = run_terms(scenario, realtime=False, signing_key=key)
-    assert sorted(terms) == ["clock", "law", "scenario", "seed", "signing key"]
+    assert sorted(terms) == ["clock", "external agents", "law", "scenario", "seed", "signing key"]
     assert terms["law"] == "uavlink" and terms["clock"] == "lockstep"
     assert terms["seed"] == str(scenario.seed)
     assert terms["scenario"].startswith("paper-fig3 (")
@@ -119,6 +136,7 @@ def test_run_terms_name_what_every_host_must_share_and_never_the_key() -> None:
         run_terms(scenario, realtime=False, signing_key=bytes(32)),
         run_terms(scenario, realtime=False, signing_key=None),
         run_terms(scenario.replace(duration_s=5.0), realtime=False, signing_key=key),
+        run_terms(scenario, realtime=False, signing_key=key, external=(2,)),
     ]
     assert [sorted(n for n in terms if other[n] != terms[n]) for other in others] == [
         ["seed"],
@@ -127,4 +145,5 @@ def test_run_terms_name_what_every_host_must_share_and_never_the_key() -> None:
         ["signing key"],
         ["signing key"],
         [],
+        ["external agents"],
     ]

@@ -136,7 +136,9 @@ def add_router_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def router_options_of(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
+def router_options_of(
+    args: argparse.Namespace, scenario: Scenario, external: tuple[int, ...] = ()
+) -> dict[str, Any]:
     """``--zenoh-*``, ``--hosts`` and ``--host`` checked (one line, exit 2): the
     :class:`~uavlink.engines.swarm.SwarmOptions` fields they give."""
     from uavlink.bus.session import check_endpoint
@@ -157,7 +159,7 @@ def router_options_of(args: argparse.Namespace, scenario: Scenario) -> dict[str,
         raise UserError("--hosts FILE and --host NAME go together")
     hosts = None
     if args.hosts:
-        hosts = load_host_file(args.hosts, scenario.vehicle_ids)
+        hosts = load_host_file(args.hosts, scenario.vehicle_ids, external)
         hosts.host(args.host)  # (a UserError for a name the file does not have)
         check_router_auth(args.zenoh_config)
     return {
@@ -318,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
         if given and args.engine != "swarm":
             raise UserError(f"{flag} needs the swarm engine (--engine swarm)")
     check_foxglove_port(args.foxglove)
-    router = router_options_of(args, scenario)
+    router = router_options_of(args, scenario, external)
     member = router["hosts"] is not None and not router["hosts"].host(args.host).services
     if member and (args.log or args.foxglove is not None or args.gcs or args.monitor):
         raise UserError(
@@ -387,6 +389,9 @@ def run(args: argparse.Namespace) -> int:
                 signing_key=signing_key,
             )
 
+            plan = router["hosts"].host(args.host) if router["hosts"] is not None else None
+            address = plan.address if plan is not None else "127.0.0.1"
+
             def announce(tick: int, handles: SwarmHandles) -> None:
                 if tick != -1:  # once, when every process is started
                     return
@@ -405,8 +410,9 @@ def run(args: argparse.Namespace) -> int:
                     )
                 lines += [
                     f"vehicle {i} has no uavlink agent: fly it over MAVLink at"
-                    f" udp:127.0.0.1:{handles.port_base + i} (pymavlink: udpout:127.0.0.1:{handles.port_base + i})"
+                    f" udp:{address}:{handles.port_base + i} (pymavlink: udpout:{address}:{handles.port_base + i})"
                     for i in external
+                    if plan is None or i in plan.vehicles  # (each host names its own)
                 ]
                 for line in lines:
                     progress.console.print(line, markup=False, highlight=False, soft_wrap=True)

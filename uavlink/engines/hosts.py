@@ -134,8 +134,11 @@ def _one_host(source: str, name: str, table: Any) -> tuple[HostPlan, bool]:
     return plan, "connect" in table
 
 
-def load_host_file(path: str | Path, vehicle_ids: Sequence[int]) -> HostFile:
-    """Read and check the host file at ``path`` for a scenario of ``vehicle_ids``."""
+def load_host_file(
+    path: str | Path, vehicle_ids: Sequence[int], external: Sequence[int] = ()
+) -> HostFile:
+    """Read and check the host file at ``path`` for a scenario of ``vehicle_ids``, the
+    vehicles ``external`` flown by no uavlink agent (``--external-agent``)."""
     source = str(path)
     try:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
@@ -195,8 +198,14 @@ def load_host_file(path: str | Path, vehicle_ids: Sequence[int]) -> HostFile:
                         f"{source}: hosts.{plan.name}.{role}: {i} is not a vehicle of the"
                         f" scenario (ids {list(vehicle_ids)})"
                     )
+                if role == "agents" and i in external:
+                    raise UserError(
+                        f"{source}: hosts.{plan.name}.agents: {i} has an external agent"
+                        " (--external-agent), so no uavlink agent on any host"
+                    )
                 owner[i] = plan.name
-        missing = [i for i in vehicle_ids if i not in owner]
+        needed = [i for i in vehicle_ids if role == "vehicles" or i not in external]
+        missing = [i for i in needed if i not in owner]
         if missing:
             raise UserError(f"{source}: {role} {missing[:5]} run on no host")
     return HostFile(source=source, swarm=swarm, port_base=port_base, hosts=tuple(hosts))
@@ -207,11 +216,18 @@ def load_host_file(path: str | Path, vehicle_ids: Sequence[int]) -> HostFile:
 TERMS_KIND = "run/terms"  # the services host's queryable: the terms of its run
 
 
-def run_terms(scenario: Any, *, realtime: bool, signing_key: bytes | None) -> dict[str, str]:
+def run_terms(
+    scenario: Any,
+    *,
+    realtime: bool,
+    signing_key: bytes | None,
+    external: Sequence[int] = (),
+) -> dict[str, str]:
     """What every host's processes must agree on, by name: the scenario they load (its
     text, as a digest; ``--law`` rewrites it), the law, the seed (``--seed`` or the
-    scenario's), the clock, and the signing key, as a digest so that it is never sent. (Not
-    the duration: the services host's clock says which tick is the last.)"""
+    scenario's), the clock, the vehicles with an external agent, and the signing key, as a
+    digest so that it is never sent. (Not the duration: the services host's clock says
+    which tick is the last.)"""
 
     def digest(data: bytes) -> str:
         return hashlib.sha256(data).hexdigest()[:16]
@@ -222,6 +238,7 @@ def run_terms(scenario: Any, *, realtime: bool, signing_key: bytes | None) -> di
         "law": str(scenario.gains.law),
         "seed": str(scenario.seed),
         "clock": "real time" if realtime else "lockstep",
+        "external agents": ",".join(map(str, sorted(external))) or "none",
         "signing key": key,
     }
 

@@ -271,7 +271,7 @@ def _host_packs(
     if hosts is None or plan is None:
         ids = [i for i in scenario.vehicle_ids if i not in external]
         return _packs(ids, per_process), [(p, DEFAULT_HOST) for p in _packs(ids, per_process)]
-    vehicles = [i for i in scenario.vehicle_ids if i in plan.vehicles]
+    vehicles = [i for i in scenario.vehicle_ids if i in plan.vehicles and i not in external]
     agent_packs: list[tuple[list[int], str]] = []
     for other in hosts.hosts:  # in the file's order: the same packs on every run
         ids = [i for i in scenario.vehicle_ids if i in plan.agents and i in other.vehicles]
@@ -372,10 +372,6 @@ def run_swarm(
         raise UserError(
             f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
         )
-    if hosts is not None and external:
-        raise UserError(
-            "--external-agent and --hosts do not go together (a host file names every agent)"
-        )
     vehicle_packs, agent_packs = _host_packs(scenario, external, per_process, hosts, plan)
     access = RunAccess(swarm, proc_dir, config_file=options.zenoh_config)
     env = {role: creds.env() for role, creds in access.credentials.items()}
@@ -422,6 +418,8 @@ def run_swarm(
                 "vehicle", "--sysid", ids_text(ids), *vehicle_args,
             ], proc_dir, env=env["vehicle"]))  # fmt: skip
         for i in external:  # its own process: its setpoint wait is the external agent's
+            if plan is not None and i not in plan.vehicles:
+                continue  # (on its own host)
             wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
             children.append(Child(_child_name("vehicle", [i]), [
                 "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
@@ -437,7 +435,9 @@ def run_swarm(
     previous_handler = signal.signal(signal.SIGINT, on_interrupt) if in_main_thread else None
     # Every host must fly the same run (scenario, law, seed, clock, key): the services
     # host says its terms, each other host compares its own before it starts.
-    terms = run_terms(scenario, realtime=options.realtime, signing_key=options.signing_key)
+    terms = run_terms(
+        scenario, realtime=options.realtime, signing_key=options.signing_key, external=external
+    )
     try:
         if plan is not None and not plan.services:
             agreed = check_run_terms(session, swarm, terms, options.start_timeout_s, interrupted)
