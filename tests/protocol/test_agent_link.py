@@ -187,3 +187,26 @@ def test_the_client_decodes_only_what_it_reads() -> None:
         both = client.receive(pair[0] + pair[1], 4.0)
         assert [m.get_type() for m in both] == ["ATTITUDE", "LOCAL_POSITION_NED"]
         assert client.bad_frames == 0
+
+
+def test_a_wait_for_telemetry_ends_once_the_vehicle_is_gone() -> None:
+    """A vehicle that never answers: ``wait_position`` waits its timeout, unless ``gone()``
+    says the vehicle's liveliness token went away; then it ends with nothing, at once."""
+    port = free_udp_base([0])
+    silent = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    link = VehicleLink(7, ("127.0.0.1", port))
+    gone = threading.Event()
+    got: list[object] = []
+    try:
+        assert link.wait_position(1000, 0.2) is None  # nothing: the timeout
+        waiter = threading.Thread(
+            target=lambda: got.append(link.wait_position(1000, 3600.0, gone=gone.is_set)),
+            daemon=True,
+        )
+        waiter.start()
+        gone.set()  # the token went away while it waits an hour
+        waiter.join(60.0)
+        assert not waiter.is_alive() and got == [None]
+    finally:
+        link.close()
+        silent.close()

@@ -268,6 +268,10 @@ class Agent:
         self.status_seq += 1
         self._publish("status", status, t)
 
+    def _vehicle_gone(self) -> bool:
+        """Its vehicle's liveliness token went away: no telemetry will come."""
+        return self.sysid in self.inputs.vehicles_gone
+
     def run_ticks(self, stop: threading.Event) -> int:
         core = self.inputs.core
         assert core is not None
@@ -281,13 +285,11 @@ class Agent:
             if tick is None:
                 continue
             k, t = tick.tick, tick.t
-            if self.sysid in self.inputs.vehicles_gone:  # its liveliness token went away
-                wait_s = 0.0
-            elif not vehicle_lost:
+            if not vehicle_lost:  # (not waited for once its liveliness token is gone)
                 wait_s = cfg.tick_timeout_s
             else:  # a lost vehicle that is silent is not waited for at all
                 wait_s = 0.05 if link.heard_within(1.0) else 0.0
-            own = link.wait_position(round(t * 1000), wait_s)
+            own = link.wait_position(round(t * 1000), wait_s, gone=self._vehicle_gone)
             t_state = t
             if own is None and cfg.realtime:
                 # Real time: a late sample is not a lost link; one older than 1 s of

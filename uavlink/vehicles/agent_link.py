@@ -187,8 +187,11 @@ class VehicleLink:
         assert airframe is not None
         return airframe
 
-    def wait_position(self, time_ms: int, timeout_s: float) -> Position | None:
-        """LOCAL_POSITION_NED stamped ``time_ms`` (asks for it again if it is late)."""
+    def wait_position(
+        self, time_ms: int, timeout_s: float, gone: Callable[[], bool] | None = None
+    ) -> Position | None:
+        """LOCAL_POSITION_NED stamped ``time_ms`` (asks for it again if it is late); None
+        at once if ``gone()`` says the vehicle is gone."""
         deadline = time.monotonic() + timeout_s
         asked = False
         with self.cond:
@@ -199,7 +202,7 @@ class VehicleLink:
                 if self.client.moved_past(time_ms):
                     return None  # the vehicle has moved past t (it was not waiting for us)
                 remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                if remaining <= 0 or (gone is not None and gone()):
                     return None
                 if not asked and remaining < timeout_s - 0.05:
                     asked = True  # a lost datagram, or the stream is not aligned: request one
