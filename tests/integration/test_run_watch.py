@@ -150,8 +150,8 @@ def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None
                 if proc.poll() is None:
                     os.killpg(proc.pid, signal.SIGKILL)
     assert run.returncode == 0, rest
-    assert said_foxglove.startswith(
-        f"Foxglove: open a connection to ws://127.0.0.1:{foxglove_port}"
+    assert said_foxglove.strip() == (  # paced: no hint to pace it
+        f"Foxglove: open a connection to ws://127.0.0.1:{foxglove_port} (Foxglove WebSocket)"
     )
     summary = json.loads(out)
     assert summary["lost"] == [] and summary["problems"] == []
@@ -225,3 +225,22 @@ def test_gcs_external_agent_monitor_and_pacing_need_the_swarm_engine() -> None:
     )  # fmt: skip
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
     assert "--gcs" in done.stderr
+
+
+def test_foxglove_on_any_free_port_names_the_port_and_an_unpaced_run_says_so(
+    tmp_path: Path,
+) -> None:
+    """`--foxglove 0`: the run picks the free port and prints it (it printed port 0); an
+    unpaced lockstep run, over in seconds, says how to pace it."""
+    done = subprocess.run(
+        [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "0.5", "--quiet",
+         "--foxglove", "0", "--log", str(tmp_path / "run.mcap")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    said = re.search(
+        r"^Foxglove: open a connection to ws://127\.0\.0\.1:(\d+) .*$", done.stderr, re.M
+    )
+    assert said is not None, done.stderr
+    assert 0 < int(said[1]) <= 65535
+    assert said[0].endswith("(Foxglove WebSocket) (unpaced: --speed 1 flies it at the wall clock)")

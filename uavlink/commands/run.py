@@ -320,6 +320,10 @@ def run(args: argparse.Namespace) -> int:
         if given and args.engine != "swarm":
             raise UserError(f"{flag} needs the swarm engine (--engine swarm)")
     check_foxglove_port(args.foxglove)
+    if args.foxglove == 0 and args.engine == "swarm":  # any free port: this one, said below
+        from uavlink.process.ports import free_tcp_port
+
+        args.foxglove = free_tcp_port()
     router = router_options_of(args, scenario, external)
     member = router["hosts"] is not None and not router["hosts"].host(args.host).services
     if member and (args.log or args.foxglove is not None or args.gcs or args.monitor):
@@ -404,9 +408,11 @@ def run(args: argparse.Namespace) -> int:
                     f" command with --zenoh-config {handles.access.client_config('operator', endpoint)}",
                 ]
                 if args.foxglove is not None:
+                    unpaced = args.speed is None and not args.realtime  # (over in seconds)
                     lines.append(
                         f"Foxglove: open a connection to ws://127.0.0.1:{args.foxglove}"
                         " (Foxglove WebSocket)"
+                        + (" (unpaced: --speed 1 flies it at the wall clock)" if unpaced else "")
                     )
                 lines += [
                     f"vehicle {i} has no uavlink agent: fly it over MAVLink at"
