@@ -232,8 +232,8 @@ def test_a_dead_ground_station_ends_the_run_and_is_reported(tmp_path: Path) -> N
 def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Path) -> None:
     """kill -9 of an agent mid-run: the others fly to the end (docs/swarm.md "Faults"),
     and `uavlink run` reports it and exits 1 (it exited 0 and said nothing). Paced at the
-    wall clock (the same run, 8 s long), the kill at tick 100 comes well before the end
-    however slowly this test sees the tick."""
+    wall clock (the same run, 8 s long), the kill at tick 100 has 6 s of margin before
+    the end (unpaced, about 2 s: a test slow to see the tick could kill a finished agent)."""
     launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "8", "--speed", "1")
     try:
         kids = _launcher_children(launcher, 8)

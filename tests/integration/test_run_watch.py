@@ -104,9 +104,9 @@ def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None
             stderr=subprocess.STDOUT,
         )  # fmt: skip
         time.sleep(2.0)  # (it listens once started; the run's first frames come later still)
-        # Paced at twice the wall clock, the run lasts 15 s or more (unpaced, 5 s here), so
-        # the watchers see it before it ends however slowly they start; a paced lockstep logs
-        # what an unpaced one does (compared below).
+        # Paced at twice the wall clock, the run lasts 15 s or more (unpaced, 5 s here): the
+        # watchers, whose first messages come about 2 s in, have 13 s of margin before the
+        # server stops with the run; a paced lockstep logs what an unpaced one does (below).
         run = start(
             [sys.executable, "-m", "uavlink", "run", "paper-fig3", "--duration", "30", "--quiet",
              "--speed", "2", "--log", str(tmp_path / "watched.mcap"), "--json",
