@@ -143,6 +143,24 @@ def test_read_channel_gives_typed_records_of_one_vehicle(fig3_log: Path) -> None
         read_channel(fig3_log, "mavlink/down")
 
 
+def test_a_swarm_that_a_test_killed_a_process_of_leaves_no_process_logs_behind() -> None:
+    """The launcher keeps its processes' output after a fault (/tmp/uavlink-<swarm>-*):
+    a suite whose tests kill agents left one folder per such test in /tmp. A test's swarm
+    whose only failed processes are those it killed removes it when stopped."""
+    from uavlink.testing import Swarm
+
+    with Swarm("paper-fig3") as swarm:
+        swarm.advance(0.5)
+        swarm.kill("agent", 3)
+        folders = list(Path("/tmp").glob(f"uavlink-{swarm.name}-*"))
+        assert len(folders) == 1 and (folders[0] / "agent-3.log").exists()
+        swarm.advance(0.5)
+        result = swarm.stop()
+    assert result is not None and swarm.lost == ["agent 3"]
+    assert result.failed == {"agent-3": -9}
+    assert result.process_logs is None and not folders[0].exists()
+
+
 def test_a_held_swarm_logs_what_one_run_logs(tmp_path: Path) -> None:
     """ring12 (sinusoidal delays, 5 % loss) advanced in uneven steps that cut its lockstep
     windows (15 ticks) anywhere, packed otherwise too: the same state and control payloads,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import shutil
 import signal
 from collections import defaultdict
 from pathlib import Path
@@ -59,6 +60,8 @@ def test_a_killed_agents_vehicle_stays_in_the_log_and_shows_cruise(tmp_path: Pat
     sc = load_scenario("paper-fig3").replace(duration_s=10.0)
     path = tmp_path / "kill-agent.mcap"
     result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3"), hook=hook)
+    if result.process_logs is not None:  # kept after the fault; the test reads the log only
+        shutil.rmtree(result.process_logs, ignore_errors=True)
     assert any(entry.startswith("agent 2") for entry in result.lost)
     frames, end = _frames(path)
     kill_t = KILL_TICK * sc.period_ms / 1000

@@ -110,6 +110,7 @@ class Swarm:
         self._error: BaseException | None = None
         self._next_tick = 0  # the next tick the clock will publish
         self._report: dict[str, Any] | None = None
+        self._killed: set[str] = set()  # the children kill() killed
 
     # -- state --------------------------------------------------------------------------
     @property
@@ -333,10 +334,14 @@ class Swarm:
             raise KeyError(f"no {role} {sysid} in this swarm")
         child.signal(signal.SIGKILL)
         child.proc.wait(10.0)
+        self._killed.add(child.name)
 
     def stop(self) -> SwarmResult | None:
         """End the run now (or collect a run that ended), stop every process, close the
-        log; the launcher's result. Safe to call twice."""
+        log; the launcher's result. Safe to call twice. The launcher keeps its processes'
+        output after a fault (the result's ``process_logs``); when the only processes that
+        failed are those :meth:`kill` killed and the run flew to its end, that is removed
+        (nothing there but what the test did)."""
         thread = self._thread
         if thread is None:
             return None
@@ -346,7 +351,16 @@ class Swarm:
         thread.join(300.0)
         if thread.is_alive():
             raise SwarmError("the swarm did not stop within 300 s")
-        return self._result
+        result = self._result
+        if (
+            result is not None
+            and result.process_logs is not None
+            and result.failure is None
+            and set(result.failed) <= self._killed
+        ):
+            shutil.rmtree(result.process_logs, ignore_errors=True)
+            result.process_logs = None
+        return result
 
     def report(self) -> dict[str, Any]:
         """The run's report (docs/reference/report-json.md), computed from its log; after
