@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import contextlib
 import json
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -34,6 +36,20 @@ pytestmark = [
     pytest.mark.slow,
     pytest.mark.skipif(_UNAVAILABLE is not None, reason=f"no network namespaces: {_UNAVAILABLE}"),
 ]
+
+
+@pytest.fixture(autouse=True)
+def _no_process_folders_left(tmp_path: Path) -> Iterator[None]:
+    """A host killed or stopped by the test keeps its process folder, as after any fault
+    (/tmp/uavlink-<swarm>-*); this test's swarm names are its own: removed afterwards."""
+    yield
+    for folder in Path(tempfile.gettempdir()).glob(f"uavlink-{_swarm_of(tmp_path)}-*"):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _swarm_of(tmp_path: Path) -> str:
+    return f"mh-{tmp_path.name[-12:]}"
+
 
 DURATION = "1.0"  # simulated seconds of paper-fig3 (50 ticks): enough to compare payloads
 SEED = "7"
@@ -127,7 +143,7 @@ def _fly(
             reason = lab.netem(0, netem_ms)
             if reason is not None:
                 pytest.skip(f"no {netem_ms:g} ms delay on the veth pair: {reason}")
-        log, started = _start(lab, hosts_of(lab), tmp_path, f"mh-{tmp_path.name[-12:]}")
+        log, started = _start(lab, hosts_of(lab), tmp_path, _swarm_of(tmp_path))
         codes = _wait_all(started)
         assert all(code == 0 for code in codes.values()), f"{codes}{_outputs(started)}"
         return state_control_payloads(log)
@@ -154,7 +170,7 @@ def test_a_host_ends_when_the_services_host_dies(tmp_path: Path) -> None:
     processes and exits 1, saying why."""
     lab = Lab(2)
     try:
-        _, started = _start(lab, _two_hosts(lab), tmp_path, f"mh-{tmp_path.name[-12:]}", "60")
+        _, started = _start(lab, _two_hosts(lab), tmp_path, _swarm_of(tmp_path), "60")
         (_, services, services_out), (_, member, member_out) = started
         deadline = time.monotonic() + RUN_TIMEOUT_S
         # a's processes are starting, and b's (b has checked a's terms: it flies a's run)
@@ -178,7 +194,7 @@ def test_a_host_given_another_run_says_how_it_differs_and_starts_nothing(tmp_pat
     lab = Lab(2)
     try:
         _, started = _start(
-            lab, _two_hosts(lab), tmp_path, f"mh-{tmp_path.name[-12:]}", "60",
+            lab, _two_hosts(lab), tmp_path, _swarm_of(tmp_path), "60",
             extra={"b": ["--seed", "8", "--law", "paper"]},
         )  # fmt: skip
         (_, services, _), (_, member, member_out) = started
@@ -205,7 +221,7 @@ def test_two_hosts_in_real_time_publish_every_tick_and_lose_nothing(tmp_path: Pa
     lab = Lab(2)
     try:
         log, started = _start(
-            lab, _two_hosts(lab), tmp_path, f"mh-{tmp_path.name[-12:]}", "2.0",
+            lab, _two_hosts(lab), tmp_path, _swarm_of(tmp_path), "2.0",
             extra={name: ["--realtime"] for name in ("a", "b")},
         )  # fmt: skip
         codes = _wait_all(started)
@@ -259,7 +275,7 @@ def test_an_external_agent_flies_its_vehicle_on_another_host(tmp_path: Path) -> 
     script.write_text(_EXTERNAL_AGENT)
     try:
         log, started = _start(
-            lab, hosts, tmp_path, f"mh-{tmp_path.name[-12:]}", "2.0",
+            lab, hosts, tmp_path, _swarm_of(tmp_path), "2.0",
             extra={"a": ["--external-agent", "2"], "b": ["--external-agent", "2"]},
         )  # fmt: skip
         (_, _, _), (_, member, member_out) = started

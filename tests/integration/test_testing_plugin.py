@@ -143,13 +143,15 @@ def test_read_channel_gives_typed_records_of_one_vehicle(fig3_log: Path) -> None
         read_channel(fig3_log, "mavlink/down")
 
 
-def test_a_swarm_that_a_test_killed_a_process_of_leaves_no_process_logs_behind() -> None:
+def test_a_swarm_that_a_test_killed_a_process_of_leaves_no_process_logs_behind(
+    tmp_path: Path,
+) -> None:
     """The launcher keeps its processes' output after a fault (/tmp/uavlink-<swarm>-*):
     a suite whose tests kill agents left one folder per such test in /tmp. A test's swarm
     whose only failed processes are those it killed removes it when stopped."""
     from uavlink.testing import Swarm
 
-    with Swarm("paper-fig3") as swarm:
+    with Swarm("paper-fig3", log=tmp_path / "run.mcap") as swarm:
         swarm.advance(0.5)
         swarm.kill("agent", 3)
         folders = list(Path("/tmp").glob(f"uavlink-{swarm.name}-*"))

@@ -9,7 +9,6 @@ and set a parameter of vehicle 2 only.
 from __future__ import annotations
 
 import socket
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -240,7 +239,8 @@ def test_live_swarm_through_the_bridge(tmp_path: Path) -> None:
     for thread in threads:
         thread.start()
     extra: list[Child] = []
-    log_dir = Path(tempfile.mkdtemp(prefix="uavlink-bridge-"))
+    log_dir = tmp_path / "bridge-only"  # (its output)
+    log_dir.mkdir()
 
     def hook(tick: int, handles: SwarmHandles) -> None:
         if tick == 0:  # a bridge-only station, as on another machine, in the ground role
