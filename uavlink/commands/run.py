@@ -325,7 +325,8 @@ def run(args: argparse.Namespace) -> int:
 
         args.foxglove = free_tcp_port()
     router = router_options_of(args, scenario, external)
-    member = router["hosts"] is not None and not router["hosts"].host(args.host).services
+    plan = router["hosts"].host(args.host) if router["hosts"] is not None else None
+    member = plan is not None and not plan.services
     if member and (args.log or args.foxglove is not None or args.gcs or args.monitor):
         raise UserError(
             f"--host {args.host} runs no services: --log, --foxglove, --gcs and --monitor belong"
@@ -393,7 +394,6 @@ def run(args: argparse.Namespace) -> int:
                 signing_key=signing_key,
             )
 
-            plan = router["hosts"].host(args.host) if router["hosts"] is not None else None
             address = plan.address if plan is not None else "127.0.0.1"
 
             def announce(tick: int, handles: SwarmHandles) -> None:

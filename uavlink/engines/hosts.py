@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uavlink.bus.keys import swarm_prefix
+from uavlink.bus.keys import key, swarm_prefix
 from uavlink.bus.session import check_endpoint
 from uavlink.errors import UserError
 from uavlink.process.addresses import parse_host, parse_ids
@@ -251,7 +251,7 @@ def serve_run_terms(session: Any, swarm: str, terms: dict[str, str]) -> Any:
     def reply(query: Any) -> None:
         query.reply(query.key_expr, payload)
 
-    return session.declare_queryable(f"{swarm_prefix(swarm)}/{TERMS_KIND}", reply)
+    return session.declare_queryable(key(swarm, TERMS_KIND), reply)
 
 
 def check_run_terms(
@@ -262,7 +262,7 @@ def check_run_terms(
     every difference if not, False if no services host answered."""
     deadline = time.monotonic() + timeout_s
     while not stop.is_set():
-        for reply in session.get(f"{swarm_prefix(swarm)}/{TERMS_KIND}", timeout=1.0):
+        for reply in session.get(key(swarm, TERMS_KIND), timeout=1.0):
             if reply.ok is None:
                 continue
             try:

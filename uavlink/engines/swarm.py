@@ -373,6 +373,7 @@ def run_swarm(
             f"--external-agent {unknown[0]}: not a vehicle of {scenario.name} (ids {list(scenario.vehicle_ids)})"
         )
     vehicle_packs, agent_packs = _host_packs(scenario, external, per_process, hosts, plan)
+    external_here = [i for i in external if plan is None or i in plan.vehicles]
     access = RunAccess(swarm, proc_dir, config_file=options.zenoh_config)
     env = {role: creds.env() for role, creds in access.credentials.items()}
     # The signing key in the environment of those that sign; the variable empty for the
@@ -417,9 +418,7 @@ def run_swarm(
             children.append(Child(_child_name("vehicle", ids), [
                 "vehicle", "--sysid", ids_text(ids), *vehicle_args,
             ], proc_dir, env=env["vehicle"]))  # fmt: skip
-        for i in external:  # its own process: its setpoint wait is the external agent's
-            if plan is not None and i not in plan.vehicles:
-                continue  # (on its own host)
+        for i in external_here:  # its own process: its setpoint wait is the external agent's
             wait = "0" if options.realtime else f"{EXTERNAL_SETPOINT_WAIT_S:g}"
             children.append(Child(_child_name("vehicle", [i]), [
                 "vehicle", "--sysid", str(i), *vehicle_args, "--publish-state", "--setpoint-wait", wait,
