@@ -17,18 +17,22 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import msgspec
 
-from uavlink.bus.channels import MAVLINK_KINDS, channel_kind, is_derived_topic, kinds
+from uavlink.bus.channels import (
+    MAVLINK_KINDS,
+    channel_kind,
+    is_derived_topic,
+    is_logged_topic,
+    kinds,
+)
 from uavlink.bus.keys import parse_key, swarm_prefix
 from uavlink.bus.lockstep import ClockFilter
 from uavlink.bus.messages import (
@@ -47,24 +51,18 @@ from uavlink.bus.messages import (
 from uavlink.bus.session import attachment_sim_time_ns
 from uavlink.log.foxglove_log import LogLines
 from uavlink.log.foxglove_writer import FoxgloveWriter
-from uavlink.log.layout import INVALID_PREFIX
-from uavlink.log.mavlink_json import MavlinkJsonWriter
+from uavlink.log.layout import INVALID_PREFIX, clock_metadata
+from uavlink.log.mavlink_json import MavlinkJsonWriter, mavlink_channel
 from uavlink.log.writer import LogWriter
 
 __all__ = [
     "ANY_JSON_SCHEMA",
     "INVALID_PREFIX",
-    "MAVLINK_DIALECT",
-    "MAVLINK_ENCODING",
     "RAW_ENCODING",
     "RecordSummary",
     "SampleWriter",
-    "dialect_files",
 ]
 
-# uavlink.mavlink speaks pymavlink.dialects.v20.common; its XML (and includes) is attached.
-MAVLINK_DIALECT = "common"
-MAVLINK_ENCODING = "mavlink2"  # one raw MAVLink 2 frame per message (docs/logs.md)
 RAW_ENCODING = "raw"  # payloads of unknown kinds that are not JSON
 ANY_JSON_SCHEMA = "uavlink.AnyJSON"  # payloads of unknown kinds that are JSON
 _ANY_JSON = b'{"$schema": "https://json-schema.org/draft/2020-12/schema", "description": "payload of a key kind uavlink does not know: any JSON value"}'
@@ -85,21 +83,6 @@ _DERIVING_KINDS = frozenset((
     "state", "control", "status", "obstacles", "ground/formation", "ground/event", "run/log",
     "mavlink/down", "mavlink/up",
 ))  # fmt: skip
-
-
-def dialect_files(dialect: str = MAVLINK_DIALECT) -> list[tuple[str, bytes]]:
-    """``(file name, XML)`` of a pymavlink v2.0 dialect and everything it includes."""
-    folder = resources.files("pymavlink").joinpath("dialects", "v20")
-    out: list[tuple[str, bytes]] = []
-    todo = [f"{dialect}.xml"]
-    while todo:
-        name = todo.pop(0)
-        if any(name == done for done, _ in out):
-            continue
-        data = folder.joinpath(name).read_bytes()
-        out.append((name, data))
-        todo += re.findall(r"<include>\s*([^<\s]+)\s*</include>", data.decode("utf-8"))
-    return out
 
 
 @dataclass
@@ -193,6 +176,7 @@ class SampleWriter:
         self.mavlink_json = MavlinkJsonWriter(log)
         self.log_lines = LogLines(log)  # foxglove/log, the Log panel's lines
         self.derived_skipped = 0
+        self._unlogged: set[str] = set()  # topics of kinds not logged (lockstep reports)
         # the log times of the first and the latest sample written since the last flush
         self.unflushed_from_ns: int | None = None
         self.unflushed_to_ns = 0
@@ -218,13 +202,7 @@ class SampleWriter:
         entry = channel_kind(kind)
         payload_type = entry.payload if entry is not None else None
         if kind in MAVLINK_KINDS:
-            metadata = {
-                "dialect": MAVLINK_DIALECT,
-                "dialect_attachment": f"mavlink/{MAVLINK_DIALECT}.xml",
-                "direction": kind.removeprefix("mavlink/"),
-                "sysid": str(parsed.sysid) if parsed is not None else "",
-            }
-            cid = log.register_channel(topic, MAVLINK_ENCODING, 0, metadata)
+            cid = mavlink_channel(log, topic, kind, parsed.sysid if parsed is not None else None)
         elif payload_type is not None:
             schema = log.schema(schema_name(payload_type), "jsonschema", schema_bytes(payload_type))
             cid = log.register_channel(topic, "json", schema)
@@ -267,6 +245,9 @@ class SampleWriter:
             if is_derived_topic(topic):  # written by this recorder from the samples below
                 self.derived_skipped += 1
                 return
+            if topic in self._unlogged or not is_logged_topic(topic):  # the bus's protocol
+                self._unlogged.add(topic)
+                return
             channel = self._channel(topic, payload)
             self.summary.topics[topic] = 0
         sim_ns = attachment_sim_time_ns(sample)
@@ -290,10 +271,7 @@ class SampleWriter:
             if kind == "clock":
                 self._on_clock(msg, sim_ns)  # type: ignore[arg-type]
             elif kind == "clock/stats":
-                self.summary.clock = {  # lists and flags as JSON, numbers as text
-                    k: v if isinstance(v, str) else json.dumps(v)
-                    for k, v in msgspec.structs.asdict(msg).items()
-                }
+                self.summary.clock = clock_metadata(msgspec.structs.asdict(msg))
         if sim_ns is None:
             sim_ns = self._fallback_time_ns(channel, payload, received_ns)
         log_time_ns = self.epoch_ns + sim_ns

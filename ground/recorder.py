@@ -29,13 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ground.record_writer import (
-    MAVLINK_DIALECT,
-    MAVLINK_ENCODING,
-    RecordSummary,
-    SampleWriter,
-    dialect_files,
-)
+from ground.record_writer import RecordSummary, SampleWriter
 from uavlink.bus.keys import key, swarm_prefix
 from uavlink.bus.session import (
     ZenohOptions,
@@ -55,6 +49,7 @@ from uavlink.cli import (
 from uavlink.errors import UserError
 from uavlink.log.layout import CLOCK_METADATA, RUN_METADATA
 from uavlink.log.live import FoxgloveLive, add_foxglove_argument, check_foxglove_port
+from uavlink.log.mavlink_json import MAVLINK_DIALECT, MAVLINK_ENCODING, attach_dialect
 from uavlink.log.run_data import log_rate_metadata
 from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.scenario import Scenario, load_scenario
@@ -161,8 +156,7 @@ class Recorder:
                 **extra,
             ),
         )
-        for name, data in dialect_files():
-            self.log.attachment(f"mavlink/{name}", "application/xml", data)
+        attach_dialect(self.log)
         self.log.flush()
 
     # -- lifecycle ------------------------------------------------------------------

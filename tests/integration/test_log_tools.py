@@ -215,9 +215,35 @@ def test_export_needs_csv_or_tlog(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert "--csv DIR and/or --tlog OUT" in capsys.readouterr().err
 
 
-def test_a_batch_log_has_no_raw_mavlink_so_its_tlog_is_empty(
-    batch_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_a_batch_logs_tlog_reads_back_frame_for_frame(
+    batch_log: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    assert main(["log", "export", str(batch_log), "--tlog", str(tmp_path / "b.tlog")]) == 0
-    assert (tmp_path / "b.tlog").stat().st_size == 0
-    assert "wrote 0 MAVLink frames (by source sysid: none)" in capsys.readouterr().out
+    """A batch log's MAVLink is its vehicles' endpoints' and agents' frames (docs/logs.md,
+    "Batch logs"): every one is a whole frame of its vehicle's system, and the tlog holds
+    them all, in order, each vehicle's streams and setpoints among them."""
+    tlog = tmp_path / "b.tlog"
+    assert main(["log", "export", str(batch_log), "--tlog", str(tlog)]) == 0
+    expected = _whole_frames(batch_log)
+    out = capsys.readouterr().out
+    assert f"wrote {len(expected)} MAVLink frames" in out and "left out" not in out
+    from pymavlink import mavutil
+
+    monkeypatch.setenv("MAVLINK20", "1")
+    conn = mavutil.mavlink_connection(str(tlog))
+    read, types = [], Counter()
+    for _ in range(len(expected) + 1):
+        msg = conn.recv_msg()
+        if msg is None:
+            break
+        read.append((round(msg._timestamp * 1e6), bytes(msg.get_msgbuf())))
+        types[(msg.get_srcSystem(), msg.get_type())] += 1
+    conn.close()
+    assert read == expected
+    ticks = round(4.0 / 0.02)
+    for sysid in (1, 2, 3):
+        assert types[(sysid, "SET_ATTITUDE_TARGET")] == ticks
+        assert types[(sysid, "LOCAL_POSITION_NED")] >= ticks
+        assert types[(sysid, "COMMAND_ACK")] == 3 and types[(sysid, "PARAM_VALUE")] > 0

@@ -1,6 +1,7 @@
 """Names that stay (docs/swarm.md "Swarm names", docs/reference/mcap.md): two ``uavlink run
 paper-fig3`` swarm runs and one ``--engine batch`` run log the same topics (the batch
-engine's a subset of the swarm's, under the same names), the shipped Foxglove layout
+engine writes the MAVLink, status, ground events and clock a swarm's bus carries,
+docs/logs.md "Batch logs"), the shipped Foxglove layout
 (docs/foxglove-layout.json) names only topics all three have, and a swarm log's
 ``foxglove/log`` holds the ground station's events and a vehicle's STATUSTEXT
 (docs/foxglove.md "The Log panel")."""
@@ -24,10 +25,6 @@ from uavlink.log.reader import read_messages, read_run_metadata, scan_log
 from uavlink.scenario import load_scenario
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
-
-# What only a swarm logs (the batch engine has no MAVLink, clock, lockstep or station):
-# the first part of the kind of every swarm topic the batch log lacks.
-_SWARM_ONLY = {"clock", "ground", "lockstep", "status", "mavlink", "run"}
 
 
 def _run(tmp: Path, name: str, *options: str) -> Path:
@@ -54,10 +51,12 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_two_swarm_runs_and_a_batch_run_log_the_same_topics(logs: dict[str, Path]) -> None:
     topics = {name: set(scan_log(path).channels) for name, path in logs.items()}
     assert topics["swarm-a"] == topics["swarm-b"]
-    assert topics["batch"] <= topics["swarm-a"]
-    extra = topics["swarm-a"] - topics["batch"]
-    kinds = {parsed.kind.split("/")[0] for t in extra if (parsed := parse_key(t)) is not None}
-    assert kinds <= _SWARM_ONLY, sorted(extra)
+    assert topics["batch"] == topics["swarm-a"], (
+        sorted(topics["swarm-a"] - topics["batch"]),
+        sorted(topics["batch"] - topics["swarm-a"]),
+    )
+    kinds = {parsed.kind for t in topics["batch"] if (parsed := parse_key(t)) is not None}
+    assert {"mavlink/down", "mavlink/up", "status", "clock", "ground/event"} <= kinds
     assert all(not t.startswith("uavlink/") for t in topics["swarm-a"])  # no swarm in a topic
     for name, path in logs.items():  # the name is in the metadata, the scenario's
         metadata = read_run_metadata(path)
@@ -70,21 +69,24 @@ def test_the_shipped_layout_fits_every_log(logs: dict[str, Path]) -> None:
         check_layout(path)
 
 
-def test_log_info_lists_the_log_panels_channel(logs: dict[str, Path]) -> None:
+@pytest.mark.parametrize("name", ["swarm-a", "batch"])
+def test_log_info_lists_the_log_panels_channel(logs: dict[str, Path], name: str) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "uavlink", "log", "info", str(logs["swarm-a"])],
+        [sys.executable, "-m", "uavlink", "log", "info", str(logs[name])],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert re.search(r"^  foxglove/log +foxglove\.Log +json +\d+$", done.stdout, re.M)
     assert "swarm: paper-fig3" in done.stdout
-    lines = [json.loads(m.data) for m in read_messages(logs["swarm-a"], ["foxglove/log"])]
+    lines = [json.loads(m.data) for m in read_messages(logs[name], ["foxglove/log"])]
     ground = [line["message"] for line in lines if line["name"] == "ground"]
     for sysid in (1, 2, 3):  # the station's events: every vehicle and agent joined, acked
         assert f"joined UAV {sysid}: vehicle joined" in ground
         assert f"joined UAV {sysid}: agent joined" in ground
         assert f"ack UAV {sysid}: formation 1 triangle" in ground
     assert any(m.startswith("command: formation 1 triangle") for m in ground)
+    modes = [line["message"] for line in lines if line["name"] == "agent1"]
+    assert modes[:1] == ["mode OFFBOARD"]
 
 
 def test_a_vehicles_statustext_is_a_line_of_the_log_panel(tmp_path: Path) -> None:

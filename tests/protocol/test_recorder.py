@@ -25,7 +25,6 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from pymavlink.dialects.v20 import common as mavlink
 
-from ground.record_writer import MAVLINK_ENCODING, dialect_files
 from uavlink.bus.channels import is_derived_topic
 from uavlink.bus.keys import relative_topic
 from uavlink.bus.messages import (
@@ -43,6 +42,7 @@ from uavlink.bus.messages import (
     encode,
 )
 from uavlink.bus.session import ZenohOptions, sim_time_attachment, wait_recorded, zenoh_config
+from uavlink.log.mavlink_json import MAVLINK_ENCODING, dialect_files
 from uavlink.log.reader import read_messages, read_metadata, read_run_metadata, scan_log
 from uavlink.log.writer import partial_path, salvage_partial
 from uavlink.scenario import load_scenario

@@ -147,12 +147,14 @@ def test_batch_log_foxglove_messages_validate_against_their_own_schemas(batch_lo
     assert {"uav1", "uav2", "uav3", "slot/uav1", "trail/uav1"} <= ids
     assert sum(i.startswith("obstacle/") for i in ids) == len(load_scenario("paper-fig6").obstacles)
     assert len(msgs["vehicle/2/fix"]) == 7  # with the scene: 2 Hz over 0..3 s
-    # the Log panel's lines: the obstacles, then each formation commanded by t = 3 s
+    # the Log panel's lines: the obstacles first, then the station's events: each formation
+    # commanded by t = 3 s (docs/logs.md "Batch logs")
     lines = [(m["level"], m["name"], m["message"]) for m in msgs["foxglove/log"]]
     due = [item for item in load_scenario("paper-fig6").schedule if item.t_s <= 3.0]
     assert lines[0][:2] == (2, "ground") and lines[0][2].startswith("obstacles: ")
-    assert [line[2].split(" commanded")[0] for line in lines[1:]] == [
-        f"formation {n} {item.formation}" for n, item in enumerate(due, start=1)
+    commands = [text for _, name, text in lines if name == "ground" and text.startswith("command")]
+    assert [text.split(" t_start")[0] for text in commands] == [
+        f"command: formation {n} {item.formation}" for n, item in enumerate(due, start=1)
     ]
 
 

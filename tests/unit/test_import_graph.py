@@ -157,7 +157,17 @@ ROOMS: dict[str, set[str]] = {
     "process": {"errors"},
     "control": {"core", "scenario", "bus"},
     "operator": {"core", "scenario", "bus", "errors"},
-    "engines": {"core", "scenario", "bus", "log", "process", "control", "operator", "errors"},
+    "engines": {
+        "core",
+        "scenario",
+        "bus",
+        "log",
+        "process",
+        "control",
+        "operator",
+        "mavlink",
+        "errors",
+    },
     "analysis": {"core", "scenario", "bus", "log", "control", "errors", "extras"},
     "commands": {
         "core",

@@ -36,6 +36,7 @@ __all__ = [
     "ChannelKind",
     "channel_kind",
     "is_derived_topic",
+    "is_logged_topic",
     "kinds",
     "payload_type",
 ]
@@ -58,6 +59,8 @@ class ChannelKind:
     the log writers make it from other channels (the recorder never records it from the bus;
     replay does not republish it); a name ending in ``/*`` is a family (one topic per MAVLink
     message). ``names_vehicle``: the payload's ``sysid`` must be its topic's vehicle.
+    ``logged``: the recorder writes it (false: the bus's own protocol, whose outcome other
+    channels hold).
     """
 
     name: str
@@ -67,6 +70,7 @@ class ChannelKind:
     publisher: Publisher
     derived: bool = False
     names_vehicle: bool = False
+    logged: bool = True
 
 
 CHANNELS: tuple[ChannelKind, ...] = (
@@ -81,8 +85,9 @@ CHANNELS: tuple[ChannelKind, ...] = (
     ChannelKind("obstacles", Obstacles, False, "change", "ground"),
     ChannelKind("clock", Clock, False, "tick", "clock"),
     ChannelKind("clock/stats", ClockSummary, False, "event", "clock"),
-    # lockstep/<role>/<id>: each participant's report that it finished a tick (docs/swarm.md)
-    ChannelKind("lockstep/*", LockstepDone, False, "tick", "participants"),
+    # lockstep/<role>/<id>: each participant's report that it finished a tick (docs/swarm.md);
+    # not logged: the clock's protocol, whose outcome is clock/stats and each status's misses
+    ChannelKind("lockstep/*", LockstepDone, False, "tick", "participants", logged=False),
     # the launcher's warnings (lost participants, unanswered ticks), for the Log panel
     ChannelKind("run/log", RunLog, False, "event", "launcher"),
     # Derived by the log writers (docs/foxglove.md, docs/logs.md).
@@ -139,3 +144,13 @@ def is_derived_topic(topic: str) -> bool:
         return False
     entry = channel_kind(parsed.kind, per_vehicle=parsed.sysid is not None)
     return entry is not None and entry.derived
+
+
+def is_logged_topic(topic: str) -> bool:
+    """Whether the recorder writes ``topic`` (not a kind of the bus's own protocol, such as
+    the lockstep reports); a topic of no known kind is logged."""
+    parsed = parse_key(topic)
+    if parsed is None:
+        return True
+    entry = channel_kind(parsed.kind, per_vehicle=parsed.sysid is not None)
+    return entry is None or entry.logged

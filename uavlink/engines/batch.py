@@ -29,11 +29,13 @@ from uavlink.core.law import NeighbourSamples
 from uavlink.core.laws import law_gains
 from uavlink.core.reference import reference_position
 from uavlink.core.topology import law_links
+from uavlink.engines.batch_bus import BatchBus
 from uavlink.engines.batch_frames import BatchTemplates, frame_payloads
 from uavlink.log.foxglove_log import LogLines
 from uavlink.log.foxglove_writer import FoxgloveWriter
+from uavlink.log.mavlink_json import MAVLINK_DIALECT, MAVLINK_ENCODING
 from uavlink.log.run_data import RunData, log_rate_metadata
-from uavlink.log.writer import LogWriter, run_metadata, sim_time_ns
+from uavlink.log.writer import LogWriter, run_metadata
 from uavlink.operator.commands import build_command
 from uavlink.scenario import Scenario
 
@@ -161,7 +163,7 @@ class BatchEngine:
         if self.log is not None:
             cmd = build_command(sc, due + 1, item.formation, item.t_s)
             self.log.write(log_topic("ground/formation"), cmd, t)
-            self._log_lines().formation(self.log.epoch_ns + sim_time_ns(t), cmd)
+            self._bus().formation(t, cmd)
             self._logged_formations.append(cmd)
 
     def run(self, progress: ProgressFn | None = None) -> BatchResult:
@@ -175,13 +177,16 @@ class BatchEngine:
             self.log.write(log_topic("obstacles"), obstacles, 0.0)
             self._log_lines().obstacles(self.log.epoch_ns, obstacles)
             self._foxglove().obstacles([(s.c, s.r) for s in spheres])
+            self._bus().start(self.state)
         while self.tick < total:
             self.advance(min(50, total - self.tick))
             if progress is not None:
                 progress(self.tick, total)
         if self.log is not None:
+            t_end = self.tick * self.dt
             if self.tick % self.log_every == 0:
-                self._log_state(self.tick, self.tick * self.dt, self._velocity())
+                self._log_state(self.tick, t_end, self._velocity())
+            self._bus().finish(self.tick, t_end)
             self._foxglove().finish()
         return BatchResult(
             final_state=self.state,
@@ -250,6 +255,8 @@ class BatchEngine:
                 self._log_control_links(k, t, out, tau, choice.sample_tick, choice.lost)
                 self._logged_controls += len(out.flags)
                 self._logged_saturated += saturated
+            if self.log is not None:
+                self._bus().tick(k, t, self.state, out.inputs, out.state, self.formation_index + 1)
             self.state = out.state
             self._vel, self._trig, self._vel_of = out.vel, out.trig, out.state
             self.tick = k + 1
@@ -283,6 +290,17 @@ class BatchEngine:
         if lines is None:
             lines = self._log_lines_writer = LogLines(self.log)
         return lines
+
+    def _bus(self) -> BatchBus:
+        """What a swarm's bus carries beside the per-tick payloads (MAVLink, status, ground
+        events, the clock), made on first use (:mod:`uavlink.engines.batch_bus`)."""
+        assert self.log is not None
+        bus: BatchBus | None = getattr(self, "_bus_writer", None)
+        if bus is None:
+            bus = self._bus_writer = BatchBus(
+                self.scenario, self.log, self.sysids, self._log_lines()
+            )
+        return bus
 
     def channels(self, channel: str, payload_type: type[msgspec.Struct]) -> list[int]:
         """The log's channel id of ``vehicle/<id>/<channel>`` for every vehicle, in order
@@ -473,8 +491,8 @@ def _run_logged(
             run_metadata(
                 scenario_name=scenario.name, scenario_text=scenario.text, seed=scenario.seed, engine="batch",
                 swarm=swarm, epoch_ns=log.epoch_ns, duration_s=scenario.duration_s,
-                control_period_s=scenario.control_period_s,
-                **log_rate_metadata(scenario.period_ms, log_every),
+                control_period_s=scenario.control_period_s, mavlink_dialect=MAVLINK_DIALECT,
+                mavlink_encoding=MAVLINK_ENCODING, **log_rate_metadata(scenario.period_ms, log_every),
             ),
         )  # fmt: skip
         return BatchEngine(scenario, log=log, log_every=log_every).run(progress)

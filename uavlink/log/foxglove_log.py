@@ -28,7 +28,7 @@ from typing import Any
 import msgspec
 
 from uavlink.bus.keys import log_topic
-from uavlink.bus.messages import FormationCommand, GroundEvent, Obstacles, RunLog, Status
+from uavlink.bus.messages import GroundEvent, Obstacles, RunLog, Status
 from uavlink.log.foxglove import LOG, schema_data, timestamp
 from uavlink.log.writer import LogWriter
 
@@ -112,10 +112,6 @@ class LogLines:
         who = "" if event.sysid is None else f" UAV {event.sysid}"
         level = WARNING if event.kind in _GROUND_WARNINGS else INFO
         self.write(log_time_ns, level, f"{event.kind}{who}: {event.detail}", "ground")
-
-    def formation(self, log_time_ns: int, command: FormationCommand) -> None:
-        text = f"formation {command.id} {command.name} commanded from t = {command.t_start:g} s"
-        self.write(log_time_ns, INFO, text, "ground")
 
     def obstacles(self, log_time_ns: int, obstacles: Obstacles) -> None:
         """The obstacles the ground station set (none: no line)."""

@@ -16,6 +16,7 @@ __all__ = [
     "INVALID_PREFIX",
     "RUN_METADATA",
     "RunDeterminism",
+    "clock_metadata",
     "run_determinism",
     "run_epoch_ns",
 ]
@@ -24,6 +25,12 @@ RUN_METADATA = "uavlink.run"
 CLOCK_METADATA = "uavlink.clock"  # the swarm clock's final statistics (``clock/stats``)
 # The recorder writes a payload that fails its kind's schema on ``_invalid/<topic>``, raw.
 INVALID_PREFIX = "_invalid/"
+
+
+def clock_metadata(stats: Mapping[str, object]) -> dict[str, str]:
+    """The ``uavlink.clock`` metadata of a clock's ``clock/stats`` fields: texts as they are,
+    numbers, flags and lists as JSON."""
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in stats.items()}
 
 
 def run_epoch_ns(

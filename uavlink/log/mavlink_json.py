@@ -1,4 +1,10 @@
-"""Decoded MAVLink channels of a log (docs/foxglove.md): each raw frame again as JSON.
+"""A log's MAVLink channels (docs/logs.md, docs/foxglove.md): the raw ones and each raw
+frame again as JSON.
+
+:func:`mavlink_channel` registers a raw ``vehicle/<id>/mavlink/down|up`` channel (one
+MAVLink 2 frame per message, :data:`MAVLINK_ENCODING`) with its dialect in the channel's
+metadata, and :func:`attach_dialect` attaches the dialect's XML: what the recorder and the
+batch engine write alike.
 
 :class:`MavlinkJsonWriter` decodes every raw MAVLink 2 frame of a ``mavlink/down|up``
 channel (pymavlink's ``common`` dialect) and writes it on ``<raw topic>/<MESSAGE>`` as
@@ -9,13 +15,28 @@ channel (pymavlink's ``common`` dialect) and writes it on ``<raw topic>/<MESSAGE
 
 from __future__ import annotations
 
+import re
+from importlib import resources
 from typing import Any
 
 import msgspec
 
 from uavlink.log.writer import LogWriter
 
-__all__ = ["MAVLINK_SCHEMA_PREFIX", "MavlinkJsonWriter", "mavlink_json_schema"]
+__all__ = [
+    "MAVLINK_DIALECT",
+    "MAVLINK_ENCODING",
+    "MAVLINK_SCHEMA_PREFIX",
+    "MavlinkJsonWriter",
+    "attach_dialect",
+    "dialect_files",
+    "mavlink_channel",
+    "mavlink_json_schema",
+]
+
+# uavlink.mavlink speaks pymavlink.dialects.v20.common; its XML (and includes) is attached.
+MAVLINK_DIALECT = "common"
+MAVLINK_ENCODING = "mavlink2"  # one raw MAVLink 2 frame per message (docs/logs.md)
 
 MAVLINK_SCHEMA_PREFIX = "uavlink.mavlink."
 _json = msgspec.json.Encoder()  # NaN/inf become null; never raises on floats
@@ -121,3 +142,36 @@ class MavlinkJsonWriter:
             self._channels[(topic, name)] = cid
         self.log.write_message(cid, log_time_ns, publish_time_ns, _json.encode(msg.to_dict()))
         return str(name)
+
+
+def dialect_files(dialect: str = MAVLINK_DIALECT) -> list[tuple[str, bytes]]:
+    """``(file name, XML)`` of a pymavlink v2.0 dialect and everything it includes."""
+    folder = resources.files("pymavlink").joinpath("dialects", "v20")
+    out: list[tuple[str, bytes]] = []
+    todo = [f"{dialect}.xml"]
+    while todo:
+        name = todo.pop(0)
+        if any(name == done for done, _ in out):
+            continue
+        data = folder.joinpath(name).read_bytes()
+        out.append((name, data))
+        todo += re.findall(r"<include>\s*([^<\s]+)\s*</include>", data.decode("utf-8"))
+    return out
+
+
+def attach_dialect(log: LogWriter) -> None:
+    """Attach the dialect's XML files as ``mavlink/<file>`` (what the raw frames speak)."""
+    for name, data in dialect_files():
+        log.attachment(f"mavlink/{name}", "application/xml", data)
+
+
+def mavlink_channel(log: LogWriter, topic: str, kind: str, sysid: int | None) -> int:
+    """Register the raw MAVLink channel ``topic`` of key kind ``kind`` (``mavlink/down`` or
+    ``mavlink/up``) of vehicle ``sysid``; its channel id."""
+    metadata = {
+        "dialect": MAVLINK_DIALECT,
+        "dialect_attachment": f"mavlink/{MAVLINK_DIALECT}.xml",
+        "direction": kind.removeprefix("mavlink/"),
+        "sysid": "" if sysid is None else str(sysid),
+    }
+    return log.register_channel(topic, MAVLINK_ENCODING, 0, metadata)

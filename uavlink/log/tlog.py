@@ -21,11 +21,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
+from uavlink.log.mavlink_json import MAVLINK_ENCODING
 from uavlink.log.reader import LogMessage
 
 __all__ = ["MAVLINK_ENCODING", "TlogSummary", "frame_length", "write_tlog"]
 
-MAVLINK_ENCODING = "mavlink2"  # the message encoding of the raw channels (docs/logs.md)
 _STAMP = struct.Struct(">Q")
 _V2_MAGIC, _V1_MAGIC = 0xFD, 0xFE
 _V2_SIGNED = 0x01  # incompat_flags bit: a 13-byte signature follows the CRC
