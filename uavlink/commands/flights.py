@@ -71,8 +71,9 @@ def fly_batch(
         )
     try:
         result = run_batch(
-            scenario, str(log_path), progress=on_progress, swarm=args.swarm, log_every=log_every
-        )
+            scenario, str(log_path), progress=on_progress, swarm=args.swarm, log_every=log_every,
+            mavlink=args.mavlink,
+        )  # fmt: skip
     except OSError as exc:
         raise UserError(f"--log {log_path}: {exc.strerror or exc}") from None
     return Flight(

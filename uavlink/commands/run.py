@@ -73,6 +73,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     add_log_rate_argument(parser)
     parser.add_argument(
+        "--no-mavlink", dest="mavlink", action="store_false",
+        help="batch engine: log no MAVLink (by default its log has each vehicle's and agent's"
+        " frames, as a swarm's has, at about 0.15 ms of CPU a vehicle-tick: docs/logs.md)",
+    )  # fmt: skip
+    parser.add_argument(
         "--external-agent", metavar="IDS", action="append", default=[],
         help="swarm engine: fly these vehicles (1-4, or 2,5; repeatable) without a uavlink agent:"
         " software of yours flies them over MAVLink (their address is printed at start) and the"
@@ -328,6 +333,10 @@ def _check_engine_options(args: argparse.Namespace, scenario: Scenario) -> None:
         from uavlink.engines.swarm import vehicles_per_process
 
         vehicles_per_process(scenario, args.vehicles_per_process)
+    if not args.mavlink and args.engine != "batch":
+        raise UserError(
+            "--no-mavlink needs the batch engine (--engine batch)"
+        )
     for flag, given in (
         ("--monitor", args.monitor),
         ("--foxglove", args.foxglove is not None),

@@ -73,14 +73,17 @@ class BatchEngine:
         *,
         log: LogWriter | None = None,
         log_every: int = 1,
+        mavlink: bool = True,
     ) -> None:
         """``log_every`` M: log the per-tick channels (state, control, link; docs/logs.md)
-        of the ticks ``k`` that are multiples of M only (``uavlink run --log-rate``)."""
+        of the ticks ``k`` that are multiples of M only (``uavlink run --log-rate``);
+        ``mavlink``: log each vehicle's and agent's MAVLink (:mod:`.batch_bus`)."""
         if log_every < 1:
             raise ValueError(f"log_every must be at least 1, got {log_every}")
         self.scenario = scenario
         self.log = log
         self.log_every = int(log_every)
+        self.mavlink = mavlink
         sc = scenario
         self.ids = np.array(sc.vehicle_ids, dtype=np.int64)
         n = len(self.ids)
@@ -298,7 +301,7 @@ class BatchEngine:
         bus: BatchBus | None = getattr(self, "_bus_writer", None)
         if bus is None:
             bus = self._bus_writer = BatchBus(
-                self.scenario, self.log, self.sysids, self._log_lines()
+                self.scenario, self.log, self.sysids, self._log_lines(), mavlink=self.mavlink
             )
         return bus
 
@@ -452,11 +455,13 @@ def run_batch(
     progress: ProgressFn | None = None,
     swarm: str | None = None,
     log_every: int = 1,
+    mavlink: bool = True,
 ) -> BatchResult:
     """Fly ``scenario`` with the batch engine, writing an MCAP log to ``log_path`` if given
     (the per-tick channels of every ``log_every``-th tick, :class:`BatchEngine`). ``swarm``:
     the name the log's metadata gives the run (default: the scenario's,
-    :func:`~uavlink.bus.keys.scenario_swarm`); its topics do not hold it."""
+    :func:`~uavlink.bus.keys.scenario_swarm`); its topics do not hold it. ``mavlink``: log
+    each vehicle's and agent's MAVLink (:mod:`uavlink.engines.batch_bus`)."""
     if log_path is None:
         return BatchEngine(scenario).run(progress)
     swarm = swarm if swarm is not None else scenario_swarm(scenario.name)
@@ -472,7 +477,7 @@ def run_batch(
     threads = numba.get_num_threads()
     numba.set_num_threads(max(1, threads - 1))
     try:
-        return _run_logged(scenario, log_path, chunk_size, progress, swarm, log_every)
+        return _run_logged(scenario, log_path, chunk_size, progress, swarm, log_every, mavlink)
     finally:
         numba.set_num_threads(threads)
 
@@ -484,6 +489,7 @@ def _run_logged(
     progress: ProgressFn | None,
     swarm: str,
     log_every: int,
+    mavlink: bool,
 ) -> BatchResult:
     with LogWriter(log_path, chunk_size=chunk_size, background=True, compression_level=1) as log:
         log.metadata(
@@ -491,8 +497,10 @@ def _run_logged(
             run_metadata(
                 scenario_name=scenario.name, scenario_text=scenario.text, seed=scenario.seed, engine="batch",
                 swarm=swarm, epoch_ns=log.epoch_ns, duration_s=scenario.duration_s,
-                control_period_s=scenario.control_period_s, mavlink_dialect=MAVLINK_DIALECT,
-                mavlink_encoding=MAVLINK_ENCODING, **log_rate_metadata(scenario.period_ms, log_every),
+                control_period_s=scenario.control_period_s, mavlink=str(mavlink).lower(),
+                mavlink_dialect=MAVLINK_DIALECT, mavlink_encoding=MAVLINK_ENCODING,
+                **log_rate_metadata(scenario.period_ms, log_every),
             ),
         )  # fmt: skip
-        return BatchEngine(scenario, log=log, log_every=log_every).run(progress)
+        engine = BatchEngine(scenario, log=log, log_every=log_every, mavlink=mavlink)
+        return engine.run(progress)

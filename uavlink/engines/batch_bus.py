@@ -15,8 +15,10 @@ frames are real: a vehicle's answers (COMMAND_ACK, PARAM_VALUE) and streams are 
 endpoint sent. What the engine flies is the compiled tick's; the endpoint's setpoint
 events are not flown (they are the same inputs).
 
-Cost: about three frames per vehicle-tick packed, parsed and decoded to JSON
-(docs/PERFORMANCE.md); :func:`uavlink.engines.batch.run_batch` without a log writes none.
+Cost: about three frames per vehicle-tick packed, parsed and decoded to JSON, about
+0.15 ms of CPU a vehicle-tick (docs/PERFORMANCE.md), which ``mavlink=False``
+(``uavlink run --engine batch --no-mavlink``) leaves out; a batch run without a log
+writes none of this.
 """
 
 from __future__ import annotations
@@ -82,7 +84,13 @@ class BatchBus:
     and :meth:`finish` at the end."""
 
     def __init__(
-        self, scenario: Scenario, log: LogWriter, sysids: Sequence[int], lines: LogLines
+        self,
+        scenario: Scenario,
+        log: LogWriter,
+        sysids: Sequence[int],
+        lines: LogLines,
+        *,
+        mavlink: bool = True,
     ) -> None:
         self.scenario = scenario
         self.log = log
@@ -91,7 +99,8 @@ class BatchBus:
         self.settings = VehicleSettings(airframe=scenario.airframe)
         self.dt = scenario.period_ms / 1000.0
         unix_epoch_s = log.epoch_ns / 1e9
-        self.links = [_Link(i, self.settings, unix_epoch_s) for i in self.sysids]
+        # (without MAVLink: no links; the statuses, events and clock only)
+        self.links = [_Link(i, self.settings, unix_epoch_s) for i in self.sysids] if mavlink else []
         self.json = MavlinkJsonWriter(log)
         self._raw: dict[str, int] = {}
         self._clock = log.channel(log_topic("clock"), Clock)
@@ -99,7 +108,8 @@ class BatchBus:
         self._status: tuple[int, int] | None = None  # (formation id, tick) of the last status
         self._next_heartbeat_s = 0.0
         self.commands: dict[int, FormationCommand] = {}
-        attach_dialect(log)
+        if mavlink:
+            attach_dialect(log)
 
     # -- MAVLink --------------------------------------------------------------------------
 
@@ -144,8 +154,8 @@ class BatchBus:
         """Tick 0: the vehicles' first telemetry, the processes joining, each agent's setup."""
         zero = np.zeros(3)
         period_us = self.scenario.period_ms * 1000
-        for link, x in zip(self.links, state, strict=True):
-            self._telemetry(link, 0.0, x, zero)
+        for link in self.links:
+            self._telemetry(link, 0.0, state[self.sysids.index(link.sysid)], zero)
         for role in ("vehicle", "agent"):
             for sysid in self.sysids:
                 self._event(0.0, "joined", sysid, f"{role} joined")
