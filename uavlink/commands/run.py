@@ -334,9 +334,7 @@ def _check_engine_options(args: argparse.Namespace, scenario: Scenario) -> None:
 
         vehicles_per_process(scenario, args.vehicles_per_process)
     if not args.mavlink and args.engine != "batch":
-        raise UserError(
-            "--no-mavlink needs the batch engine (--engine batch)"
-        )
+        raise UserError("--no-mavlink needs the batch engine (--engine batch)")
     for flag, given in (
         ("--monitor", args.monitor),
         ("--foxglove", args.foxglove is not None),
