@@ -4,8 +4,9 @@ N = 3 (paper-fig3), 24 and 100 (bench rings), for docs/logs.md «Log size».
 Each run is flown with the batch engine for ``--seconds`` of simulation time, its log read
 back, and each group's messages written alone to a scratch MCAP as the log writer writes
 (zstd chunks of the writer's chunk size), so each group's compressed figure is what the
-log costs for it; "raw" is the payload bytes before compression. The swarm recorder's
-extra channels (raw and decoded MAVLink, status, clock, lockstep) are not in a batch log.
+log costs for it; "raw" is the payload bytes before compression. A batch log has the
+topics of a swarm log (docs/logs.md "Batch logs"), so the MAVLink groups are what a
+swarm's recorder writes for the same run too (give or take the setup's retries).
 
     python bench/log_size.py [--seconds 60] [--out bench/results/log_size.json]
 """
@@ -28,16 +29,21 @@ from uavlink.log.reader import LogMessage, read_messages
 from uavlink.scenario import load_scenario, parse_scenario
 
 CHUNK_SIZE = 256 * 1024  # LogWriter's default chunk size (uncompressed bytes)
-GROUPS = ("state", "control", "link", "foxglove", "ground and obstacles")
+GROUPS = (
+    "state", "control", "link", "foxglove", "MAVLink raw", "MAVLink decoded",
+    "status, ground events, obstacles, clock",
+)  # fmt: skip
 
 
 def group_of(topic: str) -> str:
+    if "/mavlink/" in topic:  # vehicle/<id>/mavlink/down|up and their decoded .../<MESSAGE>
+        return "MAVLink decoded" if topic.count("/") > 3 else "MAVLink raw"
     if is_derived_topic(topic):  # foxglove/tf, foxglove/scene, foxglove/log, vehicle/<id>/fix
         return "foxglove"
     for kind in ("state", "control", "link"):
         if topic.endswith(f"/{kind}"):
             return kind
-    return "ground and obstacles"
+    return "status, ground events, obstacles, clock"
 
 
 def compressed_size(messages: list[LogMessage], path: Path) -> int:
