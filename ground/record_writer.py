@@ -328,8 +328,11 @@ class SampleWriter:
             elif kind in MAVLINK_KINDS:
                 name = self.mavlink_json.frame(topic, payload, log_time_ns, received_ns)
                 if name == "STATUSTEXT" and kind == "mavlink/down" and sysid is not None:
-                    msg = self.mavlink_json.last_message
-                    lines.statustext(log_time_ns, sysid, int(msg.severity), str(msg.text))
+                    fields = self.mavlink_json.last_fields
+                    assert fields is not None
+                    lines.statustext(
+                        log_time_ns, sysid, int(fields["severity"]), str(fields["text"])
+                    )
             elif kind == "control":
                 c = decode(payload, Control)
                 self.foxglove.control(c.sysid, c.phi)

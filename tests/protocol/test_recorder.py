@@ -210,7 +210,8 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
     sent: dict[str, tuple[bytes, float | None]] = {}
     for key, payload in _payloads(swarm, 1.25).items():
         _put(client, key, payload, 1.25)
-        sent[key] = (payload, 1.25)
+        if "/lockstep/" not in key:  # the clock's protocol: not logged (docs/logs.md)
+            sent[key] = (payload, 1.25)
     _put(client, f"{p}/clock", encode(Clock(tick=20, t=2.0)), 2.0)
     for direction, t in (("down", 2.5), ("up", 2.75)):
         frame = _heartbeat(3, 5)
@@ -225,7 +226,7 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
     time.sleep(0.5)
     assert rec.stop(signal.SIGINT) == 0, rec.stderr()
     after_ns = time.time_ns()
-    assert "recorded 15 messages on 15 topics" in rec.stdout(), rec.stdout() + rec.stderr()
+    assert "recorded 14 messages on 14 topics" in rec.stdout(), rec.stdout() + rec.stderr()
 
     with open(rec.log, "rb") as f:  # the official reader: summary and indexes present
         reader = make_reader(f)
@@ -237,7 +238,7 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
             for c in summary.channels.values()
             if is_derived_topic(c.topic)
         )
-        assert stats.message_count - derived == 15 and derived > 0
+        assert stats.message_count - derived == 14 and derived > 0
         records = {c.topic: (s, c, m) for s, c, m in reader.iter_messages()}
         attachments = {a.name: a for a in reader.iter_attachments()}
     metadata = read_run_metadata(rec.log)
@@ -263,7 +264,7 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
             assert schema.encoding == "jsonschema" and schema.name.startswith("uavlink.")
             jsonschema.validate(json.loads(message.data), json.loads(schema.data))
     assert records["vehicle/1/state"][0].name == "uavlink.State"
-    assert records["lockstep/agent/1"][0].name == "uavlink.LockstepDone"
+    assert "lockstep/agent/1" not in records
     bad_state = {"sysid": 1, "seq": 0, "t": 1.0, "p": [1.0, 2.0], "v": "fast"}
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(bad_state, json.loads(records["vehicle/1/state"][0].data))

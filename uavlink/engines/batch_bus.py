@@ -122,8 +122,9 @@ class BatchBus:
             self.log.write_message(cid, ns, ns, frame)
             name = self.json.frame(topic, frame, ns, ns)
             if name == "STATUSTEXT" and kind == "mavlink/down":
-                msg = self.json.last_message
-                self.lines.statustext(ns, sysid, int(msg.severity), str(msg.text))
+                fields = self.json.last_fields
+                assert fields is not None
+                self.lines.statustext(ns, sysid, int(fields["severity"]), str(fields["text"]))
 
     def _to_vehicle(self, link: _Link, frames: list[bytes], t: float) -> None:
         """The agent's ``frames`` at ``t``: logged, received by the vehicle, its answers

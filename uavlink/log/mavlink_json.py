@@ -21,6 +21,7 @@ from typing import Any
 
 import msgspec
 
+from uavlink.log.mavlink_decode import decode_fields
 from uavlink.log.writer import LogWriter
 
 __all__ = [
@@ -112,36 +113,48 @@ def _mavlink_schema_bytes(message_type: Any) -> bytes:
 
 
 class MavlinkJsonWriter:
-    """Decodes raw MAVLink 2 frames and writes each on ``<raw topic>/<MESSAGE>`` as JSON."""
+    """Decodes raw MAVLink 2 frames and writes each on ``<raw topic>/<MESSAGE>`` as JSON:
+    ``msg.to_dict()``'s fields, decoded from precompiled layouts
+    (:func:`~uavlink.log.mavlink_decode.decode_fields`; pymavlink's own decode for what
+    those leave to it)."""
 
     def __init__(self, log: LogWriter) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
         self.log = log
         self._codec = mavlink.MAVLink(None)
+        self._classes = {cls.msgname: cls for cls in mavlink.mavlink_map.values()}
         self._channels: dict[tuple[str, str], int] = {}
         self.undecodable = 0
-        self.last_message: Any = None  # the last frame's decoded message (None: it did not decode)
+        # the last frame's fields (msg.to_dict()), None if it did not decode
+        self.last_fields: dict[str, Any] | None = None
+
+    def _decode(self, data: bytes) -> tuple[str, dict[str, Any], Any]:
+        """(name, fields, message class) of a frame; raises on a frame that does not decode."""
+        decoded = decode_fields(data)
+        if decoded is not None:
+            return decoded[0], decoded[1], self._classes[decoded[0]]
+        msg = self._codec.decode(bytearray(data))
+        return str(msg.get_type()), msg.to_dict(), type(msg)
 
     def frame(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> str | None:
         """Write one frame's decoded message; its type name, or None if it does not decode."""
         try:
-            msg = self._codec.decode(bytearray(data))
+            name, fields, cls = self._decode(data)
         except Exception:  # a damaged or unknown frame: the raw channel still has it
             self.undecodable += 1
-            self.last_message = None
+            self.last_fields = None
             return None
-        self.last_message = msg
-        name = msg.get_type()
+        self.last_fields = fields
         cid = self._channels.get((topic, name))
         if cid is None:
             schema = self.log.schema(
-                f"{MAVLINK_SCHEMA_PREFIX}{name}", "jsonschema", _mavlink_schema_bytes(type(msg))
+                f"{MAVLINK_SCHEMA_PREFIX}{name}", "jsonschema", _mavlink_schema_bytes(cls)
             )
             cid = self.log.register_channel(f"{topic}/{name}", "json", schema)
             self._channels[(topic, name)] = cid
-        self.log.write_message(cid, log_time_ns, publish_time_ns, _json.encode(msg.to_dict()))
-        return str(name)
+        self.log.write_message(cid, log_time_ns, publish_time_ns, _json.encode(fields))
+        return name
 
 
 def dialect_files(dialect: str = MAVLINK_DIALECT) -> list[tuple[str, bytes]]:
