@@ -84,6 +84,9 @@ class ClockStats:
     participant_misses: dict[Role, int] = field(default_factory=dict)
     stalled: str | None = None  # "tick 40: no report from vehicle 1 (agent 1, …) for 60 s"
     longest_wait_s: float = 0.0  # the longest a lockstep window waited for its reports
+    # What the run's guest gateway denied by then, "guest put _flush/*" -> count
+    # (docs/security.md "Denials are counted"): asked of ``LockstepClock.denied`` at the end.
+    denied: dict[str, int] = field(default_factory=dict)
 
     def faults(self) -> list[str]:
         """What makes this run not a clean deterministic one, in plain sentences (a
@@ -114,6 +117,7 @@ class ClockStats:
             clock="realtime" if self.realtime else "lockstep",
             deterministic=not self.realtime and not faults,
             faults=faults[:64],
+            denied=dict(list(self.denied.items())[:1024]),
         )
 
 
@@ -176,6 +180,8 @@ class LockstepClock:
         self.on_tick = on_tick
         self.on_lost = on_lost
         self.stats = ClockStats(realtime=realtime)
+        # The denials to publish with the statistics (the launcher's guest gateway's count).
+        self.denied: Callable[[], dict[str, int]] = dict
         self._cond = threading.Condition()
         self._alive: set[Role] = set()
         self._ever_alive: set[Role] = set()
@@ -371,7 +377,12 @@ class LockstepClock:
     def publish_stats(self, timeout_s: float = 10.0) -> bool:
         """Publish the statistics on ``clock/stats`` and wait (bounded) until a running
         recorder has written them; False if one did not within ``timeout_s``."""
+        try:
+            denied = self.denied()
+        except Exception:  # (a count that cannot be read is not a reason to lose the stats)
+            denied = {}
         with self._cond:
+            self.stats.denied = denied
             summary = self.stats.summary()
         t = max(0, self.current_tick) * self.period_ms / 1000.0
         self._stats_pub.put(encode(summary), attachment=sim_time_attachment(t))

@@ -195,6 +195,9 @@ class ClockSummary(msgspec.Struct, kw_only=True):
     # other run of the scenario and seed logs. ``faults``: what made it not so.
     deterministic: bool = False
     faults: Annotated[list[ShortText], Meta(max_length=64)] = []
+    # The guest gateway's denials by then: "<role> <message> <key kind>" -> count
+    # (docs/security.md "Denials are counted").
+    denied: Annotated[dict[ShortText, Count], Meta(max_length=1024)] = {}
 
 
 class GroundEvent(msgspec.Struct, kw_only=True):

@@ -12,6 +12,7 @@ role with its own user name and a fresh random password:
 | ``recorder`` | its ``_recorded`` queryable and liveliness |
 | ``operator`` | ``ground/formation`` (``uavlink ground formation``) |
 | ``guest`` | nothing: it watches |
+| ``gateway`` | nothing: the run's guest gateway, which carries the guests' watching |
 
 Every role that publishes (not the recorder, not a guest) may also put its flush marker on
 ``_flush/<zid>``, and every role may ask the recorder about one (closing a session, docs/logs.md
@@ -22,6 +23,10 @@ session (its router's: the clock, a test's ``set_link``) is local to the router 
 subject to the list. Users of the user's own ``--zenoh-config`` dictionary (other hosts'
 routers, docs/multihost.md) are ``peer``s: everything under the swarm, unless the user's
 own list names them.
+
+Guests do not connect to the run's router but to its guest gateway, a router of its own
+(:func:`gateway_access_control`, docs/security.md "Denials are counted") joined to the run's
+as the ``gateway`` role, which may watch and ask what a guest may.
 
 Children learn their credentials from :data:`CREDENTIALS_ENV` (``USER:PASSWORD``), never
 from their command line; outside clients use the client configs a run writes
@@ -49,13 +54,14 @@ __all__ = [
     "RunAccess",
     "access_control",
     "credentials_from_env",
+    "gateway_access_control",
     "role_of_user",
     "user_settings",
 ]
 
 CREDENTIALS_ENV = "UAVLINK_ZENOH_AUTH"
 CHILD_ROLES = ("vehicle", "agent", "ground", "recorder")
-ROLES = (*CHILD_ROLES, "operator", "guest")
+ROLES = (*CHILD_ROLES, "operator", "guest", "gateway")
 
 # Zenoh 1.10's ACL message kinds.
 _ALL_MESSAGES = (
@@ -89,6 +95,7 @@ _GRANTS: dict[str, list[tuple[tuple[str, ...], tuple[str, ...]]]] = {
     ],
     "operator": [(("put",), ("ground/formation",))],
     "guest": [],
+    "gateway": [],
 }
 
 
@@ -202,6 +209,34 @@ def access_control(
     }
 
 
+# What the gateway denies a guest: every message that writes into the swarm. (What a guest
+# may ask and watch, the run's router decides: the gateway's own rights there are a guest's.)
+_GUEST_DENIED = ("put", "delete", "declare_queryable", "reply", "liveliness_token")
+
+
+def gateway_access_control(guests: Iterable[str]) -> dict[str, Any]:
+    """The guest gateway's ``access_control``: the users ``guests`` may send no message that
+    writes (:data:`_GUEST_DENIED`) on any key; everything else passes, to be judged by the
+    run's router. The list allows by default and checks only what guests send in
+    (``ingress``), so the traffic from the run's router to the guests is never looked at
+    (nor traced: Zenoh traces a decision only for a session the list names)."""
+    return {
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": [
+            {
+                "id": "uavlink-guest-writes",
+                "messages": list(_GUEST_DENIED),
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": ["**"],
+            }
+        ],
+        "subjects": [{"id": "uavlink-guests", "usernames": sorted(set(guests))}],
+        "policies": [{"rules": ["uavlink-guest-writes"], "subjects": ["uavlink-guests"]}],
+    }
+
+
 def user_settings(config_file: str | None) -> tuple[dict[str, Any], dict[str, Any]]:
     """``transport/auth/usrpwd`` and ``access_control`` of the user's Zenoh config file
     (empty where it has none), which :meth:`RunAccess.router_settings` merges with the run's."""
@@ -278,6 +313,18 @@ class RunAccess:
         for part in ("rules", "subjects", "policies"):
             acl[part] += own_acl.get(part) or []
         return {"transport/auth/usrpwd": usrpwd, "access_control": acl}
+
+    def gateway_config(self) -> Path:
+        """Write the guest gateway's Zenoh settings (its guests' dictionary and
+        :func:`gateway_access_control`; its own credentials come from its environment);
+        returns the path of the JSON file, 0600."""
+        guest = self.credentials["guest"]
+        dictionary = self._private("gateway-users.txt", f"{guest.user}:{guest.password}\n")
+        config = {
+            "transport": {"auth": {"usrpwd": {"dictionary_file": str(dictionary)}}},
+            "access_control": gateway_access_control([guest.user]),
+        }
+        return self._private("gateway.json5", json.dumps(config, indent=2) + "\n")
 
     def client_config(self, role: str, endpoint: str) -> Path:
         """Write a client config for ``role`` connecting to ``endpoint``; returns its path."""

@@ -98,11 +98,12 @@ def _announcer(
         if tick != -1:  # once, when every process is started
             return
         endpoint = handles.zenoh_endpoint
+        guests = handles.guest_endpoint or endpoint  # the guest gateway (docs/security.md)
         lines = [
             f"swarm {handles.swarm} on router {endpoint}"
             + (f" (host {args.host} of {args.hosts})" if args.host else ""),
             # The router takes only the run's credentials (docs/security.md).
-            f"watch with --zenoh-config {handles.access.client_config('guest', endpoint)};"
+            f"watch with --zenoh-config {handles.access.client_config('guest', guests)};"
             f" command with --zenoh-config {handles.access.client_config('operator', endpoint)}",
         ]
         if args.foxglove is not None:
@@ -150,6 +151,23 @@ def _swarm_problems(swarm: SwarmResult, log_path: Path) -> list[str]:
     return problems
 
 
+def denials_text(denied: dict[str, int]) -> str:
+    """``guest puts denied: 21 (_flush/* 8, clock 1, …); guest liveliness_tokens denied: 1
+    (alive/*)``: the guest gateway's counts (docs/security.md "Denials are counted"), by
+    role and message, each with its key kinds, most first."""
+    groups: dict[tuple[str, str], dict[str, int]] = {}
+    for entry, n in denied.items():
+        role, message, kind = [*entry.split(" ", 2), "", ""][:3]
+        groups.setdefault((role, message), {})[kind] = n
+    parts = []
+    for (role, message), kinds in sorted(groups.items(), key=lambda g: -sum(g[1].values())):
+        ranked = sorted(kinds.items(), key=lambda item: (-item[1], item[0]))
+        detail = ", ".join(k if len(ranked) == 1 else f"{k} {n}" for k, n in ranked[:8])
+        more = ", …" if len(ranked) > 8 else ""
+        parts.append(f"{role} {message}s denied: {sum(kinds.values())} ({detail}{more})")
+    return "; ".join(parts)
+
+
 def _swarm_flown(swarm: SwarmResult, host: str | None, scenario: Scenario) -> str:
     """The one line that says how the swarm flew."""
     on_host = f" on host {host}" if host else ""
@@ -165,6 +183,7 @@ def _swarm_flown(swarm: SwarmResult, host: str | None, scenario: Scenario) -> st
             if clock.bad_clock_messages or clock.bad_done_messages
             else ""
         )
+        + (f"; {denials_text(swarm.denied)}" if swarm.denied else "")
         + ")"
     )
 
@@ -221,6 +240,7 @@ def fly_swarm(
                 "clock": clock.bad_clock_messages,
                 "lockstep": clock.bad_done_messages,
             },
+            "denied": swarm.denied,
             "failure": swarm.failure,
             "process_logs": None if swarm.process_logs is None else str(swarm.process_logs),
         },

@@ -32,6 +32,7 @@ from uavlink.bus.keys import key, scenario_swarm
 from uavlink.bus.lockstep import ClockStats, LockstepClock
 from uavlink.bus.trust import RunAccess
 from uavlink.engines.children import SELF_STOP_WAIT_S, Child, stop_all
+from uavlink.engines.gateway import Gateway
 from uavlink.engines.hosts import HostPlan, check_run_terms, run_terms, serve_run_terms
 from uavlink.engines.member import follow_services
 from uavlink.engines.router import refuse_a_flying_name, router_session, wait_token
@@ -186,6 +187,7 @@ class _Launch:
         }
         self.session = router_session(self.port, self.access, options, self.plan)
         self.children: list[Child] = []
+        self.gateway: Gateway | None = None  # where guests connect (services host only)
         self.clock: LockstepClock | None = None
         self.run_log: RunLogPublisher | None = None  # the launcher's warnings into the log
         self.watcher: _Watcher | None = None
@@ -224,8 +226,9 @@ class _Launch:
     def handles(self) -> SwarmHandles:
         children = {c.name: c for c in self.children}
         return SwarmHandles(
-            self.swarm, self.port_base, self.endpoint, children, self.session, self.access
-        )
+            self.swarm, self.port_base, self.endpoint, children, self.session, self.access,
+            guest_endpoint=None if self.gateway is None else self.gateway.endpoint,
+        )  # fmt: skip
 
     def start_parts(self) -> None:
         """This host's vehicles and agents (without a host file: the whole swarm)."""
@@ -306,6 +309,9 @@ class _Launch:
             raise SwarmError(
                 f"the swarm did not start: {state}:\n{recorder.tail()}\nprocess logs: {self.proc_dir}"
             )
+        routers = {str(z) for z in self.session.info.routers_zid()}
+        self.gateway = Gateway(self.access, self.endpoint, self.proc_dir, self.env["gateway"])
+        self.gateway.wait_up(self.session, routers)  # (the run flies without one)
         self.start_parts()
         ground = [
             "ground", *scenario_args, *([] if options.monitor else ["--quiet"]),
@@ -369,6 +375,8 @@ class _Launch:
         handles = self.handles()
         clock = self.clock = self.new_clock(handles, lost_at, hook, progress)
         handles.clock = clock
+        if self.gateway is not None:
+            clock.denied = self.gateway.counts
         period_s = self.scenario.period_ms / 1000.0
         self.run_log = RunLogPublisher(
             self.session, self.swarm, lambda: max(clock.current_tick, 0) * period_s
@@ -414,6 +422,7 @@ class _Launch:
                 if child.name.startswith(("agent-", "ground")):
                     child.wait(max(0.0, deadline - time.monotonic()))
         codes = stop_all([c for c in children if c is not recorder], grace_s=15.0)
+        denied = self.gateway.stop() if self.gateway is not None else {}
         codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
         recorder_died = ended_early is recorder or codes.get("recorder") != 0
         exit_of: dict[tuple[str, int], int | None] = {}
@@ -437,7 +446,7 @@ class _Launch:
         return SwarmResult(
             ticks=stats.ticks_published - 1, wall_s=time.monotonic() - self.started, clock=stats, swarm=self.swarm,
             exit_codes=codes, process_logs=self.proc_dir, lost=lost, recorder_died=recorder_died,
-            failure=failure, failure_tail=failure_tail or "",
+            failure=failure, failure_tail=failure_tail or "", denied=denied,
             failed={c.name: codes.get(c.name) for c in children if not c.stopped_as_asked()},
             tails={c.name: c.tail() for c in children if not c.stopped_as_asked()},
         )  # fmt: skip
@@ -453,6 +462,8 @@ class _Launch:
         if self.run_log is not None:
             self.run_log.close()
         stop_all([c for c in self.children if c.name != "recorder"])
+        if self.gateway is not None:
+            self.gateway.stop()
         stop_all([c for c in self.children if c.name == "recorder"], grace_s=130.0)
         if any(c.name == "recorder" for c in self.children):
             salvage_partial(self.log_path)  # a recorder that died: what it wrote, in place

@@ -53,6 +53,9 @@ class SwarmHandles:
     session: Any
     access: RunAccess  # the run's credentials (docs/security.md): client configs for outsiders
     clock: LockstepClock | None = None  # set before the hook's tick -1
+    # Where guests connect: the run's guest gateway (docs/security.md "Denials are
+    # counted"); None where the run has none (a host without the services): the router.
+    guest_endpoint: str | None = None
 
 
 TickHook = Callable[[int, SwarmHandles], None]
@@ -120,6 +123,8 @@ class SwarmResult:
     # A host of a multi-host run without the services (docs/multihost.md): its name. Its
     # log and report are the services host's; ``clock`` holds the ticks it saw.
     host: str | None = None
+    # What the guest gateway denied, "<role> <message> <key kind>" -> count, to its end.
+    denied: dict[str, int] = field(default_factory=dict)
 
     @property
     def clean(self) -> bool:

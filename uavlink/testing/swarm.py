@@ -142,7 +142,10 @@ class Swarm:
         handles = self._live()
         if role not in ("guest", "operator"):
             raise ValueError(f"role must be 'guest' or 'operator', got {role!r}")
-        return handles.access.client_config(role, handles.zenoh_endpoint)
+        endpoint = handles.zenoh_endpoint
+        if role == "guest" and handles.guest_endpoint is not None:
+            endpoint = handles.guest_endpoint  # (docs/security.md "Denials are counted")
+        return handles.access.client_config(role, endpoint)
 
     @property
     def t(self) -> float:
