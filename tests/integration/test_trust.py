@@ -17,6 +17,7 @@ import json
 import os
 import shutil
 import stat
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -28,12 +29,14 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
 from tests.log_helpers import state_control_payloads
+from uavlink.bus.denials import key_kind
 from uavlink.bus.keys import parse_key, relative_topic
 from uavlink.bus.messages import Clock, FormationCommand, encode
 from uavlink.bus.session import ZenohOptions, zenoh_config
 from uavlink.bus.trust import Credentials
+from uavlink.commands.flights import denials_text
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, SwarmResult, run_swarm
-from uavlink.log.reader import read_messages
+from uavlink.log.reader import read_messages, read_metadata
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -68,9 +71,13 @@ class Outsider:
     """A Zenoh client of the run's router, driven by the run's tick hook."""
 
     def __init__(
-        self, credentials: Callable[[SwarmHandles], Credentials | None], period_s: float
+        self,
+        credentials: Callable[[SwarmHandles], Credentials | None],
+        period_s: float,
+        via_gateway: bool = False,
     ) -> None:
         self.credentials = credentials
+        self.via_gateway = via_gateway  # a guest: where the run's guest config points
         self.period_s = period_s
         self.session: Any = None
         self.refused: dict[str, str] = {}  # what could not even connect, and why
@@ -82,7 +89,11 @@ class Outsider:
         self.token: Any = None
 
     def _open(self, h: SwarmHandles, credentials: Credentials | None) -> Any:
-        options = ZenohOptions(swarm=h.swarm, connect=(h.zenoh_endpoint,), credentials=credentials)
+        endpoint = h.zenoh_endpoint
+        if self.via_gateway:
+            assert h.guest_endpoint is not None and h.guest_endpoint != h.zenoh_endpoint
+            endpoint = h.guest_endpoint
+        options = ZenohOptions(swarm=h.swarm, connect=(endpoint,), credentials=credentials)
         return zenoh.open(zenoh_config(options))
 
     def _on_state(self, sample: Any) -> None:
@@ -182,7 +193,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     options = SwarmOptions(scenario_ref="paper-fig3", zenoh_config=str(_peer_config(tmp)))
     out: dict[str, Any] = {"plain": tmp / "plain.mcap"}
     _fly(out["plain"], options)
-    guest = Outsider(lambda h: h.access.credentials["guest"], period_s)
+    guest = Outsider(lambda h: h.access.credentials["guest"], period_s, via_gateway=True)
     peer = Outsider(lambda h: PEER, period_s)
     modes: dict[str, int] = {}
 
@@ -194,6 +205,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             guest.try_without_credentials(h)
             config = h.access.client_config("guest", h.zenoh_endpoint)
             modes["guest"] = stat.S_IMODE(os.stat(config).st_mode)
+            modes["gateway"] = stat.S_IMODE(os.stat(config.parent / "gateway.json5").st_mode)
             modes["dir"] = stat.S_IMODE(os.stat(config.parent).st_mode)
             out["observer"] = h.session.declare_subscriber(
                 f"uavlink/{h.swarm}/**",
@@ -253,7 +265,7 @@ def test_a_session_without_the_runs_credentials_is_refused(runs: dict[str, Any])
 
 
 def test_the_runs_client_configs_are_private(runs: dict[str, Any]) -> None:
-    assert runs["modes"] == {"guest": 0o600, "dir": 0o700}
+    assert runs["modes"] == {"guest": 0o600, "gateway": 0o600, "dir": 0o700}
 
 
 def test_a_guest_watches_but_its_commands_have_no_effect(runs: dict[str, Any]) -> None:
@@ -316,3 +328,26 @@ def test_a_guest_may_put_none_of_the_runs_own_keys_and_delays_nobody(runs: dict[
     assert clock.bad_clock_messages == 0 and clock.bad_done_messages == 0
     for name, text in runs["guest_process_logs"].items():
         assert "did not confirm" not in text, (name, text[-2000:])
+
+
+def test_every_denied_put_of_a_guest_is_counted_and_reported(runs: dict[str, Any]) -> None:
+    """The guest gateway counted each put the guest made on the run's keys, by key kind:
+    every flush marker, every control key, its commands; the same counts are in the run's
+    result, its summary line and the log's ``uavlink.clock`` metadata (the clock's stats,
+    at the final tick, after the attack)."""
+    guest = runs["guest_client"]
+    result = runs["guest_result"]
+    kinds = Counter(key_kind(f"uavlink/{result.swarm}/{k}") for k in guest.forged_keys)
+    kinds.update(key_kind(f"uavlink/{result.swarm}/{k}") for k in guest.sent)
+    assert kinds["_flush/*"] >= 8 and "other" not in kinds
+    expected = {f"guest put {kind}": n for kind, n in kinds.items()}
+    expected["guest liveliness_token alive/*"] = 1  # its forged vehicle token
+    assert result.denied == expected
+    assert result.clock.denied == expected  # what the log's clock stats hold
+    clock = read_metadata(runs["guest"])["uavlink.clock"]
+    assert json.loads(clock["denied"]) == expected
+    text = denials_text(result.denied)
+    assert f"guest puts denied: {sum(kinds.values())} (" in text
+    assert f"_flush/* {kinds['_flush/*']}" in text
+    # Nobody but the guest was denied anything, and the peer run has no gateway denials.
+    assert runs["peer_result"].denied == {}
