@@ -70,6 +70,10 @@ def _option(argv: list[str], flag: str) -> str:
     return argv[argv.index(flag) + 1]
 
 
+# paper-fig3's: the recorder, the guest gateway, 3 vehicles, 3 agents, the ground station.
+LAUNCHER_CHILDREN = 9
+
+
 def _launcher_children(launcher: subprocess.Popen, count: int) -> dict[int, list[str]]:
     def all_there() -> dict[int, list[str]] | None:
         if launcher.poll() is not None:
@@ -238,7 +242,7 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
     the end (unpaced, about 2 s: a test slow to see the tick could kill a finished agent)."""
     launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "8", "--speed", "1")
     try:
-        kids = _launcher_children(launcher, 8)
+        kids = _launcher_children(launcher, LAUNCHER_CHILDREN)
         (agent,) = [p for p, a in kids.items() if "agent" in a and _option(a, "--sysid") == "2"]
         argv = kids[agent]
         _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 100, err)
@@ -267,7 +271,7 @@ def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
     launcher, _, _ = _launch(tmp_path, "paper-fig3", "--duration", "120")
     kids: dict[int, list[str]] = {}
     try:
-        kids = _launcher_children(launcher, 8)
+        kids = _launcher_children(launcher, LAUNCHER_CHILDREN)
         os.kill(launcher.pid, signal.SIGKILL)
         launcher.wait(timeout=10)
         _wait_for(
@@ -277,7 +281,7 @@ def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
         )
     finally:
         _kill_all(kids)
-        for argv in list(kids.values())[:1]:
+        for argv in [a for a in kids.values() if "--swarm" in a][:1]:  # (not the gateway)
             for folder in Path("/tmp").glob(f"uavlink-{_option(argv, '--swarm')}-*"):
                 shutil.rmtree(folder, ignore_errors=True)  # nobody left to remove it
 
@@ -311,8 +315,8 @@ def test_ctrl_c_stops_the_run_with_130_and_keeps_the_process_logs(tmp_path: Path
     launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "120")
     kids: dict[int, list[str]] = {}
     try:
-        kids = _launcher_children(launcher, 8)
-        argv = next(iter(kids.values()))
+        kids = _launcher_children(launcher, LAUNCHER_CHILDREN)
+        argv = next(a for a in kids.values() if "--swarm" in a)  # (not the gateway)
         _wait_tick(_option(argv, "--zenoh-connect"), _option(argv, "--swarm"), 20, err)
         os.kill(launcher.pid, signal.SIGINT)
         assert launcher.wait(timeout=180) == 130
