@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import stat
 from collections import Counter
 from collections.abc import Callable
@@ -29,6 +30,7 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
 from tests.log_helpers import state_control_payloads
+from tests.process_helpers import children_of
 from uavlink.bus.denials import key_kind
 from uavlink.bus.keys import parse_key, relative_topic
 from uavlink.bus.messages import Clock, FormationCommand, encode
@@ -351,3 +353,21 @@ def test_every_denied_put_of_a_guest_is_counted_and_reported(runs: dict[str, Any
     assert f"_flush/* {kinds['_flush/*']}" in text
     # Nobody but the guest was denied anything, and the peer run has no gateway denials.
     assert runs["peer_result"].denied == {}
+
+
+def test_a_guest_gateway_killed_mid_run_is_no_fault_of_the_run(tmp_path: Path) -> None:
+    """The gateway is no participant: kill -9 of it mid-run ends no run and delays nobody
+    (guests can no longer watch, docs/security.md)."""
+    killed: list[int] = []
+
+    def hook(tick: int, h: SwarmHandles) -> None:
+        if tick == 20:
+            kids = children_of(os.getpid())
+            killed.extend(pid for pid, argv in kids.items() if "--count-denials" in argv)
+            for pid in killed:
+                os.kill(pid, signal.SIGKILL)
+
+    result = _fly(tmp_path / "no-gateway.mcap", SwarmOptions(scenario_ref="paper-fig3"), hook)
+    assert len(killed) == 1
+    assert result.ticks == load_scenario("paper-fig3").replace(duration_s=DURATION_S).ticks
+    assert result.denied == {}
