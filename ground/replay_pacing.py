@@ -91,7 +91,8 @@ class ClockTicks:
     """``--clock``: the ``clock`` ticks to publish, from the log.
 
     A log with a ``clock`` channel gives one tick per distinct recorded tick number (its
-    ``tick`` and ``final``; ``t`` from the log time). Otherwise (a batch-engine log) a tick
+    ``tick`` and ``final``; ``t`` from the log time). Otherwise (a log without one: a batch
+    log from before batch logs had a clock, a recording of a swarm without one) a tick
     is derived from each new ``state`` log time: ``tick`` counts them from the log's start,
     ``t`` = its simulation time. :meth:`feed` sees every message in log-time order (also the
     skipped ones, so tick numbers stay those of the log) and returns the tick's payload

@@ -130,7 +130,8 @@ def test_export_writes_one_csv_per_topic(
     assert main(["log", "export", str(batch_log), "--csv", str(out)]) == 0
     counts = _counts(batch_log)
     files = {p.name: p for p in out.glob("*.csv")}
-    expected = {t.replace("/", ".") + ".csv": n for t, n in counts.items() if not t.endswith("foxglove/scene")}  # fmt: skip
+    # (a raw MAVLink channel's rows go to one file per message type, its decoded topic's name)
+    expected = {t.replace("/", ".") + ".csv": n for t, n in counts.items() if not t.endswith(("foxglove/scene", "mavlink/down", "mavlink/up"))}  # fmt: skip
     assert {name: len(_csv_rows(p)) for name, p in files.items()} == expected
     rows = _csv_rows(files["vehicle.1.state.csv"])
     assert list(rows[0])[:10] == ["log_time_ns", "t", "sysid", "seq", "p_0", "p_1", "p_2", "v_0", "v_1", "v_2"]  # fmt: skip

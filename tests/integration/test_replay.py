@@ -340,12 +340,15 @@ def test_clock_follows_the_log_time(
     assert clock[-1][0].get("final") is True and clock[150][0]["t"] == pytest.approx(3.0)
     order = [s for s, _, _ in got]
     assert order[:4] == ["clock", "vehicle/1/state", "clock", "vehicle/1/state"]
-    # A batch log has no clock: ticks derived from the state times.
+    # A batch log records its clock too (docs/logs.md, "Batch logs"): one tick per tick, the
+    # last one final. (Ticks derived from state times, for a log without a clock: unit tests.)
     batch = tmp_path / "batch.mcap"
     run_batch(load_scenario("paper-fig3").replace(duration_s=1.0), str(batch))
     _, got = _replay_to_collector(client, procs, batch, router, "--max", "--clock", "--topics", "obstacles")  # fmt: skip
     clock = [json.loads(p) for s, p, _ in got if s == "clock"]
-    assert clock == [{"tick": k, "t": pytest.approx(k * 0.02)} for k in range(51)]
+    assert clock == [{"tick": k, "t": pytest.approx(k * 0.02)} for k in range(50)] + [
+        {"tick": 50, "t": pytest.approx(1.0), "final": True}
+    ]
 
 
 # -- to a ground station ----------------------------------------------------------------------

@@ -92,6 +92,9 @@ def test_log_layout_schemas_and_metadata(fig3_log: Path) -> None:
         assert summary is not None
         topics = {ch.topic for ch in summary.channels.values()}
         for ch in summary.channels.values():
+            if ch.message_encoding == "mavlink2":  # raw frames: no schema (docs/logs.md)
+                assert ch.schema_id == 0 and "/mavlink/" in ch.topic
+                continue
             schema = summary.schemas[ch.schema_id]
             assert ch.message_encoding == "json"
             assert schema.encoding == "jsonschema"
@@ -101,6 +104,9 @@ def test_log_layout_schemas_and_metadata(fig3_log: Path) -> None:
             assert f"vehicle/{sysid}/{kind}" in topics
     assert "ground/formation" in topics
     assert "obstacles" in topics
+    for kind in ("mavlink/down", "mavlink/up", "status"):  # a swarm log's (docs/logs.md)
+        assert f"vehicle/1/{kind}" in topics
+    assert {"clock", "clock/stats", "ground/event"} <= topics
     meta = read_run_metadata(fig3_log)
     assert meta["engine"] == "batch"
     assert meta["scenario"] == "paper-fig3"
@@ -115,6 +121,8 @@ def test_every_payload_validates_against_its_channel_schema(fig3_log: Path) -> N
         validators = {}
         seen = 0
         for schema, channel, message in reader.iter_messages():
+            if schema is None:  # a raw MAVLink channel
+                continue
             if channel.id not in validators:
                 validators[channel.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
             if message.sequence % 97 == 0 or parse_key(channel.topic).kind in (

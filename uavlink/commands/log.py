@@ -203,8 +203,13 @@ class _Decoder:
         self._codec = mavlink.MAVLink(None)
 
     def mavlink(self, data: bytes) -> dict[str, Any] | None:
+        from uavlink.log.mavlink_decode import decode_fields
+
         try:
-            out = self._codec.decode(bytearray(data)).to_dict()
+            decoded = decode_fields(data)
+            out = (
+                decoded[1] if decoded is not None else self._codec.decode(bytearray(data)).to_dict()
+            )
         except Exception:  # damaged or unknown frame
             return None
         return {k: _finite(v) for k, v in out.items()}

@@ -108,8 +108,6 @@ class BatchBus:
         self._status: tuple[int, int] | None = None  # (formation id, tick) of the last status
         self._next_heartbeat_s = 0.0
         self.commands: dict[int, FormationCommand] = {}
-        if mavlink:
-            attach_dialect(log)
 
     # -- MAVLink --------------------------------------------------------------------------
 
@@ -215,6 +213,8 @@ class BatchBus:
         )  # fmt: skip
         self.log.write(log_topic("clock/stats"), stats, t)
         self.log.metadata(CLOCK_METADATA, clock_metadata(msgspec.structs.asdict(stats)))
+        if self.links:  # the frames' dialect, at the end: a cut log loses it, not messages
+            attach_dialect(self.log)
 
     # -- status and events ------------------------------------------------------------------
 
