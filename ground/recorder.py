@@ -19,6 +19,7 @@ recorded.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
 import sys
@@ -30,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from ground.record_writer import RecordSummary, SampleWriter
+from uavlink.bus.denials import read_counts
 from uavlink.bus.keys import key, swarm_prefix
 from uavlink.bus.session import (
     ZenohOptions,
@@ -84,6 +86,8 @@ class RecorderConfig:
     quiet: bool = False
     log_every: int = 1  # --log-rate: the per-tick channels of every log_every-th tick
     foxglove_port: int | None = None  # serve the log's JSON channels live (uavlink.log.live)
+    # --denials: a guest gateway's counts file, read at close (docs/security.md)
+    denials_path: Path | None = None
 
 
 class Recorder:
@@ -209,6 +213,11 @@ class Recorder:
                     **self.summary.bad_input(),
                 },
             )
+            if self.config.denials_path is not None and self.summary.clock:
+                # the gateway's final counts (it stops before the recorder), not those the
+                # clock's statistics had at the final tick
+                final = read_counts(self.config.denials_path)
+                self.summary.clock["denied"] = json.dumps(final)
             if self.summary.clock:
                 self.log.metadata(CLOCK_METADATA, self.summary.clock)
         self.log.close()
@@ -347,6 +356,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     add_log_rate_argument(parser, "with --scenario: ")
     add_foxglove_argument(parser, "also serve the log's channels live")
+    parser.add_argument(
+        "--denials", metavar="FILE", type=Path,
+        help="a guest gateway's counts file (uavlink router --count-denials): its counts at"
+        " the recorder's close go to the log's uavlink.clock metadata (uavlink run passes it)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no summary line")
 
 
@@ -376,6 +390,7 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
         quiet=args.quiet,
         log_every=log_every,
         foxglove_port=check_foxglove_port(args.foxglove),
+        denials_path=args.denials,
     )
 
 

@@ -344,7 +344,8 @@ def test_every_denied_put_of_a_guest_is_counted_and_reported(runs: dict[str, Any
     assert kinds["_flush/*"] >= 8 and "other" not in kinds
     expected = {f"guest put {kind}": n for kind, n in kinds.items()}
     expected["guest liveliness_token alive/*"] = 1  # its forged vehicle token
-    assert result.denied == expected
+    logs = runs["guest_process_logs"]
+    assert result.denied == expected, {k: v[-3000:] for k, v in logs.items() if "gateway" in k}
     assert result.clock.denied == expected  # what the log's clock stats hold
     clock = read_metadata(runs["guest"])["uavlink.clock"]
     assert json.loads(clock["denied"]) == expected

@@ -290,6 +290,10 @@ class _Launch:
     def start_services(self) -> Child:
         """The recorder (up before anybody publishes), this host's parts, the ground station."""
         options, scenario_args = self.options, self.scenario_args
+        # The guest gateway starts beside the recorder; it is waited for once the parts are
+        # started (nobody waits for it: guests only watch).
+        routers = {str(z) for z in self.session.info.routers_zid()}
+        self.gateway = Gateway(self.access, self.endpoint, self.proc_dir, self.env["gateway"])
         recorder = Child(
             "recorder",
             [
@@ -297,7 +301,7 @@ class _Launch:
                 "record", "--log", str(self.log_path), "--force", *self.seeded, "--engine", "swarm",
                 "--duration", repr(self.scenario.duration_s),
                 *(["--log-rate", repr(options.log_rate_hz)] if options.log_rate_hz else []),
-                "--quiet", *self.zenoh_args,
+                "--quiet", *self.zenoh_args, "--denials", str(self.gateway.counts_path),
                 *([] if options.foxglove is None else ["--foxglove", str(options.foxglove)]),
             ],
             self.proc_dir,
@@ -309,9 +313,6 @@ class _Launch:
             raise SwarmError(
                 f"the swarm did not start: {state}:\n{recorder.tail()}\nprocess logs: {self.proc_dir}"
             )
-        routers = {str(z) for z in self.session.info.routers_zid()}
-        self.gateway = Gateway(self.access, self.endpoint, self.proc_dir, self.env["gateway"])
-        self.gateway.wait_up(self.session, routers)  # (the run flies without one)
         self.start_parts()
         ground = [
             "ground", *scenario_args, *([] if options.monitor else ["--quiet"]),
@@ -322,6 +323,7 @@ class _Launch:
         self.children.append(
             Child("ground", ground, self.proc_dir, env=self.env["ground"], terminal=options.monitor)
         )
+        self.gateway.wait_up(self.session, routers)  # (the run flies without one)
         return recorder
 
     def new_clock(
@@ -423,6 +425,7 @@ class _Launch:
                     child.wait(max(0.0, deadline - time.monotonic()))
         codes = stop_all([c for c in children if c is not recorder], grace_s=15.0)
         denied = self.gateway.stop() if self.gateway is not None else {}
+        stats.denied = denied  # the final counts (the recorder writes them to the log too)
         codes.update(stop_all([recorder], grace_s=130.0))  # it writes out its backlog first
         recorder_died = ended_early is recorder or codes.get("recorder") != 0
         exit_of: dict[tuple[str, int], int | None] = {}
