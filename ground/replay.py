@@ -267,6 +267,15 @@ def replay(
     return summary
 
 
+@dataclass(frozen=True, slots=True)
+class _Listed:
+    """A channel as the log's summary lists it, for :func:`serve_channel`."""
+
+    topic: str
+    schema: str
+    message_encoding: str = "json"
+
+
 def _run_passes(
     config: ReplayConfig,
     overview: LogOverview,
@@ -291,6 +300,13 @@ def _run_passes(
     routes: dict[str, Route] = {}
     publishers: dict[str, Any] = {}
     served: dict[str, int | None] = {}  # topic → its live channel (None: not served)
+    if live is not None:
+        # Every JSON channel the summary names, advertised before the first message: a
+        # client then meets one channel list, not channels added as it connects (a client
+        # connecting while many were added at t = 0 once never got one of them).
+        for topic, schema in overview.topics.items():
+            if schema:
+                served[topic] = serve_channel(live, len(served), _Listed(topic, schema))
     monotonic = time.monotonic
     started = monotonic()
     seen_problems = set(summary.problems)

@@ -25,6 +25,8 @@ def _bundled(kind: str, fixture_name: str, scenario: str) -> Any:
 
     @pytest.fixture(scope="session", name=fixture_name)
     def fixture(batch_logs: BatchLogs) -> Any:
+        if kind == "log":  # (the whole runs without MAVLink: its frames triple the log's
+            return batch_logs.log(scenario, mavlink=False)  # bytes; short logs have them)
         return getattr(batch_logs, kind)(scenario)
 
     fixture.__doc__ = f"{scenario} flown to the end by the batch engine: its {kind}."

@@ -4,6 +4,7 @@ speaking the protocol as Foxglove does (advertise, subscribe, binary message fra
 from __future__ import annotations
 
 import json
+import re
 import struct
 import time
 
@@ -56,7 +57,8 @@ def first_messages(
             elif frame[0] == MESSAGE_DATA:
                 sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
                 suffix = subscribed[sub_id]
-                first.setdefault(suffix, (log_time, json.loads(frame[13:])))
+                if suffix not in first:  # (decoding only the first: a busy client reads on)
+                    first[suffix] = (log_time, json.loads(frame[13:]))
     return channels, first
 
 
@@ -87,4 +89,6 @@ def check_served(channels: dict[str, dict], first: dict[str, tuple[int, object]]
             "file",
             "line",
         }
-        assert line["name"] == "ground" and line["level"] == 2 and line["message"]
+        # whichever line the subscription met first: the station's, an agent's or a vehicle's
+        assert re.fullmatch(r"ground|agent\d+|uav\d+", line["name"]), line
+        assert line["level"] in (1, 2, 3, 4, 5) and line["message"], line

@@ -129,22 +129,23 @@ class BatchLogs:
 
     def __init__(self, tmp_path_factory: pytest.TempPathFactory) -> None:
         self._tmp = tmp_path_factory
-        self._logs: dict[tuple[str, str, int, float], Path] = {}
+        self._logs: dict[tuple[str, str, int, float, bool], Path] = {}
         self._reports: dict[Path, dict] = {}
 
-    def log(self, scenario: Scenario | str) -> Path:
-        """The log of ``scenario`` (a bundled name or a Scenario), flown on first use."""
+    def log(self, scenario: Scenario | str, *, mavlink: bool = True) -> Path:
+        """The log of ``scenario`` (a bundled name or a Scenario), flown on first use;
+        ``mavlink`` as ``uavlink run --engine batch [--no-mavlink]``."""
         sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
-        key = (sc.name, sc.text, sc.seed, sc.duration_s)
+        key = (sc.name, sc.text, sc.seed, sc.duration_s, mavlink)
         if key not in self._logs:
             path = self._tmp.mktemp(sc.name.removeprefix("paper-")) / f"{sc.name}.mcap"
-            run_batch(sc, str(path))
+            run_batch(sc, str(path), mavlink=mavlink)
             self._logs[key] = path
         return self._logs[key]
 
     def report(self, scenario: Scenario | str) -> dict:
-        """``uavlink report``'s figures of :meth:`log`'s log."""
-        path = self.log(scenario)
+        """``uavlink report``'s figures of :meth:`log`'s log (without MAVLink: the same)."""
+        path = self.log(scenario, mavlink=False)
         if path not in self._reports:
             self._reports[path] = compute_report(load_run(path))
         return self._reports[path]

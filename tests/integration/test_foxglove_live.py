@@ -42,7 +42,7 @@ def test_a_replay_serves_the_log_paced(tmp_path: Path) -> None:
             replay.wait()
     assert replay.returncode == 0, stderr
     check_served(channels, first)
-    assert "/foxglove/log" in first  # the batch engine's lines: the formation, the obstacles
+    assert "/foxglove/log" in first, (sorted(first), sorted(channels))  # the Log panel's lines
     assert "messages served to Foxglove" in stdout
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from log_helpers import BatchLogs
 from mcap.reader import make_reader
 from paper_criteria import (
     FIG3_SCENARIOS,
@@ -21,7 +22,7 @@ from paper_criteria import (
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key
 from uavlink.engines.batch import run_batch
-from uavlink.log.reader import read_messages, read_run_metadata
+from uavlink.log.reader import read_messages, read_run_metadata, scan_log
 from uavlink.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -85,8 +86,15 @@ def test_the_run_kept_in_memory_is_what_the_log_reads_back(tmp_path: Path, name:
     assert len(read.formations) >= 1 and read.control_samples == sc.ticks * len(read.ids)
 
 
-def test_log_layout_schemas_and_metadata(fig3_log: Path) -> None:
-    with open(fig3_log, "rb") as stream:
+@pytest.fixture(scope="module")
+def short_log(batch_logs: BatchLogs) -> Path:
+    """4 s of paper-fig3 as `uavlink run --engine batch` logs it: with MAVLink."""
+    return batch_logs.log(load_scenario("paper-fig3").replace(duration_s=4.0))
+
+
+def test_log_layout_schemas_and_metadata(fig3_log: Path, short_log: Path) -> None:
+    no_mavlink = {ch.topic for ch in scan_log(fig3_log).channels.values()}
+    with open(short_log, "rb") as stream:
         reader = make_reader(stream)
         summary = reader.get_summary()
         assert summary is not None
@@ -107,16 +115,19 @@ def test_log_layout_schemas_and_metadata(fig3_log: Path) -> None:
     for kind in ("mavlink/down", "mavlink/up", "status"):  # a swarm log's (docs/logs.md)
         assert f"vehicle/1/{kind}" in topics
     assert {"clock", "clock/stats", "ground/event"} <= topics
-    meta = read_run_metadata(fig3_log)
-    assert meta["engine"] == "batch"
+    assert not any("/mavlink/" in t for t in no_mavlink)  # --no-mavlink
+    assert topics - no_mavlink == {t for t in topics if "/mavlink/" in t}
+    assert read_run_metadata(fig3_log)["mavlink"] == "false"
+    meta = read_run_metadata(short_log)
+    assert meta["engine"] == "batch" and meta["mavlink"] == "true"
     assert meta["scenario"] == "paper-fig3"
     assert meta["seed"] == "1"
     assert "[[vehicles]]" in meta["scenario_text"]
     assert int(meta["epoch_ns"]) > 0
 
 
-def test_every_payload_validates_against_its_channel_schema(fig3_log: Path) -> None:
-    with open(fig3_log, "rb") as stream:
+def test_every_payload_validates_against_its_channel_schema(short_log: Path) -> None:
+    with open(short_log, "rb") as stream:
         reader = make_reader(stream)
         validators = {}
         seen = 0
