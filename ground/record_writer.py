@@ -327,9 +327,8 @@ class SampleWriter:
                     self.foxglove.state_payload(sysid, (log_time_ns - self.epoch_ns) / 1e9, payload)
             elif kind in MAVLINK_KINDS:
                 name = self.mavlink_json.frame(topic, payload, log_time_ns, received_ns)
-                if name == "STATUSTEXT" and kind == "mavlink/down" and sysid is not None:
-                    fields = self.mavlink_json.last_fields
-                    assert fields is not None
+                fields = self.mavlink_json.last_fields
+                if name == "STATUSTEXT" and kind == "mavlink/down" and sysid is not None and fields:
                     lines.statustext(
                         log_time_ns, sysid, int(fields["severity"]), str(fields["text"])
                     )

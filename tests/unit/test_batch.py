@@ -53,7 +53,7 @@ def test_paper_fig6_without_the_obstacle_term_enters_a_sphere(tmp_path: Path) ->
     sc = load_scenario("paper-fig6")
     sc = sc.replace(gains=dataclasses.replace(sc.gains, obstacles_enabled=False), duration_s=180.0)
     path = tmp_path / "no-obstacle-term.mcap"
-    run_batch(sc, str(path))
+    run_batch(sc, str(path), mavlink=False)  # (its states only)
     assert compute_report(load_run(path))["min_obstacle_clearance_m"] < 0.0
 
 
@@ -65,7 +65,7 @@ def test_the_run_kept_in_memory_is_what_the_log_reads_back(tmp_path: Path, name:
     sc = load_scenario(name)
     sc = sc.replace(duration_s=min(sc.duration_s, 70.0))
     path = tmp_path / "run.mcap"
-    result = run_batch(sc, str(path))
+    result = run_batch(sc, str(path), mavlink=False)
     kept, read = result.run, load_run(path)
     assert kept is not None
     for name_ in (
@@ -215,5 +215,5 @@ def test_convergence_at_tau_half_second_on_the_ring(tmp_path: Path) -> None:
 
 def _fly(tmp_path: Path, name: str) -> Path:
     path = tmp_path / f"{name}.mcap"
-    run_batch(load_scenario(name), str(path))
+    run_batch(load_scenario(name), str(path), mavlink=False)  # (the report's channels)
     return path

@@ -167,7 +167,7 @@ def test_paper_fig6_without_the_obstacle_term_hits_obstacles_1_and_4(tmp_path: P
     sc = load_scenario("paper-fig6")
     sc = sc.replace(gains=dataclasses.replace(sc.gains, obstacles_enabled=False))
     log = tmp_path / "no-obstacle-term.mcap"
-    run_batch(sc, str(log))
+    run_batch(sc, str(log), mavlink=False)  # (its states only)
     clearance = _clearances(log)
     assert clearance[0] < 0.0 and clearance[3] < 0.0
     assert (clearance < sc.gains.rho0_m).all()

@@ -119,9 +119,8 @@ class BatchBus:
         for frame in frames:
             self.log.write_message(cid, ns, ns, frame)
             name = self.json.frame(topic, frame, ns, ns)
-            if name == "STATUSTEXT" and kind == "mavlink/down":
-                fields = self.json.last_fields
-                assert fields is not None
+            fields = self.json.last_fields
+            if name == "STATUSTEXT" and kind == "mavlink/down" and fields is not None:
                 self.lines.statustext(ns, sysid, int(fields["severity"]), str(fields["text"]))
 
     def _to_vehicle(self, link: _Link, frames: list[bytes], t: float) -> None:
@@ -153,8 +152,8 @@ class BatchBus:
         """Tick 0: the vehicles' first telemetry, the processes joining, each agent's setup."""
         zero = np.zeros(3)
         period_us = self.scenario.period_ms * 1000
-        for link in self.links:
-            self._telemetry(link, 0.0, state[self.sysids.index(link.sysid)], zero)
+        for i, link in enumerate(self.links):  # (one per vehicle, in order, with MAVLink)
+            self._telemetry(link, 0.0, state[i], zero)
         for role in ("vehicle", "agent"):
             for sysid in self.sysids:
                 self._event(0.0, "joined", sysid, f"{role} joined")
