@@ -8,6 +8,7 @@ import re
 import struct
 import time
 
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # what the foxglove-sdk server speaks
@@ -15,11 +16,13 @@ MESSAGE_DATA = 0x01  # binary opcode: subscription id (u32), log time (u64 ns), 
 
 
 def first_messages(
-    url: str, suffixes: list[str], timeout_s: float = 90.0
+    url: str, suffixes: list[str], timeout_s: float = 90.0, optional: tuple[str, ...] = ()
 ) -> tuple[dict[str, dict], dict[str, tuple[int, object]]]:
     """Connect (retrying while the server starts), subscribe to the first advertised
     channel whose topic, after a "/", ends with each suffix, and return the channels and each one's first message
-    (log time, decoded JSON)."""
+    (log time, decoded JSON). ``optional`` suffixes are subscribed to as well, but not
+    waited for (a live run's Log lines come as things happen: none may come after the
+    client subscribed), and a server that closes (the run ended) ends the wait."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
@@ -32,20 +35,23 @@ def first_messages(
     channels: dict[str, dict] = {}
     subscribed: dict[int, str] = {}  # subscription id → suffix
     first: dict[str, tuple[int, object]] = {}
+    wanted = [*suffixes, *optional]
     with ws:
         assert ws.subprotocol == SUBPROTOCOL
-        while len(first) < len(suffixes) and time.monotonic() < deadline:
+        while not set(suffixes) <= set(first) and time.monotonic() < deadline:
             try:
                 frame = ws.recv(timeout=1.0)
             except TimeoutError:
                 continue
+            except ConnectionClosed:
+                break
             if isinstance(frame, str):
                 message = json.loads(frame)
                 if message.get("op") != "advertise":
                     continue
                 subscriptions = []
                 for channel in message["channels"]:
-                    for suffix in suffixes:
+                    for suffix in wanted:
                         ends = ("/" + channel["topic"]).endswith(suffix)
                         if ends and suffix not in channels:
                             channels[suffix] = channel

@@ -133,7 +133,8 @@ def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None
         )  # fmt: skip
         channels, first = first_messages(
             f"ws://127.0.0.1:{foxglove_port}",
-            ["/vehicle/1/state", "/foxglove/tf", "/foxglove/scene", "/foxglove/log"],
+            ["/vehicle/1/state", "/foxglove/tf", "/foxglove/scene"],
+            optional=("/foxglove/log",),  # (live: its lines before the subscription are gone)
         )
         watched = watcher.communicate(timeout=170.0)[1]  # returns: it saw the final tick
         out, rest = run.communicate(timeout=60.0)
@@ -158,6 +159,7 @@ def test_watchers_see_the_run_and_change_nothing_it_logs(tmp_path: Path) -> None
     for sysid in (1, 2, 3):
         assert f"Detected vehicle {sysid}:1 on link 0" in said, said[-2000:]
     check_served(channels, first)
+    assert channels["/foxglove/log"]["schemaName"] == "foxglove.Log"  # served live too
     assert watcher.returncode == 0, watched
     for sysid in (1, 2, 3):
         assert f"joined UAV {sysid}: vehicle joined" in watched
