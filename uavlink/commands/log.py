@@ -200,16 +200,14 @@ class _Decoder:
     def __init__(self) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
+        from uavlink.log.mavlink_decode import message_fields
+
         self._codec = mavlink.MAVLink(None)
+        self._fields = message_fields
 
     def mavlink(self, data: bytes) -> dict[str, Any] | None:
-        from uavlink.log.mavlink_decode import decode_fields
-
         try:
-            decoded = decode_fields(data)
-            out = (
-                decoded[1] if decoded is not None else self._codec.decode(bytearray(data)).to_dict()
-            )
+            out = self._fields(data, self._codec)[1]
         except Exception:  # damaged or unknown frame
             return None
         return {k: _finite(v) for k, v in out.items()}

@@ -115,7 +115,7 @@ class BatchBus:
         cid = self._raw.get(topic)
         if cid is None:
             cid = self._raw[topic] = mavlink_channel(self.log, topic, kind, sysid)
-        ns = self.log.epoch_ns + sim_time_ns(t)
+        ns = self._ns(t)
         for frame in frames:
             self.log.write_message(cid, ns, ns, frame)
             name = self.json.frame(topic, frame, ns, ns)
@@ -183,7 +183,8 @@ class BatchBus:
         """Tick ``k`` at ``t``: the clock, each agent's setpoint from ``state`` and the
         ``inputs`` it holds (and a HEARTBEAT when one is due), the vehicles' telemetry at
         ``t + Δt`` of the ``stepped`` state, and the agents' status."""
-        self.log.write_message(self._clock, *self._ns(t), _clock(k, t))
+        ns = self._ns(t)
+        self.log.write_message(self._clock, ns, ns, _clock(k, t))
         heartbeat = t + 1e-9 >= self._next_heartbeat_s
         if heartbeat:
             self._next_heartbeat_s += _HEARTBEAT_S
@@ -205,7 +206,8 @@ class BatchBus:
         ``uavlink.clock`` metadata, as the recorder writes them). Its ``wall_s`` is 0: a
         batch log is the same byte for byte on every run (its wall time is the run's
         summary's)."""
-        self.log.write_message(self._clock, *self._ns(t), _clock(k, t, final=True))
+        ns = self._ns(t)
+        self.log.write_message(self._clock, ns, ns, _clock(k, t, final=True))
         stats = ClockSummary(
             ticks_published=k + 1, deadline_misses=0, clock=CLOCK_NAME,
             deterministic=True,
@@ -225,7 +227,7 @@ class BatchBus:
             return
         changed = last is None or last[0] != formation_id
         self._status = (formation_id, k)
-        ns = self.log.epoch_ns + sim_time_ns(t)
+        ns = self._ns(t)
         for sysid in self.sysids:
             status = Status(
                 sysid=sysid, seq=self._status_seq, t=t, formation_id=formation_id,
@@ -241,11 +243,11 @@ class BatchBus:
     def _event(self, t: float, kind: str, sysid: int | None, detail: str) -> None:
         event = GroundEvent(t=t, kind=kind, sysid=sysid, detail=detail)
         self.log.write(log_topic("ground/event"), event, t)
-        self.lines.ground_event(self.log.epoch_ns + sim_time_ns(t), event)
+        self.lines.ground_event(self._ns(t), event)
 
-    def _ns(self, t: float) -> tuple[int, int]:
-        ns = self.log.epoch_ns + sim_time_ns(t)
-        return ns, ns
+    def _ns(self, t: float) -> int:
+        """The log time of simulation time ``t``."""
+        return self.log.epoch_ns + sim_time_ns(t)
 
 
 def _clock(k: int, t: float, final: bool = False) -> bytes:

@@ -35,7 +35,7 @@ except ImportError:  # pragma: no cover - the pure-Python CRC pymavlink falls ba
         return int(mavlink.x25crc(data).crc)
 
 
-__all__ = ["FrameError", "decode_fields"]
+__all__ = ["FrameError", "decode_fields", "message_fields"]
 
 _V2_MAGIC = 0xFD
 _HEADER = 10  # MAVLink 2 header bytes (the magic included)
@@ -109,3 +109,17 @@ def decode_fields(frame: bytes) -> tuple[str, dict[str, Any]] | None:
             value = list(values[first : first + count])
         fields[name] = value
     return layout.name, fields
+
+
+_CLASSES = {cls.msgname: cls for cls in mavlink.mavlink_map.values()}
+
+
+def message_fields(frame: bytes, codec: Any) -> tuple[str, dict[str, Any], Any]:
+    """``(name, msg.to_dict(), message class)`` of one frame: :func:`decode_fields`, else
+    pymavlink's ``codec.decode`` for what it leaves (MAVLink 1, an unknown id); raises on a
+    frame neither decodes."""
+    decoded = decode_fields(frame)
+    if decoded is not None:
+        return decoded[0], decoded[1], _CLASSES[decoded[0]]
+    msg = codec.decode(bytearray(frame))
+    return str(msg.get_type()), msg.to_dict(), type(msg)

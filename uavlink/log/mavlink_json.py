@@ -21,7 +21,7 @@ from typing import Any
 
 import msgspec
 
-from uavlink.log.mavlink_decode import decode_fields
+from uavlink.log.mavlink_decode import message_fields
 from uavlink.log.writer import LogWriter
 
 __all__ = [
@@ -123,24 +123,15 @@ class MavlinkJsonWriter:
 
         self.log = log
         self._codec = mavlink.MAVLink(None)
-        self._classes = {cls.msgname: cls for cls in mavlink.mavlink_map.values()}
         self._channels: dict[tuple[str, str], int] = {}
         self.undecodable = 0
         # the last frame's fields (msg.to_dict()), None if it did not decode
         self.last_fields: dict[str, Any] | None = None
 
-    def _decode(self, data: bytes) -> tuple[str, dict[str, Any], Any]:
-        """(name, fields, message class) of a frame; raises on a frame that does not decode."""
-        decoded = decode_fields(data)
-        if decoded is not None:
-            return decoded[0], decoded[1], self._classes[decoded[0]]
-        msg = self._codec.decode(bytearray(data))
-        return str(msg.get_type()), msg.to_dict(), type(msg)
-
     def frame(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> str | None:
         """Write one frame's decoded message; its type name, or None if it does not decode."""
         try:
-            name, fields, cls = self._decode(data)
+            name, fields, cls = message_fields(data, self._codec)
         except Exception:  # a damaged or unknown frame: the raw channel still has it
             self.undecodable += 1
             self.last_fields = None
