@@ -1,12 +1,16 @@
-"""Sweep a constant link delay τ on paper-fig3 with the paper's gains (α = γ = 1).
+"""Sweep a constant link delay τ on paper-fig3 (α = γ = 1) for several prediction rules.
 
-For each τ and each delay-compensation mode it flies the whole scenario with the batch
-engine and records, over the last 20 s: the largest shape error, the largest tracking
-error and the speed spread. Converged = shape error below 1 m for those 20 s and still
-shrinking (the last 5 s below the first 5 s of the window, or below a micrometre). Prints a
-table, writes JSON and a PNG (docs/delay-sweep.png by default).
+For each τ and each case (the default law; the default law with Eq. 21's ``v_j · age``
+prediction for any age, ``prediction_horizon_s = inf``; no prediction,
+``delay_compensation = "none"``; and, asked for, ``limit-40``: the default with the 40 m/s²
+formation-keeping limit the paper scenarios had) it flies the whole scenario with the batch engine (no log)
+and judges the last 20 s as ``bench/delay_region.py`` does (its ``fly``): the largest shape
+and tracking errors and the verdict (converged: shape error below 1 m and still shrinking;
+bounded: not growing; lost). Prints the markdown table of docs/delay.md ("Constant-delay
+sweep"), writes JSON and a PNG (docs/delay-sweep.png by default).
 
-    python bench/delay_sweep.py [--taus 0.1,0.25,...] [--out bench/results/delay_sweep.json]
+    python bench/delay_sweep.py [--taus 0.5,1.0,...] [--cases reference,horizon-inf,none]
+        [--out bench/results/delay_sweep.json] [--plot docs/delay-sweep.png]
 """
 
 from __future__ import annotations
@@ -14,70 +18,70 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from uavlink.engines.batch import BatchEngine
+sys.path.insert(0, str(Path(__file__).parent))
+from delay_region import fly
+
 from uavlink.scenario import load_scenario
 
-DEFAULT_TAUS = "0.1,0.25,0.5,0.75,1.0,1.25,1.5,1.75,1.9,2.0,2.25,2.5,2.75,3.0"
+DEFAULT_TAUS = "0.5,1.0,1.25,1.5,2.0,3.0"
+CASES: dict[str, dict[str, Any]] = {
+    "reference": {},  # the default law, as bundled
+    "horizon-inf": {"prediction_horizon_s": math.inf},
+    "none": {"delay_compensation": "none"},
+    "limit-40": {"accel_limit_mps2": 40.0},  # the formation-keeping limit the scenarios had
+}
+HEADER = (
+    "| case | τ (s) | largest shape error, last 20 s (m) | largest tracking error (m) | verdict |"
+)
 
 
-def fly(tau: float, compensation: str) -> dict:
+def sweep_row(case: str, tau: float) -> dict[str, Any]:
     sc = load_scenario("paper-fig3")
     sc = sc.replace(
         delay=dataclasses.replace(sc.delay, tau_s=tau),
-        gains=dataclasses.replace(sc.gains, delay_compensation=compensation),
+        gains=dataclasses.replace(sc.gains, **CASES[case]),
     )
-    engine = BatchEngine(sc)
-    tail_ticks = int(20.0 / sc.control_period_s)
-    engine.advance(sc.ticks - tail_ticks)
-    shape, tracking, spread = [], [], []
-    for _ in range(tail_ticks):
-        engine.advance(1)
-        t = engine.tick * sc.control_period_s
-        p0, _ = sc.reference(t)
-        e = engine.state[:, :3] - engine.offsets
-        centre = e.mean(axis=0)
-        shape.append(float(np.linalg.norm(e - centre, axis=1).max()))
-        tracking.append(float(np.linalg.norm(centre - p0)))
-        speed = engine.state[:, 3]  # V, the norm of the velocity (Eqs. 1–3)
-        spread.append(float(np.ptp(speed)))
-    finite = np.isfinite(shape).all()
-    return {
-        "tau_s": tau,
-        "compensation": compensation,
-        "max_shape_error_m": max(shape) if finite else None,
-        "max_tracking_error_m": max(tracking) if finite else None,
-        "max_speed_spread_mps": max(spread) if finite else None,
-        "converged": bool(
-            finite
-            and max(shape) < 1.0
-            and (max(shape[-250:]) < 1e-6 or max(shape[-250:]) < max(shape[:250]))
-        ),
-    }
+    return {"case": case, "tau_s": tau, **fly(sc)}
 
 
-def main() -> int:
+def _g(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2g}"
+
+
+def markdown(row: dict[str, Any]) -> str:
+    return (
+        f"| {row['case']} | {row['tau_s']:g} | {_g(row['max_shape_error_m'])} | "
+        f"{_g(row['max_tracking_error_m'])} | {row['verdict']} |"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--taus", default=DEFAULT_TAUS)
+    parser.add_argument("--cases", default="reference,horizon-inf,none")
     parser.add_argument("--out", default="bench/results/delay_sweep.json")
     parser.add_argument("--plot", default="docs/delay-sweep.png")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     taus = [float(x) for x in args.taus.split(",")]
+    cases = args.cases.split(",")
+    if any(c not in CASES for c in cases):
+        print(f"delay_sweep: --cases must be among {', '.join(CASES)}", file=sys.stderr)
+        return 2
     rows = []
-    print(
-        f"{'tau (s)':>8} {'mode':>10} {'shape err (m)':>14} {'track err (m)':>14} {'dV (m/s)':>9}  converged"
-    )
-    for compensation in ("reference", "none"):
+    print(HEADER)
+    print("| --- " * 5 + "|")
+    for case in cases:
         for tau in taus:
-            row = fly(tau, compensation)
+            row = sweep_row(case, tau)
             rows.append(row)
-            print(
-                f"{tau:>8.2f} {compensation:>10} {row['max_shape_error_m'] or float('nan'):>14.3f} "
-                f"{row['max_tracking_error_m'] or float('nan'):>14.3f} {row['max_speed_spread_mps'] or float('nan'):>9.3f}  {row['converged']}"
-            )
+            print(markdown(row), flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(
@@ -86,33 +90,41 @@ def main() -> int:
         )
     )
     print(f"wrote {out}")
+    if args.plot:
+        plot(rows, cases, Path(args.plot))
+        print(f"wrote {args.plot}")
+    return 0
 
+
+def plot(rows: list[dict[str, Any]], cases: list[str], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for compensation, marker in (("reference", "o"), ("none", "s")):
-        sel = [r for r in rows if r["compensation"] == compensation]
-        ys = [r["max_shape_error_m"] if r["max_shape_error_m"] is not None else np.nan for r in sel]
+    labels = {
+        "reference": "default (v_j·age within 0.5 s, fading by 1 s)",
+        "horizon-inf": "v_j·age for any age",
+        "none": "no prediction",
+        "limit-40": "default with a 40 m/s² formation-keeping limit",
+    }
+    for case, marker in zip(cases, "osd^", strict=False):
+        sel = [r for r in rows if r["case"] == case]
+        ys = [np.nan if r["max_shape_error_m"] is None else r["max_shape_error_m"] for r in sel]
         ax.semilogy(
-            [r["tau_s"] for r in sel],
-            np.maximum(ys, 1e-9),
-            marker=marker,
-            label=f"compensation = {compensation}",
+            [r["tau_s"] for r in sel], np.maximum(ys, 1e-12), marker=marker, label=labels[case]
         )
     ax.axhline(1.0, color="k", ls=":", lw=0.8)
     ax.set_xlabel("constant link delay τ (s)")
-    ax.set_ylabel("max shape error, last 20 s (m)")
-    ax.set_title("paper-fig3, α = γ = 1: where convergence is lost")
+    ax.set_ylabel("largest shape error, last 20 s (m)")
+    ax.set_title("paper-fig3, α = γ = 1: shape error at the end against τ")
     ax.grid(alpha=0.3, which="both")
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
-    Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.plot, dpi=110)
-    print(f"wrote {args.plot}")
-    return 0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

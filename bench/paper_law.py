@@ -35,13 +35,13 @@ CASES: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("uavlink", "paper-fig3", {}),
     ("uavlink, velocity prediction", "paper-fig3", {"delay_compensation": "velocity"}),
     ("uavlink, no prediction", "paper-fig3", {"delay_compensation": "none"}),
-    ("uavlink, no limit", "paper-fig3", {"accel_limit_mps2": 1e9}),
+    ("uavlink, limit 40 m/s²", "paper-fig3", {"accel_limit_mps2": 40.0}),
     ("paper", "paper-fig6", {"law": "paper"}),
     ("uavlink", "paper-fig6", {}),
     ("uavlink, velocity prediction", "paper-fig6", {"delay_compensation": "velocity"}),
     ("uavlink, no prediction", "paper-fig6", {"delay_compensation": "none"}),
     ("uavlink, no look-ahead", "paper-fig6", {"goal_lookahead_s": 0.0}),
-    ("uavlink, no limit", "paper-fig6", {"accel_limit_mps2": 1e9}),
+    ("uavlink, limit 40 m/s²", "paper-fig6", {"accel_limit_mps2": 40.0}),
     ("uavlink, obstacle term off", "paper-fig6", {"obstacles_enabled": False}),
     ("paper, obstacle term off", "paper-fig6", {"law": "paper", "obstacles_enabled": False}),
     ("uavlink", "ring12-v-to-line", {}),
@@ -93,7 +93,7 @@ def prediction_error(
         samples = engine._samples  # what the law was given this tick
         predicted = np.array(  # where Eq. 21 put each neighbour: the law's own function
             [
-                collision_position(samples.pv, samples.age_s, e, gains)
+                collision_position(samples.pv, samples.age_s, e, gains, sc.v0_mps)
                 for e in range(len(samples.age_s))
             ]
         )

@@ -138,8 +138,12 @@ def formation_law(
     accel_limit = np.inf if paper else gains.accel_limit_mps2
     consensus_p = their_p  # where Eq. 23's consensus puts the neighbour, and Eq. 21 below
     if compensation != "none":  # Eq. 21: moved on by its own velocity (paper-notes «Prediction»)
-        their_p = their_p + neighbours.age_s[:, None] * neighbours.v
-        consensus_p = their_p
+        # up to the horizon H, that part fading linearly to nothing at 2H (v_0 beyond)
+        age = neighbours.age_s[:, None]
+        horizon = gains.prediction_horizon_s
+        weight = np.clip(2.0 - age / horizon, 0.0, 1.0) if horizon > 0 else (age <= 0) * 1.0
+        their_p = their_p + age * v0[None, :] + weight * age * (neighbours.v - v0[None, :])
+        consensus_p = their_p  # "velocity": Eq. 23 as Eq. 21
         if compensation == "reference":  # Eq. 23: by the reference's (paper-notes «Delay»)
             consensus_p = neighbours.p + neighbours.age_s[:, None] * v0[None, :]
 

@@ -44,7 +44,8 @@ def test_law_is_a_scenario_key_checked_like_every_other() -> None:
 
 def test_paper_law_resolves_to_the_printed_equations() -> None:
     """law = "paper": no prediction, no look-ahead, no limit, whatever the other keys say."""
-    gains = load_scenario("paper-fig6").gains
+    # with a limit set (the paper scenarios set none: docs/paper-notes.md «Limits»)
+    gains = dataclasses.replace(load_scenario("paper-fig6").gains, accel_limit_mps2=40.0)
     paper = law_gains(dataclasses.replace(gains, law="paper"))
     assert (paper.compensation, paper.goal_lookahead_s, paper.accel_limit_mps2) == (0, 0.0, np.inf)
     ours = law_gains(gains)
@@ -90,7 +91,7 @@ def _prediction_errors(compensation: str, seconds: float = 10.0) -> np.ndarray:
         engine.advance(1)
         s = engine._samples  # the samples the compiled law was given this tick
         predicted = np.array(  # by the law's own function (the compiled tick calls it)
-            [collision_position(s.pv, s.age_s, e, gains) for e in range(len(s.age_s))]
+            [collision_position(s.pv, s.age_s, e, gains, sc.v0_mps) for e in range(len(s.age_s))]
         )
         error = np.linalg.norm(predicted - true_p[engine.sender], axis=1)
         worst.append(float(np.where(s.collision > 0, error, 0.0).max()))

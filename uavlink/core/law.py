@@ -64,7 +64,7 @@ class Gains:
     term already pulls toward the slot). ``eta``, ``rho0_m``, ``n``: Eq. 14 (η, ρ₀, n).
     ``accel_limit_mps2``: the formation-keeping part (``u^G`` and Eq. 23 without Eq. 21) is
     scaled to at most this norm before the collision (Eq. 21) and obstacle (Eq. 14) terms
-    are added, so avoidance keeps priority (paper-notes "Limits").
+    are added, so avoidance keeps priority (paper-notes "Limits"); none by default.
     ``collision_scope``: which pairs Eq. 21 sums over: ``"neighbours"`` (N_i, the paper)
     or ``"all"`` (every other vehicle, as if sensed on board).
     ``goal_lookahead_s``: the target ``p_g`` of Eq. 14 is the vehicle's slot this far
@@ -72,8 +72,10 @@ class Gains:
     attracts to the slot itself, ``p_0(t) + d_i`` (paper-notes "Goal term").
     ``delay_compensation``: how a neighbour sample of age ``a`` is moved forward before the
     law uses it. ``"reference"`` (the default): Eq. 21 takes it moved by the sample's own
-    velocity, ``p_j + v_j a`` (where the neighbour is), Eq. 23's consensus by what the shared
-    reference moved meanwhile, ``p_j + v_0 a``; ``"velocity"``: both by ``v_j a``;
+    velocity, ``p_j + v_j a`` (where the neighbour is) up to the age
+    ``prediction_horizon_s`` H, fading into ``v_0`` by ``2H`` (:func:`collision_position`),
+    Eq. 23's consensus by what the shared reference moved meanwhile, ``p_j + v_0 a``;
+    ``"velocity"``: Eq. 23's consensus too as Eq. 21's prediction;
     ``"none"``: both as it is, the literal Eqs. 21 and 23, which leave a steady lag of order
     ``v_0 τ`` behind ``p_0`` and a shape error where degrees differ (paper-notes "Delay",
     "Prediction").
@@ -91,11 +93,12 @@ class Gains:
     eta: float = 2.0e5
     rho0_m: float = 300.0
     n: float = 0.5
-    accel_limit_mps2: float = 25.0
+    accel_limit_mps2: float = math.inf
     obstacles_enabled: bool = True
     collision_scope: str = "neighbours"
     delay_compensation: str = "reference"
     goal_lookahead_s: float = 10.0
+    prediction_horizon_s: float = 0.5
     law: str = "uavlink"
 
 
@@ -127,6 +130,7 @@ class LawGains(NamedTuple):
     goal_lookahead_s: float
     obstacles: bool
     compensation: int
+    prediction_horizon_s: float
 
 
 class Reference(NamedTuple):
@@ -223,14 +227,27 @@ def obstacle_field(
     return fx, fy, fz
 
 
-def collision_position(pv: FloatArray, age_s: FloatArray, e: int, gains: LawGains) -> Vec3:
+def collision_position(
+    pv: FloatArray, age_s: FloatArray, e: int, gains: LawGains, v0: Sequence[float]
+) -> Vec3:
     """Where Eq. 21 puts the sender of link ``e``: its delayed sample ``pv[e]`` moved on by
-    its own velocity over the sample's age, ``p_j + v_j · age`` (paper-notes "Prediction"),
-    or the sample as it is for ``delay_compensation = "none"`` and the paper's law."""
+    its own velocity over the sample's age, ``p_j + v_j · age``, while the age is within
+    the prediction horizon ``H``; beyond it the own-velocity part fades, linearly to
+    nothing at ``2H``, into the reference's: ``p_j + v_0 a + w (v_j − v_0) a`` with
+    ``w = 2 − a/H`` (paper-notes «Prediction», docs/delay.md «A predictor that keeps the
+    margin»). The sample as it is for ``delay_compensation = "none"`` and the paper's law."""
     if gains.compensation == COMPENSATE_NONE:
         return pv[e, 0], pv[e, 1], pv[e, 2]
     age = age_s[e]
-    return pv[e, 0] + age * pv[e, 3], pv[e, 1] + age * pv[e, 4], pv[e, 2] + age * pv[e, 5]
+    horizon = gains.prediction_horizon_s
+    if age <= horizon:
+        return pv[e, 0] + age * pv[e, 3], pv[e, 1] + age * pv[e, 4], pv[e, 2] + age * pv[e, 5]
+    own = age * max(2.0 - age / horizon, 0.0) if horizon > 0.0 else 0.0  # w · a
+    return (
+        pv[e, 0] + age * v0[0] + own * (pv[e, 3] - v0[0]),
+        pv[e, 1] + age * v0[1] + own * (pv[e, 4] - v0[1]),
+        pv[e, 2] + age * v0[2] + own * (pv[e, 5] - v0[2]),
+    )
 
 
 def vehicle_law(
@@ -258,7 +275,7 @@ def vehicle_law(
     consensus_x = consensus_y = consensus_z = 0.0
     collision_x = collision_y = collision_z = 0.0
     for e in range(first, last):
-        qx, qy, qz = collision_position(pv, links.age_s, e, gains)  # where Eq. 21 sees j
+        qx, qy, qz = collision_position(pv, links.age_s, e, gains, v0)  # where Eq. 21 sees j
         cx, cy, cz = qx, qy, qz  # where Eq. 23's consensus sees it
         if gains.compensation == COMPENSATE_REFERENCE:  # by v_0 (paper-notes "Delay")
             age = links.age_s[e]

@@ -227,7 +227,7 @@ def _parse_gains(r: TableReader, table: dict[str, Any]) -> Gains:
             values[name] = r.string(table, key, default, choices=DELAY_COMPENSATIONS)
         elif name == "law":
             values[name] = r.string(table, key, default, choices=tuple(LAWS))
-        elif name in {"k_goal", "n", "goal_lookahead_s"}:
+        elif name in {"k_goal", "n", "goal_lookahead_s", "prediction_horizon_s"}:
             values[name] = r.number(table, key, default, non_negative=True)
         else:
             values[name] = r.number(table, key, default, positive=True)

@@ -20,4 +20,5 @@ def resolve(gains: Gains) -> LawGains:
         float(gains.k_goal), float(gains.eta), float(gains.rho0_m), float(gains.n),
         float(gains.accel_limit_mps2), float(gains.goal_lookahead_s),
         bool(gains.obstacles_enabled), COMPENSATION_CODES[gains.delay_compensation],
+        float(gains.prediction_horizon_s),
     )  # fmt: skip
