@@ -15,12 +15,14 @@ run's per-tick states) and the paper criteria's figures:
   control samples with a limit flag, and how many runs bring a pair that is not linked in
   the graph (UAV1–UAV2) within 20 m.
 
-``--settings`` adds variants of the gains (``default``; ``no-limit``: no formation-keeping
-limit; ``limit-40``, ``limit-100``: a limit of 40 or 100 m/s²; ``scope-all``: Eq. 21 over every pair; ``horizon-inf``: Eq. 21's ``v_j · age`` for
-any age). Prints a table (markdown), writes JSON and PNG histograms (closest pass, line
+``--settings`` adds variants of the defaults (``default``; ``limit-40``, ``limit-100``: a
+formation-keeping limit of 40 or 100 m/s²; ``no-lookahead``: Eq. 21 on the present
+distance; ``no-yield``: no formation-keeping limit while Eq. 21 repels; ``no-history``: no
+neighbour sample before the first is due; ``scope-all``: Eq. 21 over every pair;
+``horizon-inf``: Eq. 21's ``v_j · age`` for any age). Prints a table (markdown), writes JSON and PNG histograms (closest pass, line
 settling) to ``--figures``. Reports the wall time and the host's CPU steal.
 
-    python bench/montecarlo.py [--seeds 200] [--scenarios ...] [--settings default,no-limit]
+    python bench/montecarlo.py [--seeds 200] [--scenarios ...] [--settings default,no-yield]
         [--workers N] [--out bench/results/montecarlo.json] [--figures docs/figures]
 """
 
@@ -43,11 +45,13 @@ sys.path.insert(0, str(Path(__file__).parent))
 from benchlib import cpu_steal, stolen_fraction, write_result
 
 SCENARIOS = ("paper-fig3", "paper-fig6", "paper-fig3-tvd", "paper-fig6-tvd")
-SETTINGS: dict[str, dict[str, Any]] = {
+SETTINGS: dict[str, dict[str, Any]] = {  # gains to change, and "delay": the profile's
     "default": {},
-    "no-limit": {"accel_limit_mps2": math.inf},
     "limit-40": {"accel_limit_mps2": 40.0},
     "limit-100": {"accel_limit_mps2": 100.0},
+    "no-lookahead": {"collision_lookahead_s": 0.0},
+    "no-yield": {"avoid_limit_mps2": math.inf},
+    "no-history": {"delay": {"before_start": "none"}},
     "scope-all": {"collision_scope": "all"},
     "horizon-inf": {"prediction_horizon_s": math.inf},
 }
@@ -64,7 +68,9 @@ def fly(job: tuple[str, str, int]) -> dict[str, Any]:
 
     name, setting, seed = job
     base = load_scenario(name)
-    sc = base.replace(seed=seed, gains=dataclasses.replace(base.gains, **SETTINGS[setting]))
+    gains = {k: v for k, v in SETTINGS[setting].items() if k != "delay"}
+    delay = dataclasses.replace(base.delay, **SETTINGS[setting].get("delay", {}))
+    sc = base.replace(seed=seed, gains=dataclasses.replace(base.gains, **gains), delay=delay)
     engine = BatchEngine(sc)
     n = len(sc.vehicle_ids)
     p = np.empty((sc.ticks + 1, n, 3))
@@ -120,6 +126,10 @@ def fly(job: tuple[str, str, int]) -> dict[str, Any]:
         "closest_pass_t_s": when * sc.control_period_s,
         "closest_unlinked_m": closest_unlinked,
         "clearance_m": report["min_obstacle_clearance_m"],
+        "obstacle_clearances_m": [  # each sphere's, in the scenario's order
+            float((np.linalg.norm(p - np.array(o.centre_m), axis=2) - o.radius_m).min())
+            for o in sc.obstacles
+        ],
         "saturation": report["saturation_fraction"],
         "final_shape_error_m": report["final"]["shape_error_m"],
     }

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -36,11 +37,13 @@ CASES: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("uavlink, velocity prediction", "paper-fig3", {"delay_compensation": "velocity"}),
     ("uavlink, no prediction", "paper-fig3", {"delay_compensation": "none"}),
     ("uavlink, limit 40 m/s²", "paper-fig3", {"accel_limit_mps2": 40.0}),
+    ("uavlink, no closest approach", "paper-fig3", {"collision_lookahead_s": 0.0}),
+    ("uavlink, no yielding", "paper-fig3", {"avoid_limit_mps2": math.inf}),
     ("paper", "paper-fig6", {"law": "paper"}),
     ("uavlink", "paper-fig6", {}),
     ("uavlink, velocity prediction", "paper-fig6", {"delay_compensation": "velocity"}),
     ("uavlink, no prediction", "paper-fig6", {"delay_compensation": "none"}),
-    ("uavlink, no look-ahead", "paper-fig6", {"goal_lookahead_s": 0.0}),
+    ("uavlink, Eq. 14's target the slot", "paper-fig6", {"goal_lookahead_s": 0.0}),
     ("uavlink, limit 40 m/s²", "paper-fig6", {"accel_limit_mps2": 40.0}),
     ("uavlink, obstacle term off", "paper-fig6", {"obstacles_enabled": False}),
     ("paper, obstacle term off", "paper-fig6", {"law": "paper", "obstacles_enabled": False}),

@@ -47,8 +47,9 @@ class ControlOutput:
     limited: IntArray
 
 
-def limit_norm(vec: FloatArray, limit: float) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Scale rows of ``vec`` to a norm of at most ``limit``; also return which rows were."""
+def limit_norm(vec: FloatArray, limit: float | FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Scale rows of ``vec`` to a norm of at most ``limit`` (one, or one per row); also
+    return which rows were."""
     norm = row_norm(vec)
     over = norm > limit
     scale = np.where(over, limit / np.where(over, norm, 1.0), 1.0)
@@ -156,6 +157,15 @@ def formation_law(
     # Eq. 21 (corrected, docs/paper-notes.md):
     # −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
     rel = their_p - p[recv]
+    look = 0.0 if paper else gains.collision_lookahead_s
+    if (
+        look > 0.0
+    ):  # a closing pair at its closest approach within T_c (paper-notes «Closest approach»)
+        w = neighbours.v - v[recv]
+        closing, w2 = -(rel * w).sum(axis=1), (w * w).sum(axis=1)
+        ahead = (closing > 0.0) & (w2 > 0.0)
+        t_c = np.where(ahead, np.minimum(closing / np.where(ahead, w2, 1.0), look), 0.0)
+        rel = rel + t_c[:, None] * w
     rho = np.maximum(row_norm(rel), _MIN_DISTANCE_M)
     d_ij = (
         neighbours.desired_m
@@ -177,7 +187,13 @@ def formation_law(
     u_o = obstacle_field(p, target, obstacle_centres, obstacle_radii, gains)
     # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
     # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
-    nav, over = limit_norm(u_g + consensus + navigation, accel_limit)
+    # While Eq. 21 repels on any link, formation keeping yields further (``avoid_limit_mps2``).
+    repelled = _sum_per_receiver(
+        np.repeat(((neighbours.collision * coeff) < 0.0)[:, None], 3, axis=1) * 1.0, recv, n
+    )[:, 0]
+    avoid_limit = np.inf if paper else gains.avoid_limit_mps2
+    limit = np.where(repelled > 0, np.minimum(accel_limit, avoid_limit), accel_limit)
+    nav, over = limit_norm(u_g + consensus + navigation, limit)
     limited = np.where(over, int(Saturation.ACCEL_NORM), 0).astype(np.int64)
     return ControlOutput(u=nav + collision + u_o, u_G=u_g, u_O=u_o, u_R=u_r, limited=limited)
 

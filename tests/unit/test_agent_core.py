@@ -107,12 +107,13 @@ def test_missing_neighbour_sample_falls_back_to_an_older_one() -> None:
 def test_set_link_changes_one_links_delay_and_loss_from_the_next_tick() -> None:
     """paper-fig3's agent 3 (neighbours 1 and 2, τ = 0.5 s = 25 ticks, no loss): from tick
     40 the link from 1 has τ = 1 s and 60 % loss; the link from 2 is untouched. The history
-    grows from then on without going back (the samples before tick 15 were forgotten)."""
+    grows from then on without going back (the samples before tick 15 were forgotten).
+    Until τ, both links use tick 0, the initial state (paper-notes «Before the first sample»)."""
     sc = load_scenario("paper-fig3")
     core = AgentCore(sc, 3, sc.airframe)
     assert core.senders == [1, 2]
     for k in range(40):
-        assert core.plan(k) == [(j, k - 25) for j in (1, 2) if k >= 25]
+        assert core.plan(k) == [(j, max(k - 25, 0)) for j in (1, 2)]  # tick 0 before τ
     assert core.set_link(1, delay_s=1.0, loss=0.6) is None
     assert core.oldest_tick(40) == 14  # as before the change: 40 - 27 + 1
     lost, no_sample = [], []

@@ -161,7 +161,9 @@ def test_link_log_shows_the_delay_actually_used(fig3_log: Path) -> None:
     entries = [json.loads(m.data) for m in read_messages(fig3_log, topics=["vehicle/3/link"])]
     early, later = entries[10], entries[1000]
     assert [n["id"] for n in later["neighbours"]] == [1, 2]
-    assert all(n["sample_t"] is None for n in early["neighbours"])  # t = 0.2 s < τ
+    for n in early["neighbours"]:  # t = 0.2 s < τ: the initial state (paper-notes)
+        assert n["sample_t"] == 0.0
+        assert n["delay_s"] == pytest.approx(early["t"])
     for n in later["neighbours"]:
         assert n["delay_s"] == pytest.approx(0.5)
         assert n["sample_t"] == pytest.approx(later["t"] - 0.5)
@@ -197,7 +199,7 @@ def test_lossy_sinusoidal_links_are_logged(tmp_path: Path) -> None:
     delays, dropped, total = [], 0, 0
     for msg in read_messages(tmp_path / "r.mcap", topics=["vehicle/5/link"]):
         for n in json.loads(msg.data)["neighbours"]:
-            if n["sample_t"] is not None:
+            if n["sample_t"]:  # not the initial state (t = 0), used until τ
                 delays.append(n["delay_s"])
                 total += 1
                 dropped += n["dropped"]

@@ -5,6 +5,8 @@ as the engine logged before: the same messages, byte for byte, read back with mc
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from pathlib import Path
 
@@ -171,6 +173,9 @@ def test_batch_log_payloads_are_those_encoded_one_by_one(
     same topic, sequence, times and payload bytes, in the same order, as the run logged one
     payload at a time; the same channels (ids too) and schemas."""
     scenario = load_scenario(name).replace(duration_s=duration_s)
+    if name == "ring12-v-to-line":  # links with no sample yet, as before_start = "none" has
+        delay = dataclasses.replace(scenario.delay, before_start="none")
+        scenario = scenario.replace(delay=delay)
     _run(_OneByOne, scenario, tmp_path / "before.mcap")
     _run(BatchEngine, scenario, tmp_path / "after.mcap", background=True, compression_level=1)
     before, after = _messages(tmp_path / "before.mcap"), _messages(tmp_path / "after.mcap")

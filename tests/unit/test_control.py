@@ -33,7 +33,9 @@ def _law(p, v, offsets, adjacency, gains, p0=ZERO3, v0=ZERO3, obstacles=NO_OBST)
 
 
 def test_eq21_repels_below_d_attracts_between_d_and_sigma_and_vanishes_beyond() -> None:
-    gains = Gains(alpha=0.0, gamma=0.0, k1=1.0, sigma_m=200.0, accel_limit_mps2=1e9)
+    # no look-ahead (the pair is at rest) and no yielding (the consensus part is subtracted)
+    gains = Gains(alpha=0.0, gamma=0.0, k1=1.0, sigma_m=200.0, accel_limit_mps2=1e9,
+                  avoid_limit_mps2=np.inf)  # fmt: skip
     adjacency = np.array([[0, 1], [1, 0]])
     offsets = np.array([[0.0, 0, 0], [100.0, 0, 0]])  # d_12 = 100 m
     v = np.zeros((2, 3))
@@ -256,7 +258,7 @@ def test_goal_term_settles_on_the_slots(k_goal: float) -> None:
 
 def test_paper_law_is_the_printed_equations() -> None:
     """``law = "paper"``: no prediction (the sample as it is), no look-ahead (Eq. 14's p_g
-    is the slot), no limit, whatever the other options say."""
+    is the slot, Eq. 21 on the present distance), no limit, whatever the other options say."""
     rng = np.random.default_rng(5)
     p = rng.normal(0.0, 80.0, (3, 3))
     v = rng.normal(0.0, 5.0, (3, 3)) + np.array([160.0, 0, 0])
@@ -271,7 +273,8 @@ def test_paper_law_is_the_printed_equations() -> None:
     )  # fmt: skip
     literal = formation_law(
         p, v, offsets, p0, v0, ZERO3, samples,
-        Gains(**{**options, "accel_limit_mps2": np.inf, "goal_lookahead_s": 0.0}, delay_compensation="none"),
+        Gains(**{**options, "accel_limit_mps2": np.inf, "goal_lookahead_s": 0.0},
+              delay_compensation="none", collision_lookahead_s=0.0, avoid_limit_mps2=np.inf),
         *obstacles,
     )  # fmt: skip
     np.testing.assert_array_equal(paper.u, literal.u)

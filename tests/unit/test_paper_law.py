@@ -99,12 +99,13 @@ def _prediction_errors(compensation: str, seconds: float = 10.0) -> np.ndarray:
 
 
 def test_collision_term_sees_each_neighbour_within_a_few_metres_of_where_it_is() -> None:
-    """Eq. 21's neighbour positions during paper-fig3's first 10 s, samples in use from
-    t = 0.5 s: within PREDICTION_BOUND_M of the truth (the audit found 128 m at t = 1.2 s
+    """Eq. 21's neighbour positions during paper-fig3's first 10 s, the initial states in
+    use until the first samples are due at t = 0.5 s (paper-notes «Before the first
+    sample»): within PREDICTION_BOUND_M of the truth (the audit found 128 m at t = 1.2 s
     with the samples moved by v_0)."""
     errors = _prediction_errors(load_scenario("paper-fig3").gains.delay_compensation)
-    assert errors[:24].max() == 0.0  # no sample old enough before t = 0.5 s
-    assert errors[25:].min() > 0.0  # in use from then on
+    assert errors[0] == 0.0  # the initial state itself, at age 0
+    assert errors[1:].min() > 0.0  # moved on by its age from then on
     assert errors.max() < PREDICTION_BOUND_M
     assert _prediction_errors("none").max() > PREDICTION_BOUND_M  # the bound can fail
 

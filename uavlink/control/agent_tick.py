@@ -323,7 +323,8 @@ class AgentCore:
                     tau[at], losses[at] = max(delay_s, self.dt), p
             loss = losses  # type: ignore[assignment]
         oldest = self.oldest_tick(tick)
-        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest)
+        initial = self.scenario.delay.before_start == "initial"
+        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest, initial)
         self._plan = (tick, tau, choice)
         self._oldest = oldest
         self.store.advance(self.sysid, oldest)  # forget what can no longer be chosen

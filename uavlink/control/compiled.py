@@ -63,7 +63,7 @@ for _fn in (
     model.drag, model.lift_limits, model.lift_max, model.level_trim, model.limit_inputs,
     model.axes_trig, model.velocity_from_trig, model.speed_and_angles,
     model.step_from_velocity, frames.wind_axes, inversion._acceleration, inversion._soft_envelope,
-    inversion.invert_from_trig, law._norm, law.obstacle_field, law.collision_position,
+    inversion.invert_from_trig, law._norm, law.obstacle_field, law.collision_position, law.closest_approach,
     law.vehicle_law,
 ):  # fmt: skip
     register_jitable(_fn)

@@ -7,7 +7,11 @@ own process) draw exactly the same delays and losses, whatever the evaluation or
 Selection rule (docs/paper-notes.md, "Delay and loss"): at tick ``k`` (time
 ``t_k = k Δt``) a receiver uses the newest sample of the sender stamped at or before
 ``t_k − τ(t_k)`` that was not lost, and never one younger than one control period
-(``s ≤ k − 1``).
+(``s ≤ k − 1``). Before a link's first sample is due (``s < 0``), it uses the sender's
+sample of tick 0, its initial state, which stands for the history before ``t = 0``
+(``before_start = "initial"``, the default: the delay equation's initial function
+``x_j(t) = x_j(0)`` for ``t ≤ 0``; docs/paper-notes.md, "Before the first sample"), or
+none (``"none"``).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "BEFORE_START",
     "DELAY_PROFILES",
     "DelayBuffer",
     "DelayProfile",
@@ -35,6 +40,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 DELAY_PROFILES = ("constant", "sinusoid", "random-walk", "trace")
+BEFORE_START = ("initial", "none")
 _M64 = (1 << 64) - 1
 _SALT_WALK = 0x5741_4C4B
 _SALT_LOSS = 0x4C4F_5353
@@ -73,7 +79,9 @@ class DelayProfile:
     + φ_link)`` with a seeded phase per link. ``random-walk``: starts at ``tau_s``, moves by
     ``walk_std_s · √Δt · N(0, 1)`` per tick, reflected into ``[min_s, max_s]``. ``trace``:
     piecewise-linear in ``trace`` = ((t, τ), ...), held past its ends. τ is never below one
-    control period (the engine raises it).
+    control period (the engine raises it). ``before_start``: what a link uses before its
+    first sample is due (module docstring): ``"initial"``, the sender's tick-0 sample, or
+    ``"none"``.
     """
 
     kind: str = "constant"
@@ -85,6 +93,7 @@ class DelayProfile:
     max_s: float = 2.0
     trace: tuple[tuple[float, float], ...] = ()
     loss: float = 0.0
+    before_start: str = "initial"
 
     def max_delay_s(self) -> float:
         """Upper bound of τ(t) over all time (sizes the delay buffers)."""
@@ -188,13 +197,15 @@ def choose_samples(
     seed: int,
     loss: float | FloatArray,
     oldest_tick: int = 0,
+    initial: bool = False,
 ) -> SampleChoice:
     """The selection rule of the module docstring, vectorised over links.
 
     A sample stamped at tick ``s`` on a link is lost with probability ``loss`` (one for
     every link, or one per link) (``hash(seed, link, s)``); lost samples are skipped toward
     older ones, but never past ``oldest_tick`` (the receiver's history), where the link
-    reports no sample (−1).
+    reports no sample (−1). With ``initial``, a link whose chosen tick is before the start
+    (``s < 0``) uses tick 0 (``before_start = "initial"``).
     """
     lag = np.maximum(1, np.ceil(np.asarray(tau_s) / period_s - 1e-9).astype(np.int64))
     s = tick - lag
@@ -210,7 +221,7 @@ def choose_samples(
             s = np.where(gone, s - 1, s)
             lost += gone
             pending = gone & (s >= oldest_tick)
-    s = np.where(s >= oldest_tick, s, -1)
+    s = np.where(s >= oldest_tick, s, 0 if initial and oldest_tick == 0 else -1)
     return SampleChoice(sample_tick=s, lost=lost)
 
 

@@ -29,6 +29,7 @@ __all__ = [
     "COMPENSATE_NONE",
     "COMPENSATE_REFERENCE",
     "COMPENSATE_VELOCITY",
+    "CLOSING_SPEED_MPS",
     "COMPENSATION_CODES",
     "DELAY_COMPENSATIONS",
     "MIN_CLEARANCE_M",
@@ -38,6 +39,7 @@ __all__ = [
     "LawOutput",
     "NeighbourSamples",
     "Reference",
+    "closest_approach",
     "collision_position",
     "formation_frame",
     "obstacle_field",
@@ -53,6 +55,9 @@ MIN_DISTANCE_M = 1e-3  # guards 1/ρ terms; a real vehicle never gets this close
 # (paper-notes "Inside an obstacle").
 MIN_CLEARANCE_M = 1.0
 _ACCEL_NORM = int(Saturation.ACCEL_NORM)
+# Eq. 21 is taken at the closest approach of pairs closing faster than this, fully from twice it
+# (paper-notes «Closest approach»): far above a formation's own drift, far below a crossing's.
+CLOSING_SPEED_MPS = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,10 +84,16 @@ class Gains:
     ``"none"``: both as it is, the literal Eqs. 21 and 23, which leave a steady lag of order
     ``v_0 τ`` behind ``p_0`` and a shape error where degrees differ (paper-notes "Delay",
     "Prediction").
+    ``collision_lookahead_s``: Eq. 21 takes a pair closing faster than
+    :data:`CLOSING_SPEED_MPS` at its closest approach within this time
+    (:func:`closest_approach`; 0: at the present distance; paper-notes "Closest approach").
+    ``avoid_limit_mps2``: while Eq. 21 repels such a pair, the formation-keeping part is
+    scaled to at most this instead (paper-notes "Limits").
     ``law``: ``"uavlink"`` (the project's law, with the options above) or ``"paper"``:
     Eqs. 11, 13, 14–16, 21 and 23 as printed — no prediction, no look-ahead, no limit, so
-    ``delay_compensation``, ``goal_lookahead_s`` and ``accel_limit_mps2`` are ignored
-    (paper-notes "The paper's law").
+    ``delay_compensation``, ``goal_lookahead_s``, ``accel_limit_mps2``,
+    ``collision_lookahead_s`` and ``avoid_limit_mps2`` are ignored (paper-notes "The
+    paper's law").
     """
 
     alpha: float = 1.0
@@ -99,6 +110,8 @@ class Gains:
     delay_compensation: str = "reference"
     goal_lookahead_s: float = 10.0
     prediction_horizon_s: float = 0.5
+    collision_lookahead_s: float = 2.0
+    avoid_limit_mps2: float = 10.0
     law: str = "uavlink"
 
 
@@ -131,6 +144,8 @@ class LawGains(NamedTuple):
     obstacles: bool
     compensation: int
     prediction_horizon_s: float
+    collision_lookahead_s: float
+    avoid_limit_mps2: float
 
 
 class Reference(NamedTuple):
@@ -164,7 +179,8 @@ class LawOutput(NamedTuple):
     """One vehicle's commanded acceleration and its parts (m/s², model frame).
 
     ``u = limit(u_G + u_R − u_coll) + u_coll + u_O`` (Eq. 11 with the formation-keeping part
-    limited to ``accel_limit_mps2``; ``u_coll`` is Eq. 21's term inside ``u_R``);
+    limited to ``accel_limit_mps2``, or ``avoid_limit_mps2`` while Eq. 21 repels a
+    fast-closing neighbour; ``u_coll`` is Eq. 21's term inside ``u_R``);
     ``limited`` is :data:`Saturation.ACCEL_NORM` where that limit bound, else 0.
     """
 
@@ -250,6 +266,27 @@ def collision_position(
     )
 
 
+def closest_approach(
+    rx: float, ry: float, rz: float, wx: float, wy: float, wz: float, lookahead_s: float
+) -> tuple[float, float, float, float]:
+    """Where Eq. 21 takes a neighbour at relative position ``r`` closing at relative
+    velocity ``w`` (paper-notes «Closest approach»): the pair's relative position at its closest
+    approach within ``lookahead_s``, ``r + t_c w`` with ``t_c = min(−r·w/|w|², T_c)``,
+    for a pair closing faster than :data:`CLOSING_SPEED_MPS`; blended in linearly up to
+    twice that speed, so the term is continuous and a formation at rest (or drifting
+    slowly) sees Eq. 21 on the present distance. Returns ``(r', blend)``, ``blend`` in
+    [0, 1] (0: ``r`` as it is)."""
+    closing = -(rx * wx + ry * wy + rz * wz)  # |r| × the closing speed
+    dist = _norm(rx, ry, rz)
+    w2 = wx * wx + wy * wy + wz * wz
+    if closing <= 0.0 or w2 <= 0.0 or dist < MIN_DISTANCE_M:
+        return rx, ry, rz, 0.0
+    speed = closing / dist
+    blend = min(max(speed / CLOSING_SPEED_MPS - 1.0, 0.0), 1.0)
+    t_c = blend * min(closing / w2, lookahead_s)
+    return rx + t_c * wx, ry + t_c * wy, rz + t_c * wz, blend
+
+
 def vehicle_law(
     p: Sequence[float],
     v: Sequence[float],
@@ -274,6 +311,7 @@ def vehicle_law(
     pv, link_offsets = links.pv, links.offsets
     consensus_x = consensus_y = consensus_z = 0.0
     collision_x = collision_y = collision_z = 0.0
+    repelled = False  # Eq. 21 repels a fast-closing neighbour: formation keeping yields
     for e in range(first, last):
         qx, qy, qz = collision_position(pv, links.age_s, e, gains, v0)  # where Eq. 21 sees j
         cx, cy, cz = qx, qy, qz  # where Eq. 23's consensus sees it
@@ -289,12 +327,20 @@ def vehicle_law(
         # Eq. 21 (corrected, docs/paper-notes.md):
         # −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ, d_ij = |d_j − d_i|.
         ex, ey, ez = qx - px, qy - py, qz - pz
+        look = gains.collision_lookahead_s
+        conflict = 0.0
+        if look > 0.0:  # a fast-closing pair: Eq. 21 at its closest approach (paper-notes)
+            ex, ey, ez, conflict = closest_approach(
+                ex, ey, ez, pv[e, 3] - vx, pv[e, 4] - vy, pv[e, 5] - vz, look
+            )
         rho = max(_norm(ex, ey, ez), MIN_DISTANCE_M)
         coeff = 0.0
         if rho < gains.sigma_m:
             desired = _norm(jx - ox, jy - oy, jz - oz)
             coeff = -gains.k1 * (rho - desired) * (rho - gains.sigma_m) / (rho * rho)
         wc = links.collision[e] * coeff
+        if wc < 0.0 and conflict > 0.0:
+            repelled = True
         collision_x += wc * ex
         collision_y += wc * ey
         collision_z += wc * ez
@@ -322,6 +368,8 @@ def vehicle_law(
     fz = u_goal[2] + consensus_z + nav_z
     norm = _norm(fx, fy, fz)
     limit = gains.accel_limit_mps2
+    if repelled and gains.avoid_limit_mps2 < limit:
+        limit = gains.avoid_limit_mps2
     scale = limit / norm if norm > limit else 1.0
     u = (
         fx * scale + collision_x + u_obstacle[0],

@@ -233,8 +233,9 @@ class BatchEngine:
             self._command_formations(t)
             tau = np.maximum(self.delays.advance(k), self.dt)
             choice = choose_samples(
-                k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest
-            )
+                k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest,
+                initial=sc.delay.before_start == "initial",
+            )  # fmt: skip
             v0 = self._command_v0
             p0 = reference_position(self._command_p0, v0, self._command_t0, t)  # as the agent
             reference = np.stack([p0, v0, self.u0])  # rows p_0, v_0, u_0

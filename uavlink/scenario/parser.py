@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.airframe import Airframe, airframe_presets
-from uavlink.core.delay import DELAY_PROFILES, DelayProfile
+from uavlink.core.delay import BEFORE_START, DELAY_PROFILES, DelayProfile
 from uavlink.core.law import DELAY_COMPENSATIONS, Gains
 from uavlink.core.laws import LAWS
 from uavlink.core.topology import GRAPH_NAMES, TopologyError, named_graph, validate_adjacency
@@ -227,7 +227,13 @@ def _parse_gains(r: TableReader, table: dict[str, Any]) -> Gains:
             values[name] = r.string(table, key, default, choices=DELAY_COMPENSATIONS)
         elif name == "law":
             values[name] = r.string(table, key, default, choices=tuple(LAWS))
-        elif name in {"k_goal", "n", "goal_lookahead_s", "prediction_horizon_s"}:
+        elif name in {
+            "k_goal",
+            "n",
+            "goal_lookahead_s",
+            "prediction_horizon_s",
+            "collision_lookahead_s",
+        }:
             values[name] = r.number(table, key, default, non_negative=True)
         else:
             values[name] = r.number(table, key, default, positive=True)
@@ -271,6 +277,7 @@ def _parse_delay(r: TableReader, table: dict[str, Any]) -> DelayProfile:
         max_s=r.number(table, "delay.max_s", d.max_s, positive=True),
         trace=trace,
         loss=loss,
+        before_start=r.string(table, "delay.before_start", d.before_start, choices=BEFORE_START),
     )
     if profile.min_s > profile.max_s:
         raise r.fail("delay.min_s", "must not exceed delay.max_s")
