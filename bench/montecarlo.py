@@ -8,16 +8,18 @@ judged by the report's metrics (:func:`uavlink.analysis.report.compute_report` o
 run's per-tick states) and the paper criteria's figures:
 
 - success: converged (the final formation is the line at 160 ± 0.5 m/s, pair distances
-  100/100/200 ± 1 m, shape error below 1 m, every reconfiguration settled, and on
-  ``paper-fig3`` the triangle before the line is commanded), closest pass above 20 m and,
-  with obstacles, outside every sphere at all times;
+  100/100/200 ± 1 m, shape error below 1 m, the line settled, and on ``paper-fig3`` the
+  triangle settled before the line is commanded; ``paper-fig6``'s triangle, our start
+  and not the paper's, is counted, not required), closest pass above 20 m and, with
+  obstacles, outside every sphere at all times;
 - settling time of each reconfiguration (median, p95), closest pass (min, p5), the share of
   control samples with a limit flag, and how many runs bring a pair that is not linked in
   the graph (UAV1–UAV2) within 20 m.
 
 ``--settings`` adds variants of the defaults (``default``; ``limit-40``, ``limit-100``: a
 formation-keeping limit of 40 or 100 m/s²; ``no-lookahead``: Eq. 21 on the present
-distance; ``no-yield``: no formation-keeping limit while Eq. 21 repels; ``no-history``: no
+distance, not a fast-closing pair's closest approach; ``no-yield``: formation keeping not
+limited while such a pair is on course to collide; ``no-history``: no
 neighbour sample before the first is due; ``scope-all``: Eq. 21 over every pair;
 ``horizon-inf``: Eq. 21's ``v_j · age`` for any age). Prints a table (markdown), writes JSON and PNG histograms (closest pass, line
 settling) to ``--figures``. Reports the wall time and the host's CPU steal.
@@ -120,7 +122,8 @@ def fly(job: tuple[str, str, int]) -> dict[str, Any]:
         "scenario": name,
         "setting": setting,
         "seed": seed,
-        "converged": _converged(report, name),
+        "final_ok": _final_ok(report),
+        "line_t_s": report["reconfigurations"][-1]["t_s"],
         "settle_s": [r["settle_time_s"] for r in report["reconfigurations"]],
         "closest_pass_m": report["min_separation_m"],
         "closest_pass_t_s": when * sc.control_period_s,
@@ -135,12 +138,11 @@ def fly(job: tuple[str, str, int]) -> dict[str, Any]:
     }
 
 
-def _converged(report: dict[str, Any], name: str) -> bool:
+def _final_ok(report: dict[str, Any]) -> bool:
+    """The run ends in the line: 160 ± 0.5 m/s, pairs 100/100/200 ± 1 m, shape below 1 m."""
     final = report["final"]
-    shape = final["shape_error_m"]
-    pairs = final["pair_distance_m"]
-    settled = all(r["settle_time_s"] is not None for r in report["reconfigurations"])
-    ok = (
+    shape, pairs = final["shape_error_m"], final["pair_distance_m"]
+    return bool(
         final["formation"] == "line"
         and all(abs(s - 160.0) <= 0.5 for s in final["speed_mps"].values())
         and abs(pairs["1-2"] - 100.0) <= 1.0
@@ -148,17 +150,23 @@ def _converged(report: dict[str, Any], name: str) -> bool:
         and abs(pairs["2-3"] - 200.0) <= 1.0
         and shape is not None
         and shape < 1.0
-        and settled
     )
-    if ok and name.startswith("paper-fig3"):
-        triangle, line = report["reconfigurations"]
-        ok = triangle["t_s"] + triangle["settle_time_s"] < line["t_s"]
+
+
+def _converged(r: dict[str, Any]) -> bool:
+    """The line reached and settled; on ``paper-fig3`` the triangle settled before the line
+    is commanded too (the paper's Fig. 3 shows both). ``paper-fig6``'s triangle is our
+    start (the paper's Fig. 6 begins in it): not required (the table counts it)."""
+    triangle, line = r["settle_s"][0], r["settle_s"][-1]
+    ok = r["final_ok"] and line is not None
+    if r["scenario"].startswith("paper-fig3"):
+        ok = ok and triangle is not None and triangle < r["line_t_s"]
     return bool(ok)
 
 
 def _success(r: dict[str, Any]) -> bool:
     clear = r["clearance_m"] is None or r["clearance_m"] > 0.0
-    return bool(r["converged"] and r["closest_pass_m"] > SAFETY_DISTANCE_M and clear)
+    return bool(_converged(r) and r["closest_pass_m"] > SAFETY_DISTANCE_M and clear)
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -176,7 +184,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "setting": key[1],
                 "runs": len(sel),
                 "success": sum(_success(r) for r in sel) / len(sel),
-                "converged": sum(r["converged"] for r in sel) / len(sel),
+                "converged": sum(_converged(r) for r in sel) / len(sel),
                 "failed_seeds": [r["seed"] for r in sel if not _success(r)],
                 "triangle_settle_s": _percentiles(first),
                 "line_settle_s": _percentiles(line),
@@ -208,7 +216,7 @@ def _s(x: float | None, digits: int = 1) -> str:
 
 def table(summary: list[dict[str, Any]]) -> str:
     lines = [
-        "| scenario | setting | runs | success | triangle settle median / p95 (s) | "
+        "| scenario | setting | runs | success | triangle settled: runs, median / p95 (s) | "
         "line settle median / p95 (s) | closest pass min / p5 (m) | clearance min (m) | "
         "saturation | UAV1–UAV2 within 20 m |",
         "| --- " * 10 + "|",
@@ -217,7 +225,8 @@ def table(summary: list[dict[str, Any]]) -> str:
         tri, line = s["triangle_settle_s"], s["line_settle_s"]
         lines.append(
             f"| `{s['scenario']}` | {s['setting']} | {s['runs']} | {100 * s['success']:.1f} % | "
-            f"{_s(tri['median'])} / {_s(tri['p95'])} | {_s(line['median'])} / {_s(line['p95'])} | "
+            f"{tri['settled']}, {_s(tri['median'])} / {_s(tri['p95'])} | "
+            f"{_s(line['median'])} / {_s(line['p95'])} | "
             f"{s['closest_pass_min_m']:.1f} / {s['closest_pass_p5_m']:.1f} | "
             f"{_s(s['clearance_min_m'])} | {100 * s['saturation_mean']:.1f} % | "
             f"{s['unlinked_within_20m']} |"

@@ -14,9 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.core.inversion import Saturation
+from uavlink.core.law import CLOSING_SPEED_MPS, YIELD_FRACTION, Gains
 from uavlink.core.law import MIN_CLEARANCE_M as _MIN_CLEARANCE_M
 from uavlink.core.law import MIN_DISTANCE_M as _MIN_DISTANCE_M
-from uavlink.core.law import Gains
 
 __all__ = [
     "ControlOutput",
@@ -158,13 +158,14 @@ def formation_law(
     # −k1 (ρ_ij − d_ij)(ρ_ij − σ)(p_j − p_i)/ρ_ij² for ρ_ij < σ.
     rel = their_p - p[recv]
     look = 0.0 if paper else gains.collision_lookahead_s
-    if (
-        look > 0.0
-    ):  # a closing pair at its closest approach within T_c (paper-notes «Closest approach»)
+    blend = np.zeros(len(recv))
+    if look > 0.0:  # a fast-closing pair at its closest approach (paper-notes «Closest approach»)
         w = neighbours.v - v[recv]
-        closing, w2 = -(rel * w).sum(axis=1), (w * w).sum(axis=1)
-        ahead = (closing > 0.0) & (w2 > 0.0)
-        t_c = np.where(ahead, np.minimum(closing / np.where(ahead, w2, 1.0), look), 0.0)
+        closing, w2, dist = -(rel * w).sum(axis=1), (w * w).sum(axis=1), row_norm(rel)
+        ahead = (closing > 0.0) & (w2 > 0.0) & (dist >= _MIN_DISTANCE_M)
+        speed = np.where(ahead, closing / np.where(ahead, dist, 1.0), 0.0)  # closing speed
+        blend = np.where(ahead, np.clip(speed / CLOSING_SPEED_MPS - 1.0, 0.0, 1.0), 0.0)
+        t_c = blend * np.minimum(closing / np.where(ahead, w2, 1.0), look)
         rel = rel + t_c[:, None] * w
     rho = np.maximum(row_norm(rel), _MIN_DISTANCE_M)
     d_ij = (
@@ -187,10 +188,10 @@ def formation_law(
     u_o = obstacle_field(p, target, obstacle_centres, obstacle_radii, gains)
     # Priority (paper-notes "Limits"): formation keeping is scaled to the acceleration limit,
     # the collision (Eq. 21) and obstacle (Eq. 14) terms are added on top, unscaled.
-    # While Eq. 21 repels on any link, formation keeping yields further (``avoid_limit_mps2``).
-    repelled = _sum_per_receiver(
-        np.repeat(((neighbours.collision * coeff) < 0.0)[:, None], 3, axis=1) * 1.0, recv, n
-    )[:, 0]
+    # While a fast-closing pair is on course to pass well within d_ij, formation keeping
+    # yields further (``avoid_limit_mps2``, paper-notes «Limits»).
+    conflict = (blend > 0.0) & (neighbours.collision > 0.0) & (rho < YIELD_FRACTION * d_ij)
+    repelled = np.bincount(recv, weights=conflict * 1.0, minlength=n)
     avoid_limit = np.inf if paper else gains.avoid_limit_mps2
     limit = np.where(repelled > 0, np.minimum(accel_limit, avoid_limit), accel_limit)
     nav, over = limit_norm(u_g + consensus + navigation, limit)

@@ -6,7 +6,6 @@ as the engine logged before: the same messages, byte for byte, read back with mc
 from __future__ import annotations
 
 import dataclasses
-
 import math
 from pathlib import Path
 

@@ -224,7 +224,10 @@ def test_engine_flies_what_the_oracles_fly() -> None:
         ref.buffer.push(k, np.concatenate([state[:, :3], vel], axis=1))
         ref._command_formations(t)
         tau = np.maximum(ref.delays.advance(k), ref.dt)
-        choice = choose_samples(k, tau, ref.dt, ref.keys, sc.seed, sc.delay.loss, ref.buffer.oldest)
+        choice = choose_samples(
+            k, tau, ref.dt, ref.keys, sc.seed, sc.delay.loss, ref.buffer.oldest,
+            initial=sc.delay.before_start == "initial",
+        )  # fmt: skip
         samples = ref.buffer.gather(choice.sample_tick, ref.sender)
         has = (choice.sample_tick >= 0).astype(np.float64)
         p0, v0 = sc.reference(t)

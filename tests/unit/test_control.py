@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from oracles.control import NeighbourSamples, formation_law, limit_norm, obstacle_field
 
+from uavlink.core.inversion import Saturation
 from uavlink.core.law import Gains
 from uavlink.core.topology import PAPER_ADJACENCY, links
 
@@ -280,3 +281,55 @@ def test_paper_law_is_the_printed_equations() -> None:
     np.testing.assert_array_equal(paper.u, literal.u)
     assert not paper.limited.any()
     assert np.linalg.norm(paper.u, axis=1).max() > 1.0  # the limit would have bound
+
+
+def _head_on(closing_mps: float, miss_m: float = 2.0, gap_m: float = 300.0):
+    """Two linked vehicles ``gap_m`` apart along x, ``miss_m`` apart across it, flying at
+    each other at ``closing_mps`` (d_12 = 100 m)."""
+    p = np.array([[0.0, 0.0, 3000.0], [gap_m, miss_m, 3000.0]])
+    v = np.array([[closing_mps / 2, 0.0, 0.0], [-closing_mps / 2, 0.0, 0.0]])
+    offsets = np.array([[0.0, 0.0, 0.0], [0.0, 100.0, 0.0]])
+    return p, v, offsets, np.array([[0, 1], [1, 0]])
+
+
+def test_a_fast_closing_pair_is_turned_apart_across_its_course_before_eq21_reaches_it() -> None:
+    """paper-notes «Closest approach»: 300 m apart (beyond σ = 250 m, where Eq. 21 on the
+    present distance is zero) and closing at 200 m/s with a 2 m miss, each vehicle is
+    pushed away from the other across the closing velocity, the two pushes opposite."""
+    p, v, offsets, adjacency = _head_on(200.0)
+    keep = {"alpha": 0.0, "gamma": 0.0, "avoid_limit_mps2": np.inf}  # no yielding here
+    base = _law(p, v, offsets, adjacency, Gains(**keep, k1=0.0)).u  # all but Eq. 21
+    eq21 = _law(p, v, offsets, adjacency, Gains(**keep)).u - base
+    assert eq21[0, 1] < -100.0 and eq21[1, 1] > 100.0  # vehicle 2 passes on 1's +y side
+    assert abs(eq21[0, 0]) < 0.05 * abs(eq21[0, 1])  # across the course, not along it
+    np.testing.assert_allclose(eq21[1], -eq21[0], rtol=1e-9)
+    present = _law(p, v, offsets, adjacency, Gains(**keep, collision_lookahead_s=0.0)).u
+    np.testing.assert_array_equal(present - base, np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("closing_mps", [0.0, 5.0, 10.0])
+def test_a_slow_pair_sees_eq21_on_its_present_distance(closing_mps: float) -> None:
+    """At or below CLOSING_SPEED_MPS of closing speed (a formation drifting) the law is
+    Eq. 21 on the present distance, bit for bit: the linearisation of docs/delay.md."""
+    p, v, offsets, adjacency = _head_on(closing_mps, miss_m=30.0, gap_m=90.0)
+    gains = Gains(alpha=0.0, gamma=0.0)
+    present = Gains(alpha=0.0, gamma=0.0, collision_lookahead_s=0.0, avoid_limit_mps2=np.inf)
+    out, ref = _law(p, v, offsets, adjacency, gains), _law(p, v, offsets, adjacency, present)
+    np.testing.assert_array_equal(out.u, ref.u)
+    assert np.abs(out.u).max() > 0.0  # Eq. 21 does act (90 m < d)
+
+
+def test_formation_keeping_yields_while_a_fast_closing_pair_is_on_course_to_collide() -> None:
+    """paper-notes «Limits»: formation keeping, far from the slots, is scaled to
+    ``avoid_limit_mps2`` while the pair's predicted miss is below YIELD_FRACTION d_ij, and
+    not once the pair is clear of it (the same pair, 150 m across)."""
+    p, v, offsets, adjacency = _head_on(200.0)
+    p0 = np.array([-5000.0, 0.0, 3000.0])  # the slots 5 km behind: hundreds of m/s²
+    gains = Gains(avoid_limit_mps2=10.0)
+    out = _law(p, v, offsets, adjacency, gains, p0=p0)
+    assert (out.limited == int(Saturation.ACCEL_NORM)).all()
+    clear_p, *_ = _head_on(200.0, miss_m=150.0)
+    clear = _law(clear_p, v, offsets, adjacency, gains, p0=p0)
+    assert not clear.limited.any()
+    unlimited = _law(p, v, offsets, adjacency, Gains(avoid_limit_mps2=np.inf), p0=p0)
+    assert not unlimited.limited.any()

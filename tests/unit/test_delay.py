@@ -144,3 +144,24 @@ def test_random_walk_steps_are_bounded_so_is_its_rate(
     assert taus.min() >= lo and taus.max() <= lo + width + 1e-12
     rate = np.abs(np.diff(taus, axis=0)).max() / DT
     assert rate <= walk_std * WALK_NORMAL_BOUND / math.sqrt(DT) * (1 + 1e-12)
+
+
+def test_before_the_first_sample_is_due_a_link_uses_the_initial_state() -> None:
+    """paper-notes «Before the first sample»: τ = 0.5 s (25 ticks). Before tick 25 every
+    link uses tick 0 with ``initial`` (``before_start = "initial"``) and none without;
+    from tick 25 on both choose the same, and a loss never skips past tick 0 onto "none"."""
+    keys = np.arange(4, dtype=np.int64)
+    tau = np.full(4, 0.5)
+    for tick in range(40):
+        with_initial = choose_samples(tick, tau, 0.02, keys, 7, 0.0, 0, initial=True)
+        without = choose_samples(tick, tau, 0.02, keys, 7, 0.0, 0)
+        if tick < 25:
+            assert (with_initial.sample_tick == 0).all() and (without.sample_tick == -1).all()
+        else:
+            assert (with_initial.sample_tick == without.sample_tick).all()
+            assert (without.sample_tick == tick - 25).all()
+    lossy = [choose_samples(k, tau, 0.02, keys, 7, 0.9, 0, initial=True) for k in range(25, 60)]
+    assert all((c.sample_tick >= 0).all() for c in lossy)
+    assert any((c.sample_tick == 0).any() and c.lost.max() > 0 for c in lossy)
+    beyond = choose_samples(200, tau, 0.02, keys, 7, 0.9, 150, initial=True)
+    assert set(beyond.sample_tick.tolist()) <= {-1, *range(150, 176)}  # history, or none

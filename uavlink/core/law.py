@@ -26,14 +26,15 @@ from uavlink.core.inversion import Saturation
 from uavlink.core.model import Vec3
 
 __all__ = [
+    "CLOSING_SPEED_MPS",
     "COMPENSATE_NONE",
     "COMPENSATE_REFERENCE",
     "COMPENSATE_VELOCITY",
-    "CLOSING_SPEED_MPS",
     "COMPENSATION_CODES",
     "DELAY_COMPENSATIONS",
     "MIN_CLEARANCE_M",
     "MIN_DISTANCE_M",
+    "YIELD_FRACTION",
     "Gains",
     "LawGains",
     "LawOutput",
@@ -58,6 +59,9 @@ _ACCEL_NORM = int(Saturation.ACCEL_NORM)
 # Eq. 21 is taken at the closest approach of pairs closing faster than this, fully from twice it
 # (paper-notes «Closest approach»): far above a formation's own drift, far below a crossing's.
 CLOSING_SPEED_MPS = 10.0
+# Formation keeping yields (``avoid_limit_mps2``) while such a pair's closest approach is
+# below this share of its desired distance (paper-notes «Limits»).
+YIELD_FRACTION = 0.75
 
 
 @dataclass(frozen=True, slots=True)
@@ -311,7 +315,7 @@ def vehicle_law(
     pv, link_offsets = links.pv, links.offsets
     consensus_x = consensus_y = consensus_z = 0.0
     collision_x = collision_y = collision_z = 0.0
-    repelled = False  # Eq. 21 repels a fast-closing neighbour: formation keeping yields
+    yielding = False  # a fast-closing neighbour on course to collide: formation keeping yields
     for e in range(first, last):
         qx, qy, qz = collision_position(pv, links.age_s, e, gains, v0)  # where Eq. 21 sees j
         cx, cy, cz = qx, qy, qz  # where Eq. 23's consensus sees it
@@ -334,13 +338,13 @@ def vehicle_law(
                 ex, ey, ez, pv[e, 3] - vx, pv[e, 4] - vy, pv[e, 5] - vz, look
             )
         rho = max(_norm(ex, ey, ez), MIN_DISTANCE_M)
+        desired = _norm(jx - ox, jy - oy, jz - oz)
         coeff = 0.0
         if rho < gains.sigma_m:
-            desired = _norm(jx - ox, jy - oy, jz - oz)
             coeff = -gains.k1 * (rho - desired) * (rho - gains.sigma_m) / (rho * rho)
         wc = links.collision[e] * coeff
-        if wc < 0.0 and conflict > 0.0:
-            repelled = True
+        if conflict > 0.0 and links.collision[e] > 0.0 and rho < YIELD_FRACTION * desired:
+            yielding = True  # a fast-closing pair on course to pass well within d_ij
         collision_x += wc * ex
         collision_y += wc * ey
         collision_z += wc * ez
@@ -368,7 +372,7 @@ def vehicle_law(
     fz = u_goal[2] + consensus_z + nav_z
     norm = _norm(fx, fy, fz)
     limit = gains.accel_limit_mps2
-    if repelled and gains.avoid_limit_mps2 < limit:
+    if yielding and gains.avoid_limit_mps2 < limit:
         limit = gains.avoid_limit_mps2
     scale = limit / norm if norm > limit else 1.0
     u = (
