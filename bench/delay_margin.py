@@ -22,10 +22,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import dataclasses
-import json
 import math
 import time
-from pathlib import Path
+
+from benchlib import cpu_steal, stolen_fraction, write_result
 
 from uavlink.analysis.margin import formation_loop, scenario_margin
 from uavlink.scenario import Scenario, load_scenario
@@ -92,7 +92,7 @@ def main() -> int:
     parser.add_argument("--horizons", default="", help="extra horizons of the default law")
     parser.add_argument("--out", default="bench/results/delay_margin.json")
     args = parser.parse_args()
-    started = time.perf_counter()
+    steal0, started = cpu_steal(), time.perf_counter()
     rows = []
     print(HEADER)
     print("| --- " * 8 + "|")
@@ -104,21 +104,13 @@ def main() -> int:
             r = row(sc, law, rule, horizon, args)
             rows.append(r)
             print(markdown(r), flush=True)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps(
-            {
-                "benchmark": "delay_margin",
-                "tau_max_s": args.tau_max,
-                "step_s": args.step,
-                "wall_s": time.perf_counter() - started,
-                "results": rows,
-            },
-            indent=2,
-        )
-    )
-    print(f"wrote {out} ({time.perf_counter() - started:.0f} s)")
+    steal = stolen_fraction(steal0, cpu_steal())
+    wall_s = time.perf_counter() - started
+    print(f"{wall_s:.0f} s; host CPU steal {100 * steal:.1f} %", flush=True)
+    write_result(args.out, {
+        "benchmark": "delay_margin", "tau_max_s": args.tau_max, "step_s": args.step,
+        "wall_s": wall_s, "cpu_steal": steal, "results": rows,
+    })  # fmt: skip
     return 0
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from benchlib import cpu_steal, stolen_fraction, write_result
 from delay_region import fly
 
 from uavlink.scenario import load_scenario
@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"delay_sweep: --cases must be among {', '.join(CASES)}", file=sys.stderr)
         return 2
     rows = []
+    steal0 = cpu_steal()
     print(HEADER)
     print("| --- " * 5 + "|")
     for case in cases:
@@ -82,14 +83,12 @@ def main(argv: list[str] | None = None) -> int:
             row = sweep_row(case, tau)
             rows.append(row)
             print(markdown(row), flush=True)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps(
-            {"benchmark": "delay_sweep", "scenario": "paper-fig3", "results": rows}, indent=2
-        )
-    )
-    print(f"wrote {out}")
+    steal = stolen_fraction(steal0, cpu_steal())
+    print(f"host CPU steal {100 * steal:.1f} %", flush=True)
+    write_result(args.out, {
+        "benchmark": "delay_sweep", "scenario": "paper-fig3", "cpu_steal": steal,
+        "results": rows,
+    })  # fmt: skip
     if args.plot:
         plot(rows, cases, Path(args.plot))
         print(f"wrote {args.plot}")
