@@ -135,7 +135,8 @@ def test_mavsdk_set_velocity_ned_flies_the_heading_and_speed_and_sees_gps_and_ba
     assert gps.fix_type == FixType.FIX_3D and gps.num_satellites >= 6  # type: ignore[attr-defined]
     battery = seen["battery"]
     assert 90.0 < battery.remaining_percent <= 100.0  # type: ignore[attr-defined]
-    assert 45.0 < battery.voltage_v <= 50.4  # type: ignore[attr-defined]
+    # MAVSDK hands the millivolts on as a float32: a full 50.4 V reads 50.400001525878906
+    assert 45.0 < battery.voltage_v <= 50.4 + 1e-5  # type: ignore[attr-defined]
     assert FlightMode(int(seen["mode"])).name == "OFFBOARD"  # type: ignore[call-overload]
     raw = seen["raw_gps"]
     assert abs((raw.cog_deg - heading + 180.0) % 360.0 - 180.0) < 2.0  # type: ignore[attr-defined]
