@@ -226,7 +226,7 @@ def test_engine_flies_what_the_oracles_fly() -> None:
         tau = np.maximum(ref.delays.advance(k), ref.dt)
         choice = choose_samples(
             k, tau, ref.dt, ref.keys, sc.seed, sc.delay.loss, ref.buffer.oldest,
-            initial=sc.delay.before_start == "initial",
+            initial=sc.delay.initial_history,
         )  # fmt: skip
         samples = ref.buffer.gather(choice.sample_tick, ref.sender)
         has = (choice.sample_tick >= 0).astype(np.float64)

@@ -323,7 +323,7 @@ class AgentCore:
                     tau[at], losses[at] = max(delay_s, self.dt), p
             loss = losses  # type: ignore[assignment]
         oldest = self.oldest_tick(tick)
-        initial = self.scenario.delay.before_start == "initial"
+        initial = self.scenario.delay.initial_history
         choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest, initial)
         self._plan = (tick, tau, choice)
         self._oldest = oldest

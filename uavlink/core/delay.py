@@ -95,6 +95,12 @@ class DelayProfile:
     loss: float = 0.0
     before_start: str = "initial"
 
+    @property
+    def initial_history(self) -> bool:
+        """Does the sender's tick-0 sample stand for a link's history before its first
+        sample is due (``before_start = "initial"``; :func:`choose_samples`' ``initial``)?"""
+        return self.before_start == "initial"
+
     def max_delay_s(self) -> float:
         """Upper bound of τ(t) over all time (sizes the delay buffers)."""
         if self.kind == "constant":
