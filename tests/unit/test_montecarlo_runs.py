@@ -5,7 +5,6 @@ functions."""
 from __future__ import annotations
 
 import sys
-from multiprocessing import get_context
 from pathlib import Path
 
 import pytest
@@ -14,7 +13,7 @@ REPO = Path(__file__).resolve().parents[2]
 NOTES = REPO / "docs" / "paper-notes.md"
 sys.path.insert(0, str(REPO / "bench"))
 
-pytestmark = [pytest.mark.long, pytest.mark.timeout(1800)]
+pytestmark = [pytest.mark.long, pytest.mark.timeout(900)]
 
 SEEDS = range(1, 21)  # the first 20 of the documented 200
 
@@ -38,8 +37,10 @@ def test_the_documented_defaults_succeed_on_their_first_seeds_again() -> None:
     documented = _documented_defaults()
     assert set(documented) == set(montecarlo.SCENARIOS)
     jobs = [(name, "default", seed) for name in montecarlo.SCENARIOS for seed in SEEDS]
-    with get_context("spawn").Pool(2) as pool:
-        rows = pool.map(montecarlo.fly, jobs)
+    # In this process, one run after another (about a second each): a pool of spawned
+    # workers, each with numba's threads on the same two cores, was many times slower and
+    # its time depended on how the machine scheduled them.
+    rows = [montecarlo.fly(job) for job in jobs]
     for name, (runs, success) in documented.items():
         assert runs >= 200 and success >= 99.0, name
         failed = [r["seed"] for r in rows if r["scenario"] == name and not montecarlo._success(r)]
