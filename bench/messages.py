@@ -1,12 +1,13 @@
 """Messages per vehicle-tick of a swarm run: Zenoh puts by key kind, and MAVLink UDP datagrams.
 
-Flies each swarm with ``uavlink run … --engine swarm --log LOG`` and counts what its log
-holds. The recorder subscribes to every key of the swarm (``uavlink/<swarm>/**``), so every
-put any process made is one recorded message, and the derived channels (Foxglove frames,
-fixes, decoded MAVLink) are left out. Every MAVLink frame between a vehicle and its agent is
-one UDP datagram, and the vehicle tees each one onto Zenoh (``vehicle/<id>/mavlink/down`` for
-what it sent, ``…/up`` for what it received), so the datagrams are those two kinds' counts.
-A figure per vehicle-tick is a count over ticks × vehicles.
+Flies each swarm in lockstep (:func:`uavlink.engines.swarm.run_swarm`, the engine of
+``uavlink run``, full log) with a subscriber to every key of the swarm
+(``uavlink/<swarm>/**``) on the launcher's session, from before tick 0 to the end: every put
+any process made is one sample it counts, by key kind (the lockstep reports and flush
+markers included, which the log leaves out). Every MAVLink frame between a vehicle and its
+agent is one UDP datagram, and the lockstep vehicle tees each one onto Zenoh (records of
+``vehicle/<id>/mavlink/tee``, a tick's frames per sample), so the datagrams are the tee's
+records. A figure per vehicle-tick is a count over ticks × vehicles.
 
     python bench/messages.py [--sizes 3,24] [--seconds 10] [--out bench/results/messages.json]
 
@@ -17,60 +18,73 @@ N = 3 is ``paper-fig3``; larger N is the ring of bench/benchlib.py (``collision_
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import tempfile
+import threading
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 from benchlib import ring_text, write_result
-from mcap.reader import make_reader
 
-from uavlink.bus.channels import channel_kind, is_derived_topic
-from uavlink.bus.keys import parse_key
+from uavlink.bus import tee
+from uavlink.bus.keys import key, parse_key
+from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 from uavlink.scenario import load_scenario
 
 # key kinds as they are counted (a family's members under the family's name)
-_FAMILIES = ("lockstep/",)
+_FAMILIES = ("lockstep/", "_flush/", "_recorded/")
 
 
-def _kind(topic: str) -> str | None:
-    parsed = parse_key(topic)
-    if parsed is None or is_derived_topic(topic):
-        return None
-    if channel_kind(parsed.kind) is None:
-        return f"(unknown) {parsed.kind}"
-    return next((f"{f}*" for f in _FAMILIES if parsed.kind.startswith(f)), parsed.kind)
+class Counts:
+    """Samples by key kind, and the MAVLink frames in the tees, from a subscriber."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.puts: Counter[str] = Counter()
+        self.frames: Counter[str] = Counter()
+        self._sub: Any = None
+
+    def attach(self, session: Any, swarm: str) -> None:
+        self._prefix = len(key(swarm, ""))
+        self._sub = session.declare_subscriber(key(swarm, "**"), self._on_sample)
+
+    def _on_sample(self, sample: Any) -> None:
+        topic = str(sample.key_expr)[self._prefix :]
+        parsed = parse_key(topic)
+        kind = parsed.kind if parsed is not None else topic
+        kind = next((f"{f}*" for f in _FAMILIES if kind.startswith(f)), kind)
+        records = tee.unpack(sample.payload.to_bytes()) if kind == "mavlink/tee" else None
+        with self.lock:
+            self.puts[kind] += 1
+            for direction, _t, _frame in records or ():
+                self.frames[tee.KINDS[direction]] += 1
+
+    def close(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
 
 
-def count_messages(log: Path) -> Counter[str]:
-    """The recorded (not derived) messages of a swarm log, by key kind."""
-    counts: Counter[str] = Counter()
-    with log.open("rb") as stream:
-        summary = make_reader(stream).get_summary()
-        assert summary is not None
-        assert summary.statistics is not None
-        for channel_id, n in summary.statistics.channel_message_counts.items():
-            kind = _kind(summary.channels[channel_id].topic)
-            if kind is not None:
-                counts[kind] += n
-    return counts
-
-
-def fly(n: int, seconds: float, tmp: Path) -> tuple[Counter[str], int]:
-    """One swarm run of ``n`` vehicles for ``seconds``: its counts by kind and its ticks."""
+def fly(n: int, seconds: float, tmp: Path) -> tuple[Counts, int]:
+    """One swarm run of ``n`` vehicles for ``seconds``: its counts and its ticks."""
     if n == 3:
         scenario, ref = load_scenario("paper-fig3").replace(duration_s=seconds), "paper-fig3"
     else:
         path = tmp / f"ring{n}.toml"
         path.write_text(ring_text(n, seconds), encoding="utf-8")
         scenario, ref = load_scenario(str(path)), str(path)
-    log = tmp / f"n{n}.mcap"
-    subprocess.run(
-        [sys.executable, "-m", "uavlink", "run", ref, "--duration", f"{seconds:g}", "--log", str(log), "--quiet"],
-        check=True, stdout=subprocess.DEVNULL,
-    )  # fmt: skip
-    return count_messages(log), scenario.ticks
+    counts = Counts()
+
+    def hook(tick: int, handles: SwarmHandles) -> None:
+        if tick == -1:
+            counts.attach(handles.session, handles.swarm)
+
+    try:
+        result = run_swarm(scenario, tmp / f"n{n}.mcap", SwarmOptions(scenario_ref=ref), hook=hook)
+    finally:
+        counts.close()
+    if not result.clean:
+        raise SystemExit(f"messages: the N = {n} run was not clean")
+    return counts, scenario.ticks
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,18 +98,20 @@ def main(argv: list[str] | None = None) -> int:
         for n in (int(s) for s in args.sizes.split(",")):
             counts, ticks = fly(n, args.seconds, Path(tmp))
             per = ticks * n
-            datagrams = counts["mavlink/down"] + counts["mavlink/up"]
             row = {
                 "n": n,
                 "ticks": ticks,
-                "zenoh_puts_per_vehicle_tick": round(sum(counts.values()) / per, 3),
-                "udp_datagrams_per_vehicle_tick": round(datagrams / per, 3),
-                "by_kind_per_vehicle_tick": {
-                    k: round(c / per, 3) for k, c in sorted(counts.items())
+                "zenoh_puts_per_vehicle_tick": round(sum(counts.puts.values()) / per, 3),
+                "udp_datagrams_per_vehicle_tick": round(sum(counts.frames.values()) / per, 3),
+                "puts_by_kind_per_vehicle_tick": {
+                    k: round(c / per, 3) for k, c in sorted(counts.puts.items())
+                },
+                "datagrams_by_direction_per_vehicle_tick": {
+                    k: round(c / per, 3) for k, c in sorted(counts.frames.items())
                 },
             }
             rows.append(row)
-            kinds = "  ".join(f"{k} {v:g}" for k, v in row["by_kind_per_vehicle_tick"].items())
+            kinds = "  ".join(f"{k} {v:g}" for k, v in row["puts_by_kind_per_vehicle_tick"].items())
             print(
                 f"N = {n:3d}: {row['zenoh_puts_per_vehicle_tick']:g} Zenoh puts and "
                 f"{row['udp_datagrams_per_vehicle_tick']:g} UDP datagrams per vehicle-tick ({kinds})",

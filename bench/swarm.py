@@ -141,7 +141,10 @@ def fly(
         watch(tick, handles)
 
     options = SwarmOptions(
-        scenario_ref=ref, realtime=realtime, speed=speed, vehicles_per_process=per_process
+        scenario_ref=ref,
+        realtime=realtime,
+        speed=speed if realtime else None,
+        vehicles_per_process=per_process,
     )
     result = run_swarm(
         scenario, folder / f"n{n}-{'rt' if realtime else 'ls'}.mcap", options, hook=hook

@@ -26,6 +26,7 @@ from typing import Any
 
 import msgspec
 
+from uavlink.bus import tee
 from uavlink.bus.channels import (
     MAVLINK_KINDS,
     channel_kind,
@@ -77,6 +78,9 @@ _time_decoder = msgspec.json.Decoder(_TimeOnly)
 # A simulation time the log can hold: |t| <= LIMIT s (int64 nanoseconds from the epoch).
 _MAX_SIM_NS = round(LIMIT * 1e9)
 
+
+_TEE_SUFFIX = "/mavlink/tee"
+_TEE_KINDS = tuple(kind.removeprefix("mavlink/") for kind in tee.KINDS)  # by direction
 
 # The kinds whose samples feed the derived channels (SampleWriter._derive).
 _DERIVING_KINDS = frozenset((
@@ -177,6 +181,7 @@ class SampleWriter:
         self.log_lines = LogLines(log)  # foxglove/log, the Log panel's lines
         self.derived_skipped = 0
         self._unlogged: set[str] = set()  # topics of kinds not logged (lockstep reports)
+        self._tees: dict[str, str] = {}  # mavlink/tee topic → its vehicle's "…/mavlink/"
         # the log times of the first and the latest sample written since the last flush
         self.unflushed_from_ns: int | None = None
         self.unflushed_to_ns = 0
@@ -242,6 +247,9 @@ class SampleWriter:
             if key_expr.startswith(self._marker_prefix):
                 self._on_marker(key_expr.removeprefix(self._marker_prefix), payload)
                 return
+            if topic.endswith(_TEE_SUFFIX):
+                self._write_tee(topic, payload, attachment_sim_time_ns(sample), received_ns)
+                return
             if is_derived_topic(topic):  # written by this recorder from the samples below
                 self.derived_skipped += 1
                 return
@@ -272,6 +280,12 @@ class SampleWriter:
                 self._on_clock(msg, sim_ns)  # type: ignore[arg-type]
             elif kind == "clock/stats":
                 self.summary.clock = clock_metadata(msgspec.structs.asdict(msg))
+        self._write_payload(topic, channel, payload, sim_ns, received_ns)
+
+    def _write_payload(
+        self, topic: str, channel: _Channel, payload: bytes, sim_ns: int | None, received_ns: int
+    ) -> None:
+        kind = channel.kind
         if sim_ns is None:
             sim_ns = self._fallback_time_ns(channel, payload, received_ns)
         log_time_ns = self.epoch_ns + sim_ns
@@ -283,6 +297,36 @@ class SampleWriter:
         channel.messages += 1
         if kind in _DERIVING_KINDS:
             self._derive(topic, kind, channel.sysid, payload, log_time_ns, received_ns)
+
+    def _write_tee(self, topic: str, payload: bytes, sim_ns: int | None, received_ns: int) -> None:
+        """A vehicle's frames of a tick (``vehicle/<id>/mavlink/tee``, :mod:`uavlink.bus.tee`):
+        each written on its ``mavlink/down`` or ``mavlink/up`` at its own time, as if it had
+        been a put of its own; a payload that is not a whole sequence of records is kept raw
+        on ``_invalid/<topic>``."""
+        base = self._tees.get(topic)
+        if base is None:
+            parsed = parse_key(topic)
+            if parsed is None or parsed.sysid is None or parsed.kind != "mavlink/tee":
+                self._unlogged.add(topic)
+                return
+            base = self._tees[topic] = topic.removesuffix("tee")
+        records = tee.unpack(payload)
+        if records is None:
+            if sim_ns is not None and not -_MAX_SIM_NS <= sim_ns <= _MAX_SIM_NS:
+                sim_ns = None
+            self._write_invalid(topic, "mavlink/tee", payload, sim_ns, received_ns)
+            return
+        for direction, t_ns, frame in records:
+            frame_topic = base + _TEE_KINDS[direction]
+            channel = self._channels.get(frame_topic)
+            if channel is None:
+                channel = self._channel(frame_topic, frame)
+                self.summary.topics[frame_topic] = 0
+            frame_ns: int | None = t_ns
+            if not -_MAX_SIM_NS <= t_ns <= _MAX_SIM_NS:
+                self.summary.bad_times += 1
+                frame_ns = None
+            self._write_payload(frame_topic, channel, frame, frame_ns, received_ns)
 
     def _write_invalid(
         self, topic: str, kind: str, payload: bytes, sim_ns: int | None, received_ns: int

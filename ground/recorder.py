@@ -257,13 +257,15 @@ class Recorder:
             writer.flushed()
             return now + interval
 
+        samples = 0
         while True:
             sample = recv()
             if sample is not None:
                 self._write(sample)
                 unflushed = True
                 quiet_since = None
-                if self.summary.messages % 256 == 0:
+                samples += 1  # (not messages: a vehicle's mavlink/tee sample is several)
+                if samples % 256 == 0:
                     now = monotonic()
                     if now >= next_flush or writer.unflushed_span_ns() >= interval_ns:
                         next_flush, unflushed = flush(now), False

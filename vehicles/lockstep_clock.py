@@ -17,9 +17,10 @@ to the emulated delays.
 ``tick_done`` reports the tick.
 
 :class:`MavlinkTee` puts the vehicle's own MAVLink on the same session: every frame it
-sends on ``vehicle/<id>/mavlink/down`` and every frame its agent sent it on
-``vehicle/<id>/mavlink/up``, stamped with the simulation time, so the log keeps the
-vehicle (and its CRUISE fallback) when the agent is gone.
+sends and every frame its agent sent it, each stamped with the simulation time, a tick's
+in one ``vehicle/<id>/mavlink/tee`` sample that the recorder writes on
+``vehicle/<id>/mavlink/down`` and ``…/up``, so the log keeps the vehicle (and its CRUISE
+fallback) when the agent is gone.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from uavlink.bus import tee
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Member, Participant
 from uavlink.bus.messages import State, encode
@@ -156,31 +158,41 @@ class StatePublisher:
 
 
 class MavlinkTee:
-    """The vehicle's MAVLink onto Zenoh: frames sent (``mavlink/down``) and its agent's
-    frames received (``mavlink/up``; frames of anyone else reach the vehicle through the
-    agent from a bridge that published them on ``mavlink/up`` already). Its publishers
-    live as long as the session: ``close_session`` sends their tail before closing."""
+    """The vehicle's MAVLink onto Zenoh, for the log: frames sent (``mavlink/down``) and its
+    agent's frames received (``mavlink/up``; frames of anyone else reach the vehicle through
+    the agent from a bridge that published them on ``mavlink/up`` already).
+
+    Frames are kept until :meth:`flush`, which puts them in one sample on
+    ``vehicle/<id>/mavlink/tee`` (:mod:`uavlink.bus.tee`); the vehicle flushes once per tick
+    flown, and at once before its first. Its publisher lives as long as the session:
+    ``close_session`` sends its tail before closing."""
 
     def __init__(self, session: Any, swarm: str, sysid: int) -> None:
         self.agent = (sysid, COMPANION_COMPONENT)
-        self._down = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/down"))
-        self._up = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/up"))
+        self._pub = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/tee"))
+        self._records: list[tuple[int, int, bytes]] = []
         self.errors = 0
 
     def sent(self, frames: Sequence[bytes], t: float) -> None:
         if frames:
-            attachment = sim_time_attachment(t)
-            for frame in frames:
-                self._put(self._down, frame, attachment)
+            t_ns = round(t * 1e9)
+            self._records += [(tee.DOWN, t_ns, frame) for frame in frames]
 
     def received(self, datagram: bytes, t: float) -> None:
         """A datagram the endpoint took: teed if it is its agent's frame."""
         if frame_source(datagram) == self.agent:
-            self._put(self._up, datagram, sim_time_attachment(t))
+            self._records.append((tee.UP, round(t * 1e9), datagram))
 
-    def _put(self, publisher: Any, frame: bytes, attachment: bytes) -> None:
+    def flush(self) -> None:
+        """Put the frames kept so far, if any, in one sample (at the last one's time)."""
+        records = self._records
+        if not records:
+            return
+        self._records = []
         try:
-            publisher.put(frame, attachment=attachment)
-        except Exception:  # the session is closing: the log loses a frame, the flight goes on
-            self.errors += 1
+            self._pub.put(
+                tee.pack(records), attachment=records[-1][1].to_bytes(8, "little", signed=True)
+            )
+        except Exception:  # the session is closing: the log loses them, the flight goes on
+            self.errors += len(records)
             _log.debug("mavlink tee put failed", exc_info=True)

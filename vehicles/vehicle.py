@@ -277,6 +277,11 @@ class Flight:
                     self._last_stamp_ms = max(self._last_stamp_ms, event.stamp_ms)
                 sim.handle(event)
             self._send(endpoint.data_to_send(), t_rx)
+        clock = self.clock
+        if tee is not None and (
+            not isinstance(clock, LockstepVehicleClock) or clock.granted < self._tick
+        ):  # the clock holds this vehicle (before tick 0, between windows): at once, so a
+            tee.flush()  # GCS's exchange does not wait for the next tick; else step() does
 
     def step(self) -> None:
         """Fly one tick: the zero-order hold over [t, t_next] of what the setpoints received
@@ -299,6 +304,8 @@ class Flight:
         for event in endpoint.next_events():  # a failsafe changes the mode in tick()
             sim.handle(event)
         self._send(frames, t_next)
+        if self.tee is not None:  # the tick's frames, its telemetry of t_next last
+            self.tee.flush()
         self.clock.tick_done(t_next)
 
     def _crash(self, problem: str, t: float) -> None:
@@ -315,10 +322,14 @@ class Flight:
             heartbeat_message(endpoint.mode, endpoint.armed, mavlink.MAV_STATE_FLIGHT_TERMINATION)
         )
         self._send(endpoint.data_to_send(), self.t)
+        if self.tee is not None:
+            self.tee.flush()
         if isinstance(self.clock, LockstepVehicleClock):
             self.clock.participant.close()
 
     def log_stop(self) -> None:
+        if self.tee is not None:  # what came after its last tick
+            self.tee.flush()
         c = self.endpoint.counters
         _log.info(
             "sysid %d stopped at t=%.2f s: %d datagrams, %d frames, %d errors (%d signature),"

@@ -285,6 +285,46 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
     assert scan_log(rec.log).complete
 
 
+def test_a_vehicles_tee_is_written_frame_by_frame_and_a_bad_one_kept_raw(
+    start_recorder: Any, client: Any, swarm: str
+) -> None:
+    """A ``mavlink/tee`` sample (a lockstep vehicle's frames of a tick) is written as one
+    message per frame on ``mavlink/down`` and ``mavlink/up``, each at its own time, with
+    the decoded channels; one that is not a whole sequence of records is kept raw."""
+    from uavlink.bus import tee
+
+    rec = start_recorder()
+    p = f"uavlink/{swarm}"
+    down, up = _heartbeat(3, 1), _heartbeat(3, 2)
+    sent = [
+        (tee.DOWN, 2_500_000_000, down),
+        (tee.UP, 2_520_000_000, up),
+        (tee.DOWN, 2_540_000_000, down),
+    ]
+    _put(client, f"{p}/vehicle/3/mavlink/tee", tee.pack(sent), 2.54)
+    _put(client, f"{p}/vehicle/3/mavlink/tee", tee.pack(sent)[:-1], 2.56)  # cut short
+    _put(client, f"{p}/vehicle/3/mavlink/tee", tee.pack([(tee.DOWN, 2**62, down)]), 2.58)
+    time.sleep(0.5)
+    assert rec.stop(signal.SIGINT) == 0, rec.stderr()
+    epoch = int(read_run_metadata(rec.log)["epoch_ns"])
+    got = {
+        topic: [(m.log_time_ns - epoch, m.data) for m in read_messages(rec.log, [topic])]
+        for topic in ("vehicle/3/mavlink/down", "vehicle/3/mavlink/up",
+                      "vehicle/3/mavlink/down/HEARTBEAT", "_invalid/vehicle/3/mavlink/tee")
+    }  # fmt: skip
+    # the frame at an impossible time (2**62 ns) falls back to the wall clock (no clock yet)
+    wall, *timed = sorted(got["vehicle/3/mavlink/down"])
+    assert timed == [(2_500_000_000, down), (2_540_000_000, down)]
+    assert wall[1] == down and 0 <= wall[0] < 600 * 10**9
+    assert got["vehicle/3/mavlink/up"] == [(2_520_000_000, up)]
+    assert len(got["vehicle/3/mavlink/down/HEARTBEAT"]) == 3
+    assert got["_invalid/vehicle/3/mavlink/tee"] == [(2_560_000_000, tee.pack(sent)[:-1])]
+    recording = read_metadata(rec.log)["uavlink.recording"]
+    assert json.loads(recording["invalid_by_kind"]) == {"mavlink/tee": 1}
+    assert recording["bad_times"] == "1"
+    assert "vehicle/3/mavlink/tee" not in scan_log(rec.log).channels
+
+
 def test_the_attached_dialect_is_the_one_the_vehicles_speak() -> None:
     from uavlink.mavlink import endpoint
 

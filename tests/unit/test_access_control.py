@@ -78,7 +78,9 @@ def _allowed(acl: dict, user: str, message: str, key: str, flow: str = "ingress"
         ("ground", "put", "ground/formation", True),
         ("ground", "put", "vehicle/2/mavlink/up", True),
         ("ground", "put", "clock", False),
-        ("vehicle", "put", "vehicle/2/mavlink/down", True),
+        ("vehicle", "put", "vehicle/2/mavlink/tee", True),
+        ("vehicle", "put", "vehicle/2/mavlink/up", False),  # (a GCS's frames: the ground's)
+        ("agent", "put", "vehicle/2/mavlink/tee", False),
         ("vehicle", "put", "ground/formation", False),
         ("vehicle", "liveliness_token", "alive/vehicle/2", True),
         ("recorder", "declare_queryable", "_recorded/abc", True),

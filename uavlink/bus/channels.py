@@ -80,6 +80,9 @@ CHANNELS: tuple[ChannelKind, ...] = (
     ChannelKind("status", Status, True, "change", "agent", names_vehicle=True),
     ChannelKind("mavlink/down", None, True, "event", "vehicle"),
     ChannelKind("mavlink/up", None, True, "event", "vehicle"),
+    # a lockstep vehicle's frames of one tick in one put (uavlink.bus.tee); not logged as
+    # itself: the recorder writes each of its frames on mavlink/down or mavlink/up
+    ChannelKind("mavlink/tee", None, True, "event", "vehicle", logged=False),
     ChannelKind("ground/formation", FormationCommand, False, "event", "ground"),
     ChannelKind("ground/event", GroundEvent, False, "event", "ground"),
     ChannelKind("obstacles", Obstacles, False, "change", "ground"),
@@ -102,9 +105,9 @@ CHANNELS: tuple[ChannelKind, ...] = (
 
 _BY_NAME = {c.name: c for c in CHANNELS}
 _FAMILIES = [(c.name.removesuffix("*"), c) for c in CHANNELS if c.name.endswith("/*")]
-# The raw MAVLink kinds: one MAVLink 2 frame per message, no schema.
+# The raw MAVLink kinds of a log: one MAVLink 2 frame per message, no schema.
 MAVLINK_KINDS = frozenset(
-    c.name for c in CHANNELS if c.name.startswith("mavlink/") and not c.derived
+    c.name for c in CHANNELS if c.name.startswith("mavlink/") and c.logged and not c.derived
 )
 
 

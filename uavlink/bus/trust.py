@@ -6,7 +6,7 @@ role with its own user name and a fresh random password:
 
 | role | may publish (besides reading everything of the swarm) |
 | --- | --- |
-| ``vehicle`` | its frames (``mavlink/down``, ``mavlink/up``), its state (``--publish-state``), lockstep reports, liveliness |
+| ``vehicle`` | its frames (a tick's in ``mavlink/tee``), its state (``--publish-state``), lockstep reports, liveliness |
 | ``agent`` | ``state``, ``control``, ``link``, ``status``; the ``link/set`` queryable; lockstep reports, liveliness |
 | ``ground`` | ``ground/formation``, ``ground/event``, ``obstacles``, GCS frames on ``mavlink/up``; their queryables |
 | ``recorder`` | its ``_recorded`` queryable and liveliness |
@@ -73,7 +73,7 @@ _WATCH_MESSAGES = ("declare_subscriber", "declare_liveliness_subscriber", "livel
 # What each role may send into the swarm, as (messages, keys under uavlink/<swarm>/).
 _GRANTS: dict[str, list[tuple[tuple[str, ...], tuple[str, ...]]]] = {
     "vehicle": [
-        (("put",), ("vehicle/*/mavlink/down", "vehicle/*/mavlink/up", "vehicle/*/state")),
+        (("put",), ("vehicle/*/mavlink/tee", "vehicle/*/state")),
         (("put",), ("lockstep/vehicle/*", "lockstep/agent/*")),
         (("liveliness_token",), ("alive/vehicle/*", "alive/agent/*")),
     ],
