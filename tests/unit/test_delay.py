@@ -165,3 +165,37 @@ def test_before_the_first_sample_is_due_a_link_uses_the_initial_state() -> None:
     assert any((c.sample_tick == 0).any() and c.lost.max() > 0 for c in lossy)
     beyond = choose_samples(200, tau, 0.02, keys, 7, 0.9, 150, initial=True)
     assert set(beyond.sample_tick.tolist()) <= {-1, *range(150, 176)}  # history, or none
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 2**40),
+    st.integers(0, 10_000),
+    st.lists(
+        st.tuples(
+            st.integers(1, 2**20 - 1),
+            st.integers(1, 2**20 - 1),
+            st.floats(0.0, 1.0),
+            st.floats(0.02, 3.0),
+        ),
+        min_size=1,
+        max_size=40,
+    ),
+    st.integers(0, 200),
+    st.booleans(),
+)
+def test_the_compiled_walk_past_lost_samples_is_numpys(
+    seed: int, tick: int, links: list[tuple[int, int, float, float]], history: int, initial: bool
+) -> None:
+    """Both engines pass the compiled walk (``skip_lost``); it picks the ticks and counts
+    the losses numpy's does, link for link, whatever the loss (0 to 1 included)."""
+    from uavlink.control.compiled import skip_lost
+
+    keys = link_keys(np.array([r for r, _, _, _ in links]), np.array([s for _, s, _, _ in links]))
+    loss = np.array([p for _, _, p, _ in links])
+    tau = np.array([t for _, _, _, t in links])
+    oldest = max(0, tick - history)
+    numpy_walk = choose_samples(tick, tau, DT, keys, seed, loss, oldest, initial)
+    compiled = choose_samples(tick, tau, DT, keys, seed, loss, oldest, initial, skip_lost)
+    assert compiled.sample_tick.tolist() == numpy_walk.sample_tick.tolist()
+    assert compiled.lost.tolist() == numpy_walk.lost.tolist()

@@ -324,7 +324,8 @@ class AgentCore:
             loss = losses  # type: ignore[assignment]
         oldest = self.oldest_tick(tick)
         initial = self.scenario.delay.initial_history
-        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest, initial)
+        skip = self._compiled.skip_lost if self._compiled is not None else None
+        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest, initial, skip)
         self._plan = (tick, tau, choice)
         self._oldest = oldest
         self.store.advance(self.sysid, oldest)  # forget what can no longer be chosen
@@ -377,6 +378,8 @@ class AgentCore:
         links = self._links(0, [_NO_SAMPLE] * n, np.full(n, -1, dtype=np.int64), np.zeros((n, 3)))
         zero = (0.0, 0.0, 0.0)
         self._law((0.0, 0.0, 3000.0), (100.0, 0.0, 0.0), zero, Reference(zero, zero, zero), links)
+        one = np.zeros(1, dtype=np.int64)
+        compiled.skip_lost(one, one + 1, np.uint64(1), np.ones(1), 0, one.copy())
 
     def _link_offsets(self, command: FormationCommand) -> FloatArray:
         """The senders' offsets of ``command`` ``(links, 3)``, built once per command."""

@@ -51,6 +51,7 @@ __all__ = [
     "control_tick",
     "is_cached",
     "json_records",
+    "skip_lost",
     "velocities",
 ]
 
@@ -455,10 +456,42 @@ def _json_records(
     return m
 
 
+@numba.njit
+def _splitmix64(x: np.uint64) -> np.uint64:
+    z = x + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit
+def _skip_lost(
+    s: IntArray, keys: IntArray, base: np.uint64, p_loss: FloatArray, oldest: int, lost: IntArray
+) -> None:
+    """:func:`uavlink.core.delay.choose_samples`' walk past lost samples, one link at a
+    time: the sample of tick ``s[i]`` on link ``keys[i]`` is lost if its draw
+    (:func:`uavlink.core.delay.hash_uniform`'s, with ``base`` = ``hash_base(seed,
+    salt)``) is below ``p_loss[i]``; then the one before is tried, never before
+    ``oldest``. In place, the same integer hash and comparisons as the numpy walk
+    (``tests/unit/test_delay.py`` checks they agree)."""
+    unit = 1.0 / (1 << 53)
+    for i in range(s.shape[0]):
+        p = p_loss[i]
+        if not p > 0.0:
+            continue
+        mixed = _splitmix64(base ^ np.uint64(keys[i]))
+        while s[i] >= oldest:
+            h = _splitmix64(mixed ^ np.uint64(s[i]))
+            if np.float64(h >> np.uint64(11)) * unit >= p:
+                break
+            s[i] -= 1
+            lost[i] += 1
+
+
 # Compiled with a cache that _enable_caching sets up on first use (not at import).
 _DISPATCHERS: tuple[Any, ...] = (
     _gather_links, _vehicle_law, _agent_law, _control_tick, _velocity_row, _velocities,
-    _write_int, _json_records,
+    _write_int, _json_records, _splitmix64, _skip_lost,
 )  # fmt: skip
 
 
@@ -479,3 +512,4 @@ agent_law = _caching_on_first_call(_agent_law)
 control_tick = _caching_on_first_call(_control_tick)
 velocities = _caching_on_first_call(_velocities)
 json_records = _caching_on_first_call(_json_records)
+skip_lost = _caching_on_first_call(_skip_lost)

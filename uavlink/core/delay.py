@@ -17,6 +17,7 @@ none (``"none"``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,9 +56,14 @@ def _splitmix64(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
         return z ^ (z >> np.uint64(31))
 
 
+def hash_base(seed: int, salt: int) -> np.uint64:
+    """The first stage of :func:`hash_uniform`'s hash, from ``(seed, salt)`` alone."""
+    return _splitmix64(np.array([(seed * 0x100000001B3 + salt) & _M64], dtype=np.uint64))[0]
+
+
 def hash_uniform(seed: int, salt: int, keys: IntArray, counter: IntArray | int) -> FloatArray:
     """Uniform draws in [0, 1) from ``(seed, salt, key, counter)``; broadcasts keys/counter."""
-    base = _splitmix64(np.array([(seed * 0x100000001B3 + salt) & _M64], dtype=np.uint64))
+    base = hash_base(seed, salt)
     k = np.asarray(keys, dtype=np.int64).astype(np.uint64)
     c = np.asarray(counter, dtype=np.int64).astype(np.uint64)
     h = _splitmix64(_splitmix64(base ^ k) ^ c)
@@ -146,10 +152,14 @@ class LinkDelays:
     tau: FloatArray = field(init=False)
     tick: int = field(init=False, default=-1)
 
+    _phase: FloatArray = field(init=False)  # the sinusoid's per-link phase (rad)
+
     def __post_init__(self) -> None:
         self.tau = np.full(len(self.keys), self.profile.tau_s, dtype=np.float64)
         if self.profile.kind == "random-walk":
             self.tau = np.clip(self.tau, self.profile.min_s, self.profile.max_s)
+        # each link's seeded phase, drawn once (used by the sinusoid only)
+        self._phase = 2.0 * math.pi * hash_uniform(self.seed, _SALT_PHASE, self.keys, 0)
 
     def advance(self, tick: int) -> FloatArray:
         """τ at tick ``tick`` (= previous tick + 1), not yet raised to one period."""
@@ -159,9 +169,8 @@ class LinkDelays:
         prof = self.profile
         t = tick * self.period_s
         if prof.kind == "sinusoid":
-            phase = 2.0 * math.pi * hash_uniform(self.seed, _SALT_PHASE, self.keys, 0)
             self.tau = prof.tau_s + prof.amplitude_s * np.sin(
-                2.0 * math.pi * t / prof.period_s + phase
+                2.0 * math.pi * t / prof.period_s + self._phase
             )
         elif prof.kind == "random-walk" and tick > 0:
             u1 = hash_uniform(self.seed, _SALT_WALK, self.keys, 2 * tick)
@@ -187,6 +196,11 @@ def _reflect(x: FloatArray, lo: float, hi: float) -> FloatArray:
     return np.asarray(lo + np.where(y > width, 2.0 * width - y, y))
 
 
+# (s, keys, hash base, p_loss, oldest tick, lost): moves each s[i] past its lost samples
+# and counts them in lost[i], in place (choose_samples' loop, one link at a time)
+SkipLost = Callable[[IntArray, IntArray, np.uint64, FloatArray, int, IntArray], None]
+
+
 @dataclass(frozen=True, slots=True)
 class SampleChoice:
     """Which sender sample each link uses at a tick: its tick (−1: none yet), lost count."""
@@ -204,6 +218,7 @@ def choose_samples(
     loss: float | FloatArray,
     oldest_tick: int = 0,
     initial: bool = False,
+    skip_lost: SkipLost | None = None,
 ) -> SampleChoice:
     """The selection rule of the module docstring, vectorised over links.
 
@@ -211,13 +226,18 @@ def choose_samples(
     every link, or one per link) (``hash(seed, link, s)``); lost samples are skipped toward
     older ones, but never past ``oldest_tick`` (the receiver's history), where the link
     reports no sample (−1). With ``initial``, a link whose chosen tick is before the start
-    (``s < 0``) uses tick 0 (``before_start = "initial"``).
+    (``s < 0``) uses tick 0 (``before_start = "initial"``). ``skip_lost``: the walk past
+    lost samples compiled (:data:`uavlink.control.compiled.skip_lost`, what both engines
+    pass: the same draws and ticks, ~2 µs instead of ~60 µs for 23 links), else numpy's.
     """
     lag = np.maximum(1, np.ceil(np.asarray(tau_s) / period_s - 1e-9).astype(np.int64))
     s = tick - lag
     lost = np.zeros(len(s), dtype=np.int64)
     p_loss = np.broadcast_to(np.asarray(loss, dtype=np.float64), s.shape)
-    if (p_loss > 0.0).any():
+    if skip_lost is not None and (p_loss > 0.0).any():
+        skip_lost(s, np.asarray(keys, dtype=np.int64), hash_base(seed, _SALT_LOSS),
+                  np.ascontiguousarray(p_loss), oldest_tick, lost)  # fmt: skip
+    elif (p_loss > 0.0).any():
         pending = s >= oldest_tick
         while pending.any():
             gone = np.zeros(len(s), dtype=bool)

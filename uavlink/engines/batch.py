@@ -234,7 +234,7 @@ class BatchEngine:
             tau = np.maximum(self.delays.advance(k), self.dt)
             choice = choose_samples(
                 k, tau, self.dt, self.keys, sc.seed, sc.delay.loss, self.buffer.oldest,
-                initial=sc.delay.initial_history,
+                initial=sc.delay.initial_history, skip_lost=self._compiled.skip_lost,
             )  # fmt: skip
             v0 = self._command_v0
             p0 = reference_position(self._command_p0, v0, self._command_t0, t)  # as the agent
