@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["cpu_steal", "ring_text", "stolen_fraction", "write_result"]
+__all__ = ["VARYING_DELAY", "cpu_steal", "ring_text", "stolen_fraction", "write_result"]
 
 
 def cpu_steal() -> tuple[int, int]:
@@ -38,15 +38,21 @@ def write_result(path: str | Path, result: dict[str, Any]) -> None:
     print(f"wrote {out}", flush=True)
 
 
-def ring_text(n: int, duration_s: float) -> str:
+# The swarm issue's ring: τ(t) a sinusoid between 0.3 and 0.7 s (per-link phase), 5 % loss.
+VARYING_DELAY = ('profile = "sinusoid"', "tau_s = 0.5", "amplitude_s = 0.2", "period_s = 10.0",
+                 "loss = 0.05")  # fmt: skip
+
+
+def ring_text(n: int, duration_s: float, delay: tuple[str, ...] = ("tau_s = 0.5",)) -> str:
     """A ring of ``n`` on a 300 m grid flying north at 3 km, Eq. 21 between all pairs,
-    a constant 0.5 s delay; a V, then a line abreast from ``duration_s / 2``."""
+    ``delay``'s ``[delay]`` lines (a constant 0.5 s; :data:`VARYING_DELAY`); a V, then a
+    line abreast from ``duration_s / 2``."""
     columns = max(1, int(np.ceil(np.sqrt(n))))
     lines = [
         'name = "bench-ring"', f"duration_s = {duration_s}", "control_period_s = 0.02",
         "physics_substeps = 2", "seed = 1", "[topology]", 'graph = "ring"',
         "[gains]", 'collision_scope = "all"', "sigma_m = 150.0", "accel_limit_mps2 = 40.0",
-        "[delay]", "tau_s = 0.5", "[reference]", "p0 = [0.0, 0.0, 3000.0]",
+        "[delay]", *delay, "[reference]", "p0 = [0.0, 0.0, 3000.0]",
         "v0 = [150.0, 0.0, 0.0]", "[formations.v]", 'shape = "v"', "spacing_m = 300.0",
         "[formations.line]", 'shape = "line"', "spacing_m = 300.0", "[[schedule]]", "t_s = 0.0",
         'formation = "v"', "[[schedule]]", f"t_s = {duration_s / 2}", 'formation = "line"',

@@ -1,6 +1,8 @@
 """Swarm engine speed and scale: N = 3 … 100 as real processes, lockstep and real time.
 
-For each N (3 is ``paper-fig3``; the others a ring with ``collision_scope = "all"``) it flies
+For each N (3 is ``paper-fig3``; the others a ring with ``collision_scope = "all"`` and the
+swarm issue's delay, τ(t) a sinusoid in [0.3, 0.7] s with 5 % loss, or with
+``--constant-delay`` a constant 0.5 s) it flies
 the swarm in lockstep with its full log and prints: the simulated seconds per wall second of
 the tick phase (the clock's first tick to its last) and of the whole command (launch to
 exit), the CPU time per vehicle-tick over the tick phase (every process, this one's router
@@ -30,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import cpu_steal, ring_text, stolen_fraction, write_result
+from benchlib import VARYING_DELAY, cpu_steal, ring_text, stolen_fraction, write_result
 
 from uavlink.bus.keys import key
 from uavlink.bus.messages import Clock, State, decode
@@ -195,6 +197,10 @@ def main() -> int:
         help="vehicles (and agents) per process, 'auto' the engine's choice; several: each size"
         " flown with each (default auto)",
     )  # fmt: skip
+    parser.add_argument(
+        "--constant-delay", action="store_true",
+        help="the rings with a constant 0.5 s delay (default: the swarm issue's, a sinusoid in [0.3, 0.7] s with 5 %% loss)",
+    )  # fmt: skip
     parser.add_argument("--out", default="bench/results/swarm.json")
     args = parser.parse_args()
     packings = [None if k == "auto" else int(k) for k in args.vehicles_per_process.split(",")]
@@ -216,7 +222,9 @@ def main() -> int:
                 )
             else:
                 path = folder / f"ring{n}.toml"
-                path.write_text(ring_text(n, duration))
+                path.write_text(
+                    ring_text(n, duration, *([] if args.constant_delay else [VARYING_DELAY]))
+                )
                 scenario, ref = parse_scenario(path.read_text(), source=str(path)), str(path)
             row = fly(n, scenario, ref, folder, realtime, args.speed, per_process)
             rows.append(row)
