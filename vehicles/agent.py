@@ -29,7 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.bus.channels import kinds
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Member, Participant
-from uavlink.bus.messages import LinkChange, State, Status, decode, encode
+from uavlink.bus.messages import Clock, LinkChange, State, Status, decode, encode
 from uavlink.bus.session import (
     add_zenoh_arguments,
     declare_publisher,
@@ -38,7 +38,7 @@ from uavlink.bus.session import (
     sim_time_attachment,
 )
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
-from uavlink.control.agent_tick import AgentCore
+from uavlink.control.agent_tick import AgentCore, AgentStep
 from uavlink.errors import UserError
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source, new_codec, verify_signed_frame
@@ -46,7 +46,8 @@ from uavlink.process.addresses import IDS_METAVAR, parse_host, parse_ids, parse_
 from uavlink.process.signing import add_signing_key_argument, signing_key_from_args
 from uavlink.scenario import Scenario, load_scenario
 from vehicles.agent_inputs import PeerInputs, StateHub, vehicle_command
-from vehicles.agent_link import VehicleLink
+from vehicles.agent_link import LinkReader, VehicleLink
+from vehicles.agent_loop import fly_ticks
 
 __all__ = ["AgentConfig", "configure", "run", "run_agents"]
 
@@ -74,8 +75,8 @@ class Agent:
     """The running agent: owns the core, the vehicle link, the Zenoh entities.
 
     ``participant``: its side of the clock, when the process hosts several agents (one
-    :class:`Participant` for them all) and ``hub`` their one state subscription; by default
-    its own."""
+    :class:`Participant` for them all), ``hub`` their one state subscription and ``reader``
+    the one thread that reads their vehicles' sockets; by default its own."""
 
     def __init__(
         self,
@@ -83,6 +84,7 @@ class Agent:
         session: Any,
         participant: Participant | Member | None = None,
         hub: StateHub | None = None,
+        reader: LinkReader | None = None,
     ) -> None:
         self.config = config
         self.session = session
@@ -90,8 +92,9 @@ class Agent:
         self.swarm = config.zenoh.swarm
         self.sysid = config.sysid
         self.link = VehicleLink(
-            config.sysid, config.vehicle, signing_key=config.signing_key, bind=config.bind
-        )
+            config.sysid, config.vehicle, signing_key=config.signing_key, bind=config.bind,
+            reader=reader,
+        )  # fmt: skip
         # With a key, frames from mavlink/up are checked here, at the edge, before they are
         # forwarded: signed with the key, and no replay (this codec's stream timestamps).
         self._up_check = (
@@ -107,6 +110,8 @@ class Agent:
         self.commands_forwarded = 0  # arming and mode commands from the bus (vehicle_command)
         self.deadline_misses = 0
         self.errors: list[str] = []
+        self.formation_id = 0  # of the newest tick's command
+        self.vehicle_lost = False  # no telemetry for the newest tick
         self._publishers = {
             kind: declare_publisher(session, vehicle_key(self.swarm, self.sysid, kind))
             for kind in kinds(publisher="agent")
@@ -274,90 +279,77 @@ class Agent:
         """Its vehicle's liveliness token went away: no telemetry will come."""
         return self.sysid in self.inputs.vehicles_gone
 
-    def run_ticks(self, stop: threading.Event) -> int:
+    def own_state(
+        self, tick: Clock, stop: threading.Event
+    ) -> tuple[list[float], list[float]] | None:
+        """The vehicle's state at ``tick``, published as this agent's ``state``; None if the
+        vehicle is lost (the tick is planned, counted as a deadline miss and reported done:
+        nothing more to do in it) or ``stop`` is set."""
         core = self.inputs.core
         assert core is not None
-        cfg = self.config
-        link = self.link
-        self.participant.ready()
-        formation_id = 0
-        vehicle_lost = False
-        while not stop.is_set():
-            tick = self.participant.next_tick(timeout_s=0.5)
-            if tick is None:
-                continue
-            k, t = tick.tick, tick.t
-            if vehicle_lost:  # a lost vehicle that is silent is not waited for at all
-                wait_s = 0.05 if link.heard_within(1.0) else 0.0
-            elif cfg.realtime:
-                wait_s = cfg.tick_timeout_s
-            else:  # lockstep: as long as the vehicle lives (its token; docs/swarm.md)
-                wait_s = math.inf
-            own = link.wait_position(
-                round(t * 1000), wait_s, gone=lambda: stop.is_set() or self._vehicle_gone()
-            )
-            if stop.is_set():
-                break
-            t_state = t
-            if own is None and cfg.realtime:
-                # Real time: a late sample is not a lost link; one older than 1 s of
-                # simulation time is. (Not by wall time: before the first ticks a vehicle
-                # has sent nothing since the agent's set-up, however long the start took.)
-                newest = link.newest_position_at(round(t * 1000))
-                if newest is not None:
-                    t_state, own = newest[0] / 1000.0, (newest[1], newest[2])
-            if own is None:
-                if not vehicle_lost:
-                    vehicle_lost = True
-                    self.errors.append(f"vehicle link lost at t={t:.2f} s")
-                    _log.warning(
-                        "agent %d: no telemetry from vehicle %d for t = %.2f s: link lost",
-                        self.sysid,
-                        self.sysid,
-                        t,
-                    )
-                with self.inputs.lock:
-                    core.plan(k)
-                self.deadline_misses += 1
-                self._publish_status(k, t, formation_id, force=True)
-                self.participant.done(k, self.deadline_misses)
-                if tick.final:
-                    break
-                continue
-            if vehicle_lost:
-                vehicle_lost = False
-                self.errors.append(f"vehicle link back at t={t:.2f} s")
-            p, v = own
-            self._publish("state", State(sysid=self.sysid, seq=k, t=t_state, p=p, v=v), t)
-            if tick.final:  # the end state, as the batch engine logs it: nothing to command
-                self.participant.done(k, self.deadline_misses)
-                break
+        cfg, link = self.config, self.link
+        k, t = tick.tick, tick.t
+        if self.vehicle_lost:  # a lost vehicle that is silent is not waited for at all
+            wait_s = 0.05 if link.heard_within(1.0) else 0.0
+        elif cfg.realtime:
+            wait_s = cfg.tick_timeout_s
+        else:  # lockstep: as long as the vehicle lives (its token; docs/swarm.md)
+            wait_s = math.inf
+        own = link.wait_position(
+            round(t * 1000), wait_s, gone=lambda: stop.is_set() or self._vehicle_gone()
+        )
+        if stop.is_set():
+            return None
+        t_state = t
+        if own is None and cfg.realtime:
+            # Real time: a late sample is not a lost link; one older than 1 s of
+            # simulation time is. (Not by wall time: before the first ticks a vehicle
+            # has sent nothing since the agent's set-up, however long the start took.)
+            newest = link.newest_position_at(round(t * 1000))
+            if newest is not None:
+                t_state, own = newest[0] / 1000.0, (newest[1], newest[2])
+        if own is None:
+            if not self.vehicle_lost:
+                self.vehicle_lost = True
+                self.errors.append(f"vehicle link lost at t={t:.2f} s")
+                _log.warning(
+                    "agent %d: no telemetry from vehicle %d for t = %.2f s: link lost",
+                    self.sysid, self.sysid, t,
+                )  # fmt: skip
             with self.inputs.lock:
-                needed = core.plan(k)
-                if not cfg.realtime:  # lockstep: wait for the samples by timestamp
-                    self._wait_samples(core, needed, stop)
-                result = core.step(k, p, v)
-            if result is not None:
-                formation_id = result.formation_id
-                link.set_attitude_target(
-                    round(t * 1000), [float(x) for x in result.q], result.thrust
-                )
-                link.request_offboard_if_not()
-                self._publish("control", result.control, t)
-                self._publish("link", result.link, t)
-            self._publish_status(k, t, formation_id)
+                core.plan(k)
+            self.deadline_misses += 1
+            self._publish_status(k, t, self.formation_id, force=True)
             self.participant.done(k, self.deadline_misses)
-            if tick.final:
-                break
-        return 0
+            return None
+        if self.vehicle_lost:
+            self.vehicle_lost = False
+            self.errors.append(f"vehicle link back at t={t:.2f} s")
+        p, v = own
+        self._publish("state", State(sysid=self.sysid, seq=k, t=t_state, p=p, v=v), t)
+        return p, v
 
-    def _wait_samples(
-        self, core: AgentCore, needed: list[tuple[int, int]], stop: threading.Event
-    ) -> None:
+    def finish_tick(self, tick: Clock, result: AgentStep | None) -> None:
+        """Send the tick's setpoint, publish its payloads and report it done."""
+        k, t = tick.tick, tick.t
+        if result is not None:
+            self.formation_id = result.formation_id
+            self.link.set_attitude_target(
+                round(t * 1000), [float(x) for x in result.q], result.thrust
+            )
+            self.link.request_offboard_if_not()
+            self._publish("control", result.control, t)
+            self._publish("link", result.link, t)
+        self._publish_status(k, t, self.formation_id)
+        self.participant.done(k, self.deadline_misses)
+
+    def wait_samples(self, needed: list[tuple[int, int]], stop: threading.Event) -> None:
         """Wait (inputs' lock held) for the neighbour samples ``needed``, except from
         neighbours whose agent or vehicle is gone: lockstep waits as long as they live
         (docs/swarm.md "Determinism"), saying so every tick timeout."""
         inputs = self.inputs
+        core = inputs.core
+        assert core is not None
         started = time.monotonic()
         next_note = started + self.config.tick_timeout_s
         while not stop.is_set():
@@ -382,9 +374,10 @@ class Agent:
 
 
 def run_agents(configs: list[AgentConfig], stop: threading.Event | None = None) -> int:
-    """Fly the agents of one process (one Zenoh session, one clock subscription), each in
-    its own thread, until their final tick or a stop; a UserError of one (its vehicle
-    refused it) stops them all and is raised."""
+    """Fly the agents of one process (one Zenoh session, one clock subscription, one state
+    subscription): their set-ups side by side, then one loop that steps them all each tick
+    (:func:`vehicles.agent_loop.fly_ticks`), until their final tick or a stop; a UserError
+    of one (its vehicle refused it) stops them all and is raised."""
     zenoh = configs[0].zenoh
     period_s = configs[0].scenario.period_ms / 1000.0
     with process_session(zenoh, stop) as (session, request):
@@ -392,30 +385,23 @@ def run_agents(configs: list[AgentConfig], stop: threading.Event | None = None) 
             session, zenoh.swarm, "agent", [c.sysid for c in configs], period_s=period_s
         )
         hub = StateHub(session, zenoh.swarm, configs[0].scenario)
-        agents = [Agent(c, session, participant.member(c.sysid), hub) for c in configs]
+        reader = LinkReader()
+        agents = [Agent(c, session, participant.member(c.sysid), hub, reader) for c in configs]
         failures: list[BaseException] = []
 
-        def fly(agent: Agent) -> None:
+        def set_up(agent: Agent) -> None:
             try:
                 agent.setup(request.event)
-                if not request.event.is_set():
-                    agent.run_ticks(request.event)
             except BaseException as exc:  # reported by the main thread
                 failures.append(exc)
                 request.event.set()
-            finally:
-                _log.info(
-                    "agent %d: %d deadline misses, bad input %s",
-                    agent.sysid, agent.deadline_misses, agent.bad_input_counts() or "none",
-                )  # fmt: skip
-                agent.close()
 
         try:
             if len(agents) == 1:
-                fly(agents[0])
+                set_up(agents[0])
             else:
                 threads = [
-                    threading.Thread(target=fly, args=(a,), name=f"agent-{a.sysid}", daemon=True)
+                    threading.Thread(target=set_up, args=(a,), name=f"setup-{a.sysid}", daemon=True)
                     for a in agents
                 ]
                 for thread in threads:
@@ -423,7 +409,19 @@ def run_agents(configs: list[AgentConfig], stop: threading.Event | None = None) 
                 for thread in threads:
                     while thread.is_alive():
                         thread.join(0.5)
+            if not failures and not request.event.is_set():
+                fly_ticks(agents, request.event)
+        except BaseException as exc:  # reported below, after every agent is closed
+            failures.append(exc)
+            request.event.set()
         finally:
+            for agent in agents:
+                _log.info(
+                    "agent %d: %d deadline misses, bad input %s",
+                    agent.sysid, agent.deadline_misses, agent.bad_input_counts() or "none",
+                )  # fmt: skip
+                agent.close()
+            reader.stop()
             hub.undeclare()
             participant.close()
         if failures:

@@ -101,20 +101,18 @@ class PeerInputs:
             self._entities: list[Any] = [hub]
         else:
             self._entities = []
+        self._hub = hub
         self.store = hub.store  # the neighbour samples (the core reads them from here)
+        # the process's: its one subscription to each (the hub passes what comes to each agent)
+        self.gone, self.vehicles_gone = hub.gone, hub.vehicles_gone
         hub.add(self)
-        self._entities += [
-            session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
-            session.declare_subscriber(key(swarm, "obstacles"), self._on_obstacles),
+        self._entities.append(
             session.declare_subscriber(
                 vehicle_key(swarm, sysid, "mavlink/up"),
                 self._on_mavlink_up,
                 allowed_origin=zenoh.Locality.REMOTE,
-            ),
-        ]
-        self.gone = GoneTokens(session, swarm, "agent", self._woken)
-        self.vehicles_gone = GoneTokens(session, swarm, "vehicle", self._woken)
-        self._entities += [self.gone, self.vehicles_gone]
+            )
+        )
 
     # -- bad input ------------------------------------------------------------------------
 
@@ -170,8 +168,8 @@ class PeerInputs:
         import zenoh
 
         for kind, handler in (
-            ("ground/formation", self._on_formation),
-            ("obstacles", self._on_obstacles),
+            ("ground/formation", self.on_formation),
+            ("obstacles", self.on_obstacles),
         ):
             try:
                 # Every reply to ground/formation has the same key: no consolidation, or
@@ -186,6 +184,7 @@ class PeerInputs:
                 _log.debug("query %s failed", kind, exc_info=True)
 
     def close(self) -> None:
+        self._hub.remove(self)
         for entity in self._entities:
             try:
                 entity.undeclare()
@@ -228,12 +227,12 @@ class PeerInputs:
             with self.lock:
                 self._wake()
 
-    def _woken(self) -> None:
+    def woken(self) -> None:
         """A neighbour's agent or vehicle came or went: a wait for it may be over."""
         with self.lock:
             self._wake()
 
-    def _on_formation(self, sample: Any) -> None:
+    def on_formation(self, sample: Any) -> None:
         self._guarded("formation", self._take_formation, sample)
 
     def _take_formation(self, sample: Any) -> None:
@@ -254,7 +253,7 @@ class PeerInputs:
                     self.bad("formation", refused)
             self._wake()
 
-    def _on_obstacles(self, sample: Any) -> None:
+    def on_obstacles(self, sample: Any) -> None:
         self._guarded("obstacles", self._take_obstacles, sample)
 
     def _take_obstacles(self, sample: Any) -> None:
@@ -281,11 +280,16 @@ class PeerInputs:
 
 
 class StateHub:
-    """One subscription to ``vehicle/*/state`` for the agents of a process: each sample is
-    decoded, checked and stored once (:attr:`store`, which their cores read), then every
-    agent hears of it (:meth:`PeerInputs.heard`); a bad one is counted by every agent, as if
-    each had subscribed itself. A sender's states must come in ``seq`` order: a repeat or an
-    older one is refused (the first sample stays)."""
+    """The subscriptions the agents of a process share: one to ``vehicle/*/state``, one to
+    the ground station's formation commands and obstacles, one to the liveliness of the
+    agents and one to that of the vehicles (:attr:`gone`, :attr:`vehicles_gone`).
+
+    Each state sample is decoded, checked and stored once (:attr:`store`, which their cores
+    read), then every agent hears of it (:meth:`PeerInputs.heard`); a bad one is counted by
+    every agent, as if each had subscribed itself. A sender's states must come in ``seq``
+    order: a repeat or an older one is refused (the first sample stays). A command or an
+    obstacle set is passed to every agent, which checks and counts it as its own; a token
+    that comes or goes wakes every agent."""
 
     def __init__(self, session: Any, swarm: str, scenario: Scenario) -> None:
         self.scenario = scenario
@@ -294,9 +298,32 @@ class StateHub:
         self._lock = threading.Lock()
         self._newest_seq: dict[int, int] = {}
         self._sub = session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_state)
+        self._subs = [
+            session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
+            session.declare_subscriber(key(swarm, "obstacles"), self._on_obstacles),
+        ]
+        self.gone = GoneTokens(session, swarm, "agent", self._woken)
+        self.vehicles_gone = GoneTokens(session, swarm, "vehicle", self._woken)
 
     def add(self, inputs: PeerInputs) -> None:
-        self._agents.append(inputs)
+        with self._lock:
+            self._agents = [*self._agents, inputs]  # (a new list: callbacks iterate the old)
+
+    def remove(self, inputs: PeerInputs) -> None:
+        with self._lock:
+            self._agents = [a for a in self._agents if a is not inputs]
+
+    def _woken(self) -> None:
+        for inputs in self._agents:
+            inputs.woken()
+
+    def _on_formation(self, sample: Any) -> None:
+        for inputs in self._agents:
+            inputs.on_formation(sample)
+
+    def _on_obstacles(self, sample: Any) -> None:
+        for inputs in self._agents:
+            inputs.on_obstacles(sample)
 
     def _bad(self, why: str) -> None:
         for inputs in self._agents:
@@ -343,4 +370,8 @@ class StateHub:
         return state
 
     def undeclare(self) -> None:
-        self._sub.undeclare()
+        for entity in (self._sub, *self._subs, self.gone, self.vehicles_gone):
+            try:
+                entity.undeclare()
+            except Exception:  # the session may already be closed
+                _log.debug("undeclare failed", exc_info=True)

@@ -1,6 +1,8 @@
-"""The agent's MAVLink link to its vehicle: a UDP socket, a reader thread and a 1 Hz
-heartbeat thread around the sans-IO :class:`~uavlink.mavlink.client.VehicleClient`, and
-the waits of the agent's setup and tick (docs/reference/mavlink.md, "The formation agent").
+"""The agent's MAVLink link to its vehicle: a UDP socket and a 1 Hz heartbeat around the
+sans-IO :class:`~uavlink.mavlink.client.VehicleClient`, and the waits of the agent's setup
+and tick (docs/reference/mavlink.md, "The formation agent"). One thread
+(:class:`LinkReader`) reads the sockets of all the agents of a process and sends their
+heartbeats.
 
 One lock (a :class:`threading.Condition`) guards the client and the socket: a frame is
 packed and sent under it, so the frames leave in sequence-number order whichever thread
@@ -12,6 +14,7 @@ never writes to a closed socket.
 from __future__ import annotations
 
 import logging
+import selectors
 import socket
 import threading
 import time
@@ -26,20 +29,101 @@ from uavlink.mavlink.client import Position, VehicleClient
 from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
 from uavlink.mavlink.states import Mode
 from uavlink.process.addresses import local_address_towards
-from uavlink.process.datagrams import start_receiver
+from uavlink.process.datagrams import MAX_DATAGRAM
 
-__all__ = ["VehicleLink"]
+__all__ = ["LinkReader", "VehicleLink"]
 
 _log = logging.getLogger("uavlink.agent")
 _LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _ASK_AGAIN_S = 0.5  # wall seconds between requests for a late LOCAL_POSITION_NED
+HEARTBEAT_PERIOD_S = 1.0
+
+
+class LinkReader:
+    """One thread for the vehicle links of a process: it reads every link's socket (one
+    ``select`` over them all) and passes each datagram to its link, and sends each link's
+    HEARTBEAT once a second once :meth:`VehicleLink.start_heartbeat` asked for it. Started
+    by its first link, stopped by :meth:`stop`."""
+
+    def __init__(self) -> None:
+        self._selector = selectors.DefaultSelector()
+        self._lock = threading.Lock()  # the links, and a socket's reading against its closing
+        self._links: dict[int, VehicleLink] = {}  # by socket fd
+        self._beats: dict[int, tuple[VehicleLink, threading.Event, float]] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def add(self, link: VehicleLink) -> None:
+        with self._lock:
+            self._links[link.sock.fileno()] = link
+            self._selector.register(link.sock, selectors.EVENT_READ)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="agent-mavlink", daemon=True)
+                self._thread.start()
+
+    def beat(self, link: VehicleLink, stop: threading.Event) -> None:
+        """Send ``link``'s HEARTBEAT every second from now until ``stop`` or its removal."""
+        with self._lock:
+            self._beats[link.sock.fileno()] = (link, stop, time.monotonic() + HEARTBEAT_PERIOD_S)
+
+    def remove(self, link: VehicleLink) -> None:
+        """Read ``link``'s socket no more (before it is closed)."""
+        with self._lock:
+            fd = link.sock.fileno()
+            if self._links.pop(fd, None) is not None:
+                self._selector.unregister(link.sock)
+            self._beats.pop(fd, None)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self._selector.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                idle = not self._links
+            if idle:  # (select() over no socket returns at once)
+                self._stop.wait(0.2)
+            else:
+                for key, _ in self._selector.select(timeout=0.2):
+                    self._read(key.fd)
+            self._heartbeats()
+
+    def _read(self, fd: int) -> None:
+        with self._lock:
+            link = self._links.get(fd)
+            if link is None:  # removed since select() returned
+                return
+            try:
+                data, address = link.sock.recvfrom(MAX_DATAGRAM)
+            except OSError:  # e.g. an ICMP error reported on the socket: passed over
+                return
+        try:
+            link.on_datagram(data, address)
+        except Exception:  # one link's bad moment never makes the others deaf
+            _log.exception("agent %d: reading its vehicle's datagram failed", link.sysid)
+
+    def _heartbeats(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            due = [(fd, beat) for fd, beat in self._beats.items() if beat[2] <= now]
+            for fd, (link, stop, _) in due:
+                if stop.is_set():
+                    del self._beats[fd]
+                else:
+                    self._beats[fd] = (link, stop, now + HEARTBEAT_PERIOD_S)
+        for _, (link, stop, _) in due:
+            if not stop.is_set():
+                link.send_heartbeat()
 
 
 class VehicleLink:
     """UDP to the vehicle at ``vehicle`` (an IPv4 address and port), as the companion
     computer of ``sysid``; :attr:`client` holds what the vehicle said (read it under
     :attr:`cond`). With ``signing_key`` it signs what it sends and takes only frames signed
-    with it.
+    with it. ``reader``: the process's :class:`LinkReader` (by default one of its own).
 
     The socket binds ``bind`` (a free port), by default the local address the kernel routes
     to the vehicle from: 127.0.0.1 for a vehicle on loopback (Linux refuses to send from
@@ -52,6 +136,7 @@ class VehicleLink:
         vehicle: tuple[str, int],
         signing_key: bytes | None = None,
         bind: str | None = None,
+        reader: LinkReader | None = None,
     ) -> None:
         self.sysid = sysid
         self.vehicle = vehicle
@@ -67,9 +152,9 @@ class VehicleLink:
         self.cond = threading.Condition()  # an RLock: senders may hold it already
         self.send_errors = 0
         self._closed = False
-        self._stop = threading.Event()
-        self._heartbeat: threading.Thread | None = None
-        self._reader = start_receiver(self.sock, self._on_datagram, self._stop, "agent-mavlink")
+        self._own_reader = reader is None
+        self._reader = LinkReader() if reader is None else reader
+        self._reader.add(self)
 
     @property
     def codec(self) -> mavlink.MAVLink:
@@ -130,18 +215,16 @@ class VehicleLink:
 
     def start_heartbeat(self, stop: threading.Event) -> None:
         """HEARTBEAT (MAV_STATE_ACTIVE) once a second until ``stop`` or :meth:`close`, so the
-        vehicle keeps the agent as a peer."""
+        vehicle keeps the agent as a peer (sent by the :class:`LinkReader`'s thread)."""
+        self._reader.beat(self, stop)
 
-        def loop() -> None:
-            while not self._stop.wait(1.0) and not stop.is_set():
-                self._send_built(self.client.heartbeat)
-
-        self._heartbeat = threading.Thread(target=loop, name="agent-heartbeat", daemon=True)
-        self._heartbeat.start()
+    def send_heartbeat(self) -> None:
+        self._send_built(self.client.heartbeat)
 
     # -- receiving ------------------------------------------------------------------------
 
-    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+    def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        """A datagram on the socket (from :class:`LinkReader`): read if the vehicle's."""
         if addr != self.vehicle:
             return
         with self.cond:
@@ -238,11 +321,10 @@ class VehicleLink:
             return self.client.heard_within(time.monotonic(), max_age_s)
 
     def close(self) -> None:
-        """Stop the reader and the heartbeat, then close the socket; later sends are no-ops."""
-        self._stop.set()
-        self._reader.join(timeout=5.0)
-        if self._heartbeat is not None:
-            self._heartbeat.join(timeout=5.0)
+        """Stop reading and the heartbeat, then close the socket; later sends are no-ops."""
+        self._reader.remove(self)
+        if self._own_reader:
+            self._reader.stop()
         with self.cond:
             self._closed = True
             self.sock.close()

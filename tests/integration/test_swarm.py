@@ -134,16 +134,18 @@ def test_swarm_log_holds_every_vehicle_channel_without_gaps(swarm_fig3) -> None:
 
 
 def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> None:
-    """ring12 (sinusoidal delays, 5 % loss, Eq. 21 between all pairs) three ways: a process
+    """ring12 (sinusoidal delays, 5 % loss, Eq. 21 between all pairs) four ways: a process
     per vehicle and per agent with a barrier every tick; four vehicles (and agents) per
-    process with the scenario's window; the automatic packing and window. The same state
-    and control payloads, in the same order."""
+    process, their agents stepped in one compiled call, with a barrier every tick and with
+    the scenario's window; the automatic packing and window. The same state and control
+    payloads, in the same order."""
     sc = load_scenario("ring12-v-to-line")
     assert lockstep_window(sc) == 15  # τ ≥ 0.3 s at 20 ms
     assert lockstep_window(load_scenario("paper-fig3")) == 25
     assert vehicles_per_process(sc) == 3
     runs = {
         "k1-w1": {"vehicles_per_process": 1, "window": 1},
+        "k4-w1": {"vehicles_per_process": 4, "window": 1},
         "k4": {"vehicles_per_process": 4},
         "auto": {},
     }
@@ -156,7 +158,7 @@ def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> N
         (i, kind) for i in range(1, 13) for kind in ("state", "control")
     )
     a = payloads["k1-w1"]
-    for name in ("k4", "auto"):
+    for name in ("k4-w1", "k4", "auto"):
         b = payloads[name]
         assert a.keys() == b.keys()
         for channel in a:

@@ -2,8 +2,8 @@
 
 Three claims: compilation changes no arithmetic, so the compiled control law, inversion and
 RK4 are the interpreted core functions (uavlink.core.law, inversion, model) bit for bit
-(``uavlink verify`` compares a batch log's ``u`` with the agent's, which runs the law
-interpreted); the per-vehicle law agrees with the numpy oracle (tests/oracles/control.py);
+(``uavlink verify`` compares a batch log's ``u`` with the agent's); the agents' tick
+(uavlink.control.compiled.agents_tick) is the interpreted core too; the per-vehicle law agrees with the numpy oracle (tests/oracles/control.py);
 and an engine run flies what a loop over the numpy oracles flies.
 """
 
@@ -141,16 +141,27 @@ def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
         # tobytes: the sign of a zero counts too (it reaches the log's JSON).
         assert out[:, part].tobytes() == expected.tobytes(), name
     assert flags == [r.limited for r in interpreted]
-    # The agent's compiled call (its own links only, rows 0 … e_i) is the same, bit for bit.
+    # The agents' compiled call (each agent its own links, obstacles and reference; the law,
+    # then the inversion at its own state) is the same, bit for bit, for all n at once.
+    airframe = load_airframe()
+    own_pv = np.column_stack([x["p"], x["v"]])
+    own_state = np.array([model.state_from_pv(x["p"][i], x["v"][i]) for i in range(n)])
+    reference = np.broadcast_to(np.stack([x["p0"], x["v0"], x["u0"]]), (n, 3, 3)).copy()
+    m = len(x["radii"])
+    agents = kernels.AgentOutputs(
+        np.zeros((n, 4, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.int64)
+    )
+    kernels.agents_tick(
+        own_pv, own_state, x["offsets"], reference, first, samples, resolved,
+        np.tile(x["centres"], (n, 1)), np.tile(x["radii"], n), np.arange(n + 1) * m,
+        kernels.airframe_constants(airframe), agents,
+    )  # fmt: skip
     for i in range(n):
-        rows = slice(int(first[i]), int(first[i + 1]))
-        own = NeighbourSamples(*(np.ascontiguousarray(a[rows]) for a in samples))
-        agent = kernels.agent_law(
-            tuple(x["p"][i].tolist()), tuple(x["v"][i].tolist()), tuple(x["offsets"][i].tolist()),
-            _reference(x), own, resolved, x["centres"], x["radii"],
-        )  # fmt: skip
-        assert np.array(agent[:4]).tobytes() == np.array(interpreted[i][:4]).tobytes(), i
-        assert agent.limited == interpreted[i].limited
+        assert agents.law[i].tobytes() == np.array(interpreted[i][:4]).tobytes(), i
+        inv = core_inversion.invert(list(interpreted[i].u), tuple(own_state[i]), airframe)
+        assert agents.inputs[i].tolist() == list(inv.inputs)
+        assert agents.achieved[i].tolist() == list(inv.achieved)
+        assert int(agents.flags[i]) == inv.saturation | interpreted[i].limited
     # ... and the numpy oracle, within rounding.
     oracle = formation_law(
         x["p"], x["v"], x["offsets"], x["p0"], x["v0"], x["u0"],

@@ -5,9 +5,8 @@ MAVLink telemetry), its neighbours' state samples (from Zenoh) and the ground st
 formation commands and obstacles; the core applies the delay rule of
 :mod:`uavlink.core.delay` (same seeded draws as the batch engine), the control law of
 :mod:`uavlink.core.law` and the inversion of :mod:`uavlink.core.inversion` (the functions
-the batch engine compiles; the agent calls the law compiled too,
-:func:`uavlink.control.compiled.agent_law`, and the rest interpreted), and returns the
-setpoint and what to log. :func:`control_payload` and :func:`link_payload` build the ``control`` and ``link``
+the batch engine compiles; the agents of a process call them compiled, all at once:
+:mod:`uavlink.control.agent_batch`), and returns the setpoint and what to log. :func:`control_payload` and :func:`link_payload` build the ``control`` and ``link``
 payloads of docs/logs.md for both engines.
 """
 
@@ -16,29 +15,27 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.bus.messages import Control, FormationCommand, Link, LinkSample, Obstacles
+from uavlink.control.agent_batch import plan_agents, step_agents, warm_up
 from uavlink.control.checks import (
     MAX_COMMANDS,
     MAX_LINK_DELAY_S,
     check_command,
     check_obstacles,
 )
-from uavlink.core.airframe import Airframe
+from uavlink.core.airframe import Airframe, AirframeParams
 from uavlink.core.delay import (
     DelayProfile,
     LinkDelays,
     SampleChoice,
-    choose_samples,
     history_ticks,
     link_keys,
 )
-from uavlink.core.inversion import Inversion, Saturation, attitude_setpoint, invert
-from uavlink.core.law import LawOutput, NeighbourSamples, Reference
+from uavlink.core.inversion import Saturation, attitude_setpoint
 from uavlink.core.laws import law_gains
 from uavlink.core.model import state_from_pv
 from uavlink.core.reference import active_command, reference_position
@@ -48,6 +45,7 @@ from uavlink.scenario import Scenario
 __all__ = [
     "AgentCore",
     "AgentStep",
+    "Prepared",
     "SampleStore",
     "control_payload",
     "link_payload",
@@ -111,11 +109,27 @@ class AgentStep:
 
     q: tuple[float, float, float, float]
     thrust: float
-    inversion: Inversion
-    output: LawOutput
     control: Control
     link: Link
     formation_id: int
+
+
+@dataclass(frozen=True, slots=True)
+class Prepared:
+    """One agent's inputs of a tick's compiled call (:meth:`AgentCore.prepare`): its own
+    ``p``, ``v`` and ``state`` ``(x, y, z, V, χ, γ)``, the active ``command``, per link the
+    sample ``rows`` ``[p, v]`` and the sample ticks ``used`` (−1: none), and the
+    ``reference`` rows ``p_0, v_0, u_0``."""
+
+    tick: int
+    t: float
+    command: FormationCommand
+    p: list[float]
+    v: list[float]
+    state: tuple[float, ...]
+    rows: list[list[float]]
+    used: IntArray
+    reference: list[list[float]]
 
 
 Sample = tuple[list[float], list[float]]
@@ -213,6 +227,7 @@ class AgentCore:
         self.senders = [ids[j] for j in mine.sender.tolist()]
         self.consensus_w = mine.consensus
         self.collision_w = mine.collision
+        self._logged = [e for e in range(len(self.senders)) if self.consensus_w[e] > 0]
         self.keys = link_keys(
             np.full(len(self.senders), sysid), np.array(self.senders, dtype=np.int64)
         )
@@ -221,7 +236,7 @@ class AgentCore:
         # set_link: link index → (from tick, τ, loss), and the history floor it left
         self._changes: dict[int, tuple[int, float, float]] = {}
         self._floor = 0
-        self._gains = law_gains(scenario.gains)
+        self.gains = law_gains(scenario.gains)
         self.store = store if store is not None else SampleStore()
         self._senders = frozenset(self.senders)
         self.commands: dict[int, FormationCommand] = {}
@@ -231,7 +246,9 @@ class AgentCore:
         self._plan: tuple[int, FloatArray, SampleChoice] | None = None
         self._oldest = 0  # the oldest sample tick the delay rule may still choose
         self._offsets: dict[int, tuple[FormationCommand, FloatArray]] = {}
-        self._compiled: Any = None
+        from uavlink.control.compiled import airframe_constants  # (imports numba)
+
+        self.airframe_constants: AirframeParams = airframe_constants(airframe)
         self._warm_up()
         self.store.advance(sysid, 0)  # a member from now on, at tick 0
 
@@ -313,19 +330,25 @@ class AgentCore:
     def plan(self, tick: int) -> list[tuple[int, int]]:
         """Advance the delays to ``tick``; return the (sender, sample tick) pairs needed.
 
-        ValueError unless ``tick`` is :attr:`next_tick` (the agent checks ticks first)."""
+        ValueError unless ``tick`` is :attr:`next_tick` (the agent checks ticks first).
+        :func:`uavlink.control.agent_batch.plan_agents` plans several cores at once."""
+        return plan_agents([self], tick)[0]
+
+    def delay_inputs(self, tick: int) -> tuple[FloatArray, FloatArray, int]:
+        """Advance the delays to ``tick``: τ per link (at least one period), the loss
+        probability per link and the oldest tick the rule may choose (the delay rule's
+        inputs, :func:`~uavlink.core.delay.choose_samples`)."""
         tau = np.maximum(self.delays.advance(tick), self.dt)
-        seed, loss = self.scenario.seed, self.scenario.delay.loss
-        if self._changes:  # set_link's links, from their tick on
-            losses = np.full(len(tau), loss)
-            for at, (from_tick, delay_s, p) in self._changes.items():
-                if tick >= from_tick:
-                    tau[at], losses[at] = max(delay_s, self.dt), p
-            loss = losses  # type: ignore[assignment]
-        oldest = self.oldest_tick(tick)
-        initial = self.scenario.delay.initial_history
-        skip = self._compiled.skip_lost if self._compiled is not None else None
-        choice = choose_samples(tick, tau, self.dt, self.keys, seed, loss, oldest, initial, skip)
+        losses = np.full(len(tau), self.scenario.delay.loss)
+        for at, (from_tick, delay_s, p) in self._changes.items():  # set_link's, from their tick
+            if tick >= from_tick:
+                tau[at], losses[at] = max(delay_s, self.dt), p
+        return tau, losses, self.oldest_tick(tick)
+
+    def take_choice(
+        self, tick: int, tau: FloatArray, choice: SampleChoice, oldest: int
+    ) -> list[tuple[int, int]]:
+        """Hold the delay rule's ``choice`` of ``tick``; the (sender, sample tick) pairs needed."""
         self._plan = (tick, tau, choice)
         self._oldest = oldest
         self.store.advance(self.sysid, oldest)  # forget what can no longer be chosen
@@ -337,51 +360,13 @@ class AgentCore:
         of = self.store.samples_of
         return [(j, s) for j, s in needed if s not in of(j)]
 
-    def _links(
-        self, tick: int, rows: list[list[float]], used: IntArray, offsets: FloatArray
-    ) -> NeighbourSamples:
-        """The links' samples of ``tick`` as the law takes them: ``rows`` ``[p, v]`` per
-        link, ``used`` the sample ticks (−1: none), ``offsets`` the senders' ``d_j``."""
-        sampled = (used >= 0).astype(np.float64)
-        return NeighbourSamples(
-            pv=np.array(rows, dtype=np.float64).reshape(len(self.senders), 6),
-            offsets=offsets,
-            consensus=self.consensus_w * sampled,
-            collision=self.collision_w * sampled,
-            age_s=((tick - used) * self.dt).astype(np.float64),
-        )
-
-    def _law(
-        self,
-        p: tuple[float, ...],
-        v: tuple[float, ...],
-        offset: tuple[float, ...],
-        reference: Reference,
-        links: NeighbourSamples,
-    ) -> LawOutput:
-        """Eq. 11 (``core.law.vehicle_law``) over the agent's links, compiled: the same
-        function the batch engine compiles, bit for bit the interpreted one, without its
-        per-link interpretation (at N = 100 with Eq. 21 between all pairs, 99 links)."""
-        out: LawOutput = self._compiled.agent_law(
-            p, v, offset, reference, links, self._gains, self.obstacle_c, self.obstacle_r
-        )
-        return out
-
     def _warm_up(self) -> None:
-        """Compile, or load from the cache, the law for the argument types :meth:`step`
-        passes, before the first tick: a compile inside a lockstep tick would hold the
-        vehicle past its setpoint wait."""
-        from uavlink.control import compiled
+        """Compile, or load from the cache, the agents' tick for the argument types
+        :meth:`step` passes, before the first tick: a compile inside a lockstep tick would
+        hold the vehicle past its setpoint wait."""
+        warm_up(self)
 
-        self._compiled = compiled
-        n = len(self.senders)
-        links = self._links(0, [_NO_SAMPLE] * n, np.full(n, -1, dtype=np.int64), np.zeros((n, 3)))
-        zero = (0.0, 0.0, 0.0)
-        self._law((0.0, 0.0, 3000.0), (100.0, 0.0, 0.0), zero, Reference(zero, zero, zero), links)
-        one = np.zeros(1, dtype=np.int64)
-        compiled.skip_lost(one, one + 1, np.uint64(1), np.ones(1), 0, one.copy())
-
-    def _link_offsets(self, command: FormationCommand) -> FloatArray:
+    def link_offsets(self, command: FormationCommand) -> FloatArray:
         """The senders' offsets of ``command`` ``(links, 3)``, built once per command."""
         cached = self._offsets.get(command.id)
         if cached is None or cached[0] is not command:
@@ -390,60 +375,59 @@ class AgentCore:
         return cached[1]
 
     def step(self, tick: int, p: list[float], v: list[float]) -> AgentStep | None:
-        """Control law and inversion at ``tick`` for own state ``p``, ``v``; None without a command.
+        """Control law and inversion at ``tick`` for own state ``p``, ``v``; None without a
+        command (:func:`uavlink.control.agent_batch.step_agents` steps several at once).
 
         A needed sample that never arrived (a dead neighbour) falls back to that sender's
         newest older sample, or drops the link for this tick.
         """
+        return step_agents([(self, tick, p, v)])[0]
+
+    def prepare(self, tick: int, p: list[float], v: list[float]) -> Prepared | None:
+        """The law's inputs at ``tick`` (after :meth:`plan`), or None without a command."""
         if self._plan is None or self._plan[0] != tick:
             raise RuntimeError(f"AgentCore.step({tick}) without plan({tick})")
-        _, tau, choice = self._plan
         t = tick * self.scenario.period_ms / 1000.0
         command = self.active_command(t)
         if command is None:
             return None
-        ticks = choice.sample_tick.tolist()
-        n_links = len(self.senders)
+        ticks = self._plan[2].sample_tick.tolist()
         rows: list[list[float]] = []
         of = self.store.samples_of
         for e, sender in enumerate(self.senders):
             s = ticks[e]
             store = of(sender)
             sample = store.get(s) if s >= 0 else None
-            if s >= 0 and sample is None:
+            if s >= 0 and sample is None:  # never came: the newest older one, or none
                 s = self.store.newest_at_or_before(sender, s, self._oldest)
                 ticks[e] = s
                 sample = store.get(s) if s >= 0 else None
             rows.append(sample[0] + sample[1] if sample is not None else _NO_SAMPLE)
-        used = np.array(ticks, dtype=np.int64)
-        links = self._links(tick, rows, used, self._link_offsets(command))
         p0 = reference_position(command.p0, command.v0, command.t_start, t)
-        reference = Reference(tuple(p0.tolist()), tuple(command.v0), tuple(self.u0.tolist()))
-        state = state_from_pv(p, v)
-        own_offset = tuple(float(x) for x in command.offsets[str(self.sysid)])
-        own_p = (float(p[0]), float(p[1]), float(p[2]))
-        out = self._law(
-            own_p, (float(v[0]), float(v[1]), float(v[2])), own_offset, reference, links
-        )
-        u, u_g, u_o, u_r = ([float(x) for x in part] for part in out[:4])
-        inv = invert(u, state, self.airframe)
-        q, thrust = attitude_setpoint(state, inv.inputs, self.airframe)
-        control = control_payload(
-            self.sysid, tick, t, command.id, (u, u_g, u_o, u_r), list(inv.inputs),
-            list(inv.achieved), int(inv.saturation | out.limited),
+        return Prepared(
+            tick=tick, t=t, command=command, p=p, v=v, state=state_from_pv(p, v), rows=rows,
+            used=np.array(ticks, dtype=np.int64),
+            reference=[[float(x) for x in p0], list(command.v0), self.u0.tolist()],
         )  # fmt: skip
-        logged = [e for e in range(n_links) if self.consensus_w[e] > 0]
+
+    def result(
+        self, prep: Prepared, law: FloatArray, inputs: FloatArray, achieved: FloatArray, flags: int
+    ) -> AgentStep:
+        """The tick's setpoint and payloads from the compiled tick's rows for this agent."""
+        tick, t, command, state = prep.tick, prep.t, prep.command, prep.state
+        _, tau, choice = self._plan  # type: ignore[misc]
+        u, u_g, u_o, u_r = (law[part].tolist() for part in range(4))
+        inputs_t = (float(inputs[0]), float(inputs[1]), float(inputs[2]))
+        achieved_t = (float(achieved[0]), float(achieved[1]), float(achieved[2]))
+        q, thrust = attitude_setpoint(state, inputs_t, self.airframe)
+        control = control_payload(
+            self.sysid, tick, t, command.id, (u, u_g, u_o, u_r), list(inputs_t),
+            list(achieved_t), int(flags),
+        )  # fmt: skip
+        used, taus, lost = prep.used.tolist(), tau.tolist(), choice.lost.tolist()
+        logged = self._logged
         link = link_payload(
             self.sysid, tick, t, self.scenario.period_ms, [self.senders[e] for e in logged],
-            [int(used[e]) for e in logged], [float(tau[e]) for e in logged],
-            [int(choice.lost[e]) for e in logged],
+            [used[e] for e in logged], [taus[e] for e in logged], [lost[e] for e in logged],
         )  # fmt: skip
-        return AgentStep(
-            q=q,
-            thrust=thrust,
-            inversion=inv,
-            output=out,
-            control=control,
-            link=link,
-            formation_id=command.id,
-        )
+        return AgentStep(q=q, thrust=thrust, control=control, link=link, formation_id=command.id)

@@ -1,14 +1,16 @@
-"""Compiled control tick of the batch engine: Eqs. 11–23, 8–10 and 1–6 fused per vehicle.
+"""Compiled control ticks: the batch engine's (Eqs. 11–23, 8–10 and 1–6 fused per
+vehicle) and the formation agents' (Eqs. 11–23 and 8–10 for the K agents of a process).
 
 One compiled loop (numba, parallel over vehicles on every core) evaluates, per vehicle:
 the control law, :func:`uavlink.core.law.vehicle_law`; the inversion,
 :func:`uavlink.core.inversion.invert_from_trig`; and RK4,
-:func:`uavlink.core.model.step_from_velocity`. Those are the core's scalar functions, the
-ones the SITL vehicle runs interpreted (the formation agent too, but for the law, which it
-calls compiled: :func:`agent_law`), compiled here unchanged
-(registered with numba below): one copy of the maths for every engine. Compilation
-changes no arithmetic (``tests/unit/test_compiled.py`` checks it), so the batch engine's ``u``
-is the agent's bit for bit, which ``uavlink verify`` relies on for batch logs.
+:func:`uavlink.core.model.step_from_velocity` (:func:`control_tick`). An agent process
+calls :func:`agents_tick` once per tick for all its agents: the law, the inversion and the
+saturation flags of each. Those are the core's scalar functions, the ones the SITL vehicle
+runs interpreted, compiled here unchanged (registered with numba below): one copy of the
+maths for every engine. Compilation changes no arithmetic (``tests/unit/test_compiled.py``
+checks it), so the batch engine's ``u`` is the agent's bit for bit, which ``uavlink
+verify`` relies on for batch logs.
 
 Importing this module imports numba (~0.4 s) and touches nothing else: no file is read or
 written and numba's configuration is left alone. The first call of a kernel sets up the
@@ -43,9 +45,10 @@ __all__ = [
     "JSON_INTEGRAL_LIMIT",
     "JSON_LITERAL",
     "JSON_TABLE",
+    "AgentOutputs",
     "LinkInputs",
     "TickOutputs",
-    "agent_law",
+    "agents_tick",
     "airframe_constants",
     "cache_dir",
     "control_tick",
@@ -269,23 +272,62 @@ def _vehicle_law(
     return result.limited
 
 
+class AgentOutputs(NamedTuple):
+    """Where :func:`agents_tick` writes, row ``i`` for agent ``i``: ``law`` ``(K, 4, 3)``
+    (u, u_G, u_O, u_R), ``inputs`` ``(K, 3)`` ``[φ, L, T]``, ``achieved`` ``(K, 3)`` and
+    ``flags`` ``(K,)`` (the inversion's :class:`Saturation` mask with the law's
+    ``ACCEL_NORM``)."""
+
+    law: FloatArray
+    inputs: FloatArray
+    achieved: FloatArray
+    flags: IntArray
+
+
 @numba.njit
-def _agent_law(
-    p: tuple,
-    v: tuple,
-    offset: tuple,
-    reference: Reference,
-    links: NeighbourSamples,
+def _agents_tick(
+    own: FloatArray,
+    state: FloatArray,
+    offsets: FloatArray,
+    reference: FloatArray,
+    first: IntArray,
+    samples: NeighbourSamples,
     gains: LawGains,
     obstacle_c: FloatArray,
     obstacle_r: FloatArray,
-) -> law.LawOutput:
-    """:func:`uavlink.core.law.vehicle_law` over every row of ``links``: a formation
-    agent's law, compiled (the agent calls it once per tick; tests compare it bit for bit
-    with the interpreted law)."""
-    return law.vehicle_law(
-        p, v, offset, reference, links, 0, links.pv.shape[0], gains, obstacle_c, obstacle_r
-    )
+    obstacle_first: IntArray,
+    airframe: AirframeParams,
+    out: AgentOutputs,
+) -> None:
+    """The control tick of the K formation agents of one process, in one call: per agent
+    ``i``, :func:`uavlink.core.law.vehicle_law` over its links ``first[i]:first[i + 1]`` of
+    ``samples`` (own ``[p, v]`` ``own[i]``, offset ``offsets[i]``, ``reference[i]`` the rows
+    ``p_0, v_0, u_0``, its obstacles ``obstacle_first[i]:obstacle_first[i + 1]``), then
+    :func:`uavlink.core.inversion.invert_from_trig` of ``u`` at ``state[i]`` (the
+    ``(x, y, z, V, χ, γ)`` of ``own[i]``) and the saturation flags, into ``out``
+    (:class:`AgentOutputs`). The same core functions as :func:`_control_tick` (tests
+    compare both with the interpreted core bit for bit)."""
+    law_out, inputs, achieved, flags = out
+    for i in range(own.shape[0]):
+        r = reference[i]
+        ref = Reference(
+            (r[0, 0], r[0, 1], r[0, 2]), (r[1, 0], r[1, 1], r[1, 2]), (r[2, 0], r[2, 1], r[2, 2])
+        )
+        a, b = obstacle_first[i], obstacle_first[i + 1]
+        result = law.vehicle_law(
+            (own[i, 0], own[i, 1], own[i, 2]), (own[i, 3], own[i, 4], own[i, 5]),
+            (offsets[i, 0], offsets[i, 1], offsets[i, 2]), ref, samples, first[i],
+            first[i + 1], gains, obstacle_c[a:b], obstacle_r[a:b],
+        )  # fmt: skip
+        law_out[i, 0, 0], law_out[i, 0, 1], law_out[i, 0, 2] = result.u
+        law_out[i, 1, 0], law_out[i, 1, 1], law_out[i, 1, 2] = result.u_G
+        law_out[i, 2, 0], law_out[i, 2, 1], law_out[i, 2, 2] = result.u_O
+        law_out[i, 3, 0], law_out[i, 3, 1], law_out[i, 3, 2] = result.u_R
+        s = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5])
+        inv = inversion.invert_from_trig(result.u, s, model.axes_trig(s), airframe)
+        inputs[i, 0], inputs[i, 1], inputs[i, 2] = inv.inputs
+        achieved[i, 0], achieved[i, 1], achieved[i, 2] = inv.achieved
+        flags[i] = inv.saturation | result.limited
 
 
 @numba.njit(parallel=True)
@@ -466,7 +508,12 @@ def _splitmix64(x: np.uint64) -> np.uint64:
 
 @numba.njit
 def _skip_lost(
-    s: IntArray, keys: IntArray, base: np.uint64, p_loss: FloatArray, oldest: int, lost: IntArray
+    s: IntArray,
+    keys: IntArray,
+    base: np.uint64,
+    p_loss: FloatArray,
+    oldest: IntArray,
+    lost: IntArray,
 ) -> None:
     """:func:`uavlink.core.delay.choose_samples`' walk past lost samples, one link at a
     time: the sample of tick ``s[i]`` on link ``keys[i]`` is lost if its draw
@@ -480,7 +527,7 @@ def _skip_lost(
         if not p > 0.0:
             continue
         mixed = _splitmix64(base ^ np.uint64(keys[i]))
-        while s[i] >= oldest:
+        while s[i] >= oldest[i]:
             h = _splitmix64(mixed ^ np.uint64(s[i]))
             if np.float64(h >> np.uint64(11)) * unit >= p:
                 break
@@ -490,7 +537,7 @@ def _skip_lost(
 
 # Compiled with a cache that _enable_caching sets up on first use (not at import).
 _DISPATCHERS: tuple[Any, ...] = (
-    _gather_links, _vehicle_law, _agent_law, _control_tick, _velocity_row, _velocities,
+    _gather_links, _vehicle_law, _agents_tick, _control_tick, _velocity_row, _velocities,
     _write_int, _json_records, _splitmix64, _skip_lost,
 )  # fmt: skip
 
@@ -508,7 +555,7 @@ def _caching_on_first_call(dispatcher: Any) -> Any:
 
 
 # The public kernels (arguments and results: the compiled functions' docstrings).
-agent_law = _caching_on_first_call(_agent_law)
+agents_tick = _caching_on_first_call(_agents_tick)
 control_tick = _caching_on_first_call(_control_tick)
 velocities = _caching_on_first_call(_velocities)
 json_records = _caching_on_first_call(_json_records)

@@ -196,9 +196,9 @@ def _reflect(x: FloatArray, lo: float, hi: float) -> FloatArray:
     return np.asarray(lo + np.where(y > width, 2.0 * width - y, y))
 
 
-# (s, keys, hash base, p_loss, oldest tick, lost): moves each s[i] past its lost samples
-# and counts them in lost[i], in place (choose_samples' loop, one link at a time)
-SkipLost = Callable[[IntArray, IntArray, np.uint64, FloatArray, int, IntArray], None]
+# (s, keys, hash base, p_loss, oldest tick, lost), per link: moves each s[i] past its lost
+# samples and counts them in lost[i], in place (choose_samples' loop, one link at a time)
+SkipLost = Callable[[IntArray, IntArray, np.uint64, FloatArray, IntArray, IntArray], None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,7 +216,7 @@ def choose_samples(
     keys: IntArray,
     seed: int,
     loss: float | FloatArray,
-    oldest_tick: int = 0,
+    oldest_tick: int | IntArray = 0,
     initial: bool = False,
     skip_lost: SkipLost | None = None,
 ) -> SampleChoice:
@@ -224,8 +224,8 @@ def choose_samples(
 
     A sample stamped at tick ``s`` on a link is lost with probability ``loss`` (one for
     every link, or one per link) (``hash(seed, link, s)``); lost samples are skipped toward
-    older ones, but never past ``oldest_tick`` (the receiver's history), where the link
-    reports no sample (−1). With ``initial``, a link whose chosen tick is before the start
+    older ones, but never past ``oldest_tick`` (the receiver's history; one for every link,
+    or one per link), where the link reports no sample (−1). With ``initial``, a link whose chosen tick is before the start
     (``s < 0``) uses tick 0 (``before_start = "initial"``). ``skip_lost``: the walk past
     lost samples compiled (:data:`uavlink.control.compiled.skip_lost`, what both engines
     pass: the same draws and ticks, ~2 µs instead of ~60 µs for 23 links), else numpy's.
@@ -234,9 +234,10 @@ def choose_samples(
     s = tick - lag
     lost = np.zeros(len(s), dtype=np.int64)
     p_loss = np.broadcast_to(np.asarray(loss, dtype=np.float64), s.shape)
+    oldest = np.broadcast_to(np.asarray(oldest_tick, dtype=np.int64), s.shape)
     if skip_lost is not None and (p_loss > 0.0).any():
         skip_lost(s, np.asarray(keys, dtype=np.int64), hash_base(seed, _SALT_LOSS),
-                  np.ascontiguousarray(p_loss), oldest_tick, lost)  # fmt: skip
+                  np.ascontiguousarray(p_loss), np.ascontiguousarray(oldest), lost)  # fmt: skip
     elif (p_loss > 0.0).any():
         pending = s >= oldest_tick
         while pending.any():
@@ -247,7 +248,7 @@ def choose_samples(
             s = np.where(gone, s - 1, s)
             lost += gone
             pending = gone & (s >= oldest_tick)
-    s = np.where(s >= oldest_tick, s, 0 if initial and oldest_tick == 0 else -1)
+    s = np.where(s >= oldest, s, np.where(initial & (oldest == 0), 0, -1))
     return SampleChoice(sample_tick=s, lost=lost)
 
 

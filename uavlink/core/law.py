@@ -4,8 +4,8 @@
 from its own state, its formation offset, the shared reference and the (delayed) samples
 of its neighbours. This is the one implementation, and every engine runs it compiled
 (``uavlink/control/compiled.py`` registers it with numba, so it keeps to floats, tuples,
-named tuples of arrays and ``math``): the formation agent for its vehicle
-(``compiled.agent_law``), the batch engine for all vehicles at once. Python runs it as it
+named tuples of arrays and ``math``): the formation agents of a process for their
+vehicles (``compiled.agents_tick``), the batch engine for all vehicles at once. Python runs it as it
 is where a test calls it directly. The batch engine's ``u`` and the
 agent's are therefore the same bits, which ``uavlink verify`` relies on.
 ``tests/oracles/control.py`` is an independent numpy version the tests compare against.

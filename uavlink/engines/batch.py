@@ -5,8 +5,8 @@ receiver picks its delayed neighbour samples (:mod:`uavlink.core.delay`, over al
 once); then one compiled loop over vehicles (:mod:`uavlink.control.compiled`) runs the
 control law (:mod:`uavlink.core.law`) for ``u``, Eqs. 8–10 (:mod:`uavlink.core.inversion`)
 for the held inputs and RK4 (:mod:`uavlink.core.model`) to ``t_{k+1}``: the per-vehicle
-functions the SITL vehicle runs interpreted and the formation agent runs (the law
-compiled, :func:`uavlink.control.compiled.agent_law`). With a
+functions the SITL vehicle runs interpreted and the formation agents run compiled
+(:func:`uavlink.control.compiled.agents_tick`). With a
 :class:`LogWriter` it writes the topics of docs/logs.md that this engine can produce.
 """
 

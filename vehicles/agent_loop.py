@@ -1,0 +1,106 @@
+"""The tick loop of an agent process: one loop, on one thread, for all its agents.
+
+Per clock tick: each agent takes its vehicle's state and publishes it (a lost vehicle's
+agent reports the tick done there); then the delay rule of every flying agent, in one
+call (:func:`uavlink.control.agent_batch.plan_agents`); in lockstep, the wait for the
+neighbour samples it names, by ``seq``, agent after agent; then the law, the inversion and
+the saturation flags of them all in one compiled call
+(:func:`uavlink.control.agent_batch.step_agents`); and each sends its setpoint, publishes
+its payloads and reports the tick done. What each agent computes depends only on its own
+inputs, so the results do not depend on how many agents a process hosts (docs/swarm.md,
+"Packing").
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from contextlib import ExitStack
+from typing import Any, Protocol
+
+from uavlink.bus.messages import Clock
+from uavlink.control.agent_batch import plan_agents, step_agents
+from uavlink.control.agent_tick import AgentCore, AgentStep
+from vehicles.agent_inputs import PeerInputs
+
+__all__ = ["Agent", "fly_ticks"]
+
+
+class Agent(Protocol):
+    """What the loop needs of an agent (:class:`vehicles.agent.Agent`)."""
+
+    sysid: int
+    config: Any
+    participant: Any
+    inputs: PeerInputs
+    deadline_misses: int
+
+    def own_state(
+        self, tick: Clock, stop: threading.Event
+    ) -> tuple[list[float], list[float]] | None: ...
+    def wait_samples(self, needed: list[tuple[int, int]], stop: threading.Event) -> None: ...
+    def finish_tick(self, tick: Clock, result: AgentStep | None) -> None: ...
+
+
+def _next_tick(agents: Sequence[Agent]) -> Clock | None:
+    """The next clock tick, taken by every agent (they share one clock subscription, so
+    each member's queue holds the same ticks); None on timeout."""
+    tick = agents[0].participant.next_tick(timeout_s=0.5)
+    if tick is None:
+        return None
+    for agent in agents[1:]:
+        same = agent.participant.next_tick(timeout_s=agent.config.tick_timeout_s)
+        if same is None or same.tick != tick.tick:
+            raise RuntimeError(
+                f"agent {agent.sysid} took tick {same and same.tick}, agent"
+                f" {agents[0].sysid} tick {tick.tick}: one clock subscription gives both the same"
+            )
+    return tick
+
+
+def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
+    """Fly ``agents`` (set up, with their cores) tick by tick until their final tick or
+    ``stop``."""
+    for agent in agents:
+        agent.participant.ready()
+    realtime = agents[0].config.realtime
+    while not stop.is_set():
+        tick = _next_tick(agents)
+        if tick is None:
+            continue
+        k = tick.tick
+        flying = []
+        for agent in agents:
+            own = agent.own_state(tick, stop)
+            if stop.is_set():
+                return
+            if own is None:  # its vehicle is lost: the tick is done
+                continue
+            if tick.final:  # the end state, as the batch engine logs it: nothing to command
+                agent.participant.done(k, agent.deadline_misses)
+                continue
+            flying.append((agent, own))
+        if tick.final:
+            return
+        if not flying:
+            continue
+        with ExitStack() as locks:  # (no wait while several are held)
+            for agent, _ in flying:
+                locks.enter_context(agent.inputs.lock)
+            needed = plan_agents([_core(agent) for agent, _ in flying], k)
+        if not realtime:  # lockstep: wait for the samples by timestamp
+            for (agent, _), samples in zip(flying, needed, strict=True):
+                with agent.inputs.lock:
+                    agent.wait_samples(samples, stop)
+        with ExitStack() as locks:
+            for agent, _ in flying:
+                locks.enter_context(agent.inputs.lock)
+            results = step_agents([(_core(agent), k, p, v) for agent, (p, v) in flying])
+        for (agent, _), result in zip(flying, results, strict=True):
+            agent.finish_tick(tick, result)
+
+
+def _core(agent: Agent) -> AgentCore:
+    core = agent.inputs.core
+    assert core is not None
+    return core
