@@ -8,7 +8,8 @@ the tick phase (the clock's first tick to its last) and of the whole command (la
 exit), the CPU time per vehicle-tick over the tick phase (every process, this one's router
 and clock included; the whole command's CPU is in the JSON), the start-up time (launch to
 tick 0) and the peak RSS per process and in total (the sum of each process's peak,
-``VmHWM``, this process included). In real time (``--realtime-sizes``, at
+``VmHWM``, this process included), and the CPU per vehicle-tick of each role (agents,
+vehicles, recorder, ground station, this process). In real time (``--realtime-sizes``, at
 ``--speed``) it adds the share of late participant-ticks (the clock's count over ticks ×
 participants) and the state-exchange latency: from the clock's tick ``k`` to vehicle
 ``j``'s ``state`` of tick ``k``, both seen by a subscriber in this process (median, p99).
@@ -186,6 +187,23 @@ def fly(
     return row
 
 
+def role_of(process: str) -> str:
+    """The role of a process by its name: ``agents-1-6`` → ``agent``, ``vehicle-3`` →
+    ``vehicle``; the recorder, the ground station and this process by their own names."""
+    head = process.split("-", maxsplit=1)[0]
+    return {"agents": "agent", "vehicles": "vehicle"}.get(head, head)
+
+
+def role_cpu_ms(row: dict[str, Any]) -> dict[str, float]:
+    """CPU ms per vehicle-tick of the tick phase, per role (the per-role table)."""
+    ticks = max(1, row["n"] * row["ticks"])
+    out: dict[str, float] = {}
+    for name, cpu_s in row["cpu_s_by_process_tick_phase"].items():
+        role = role_of(name)
+        out[role] = out.get(role, 0.0) + 1000.0 * cpu_s / ticks
+    return dict(sorted(out.items(), key=lambda item: -item[1]))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="3,6,12,24,48,100", help="swarm sizes in lockstep")
@@ -233,6 +251,9 @@ def main() -> int:
             print(f"{n:>4} {row['vehicles_per_process']:>3} {row['mode']:>9} {row['ticks']:>6} {row['tick_phase_rtf']:>9.2f} {row['whole_rtf']:>10.2f} "
                   f"{row['startup_s']:>8.1f} {row['cpu_ms_per_vehicle_tick']:>16.2f} {row['peak_rss_mb_max']:>11.0f} "
                   f"{row['peak_rss_mb_total']:>11.0f} {row['late_share']:>7.1%} {lat_text:>14}", flush=True)  # fmt: skip
+            row["cpu_ms_per_vehicle_tick_by_role"] = roles = role_cpu_ms(row)
+            print("      CPU ms per vehicle-tick by role: "
+                  + ", ".join(f"{role} {ms:.3f}" for role, ms in roles.items()), flush=True)  # fmt: skip
     stolen = stolen_fraction(steal0, cpu_steal())
     print(f"CPU time stolen by the host during the run: {stolen:.1%}")
     write_result(args.out, {

@@ -137,12 +137,12 @@ def test_results_do_not_depend_on_the_packing_or_the_window(tmp_path: Path) -> N
     """ring12 (sinusoidal delays, 5 % loss, Eq. 21 between all pairs) four ways: a process
     per vehicle and per agent with a barrier every tick; four vehicles (and agents) per
     process, their agents stepped in one compiled call, with a barrier every tick and with
-    the scenario's window; the automatic packing and window. The same state and control
+    the scenario's window; the automatic packing (one process of 12 of each) and window. The same state and control
     payloads, in the same order."""
     sc = load_scenario("ring12-v-to-line")
     assert lockstep_window(sc) == 15  # τ ≥ 0.3 s at 20 ms
     assert lockstep_window(load_scenario("paper-fig3")) == 25
-    assert vehicles_per_process(sc) == 3
+    assert vehicles_per_process(sc) == 12  # one process per role
     runs = {
         "k1-w1": {"vehicles_per_process": 1, "window": 1},
         "k4-w1": {"vehicles_per_process": 4, "window": 1},

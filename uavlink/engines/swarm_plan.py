@@ -4,6 +4,7 @@ vehicles and agents are packed into processes (docs/swarm.md "Packing") and name
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ from uavlink.process.addresses import DEFAULT_HOST, ids_text, parse_ids
 from uavlink.scenario import Scenario
 
 __all__ = [
-    "AUTO_PROCESSES_PER_ROLE",
+    "AUTO_ONE_PROCESS_MAX",
     "EXTERNAL_SETPOINT_WAIT_S",
     "WINDOW_MAX_S",
     "SwarmError",
@@ -137,7 +138,9 @@ class SwarmResult:
 EXTERNAL_SETPOINT_WAIT_S = 5.0
 
 # The automatic packing: this many vehicle processes (and as many agent processes) at most.
-AUTO_PROCESSES_PER_ROLE = 4
+# The automatic packing (docs/swarm.md "Packing"): one process per role up to this many
+# vehicles, else one per core; measured on two cores, docs/PERFORMANCE.md.
+AUTO_ONE_PROCESS_MAX = 24
 
 # A window is at most this long: half the lead with which the ground station publishes a
 # formation command (2 s of simulation time, docs/ground.md), so that a command is always
@@ -167,7 +170,8 @@ def vehicles_per_process(scenario: Scenario, requested: int | None = None) -> in
         if requested < 1:
             raise UserError(f"--vehicles-per-process must be at least 1, got {requested}")
         return min(requested, n)
-    return max(1, math.ceil(n / AUTO_PROCESSES_PER_ROLE))
+    processes = 1 if n <= AUTO_ONE_PROCESS_MAX else max(2, os.cpu_count() or 2)
+    return max(1, math.ceil(n / processes))
 
 
 def roles_of(child: Child) -> list[tuple[str, int]]:
