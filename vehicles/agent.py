@@ -38,7 +38,7 @@ from uavlink.bus.session import (
     sim_time_attachment,
 )
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
-from uavlink.control.agent_tick import AgentCore, AgentStep
+from uavlink.control.agent_tick import AgentCore, AgentStep, IntArray
 from uavlink.errors import UserError
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source, new_codec, verify_signed_frame
@@ -343,7 +343,7 @@ class Agent:
         self._publish_status(k, t, self.formation_id)
         self.participant.done(k, self.deadline_misses)
 
-    def wait_samples(self, needed: list[tuple[int, int]], stop: threading.Event) -> None:
+    def wait_samples(self, needed: IntArray, stop: threading.Event) -> None:
         """Wait (inputs' lock held) for the neighbour samples ``needed``, except from
         neighbours whose agent or vehicle is gone: lockstep waits as long as they live
         (docs/swarm.md "Determinism"), saying so every tick timeout."""

@@ -154,8 +154,9 @@ class PeerInputs:
             if self._obstacles is not None:
                 core.set_obstacles(self._obstacles)
 
-    def waited_for(self, core: AgentCore, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
-        """The samples of ``needed`` still missing from neighbours worth waiting for (lock held)."""
+    def waited_for(self, core: AgentCore, needed: Any) -> list[tuple[int, int]]:
+        """The samples of ``needed`` (:meth:`AgentCore.missing`'s argument) still missing
+        from neighbours worth waiting for (lock held)."""
         return [
             (j, s)
             for j, s in core.missing(needed)

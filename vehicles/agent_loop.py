@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 from uavlink.bus.messages import Clock
 from uavlink.control.agent_batch import plan_agents, step_agents
-from uavlink.control.agent_tick import AgentCore, AgentStep
+from uavlink.control.agent_tick import AgentCore, AgentStep, IntArray
 from vehicles.agent_inputs import PeerInputs
 
 __all__ = ["Agent", "fly_ticks"]
@@ -38,7 +38,7 @@ class Agent(Protocol):
     def own_state(
         self, tick: Clock, stop: threading.Event
     ) -> tuple[list[float], list[float]] | None: ...
-    def wait_samples(self, needed: list[tuple[int, int]], stop: threading.Event) -> None: ...
+    def wait_samples(self, needed: IntArray, stop: threading.Event) -> None: ...
     def finish_tick(self, tick: Clock, result: AgentStep | None) -> None: ...
 
 

@@ -46,7 +46,7 @@ class AgentCore(Protocol):
     def delay_inputs(self, tick: int) -> tuple[FloatArray, FloatArray, int]: ...
     def take_choice(
         self, tick: int, tau: FloatArray, choice: SampleChoice, oldest: int
-    ) -> list[tuple[int, int]]: ...
+    ) -> IntArray: ...
     def link_offsets(self, command: Any) -> FloatArray: ...
     def prepare(self, tick: int, p: list[float], v: list[float]) -> Any: ...
     def result(
@@ -62,7 +62,7 @@ def _groups(items: Sequence[Any], key: Any) -> list[list[int]]:
     return list(found.values())
 
 
-def plan_agents(cores: Sequence[AgentCore], tick: int) -> list[list[tuple[int, int]]]:
+def plan_agents(cores: Sequence[AgentCore], tick: int) -> list[IntArray]:
     """:meth:`AgentCore.plan` of every core at ``tick``: the delay rule over all their links
     in one call (per seed and period: one for the agents of a process); per core the
     (sender, sample tick) pairs it needs."""
@@ -76,7 +76,7 @@ def plan_agents(cores: Sequence[AgentCore], tick: int) -> list[list[tuple[int, i
             core.scenario.delay.initial_history, skip_lost,
         )  # fmt: skip
         return [core.take_choice(tick, tau, alone, oldest_tick)]
-    needed: list[list[tuple[int, int]]] = [[] for _ in cores]
+    needed: list[IntArray] = [np.zeros(0, dtype=np.int64) for _ in cores]
     for group in _groups(
         cores, lambda c: (c.scenario.seed, c.dt, c.scenario.delay.initial_history)
     ):
@@ -170,12 +170,11 @@ def _compiled_call(cores: list[AgentCore], preps: list[Any]) -> Any:
 
     k = len(cores)
     links = _links_of(cores)
-    rows = [row for prep in preps for row in prep.rows]
     used = np.concatenate([prep.used for prep in preps])
     sampled = (used >= 0).astype(np.float64)
     tick = np.repeat(np.array([prep.tick for prep in preps], dtype=np.int64), links.counts)
     samples = NeighbourSamples(
-        pv=np.array(rows, dtype=np.float64).reshape(-1, 6),
+        pv=np.concatenate([prep.rows for prep in preps]).reshape(-1, 6),
         offsets=np.concatenate(
             [core.link_offsets(prep.command) for core, prep in zip(cores, preps, strict=True)]
         ).reshape(-1, 3),

@@ -127,46 +127,87 @@ class Prepared:
     p: list[float]
     v: list[float]
     state: tuple[float, ...]
-    rows: list[list[float]]
+    rows: FloatArray  # (links, 6); zeros for a link without a sample
     used: IntArray
     reference: list[list[float]]
 
 
 Sample = tuple[list[float], list[float]]
-_NO_SAMPLE = [0.0] * 6  # a link without a sample this tick (its weights are zero)
 
 
 class SampleStore:
     """Neighbours' state samples by sender and tick: one agent's, or one for all the agents
     of a process (they take every sample once). The first sample of a (sender, tick) stays.
 
+    The samples are held in arrays the agents' compiled call reads directly: a ring of
+    ticks per sender (:attr:`pv`, ``[p, v]`` by row and slot ``tick % size``, and
+    :attr:`stamp`, the tick a slot holds, −1 for none; a sender's row from :meth:`rows`).
+    The ring grows (twice the ticks) before a sample could overwrite one still held.
+
     Each agent that reads it is a *member* and says, as it plans each tick, the oldest tick
     its delay rule may still choose (:meth:`advance`); a sample older than every member's
     is forgotten, and one that old is refused. Before any member exists the store holds at
     most ``max_pending`` samples."""
 
-    def __init__(self, max_pending: int = 4096) -> None:
-        self._by_sender: dict[int, dict[int, Sample]] = {}
-        self._lock = threading.Lock()  # adding and forgetting (reading needs none)
+    def __init__(self, max_pending: int = 4096, ticks: int = 128) -> None:
+        self._row: dict[int, int] = {}
+        self.size = ticks
+        self.pv = np.zeros((8, ticks, 6))
+        self.stamp = np.full((8, ticks), -1, dtype=np.int64)
+        self.lock = threading.Lock()  # adding, growing, and a reader's gather
         self._oldest: dict[int, int] = {}  # member → its oldest tick
         self._floor = 0  # min over the members: nothing older is kept
         self.max_pending = max_pending
         self._pending = 0
 
+    def _row_of(self, sender: int) -> int:
+        row = self._row.get(sender)
+        if row is None:
+            row = self._row[sender] = len(self._row)
+            if row >= self.stamp.shape[0]:  # more senders: twice the rows
+                grown = 2 * self.stamp.shape[0]
+                self.pv = np.concatenate([self.pv, np.zeros_like(self.pv)])[:grown]
+                self.stamp = np.concatenate([self.stamp, np.full_like(self.stamp, -1)])[:grown]
+        return row
+
+    def rows(self, senders: list[int]) -> IntArray:
+        """The ring rows of ``senders`` (given a row on first sight)."""
+        with self.lock:
+            return np.array([self._row_of(j) for j in senders], dtype=np.int64)
+
+    def _grow(self) -> None:
+        """Twice the ticks per sender, every sample held moved to its slot."""
+        size = 2 * self.size
+        pv, stamp = (
+            np.zeros((self.pv.shape[0], size, 6)),
+            np.full((self.pv.shape[0], size), -1, dtype=np.int64),
+        )
+        row, slot = np.nonzero(self.stamp >= self._floor)
+        ticks = self.stamp[row, slot]
+        pv[row, ticks % size] = self.pv[row, slot]
+        stamp[row, ticks % size] = ticks
+        self.pv, self.stamp, self.size = pv, stamp, size
+
     def add(self, sender: int, tick: int, p: list[float], v: list[float]) -> bool:
         """Store a sample; False if one of that (sender, tick) is held, it is older than
         every member's window, or the store is full before any member exists."""
-        with self._lock:
+        with self.lock:
             if tick < self._floor:
                 return False
-            store = self._by_sender.setdefault(sender, {})
-            if tick in store:
+            row = self._row_of(sender)
+            held = int(self.stamp[row, tick % self.size])
+            if held == tick:
                 return False
             if not self._oldest:
                 if self._pending >= self.max_pending:
                     return False
                 self._pending += 1
-            store[tick] = (p, v)
+            while held >= self._floor:  # a sample still held in its slot: more ticks
+                self._grow()
+                held = int(self.stamp[row, tick % self.size])
+            slot = tick % self.size
+            self.pv[row, slot] = (p[0], p[1], p[2], v[0], v[1], v[2])
+            self.stamp[row, slot] = tick
             return True
 
     def full(self) -> bool:
@@ -174,32 +215,53 @@ class SampleStore:
         return not self._oldest and self._pending >= self.max_pending
 
     def samples_of(self, sender: int) -> dict[int, Sample]:
-        """``sender``'s samples by tick (to read, not to change)."""
-        store = self._by_sender.get(sender)
-        if store is None:
-            with self._lock:
-                store = self._by_sender.setdefault(sender, {})
-        return store
+        """``sender``'s samples held, by tick (a copy)."""
+        with self.lock:
+            row = self._row.get(sender)
+            if row is None:
+                return {}
+            slots = np.flatnonzero(self.stamp[row] >= self._floor)
+            return {
+                int(self.stamp[row, k]): (
+                    self.pv[row, k, :3].tolist(),
+                    self.pv[row, k, 3:].tolist(),
+                )
+                for k in slots
+            }
+
+    def held(self, rows: IntArray, ticks: IntArray) -> NDArray[np.bool_]:
+        """Whether the sample of ``ticks[e]`` (≥ 0) of the sender of row ``rows[e]`` is held."""
+        with self.lock:
+            return self.stamp[rows, ticks % self.size] == ticks
+
+    def gather(self, rows: IntArray, ticks: IntArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """The ``[p, v]`` rows of those samples (zeros where not held), and which are held."""
+        with self.lock:
+            slots = ticks % self.size
+            found = (self.stamp[rows, slots] == ticks) & (ticks >= 0)
+            pv = self.pv[rows, slots]
+        pv[~found] = 0.0
+        return pv, found
 
     def newest_at_or_before(self, sender: int, tick: int, oldest: int) -> int:
         """The newest tick of ``sender``'s samples in ``[oldest, tick]``, or −1."""
-        # (list(): a copy taken at once, while another thread may add or forget samples)
-        held = [s for s in list(self._by_sender.get(sender, {})) if oldest <= s <= tick]
-        return max(held) if held else -1
+        with self.lock:
+            row = self._row.get(sender)
+            if row is None:
+                return -1
+            stamps = self.stamp[row]
+            inside = stamps[(stamps >= max(oldest, self._floor)) & (stamps <= tick)]
+            return int(inside.max()) if inside.size else -1
 
     def advance(self, member: int, oldest: int) -> None:
         """``member`` (an agent's id) no longer chooses ticks before ``oldest``."""
-        with self._lock:
+        with self.lock:
             self._oldest[member] = oldest
-            floor = min(self._oldest.values())
-            for expired in range(self._floor, floor):
-                for store in self._by_sender.values():
-                    store.pop(expired, None)
-            self._floor = max(self._floor, floor)
+            self._floor = max(self._floor, min(self._oldest.values()))
 
     def leave(self, member: int) -> None:
         """``member`` reads no more (its agent has stopped)."""
-        with self._lock:
+        with self.lock:
             self._oldest.pop(member, None)
 
 
@@ -238,6 +300,7 @@ class AgentCore:
         self._floor = 0
         self.gains = law_gains(scenario.gains)
         self.store = store if store is not None else SampleStore()
+        self._rows = self.store.rows(self.senders)  # the senders' rows of its ring
         self._senders = frozenset(self.senders)
         self.commands: dict[int, FormationCommand] = {}
         self.obstacle_c = np.zeros((0, 3))
@@ -331,8 +394,10 @@ class AgentCore:
         """Advance the delays to ``tick``; return the (sender, sample tick) pairs needed.
 
         ValueError unless ``tick`` is :attr:`next_tick` (the agent checks ticks first).
-        :func:`uavlink.control.agent_batch.plan_agents` plans several cores at once."""
-        return plan_agents([self], tick)[0]
+        :func:`uavlink.control.agent_batch.plan_agents` plans several cores at once (and
+        gives each its sample ticks per link, for :meth:`missing`)."""
+        ticks = plan_agents([self], tick)[0].tolist()
+        return [(j, s) for j, s in zip(self.senders, ticks, strict=True) if s >= 0]
 
     def delay_inputs(self, tick: int) -> tuple[FloatArray, FloatArray, int]:
         """Advance the delays to ``tick``: τ per link (at least one period), the loss
@@ -347,18 +412,24 @@ class AgentCore:
 
     def take_choice(
         self, tick: int, tau: FloatArray, choice: SampleChoice, oldest: int
-    ) -> list[tuple[int, int]]:
-        """Hold the delay rule's ``choice`` of ``tick``; the (sender, sample tick) pairs needed."""
+    ) -> IntArray:
+        """Hold the delay rule's ``choice`` of ``tick``; the samples needed: the sample tick
+        of each link (−1: none), for :meth:`missing`."""
         self._plan = (tick, tau, choice)
         self._oldest = oldest
         self.store.advance(self.sysid, oldest)  # forget what can no longer be chosen
-        return [
-            (j, s) for j, s in zip(self.senders, choice.sample_tick.tolist(), strict=True) if s >= 0
-        ]
+        return choice.sample_tick
 
-    def missing(self, needed: list[tuple[int, int]]) -> list[tuple[int, int]]:
-        of = self.store.samples_of
-        return [(j, s) for j, s in needed if s not in of(j)]
+    def missing(self, needed: IntArray | list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """The (sender, tick) pairs of ``needed`` (:meth:`take_choice`'s, or pairs) not held."""
+        if isinstance(needed, list):
+            of = self.store.samples_of
+            return [(j, s) for j, s in needed if s not in of(j)]
+        at = np.flatnonzero(needed >= 0)
+        if not at.size:
+            return []
+        absent = at[~self.store.held(self._rows[at], needed[at])]
+        return [(self.senders[e], int(needed[e])) for e in absent.tolist()]
 
     def _warm_up(self) -> None:
         """Compile, or load from the cache, the agents' tick for the argument types
@@ -391,22 +462,19 @@ class AgentCore:
         command = self.active_command(t)
         if command is None:
             return None
-        ticks = self._plan[2].sample_tick.tolist()
-        rows: list[list[float]] = []
-        of = self.store.samples_of
-        for e, sender in enumerate(self.senders):
-            s = ticks[e]
-            store = of(sender)
-            sample = store.get(s) if s >= 0 else None
-            if s >= 0 and sample is None:  # never came: the newest older one, or none
-                s = self.store.newest_at_or_before(sender, s, self._oldest)
-                ticks[e] = s
-                sample = store.get(s) if s >= 0 else None
-            rows.append(sample[0] + sample[1] if sample is not None else _NO_SAMPLE)
+        ticks = self._plan[2].sample_tick.copy()
+        pv, found = self.store.gather(self._rows, ticks)
+        for e in np.flatnonzero(~found & (ticks >= 0)).tolist():
+            # never came: the newest older one, or none
+            ticks[e] = s = self.store.newest_at_or_before(
+                self.senders[e], int(ticks[e]), self._oldest
+            )
+            if s >= 0:
+                pv[e], _ = self.store.gather(self._rows[e : e + 1], ticks[e : e + 1])
         p0 = reference_position(command.p0, command.v0, command.t_start, t)
         return Prepared(
-            tick=tick, t=t, command=command, p=p, v=v, state=state_from_pv(p, v), rows=rows,
-            used=np.array(ticks, dtype=np.int64),
+            tick=tick, t=t, command=command, p=p, v=v, state=state_from_pv(p, v), rows=pv,
+            used=ticks,
             reference=[[float(x) for x in p0], list(command.v0), self.u0.tolist()],
         )  # fmt: skip
 

@@ -421,7 +421,7 @@ class _Launch:
             # bounded, before the stop signal (vehicles run until stopped).
             deadline = time.monotonic() + SELF_STOP_WAIT_S
             for child in children:
-                if child.name.startswith(("agent-", "ground")):
+                if child.name.startswith(("agent-", "agents-", "ground")):  # (packed: agents-a-b)
                     child.wait(max(0.0, deadline - time.monotonic()))
         codes = stop_all([c for c in children if c is not recorder], grace_s=15.0)
         denied = self.gateway.stop() if self.gateway is not None else {}
