@@ -70,7 +70,8 @@ def _option(argv: list[str], flag: str) -> str:
     return argv[argv.index(flag) + 1]
 
 
-# paper-fig3's: the recorder, the guest gateway, 3 vehicles, 3 agents, the ground station.
+# paper-fig3 with --vehicles-per-process 1: the recorder, the guest gateway, 3 vehicles, 3
+# agents, the ground station.
 LAUNCHER_CHILDREN = 9
 
 
@@ -184,7 +185,10 @@ def test_run_with_a_seed_flies_and_matches_the_batch_engine(tmp_path: Path) -> N
 def _fly(tmp_path: Path, duration: float, hook, **options) -> object:
     sc = load_scenario("paper-fig3").replace(duration_s=duration)
     return run_swarm(
-        sc, tmp_path / "run.mcap", SwarmOptions(scenario_ref="paper-fig3", **options), hook=hook
+        sc,
+        tmp_path / "run.mcap",
+        SwarmOptions(scenario_ref="paper-fig3", vehicles_per_process=1, **options),  # (one each)
+        hook=hook,
     )
 
 
@@ -240,7 +244,9 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
     and `uavlink run` reports it and exits 1 (it exited 0 and said nothing). Paced at the
     wall clock (the same run, 8 s long), the kill at tick 100 has 6 s of margin before
     the end (unpaced, about 2 s: a test slow to see the tick could kill a finished agent)."""
-    launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "8", "--speed", "1")
+    launcher, out, err = _launch(
+        tmp_path, "paper-fig3", "--vehicles-per-process", "1", "--duration", "8", "--speed", "1"
+    )
     try:
         kids = _launcher_children(launcher, LAUNCHER_CHILDREN)
         (agent,) = [p for p, a in kids.items() if "agent" in a and _option(a, "--sysid") == "2"]
@@ -268,7 +274,9 @@ def test_a_killed_agent_makes_run_exit_1_and_is_in_the_json_summary(tmp_path: Pa
 
 @pytest.mark.slow
 def test_a_killed_launcher_takes_its_children_with_it(tmp_path: Path) -> None:
-    launcher, _, _ = _launch(tmp_path, "paper-fig3", "--duration", "120")
+    launcher, _, _ = _launch(
+        tmp_path, "paper-fig3", "--vehicles-per-process", "1", "--duration", "120"
+    )
     kids: dict[int, list[str]] = {}
     try:
         kids = _launcher_children(launcher, LAUNCHER_CHILDREN)
@@ -312,7 +320,9 @@ def test_a_child_whose_launcher_died_before_it_was_watched_stops(tmp_path: Path)
 
 @pytest.mark.slow
 def test_ctrl_c_stops_the_run_with_130_and_keeps_the_process_logs(tmp_path: Path) -> None:
-    launcher, out, err = _launch(tmp_path, "paper-fig3", "--duration", "120")
+    launcher, out, err = _launch(
+        tmp_path, "paper-fig3", "--vehicles-per-process", "1", "--duration", "120"
+    )
     kids: dict[int, list[str]] = {}
     try:
         kids = _launcher_children(launcher, LAUNCHER_CHILDREN)

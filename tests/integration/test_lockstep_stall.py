@@ -48,7 +48,9 @@ def _fly(path: Path, stop: tuple[str, float] | None = None) -> SwarmResult:
             stopped.append(threading.Timer(stop[1], child.signal, (signal.SIGCONT,)))
             stopped[0].start()
 
-    options = SwarmOptions(scenario_ref="paper-fig3", tick_timeout_s=TICK_TIMEOUT_S)
+    options = SwarmOptions(  # a process per vehicle and per agent: one of them is stopped
+        scenario_ref="paper-fig3", tick_timeout_s=TICK_TIMEOUT_S, vehicles_per_process=1
+    )
     try:
         result = run_swarm(sc, path, options, hook=hook)
     finally:

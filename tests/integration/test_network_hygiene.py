@@ -216,7 +216,8 @@ def test_a_running_swarm_holds_loopback_sockets_only(tmp_path: Path) -> None:
         seen["endpoint"] = [h.zenoh_endpoint, h.port_base]
 
     sc = load_scenario("paper-fig3").replace(duration_s=3.0)
-    result = run_swarm(sc, tmp_path / "h.mcap", SwarmOptions(scenario_ref="paper-fig3"), hook=hook)
+    options = SwarmOptions(scenario_ref="paper-fig3", vehicles_per_process=1)  # each on its own
+    result = run_swarm(sc, tmp_path / "h.mcap", options, hook=hook)
     if result.process_logs is not None:
         shutil.rmtree(result.process_logs, ignore_errors=True)
     assert result.failure is None, result.failure

@@ -309,7 +309,7 @@ def signed_and_unsigned(
     signed = tmp / "signed.mcap"
     result = run_swarm(
         scenario, signed,
-        SwarmOptions(scenario_ref="paper-fig3", signing_key=state.key,
+        SwarmOptions(scenario_ref="paper-fig3", signing_key=state.key, vehicles_per_process=1,
                      gcs=(f"udp:127.0.0.1:{state.gcs_port}",)),
         hook=lambda tick, handles: _attack(state, tick, handles),
     )  # fmt: skip

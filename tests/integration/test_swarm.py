@@ -226,7 +226,7 @@ def test_killing_an_agent_drops_its_vehicle_to_cruise_and_the_run_goes_on(tmp_pa
         if tick == 400:  # 5 s later: past the vehicle's 1 s setpoint timeout
             seen["mode"] = _heartbeat_of(h.port_base + 2, 2)
 
-    path, result = _fly(tmp_path, "kill-agent", duration=10.0, hook=hook)
+    path, result = _fly(tmp_path, "kill-agent", duration=10.0, hook=hook, vehicles_per_process=1)
     assert seen["mode"] == CUSTOM_MODE[Mode.CRUISE]
     assert any(entry.startswith("agent 2") for entry in result.lost)
     assert result.failure is None and result.ticks == 500  # the others flew to the end
@@ -298,7 +298,7 @@ def test_stopping_a_vehicle_makes_its_agent_report_a_lost_link(tmp_path: Path) -
         if tick == 100:
             h.children["vehicle-3"].signal(signal.SIGTERM)
 
-    path, result = _fly(tmp_path, "stop-vehicle", duration=5.0, hook=hook)
+    path, result = _fly(tmp_path, "stop-vehicle", duration=5.0, hook=hook, vehicles_per_process=1)
     assert result.exit_codes["agent-3"] == 0  # it did not crash
     statuses = [json.loads(m.data) for m in _by_kind(path)[(3, "status")]]
     assert any("vehicle link lost" in " ".join(s["errors"]) for s in statuses)

@@ -59,7 +59,8 @@ def test_a_killed_agents_vehicle_stays_in_the_log_and_shows_cruise(tmp_path: Pat
 
     sc = load_scenario("paper-fig3").replace(duration_s=10.0)
     path = tmp_path / "kill-agent.mcap"
-    result = run_swarm(sc, path, SwarmOptions(scenario_ref="paper-fig3"), hook=hook)
+    options = SwarmOptions(scenario_ref="paper-fig3", vehicles_per_process=1)  # agent 2 alone
+    result = run_swarm(sc, path, options, hook=hook)
     if result.process_logs is not None:  # kept after the fault; the test reads the log only
         shutil.rmtree(result.process_logs, ignore_errors=True)
     assert any(entry.startswith("agent 2") for entry in result.lost)

@@ -154,3 +154,28 @@ def test_set_link_refuses_what_it_cannot_fly(
     reason = core.set_link(sender, delay_s, loss)
     assert reason is not None and reason.startswith(why)
     assert [core.plan(k) for k in range(31)][-1] == [(1, 5), (2, 5)]  # nothing changed
+
+
+def test_the_sample_ring_grows_rather_than_overwrite_a_held_sample() -> None:
+    """A sender far ahead (a window, real time) lands in a slot a held sample has: the ring
+    doubles its ticks and keeps both; a sample older than every member's window is refused,
+    and one of a slot the window has passed is overwritten."""
+    from uavlink.control.agent_tick import SampleStore
+
+    store = SampleStore(ticks=4)
+    store.advance(99, 0)  # one member, from tick 0
+    for tick in range(4):
+        assert store.add(7, tick, [float(tick), 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert store.add(7, 4, [4.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # slot 0 holds tick 0
+    assert store.size == 8
+    assert sorted(store.samples_of(7)) == [0, 1, 2, 3, 4]
+    rows = store.rows([7, 7, 8])
+    pv, found = store.gather(rows, np.array([0, 4, 3]))
+    assert found.tolist() == [True, True, False]  # (8 never sent one)
+    assert pv[:, 0].tolist() == [0.0, 4.0, 0.0]
+    store.advance(99, 5)
+    assert not store.add(7, 4, [9.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # behind the window
+    assert store.add(7, 8, [8.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # slot 0: tick 0 is passed
+    assert store.size == 8 and sorted(store.samples_of(7)) == [8]
+    assert store.newest_at_or_before(7, 7, 5) == -1 and store.newest_at_or_before(7, 9, 5) == 8
+    assert not store.add(7, 8, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # the first one stays
