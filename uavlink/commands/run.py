@@ -68,8 +68,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--vehicles-per-process", type=int, metavar="K",
         help="swarm engine: vehicles one vehicle process hosts, each still its own MAVLink"
-        " endpoint, and agents one agent process runs (default: the swarm in at most four of"
-        " each; 1: a process per vehicle and per agent); results do not depend on it",
+        " endpoint, and agents one agent process runs (default: one process of each up to 24"
+        " vehicles, else one of each per core; 1: a process per vehicle and per agent);"
+        " results do not depend on it",
     )  # fmt: skip
     add_log_rate_argument(parser)
     parser.add_argument(
