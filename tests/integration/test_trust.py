@@ -321,7 +321,8 @@ def test_a_guest_may_put_none_of_the_runs_own_keys_and_delays_nobody(runs: dict[
     process waited for the recorder at its close (each once did, for 10 s, docs/security.md)."""
     guest = runs["guest_client"]
     flush = [k for k in guest.forged_keys if k.startswith("_flush/")]
-    assert len(flush) >= 8  # recorder, vehicles, agents, ground station
+    # every child's session (recorder, vehicle and agent processes, ground station)
+    assert len(flush) >= len(runs["guest_result"].exit_codes) >= 4
     assert set(guest.forged_keys) == set(flush) | set(CONTROL_KEYS)
     through = [(k, p) for k, p in runs["seen"] if p in (FORGERY, guest.forged_clock)]
     assert through == []
@@ -341,7 +342,7 @@ def test_every_denied_put_of_a_guest_is_counted_and_reported(runs: dict[str, Any
     result = runs["guest_result"]
     kinds = Counter(key_kind(f"uavlink/{result.swarm}/{k}") for k in guest.forged_keys)
     kinds.update(key_kind(f"uavlink/{result.swarm}/{k}") for k in guest.sent)
-    assert kinds["_flush/*"] >= 8 and "other" not in kinds
+    assert kinds["_flush/*"] >= len(result.exit_codes) >= 4 and "other" not in kinds
     expected = {f"guest put {kind}": n for kind, n in kinds.items()}
     expected["guest liveliness_token alive/*"] = 1  # its forged vehicle token
     logs = runs["guest_process_logs"]
