@@ -189,7 +189,7 @@ def test_a_swarm_that_a_test_killed_a_process_of_leaves_no_process_logs_behind(
     from uavlink.testing import Swarm
 
     before = set(Path("/tmp").glob("uavlink-*"))  # (other runs of the name may have kept theirs)
-    with Swarm("paper-fig3", log=tmp_path / "run.mcap", vehicles_per_process=1) as swarm:
+    with Swarm("paper-fig3", log=tmp_path / "run.mcap") as swarm:
         swarm.advance(0.5)
         swarm.kill("agent", 3)
         folders = [f for f in Path("/tmp").glob(f"uavlink-{swarm.name}-*") if f not in before]

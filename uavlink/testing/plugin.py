@@ -114,7 +114,7 @@ def uavlink_swarm(tmp_path: Path) -> Iterator[SwarmFactory]:
         scenario: str | Path,
         *,
         seed: int | None = None,
-        vehicles_per_process: int | None = None,
+        vehicles_per_process: int | None = 1,
         external_agents: Sequence[int] = (),
         signing_key: bytes | str | None = None,
         gcs: Sequence[str] = (),

@@ -74,14 +74,16 @@ class SwarmVehicle:
 class Swarm:
     """A swarm engine run held by its clock (docs/testing.md). Use :meth:`start` (or the
     ``uavlink_swarm`` fixture), then :meth:`advance`, :meth:`formation`, :meth:`kill`;
-    :meth:`stop`, then :attr:`log` and :meth:`report`."""
+    :meth:`stop`, then :attr:`log` and :meth:`report`. ``vehicles_per_process``: 1 by
+    default, a process per vehicle and per agent, so that :meth:`kill` takes out one; None
+    for ``uavlink run``'s automatic packing (faster, docs/swarm.md "Packing")."""
 
     def __init__(
         self,
         scenario: str | Path,
         *,
         seed: int | None = None,
-        vehicles_per_process: int | None = None,
+        vehicles_per_process: int | None = 1,
         external_agents: Sequence[int] = (),
         log: str | Path | None = None,
         start_timeout_s: float = 120.0,
