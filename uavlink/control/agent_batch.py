@@ -65,17 +65,10 @@ def _groups(items: Sequence[Any], key: Any) -> list[list[int]]:
 def plan_agents(cores: Sequence[AgentCore], tick: int) -> list[IntArray]:
     """:meth:`AgentCore.plan` of every core at ``tick``: the delay rule over all their links
     in one call (per seed and period: one for the agents of a process); per core the
-    (sender, sample tick) pairs it needs."""
+    sample tick of each of its links (−1: none), which :meth:`AgentCore.missing` reads."""
     from uavlink.control.compiled import skip_lost
 
     inputs = [core.delay_inputs(tick) for core in cores]
-    if len(cores) == 1:  # one agent: its own links, as they are (no arrays to join)
-        (core,), ((tau, loss, oldest_tick),) = cores, inputs
-        alone = choose_samples(
-            tick, tau, core.dt, core.keys, core.scenario.seed, loss, oldest_tick,
-            core.scenario.delay.initial_history, skip_lost,
-        )  # fmt: skip
-        return [core.take_choice(tick, tau, alone, oldest_tick)]
     needed: list[IntArray] = [np.zeros(0, dtype=np.int64) for _ in cores]
     for group in _groups(
         cores, lambda c: (c.scenario.seed, c.dt, c.scenario.delay.initial_history)
