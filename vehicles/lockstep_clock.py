@@ -36,7 +36,7 @@ from uavlink.bus import tee
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Member, Participant
 from uavlink.bus.messages import State, encode
-from uavlink.bus.session import declare_publisher, sim_time_attachment
+from uavlink.bus.session import declare_publisher, sim_time_attachment, sim_time_attachment_ns
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source
 
@@ -190,9 +190,7 @@ class MavlinkTee:
             return
         self._records = []
         try:
-            self._pub.put(
-                tee.pack(records), attachment=records[-1][1].to_bytes(8, "little", signed=True)
-            )
+            self._pub.put(tee.pack(records), attachment=sim_time_attachment_ns(records[-1][1]))
         except Exception:  # the session is closing: the log loses them, the flight goes on
             self.errors += len(records)
             _log.debug("mavlink tee put failed", exc_info=True)

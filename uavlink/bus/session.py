@@ -49,6 +49,7 @@ __all__ = [
     "process_session",
     "recorded_key",
     "sim_time_attachment",
+    "sim_time_attachment_ns",
     "wait_recorded",
     "zenoh_config",
 ]
@@ -331,7 +332,12 @@ def close_session(session: Any, flush_timeout_s: float = 10.0) -> None:
 
 
 def sim_time_attachment(t_s: float) -> bytes:
-    return round(t_s * 1e9).to_bytes(8, "little", signed=True)
+    return sim_time_attachment_ns(round(t_s * 1e9))
+
+
+def sim_time_attachment_ns(t_ns: int) -> bytes:
+    """The attachment of a sample at simulation time ``t_ns`` (8 bytes, little-endian)."""
+    return t_ns.to_bytes(8, "little", signed=True)
 
 
 def attachment_sim_time_ns(sample: Any) -> int | None:

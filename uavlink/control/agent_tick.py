@@ -422,9 +422,11 @@ class AgentCore:
 
     def missing(self, needed: IntArray | list[tuple[int, int]]) -> list[tuple[int, int]]:
         """The (sender, tick) pairs of ``needed`` (:meth:`take_choice`'s, or pairs) not held."""
-        if isinstance(needed, list):
-            of = self.store.samples_of
-            return [(j, s) for j, s in needed if s not in of(j)]
+        if isinstance(needed, list):  # pairs, as plan() gives them: a sample tick per link
+            ticks = np.full(len(self.senders), -1, dtype=np.int64)
+            for j, s in needed:
+                ticks[self.senders.index(j)] = s
+            needed = ticks
         at = np.flatnonzero(needed >= 0)
         if not at.size:
             return []
