@@ -135,10 +135,13 @@ class GroundStation:
         self._entities: list[Any] = list(self._pubs.values())
         self._entities += [
             session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
-            session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_vehicle),
             session.declare_subscriber(key(swarm, "vehicle/*/status"), self._on_vehicle),
-            session.declare_subscriber(key(swarm, "vehicle/*/link"), self._on_vehicle),
         ]
+        if config.monitor:  # the per-tick channels only for the live view that shows them
+            self._entities += [
+                session.declare_subscriber(key(swarm, f"vehicle/*/{kind}"), self._on_vehicle)
+                for kind in ("state", "link")
+            ]
         if not config.watch:
             self._entities += [
                 session.declare_queryable(key(swarm, "ground/formation"), self._answer_formations),

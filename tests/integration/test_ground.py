@@ -424,8 +424,11 @@ def test_final_tick_stops_the_station(bus: Bus, station: Station) -> None:
     assert bus.wait(lambda: bus.events_of("bad_input"))
     (event,) = bus.events_of("bad_input")
     counts = dict(part.rsplit(" ", 1) for part in event.detail.removeprefix("ignored ").split(", "))
-    assert int(counts["clock"]) >= 4 and int(counts["state"]) >= 5, counts
-    assert int(counts["ground/formation"]) >= 3 and int(counts["status"]) >= 1, counts
+    assert int(counts["clock"]) >= 4 and int(counts["ground/formation"]) >= 3, counts
+    # Without its monitor the station takes no states or links, so refuses none of the
+    # bad ones sent (test_the_monitor_takes_states_and_refuses_bad_ones: with it).
+    assert "state" not in counts and "link" not in counts, counts
+    assert int(counts["status"]) >= 1, counts
     assert "bad_input: ignored clock" in station.stderr()
 
 
@@ -464,3 +467,46 @@ def test_bad_input_exits_2_with_one_line(bus: Bus, scenario_path: Path) -> None:
         cwd=REPO, capture_output=True, text=True, timeout=30,
     )  # fmt: skip
     assert bad_swarm.returncode == 2 and len(bad_swarm.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("monitor", [True, False])
+def test_the_monitor_takes_states_and_refuses_bad_ones(
+    bus: Bus, scenario_path: Path, monitor: bool
+) -> None:
+    """States and links reach the station only for its live monitor, and are checked there:
+    a station of its own swarm on the module's router, in this process."""
+    from ground.station import GroundStation, StationConfig
+    from uavlink.bus.session import ZenohOptions, close_session, open_session
+
+    swarm = f"gsm-{uuid.uuid4().hex[:10]}"
+    options = ZenohOptions(swarm, connect=(bus.endpoint,))
+    config = StationConfig(load_scenario(scenario_path), options, monitor=monitor)
+    session = open_session(options)
+    try:
+        station = GroundStation(session, config)
+        key = f"uavlink/{swarm}/vehicle/1"
+        time.sleep(0.5)  # (the station's subscriptions reach the router)
+        for kind, payload in (
+            ("state", b"\xff\xfe"),
+            ("state", b'{"sysid":1,"seq":3,"t":0,"p":[1e308,0,0],"v":[0,0,0]}'),
+            ("state", encode(State(sysid=1, seq=4, t=0.5, p=[1.0, 2.0, 3.0], v=[4.0, 0, 0]))),
+            ("link", b'{"sysid": 1, "neighbours": 5}'),
+            ("status", encode(Status(sysid=1, seq=0, t=0.5, formation_id=1, mode="OFFBOARD"))),
+        ):
+            bus.session.put(f"{key}/{kind}", payload)
+        deadline = time.monotonic() + 10.0
+        while station.view.vehicle(1).mode is None:  # the status, put last, has come
+            assert time.monotonic() < deadline, "the station never took the status"
+            time.sleep(0.05)
+        time.sleep(0.2)
+        with station.lock:
+            taken = station.view.vehicle(1).p
+            refused = dict(station.view.bad_payloads)
+        if monitor:
+            assert taken == (1.0, 2.0, 3.0)
+            assert refused == {"state": 2, "link": 1}, refused
+        else:
+            assert taken is None and refused == {}, refused
+        station.close()
+    finally:
+        close_session(session)

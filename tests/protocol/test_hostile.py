@@ -227,8 +227,11 @@ def test_the_station_reports_what_it_refused(runs: dict[str, Any]) -> None:
     path, _ = runs["attacked"]
     events = [json.loads(m.data) for m in read_messages(path) if _kind(m.topic) == "ground/event"]
     (bad,) = [e for e in events if e["kind"] == "bad_input"]
-    for kind in ("clock", "state", "ground/formation"):
+    for kind in ("clock", "ground/formation"):
         assert f"{kind} " in bad["detail"], bad
+    # (the run's station shows no monitor, so it takes no states: the recorder's count
+    # of them is checked above, the agents' below)
+    assert "state " not in bad["detail"], bad
     clean_events = [
         json.loads(m.data)
         for m in read_messages(runs["clean"][0])
