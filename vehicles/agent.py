@@ -329,15 +329,19 @@ class Agent:
         self._publish("state", State(sysid=self.sysid, seq=k, t=t_state, p=p, v=v), t)
         return p, v
 
+    def send_setpoint(self, tick: Clock, result: AgentStep | None) -> None:
+        """Send the tick's setpoint (and OFFBOARD, if the vehicle is not in it)."""
+        if result is not None:
+            self.link.set_attitude_target(
+                round(tick.t * 1000), [float(x) for x in result.q], result.thrust
+            )
+            self.link.request_offboard_if_not()
+
     def finish_tick(self, tick: Clock, result: AgentStep | None) -> None:
-        """Send the tick's setpoint, publish its payloads and report it done."""
+        """After :meth:`send_setpoint`: publish the tick's payloads and report it done."""
         k, t = tick.tick, tick.t
         if result is not None:
             self.formation_id = result.formation_id
-            self.link.set_attitude_target(
-                round(t * 1000), [float(x) for x in result.q], result.thrust
-            )
-            self.link.request_offboard_if_not()
             self._publish("control", result.control, t)
             self._publish("link", result.link, t)
         self._publish_status(k, t, self.formation_id)

@@ -5,8 +5,8 @@ agent reports the tick done there); then the delay rule of every flying agent, i
 call (:func:`uavlink.control.agent_batch.plan_agents`); in lockstep, the wait for the
 neighbour samples it names, by ``seq``, agent after agent; then the law, the inversion and
 the saturation flags of them all in one compiled call
-(:func:`uavlink.control.agent_batch.step_agents`); and each sends its setpoint, publishes
-its payloads and reports the tick done. What each agent computes depends only on its own
+(:func:`uavlink.control.agent_batch.step_agents`); then each sends its setpoint, and
+then each publishes its payloads and reports the tick done. What each agent computes depends only on its own
 inputs, so the results do not depend on how many agents a process hosts (docs/swarm.md,
 "Packing").
 """
@@ -39,6 +39,7 @@ class Agent(Protocol):
         self, tick: Clock, stop: threading.Event
     ) -> tuple[list[float], list[float]] | None: ...
     def wait_samples(self, needed: IntArray, stop: threading.Event) -> None: ...
+    def send_setpoint(self, tick: Clock, result: AgentStep | None) -> None: ...
     def finish_tick(self, tick: Clock, result: AgentStep | None) -> None: ...
 
 
@@ -96,6 +97,10 @@ def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
             for agent, _ in flying:
                 locks.enter_context(agent.inputs.lock)
             results = step_agents([(_core(agent), k, p, v) for agent, (p, v) in flying])
+        # Every setpoint first, then the payloads and done reports: the vehicles wait
+        # for their setpoints, not for the puts.
+        for (agent, _), result in zip(flying, results, strict=True):
+            agent.send_setpoint(tick, result)
         for (agent, _), result in zip(flying, results, strict=True):
             agent.finish_tick(tick, result)
 

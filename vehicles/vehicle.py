@@ -285,7 +285,13 @@ class Flight:
 
     def step(self) -> None:
         """Fly one tick: the zero-order hold over [t, t_next] of what the setpoints received
-        until now ask for, then the new telemetry."""
+        until now ask for, then the new telemetry (:meth:`fly_tick`, :meth:`tick_done`)."""
+        if self.fly_tick():
+            self.tick_done()
+
+    def fly_tick(self) -> bool:
+        """The tick's flight and its telemetry sent; False if the vehicle crashed in it
+        (then it flies no more and reports nothing)."""
         endpoint, sim = self.endpoint, self.sim
         t_next = self.t_next
         sim.update_control(endpoint.mode, endpoint.armed)
@@ -297,16 +303,21 @@ class Flight:
         if problem is not None:
             sim.state = last
             self._crash(problem, t_next)
-            return
+            return False
         self._tick += 1
         self.t = t_next
         frames = endpoint.tick(t_next, sim.telemetry(t_next), unix_s=time.time())
         for event in endpoint.next_events():  # a failsafe changes the mode in tick()
             sim.handle(event)
         self._send(frames, t_next)
-        if self.tee is not None:  # the tick's frames, its telemetry of t_next last
+        return True
+
+    def tick_done(self) -> None:
+        """After :meth:`fly_tick`: the tick's frames onto Zenoh, its telemetry last, and the
+        tick reported to the clock."""
+        if self.tee is not None:
             self.tee.flush()
-        self.clock.tick_done(t_next)
+        self.clock.tick_done(self.t)
 
     def _crash(self, problem: str, t: float) -> None:
         """The state left the flight envelope over (t − Δt, t]: the vehicle is declared
@@ -360,9 +371,11 @@ def fly(flights: Sequence[Flight], receive: Receive, stop: threading.Event) -> N
             flight.serve(datagrams)
         if stop.is_set():
             break
-        for flight, wait in zip(active, waits, strict=True):
-            if wait <= 0:
-                flight.step()
+        # The due vehicles' telemetry first, then their tees and done reports: an agent
+        # process waits for its vehicles' telemetry, not for their puts.
+        flown = [f for f, wait in zip(active, waits, strict=True) if wait <= 0 and f.fly_tick()]
+        for flight in flown:
+            flight.tick_done()
 
 
 def run_vehicle(
