@@ -414,6 +414,7 @@ def run_agents(configs: list[AgentConfig], stop: threading.Event | None = None) 
                     while thread.is_alive():
                         thread.join(0.5)
             if not failures and not request.event.is_set():
+                reader.hand_over()  # the tick loop reads its vehicles' sockets itself
                 fly_ticks(agents, request.event)
         except BaseException as exc:  # reported below, after every agent is closed
             failures.append(exc)

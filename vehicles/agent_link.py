@@ -2,7 +2,9 @@
 sans-IO :class:`~uavlink.mavlink.client.VehicleClient`, and the waits of the agent's setup
 and tick (docs/reference/mavlink.md, "The formation agent"). One thread
 (:class:`LinkReader`) reads the sockets of all the agents of a process and sends their
-heartbeats.
+heartbeats; once the process's tick loop starts it takes the reading over
+(:meth:`LinkReader.hand_over`): a wait for telemetry reads the link's socket itself, so a
+datagram is not handed from one thread to another, and the thread only sends heartbeats.
 
 One lock (a :class:`threading.Condition`) guards the client and the socket: a frame is
 packed and sent under it, so the frames leave in sequence-number order whichever thread
@@ -14,6 +16,8 @@ never writes to a closed socket.
 from __future__ import annotations
 
 import logging
+import math
+import select
 import selectors
 import socket
 import threading
@@ -43,7 +47,8 @@ class LinkReader:
     """One thread for the vehicle links of a process: it reads every link's socket (one
     ``select`` over them all) and passes each datagram to its link, and sends each link's
     HEARTBEAT once a second once :meth:`VehicleLink.start_heartbeat` asked for it. Started
-    by its first link, stopped by :meth:`stop`."""
+    by its first link, stopped by :meth:`stop`. After :meth:`hand_over` it reads no more:
+    each link's waits read its socket (:meth:`VehicleLink.wait_position`)."""
 
     def __init__(self) -> None:
         self._selector = selectors.DefaultSelector()
@@ -52,6 +57,12 @@ class LinkReader:
         self._beats: dict[int, tuple[VehicleLink, threading.Event, float]] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._wake_r, self._wake_w = socket.socketpair()  # ends the thread's select at once
+        self._wake_r.setblocking(False)
+        self._selector.register(self._wake_r, selectors.EVENT_READ)
+        self._handed_over = threading.Event()  # asked for: the sockets are the waiters' now
+        self._parked = threading.Event()  # the thread reads no socket any more
+        self.direct = False  # the links' waits read their sockets (after hand_over)
 
     def add(self, link: VehicleLink) -> None:
         with self._lock:
@@ -74,22 +85,44 @@ class LinkReader:
                 self._selector.unregister(link.sock)
             self._beats.pop(fd, None)
 
+    def hand_over(self) -> None:
+        """From now on the links' waits read their sockets themselves (the tick loop's
+        thread) and this thread only sends heartbeats; returns once it reads no more."""
+        self._handed_over.set()
+        if self._thread is not None and self._thread.is_alive():
+            self._wake_w.send(b"\0")
+            while not self._parked.wait(0.5) and self._thread.is_alive():
+                pass
+        self.direct = True
+
     def stop(self) -> None:
+        if self._stop.is_set():
+            return
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
+            self._wake_w.send(b"\0")
             self._thread.join(timeout=5.0)
         self._selector.close()
+        self._wake_r.close()
+        self._wake_w.close()
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            with self._lock:
-                idle = not self._links
-            if idle:  # (select() over no socket returns at once)
-                self._stop.wait(0.2)
+            if self._handed_over.is_set():  # heartbeats only, each when it is due
+                self._parked.set()
+                self._stop.wait(self._until_next_beat())
             else:
                 for key, _ in self._selector.select(timeout=0.2):
-                    self._read(key.fd)
+                    if key.fileobj is self._wake_r:
+                        self._wake_r.recv(64)
+                    else:
+                        self._read(key.fd)
             self._heartbeats()
+
+    def _until_next_beat(self) -> float:
+        with self._lock:
+            due = min((beat[2] for beat in self._beats.values()), default=math.inf)
+        return min(0.2, max(0.0, due - time.monotonic()))
 
     def _read(self, fd: int) -> None:
         with self._lock:
@@ -223,6 +256,23 @@ class VehicleLink:
 
     # -- receiving ------------------------------------------------------------------------
 
+    def read_socket(self, timeout_s: float) -> None:
+        """Once the reader handed the socket over: wait up to ``timeout_s`` for a datagram,
+        then take every one that has come (:meth:`on_datagram`)."""
+        watched = [self.sock]
+        wait_s = timeout_s
+        while not self._closed:  # (the socket keeps its timeout: a select before each read)
+            try:
+                if not select.select(watched, [], [], wait_s)[0]:
+                    return
+                data, address = self.sock.recvfrom(MAX_DATAGRAM)
+            except OSError:  # e.g. an ICMP error reported on the socket: passed over
+                return
+            except ValueError:  # (closed meanwhile)
+                return
+            self.on_datagram(data, address)
+            wait_s = 0.0
+
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         """A datagram on the socket (from :class:`LinkReader`): read if the vehicle's."""
         if addr != self.vehicle:
@@ -280,8 +330,12 @@ class VehicleLink:
         started = time.monotonic()
         deadline = started + timeout_s  # (math.inf: until it comes or gone() says so)
         ask_at = started + 0.05
-        with self.cond:
-            while True:
+        direct = self._reader.direct  # this thread reads the socket (not the reader's)
+        wait_s = 0.0
+        while True:
+            if direct:
+                self.read_socket(wait_s)
+            with self.cond:
                 found = self.client.position_at(time_ms)
                 if found is not None:
                     return found
@@ -294,7 +348,9 @@ class VehicleLink:
                 if now >= ask_at:  # a lost datagram, or the stream is not aligned: request
                     ask_at = now + _ASK_AGAIN_S  # one, and again while none comes
                     self.request_message(_LOCAL_POSITION_NED)
-                self.cond.wait(min(remaining, 0.05))
+                wait_s = min(remaining, 0.05)
+                if not direct:
+                    self.cond.wait(wait_s)
 
     def wait_start_position(self, stop: threading.Event, timeout_s: float) -> Position | None:
         """The sample at t = 0, or else the first one that comes, asking for one every 0.5 s

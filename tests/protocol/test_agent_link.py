@@ -1,6 +1,7 @@
 """The agent's MAVLink link to its vehicle: every frame carries the next sequence number
-(pymavlink's own loss counter reads zero), and closing it while other threads still send
-is safe (sends after close are no-ops, never ``OSError: Bad file descriptor``)."""
+(pymavlink's own loss counter reads zero), closing it while other threads still send
+is safe (sends after close are no-ops, never ``OSError: Bad file descriptor``), and once
+the reader hands the sockets over, a wait reads its socket itself."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.process.ports import free_udp_base
-from vehicles.agent_link import VehicleLink
+from vehicles.agent_link import LinkReader, VehicleLink
 
 
 def _heartbeat(link: VehicleLink) -> mavlink.MAVLink_message:
@@ -210,3 +211,33 @@ def test_a_wait_for_telemetry_ends_once_the_vehicle_is_gone() -> None:
     finally:
         link.close()
         silent.close()
+
+
+def test_after_the_hand_over_a_wait_reads_its_socket_and_the_heartbeats_go_on() -> None:
+    """The tick loop takes the reading over (LinkReader.hand_over): the reader's thread
+    reads no datagram any more (one sent is still unread a while later) but still sends
+    the 1 Hz HEARTBEAT; wait_position reads the socket itself and finds the sample."""
+    port = free_udp_base([0])
+    vehicle = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", dialect="common", source_system=7, source_component=1
+    )
+    reader = LinkReader()
+    link = VehicleLink(7, ("127.0.0.1", port), reader=reader)
+    stop = threading.Event()
+    try:
+        link.start_heartbeat(stop)
+        reader.hand_over()
+        assert reader.direct
+        beat = vehicle.recv_match(type="HEARTBEAT", blocking=True, timeout=10.0)
+        assert beat is not None and beat.get_srcSystem() == 7  # (and the vehicle knows us)
+        vehicle.mav.local_position_ned_send(1000, 1.0, 2.0, -3.0, 4.0, 5.0, -6.0)  # (NED)
+        time.sleep(0.5)
+        with link.cond:
+            assert link.client.position_at(1000) is None  # nobody has read it
+        assert link.wait_position(1000, 10.0) == ([1.0, 2.0, 3.0], [4.0, 5.0, 6.0])
+        assert link.wait_position(2000, 0.2) is None  # nothing more: the timeout
+    finally:
+        stop.set()
+        link.close()
+        reader.stop()
+        vehicle.close()
