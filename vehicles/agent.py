@@ -20,6 +20,7 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -124,6 +125,7 @@ class Agent:
         )
         self.status_seq = 0
         self._last_status: tuple[Any, ...] | None = None
+        self._state: tuple[State, float] | None = None  # taken, not yet published
         self.bad_link_changes = 0
         self._link_queryable = (
             session.declare_queryable(
@@ -326,8 +328,18 @@ class Agent:
             self.vehicle_lost = False
             self.errors.append(f"vehicle link back at t={t:.2f} s")
         p, v = own
-        self._publish("state", State(sysid=self.sysid, seq=k, t=t_state, p=p, v=v), t)
+        self._state = (State(sysid=self.sysid, seq=k, t=t_state, p=p, v=v), t)
         return p, v
+
+    def publish_state(self) -> None:
+        """Publish the state :meth:`own_state` took, if not yet published. The tick loop
+        does it after the setpoints are sent, or before any wait for neighbour samples (a
+        process never waits with a state of its own unpublished, so no two wait on each
+        other)."""
+        if self._state is not None:
+            state, t = self._state
+            self._state = None
+            self._publish("state", state, t)
 
     def send_setpoint(self, tick: Clock, result: AgentStep | None) -> None:
         """Send the tick's setpoint (and OFFBOARD, if the vehicle is not in it)."""
@@ -347,10 +359,16 @@ class Agent:
         self._publish_status(k, t, self.formation_id)
         self.participant.done(k, self.deadline_misses)
 
-    def wait_samples(self, needed: IntArray, stop: threading.Event) -> None:
+    def wait_samples(
+        self,
+        needed: IntArray,
+        stop: threading.Event,
+        before_waiting: Callable[[], None] | None = None,
+    ) -> None:
         """Wait (inputs' lock held) for the neighbour samples ``needed``, except from
         neighbours whose agent or vehicle is gone: lockstep waits as long as they live
-        (docs/swarm.md "Determinism"), saying so every tick timeout."""
+        (docs/swarm.md "Determinism"), saying so every tick timeout. ``before_waiting()``
+        is called once, if a sample is missing, before the first wait."""
         inputs = self.inputs
         core = inputs.core
         assert core is not None
@@ -360,6 +378,9 @@ class Agent:
             missing = inputs.waited_for(core, needed)
             if not missing:
                 return
+            if before_waiting is not None:
+                before_waiting()
+                before_waiting = None
             now = time.monotonic()
             if now >= next_note:
                 next_note = now + self.config.tick_timeout_s

@@ -1,12 +1,14 @@
 """The tick loop of an agent process: one loop, on one thread, for all its agents.
 
-Per clock tick: each agent takes its vehicle's state and publishes it (a lost vehicle's
-agent reports the tick done there); then the delay rule of every flying agent, in one
-call (:func:`uavlink.control.agent_batch.plan_agents`); in lockstep, the wait for the
+Per clock tick: each agent takes its vehicle's state (a lost vehicle's agent reports the
+tick done there); then the delay rule of every flying agent, in one call
+(:func:`uavlink.control.agent_batch.plan_agents`); in lockstep, the wait for the
 neighbour samples it names, by ``seq``, agent after agent; then the law, the inversion and
 the saturation flags of them all in one compiled call
 (:func:`uavlink.control.agent_batch.step_agents`); then each sends its setpoint, and
-then each publishes its payloads and reports the tick done. What each agent computes depends only on its own
+then each publishes its state and payloads and reports the tick done. The states go out
+before any wait for a neighbour's sample, too: a process never waits with a state of
+its own unpublished, so no two processes wait on each other. What each agent computes depends only on its own
 inputs, so the results do not depend on how many agents a process hosts (docs/swarm.md,
 "Packing").
 """
@@ -14,8 +16,9 @@ inputs, so the results do not depend on how many agents a process hosts (docs/sw
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
+from functools import partial
 from typing import Any, Protocol
 
 from uavlink.bus.messages import Clock
@@ -38,7 +41,13 @@ class Agent(Protocol):
     def own_state(
         self, tick: Clock, stop: threading.Event
     ) -> tuple[list[float], list[float]] | None: ...
-    def wait_samples(self, needed: IntArray, stop: threading.Event) -> None: ...
+    def publish_state(self) -> None: ...
+    def wait_samples(
+        self,
+        needed: IntArray,
+        stop: threading.Event,
+        before_waiting: Callable[[], None] | None = None,
+    ) -> None: ...
     def send_setpoint(self, tick: Clock, result: AgentStep | None) -> None: ...
     def finish_tick(self, tick: Clock, result: AgentStep | None) -> None: ...
 
@@ -78,6 +87,7 @@ def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
             if own is None:  # its vehicle is lost: the tick is done
                 continue
             if tick.final:  # the end state, as the batch engine logs it: nothing to command
+                agent.publish_state()
                 agent.participant.done(k, agent.deadline_misses)
                 continue
             flying.append((agent, own))
@@ -89,20 +99,27 @@ def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
             for agent, _ in flying:
                 locks.enter_context(agent.inputs.lock)
             needed = plan_agents([_core(agent) for agent, _ in flying], k)
+        publish_states = partial(_publish_states, [agent for agent, _ in flying])
         if not realtime:  # lockstep: wait for the samples by timestamp
             for (agent, _), samples in zip(flying, needed, strict=True):
                 with agent.inputs.lock:
-                    agent.wait_samples(samples, stop)
+                    agent.wait_samples(samples, stop, before_waiting=publish_states)
         with ExitStack() as locks:
             for agent, _ in flying:
                 locks.enter_context(agent.inputs.lock)
             results = step_agents([(_core(agent), k, p, v) for agent, (p, v) in flying])
-        # Every setpoint first, then the payloads and done reports: the vehicles wait
-        # for their setpoints, not for the puts.
+        # Every setpoint first, then the states, payloads and done reports: the vehicles
+        # wait for their setpoints, not for the puts.
         for (agent, _), result in zip(flying, results, strict=True):
             agent.send_setpoint(tick, result)
+        publish_states()
         for (agent, _), result in zip(flying, results, strict=True):
             agent.finish_tick(tick, result)
+
+
+def _publish_states(agents: list[Agent]) -> None:
+    for agent in agents:
+        agent.publish_state()
 
 
 def _core(agent: Agent) -> AgentCore:
