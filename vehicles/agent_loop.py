@@ -7,10 +7,10 @@ neighbour samples it names, by ``seq``, agent after agent; then the law, the inv
 the saturation flags of them all in one compiled call
 (:func:`uavlink.control.agent_batch.step_agents`); then each sends its setpoint, and
 then each publishes its state and payloads and reports the tick done. The states go out
-before any wait for a neighbour's sample, too: a process never waits with a state of
-its own unpublished, so no two processes wait on each other. What each agent computes depends only on its own
-inputs, so the results do not depend on how many agents a process hosts (docs/swarm.md,
-"Packing").
+before any wait for a neighbour's sample, too: a process never waits with a state of its
+own unpublished, so no two processes wait on each other. What each agent computes
+depends only on its own inputs, so the results do not depend on how many agents a
+process hosts (docs/swarm.md, "Packing").
 """
 
 from __future__ import annotations

@@ -283,15 +283,11 @@ class Flight:
         ):  # the clock holds this vehicle (before tick 0, between windows): at once, so a
             tee.flush()  # GCS's exchange does not wait for the next tick; else step() does
 
-    def step(self) -> None:
-        """Fly one tick: the zero-order hold over [t, t_next] of what the setpoints received
-        until now ask for, then the new telemetry (:meth:`fly_tick`, :meth:`tick_done`)."""
-        if self.fly_tick():
-            self.tick_done()
-
     def fly_tick(self) -> bool:
-        """The tick's flight and its telemetry sent; False if the vehicle crashed in it
-        (then it flies no more and reports nothing)."""
+        """Fly one tick: the zero-order hold over [t, t_next] of what the setpoints received
+        until now ask for, then the new telemetry sent (:meth:`tick_done` puts the tee and
+        reports the tick); False if the vehicle crashed in it (then it flies no more and
+        reports nothing)."""
         endpoint, sim = self.endpoint, self.sim
         t_next = self.t_next
         sim.update_control(endpoint.mode, endpoint.armed)
