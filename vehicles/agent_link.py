@@ -266,10 +266,8 @@ class VehicleLink:
                 if not select.select(watched, [], [], wait_s)[0]:
                     return
                 data, address = self.sock.recvfrom(MAX_DATAGRAM)
-            except OSError:  # e.g. an ICMP error reported on the socket: passed over
-                return
-            except ValueError:  # (closed meanwhile)
-                return
+            except (OSError, ValueError):  # an ICMP error reported on the socket: passed
+                return  # over (read again at the next wait); ValueError: closed meanwhile
             self.on_datagram(data, address)
             wait_s = 0.0
 

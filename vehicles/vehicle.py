@@ -369,7 +369,10 @@ def fly(flights: Sequence[Flight], receive: Receive, stop: threading.Event) -> N
             break
         # The due vehicles' telemetry first, then their tees and done reports: an agent
         # process waits for its vehicles' telemetry, not for their puts.
-        flown = [f for f, wait in zip(active, waits, strict=True) if wait <= 0 and f.fly_tick()]
+        flown = []
+        for flight, wait in zip(active, waits, strict=True):
+            if wait <= 0 and flight.fly_tick():
+                flown.append(flight)
         for flight in flown:
             flight.tick_done()
 

@@ -474,38 +474,41 @@ def test_the_monitor_takes_states_and_refuses_bad_ones(
     bus: Bus, scenario_path: Path, monitor: bool
 ) -> None:
     """States and links reach the station only for its live monitor, and are checked there:
-    a station of its own swarm on the module's router, in this process."""
+    a station of its own swarm on the module's router, in this process. Each round puts two
+    bad states, a good one, a bad link and then a status the round names; a round is over
+    when the station has taken its status (so the puts before it have come, if subscribed)."""
     from ground.station import GroundStation, StationConfig
     from uavlink.bus.session import ZenohOptions, close_session, open_session
 
     swarm = f"gsm-{uuid.uuid4().hex[:10]}"
     options = ZenohOptions(swarm, connect=(bus.endpoint,))
     config = StationConfig(load_scenario(scenario_path), options, monitor=monitor)
+    key = f"uavlink/{swarm}/vehicle/1"
     session = open_session(options)
     try:
         station = GroundStation(session, config)
-        key = f"uavlink/{swarm}/vehicle/1"
-        time.sleep(0.5)  # (the station's subscriptions reach the router)
-        for kind, payload in (
-            ("state", b"\xff\xfe"),
-            ("state", b'{"sysid":1,"seq":3,"t":0,"p":[1e308,0,0],"v":[0,0,0]}'),
-            ("state", encode(State(sysid=1, seq=4, t=0.5, p=[1.0, 2.0, 3.0], v=[4.0, 0, 0]))),
-            ("link", b'{"sysid": 1, "neighbours": 5}'),
-            ("status", encode(Status(sysid=1, seq=0, t=0.5, formation_id=1, mode="OFFBOARD"))),
-        ):
-            bus.session.put(f"{key}/{kind}", payload)
-        deadline = time.monotonic() + 10.0
-        while station.view.vehicle(1).mode is None:  # the status, put last, has come
-            assert time.monotonic() < deadline, "the station never took the status"
-            time.sleep(0.05)
-        time.sleep(0.2)
-        with station.lock:
-            taken = station.view.vehicle(1).p
-            refused = dict(station.view.bad_payloads)
+        deadline = time.monotonic() + 30.0
+        for n in range(1, 51):  # (rounds until the station's subscriptions are all in place)
+            for kind, payload in (
+                ("state", b"\xff\xfe"),
+                ("state", b'{"sysid":1,"seq":%d,"t":0,"p":[1e308,0,0],"v":[0,0,0]}' % (2 * n)),
+                ("state", encode(State(sysid=1, seq=2 * n + 1, t=0.5, p=[1.0, 2.0, 3.0], v=[4.0, 0, 0]))),
+                ("link", b'{"sysid": 1, "neighbours": 5}'),
+                ("status", encode(Status(sysid=1, seq=n, t=0.5, formation_id=1, mode="OFFBOARD", errors=[f"round {n}"]))),
+            ):  # fmt: skip
+                bus.session.put(f"{key}/{kind}", payload)
+            while station.view.vehicle(1).errors != [f"round {n}"]:
+                assert time.monotonic() < deadline, "the station never took the round's status"
+                time.sleep(0.02)
+            with station.lock:
+                taken = station.view.vehicle(1).p
+                refused = dict(station.view.bad_payloads)
+            if (taken is not None and "link" in refused) if monitor else n >= 3:
+                break
         if monitor:
             assert taken == (1.0, 2.0, 3.0)
-            assert refused == {"state": 2, "link": 1}, refused
-        else:
+            assert set(refused) == {"state", "link"} and refused["state"] >= 2, refused
+        else:  # three rounds came, and nothing of them but the statuses was taken
             assert taken is None and refused == {}, refused
         station.close()
     finally:
