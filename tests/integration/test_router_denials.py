@@ -92,6 +92,7 @@ def test_a_router_counts_each_denied_write_of_a_guest_and_its_stdout_stays_its_o
             code = router.wait(timeout=30)
         except subprocess.TimeoutExpired:
             os.killpg(router.pid, signal.SIGKILL)
+            router.wait(10.0)  # (reaped: no process left behind for the next test)
             raise
     assert code == 0, err.read_text()[-2000:]
     assert _counts(counts) == expected  # its final write, at its stop

@@ -15,7 +15,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from uavlink.bus.session import ZenohOptions, add_endpoint_option, check_endpoint, process_session
@@ -58,9 +58,13 @@ def router_options(args: argparse.Namespace) -> ZenohOptions:
 
 
 @contextlib.contextmanager
-def counting_denials(path: Path) -> Iterator[None]:
+def counting_denials(path: Path) -> Iterator[Callable[[], None]]:
     """Trace Zenoh's access-control decisions into a pipe on fd 1 and count the denials
-    into ``path`` (:mod:`uavlink.bus.denials`); Python's own stdout keeps the old fd 1."""
+    into ``path`` (:mod:`uavlink.bus.denials`); Python's own stdout keeps the old fd 1.
+    Yields ``end()``: the tracing stops going into the pipe, the pipe is read to its end
+    and the final counts written (also on leaving). Call it before the session closes:
+    what Zenoh traces while it closes then goes nowhere, so a full pipe that nobody reads
+    at that moment can never hold the close up."""
     import zenoh
 
     from uavlink.bus.denials import ACL_TRACE_TARGET, DenialCounter, read_lines, write_counts
@@ -91,10 +95,14 @@ def counting_denials(path: Path) -> Iterator[None]:
     threads = [threading.Thread(target=f, name=f"denials-{f.__name__}", daemon=True) for f in (read, write)]  # fmt: skip
     for thread in threads:
         thread.start()
-    try:
-        yield
-    finally:
-        # The session is closed: what Zenoh traced is in the pipe. Closing fd 1 ends it.
+    ended = False
+
+    def end() -> None:
+        nonlocal ended
+        if ended:
+            return
+        ended = True
+        # What Zenoh traced is in the pipe. Pointing fd 1 elsewhere closes its write end.
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, 1)
         os.close(devnull)
@@ -103,15 +111,21 @@ def counting_denials(path: Path) -> Iterator[None]:
             thread.join(max(0.0, deadline - time.monotonic()))
         write_counts(path, counter)
 
+    try:
+        yield end
+    finally:
+        end()
+
 
 def run(args: argparse.Namespace) -> int:
     """Route until SIGINT/SIGTERM (a router publishes nothing: its session closes plainly)."""
     options = router_options(args)
     counting = counting_denials(Path(args.count_denials)) if args.count_denials else None
     with (
-        counting or contextlib.nullcontext(),
+        counting or contextlib.nullcontext(lambda: None) as end_counting,
         process_session(options, flush=False) as (session, stop),
     ):
         print(f"zenoh router {session.zid()} listening on {', '.join(options.listen)}", flush=True)
         stop.event.wait()
+        end_counting()  # (before the session closes)
     return 0
