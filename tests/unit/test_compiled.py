@@ -142,17 +142,15 @@ def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
         assert out[:, part].tobytes() == expected.tobytes(), name
     assert flags == [r.limited for r in interpreted]
     # The agents' compiled call (each agent its own links, obstacles and reference; the law,
-    # then the inversion at its own state) is the same, bit for bit, for all n at once.
+    # then the inversion at its own state and the setpoint) is the same, bit for bit, for all n at once.
     airframe = load_airframe()
     own_pv = np.column_stack([x["p"], x["v"]])
     own_state = np.array([model.state_from_pv(x["p"][i], x["v"][i]) for i in range(n)])
     reference = np.broadcast_to(np.stack([x["p0"], x["v0"], x["u0"]]), (n, 3, 3)).copy()
     m = len(x["radii"])
-    agents = kernels.AgentOutputs(
-        np.zeros((n, 4, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.int64)
-    )
+    agents = kernels.AgentOutputs.zeros(n)
     kernels.agents_tick(
-        own_pv, own_state, x["offsets"], reference, first, samples, resolved,
+        own_pv, x["offsets"], reference, first, samples, resolved,
         np.tile(x["centres"], (n, 1)), np.tile(x["radii"], n), np.arange(n + 1) * m,
         kernels.airframe_constants(airframe), agents,
     )  # fmt: skip
@@ -162,6 +160,9 @@ def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
         assert agents.inputs[i].tolist() == list(inv.inputs)
         assert agents.achieved[i].tolist() == list(inv.achieved)
         assert int(agents.flags[i]) == inv.saturation | interpreted[i].limited
+        q, thrust = core_inversion.attitude_setpoint(tuple(own_state[i]), inv.inputs, airframe)
+        assert agents.q[i].tolist() == list(q)
+        assert float(agents.thrust[i]) == thrust
     # ... and the numpy oracle, within rounding.
     oracle = formation_law(
         x["p"], x["v"], x["offsets"], x["p0"], x["v0"], x["u0"],

@@ -1,24 +1,30 @@
-"""The formation agents of one process stepped together: one delay-rule call over every
-link of every hosted agent, and one compiled call for their laws, inversions and
-saturation flags (:func:`uavlink.control.compiled.agents_tick`, built from the core
-functions the batch engine's tick compiles).
+"""The formation agents of one process stepped together, as arrays over all their links.
 
-:func:`plan_agents` and :func:`step_agents` take the :class:`AgentCore` of each agent;
-their results are each core's own, byte for byte, whatever the number of cores stepped
-together: the delay rule's draws are hashes per link and tick, and each agent's rows of
-the compiled call depend only on its own inputs.
+:func:`plan_agents` evaluates the delay rule of every link of every hosted agent in one
+call; :func:`step_agents` gathers every link's sample from the process's ring
+(:class:`~uavlink.control.agent_tick.SampleStore`) in one indexing, and one compiled call
+(:func:`uavlink.control.compiled.agents_tick`, built from the core functions the batch
+engine's tick compiles) gives every agent's law, inversion, saturation flags and setpoint;
+only the payloads are built per agent. The per-list arrays (the links' rows, weights and
+periods, the offsets of the commands in force, the obstacles) are built once and kept
+while the same cores are stepped together.
+
+Their results are each core's own, byte for byte, whatever the number of cores stepped
+together: the delay rule's draws are hashes per link and tick, τ is evaluated link by link,
+and each agent's rows of the compiled call depend only on its own inputs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Hashable, Sequence
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from uavlink.bus.messages import FormationCommand
 from uavlink.core.airframe import AirframeParams
-from uavlink.core.delay import SampleChoice, choose_samples
+from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, memoryless_tau
 from uavlink.core.law import LawGains, NeighbourSamples
 from uavlink.scenario import Scenario
 
@@ -36,22 +42,24 @@ class AgentCore(Protocol):
     dt: float
     keys: IntArray
     senders: list[int]
+    rows: IntArray
+    logged: list[int]
     consensus_w: FloatArray
     collision_w: FloatArray
     obstacle_c: FloatArray
     obstacle_r: FloatArray
+    u0: FloatArray
     gains: LawGains
     airframe_constants: AirframeParams
+    delays: LinkDelays
+    store: Any
 
+    def changes_at(self, tick: int, tau: FloatArray, loss: FloatArray) -> None: ...
     def delay_inputs(self, tick: int) -> tuple[FloatArray, FloatArray, int]: ...
-    def take_choice(
-        self, tick: int, tau: FloatArray, choice: SampleChoice, oldest: int
-    ) -> IntArray: ...
-    def link_offsets(self, command: Any) -> FloatArray: ...
-    def prepare(self, tick: int, p: list[float], v: list[float]) -> Any: ...
-    def result(
-        self, prep: Any, law: FloatArray, inputs: FloatArray, achieved: FloatArray, flags: int
-    ) -> Any: ...
+    def oldest_tick(self, tick: int) -> int: ...
+    def hold_plan(self, tick: int, tau: FloatArray, choice: SampleChoice, oldest: int) -> None: ...
+    def planned(self, tick: int) -> tuple[FloatArray, SampleChoice, int]: ...
+    def active_command(self, t: float) -> FormationCommand | None: ...
 
 
 def _groups(items: Sequence[Any], key: Any) -> list[list[int]]:
@@ -62,37 +70,254 @@ def _groups(items: Sequence[Any], key: Any) -> list[list[int]]:
     return list(found.values())
 
 
-def plan_agents(cores: Sequence[AgentCore], tick: int) -> list[IntArray]:
-    """:meth:`AgentCore.plan` of every core at ``tick``: the delay rule over all their links
-    in one call (per seed and period: one for the agents of a process); per core the
-    sample tick of each of its links (−1: none), which :meth:`AgentCore.missing` reads."""
-    from uavlink.control.compiled import skip_lost
+class _Group:
+    """The arrays of a list of cores stepped together: their links concatenated (core
+    ``i``'s are ``first[i]:first[i + 1]``), and what the latest tick's commands and
+    obstacles gave them."""
 
-    inputs = [core.delay_inputs(tick) for core in cores]
-    needed: list[IntArray] = [np.zeros(0, dtype=np.int64) for _ in cores]
-    for group in _groups(
-        cores, lambda c: (c.scenario.seed, c.dt, c.scenario.delay.initial_history)
-    ):
-        tau = np.concatenate([inputs[i][0] for i in group])
-        loss = np.concatenate([inputs[i][1] for i in group])
-        keys = np.concatenate([cores[i].keys for i in group])
-        oldest = np.concatenate([np.full(len(inputs[i][0]), inputs[i][2]) for i in group])
-        first = cores[group[0]]
-        # choose_samples compares the sample ticks with oldest_tick elementwise: an array
-        # gives each link its receiver's history.
-        choice = choose_samples(
-            tick, tau, first.dt, keys, first.scenario.seed, loss, oldest,
-            first.scenario.delay.initial_history, skip_lost,
-        )  # fmt: skip
-        at = 0
-        for i in group:
-            n = len(inputs[i][0])
-            own = SampleChoice(
-                sample_tick=choice.sample_tick[at : at + n], lost=choice.lost[at : at + n]
+    def __init__(self, cores: tuple[AgentCore, ...]) -> None:
+        self.cores = cores
+        counts = [len(core.senders) for core in cores]
+        self.first = np.zeros(len(cores) + 1, dtype=np.int64)
+        self.first[1:] = np.cumsum(counts)
+        self.bounds = list(zip(self.first[:-1].tolist(), self.first[1:].tolist(), strict=True))
+        self.counts = counts
+        self.keys = np.concatenate([core.keys for core in cores])
+        self.consensus = np.concatenate([core.consensus_w for core in cores])
+        self.collision = np.concatenate([core.collision_w for core in cores])
+        self.dt = np.repeat(np.array([core.dt for core in cores]), counts)
+        self.rows = np.concatenate([core.rows for core in cores])
+        store = cores[0].store
+        self.store = store if all(core.store is store for core in cores) else None
+        first = cores[0]
+        delay, seed, dt = first.scenario.delay, first.scenario.seed, first.dt
+        # τ of all the links at once: one profile without memory, one seed, one period
+        self.together = all(
+            core.delays.memoryless
+            and core.scenario.delay == delay
+            and core.scenario.seed == seed
+            and core.dt == dt
+            for core in cores
+        )
+        self.phase = np.concatenate([core.delays.phase for core in cores])
+        self.loss = np.full(len(self.keys), delay.loss)
+        self._commands: tuple[FormationCommand, ...] = ()
+        self._command_arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
+        self._obstacles: tuple[tuple[FloatArray, FloatArray], ...] = ()
+        self._obstacle_arrays: tuple[FloatArray, FloatArray, IntArray]
+
+    # -- the delay rule -------------------------------------------------------------------
+
+    def plan(self, tick: int) -> list[IntArray]:
+        """Each core's delay rule at ``tick`` (see :func:`plan_agents`)."""
+        cores = self.cores
+        if self.together:
+            first = cores[0]
+            raw = memoryless_tau(first.scenario.delay, self.phase, tick * first.dt)
+            for core, (a, b) in zip(cores, self.bounds, strict=True):
+                core.delays.took(tick, raw[a:b])
+            tau = np.maximum(raw, first.dt)
+            loss = self.loss.copy()
+            oldest = []
+            for core, (a, b) in zip(cores, self.bounds, strict=True):
+                core.changes_at(tick, tau[a:b], loss[a:b])
+                oldest.append(core.oldest_tick(tick))
+            return self._choose(tick, tau, loss, oldest, [list(range(len(cores)))])
+        inputs = [core.delay_inputs(tick) for core in cores]
+        tau = np.concatenate([tau for tau, _, _ in inputs])
+        loss = np.concatenate([loss for _, loss, _ in inputs])
+        groups = _groups(cores, lambda c: (c.scenario.seed, c.dt, c.scenario.delay.initial_history))
+        return self._choose(tick, tau, loss, [oldest for _, _, oldest in inputs], groups)
+
+    def _choose(
+        self,
+        tick: int,
+        tau: FloatArray,
+        loss: FloatArray,
+        oldest: list[int],
+        groups: list[list[int]],
+    ) -> list[IntArray]:
+        from uavlink.control.compiled import skip_lost
+
+        cores = self.cores
+        needed: list[IntArray] = [np.zeros(0, dtype=np.int64) for _ in cores]
+        oldest_links = np.repeat(np.array(oldest, dtype=np.int64), self.counts)
+        for group in groups:
+            links = np.concatenate([np.arange(*self.bounds[i]) for i in group])
+            first = cores[group[0]]
+            # choose_samples compares the sample ticks with oldest_tick elementwise: an
+            # array gives each link its receiver's history.
+            choice = choose_samples(
+                tick, tau[links], first.dt, self.keys[links], first.scenario.seed, loss[links],
+                oldest_links[links], first.scenario.delay.initial_history, skip_lost,
+            )  # fmt: skip
+            at = 0
+            for i in group:
+                n = self.counts[i]
+                own = SampleChoice(
+                    sample_tick=choice.sample_tick[at : at + n], lost=choice.lost[at : at + n]
+                )
+                a, b = self.bounds[i]
+                cores[i].hold_plan(tick, tau[a:b], own, oldest[i])
+                needed[i] = own.sample_tick
+                at += n
+        for core, oldest_i in zip(cores, oldest, strict=True):
+            core.store.advance(core.sysid, oldest_i)  # forget what can no longer be chosen
+        return needed
+
+    # -- the law --------------------------------------------------------------------------
+
+    def _command_rows(
+        self, commands: tuple[FormationCommand, ...]
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Per core ``p_0``, ``v_0``, ``t_start`` and its own offset, per link the sender's
+        offset, of ``commands`` (one per core), built once per tuple of commands."""
+        if len(commands) != len(self._commands) or any(
+            a is not b for a, b in zip(commands, self._commands, strict=True)
+        ):
+            cores = self.cores
+            self._commands = commands
+            self._command_arrays = (
+                np.array([c.p0 for c in commands], dtype=np.float64).reshape(-1, 3),
+                np.array([c.v0 for c in commands], dtype=np.float64).reshape(-1, 3),
+                np.array([c.t_start for c in commands], dtype=np.float64),
+                np.array(
+                    [c.offsets[str(core.sysid)] for core, c in zip(cores, commands, strict=True)],
+                    dtype=np.float64,
+                ).reshape(-1, 3),
+                np.array(
+                    [
+                        c.offsets[str(j)]
+                        for core, c in zip(cores, commands, strict=True)
+                        for j in core.senders
+                    ],
+                    dtype=np.float64,
+                ).reshape(-1, 3),
             )
-            needed[i] = cores[i].take_choice(tick, inputs[i][0], own, inputs[i][2])
-            at += n
-    return needed
+        return self._command_arrays
+
+    def _obstacle_rows(self) -> tuple[FloatArray, FloatArray, IntArray]:
+        """The cores' obstacles concatenated (core ``i``'s are ``first[i]:first[i + 1]``),
+        built again only when a core's change."""
+        now = tuple((core.obstacle_c, core.obstacle_r) for core in self.cores)
+        if len(now) != len(self._obstacles) or any(
+            a[0] is not b[0] or a[1] is not b[1] for a, b in zip(now, self._obstacles, strict=True)
+        ):
+            self._obstacles = now
+            first = np.zeros(len(now) + 1, dtype=np.int64)
+            first[1:] = np.cumsum([len(r) for _, r in now])
+            self._obstacle_arrays = (
+                np.concatenate([c for c, _ in now]).reshape(-1, 3),
+                np.concatenate([r for _, r in now]),
+                first,
+            )
+        return self._obstacle_arrays
+
+    def _samples(
+        self, plans: list[tuple[FloatArray, SampleChoice, int]]
+    ) -> tuple[FloatArray, IntArray]:
+        """Every link's ``[p, v]`` sample as planned (zeros for none) and the tick used (−1:
+        none): a needed sample that never arrived (a dead neighbour) falls back to that
+        sender's newest older sample, or drops the link for this tick."""
+        used = np.concatenate([choice.sample_tick for _, choice, _ in plans])
+        if self.store is not None:
+            pv, found = self.store.gather(self.rows, used)
+        else:
+            parts = [
+                core.store.gather(core.rows, choice.sample_tick)
+                for core, (_, choice, _) in zip(self.cores, plans, strict=True)
+            ]
+            pv = np.concatenate([p for p, _ in parts])
+            found = np.concatenate([f for _, f in parts])
+        for e in np.flatnonzero(~found & (used >= 0)).tolist():  # never came
+            i = int(np.searchsorted(self.first, e, side="right")) - 1
+            core = self.cores[i]
+            link = e - self.bounds[i][0]
+            used[e] = s = core.store.newest_at_or_before(
+                core.senders[link], int(used[e]), plans[i][2]
+            )
+            if s >= 0:
+                pv[e], _ = core.store.gather(core.rows[link : link + 1], used[e : e + 1])
+        return pv, used
+
+    def step(
+        self, ticks: list[int], commands: tuple[FormationCommand, ...], own: FloatArray
+    ) -> list[Any]:
+        """The cores' :class:`~uavlink.control.agent_tick.AgentStep` at ``ticks`` (one per
+        core, planned), with ``commands`` in force and own states ``own`` ``(K, 6)``."""
+        from uavlink.control import compiled
+        from uavlink.control.agent_tick import AgentStep, control_payload, link_payload
+
+        cores = self.cores
+        plans = [core.planned(tick) for core, tick in zip(cores, ticks, strict=True)]
+        pv, used = self._samples(plans)
+        p0, v0, t0, offsets, link_offsets = self._command_rows(commands)
+        period_ms = [core.scenario.period_ms for core in cores]
+        times = [tick * ms / 1000.0 for tick, ms in zip(ticks, period_ms, strict=True)]
+        reference = np.empty((len(cores), 3, 3))
+        reference[:, 0] = p0 + v0 * (np.array(times) - t0)[:, None]  # p_0(t), elementwise
+        reference[:, 1] = v0
+        reference[:, 2] = [core.u0 for core in cores]
+        sampled = (used >= 0).astype(np.float64)
+        tick_links = np.repeat(np.array(ticks, dtype=np.int64), self.counts)
+        samples = NeighbourSamples(
+            pv=pv, offsets=link_offsets, consensus=self.consensus * sampled,
+            collision=self.collision * sampled, age_s=((tick_links - used) * self.dt),
+        )  # fmt: skip
+        obstacle_c, obstacle_r, obstacle_first = self._obstacle_rows()
+        out = compiled.AgentOutputs.zeros(len(cores))
+        compiled.agents_tick(
+            own, offsets, reference, self.first, samples, cores[0].gains, obstacle_c,
+            obstacle_r, obstacle_first, cores[0].airframe_constants, out,
+        )  # fmt: skip
+        law, inputs, achieved = out.law.tolist(), out.inputs.tolist(), out.achieved.tolist()
+        flags, q, thrust = out.flags.tolist(), out.q.tolist(), out.thrust.tolist()
+        used_l = used.tolist()
+        results = []
+        for i, core in enumerate(cores):
+            tau, choice, _ = plans[i]
+            a = self.bounds[i][0]
+            tick, t, command = ticks[i], times[i], commands[i]
+            control = control_payload(
+                core.sysid, tick, t, command.id, law[i], inputs[i], achieved[i], flags[i]
+            )
+            logged = core.logged
+            taus, lost = tau.tolist(), choice.lost.tolist()
+            link = link_payload(
+                core.sysid, tick, t, period_ms[i], [core.senders[e] for e in logged],
+                [used_l[a + e] for e in logged], [taus[e] for e in logged],
+                [lost[e] for e in logged],
+            )  # fmt: skip
+            setpoint = (q[i][0], q[i][1], q[i][2], q[i][3])
+            step = AgentStep(setpoint, thrust[i], control, link, command.id)
+            results.append(step)
+        return results
+
+
+_cache: dict[tuple[int, ...], _Group] = {}  # the newest lists of cores stepped together
+_CACHED = 64
+
+
+def _group_of(cores: Sequence[AgentCore]) -> _Group:
+    """The :class:`_Group` of ``cores``, built once per list of cores (the same cores, by
+    identity, are stepped together tick after tick; the entry holds them, so their ids
+    stay theirs while it is kept)."""
+    key = tuple(map(id, cores))
+    group = _cache.get(key)
+    if group is None:
+        group = _cache[key] = _Group(tuple(cores))
+        while len(_cache) > _CACHED:
+            del _cache[next(iter(_cache))]
+    return group
+
+
+def plan_agents(cores: Sequence[AgentCore], tick: int) -> list[IntArray]:
+    """The delay rule of every core at ``tick``, over all their links in one call: τ (at
+    least one period, with a test's :meth:`~uavlink.control.agent_tick.AgentCore.set_link`
+    changes), the loss draws and the oldest tick each may choose. Each core holds its plan;
+    returns per core the sample tick of each of its links (−1: none), which
+    :meth:`~uavlink.control.agent_tick.AgentCore.missing` reads."""
+    return _group_of(cores).plan(tick)
 
 
 def _kernel_key(core: AgentCore) -> tuple[object, object]:
@@ -100,100 +325,27 @@ def _kernel_key(core: AgentCore) -> tuple[object, object]:
     return core.gains, core.airframe_constants
 
 
-def step_agents(
-    steps: Sequence[tuple[AgentCore, int, list[float], list[float]]],
-) -> list[Any]:
-    """:meth:`AgentCore.step` of every ``(core, tick, p, v)``: one compiled call for all the
-    agents with a command (per gains and airframe: one for the agents of a process)."""
-    results: list[Any] = [None] * len(steps)  # an AgentStep, or None without a command
-    prepared = [(i, core.prepare(tick, p, v)) for i, (core, tick, p, v) in enumerate(steps)]
-    ready = [(i, prep) for i, prep in prepared if prep is not None]
+def step_agents(steps: Sequence[tuple[AgentCore, int, list[float], list[float]]]) -> list[Any]:
+    """The :class:`~uavlink.control.agent_tick.AgentStep` of every ``(core, tick, p, v)``
+    (planned at ``tick``), or None without a command in force: one compiled call for all
+    the agents with one (per gains and airframe: one for the agents of a process)."""
+    results: list[Any] = [None] * len(steps)
+    ready = []
+    for i, (core, tick, _, _) in enumerate(steps):
+        core.planned(tick)  # (raises unless planned)
+        command = core.active_command(tick * core.scenario.period_ms / 1000.0)
+        if command is not None:
+            ready.append((i, command))
     cores = [steps[i][0] for i, _ in ready]
     for group in _groups(cores, _kernel_key):
         members = [ready[g] for g in group]
-        out = _compiled_call([steps[i][0] for i, _ in members], [prep for _, prep in members])
-        for row, (i, prep) in enumerate(members):
-            results[i] = steps[i][0].result(
-                prep, out.law[row], out.inputs[row], out.achieved[row], int(out.flags[row])
-            )
+        own = np.array([steps[i][2][:3] + steps[i][3][:3] for i, _ in members], dtype=np.float64)
+        out = _group_of([steps[i][0] for i, _ in members]).step(
+            [steps[i][1] for i, _ in members], tuple(c for _, c in members), own.reshape(-1, 6)
+        )
+        for (i, _), result in zip(members, out, strict=True):
+            results[i] = result
     return results
-
-
-class _Links(NamedTuple):
-    """What the links of a list of cores give the compiled call every tick: the links per
-    core (``counts``), where each core's begin (``first``), their weights and periods."""
-
-    cores: tuple[AgentCore, ...]
-    counts: list[int]
-    first: IntArray
-    consensus: FloatArray
-    collision: FloatArray
-    dt: FloatArray
-
-
-_links_cache: list[_Links] = []  # the newest few lists of cores stepped together
-
-
-def _links_of(cores: list[AgentCore]) -> _Links:
-    """:class:`_Links` of ``cores``, built once per list of cores (the same cores, by
-    identity, are stepped together tick after tick)."""
-    for entry in _links_cache:
-        if len(entry.cores) == len(cores) and all(
-            a is b for a, b in zip(entry.cores, cores, strict=True)
-        ):
-            return entry
-    counts = [len(core.senders) for core in cores]
-    first = np.zeros(len(cores) + 1, dtype=np.int64)
-    first[1:] = np.cumsum(counts)
-    entry = _Links(
-        cores=tuple(cores), counts=counts, first=first,
-        consensus=np.concatenate([core.consensus_w for core in cores]),
-        collision=np.concatenate([core.collision_w for core in cores]),
-        dt=np.repeat(np.array([core.dt for core in cores]), counts),
-    )  # fmt: skip
-    _links_cache.insert(0, entry)
-    del _links_cache[8:]
-    return entry
-
-
-def _compiled_call(cores: list[AgentCore], preps: list[Any]) -> Any:
-    """One :func:`~uavlink.control.compiled.agents_tick` over ``cores`` (one gains, one
-    airframe), their inputs ``preps``; returns its :class:`AgentOutputs`."""
-    from uavlink.control import compiled
-
-    k = len(cores)
-    links = _links_of(cores)
-    used = np.concatenate([prep.used for prep in preps])
-    sampled = (used >= 0).astype(np.float64)
-    tick = np.repeat(np.array([prep.tick for prep in preps], dtype=np.int64), links.counts)
-    samples = NeighbourSamples(
-        pv=np.concatenate([prep.rows for prep in preps]).reshape(-1, 6),
-        offsets=np.concatenate(
-            [core.link_offsets(prep.command) for core, prep in zip(cores, preps, strict=True)]
-        ).reshape(-1, 3),
-        consensus=links.consensus * sampled,
-        collision=links.collision * sampled,
-        age_s=((tick - used) * links.dt).astype(np.float64),
-    )
-    own = np.array([prep.p[:3] + prep.v[:3] for prep in preps], dtype=np.float64).reshape(k, 6)
-    state = np.array([prep.state for prep in preps], dtype=np.float64).reshape(k, 6)
-    offsets = np.array(
-        [prep.command.offsets[str(core.sysid)] for core, prep in zip(cores, preps, strict=True)],
-        dtype=np.float64,
-    ).reshape(k, 3)
-    reference = np.array([prep.reference for prep in preps], dtype=np.float64).reshape(k, 3, 3)
-    obstacle_first = np.zeros(k + 1, dtype=np.int64)
-    obstacle_first[1:] = np.cumsum([len(core.obstacle_r) for core in cores])
-    obstacle_c = np.concatenate([core.obstacle_c for core in cores]).reshape(-1, 3)
-    obstacle_r = np.concatenate([core.obstacle_r for core in cores])
-    out = compiled.AgentOutputs(
-        np.zeros((k, 4, 3)), np.zeros((k, 3)), np.zeros((k, 3)), np.zeros(k, dtype=np.int64)
-    )
-    compiled.agents_tick(
-        own, state, offsets, reference, links.first, samples, cores[0].gains, obstacle_c,
-        obstacle_r, obstacle_first, cores[0].airframe_constants, out,
-    )  # fmt: skip
-    return out
 
 
 def warm_up(core: AgentCore) -> None:
@@ -205,14 +357,10 @@ def warm_up(core: AgentCore) -> None:
     zeros = np.zeros(n)
     samples = NeighbourSamples(np.zeros((n, 6)), np.zeros((n, 3)), zeros, zeros, zeros)
     own = np.array([[0.0, 0.0, 3000.0, 100.0, 0.0, 0.0]])
-    state = np.array([[0.0, 0.0, 3000.0, 100.0, 0.0, 0.0]])
-    out = compiled.AgentOutputs(
-        np.zeros((1, 4, 3)), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
-    )
     compiled.agents_tick(
-        own, state, np.zeros((1, 3)), np.zeros((1, 3, 3)), np.array([0, n], dtype=np.int64),
-        samples, core.gains, np.zeros((0, 3)), np.zeros(0), np.zeros(2, dtype=np.int64),
-        core.airframe_constants, out,
+        own, np.zeros((1, 3)), np.zeros((1, 3, 3)), np.array([0, n], dtype=np.int64), samples,
+        core.gains, np.zeros((0, 3)), np.zeros(0), np.zeros(2, dtype=np.int64),
+        core.airframe_constants, compiled.AgentOutputs.zeros(1),
     )  # fmt: skip
     one = np.zeros(1, dtype=np.int64)  # the delay rule's walk past lost samples
     compiled.skip_lost(one, one + 1, np.uint64(1), np.ones(1), one.copy(), one.copy())

@@ -35,17 +35,15 @@ from uavlink.core.delay import (
     history_ticks,
     link_keys,
 )
-from uavlink.core.inversion import Saturation, attitude_setpoint
+from uavlink.core.inversion import Saturation
 from uavlink.core.laws import law_gains
-from uavlink.core.model import state_from_pv
-from uavlink.core.reference import active_command, reference_position
+from uavlink.core.reference import active_command
 from uavlink.core.topology import law_links
 from uavlink.scenario import Scenario
 
 __all__ = [
     "AgentCore",
     "AgentStep",
-    "Prepared",
     "SampleStore",
     "control_payload",
     "link_payload",
@@ -112,24 +110,6 @@ class AgentStep:
     control: Control
     link: Link
     formation_id: int
-
-
-@dataclass(frozen=True, slots=True)
-class Prepared:
-    """One agent's inputs of a tick's compiled call (:meth:`AgentCore.prepare`): its own
-    ``p``, ``v`` and ``state`` ``(x, y, z, V, χ, γ)``, the active ``command``, per link the
-    sample ``rows`` ``[p, v]`` and the sample ticks ``used`` (−1: none), and the
-    ``reference`` rows ``p_0, v_0, u_0``."""
-
-    tick: int
-    t: float
-    command: FormationCommand
-    p: list[float]
-    v: list[float]
-    state: tuple[float, ...]
-    rows: FloatArray  # (links, 6); zeros for a link without a sample
-    used: IntArray
-    reference: list[list[float]]
 
 
 Sample = tuple[list[float], list[float]]
@@ -289,7 +269,7 @@ class AgentCore:
         self.senders = [ids[j] for j in mine.sender.tolist()]
         self.consensus_w = mine.consensus
         self.collision_w = mine.collision
-        self._logged = [e for e in range(len(self.senders)) if self.consensus_w[e] > 0]
+        self.logged = [e for e in range(len(self.senders)) if self.consensus_w[e] > 0]
         self.keys = link_keys(
             np.full(len(self.senders), sysid), np.array(self.senders, dtype=np.int64)
         )
@@ -300,7 +280,7 @@ class AgentCore:
         self._floor = 0
         self.gains = law_gains(scenario.gains)
         self.store = store if store is not None else SampleStore()
-        self._rows = self.store.rows(self.senders)  # the senders' rows of its ring
+        self.rows = self.store.rows(self.senders)  # the senders' rows of its ring
         self._senders = frozenset(self.senders)
         self.commands: dict[int, FormationCommand] = {}
         self.obstacle_c = np.zeros((0, 3))
@@ -405,23 +385,30 @@ class AgentCore:
         inputs, :func:`~uavlink.core.delay.choose_samples`)."""
         tau = np.maximum(self.delays.advance(tick), self.dt)
         losses = np.full(len(tau), self.scenario.delay.loss)
-        for at, (from_tick, delay_s, p) in self._changes.items():  # set_link's, from their tick
-            if tick >= from_tick:
-                tau[at], losses[at] = max(delay_s, self.dt), p
+        self.changes_at(tick, tau, losses)
         return tau, losses, self.oldest_tick(tick)
 
-    def take_choice(
-        self, tick: int, tau: FloatArray, choice: SampleChoice, oldest: int
-    ) -> IntArray:
-        """Hold the delay rule's ``choice`` of ``tick``; the samples needed: the sample tick
-        of each link (−1: none), for :meth:`missing`."""
+    def changes_at(self, tick: int, tau: FloatArray, loss: FloatArray) -> None:
+        """Write :meth:`set_link`'s changes in force at ``tick`` into this agent's ``tau``
+        (already at least one period) and ``loss`` per link, in place."""
+        for at, (from_tick, delay_s, p) in self._changes.items():
+            if tick >= from_tick:
+                tau[at], loss[at] = max(delay_s, self.dt), p
+
+    def hold_plan(self, tick: int, tau: FloatArray, choice: SampleChoice, oldest: int) -> None:
+        """Hold the delay rule's ``choice`` of ``tick`` (its τ per link, the oldest tick it
+        could choose), for :meth:`planned` (the caller advances the store)."""
         self._plan = (tick, tau, choice)
         self._oldest = oldest
-        self.store.advance(self.sysid, oldest)  # forget what can no longer be chosen
-        return choice.sample_tick
+
+    def planned(self, tick: int) -> tuple[FloatArray, SampleChoice, int]:
+        """The plan held for ``tick``: τ per link, the choice, the oldest tick."""
+        if self._plan is None or self._plan[0] != tick:
+            raise RuntimeError(f"AgentCore.step({tick}) without plan({tick})")
+        return self._plan[1], self._plan[2], self._oldest
 
     def missing(self, needed: IntArray | list[tuple[int, int]]) -> list[tuple[int, int]]:
-        """The (sender, tick) pairs of ``needed`` (:meth:`take_choice`'s, or pairs) not held."""
+        """The (sender, tick) pairs of ``needed`` (:func:`plan_agents`'s, or pairs) not held."""
         if isinstance(needed, list):  # pairs, as plan() gives them: a sample tick per link
             ticks = np.full(len(self.senders), -1, dtype=np.int64)
             for j, s in needed:
@@ -430,7 +417,7 @@ class AgentCore:
         at = np.flatnonzero(needed >= 0)
         if not at.size:
             return []
-        absent = at[~self.store.held(self._rows[at], needed[at])]
+        absent = at[~self.store.held(self.rows[at], needed[at])]
         return [(self.senders[e], int(needed[e])) for e in absent.tolist()]
 
     def _warm_up(self) -> None:
@@ -438,14 +425,6 @@ class AgentCore:
         :meth:`step` passes, before the first tick: a compile inside a lockstep tick would
         hold the vehicle past its setpoint wait."""
         warm_up(self)
-
-    def link_offsets(self, command: FormationCommand) -> FloatArray:
-        """The senders' offsets of ``command`` ``(links, 3)``, built once per command."""
-        cached = self._offsets.get(command.id)
-        if cached is None or cached[0] is not command:
-            array = np.array([command.offsets[str(j)] for j in self.senders], dtype=np.float64)
-            cached = self._offsets[command.id] = (command, array.reshape(-1, 3))
-        return cached[1]
 
     def step(self, tick: int, p: list[float], v: list[float]) -> AgentStep | None:
         """Control law and inversion at ``tick`` for own state ``p``, ``v``; None without a
@@ -455,49 +434,3 @@ class AgentCore:
         newest older sample, or drops the link for this tick.
         """
         return step_agents([(self, tick, p, v)])[0]
-
-    def prepare(self, tick: int, p: list[float], v: list[float]) -> Prepared | None:
-        """The law's inputs at ``tick`` (after :meth:`plan`), or None without a command."""
-        if self._plan is None or self._plan[0] != tick:
-            raise RuntimeError(f"AgentCore.step({tick}) without plan({tick})")
-        t = tick * self.scenario.period_ms / 1000.0
-        command = self.active_command(t)
-        if command is None:
-            return None
-        ticks = self._plan[2].sample_tick.copy()
-        pv, found = self.store.gather(self._rows, ticks)
-        for e in np.flatnonzero(~found & (ticks >= 0)).tolist():
-            # never came: the newest older one, or none
-            ticks[e] = s = self.store.newest_at_or_before(
-                self.senders[e], int(ticks[e]), self._oldest
-            )
-            if s >= 0:
-                pv[e], _ = self.store.gather(self._rows[e : e + 1], ticks[e : e + 1])
-        p0 = reference_position(command.p0, command.v0, command.t_start, t)
-        return Prepared(
-            tick=tick, t=t, command=command, p=p, v=v, state=state_from_pv(p, v), rows=pv,
-            used=ticks,
-            reference=[[float(x) for x in p0], list(command.v0), self.u0.tolist()],
-        )  # fmt: skip
-
-    def result(
-        self, prep: Prepared, law: FloatArray, inputs: FloatArray, achieved: FloatArray, flags: int
-    ) -> AgentStep:
-        """The tick's setpoint and payloads from the compiled tick's rows for this agent."""
-        tick, t, command, state = prep.tick, prep.t, prep.command, prep.state
-        _, tau, choice = self._plan  # type: ignore[misc]
-        u, u_g, u_o, u_r = (law[part].tolist() for part in range(4))
-        inputs_t = (float(inputs[0]), float(inputs[1]), float(inputs[2]))
-        achieved_t = (float(achieved[0]), float(achieved[1]), float(achieved[2]))
-        q, thrust = attitude_setpoint(state, inputs_t, self.airframe)
-        control = control_payload(
-            self.sysid, tick, t, command.id, (u, u_g, u_o, u_r), list(inputs_t),
-            list(achieved_t), int(flags),
-        )  # fmt: skip
-        used, taus, lost = prep.used.tolist(), tau.tolist(), choice.lost.tolist()
-        logged = self._logged
-        link = link_payload(
-            self.sysid, tick, t, self.scenario.period_ms, [self.senders[e] for e in logged],
-            [used[e] for e in logged], [taus[e] for e in logged], [lost[e] for e in logged],
-        )  # fmt: skip
-        return AgentStep(q=q, thrust=thrust, control=control, link=link, formation_id=command.id)

@@ -66,9 +66,11 @@ for _fn in (
     model.hypot, model.clip, model.air_density, model.dynamic_pressure, model.drag_polar,
     model.drag, model.lift_limits, model.lift_max, model.level_trim, model.limit_inputs,
     model.axes_trig, model.velocity_from_trig, model.speed_and_angles,
-    model.step_from_velocity, frames.wind_axes, inversion._acceleration, inversion._soft_envelope,
-    inversion.invert_from_trig, law._norm, law.obstacle_field, law.collision_position, law.closest_approach,
-    law.vehicle_law,
+    model.step_from_velocity, model.state_from_pv, frames.wind_axes, frames.quaternion_multiply,
+    frames.quaternion_from_euler, frames.wind_quaternion, inversion._acceleration,
+    inversion._soft_envelope, inversion.invert_from_trig, inversion.aoa_from_lift,
+    inversion.attitude_setpoint, law._norm, law.obstacle_field, law.collision_position,
+    law.closest_approach, law.vehicle_law,
 ):  # fmt: skip
     register_jitable(_fn)
 
@@ -274,20 +276,30 @@ def _vehicle_law(
 
 class AgentOutputs(NamedTuple):
     """Where :func:`agents_tick` writes, row ``i`` for agent ``i``: ``law`` ``(K, 4, 3)``
-    (u, u_G, u_O, u_R), ``inputs`` ``(K, 3)`` ``[φ, L, T]``, ``achieved`` ``(K, 3)`` and
+    (u, u_G, u_O, u_R), ``inputs`` ``(K, 3)`` ``[φ, L, T]``, ``achieved`` ``(K, 3)``,
     ``flags`` ``(K,)`` (the inversion's :class:`Saturation` mask with the law's
-    ``ACCEL_NORM``)."""
+    ``ACCEL_NORM``) and the setpoint: the attitude ``q`` ``(K, 4)`` and the thrust
+    fraction ``thrust`` ``(K,)`` (:func:`uavlink.core.inversion.attitude_setpoint`)."""
 
     law: FloatArray
     inputs: FloatArray
     achieved: FloatArray
     flags: IntArray
+    q: FloatArray
+    thrust: FloatArray
+
+    @classmethod
+    def zeros(cls, k: int) -> AgentOutputs:
+        """Outputs for ``k`` agents."""
+        return cls(
+            np.zeros((k, 4, 3)), np.zeros((k, 3)), np.zeros((k, 3)), np.zeros(k, dtype=np.int64),
+            np.zeros((k, 4)), np.zeros(k),
+        )  # fmt: skip
 
 
 @numba.njit
 def _agents_tick(
     own: FloatArray,
-    state: FloatArray,
     offsets: FloatArray,
     reference: FloatArray,
     first: IntArray,
@@ -303,11 +315,12 @@ def _agents_tick(
     ``i``, :func:`uavlink.core.law.vehicle_law` over its links ``first[i]:first[i + 1]`` of
     ``samples`` (own ``[p, v]`` ``own[i]``, offset ``offsets[i]``, ``reference[i]`` the rows
     ``p_0, v_0, u_0``, its obstacles ``obstacle_first[i]:obstacle_first[i + 1]``), then
-    :func:`uavlink.core.inversion.invert_from_trig` of ``u`` at ``state[i]`` (the
-    ``(x, y, z, V, χ, γ)`` of ``own[i]``) and the saturation flags, into ``out``
-    (:class:`AgentOutputs`). The same core functions as :func:`_control_tick` (tests
-    compare both with the interpreted core bit for bit)."""
-    law_out, inputs, achieved, flags = out
+    :func:`uavlink.core.inversion.invert_from_trig` of ``u`` at the ``(x, y, z, V, χ, γ)``
+    of ``own[i]``, the saturation flags and the setpoint
+    (:func:`uavlink.core.inversion.attitude_setpoint`), into ``out``
+    (:class:`AgentOutputs`). The same core functions as :func:`_control_tick` and the
+    interpreted agent (tests compare them bit for bit)."""
+    law_out, inputs, achieved, flags, q_out, thrust_out = out
     for i in range(own.shape[0]):
         r = reference[i]
         ref = Reference(
@@ -323,11 +336,16 @@ def _agents_tick(
         law_out[i, 1, 0], law_out[i, 1, 1], law_out[i, 1, 2] = result.u_G
         law_out[i, 2, 0], law_out[i, 2, 1], law_out[i, 2, 2] = result.u_O
         law_out[i, 3, 0], law_out[i, 3, 1], law_out[i, 3, 2] = result.u_R
-        s = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5])
+        s = model.state_from_pv(
+            (own[i, 0], own[i, 1], own[i, 2]), (own[i, 3], own[i, 4], own[i, 5])
+        )
         inv = inversion.invert_from_trig(result.u, s, model.axes_trig(s), airframe)
         inputs[i, 0], inputs[i, 1], inputs[i, 2] = inv.inputs
         achieved[i, 0], achieved[i, 1], achieved[i, 2] = inv.achieved
         flags[i] = inv.saturation | result.limited
+        q, thrust = inversion.attitude_setpoint(s, inv.inputs, airframe)
+        q_out[i, 0], q_out[i, 1], q_out[i, 2], q_out[i, 3] = q
+        thrust_out[i] = thrust
 
 
 @numba.njit(parallel=True)

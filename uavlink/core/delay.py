@@ -34,6 +34,7 @@ __all__ = [
     "hash_uniform",
     "history_ticks",
     "link_keys",
+    "memoryless_tau",
     "min_delay_s",
 ]
 
@@ -161,18 +162,38 @@ class LinkDelays:
         # each link's seeded phase, drawn once (used by the sinusoid only)
         self._phase = 2.0 * math.pi * hash_uniform(self.seed, _SALT_PHASE, self.keys, 0)
 
-    def advance(self, tick: int) -> FloatArray:
-        """τ at tick ``tick`` (= previous tick + 1), not yet raised to one period."""
+    @property
+    def phase(self) -> FloatArray:
+        """Each link's seeded phase (rad), what :func:`memoryless_tau` takes."""
+        return self._phase
+
+    @property
+    def memoryless(self) -> bool:
+        """τ at a tick is a function of the tick alone (every profile but the random walk):
+        these links can be advanced with others (:func:`memoryless_tau`, :meth:`took`)."""
+        return self.profile.kind != "random-walk"
+
+    def _next(self, tick: int) -> None:
         if tick != self.tick + 1:
             raise ValueError(f"LinkDelays.advance: expected tick {self.tick + 1}, got {tick}")
         self.tick = tick
+
+    def took(self, tick: int, tau: FloatArray) -> None:
+        """Advance to ``tick`` (= previous tick + 1) with ``tau``, these links' part of a
+        :func:`memoryless_tau` evaluated over more links: what :meth:`advance` gives."""
+        if not self.memoryless:
+            raise ValueError("LinkDelays.took: the random walk advances on its own")
+        self._next(tick)
+        self.tau = tau
+
+    def advance(self, tick: int) -> FloatArray:
+        """τ at tick ``tick`` (= previous tick + 1), not yet raised to one period."""
+        self._next(tick)
         prof = self.profile
         t = tick * self.period_s
-        if prof.kind == "sinusoid":
-            self.tau = prof.tau_s + prof.amplitude_s * np.sin(
-                2.0 * math.pi * t / prof.period_s + self._phase
-            )
-        elif prof.kind == "random-walk" and tick > 0:
+        if self.memoryless:
+            self.tau = memoryless_tau(prof, self._phase, t)
+        elif tick > 0:
             u1 = hash_uniform(self.seed, _SALT_WALK, self.keys, 2 * tick)
             u2 = hash_uniform(self.seed, _SALT_WALK, self.keys, 2 * tick + 1)
             normal = np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * math.pi * u2)  # Box–Muller
@@ -181,11 +202,23 @@ class LinkDelays:
                 prof.min_s,
                 prof.max_s,
             )
-        elif prof.kind == "trace":
-            times = np.array([p[0] for p in prof.trace])
-            values = np.array([p[1] for p in prof.trace])
-            self.tau = np.full(len(self.keys), float(np.interp(t, times, values)))
         return self.tau
+
+
+def memoryless_tau(profile: DelayProfile, phase: FloatArray, t: float) -> FloatArray:
+    """τ(t) of links with the seeded ``phase`` (:attr:`LinkDelays.phase`) under a profile
+    without memory (any but the random walk), link by link: elementwise arithmetic, so a
+    link's τ has the same bits whichever links are evaluated with it."""
+    if profile.kind == "sinusoid":
+        return np.asarray(
+            profile.tau_s
+            + profile.amplitude_s * np.sin(2.0 * math.pi * t / profile.period_s + phase)
+        )
+    if profile.kind == "trace":
+        times = np.array([p[0] for p in profile.trace])
+        values = np.array([p[1] for p in profile.trace])
+        return np.full(len(phase), float(np.interp(t, times, values)))
+    return np.full(len(phase), profile.tau_s)
 
 
 def _reflect(x: FloatArray, lo: float, hi: float) -> FloatArray:
