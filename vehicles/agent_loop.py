@@ -22,7 +22,7 @@ from functools import partial
 from typing import Any, Protocol
 
 from uavlink.bus.messages import Clock
-from uavlink.control.agent_batch import plan_agents, step_agents
+from uavlink.control.agent_batch import all_held, plan_agents, step_agents
 from uavlink.control.agent_tick import AgentCore, AgentStep, IntArray
 from vehicles.agent_inputs import PeerInputs
 
@@ -100,14 +100,17 @@ def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
                 locks.enter_context(agent.inputs.lock)
             needed = plan_agents([_core(agent) for agent, _ in flying], k)
         publish_states = partial(_publish_states, [agent for agent, _ in flying])
-        if not realtime:  # lockstep: wait for the samples by timestamp
+        cores = [_core(agent) for agent, _ in flying]
+        if not realtime and not all_held(cores, k):  # lockstep: wait for them by timestamp
             for (agent, _), samples in zip(flying, needed, strict=True):
                 with agent.inputs.lock:
                     agent.wait_samples(samples, stop, before_waiting=publish_states)
         with ExitStack() as locks:
             for agent, _ in flying:
                 locks.enter_context(agent.inputs.lock)
-            results = step_agents([(_core(agent), k, p, v) for agent, (p, v) in flying])
+            results = step_agents(
+                [(core, k, p, v) for core, (_, (p, v)) in zip(cores, flying, strict=True)]
+            )
         # Every setpoint first, then the states, payloads and done reports: the vehicles
         # wait for their setpoints, not for the puts.
         for (agent, _), result in zip(flying, results, strict=True):

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from uavlink.bus.keys import parse_key
-from uavlink.bus.messages import FormationCommand, Obstacles
-from uavlink.control.agent_tick import AgentCore
+from uavlink.bus.messages import FormationCommand, Obstacles, Sphere, encode
+from uavlink.control.agent_batch import all_held, plan_agents, step_agents
+from uavlink.control.agent_tick import AgentCore, SampleStore
+from uavlink.core.delay import DelayProfile, LinkDelays
 from uavlink.core.model import state_from_pv
 from uavlink.engines.batch import run_batch
 from uavlink.log.reader import read_messages
@@ -163,7 +165,7 @@ def test_the_sample_ring_grows_rather_than_overwrite_a_held_sample() -> None:
     from uavlink.control.agent_tick import SampleStore
 
     store = SampleStore(ticks=4)
-    store.advance(99, 0)  # one member, from tick 0
+    store.advance({99: 0})  # one member, from tick 0
     for tick in range(4):
         assert store.add(7, tick, [float(tick), 0.0, 0.0], [0.0, 0.0, 0.0])
     assert store.add(7, 4, [4.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # slot 0 holds tick 0
@@ -173,9 +175,79 @@ def test_the_sample_ring_grows_rather_than_overwrite_a_held_sample() -> None:
     pv, found = store.gather(rows, np.array([0, 4, 3]))
     assert found.tolist() == [True, True, False]  # (8 never sent one)
     assert pv[:, 0].tolist() == [0.0, 4.0, 0.0]
-    store.advance(99, 5)
+    store.advance({99: 5})
     assert not store.add(7, 4, [9.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # behind the window
     assert store.add(7, 8, [8.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # slot 0: tick 0 is passed
     assert store.size == 8 and sorted(store.samples_of(7)) == [8]
     assert store.newest_at_or_before(7, 7, 5) == -1 and store.newest_at_or_before(7, 9, 5) == 8
     assert not store.add(7, 8, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # the first one stays
+
+
+@pytest.mark.parametrize(
+    "delay",
+    [
+        DelayProfile(kind="sinusoid", tau_s=0.5, amplitude_s=0.2, period_s=10.0, loss=0.05),
+        DelayProfile(kind="random-walk", tau_s=0.5, min_s=0.3, max_s=0.8, loss=0.05),
+    ],
+    ids=["sinusoid", "random-walk"],
+)
+def test_cores_stepped_together_give_what_each_gives_alone(delay: DelayProfile) -> None:
+    """An agent process's call over all its cores (one store, τ of every link at once for a
+    profile without memory, one gathering, one compiled call) gives each agent the bytes it
+    gets stepped alone with a store of its own: setpoint, ``control`` and ``link``, through a
+    silent neighbour, a test's link change, new obstacles and a second formation."""
+    sc = load_scenario("ring12-v-to-line").replace(delay=delay)
+    ids = sc.vehicle_ids
+    alone = {i: AgentCore(sc, i, sc.airframe) for i in ids}
+    store = SampleStore()
+    together = [AgentCore(sc, i, sc.airframe, store) for i in ids]
+    delays = {c.sysid: LinkDelays(sc.delay, c.keys, sc.seed, c.dt) for c in together}
+    offsets = {str(i): [30.0 * i, 0.0, 0.0] for i in ids}
+    commands = [
+        FormationCommand(id=1, name="a", t_start=0.0, offsets=offsets, offsets_frame=offsets,
+                         p0=[0.0, 0.0, 3000.0], v0=[150.0, 0.0, 0.0]),
+        FormationCommand(id=2, name="b", t_start=1.0, offsets=offsets, offsets_frame=offsets,
+                         p0=[150.0, 10.0, 3000.0], v0=[150.0, 0.0, 1.0]),
+    ]  # fmt: skip
+    for core in [*alone.values(), *together]:
+        for cmd in commands:
+            assert core.add_command(cmd) is None
+    rng = np.random.default_rng(3)
+    home = rng.uniform(-600.0, 600.0, (len(ids), 3)) + np.array([0.0, 0.0, 3000.0])
+    compared = waits = 0
+    for k in range(90):
+        pv = {
+            i: ((home[n] + [3.0 * k, 0.0, 0.0]).tolist(), [150.0, rng.normal(), 0.0])
+            for n, i in enumerate(ids)
+        }
+        for i in ids:
+            if not (i == ids[0] and k > 20):  # the first vehicle falls silent after tick 20
+                store.add(i, k, *pv[i])
+                for core in alone.values():
+                    core.add_sample(i, k, *pv[i])
+        if k == 30:
+            assert alone[ids[1]].set_link(ids[2], delay_s=1.0, loss=0.3) is None
+            assert together[1].set_link(ids[2], delay_s=1.0, loss=0.3) is None
+        if k == 40:
+            spheres = Obstacles(t=0.8, spheres=[Sphere(c=home[2].tolist(), r=100.0)])
+            for core in [*alone.values(), *together]:
+                assert core.set_obstacles(spheres)
+        needed = plan_agents(together, k)
+        for core in together:  # τ as each link's own LinkDelays gives it
+            expected = np.maximum(delays[core.sysid].advance(k), core.dt)
+            core.changes_at(k, expected, np.zeros(len(expected)))
+            assert core.planned(k)[0].tobytes() == expected.tobytes()
+        missing = [core.missing(n) for core, n in zip(together, needed, strict=True)]
+        assert all_held(together, k) == (not any(missing))
+        waits += any(missing)
+        steps = step_agents([(core, k, *pv[core.sysid]) for core in together])
+        for core, ticks, got in zip(together, needed, steps, strict=True):
+            chosen = [(j, s) for j, s in zip(core.senders, ticks.tolist(), strict=True) if s >= 0]
+            assert alone[core.sysid].plan(k) == chosen
+            want = alone[core.sysid].step(k, *pv[core.sysid])
+            assert (got.q, got.thrust, got.formation_id) == (want.q, want.thrust, want.formation_id)
+            assert encode(got.control) == encode(want.control)
+            assert encode(got.link) == encode(want.link)
+            compared += 1
+    assert compared == 90 * len(ids)
+    assert 0 < waits < 90  # (the silent vehicle's samples are missed from tick 21 on)

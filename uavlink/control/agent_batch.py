@@ -28,7 +28,7 @@ from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, memoryl
 from uavlink.core.law import LawGains, NeighbourSamples
 from uavlink.scenario import Scenario
 
-__all__ = ["AgentCore", "plan_agents", "step_agents", "warm_up"]
+__all__ = ["AgentCore", "all_held", "plan_agents", "step_agents", "warm_up"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -104,6 +104,7 @@ class _Group:
         self._commands: tuple[FormationCommand, ...] = ()
         self._command_arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
         self._obstacles: tuple[tuple[FloatArray, FloatArray], ...] = ()
+        self._needed: tuple[int, list[IntArray]] = (-1, [])  # the newest plan's sample ticks
         self._obstacle_arrays: tuple[FloatArray, FloatArray, IntArray]
 
     # -- the delay rule -------------------------------------------------------------------
@@ -143,7 +144,10 @@ class _Group:
         needed: list[IntArray] = [np.zeros(0, dtype=np.int64) for _ in cores]
         oldest_links = np.repeat(np.array(oldest, dtype=np.int64), self.counts)
         for group in groups:
-            links = np.concatenate([np.arange(*self.bounds[i]) for i in group])
+            if len(group) == len(cores):  # (all the links, in order)
+                links: slice | IntArray = slice(None)
+            else:
+                links = np.concatenate([np.arange(*self.bounds[i]) for i in group])
             first = cores[group[0]]
             # choose_samples compares the sample ticks with oldest_tick elementwise: an
             # array gives each link its receiver's history.
@@ -161,9 +165,23 @@ class _Group:
                 cores[i].hold_plan(tick, tau[a:b], own, oldest[i])
                 needed[i] = own.sample_tick
                 at += n
-        for core, oldest_i in zip(cores, oldest, strict=True):
-            core.store.advance(core.sysid, oldest_i)  # forget what can no longer be chosen
+        # Forget what can no longer be chosen.
+        if self.store is not None:
+            self.store.advance({core.sysid: o for core, o in zip(cores, oldest, strict=True)})
+        else:
+            for core, oldest_i in zip(cores, oldest, strict=True):
+                core.store.advance({core.sysid: oldest_i})
+        self._needed = (tick, needed)
         return needed
+
+    def all_held(self, tick: int) -> bool:
+        """Whether every sample the plan of ``tick`` names is held (False if unknown): the
+        agents need not wait, one by one, for any."""
+        if self.store is None or self._needed[0] != tick:
+            return False
+        ticks = np.concatenate(self._needed[1])
+        at = np.flatnonzero(ticks >= 0)
+        return bool(self.store.held(self.rows[at], ticks[at]).all())
 
     # -- the law --------------------------------------------------------------------------
 
@@ -318,6 +336,12 @@ def plan_agents(cores: Sequence[AgentCore], tick: int) -> list[IntArray]:
     returns per core the sample tick of each of its links (−1: none), which
     :meth:`~uavlink.control.agent_tick.AgentCore.missing` reads."""
     return _group_of(cores).plan(tick)
+
+
+def all_held(cores: Sequence[AgentCore], tick: int) -> bool:
+    """Whether every sample that :func:`plan_agents` of ``cores`` at ``tick`` named is held
+    (one check for them all; False if that plan is not known)."""
+    return _group_of(cores).all_held(tick)
 
 
 def _kernel_key(core: AgentCore) -> tuple[object, object]:

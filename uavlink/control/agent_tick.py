@@ -233,10 +233,11 @@ class SampleStore:
             inside = stamps[(stamps >= max(oldest, self._floor)) & (stamps <= tick)]
             return int(inside.max()) if inside.size else -1
 
-    def advance(self, member: int, oldest: int) -> None:
-        """``member`` (an agent's id) no longer chooses ticks before ``oldest``."""
+    def advance(self, members: dict[int, int]) -> None:
+        """Each of ``members`` (an agent's id → a tick) no longer chooses ticks before its
+        tick."""
         with self.lock:
-            self._oldest[member] = oldest
+            self._oldest.update(members)
             self._floor = max(self._floor, min(self._oldest.values()))
 
     def leave(self, member: int) -> None:
@@ -293,7 +294,7 @@ class AgentCore:
 
         self.airframe_constants: AirframeParams = airframe_constants(airframe)
         self._warm_up()
-        self.store.advance(sysid, 0)  # a member from now on, at tick 0
+        self.store.advance({sysid: 0})  # a member from now on, at tick 0
 
     # -- inputs ---------------------------------------------------------------------------
 
