@@ -30,6 +30,7 @@ from uavlink.core.airframe import load_airframe
 from uavlink.core.delay import choose_samples
 from uavlink.core.law import Gains, NeighbourSamples, Reference, vehicle_law
 from uavlink.core.laws import law_gains
+from uavlink.core.reference import reference_position
 from uavlink.core.topology import links, named_graph
 from uavlink.engines.batch import BatchEngine
 from uavlink.scenario import load_scenario
@@ -141,17 +142,44 @@ def test_compiled_law_is_the_interpreted_law_bit_for_bit_and_the_oracles(
         # tobytes: the sign of a zero counts too (it reaches the log's JSON).
         assert out[:, part].tobytes() == expected.tobytes(), name
     assert flags == [r.limited for r in interpreted]
-    # The agents' compiled call (each agent its own links, obstacles and reference; the law,
-    # then the inversion at its own state and the setpoint) is the same, bit for bit, for all n at once.
+    # The agents' compiled call (each agent its own links, obstacles and reference, the
+    # links' weights and ages and the reference's p_0(t) from their inputs; the law, then
+    # the inversion at its own state and the setpoint) is the same, bit for bit, for all n
+    # at once.
     airframe = load_airframe()
     own_pv = np.column_stack([x["p"], x["v"]])
     own_state = np.array([model.state_from_pv(x["p"][i], x["v"][i]) for i in range(n)])
-    reference = np.broadcast_to(np.stack([x["p0"], x["v0"], x["u0"]]), (n, 3, 3)).copy()
+    t_start, t = 0.5, 1.5
+    reference = Reference(
+        tuple(reference_position(x["p0"], x["v0"], t_start, t).tolist()),
+        tuple(x["v0"].tolist()), tuple(x["u0"].tolist()),
+    )  # fmt: skip
+    interpreted = [
+        vehicle_law(
+            tuple(x["p"][i].tolist()), tuple(x["v"][i].tolist()), tuple(x["offsets"][i].tolist()),
+            reference, samples, int(first[i]), int(first[i + 1]), resolved, x["centres"],
+            x["radii"],
+        )
+        for i in range(n)
+    ]  # fmt: skip
     m = len(x["radii"])
+
+    def rows(name: str) -> np.ndarray:
+        return np.tile(x[name], (n, 1))
+
     agents = kernels.AgentOutputs.zeros(n)
     kernels.agents_tick(
-        own_pv, x["offsets"], reference, first, samples, resolved,
-        np.tile(x["centres"], (n, 1)), np.tile(x["radii"], n), np.arange(n + 1) * m,
+        own_pv, x["offsets"],
+        kernels.AgentReferences(
+            np.full(n, x["tick"]), np.full(n, t), rows("p0"), rows("v0"), np.full(n, t_start),
+            rows("u0"),
+        ),
+        first,
+        kernels.AgentLinks(
+            samples.pv, samples.offsets, x["consensus"], x["collision"], x["sample_tick"],
+            np.full(e, dt),
+        ),
+        resolved, np.tile(x["centres"], (n, 1)), np.tile(x["radii"], n), np.arange(n + 1) * m,
         kernels.airframe_constants(airframe), agents,
     )  # fmt: skip
     for i in range(n):

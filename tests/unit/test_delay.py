@@ -16,6 +16,7 @@ from uavlink.core.delay import (
     choose_samples,
     hash_uniform,
     link_keys,
+    loss_base,
 )
 
 DT = 0.02
@@ -188,8 +189,9 @@ def test_the_compiled_walk_past_lost_samples_is_numpys(
     seed: int, tick: int, links: list[tuple[int, int, float, float]], history: int, initial: bool
 ) -> None:
     """Both engines pass the compiled walk (``skip_lost``); it picks the ticks and counts
-    the losses numpy's does, link for link, whatever the loss (0 to 1 included)."""
-    from uavlink.control.compiled import skip_lost
+    the losses numpy's does, link for link, whatever the loss (0 to 1 included). So does
+    the agents' whole rule compiled (``choose_links``), with a history per link."""
+    from uavlink.control.compiled import choose_links, skip_lost
 
     keys = link_keys(np.array([r for r, _, _, _ in links]), np.array([s for _, s, _, _ in links]))
     loss = np.array([p for _, _, p, _ in links])
@@ -199,3 +201,9 @@ def test_the_compiled_walk_past_lost_samples_is_numpys(
     compiled = choose_samples(tick, tau, DT, keys, seed, loss, oldest, initial, skip_lost)
     assert compiled.sample_tick.tolist() == numpy_walk.sample_tick.tolist()
     assert compiled.lost.tolist() == numpy_walk.lost.tolist()
+    per_link = np.array([max(0, oldest - 7 * (e % 3)) for e in range(len(links))])
+    numpy_rule = choose_samples(tick, tau, DT, keys, seed, loss, per_link, initial)
+    chosen, lost = np.empty(len(keys), dtype=np.int64), np.empty(len(keys), dtype=np.int64)
+    choose_links(tick, tau, DT, keys, loss_base(seed), loss, per_link, initial, chosen, lost)
+    assert chosen.tolist() == numpy_rule.sample_tick.tolist()
+    assert lost.tolist() == numpy_rule.lost.tolist()

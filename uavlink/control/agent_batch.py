@@ -24,8 +24,8 @@ from numpy.typing import NDArray
 
 from uavlink.bus.messages import FormationCommand
 from uavlink.core.airframe import AirframeParams
-from uavlink.core.delay import LinkDelays, SampleChoice, choose_samples, memoryless_tau
-from uavlink.core.law import LawGains, NeighbourSamples
+from uavlink.core.delay import LinkDelays, SampleChoice, loss_base, memoryless_tau
+from uavlink.core.law import LawGains
 from uavlink.scenario import Scenario
 
 __all__ = ["AgentCore", "all_held", "plan_agents", "step_agents", "warm_up"]
@@ -105,6 +105,10 @@ class _Group:
         self._command_arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
         self._obstacles: tuple[tuple[FloatArray, FloatArray], ...] = ()
         self._needed: tuple[int, list[IntArray]] = (-1, [])  # the newest plan's sample ticks
+        self.u0 = np.array([core.u0 for core in cores], dtype=np.float64).reshape(-1, 3)
+        from uavlink.control import compiled
+
+        self.out = compiled.AgentOutputs.zeros(len(cores))  # (read out before the next call)
         self._obstacle_arrays: tuple[FloatArray, FloatArray, IntArray]
 
     # -- the delay rule -------------------------------------------------------------------
@@ -138,7 +142,7 @@ class _Group:
         oldest: list[int],
         groups: list[list[int]],
     ) -> list[IntArray]:
-        from uavlink.control.compiled import skip_lost
+        from uavlink.control import compiled
 
         cores = self.cores
         needed: list[IntArray] = [np.zeros(0, dtype=np.int64) for _ in cores]
@@ -149,18 +153,17 @@ class _Group:
             else:
                 links = np.concatenate([np.arange(*self.bounds[i]) for i in group])
             first = cores[group[0]]
-            # choose_samples compares the sample ticks with oldest_tick elementwise: an
-            # array gives each link its receiver's history.
-            choice = choose_samples(
-                tick, tau[links], first.dt, self.keys[links], first.scenario.seed, loss[links],
-                oldest_links[links], first.scenario.delay.initial_history, skip_lost,
+            keys = self.keys[links]
+            sample_tick, lost = np.empty(len(keys), dtype=np.int64), np.empty_like(keys)
+            # The rule of choose_samples, compiled: each link against its receiver's history.
+            compiled.choose_links(
+                tick, tau[links], first.dt, keys, loss_base(first.scenario.seed), loss[links],
+                oldest_links[links], first.scenario.delay.initial_history, sample_tick, lost,
             )  # fmt: skip
             at = 0
             for i in group:
                 n = self.counts[i]
-                own = SampleChoice(
-                    sample_tick=choice.sample_tick[at : at + n], lost=choice.lost[at : at + n]
-                )
+                own = SampleChoice(sample_tick=sample_tick[at : at + n], lost=lost[at : at + n])
                 a, b = self.bounds[i]
                 cores[i].hold_plan(tick, tau[a:b], own, oldest[i])
                 needed[i] = own.sample_tick
@@ -270,22 +273,17 @@ class _Group:
         plans = [core.planned(tick) for core, tick in zip(cores, ticks, strict=True)]
         pv, used = self._samples(plans)
         p0, v0, t0, offsets, link_offsets = self._command_rows(commands)
-        period_ms = [core.scenario.period_ms for core in cores]
-        times = [tick * ms / 1000.0 for tick, ms in zip(ticks, period_ms, strict=True)]
-        reference = np.empty((len(cores), 3, 3))
-        reference[:, 0] = p0 + v0 * (np.array(times) - t0)[:, None]  # p_0(t), elementwise
-        reference[:, 1] = v0
-        reference[:, 2] = [core.u0 for core in cores]
-        sampled = (used >= 0).astype(np.float64)
-        tick_links = np.repeat(np.array(ticks, dtype=np.int64), self.counts)
-        samples = NeighbourSamples(
-            pv=pv, offsets=link_offsets, consensus=self.consensus * sampled,
-            collision=self.collision * sampled, age_s=((tick_links - used) * self.dt),
-        )  # fmt: skip
+        times = [
+            tick * core.scenario.period_ms / 1000.0 for tick, core in zip(ticks, cores, strict=True)
+        ]
+        references = compiled.AgentReferences(
+            np.array(ticks, dtype=np.int64), np.array(times), p0, v0, t0, self.u0
+        )
+        links = compiled.AgentLinks(pv, link_offsets, self.consensus, self.collision, used, self.dt)
         obstacle_c, obstacle_r, obstacle_first = self._obstacle_rows()
-        out = compiled.AgentOutputs.zeros(len(cores))
+        out = self.out
         compiled.agents_tick(
-            own, offsets, reference, self.first, samples, cores[0].gains, obstacle_c,
+            own, offsets, references, self.first, links, cores[0].gains, obstacle_c,
             obstacle_r, obstacle_first, cores[0].airframe_constants, out,
         )  # fmt: skip
         law, inputs, achieved = out.law.tolist(), out.inputs.tolist(), out.achieved.tolist()
@@ -296,13 +294,14 @@ class _Group:
             tau, choice, _ = plans[i]
             a = self.bounds[i][0]
             tick, t, command = ticks[i], times[i], commands[i]
+            period_ms = core.scenario.period_ms
             control = control_payload(
                 core.sysid, tick, t, command.id, law[i], inputs[i], achieved[i], flags[i]
             )
             logged = core.logged
             taus, lost = tau.tolist(), choice.lost.tolist()
             link = link_payload(
-                core.sysid, tick, t, period_ms[i], [core.senders[e] for e in logged],
+                core.sysid, tick, t, period_ms, [core.senders[e] for e in logged],
                 [used_l[a + e] for e in logged], [taus[e] for e in logged],
                 [lost[e] for e in logged],
             )  # fmt: skip
@@ -378,13 +377,17 @@ def warm_up(core: AgentCore) -> None:
     from uavlink.control import compiled
 
     n = len(core.senders)
-    zeros = np.zeros(n)
-    samples = NeighbourSamples(np.zeros((n, 6)), np.zeros((n, 3)), zeros, zeros, zeros)
+    zeros, none = np.zeros(n), np.full(n, -1, dtype=np.int64)
+    links = compiled.AgentLinks(np.zeros((n, 6)), np.zeros((n, 3)), zeros, zeros, none, zeros)
+    one = np.zeros(1, dtype=np.int64)
+    row = np.zeros((1, 3))
+    references = compiled.AgentReferences(one, np.zeros(1), row, row, np.zeros(1), row)
     own = np.array([[0.0, 0.0, 3000.0, 100.0, 0.0, 0.0]])
     compiled.agents_tick(
-        own, np.zeros((1, 3)), np.zeros((1, 3, 3)), np.array([0, n], dtype=np.int64), samples,
-        core.gains, np.zeros((0, 3)), np.zeros(0), np.zeros(2, dtype=np.int64),
-        core.airframe_constants, compiled.AgentOutputs.zeros(1),
+        own, row, references, np.array([0, n], dtype=np.int64), links, core.gains,
+        np.zeros((0, 3)), np.zeros(0), np.zeros(2, dtype=np.int64), core.airframe_constants,
+        compiled.AgentOutputs.zeros(1),
     )  # fmt: skip
-    one = np.zeros(1, dtype=np.int64)  # the delay rule's walk past lost samples
-    compiled.skip_lost(one, one + 1, np.uint64(1), np.ones(1), one.copy(), one.copy())
+    compiled.choose_links(  # the delay rule
+        0, np.ones(n), 0.02, none, np.uint64(1), zeros, none, True, none.copy(), none.copy()
+    )

@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import functools
 import hashlib
+import math
 import os
 import threading
 from pathlib import Path
@@ -45,12 +46,15 @@ __all__ = [
     "JSON_INTEGRAL_LIMIT",
     "JSON_LITERAL",
     "JSON_TABLE",
+    "AgentLinks",
     "AgentOutputs",
+    "AgentReferences",
     "LinkInputs",
     "TickOutputs",
     "agents_tick",
     "airframe_constants",
     "cache_dir",
+    "choose_links",
     "control_tick",
     "is_cached",
     "json_records",
@@ -274,6 +278,35 @@ def _vehicle_law(
     return result.limited
 
 
+class AgentLinks(NamedTuple):
+    """The links of the K agents of :func:`agents_tick`, agent ``i``'s ``first[i]:first[i +
+    1]``: per link the sender's sample ``pv`` ``(E, 6)`` (zeros for none), its offset
+    ``offsets`` ``(E, 3)``, the weights before the no-sample rule ``consensus_w`` and
+    ``collision_w``, the tick of the sample used ``used`` (−1: none) and the period
+    ``dt_s``."""
+
+    pv: FloatArray
+    offsets: FloatArray
+    consensus_w: FloatArray
+    collision_w: FloatArray
+    used: IntArray
+    dt_s: FloatArray
+
+
+class AgentReferences(NamedTuple):
+    """Per agent of :func:`agents_tick`: its tick and time (``tick``, ``t``), and the
+    command in force's ``p_0`` (at ``t_start``), ``v_0``, ``t_start``, with ``u_0``:
+    ``p_0(t) = p_0 + v_0 (t − t_start)``, elementwise as
+    :func:`uavlink.core.reference.reference_position`."""
+
+    tick: IntArray
+    t: FloatArray
+    p0: FloatArray
+    v0: FloatArray
+    t_start: FloatArray
+    u0: FloatArray
+
+
 class AgentOutputs(NamedTuple):
     """Where :func:`agents_tick` writes, row ``i`` for agent ``i``: ``law`` ``(K, 4, 3)``
     (u, u_G, u_O, u_R), ``inputs`` ``(K, 3)`` ``[φ, L, T]``, ``achieved`` ``(K, 3)``,
@@ -301,9 +334,9 @@ class AgentOutputs(NamedTuple):
 def _agents_tick(
     own: FloatArray,
     offsets: FloatArray,
-    reference: FloatArray,
+    references: AgentReferences,
     first: IntArray,
-    samples: NeighbourSamples,
+    links: AgentLinks,
     gains: LawGains,
     obstacle_c: FloatArray,
     obstacle_r: FloatArray,
@@ -312,20 +345,33 @@ def _agents_tick(
     out: AgentOutputs,
 ) -> None:
     """The control tick of the K formation agents of one process, in one call: per agent
-    ``i``, :func:`uavlink.core.law.vehicle_law` over its links ``first[i]:first[i + 1]`` of
-    ``samples`` (own ``[p, v]`` ``own[i]``, offset ``offsets[i]``, ``reference[i]`` the rows
-    ``p_0, v_0, u_0``, its obstacles ``obstacle_first[i]:obstacle_first[i + 1]``), then
+    ``i``, its links' weights (zero for a link without a sample) and sample ages from
+    ``links`` (:class:`AgentLinks`), its reference from ``references``
+    (:class:`AgentReferences`), then :func:`uavlink.core.law.vehicle_law` over its links
+    ``first[i]:first[i + 1]`` (own ``[p, v]`` ``own[i]``, offset ``offsets[i]``, its
+    obstacles ``obstacle_first[i]:obstacle_first[i + 1]``), then
     :func:`uavlink.core.inversion.invert_from_trig` of ``u`` at the ``(x, y, z, V, χ, γ)``
     of ``own[i]``, the saturation flags and the setpoint
     (:func:`uavlink.core.inversion.attitude_setpoint`), into ``out``
     (:class:`AgentOutputs`). The same core functions as :func:`_control_tick` and the
     interpreted agent (tests compare them bit for bit)."""
     law_out, inputs, achieved, flags, q_out, thrust_out = out
+    n = links.used.shape[0]
+    consensus, collision, age = np.empty(n), np.empty(n), np.empty(n)
+    samples = NeighbourSamples(links.pv, links.offsets, consensus, collision, age)
     for i in range(own.shape[0]):
-        r = reference[i]
+        tick = references.tick[i]
+        for e in range(first[i], first[i + 1]):  # as numpy's (w · sampled, (k − s) Δt)
+            sampled = 1.0 if links.used[e] >= 0 else 0.0
+            consensus[e] = links.consensus_w[e] * sampled
+            collision[e] = links.collision_w[e] * sampled
+            age[e] = (tick - links.used[e]) * links.dt_s[e]
+        since = references.t[i] - references.t_start[i]
+        p0, v0, u0 = references.p0[i], references.v0[i], references.u0[i]
         ref = Reference(
-            (r[0, 0], r[0, 1], r[0, 2]), (r[1, 0], r[1, 1], r[1, 2]), (r[2, 0], r[2, 1], r[2, 2])
-        )
+            (p0[0] + v0[0] * since, p0[1] + v0[1] * since, p0[2] + v0[2] * since),
+            (v0[0], v0[1], v0[2]), (u0[0], u0[1], u0[2]),
+        )  # fmt: skip
         a, b = obstacle_first[i], obstacle_first[i + 1]
         result = law.vehicle_law(
             (own[i, 0], own[i, 1], own[i, 2]), (own[i, 3], own[i, 4], own[i, 5]),
@@ -553,10 +599,37 @@ def _skip_lost(
             lost[i] += 1
 
 
+@numba.njit
+def _choose_links(
+    tick: int,
+    tau: FloatArray,
+    period_s: float,
+    keys: IntArray,
+    base: np.uint64,
+    p_loss: FloatArray,
+    oldest: IntArray,
+    initial: bool,
+    s: IntArray,
+    lost: IntArray,
+) -> None:
+    """:func:`uavlink.core.delay.choose_samples` link by link, into ``s`` (the sample tick
+    chosen, −1: none) and ``lost``: the lag ``max(1, ⌈τ/Δt − 10⁻⁹⌉)``, the walk past lost
+    samples (:func:`_skip_lost`), then the receiver's history (``oldest`` per link; tick 0
+    with ``initial`` while that is 0). The same arithmetic as the numpy rule
+    (``tests/unit/test_delay.py`` compares them)."""
+    for i in range(tau.shape[0]):
+        s[i] = tick - max(1, math.ceil(tau[i] / period_s - 1e-9))
+        lost[i] = 0
+    _skip_lost(s, keys, base, p_loss, oldest, lost)
+    for i in range(tau.shape[0]):
+        if s[i] < oldest[i]:
+            s[i] = 0 if initial and oldest[i] == 0 else -1
+
+
 # Compiled with a cache that _enable_caching sets up on first use (not at import).
 _DISPATCHERS: tuple[Any, ...] = (
     _gather_links, _vehicle_law, _agents_tick, _control_tick, _velocity_row, _velocities,
-    _write_int, _json_records, _splitmix64, _skip_lost,
+    _write_int, _json_records, _splitmix64, _skip_lost, _choose_links,
 )  # fmt: skip
 
 
@@ -578,3 +651,4 @@ control_tick = _caching_on_first_call(_control_tick)
 velocities = _caching_on_first_call(_velocities)
 json_records = _caching_on_first_call(_json_records)
 skip_lost = _caching_on_first_call(_skip_lost)
+choose_links = _caching_on_first_call(_choose_links)

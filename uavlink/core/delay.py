@@ -34,6 +34,7 @@ __all__ = [
     "hash_uniform",
     "history_ticks",
     "link_keys",
+    "loss_base",
     "memoryless_tau",
     "min_delay_s",
 ]
@@ -60,6 +61,12 @@ def _splitmix64(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
 def hash_base(seed: int, salt: int) -> np.uint64:
     """The first stage of :func:`hash_uniform`'s hash, from ``(seed, salt)`` alone."""
     return _splitmix64(np.array([(seed * 0x100000001B3 + salt) & _M64], dtype=np.uint64))[0]
+
+
+def loss_base(seed: int) -> np.uint64:
+    """:func:`hash_base` of the loss draws of ``seed``'s links (what the compiled rule,
+    :func:`uavlink.control.compiled.choose_links`, takes)."""
+    return hash_base(seed, _SALT_LOSS)
 
 
 def hash_uniform(seed: int, salt: int, keys: IntArray, counter: IntArray | int) -> FloatArray:
