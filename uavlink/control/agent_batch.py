@@ -53,6 +53,7 @@ class AgentCore(Protocol):
     airframe_constants: AirframeParams
     delays: LinkDelays
     store: Any
+    alone: object  # its arrays when stepped alone (here)
 
     def changes_at(self, tick: int, tau: FloatArray, loss: FloatArray) -> None: ...
     def delay_inputs(self, tick: int) -> tuple[FloatArray, FloatArray, int]: ...
@@ -318,7 +319,13 @@ _CACHED = 64
 def _group_of(cores: Sequence[AgentCore]) -> _Group:
     """The :class:`_Group` of ``cores``, built once per list of cores (the same cores, by
     identity, are stepped together tick after tick; the entry holds them, so their ids
-    stay theirs while it is kept)."""
+    stay theirs while it is kept). A core stepped alone keeps its own (``uavlink verify``
+    steps every vehicle's core alone, more of them than the cache holds)."""
+    if len(cores) == 1:
+        alone = cores[0].alone
+        if not isinstance(alone, _Group):
+            alone = cores[0].alone = _Group((cores[0],))
+        return alone
     key = tuple(map(id, cores))
     group = _cache.get(key)
     if group is None:

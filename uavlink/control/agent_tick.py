@@ -289,7 +289,7 @@ class AgentCore:
         self.u0 = np.zeros(3)
         self._plan: tuple[int, FloatArray, SampleChoice] | None = None
         self._oldest = 0  # the oldest sample tick the delay rule may still choose
-        self._offsets: dict[int, tuple[FormationCommand, FloatArray]] = {}
+        self.alone: object = None  # its arrays when stepped alone (control.agent_batch)
         from uavlink.control.compiled import airframe_constants  # (imports numba)
 
         self.airframe_constants: AirframeParams = airframe_constants(airframe)
