@@ -39,7 +39,8 @@ from uavlink.bus.session import (
     sim_time_attachment,
 )
 from uavlink.cli import SCENARIO_HELP, SCENARIO_METAVAR, add_clock_argument
-from uavlink.control.agent_tick import AgentCore, AgentStep, IntArray
+from uavlink.control.agent_tick import AgentCore, IntArray
+from uavlink.control.payloads import AgentStep
 from uavlink.errors import UserError
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source, new_codec, verify_signed_frame

@@ -23,7 +23,8 @@ from typing import Any, Protocol
 
 from uavlink.bus.messages import Clock
 from uavlink.control.agent_batch import all_held, plan_agents, step_agents
-from uavlink.control.agent_tick import AgentCore, AgentStep, IntArray
+from uavlink.control.agent_tick import AgentCore, IntArray
+from uavlink.control.payloads import AgentStep
 from vehicles.agent_inputs import PeerInputs
 
 __all__ = ["Agent", "fly_ticks"]

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavlink.bus.messages import FormationCommand
+from uavlink.control.payloads import AgentStep, control_payload, link_payload
 from uavlink.core.airframe import AirframeParams
 from uavlink.core.delay import LinkDelays, SampleChoice, loss_base, memoryless_tau
 from uavlink.core.law import LawGains
@@ -220,7 +221,7 @@ class _Group:
 
     def _obstacle_rows(self) -> tuple[FloatArray, FloatArray, IntArray]:
         """The cores' obstacles concatenated (core ``i``'s are ``first[i]:first[i + 1]``),
-        built again only when a core's change."""
+        built again only when the obstacles of a core change."""
         now = tuple((core.obstacle_c, core.obstacle_r) for core in self.cores)
         if len(now) != len(self._obstacles) or any(
             a[0] is not b[0] or a[1] is not b[1] for a, b in zip(now, self._obstacles, strict=True)
@@ -268,7 +269,6 @@ class _Group:
         """The cores' :class:`~uavlink.control.agent_tick.AgentStep` at ``ticks`` (one per
         core, planned), with ``commands`` in force and own states ``own`` ``(K, 6)``."""
         from uavlink.control import compiled
-        from uavlink.control.agent_tick import AgentStep, control_payload, link_payload
 
         cores = self.cores
         plans = [core.planned(tick) for core, tick in zip(cores, ticks, strict=True)]

@@ -6,20 +6,19 @@ formation commands and obstacles; the core applies the delay rule of
 :mod:`uavlink.core.delay` (same seeded draws as the batch engine), the control law of
 :mod:`uavlink.core.law` and the inversion of :mod:`uavlink.core.inversion` (the functions
 the batch engine compiles; the agents of a process call them compiled, all at once:
-:mod:`uavlink.control.agent_batch`), and returns the setpoint and what to log. :func:`control_payload` and :func:`link_payload` build the ``control`` and ``link``
-payloads of docs/logs.md for both engines.
+:mod:`uavlink.control.agent_batch`), and returns the setpoint and what to log
+(:mod:`uavlink.control.payloads`).
 """
 
 from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from uavlink.bus.messages import Control, FormationCommand, Link, LinkSample, Obstacles
+from uavlink.bus.messages import FormationCommand, Obstacles
 from uavlink.control.agent_batch import plan_agents, step_agents, warm_up
 from uavlink.control.checks import (
     MAX_COMMANDS,
@@ -27,6 +26,7 @@ from uavlink.control.checks import (
     check_command,
     check_obstacles,
 )
+from uavlink.control.payloads import AgentStep
 from uavlink.core.airframe import Airframe, AirframeParams
 from uavlink.core.delay import (
     DelayProfile,
@@ -35,81 +35,15 @@ from uavlink.core.delay import (
     history_ticks,
     link_keys,
 )
-from uavlink.core.inversion import Saturation
 from uavlink.core.laws import law_gains
 from uavlink.core.reference import active_command
 from uavlink.core.topology import law_links
 from uavlink.scenario import Scenario
 
-__all__ = [
-    "AgentCore",
-    "AgentStep",
-    "SampleStore",
-    "control_payload",
-    "link_payload",
-]
+__all__ = ["AgentCore", "SampleStore"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-def control_payload(
-    sysid: int,
-    tick: int,
-    t: float,
-    formation_id: int,
-    law: tuple[list[float], list[float], list[float], list[float]],
-    inputs: list[float],
-    achieved: list[float],
-    saturation: int,
-) -> Control:
-    """A ``control`` payload: the law's ``u, u_G, u_O, u_R``, the inputs ``(φ, L, T)``, the
-    achieved acceleration and the :class:`Saturation` mask (with its flag names)."""
-    u, u_g, u_o, u_r = law
-    return Control(
-        sysid=sysid, seq=tick, t=t, formation_id=formation_id, u=u, u_G=u_g, u_O=u_o, u_R=u_r,
-        u_achieved=achieved, phi=inputs[0], L=inputs[1], T=inputs[2], saturation=saturation,
-        saturated=Saturation.names(saturation),
-    )  # fmt: skip
-
-
-def link_payload(
-    sysid: int,
-    tick: int,
-    t: float,
-    period_ms: int,
-    senders: list[int],
-    sample_ticks: list[int],
-    taus: list[float],
-    losts: list[int],
-) -> Link:
-    """A ``link`` payload: per logged link the sender's id, the tick of the sample used
-    (−1: none), τ and how many newer samples were lost (docs/logs.md)."""
-    entries = []
-    for sender, s, tau, lost in zip(senders, sample_ticks, taus, losts, strict=True):
-        sample_t = s * period_ms / 1000.0 if s >= 0 else None
-        entries.append(
-            LinkSample(
-                id=sender,
-                sample_t=sample_t,
-                delay_s=None if sample_t is None else (tick - s) * period_ms / 1000.0,
-                tau_s=float(tau),
-                lost=int(lost),
-                dropped=lost > 0,
-            )
-        )
-    return Link(sysid=sysid, seq=tick, t=t, neighbours=entries)
-
-
-@dataclass(frozen=True, slots=True)
-class AgentStep:
-    """One tick's result: the setpoint (``q``, thrust fraction) and the payloads to publish."""
-
-    q: tuple[float, float, float, float]
-    thrust: float
-    control: Control
-    link: Link
-    formation_id: int
 
 
 Sample = tuple[list[float], list[float]]

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from uavlink.bus.keys import log_topic, scenario_swarm
 from uavlink.bus.messages import FormationCommand, Obstacles, Sphere, encode
-from uavlink.control.agent_tick import control_payload, link_payload
+from uavlink.control.payloads import control_payload, link_payload
 from uavlink.core.delay import DelayBuffer, LinkDelays, choose_samples, history_ticks, link_keys
 from uavlink.core.law import NeighbourSamples
 from uavlink.core.laws import law_gains
