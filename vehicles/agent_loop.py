@@ -96,12 +96,12 @@ def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
             return
         if not flying:
             continue
+        cores = [_core(agent) for agent, _ in flying]
         with ExitStack() as locks:  # (no wait while several are held)
             for agent, _ in flying:
                 locks.enter_context(agent.inputs.lock)
-            needed = plan_agents([_core(agent) for agent, _ in flying], k)
+            needed = plan_agents(cores, k)
         publish_states = partial(_publish_states, [agent for agent, _ in flying])
-        cores = [_core(agent) for agent, _ in flying]
         if not realtime and not all_held(cores, k):  # lockstep: wait for them by timestamp
             for (agent, _), samples in zip(flying, needed, strict=True):
                 with agent.inputs.lock:

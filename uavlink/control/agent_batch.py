@@ -121,12 +121,11 @@ class _Group:
         if self.together:
             first = cores[0]
             raw = memoryless_tau(first.scenario.delay, self.phase, tick * first.dt)
-            for core, (a, b) in zip(cores, self.bounds, strict=True):
-                core.delays.took(tick, raw[a:b])
             tau = np.maximum(raw, first.dt)
             loss = self.loss.copy()
             oldest = []
             for core, (a, b) in zip(cores, self.bounds, strict=True):
+                core.delays.took(tick, raw[a:b])
                 core.changes_at(tick, tau[a:b], loss[a:b])
                 oldest.append(core.oldest_tick(tick))
             return self._choose(tick, tau, loss, oldest, [list(range(len(cores)))])
