@@ -198,8 +198,11 @@ def test_export_tlog_reads_back_frame_for_frame_with_pymavlink(
     conn.close()
     assert read == expected  # the same frames, stamped with their log time, in the same order
 
+    # pymavlink's script beside this interpreter (a venv's bin/ need not be on PATH)
+    mavlogdump = shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent))
+    assert mavlogdump is not None, "pymavlink's mavlogdump.py is not installed beside python"
     dump = subprocess.run(
-        [shutil.which("mavlogdump.py") or "mavlogdump.py", "--format", "json", "--show-source", str(tlog)],
+        [mavlogdump, "--format", "json", "--show-source", str(tlog)],
         capture_output=True, text=True, timeout=120, check=True,
     )  # fmt: skip
     rows = [json.loads(line) for line in dump.stdout.splitlines()]
