@@ -6,8 +6,9 @@ Flies each swarm in lockstep (:func:`uavlink.engines.swarm.run_swarm`, the engin
 any process made is one sample it counts, by key kind (the lockstep reports and flush
 markers included, which the log leaves out). Every MAVLink frame between a vehicle and its
 agent is one UDP datagram, and the lockstep vehicle tees each one onto Zenoh (records of
-``vehicle/<id>/mavlink/tee``, a tick's frames per sample), so the datagrams are the tee's
-records. A figure per vehicle-tick is a count over ticks × vehicles.
+``records/vehicle/<id>``, a tick's frames of the process's vehicles per sample), so the
+datagrams are those records; an agent process's ``control`` and ``link`` payloads are in
+``records/agent/<id>`` and are counted by kind as well. A figure per vehicle-tick is a count over ticks × vehicles.
 
     python bench/messages.py [--sizes 3,24] [--seconds 10] [--out bench/results/messages.json]
 
@@ -26,22 +27,24 @@ from typing import Any
 
 from benchlib import ring_text, write_result
 
-from uavlink.bus import tee
+from uavlink.bus import records
 from uavlink.bus.keys import key, parse_key
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, run_swarm
 from uavlink.scenario import load_scenario
 
 # key kinds as they are counted (a family's members under the family's name)
-_FAMILIES = ("lockstep/", "_flush/", "_recorded/")
+_FAMILIES = ("lockstep/", "_flush/", "_recorded/", "records/vehicle/", "records/agent/")
 
 
 class Counts:
-    """Samples by key kind, and the MAVLink frames in the tees, from a subscriber."""
+    """Samples by key kind, and the records in the processes' records samples (MAVLink
+    frames, control and link payloads), from a subscriber."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.puts: Counter[str] = Counter()
-        self.frames: Counter[str] = Counter()
+        self.frames: Counter[str] = Counter()  # mavlink/down, mavlink/up
+        self.records: Counter[str] = Counter()  # every record, by the kind it stands for
         self._sub: Any = None
 
     def attach(self, session: Any, swarm: str) -> None:
@@ -52,12 +55,16 @@ class Counts:
         topic = str(sample.key_expr)[self._prefix :]
         parsed = parse_key(topic)
         kind = parsed.kind if parsed is not None else topic
+        role = kind.split("/")[1] if kind.startswith("records/") else None
         kind = next((f"{f}*" for f in _FAMILIES if kind.startswith(f)), kind)
-        records = tee.unpack(sample.payload.to_bytes()) if kind == "mavlink/tee" else None
+        unpacked = records.unpack(sample.payload.to_bytes(), role) if role else None
         with self.lock:
             self.puts[kind] += 1
-            for direction, _t, _frame in records or ():
-                self.frames[tee.KINDS[direction]] += 1
+            for _sysid, record_kind, _t, _payload in unpacked or ():
+                name = records.KINDS[record_kind]
+                self.records[name] += 1
+                if name.startswith("mavlink/"):
+                    self.frames[name] += 1
 
     def close(self) -> None:
         if self._sub is not None:
@@ -108,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
                 },
                 "datagrams_by_direction_per_vehicle_tick": {
                     k: round(c / per, 3) for k, c in sorted(counts.frames.items())
+                },
+                "records_by_kind_per_vehicle_tick": {
+                    k: round(c / per, 3) for k, c in sorted(counts.records.items())
                 },
             }
             rows.append(row)

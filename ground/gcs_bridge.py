@@ -22,7 +22,7 @@ from typing import Any
 import msgspec
 
 from ground.bridge import Bridge
-from uavlink.bus import tee
+from uavlink.bus import records
 from uavlink.bus.keys import key, parse_key, vehicle_key
 from uavlink.bus.messages import Clock, decode
 from uavlink.bus.session import (
@@ -82,8 +82,8 @@ class GcsBridge:
         self._stop = threading.Event()
         self._entities: list[Any] = [
             session.declare_subscriber(key(swarm, "vehicle/*/mavlink/down"), self._on_down),
-            # a lockstep vehicle's frames of a tick (uavlink.bus.tee): those it sent
-            session.declare_subscriber(key(swarm, "vehicle/*/mavlink/tee"), self._on_tee),
+            # lockstep vehicles' frames of a tick (uavlink.bus.records): those they sent
+            session.declare_subscriber(key(swarm, "records/vehicle/*"), self._on_records),
         ]
         if sim_time is None:
             self._entities.append(session.declare_subscriber(key(swarm, "clock"), self._on_clock))
@@ -118,15 +118,14 @@ class GcsBridge:
             peers = self.bridge.from_vehicle(parsed.sysid, frame, time.monotonic())
         self._send(frame, peers)
 
-    def _on_tee(self, sample: Any) -> None:
-        parsed = parse_key(str(sample.key_expr))
-        records = tee.unpack(sample.payload.to_bytes())
-        if parsed is None or parsed.sysid is None or records is None:
+    def _on_records(self, sample: Any) -> None:
+        unpacked = records.unpack(sample.payload.to_bytes(), "vehicle")
+        if unpacked is None:
             return
-        for direction, _t_ns, frame in records:
-            if direction == tee.DOWN:
+        for sysid, kind, _t_ns, frame in unpacked:
+            if kind == records.DOWN:
                 with self.lock:
-                    peers = self.bridge.from_vehicle(parsed.sysid, frame, time.monotonic())
+                    peers = self.bridge.from_vehicle(sysid, frame, time.monotonic())
                 self._send(frame, peers)
 
     def _send(self, frame: bytes, peers: list[Hashable] | tuple[Hashable, ...]) -> None:

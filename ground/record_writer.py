@@ -26,7 +26,7 @@ from typing import Any
 
 import msgspec
 
-from uavlink.bus import tee
+from uavlink.bus import records
 from uavlink.bus.channels import (
     MAVLINK_KINDS,
     channel_kind,
@@ -79,8 +79,7 @@ _time_decoder = msgspec.json.Decoder(_TimeOnly)
 _MAX_SIM_NS = round(LIMIT * 1e9)
 
 
-_TEE_SUFFIX = "/mavlink/tee"
-_TEE_KINDS = tuple(kind.removeprefix("mavlink/") for kind in tee.KINDS)  # by direction
+_RECORDS_PREFIX = "records/"  # a process's records of a tick (uavlink.bus.records)
 
 # The kinds whose samples feed the derived channels (SampleWriter._derive).
 _DERIVING_KINDS = frozenset((
@@ -181,7 +180,7 @@ class SampleWriter:
         self.log_lines = LogLines(log)  # foxglove/log, the Log panel's lines
         self.derived_skipped = 0
         self._unlogged: set[str] = set()  # topics of kinds not logged (lockstep reports)
-        self._tees: dict[str, str] = {}  # mavlink/tee topic → its vehicle's "…/mavlink/"
+        self._records_roles: dict[str, str] = {}  # records/<role>/<id> topic → its role
         # the log times of the first and the latest sample written since the last flush
         self.unflushed_from_ns: int | None = None
         self.unflushed_to_ns = 0
@@ -247,8 +246,8 @@ class SampleWriter:
             if key_expr.startswith(self._marker_prefix):
                 self._on_marker(key_expr.removeprefix(self._marker_prefix), payload)
                 return
-            if topic.endswith(_TEE_SUFFIX):
-                self._write_tee(topic, payload, attachment_sim_time_ns(sample), received_ns)
+            if topic.startswith(_RECORDS_PREFIX):
+                self._write_records(topic, payload, attachment_sim_time_ns(sample), received_ns)
                 return
             if is_derived_topic(topic):  # written by this recorder from the samples below
                 self.derived_skipped += 1
@@ -256,12 +255,22 @@ class SampleWriter:
             if topic in self._unlogged or not is_logged_topic(topic):  # the bus's protocol
                 self._unlogged.add(topic)
                 return
-            channel = self._channel(topic, payload)
-            self.summary.topics[topic] = 0
+            channel = self._new_channel(topic, payload)
         sim_ns = attachment_sim_time_ns(sample)
         if sim_ns is not None and not -_MAX_SIM_NS <= sim_ns <= _MAX_SIM_NS:
             self.summary.bad_times += 1
             sim_ns = None
+        self._write_checked(topic, channel, payload, sim_ns, received_ns)
+
+    def _new_channel(self, topic: str, payload: bytes) -> _Channel:
+        channel = self._channel(topic, payload)
+        self.summary.topics[topic] = 0
+        return channel
+
+    def _write_checked(
+        self, topic: str, channel: _Channel, payload: bytes, sim_ns: int | None, received_ns: int
+    ) -> None:
+        """A sample of a logged topic, checked against its kind's schema (else kept raw)."""
         kind = channel.kind
         if channel.payload_type is not None:
             try:
@@ -298,35 +307,42 @@ class SampleWriter:
         if kind in _DERIVING_KINDS:
             self._derive(topic, kind, channel.sysid, payload, log_time_ns, received_ns)
 
-    def _write_tee(self, topic: str, payload: bytes, sim_ns: int | None, received_ns: int) -> None:
-        """A vehicle's frames of a tick (``vehicle/<id>/mavlink/tee``, :mod:`uavlink.bus.tee`):
-        each written on its ``mavlink/down`` or ``mavlink/up`` at its own time, as if it had
-        been a put of its own; a payload that is not a whole sequence of records is kept raw
-        on ``_invalid/<topic>``."""
-        base = self._tees.get(topic)
-        if base is None:
+    def _write_records(
+        self, topic: str, payload: bytes, sim_ns: int | None, received_ns: int
+    ) -> None:
+        """A process's records of a tick (``records/<role>/<id>``, :mod:`uavlink.bus.records`):
+        each written on its ``vehicle/<sysid>/<kind>`` at its own time, checked as a put of
+        its own would be; a payload that is not a whole sequence of its role's records is
+        kept raw on ``_invalid/<topic>``."""
+        role = self._records_roles.get(topic)
+        if role is None:
             parsed = parse_key(topic)
-            if parsed is None or parsed.sysid is None or parsed.kind != "mavlink/tee":
-                self._unlogged.add(topic)
+            parts = topic.split("/")
+            if (
+                parsed is None
+                or parsed.sysid is not None
+                or len(parts) != 3
+                or parts[1] not in records.ROLE_KINDS
+                or not parts[2].isdigit()
+            ):
+                self._unlogged.add(topic)  # (seen again: not a kind of records, not logged)
                 return
-            base = self._tees[topic] = topic.removesuffix("tee")
-        records = tee.unpack(payload)
-        if records is None:
+            role = self._records_roles[topic] = parts[1]
+        unpacked = records.unpack(payload, role)
+        if unpacked is None:
             if sim_ns is not None and not -_MAX_SIM_NS <= sim_ns <= _MAX_SIM_NS:
                 sim_ns = None
-            self._write_invalid(topic, "mavlink/tee", payload, sim_ns, received_ns)
+            self._write_invalid(topic, "records", payload, sim_ns, received_ns)
             return
-        for direction, t_ns, frame in records:
-            frame_topic = base + _TEE_KINDS[direction]
-            channel = self._channels.get(frame_topic)
-            if channel is None:
-                channel = self._channel(frame_topic, frame)
-                self.summary.topics[frame_topic] = 0
-            frame_ns: int | None = t_ns
+        channels = self._channels
+        for sysid, kind, t_ns, data in unpacked:
+            record_topic = f"vehicle/{sysid}/{records.KINDS[kind]}"
+            channel = channels.get(record_topic) or self._new_channel(record_topic, data)
+            record_ns: int | None = t_ns
             if not -_MAX_SIM_NS <= t_ns <= _MAX_SIM_NS:
                 self.summary.bad_times += 1
-                frame_ns = None
-            self._write_payload(frame_topic, channel, frame, frame_ns, received_ns)
+                record_ns = None
+            self._write_checked(record_topic, channel, data, record_ns, received_ns)
 
     def _write_invalid(
         self, topic: str, kind: str, payload: bytes, sim_ns: int | None, received_ns: int

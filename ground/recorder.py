@@ -264,7 +264,7 @@ class Recorder:
                 self._write(sample)
                 unflushed = True
                 quiet_since = None
-                samples += 1  # (not messages: a vehicle's mavlink/tee sample is several)
+                samples += 1  # (not messages: a process's records sample is several)
                 if samples % 256 == 0:
                     now = monotonic()
                     if now >= next_flush or writer.unflushed_span_ns() >= interval_ns:

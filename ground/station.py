@@ -31,6 +31,7 @@ from ground.formation_command import add_formation_parser, run_formation
 from ground.gcs_bridge import GcsBridge, announce_bridge, bridge_addresses, run_bridge_only
 from ground.monitor import SwarmView, valid_command
 from ground.options import add_ground_arguments, check_seconds
+from uavlink.bus import records
 from uavlink.bus.channels import kinds, payload_type
 from uavlink.bus.keys import key, parse_key
 from uavlink.bus.lockstep import Participant
@@ -139,8 +140,9 @@ class GroundStation:
         ]
         if config.monitor:  # the per-tick channels only for the live view that shows them
             self._entities += [
-                session.declare_subscriber(key(swarm, f"vehicle/*/{kind}"), self._on_vehicle)
-                for kind in ("state", "link")
+                session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_vehicle),
+                # the agents' links, in their processes' records (uavlink.bus.records)
+                session.declare_subscriber(key(swarm, "records/agent/*"), self._on_records),
             ]
         if not config.watch:
             self._entities += [
@@ -178,16 +180,35 @@ class GroundStation:
         parsed = parse_key(str(sample.key_expr))
         if parsed is None or parsed.sysid is None:
             return
-        msg = self._decode(sample, payload_type(parsed.kind), parsed.kind)
-        if msg is None:
+        self._take(parsed.kind, parsed.sysid, sample.payload.to_bytes())
+
+    def _on_records(self, sample: Any) -> None:
+        unpacked = records.unpack(sample.payload.to_bytes(), "agent")
+        if unpacked is None:
+            with self.lock:
+                self._count_bad("link")
             return
+        for sysid, kind, _t_ns, payload in unpacked:
+            if kind == records.LINK:
+                self._take("link", sysid, payload)
+
+    def _take(self, kind: str, sysid: int, payload: bytes) -> None:
+        """A vehicle's ``state``, ``status`` or ``link``: checked, then into the view."""
+        msg: Any
+        try:
+            msg = decode(payload, payload_type(kind))
+        except msgspec.MsgspecError:
+            msg = None
         with self.lock:
+            if msg is None:
+                self._count_bad(kind)
+                return
             if (
-                msg.sysid != parsed.sysid
+                msg.sysid != sysid
                 or (isinstance(msg, State) and check_state(msg, self.config.scenario) is not None)
-                or not self.view.in_sequence(parsed.kind, msg.sysid, msg.seq)
+                or not self.view.in_sequence(kind, msg.sysid, msg.seq)
             ):
-                self._count_bad(parsed.kind)
+                self._count_bad(kind)
             elif isinstance(msg, State):
                 self.view.on_state(msg)
             elif isinstance(msg, Status):

@@ -27,10 +27,10 @@ from typing import Any
 import msgspec
 from pymavlink.dialects.v20 import common as mavlink
 
-from uavlink.bus.channels import kinds
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Member, Participant
 from uavlink.bus.messages import Clock, LinkChange, State, Status, decode, encode
+from uavlink.bus.records import CONTROL, LINK, Records
 from uavlink.bus.session import (
     add_zenoh_arguments,
     declare_publisher,
@@ -77,8 +77,9 @@ class Agent:
     """The running agent: owns the core, the vehicle link, the Zenoh entities.
 
     ``participant``: its side of the clock, when the process hosts several agents (one
-    :class:`Participant` for them all), ``hub`` their one state subscription and ``reader``
-    the one thread that reads their vehicles' sockets; by default its own."""
+    :class:`Participant` for them all), ``hub`` their one state subscription, ``reader``
+    the one thread that reads their vehicles' sockets and ``records`` the one put of their
+    ``control`` and ``link`` payloads per tick; by default its own."""
 
     def __init__(
         self,
@@ -87,6 +88,7 @@ class Agent:
         participant: Participant | Member | None = None,
         hub: StateHub | None = None,
         reader: LinkReader | None = None,
+        records: Records | None = None,
     ) -> None:
         self.config = config
         self.session = session
@@ -114,10 +116,12 @@ class Agent:
         self.errors: list[str] = []
         self.formation_id = 0  # of the newest tick's command
         self.vehicle_lost = False  # no telemetry for the newest tick
+        # state and status on their own keys; control and link in the process's records
         self._publishers = {
             kind: declare_publisher(session, vehicle_key(self.swarm, self.sysid, kind))
-            for kind in kinds(publisher="agent")
+            for kind in ("state", "status")
         }
+        self.records = records or Records(session, self.swarm, "agent", self.sysid)
         self.inputs = PeerInputs(session, self.swarm, self.sysid, sc, self._forward_up, hub)
         # Ticks in order from 0 at the scenario's period; the Participant refuses and counts
         # anything else (a forged or corrupt clock message).
@@ -351,14 +355,16 @@ class Agent:
             self.link.request_offboard_if_not()
 
     def finish_tick(self, tick: Clock, result: AgentStep | None) -> None:
-        """After :meth:`send_setpoint`: publish the tick's payloads and report it done."""
+        """After :meth:`send_setpoint`: the tick's ``control`` and ``link`` into the
+        process's records (the loop flushes them, then reports the tick done), its
+        ``status`` if it changed."""
         k, t = tick.tick, tick.t
         if result is not None:
             self.formation_id = result.formation_id
-            self._publish("control", result.control, t)
-            self._publish("link", result.link, t)
+            t_ns, records = round(t * 1e9), self.records
+            records.add(self.sysid, CONTROL, t_ns, encode(result.control))
+            records.add(self.sysid, LINK, t_ns, encode(result.link))
         self._publish_status(k, t, self.formation_id)
-        self.participant.done(k, self.deadline_misses)
 
     def wait_samples(
         self,
@@ -412,7 +418,10 @@ def run_agents(configs: list[AgentConfig], stop: threading.Event | None = None) 
         )
         hub = StateHub(session, zenoh.swarm, configs[0].scenario)
         reader = LinkReader()
-        agents = [Agent(c, session, participant.member(c.sysid), hub, reader) for c in configs]
+        records = Records(session, zenoh.swarm, "agent", min(c.sysid for c in configs))
+        agents = [
+            Agent(c, session, participant.member(c.sysid), hub, reader, records) for c in configs
+        ]
         failures: list[BaseException] = []
 
         def set_up(agent: Agent) -> None:

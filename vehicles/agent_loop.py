@@ -6,7 +6,8 @@ tick done there); then the delay rule of every flying agent, in one call
 neighbour samples it names, by ``seq``, agent after agent; then the law, the inversion and
 the saturation flags of them all in one compiled call
 (:func:`uavlink.control.agent_batch.step_agents`); then each sends its setpoint, and
-then each publishes its state and payloads and reports the tick done. The states go out
+then each publishes its state; their ``control`` and ``link`` payloads go in one put of
+the process's records (:mod:`uavlink.bus.records`), and then each reports the tick done. The states go out
 before any wait for a neighbour's sample, too: a process never waits with a state of its
 own unpublished, so no two processes wait on each other. What each agent computes
 depends only on its own inputs, so the results do not depend on how many agents a
@@ -22,6 +23,7 @@ from functools import partial
 from typing import Any, Protocol
 
 from uavlink.bus.messages import Clock
+from uavlink.bus.records import Records
 from uavlink.control.agent_batch import all_held, plan_agents, step_agents
 from uavlink.control.agent_tick import AgentCore, IntArray
 from uavlink.control.payloads import AgentStep
@@ -38,6 +40,7 @@ class Agent(Protocol):
     participant: Any
     inputs: PeerInputs
     deadline_misses: int
+    records: Records  # the process's: control and link of all its agents, one put a tick
 
     def own_state(
         self, tick: Clock, stop: threading.Event
@@ -119,6 +122,10 @@ def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
         publish_states()
         for (agent, _), result in zip(flying, results, strict=True):
             agent.finish_tick(tick, result)
+        for agent, _ in flying:  # (one put: they share their process's records)
+            agent.records.flush()
+        for agent, _ in flying:
+            agent.participant.done(k, agent.deadline_misses)
 
 
 def _publish_states(agents: list[Agent]) -> None:

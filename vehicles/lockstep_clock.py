@@ -17,9 +17,10 @@ to the emulated delays.
 ``tick_done`` reports the tick.
 
 :class:`MavlinkTee` puts the vehicle's own MAVLink on the same session: every frame it
-sends and every frame its agent sent it, each stamped with the simulation time, a tick's
-in one ``vehicle/<id>/mavlink/tee`` sample that the recorder writes on
-``vehicle/<id>/mavlink/down`` and ``…/up``, so the log keeps the vehicle (and its CRUISE
+sends and every frame its agent sent it, each stamped with the simulation time, the
+frames of a tick of all the process's vehicles in one ``records/vehicle/<id>`` sample
+(:mod:`uavlink.bus.records`) that the recorder writes on ``vehicle/<id>/mavlink/down``
+and ``…/up``, so the log keeps the vehicle (and its CRUISE
 fallback) when the agent is gone.
 """
 
@@ -32,11 +33,11 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from uavlink.bus import tee
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.lockstep import Member, Participant
 from uavlink.bus.messages import State, encode
-from uavlink.bus.session import declare_publisher, sim_time_attachment, sim_time_attachment_ns
+from uavlink.bus.records import DOWN, UP, Records
+from uavlink.bus.session import declare_publisher, sim_time_attachment
 from uavlink.mavlink.client import COMPANION_COMPONENT
 from uavlink.mavlink.wire import frame_source
 
@@ -158,39 +159,30 @@ class StatePublisher:
 
 
 class MavlinkTee:
-    """The vehicle's MAVLink onto Zenoh, for the log: frames sent (``mavlink/down``) and its
+    """A vehicle's MAVLink onto Zenoh, for the log: frames sent (``mavlink/down``) and its
     agent's frames received (``mavlink/up``; frames of anyone else reach the vehicle through
     the agent from a bridge that published them on ``mavlink/up`` already).
 
-    Frames are kept until :meth:`flush`, which puts them in one sample on
-    ``vehicle/<id>/mavlink/tee`` (:mod:`uavlink.bus.tee`); the vehicle flushes once per tick
-    flown, and at once before its first. Its publisher lives as long as the session:
-    ``close_session`` sends its tail before closing."""
+    Frames are kept in its process's :class:`~uavlink.bus.records.Records`, which the
+    vehicles of a process share: :meth:`flush` puts what all of them kept in one sample on
+    ``records/vehicle/<id>``. The vehicle flushes once per tick flown (the first vehicle of
+    a tick to flush puts every flown vehicle's frames; the others find nothing left), and at
+    once while its clock holds it."""
 
-    def __init__(self, session: Any, swarm: str, sysid: int) -> None:
+    def __init__(self, records: Records, sysid: int) -> None:
+        self.sysid = sysid
         self.agent = (sysid, COMPANION_COMPONENT)
-        self._pub = declare_publisher(session, vehicle_key(swarm, sysid, "mavlink/tee"))
-        self._records: list[tuple[int, int, bytes]] = []
-        self.errors = 0
+        self.records = records
 
     def sent(self, frames: Sequence[bytes], t: float) -> None:
         if frames:
-            t_ns = round(t * 1e9)
-            self._records += [(tee.DOWN, t_ns, frame) for frame in frames]
+            t_ns, sysid = round(t * 1e9), self.sysid
+            self.records.extend([(sysid, DOWN, t_ns, frame) for frame in frames])
 
     def received(self, datagram: bytes, t: float) -> None:
         """A datagram the endpoint took: teed if it is its agent's frame."""
         if frame_source(datagram) == self.agent:
-            self._records.append((tee.UP, round(t * 1e9), datagram))
+            self.records.add(self.sysid, UP, round(t * 1e9), datagram)
 
     def flush(self) -> None:
-        """Put the frames kept so far, if any, in one sample (at the last one's time)."""
-        records = self._records
-        if not records:
-            return
-        self._records = []
-        try:
-            self._pub.put(tee.pack(records), attachment=sim_time_attachment_ns(records[-1][1]))
-        except Exception:  # the session is closing: the log loses them, the flight goes on
-            self.errors += len(records)
-            _log.debug("mavlink tee put failed", exc_info=True)
+        self.records.flush()

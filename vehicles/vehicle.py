@@ -25,6 +25,7 @@ from functools import partial
 from pymavlink.dialects.v20 import common as mavlink
 
 from uavlink.bus.lockstep import GoneTokens, Participant
+from uavlink.bus.records import Records
 from uavlink.bus.session import options_from_args, process_session
 from uavlink.core.airframe import airframe_presets
 from uavlink.core.envelope import envelope_problem
@@ -475,7 +476,9 @@ def run(args: argparse.Namespace) -> int:
                 )
                 for i in ids
             ]
-            tees = [MavlinkTee(session, zenoh_options.swarm, i) for i in ids]
+            # one put of every vehicle's frames per tick (uavlink.bus.records)
+            records = Records(session, zenoh_options.swarm, "vehicle", min(ids))
+            tees = [MavlinkTee(records, i) for i in ids]
             states = [
                 StatePublisher(session, zenoh_options.swarm, i) if args.publish_state else None
                 for i in ids

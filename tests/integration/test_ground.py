@@ -475,8 +475,10 @@ def test_the_monitor_takes_states_and_refuses_bad_ones(
 ) -> None:
     """States and links reach the station only for its live monitor, and are checked there:
     a station of its own swarm on the module's router, in this process. Each round puts two
-    bad states, a good one, a bad link and then a status the round names; a round is over
-    when the station has taken its status (so the puts before it have come, if subscribed)."""
+    bad states, a good one, a bad link (a record of an agent process's records), a records
+    sample cut short and then a status the round names; a round is over when the station
+    has taken its status (so the puts before it have come, if subscribed)."""
+    from uavlink.bus import records
     from ground.station import GroundStation, StationConfig
     from uavlink.bus.session import ZenohOptions, close_session, open_session
 
@@ -493,21 +495,24 @@ def test_the_monitor_takes_states_and_refuses_bad_ones(
                 ("state", b"\xff\xfe"),
                 ("state", b'{"sysid":1,"seq":%d,"t":0,"p":[1e308,0,0],"v":[0,0,0]}' % (2 * n)),
                 ("state", encode(State(sysid=1, seq=2 * n + 1, t=0.5, p=[1.0, 2.0, 3.0], v=[4.0, 0, 0]))),
-                ("link", b'{"sysid": 1, "neighbours": 5}'),
+                ("records", records.pack([(1, records.LINK, 0, b'{"sysid": 1, "neighbours": 5}')])),
+                ("records", records.pack([(1, records.LINK, 0, b"{}")])[:-1]),
                 ("status", encode(Status(sysid=1, seq=n, t=0.5, formation_id=1, mode="OFFBOARD", errors=[f"round {n}"]))),
             ):  # fmt: skip
-                bus.session.put(f"{key}/{kind}", payload)
+                where = f"uavlink/{swarm}/records/agent/1" if kind == "records" else f"{key}/{kind}"
+                bus.session.put(where, payload)
             while station.view.vehicle(1).errors != [f"round {n}"]:
                 assert time.monotonic() < deadline, "the station never took the round's status"
                 time.sleep(0.02)
             with station.lock:
                 taken = station.view.vehicle(1).p
                 refused = dict(station.view.bad_payloads)
-            if (taken is not None and "link" in refused) if monitor else n >= 3:
+            if (taken is not None and refused.get("link", 0) >= 2) if monitor else n >= 3:
                 break
         if monitor:
             assert taken == (1.0, 2.0, 3.0)
             assert set(refused) == {"state", "link"} and refused["state"] >= 2, refused
+            assert refused["link"] >= 2, refused  # the bad link record and the cut sample
         else:  # three rounds came, and nothing of them but the statuses was taken
             assert taken is None and refused == {}, refused
         station.close()

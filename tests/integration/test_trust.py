@@ -55,7 +55,8 @@ FORGERY = b"guest-forgery"  # a well-formed flush marker, and the payload of eve
 CONTROL_KEYS = (
     "clock", "clock/stats", "lockstep/vehicle/1", "lockstep/agent/1", "lockstep/ground/0",
     "_recorded/0", "ground/event", "obstacles", "vehicle/1/state", "vehicle/1/control",
-    "vehicle/1/link", "vehicle/1/status", "vehicle/1/mavlink/down", "vehicle/1/mavlink/tee",
+    "vehicle/1/link", "vehicle/1/status", "vehicle/1/mavlink/down", "records/vehicle/1",
+    "records/agent/1",
 )  # fmt: skip
 
 

@@ -25,6 +25,7 @@ import pytest
 import zenoh
 
 from uavlink.analysis.report import compute_report, load_run
+from uavlink.bus import records
 from uavlink.bus.keys import parse_key
 from uavlink.bus.messages import Clock, FormationCommand, LockstepDone, State, encode
 from uavlink.bus.session import ZenohOptions, zenoh_config
@@ -117,6 +118,21 @@ class Attacker:
             for kind in ("control", "link", "status"):
                 self._put(h, f"vehicle/{sysid}/{kind}", NESTED, "payload")
                 self._put(h, f"vehicle/{sysid}/{kind}", b"\xfe\xff", "payload")
+            # a process's records (uavlink.bus.records): garbage, a record cut short, a
+            # kind not of the role, a vehicle id of 0, and well-formed records of payloads
+            # that fail their kind's schema
+            frame = records.pack([(sysid, records.DOWN, round(t * 1e9), b"\xfd\x00")])
+            control = records.pack([(sysid, records.CONTROL, round(t * 1e9), NESTED)])
+            for role, payload in (
+                ("vehicle", b"\xfe\xff"),
+                ("vehicle", frame[:-1]),
+                ("vehicle", control),
+                ("agent", frame),
+                ("agent", records.pack([(0, records.LINK, 0, b"{}")])),
+                ("agent", control),
+                ("agent", records.pack([(sysid, records.LINK, round(t * 1e9), b"[]")])),
+            ):
+                self._put(h, f"records/{role}/{sysid}", payload, "records")
         for sysid in (0, 4, 99, 255, 256, 100000):
             state = State(sysid=sysid, seq=k, t=t, p=[0.0, 0.0, 3000.0], v=[160.0, 0.0, 0.0])
             self._put(h, f"vehicle/{sysid}/state", encode(state), "unknown id")
@@ -218,6 +234,9 @@ def test_the_clock_counts_forged_ticks_and_reports_and_the_log_says_so(
     assert int(recording["invalid"]) > 0
     by_kind = json.loads(recording["invalid_by_kind"])
     assert {"state", "clock", "ground/formation", "obstacles"} <= by_kind.keys(), by_kind
+    # of the records: each malformed sample once, each record failing its schema by kind
+    assert by_kind["records"] == 5 * len(IDS) * len(ATTACK_TICKS), by_kind
+    assert by_kind["control"] >= 3 * len(IDS) * len(ATTACK_TICKS), by_kind
     assert int(recording["failed"]) == 0
     clean_clock = read_metadata(runs["clean"][0])["uavlink.clock"]
     assert clean_clock["bad_clock_messages"] == clean_clock["bad_done_messages"] == "0"

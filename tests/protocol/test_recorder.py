@@ -285,32 +285,45 @@ def test_records_every_kind_with_schemas_times_metadata_and_dialect(
     assert scan_log(rec.log).complete
 
 
-def test_a_vehicles_tee_is_written_frame_by_frame_and_a_bad_one_kept_raw(
+def test_a_processs_records_are_written_one_by_one_and_a_bad_one_kept_raw(
     start_recorder: Any, client: Any, swarm: str
 ) -> None:
-    """A ``mavlink/tee`` sample (a lockstep vehicle's frames of a tick) is written as one
-    message per frame on ``mavlink/down`` and ``mavlink/up``, each at its own time, with
-    the decoded channels; one that is not a whole sequence of records is kept raw."""
-    from uavlink.bus import tee
+    """A ``records/<role>/<id>`` sample (a process's records of a tick) is written as one
+    message per record on the ``vehicle/<sysid>/<kind>`` it stands for, each at its own
+    time, checked as a put of its own: the decoded channels of the frames, a control naming
+    another vehicle kept raw; a sample that is not a whole sequence of its role's records
+    (cut short, or a control in a vehicle's) is kept raw on ``_invalid/<topic>``."""
+    from uavlink.bus import records
 
     rec = start_recorder()
     p = f"uavlink/{swarm}"
     down, up = _heartbeat(3, 1), _heartbeat(3, 2)
-    sent = [
-        (tee.DOWN, 2_500_000_000, down),
-        (tee.UP, 2_520_000_000, up),
-        (tee.DOWN, 2_540_000_000, down),
+    frames = [
+        (3, records.DOWN, 2_500_000_000, down),
+        (3, records.UP, 2_520_000_000, up),
+        (3, records.DOWN, 2_540_000_000, down),
     ]
-    _put(client, f"{p}/vehicle/3/mavlink/tee", tee.pack(sent), 2.54)
-    _put(client, f"{p}/vehicle/3/mavlink/tee", tee.pack(sent)[:-1], 2.56)  # cut short
-    _put(client, f"{p}/vehicle/3/mavlink/tee", tee.pack([(tee.DOWN, 2**62, down)]), 2.58)
+    control = _payloads(swarm, 2.5)[f"{p}/vehicle/1/control"]
+    link = _payloads(swarm, 2.5)[f"{p}/vehicle/1/link"]
+    agents = [
+        (1, records.CONTROL, 2_500_000_000, control),
+        (1, records.LINK, 2_500_000_000, link),
+        (2, records.CONTROL, 2_500_000_000, control),  # vehicle 1's control as 2's: refused
+    ]
+    _put(client, f"{p}/records/vehicle/3", records.pack(frames), 2.54)
+    _put(client, f"{p}/records/vehicle/3", records.pack(frames)[:-1], 2.56)  # cut short
+    _put(client, f"{p}/records/vehicle/3", records.pack([(3, records.DOWN, 2**62, down)]), 2.58)
+    _put(client, f"{p}/records/agent/1", records.pack(agents), 2.5)
+    _put(client, f"{p}/records/vehicle/1", records.pack(agents[:1]), 2.5)  # not a vehicle's
     time.sleep(0.5)
     assert rec.stop(signal.SIGINT) == 0, rec.stderr()
     epoch = int(read_run_metadata(rec.log)["epoch_ns"])
     got = {
         topic: [(m.log_time_ns - epoch, m.data) for m in read_messages(rec.log, [topic])]
         for topic in ("vehicle/3/mavlink/down", "vehicle/3/mavlink/up",
-                      "vehicle/3/mavlink/down/HEARTBEAT", "_invalid/vehicle/3/mavlink/tee")
+                      "vehicle/3/mavlink/down/HEARTBEAT", "_invalid/records/vehicle/3",
+                      "vehicle/1/control", "vehicle/1/link", "_invalid/vehicle/2/control",
+                      "_invalid/records/vehicle/1")
     }  # fmt: skip
     # the frame at an impossible time (2**62 ns) falls back to the wall clock (no clock yet)
     wall, *timed = sorted(got["vehicle/3/mavlink/down"])
@@ -318,11 +331,16 @@ def test_a_vehicles_tee_is_written_frame_by_frame_and_a_bad_one_kept_raw(
     assert wall[1] == down and 0 <= wall[0] < 600 * 10**9
     assert got["vehicle/3/mavlink/up"] == [(2_520_000_000, up)]
     assert len(got["vehicle/3/mavlink/down/HEARTBEAT"]) == 3
-    assert got["_invalid/vehicle/3/mavlink/tee"] == [(2_560_000_000, tee.pack(sent)[:-1])]
+    assert got["_invalid/records/vehicle/3"] == [(2_560_000_000, records.pack(frames)[:-1])]
+    assert got["vehicle/1/control"] == [(2_500_000_000, control)]
+    assert got["vehicle/1/link"] == [(2_500_000_000, link)]
+    assert got["_invalid/vehicle/2/control"] == [(2_500_000_000, control)]
+    assert got["_invalid/records/vehicle/1"] == [(2_500_000_000, records.pack(agents[:1]))]
     recording = read_metadata(rec.log)["uavlink.recording"]
-    assert json.loads(recording["invalid_by_kind"]) == {"mavlink/tee": 1}
+    assert json.loads(recording["invalid_by_kind"]) == {"records": 2, "control": 1}
     assert recording["bad_times"] == "1"
-    assert "vehicle/3/mavlink/tee" not in scan_log(rec.log).channels
+    channels = scan_log(rec.log).channels
+    assert not any(topic.startswith("records/") for topic in channels)
 
 
 def test_the_attached_dialect_is_the_one_the_vehicles_speak() -> None:

@@ -71,16 +71,19 @@ def _allowed(acl: dict, user: str, message: str, key: str, flow: str = "ingress"
     ("role", "message", "key", "allowed"),
     [
         ("agent", "put", "vehicle/3/state", True),
-        ("agent", "put", "vehicle/3/control", True),
+        ("agent", "put", "records/agent/3", True),
+        ("agent", "put", "vehicle/3/control", False),  # (its control and link: in records)
+        ("agent", "put", "vehicle/3/status", True),
         ("agent", "put", "ground/formation", False),
         ("agent", "put", "vehicle/3/mavlink/up", False),
         ("agent", "declare_queryable", "vehicle/3/link/set", True),
         ("ground", "put", "ground/formation", True),
         ("ground", "put", "vehicle/2/mavlink/up", True),
         ("ground", "put", "clock", False),
-        ("vehicle", "put", "vehicle/2/mavlink/tee", True),
+        ("vehicle", "put", "records/vehicle/2", True),
         ("vehicle", "put", "vehicle/2/mavlink/up", False),  # (a GCS's frames: the ground's)
-        ("agent", "put", "vehicle/2/mavlink/tee", False),
+        ("vehicle", "put", "records/agent/2", False),
+        ("agent", "put", "records/vehicle/2", False),
         ("vehicle", "put", "ground/formation", False),
         ("vehicle", "liveliness_token", "alive/vehicle/2", True),
         ("recorder", "declare_queryable", "_recorded/abc", True),

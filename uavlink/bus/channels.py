@@ -80,9 +80,10 @@ CHANNELS: tuple[ChannelKind, ...] = (
     ChannelKind("status", Status, True, "change", "agent", names_vehicle=True),
     ChannelKind("mavlink/down", None, True, "event", "vehicle"),
     ChannelKind("mavlink/up", None, True, "event", "vehicle"),
-    # a lockstep vehicle's frames of one tick in one put (uavlink.bus.tee); not logged as
-    # itself: the recorder writes each of its frames on mavlink/down or mavlink/up
-    ChannelKind("mavlink/tee", None, True, "event", "vehicle", logged=False),
+    # records/<role>/<id>: a process's records of one tick in one put (uavlink.bus.records):
+    # its vehicles' MAVLink, its agents' control and link; not logged as itself: the
+    # recorder writes each record on the vehicle/<sysid>/<kind> it stands for
+    ChannelKind("records/*", None, False, "tick", "participants", logged=False),
     ChannelKind("ground/formation", FormationCommand, False, "event", "ground"),
     ChannelKind("ground/event", GroundEvent, False, "event", "ground"),
     ChannelKind("obstacles", Obstacles, False, "change", "ground"),

@@ -6,8 +6,8 @@ role with its own user name and a fresh random password:
 
 | role | may publish (besides reading everything of the swarm) |
 | --- | --- |
-| ``vehicle`` | its frames (a tick's in ``mavlink/tee``), its state (``--publish-state``), lockstep reports, liveliness |
-| ``agent`` | ``state``, ``control``, ``link``, ``status``; the ``link/set`` queryable; lockstep reports, liveliness |
+| ``vehicle`` | its frames (a tick's in ``records/vehicle/*``), its state (``--publish-state``), lockstep reports, liveliness |
+| ``agent`` | ``state``, ``status``; ``control`` and ``link`` (a tick's in ``records/agent/*``); the ``link/set`` queryable; lockstep reports, liveliness |
 | ``ground`` | ``ground/formation``, ``ground/event``, ``obstacles``, GCS frames on ``mavlink/up``; their queryables |
 | ``recorder`` | its ``_recorded`` queryable and liveliness |
 | ``operator`` | ``ground/formation`` (``uavlink ground formation``) |
@@ -73,12 +73,12 @@ _WATCH_MESSAGES = ("declare_subscriber", "declare_liveliness_subscriber", "livel
 # What each role may send into the swarm, as (messages, keys under uavlink/<swarm>/).
 _GRANTS: dict[str, list[tuple[tuple[str, ...], tuple[str, ...]]]] = {
     "vehicle": [
-        (("put",), ("vehicle/*/mavlink/tee", "vehicle/*/state")),
+        (("put",), ("records/vehicle/*", "vehicle/*/state")),
         (("put",), ("lockstep/vehicle/*", "lockstep/agent/*")),
         (("liveliness_token",), ("alive/vehicle/*", "alive/agent/*")),
     ],
     "agent": [
-        (("put",), ("vehicle/*/state", "vehicle/*/control", "vehicle/*/link", "vehicle/*/status")),
+        (("put",), ("vehicle/*/state", "vehicle/*/status", "records/agent/*")),
         (("put",), ("lockstep/agent/*",)),
         (("declare_queryable", "reply"), ("vehicle/*/link/set",)),
         (("liveliness_token",), ("alive/agent/*",)),
