@@ -309,10 +309,15 @@ class Flight:
         self._send(frames, t_next)
         return True
 
-    def tick_done(self) -> None:
-        """After :meth:`fly_tick`: the tick's frames onto Zenoh, its telemetry last, and the
-        tick reported to the clock."""
-        if self.tee is not None:
+    @property
+    def tick(self) -> int:
+        """The ticks flown."""
+        return self._tick
+
+    def tick_done(self, flush: bool = True) -> None:
+        """After :meth:`fly_tick`: the tick's frames onto Zenoh (with ``flush``), its
+        telemetry last, and the tick reported to the clock."""
+        if flush and self.tee is not None:
             self.tee.flush()
         self.clock.tick_done(self.t)
 
@@ -374,8 +379,13 @@ def fly(flights: Sequence[Flight], receive: Receive, stop: threading.Event) -> N
         for flight, wait in zip(active, waits, strict=True):
             if wait <= 0 and flight.fly_tick():
                 flown.append(flight)
-        for flight in flown:
-            flight.tick_done()
+        if flown:
+            # The tees' records are put once every vehicle of the process has flown the
+            # tick (one put a tick, not one per vehicle whose setpoint came first); a
+            # vehicle held by its clock puts them at once (Flight.serve).
+            ticks = {f.tick for f in flights if not f.finished or f in flown}
+            for flight in flown:
+                flight.tick_done(flush=len(ticks) == 1)
 
 
 def run_vehicle(

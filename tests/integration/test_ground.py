@@ -478,8 +478,8 @@ def test_the_monitor_takes_states_and_refuses_bad_ones(
     bad states, a good one, a bad link (a record of an agent process's records), a records
     sample cut short and then a status the round names; a round is over when the station
     has taken its status (so the puts before it have come, if subscribed)."""
-    from uavlink.bus import records
     from ground.station import GroundStation, StationConfig
+    from uavlink.bus import records
     from uavlink.bus.session import ZenohOptions, close_session, open_session
 
     swarm = f"gsm-{uuid.uuid4().hex[:10]}"
