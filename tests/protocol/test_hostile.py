@@ -55,7 +55,11 @@ class Attacker:
         self.ticks: int = 0
 
     def _put(self, h: SwarmHandles, kind: str, payload: bytes, count: str) -> None:
-        self.session.put(f"uavlink/{h.swarm}/{kind}", payload)
+        # (blocking, not Zenoh's default of dropping under congestion: a round is a burst
+        # of 18 KB payloads, and the counts below are exact)
+        self.session.put(
+            f"uavlink/{h.swarm}/{kind}", payload, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self.sent[count] += 1
 
     def _on_state(self, sample: Any) -> None:

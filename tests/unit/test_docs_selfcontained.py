@@ -302,8 +302,9 @@ def test_report_json_reference_has_exactly_the_report_keys() -> None:
 
 def test_zenoh_reference_lists_every_key_kind_and_every_payload_field() -> None:
     text = (REPO / "docs" / "reference" / "zenoh-keys.md").read_text(encoding="utf-8")
-    first_cells = re.findall(r"^\| `([^`]+)`", text, re.M)
-    documented_keys = {c.removeprefix("vehicle/<id>/") for c in first_cells}
+    first_cells = re.findall(r"^\| (`[^|]+)\|", text, re.M)  # (a cell may name several keys)
+    keys = (key for cell in first_cells for key in re.findall(r"`([^`]+)`", cell))
+    documented_keys = {key.removeprefix("vehicle/<id>/") for key in keys}
     recorded = {c.name for c in CHANNELS if not c.derived and not c.name.endswith("/*")}
     assert recorded | {"lockstep/<role>/<id>"} <= documented_keys
     rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| `(\w+)` \| (.*) \|$", text, re.M)}
