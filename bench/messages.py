@@ -1,14 +1,17 @@
-"""Messages per vehicle-tick of a swarm run: Zenoh puts by key kind, and MAVLink UDP datagrams.
+"""Messages per vehicle-tick of a swarm run: Zenoh puts by key kind, MAVLink frames and UDP datagrams.
 
 Flies each swarm in lockstep (:func:`uavlink.engines.swarm.run_swarm`, the engine of
 ``uavlink run``, full log) with a subscriber to every key of the swarm
 (``uavlink/<swarm>/**``) on the launcher's session, from before tick 0 to the end: every put
 any process made is one sample it counts, by key kind (the lockstep reports and flush
-markers included, which the log leaves out). Every MAVLink frame between a vehicle and its
-agent is one UDP datagram, and the lockstep vehicle tees each one onto Zenoh (records of
-``records/vehicle/<id>``, a tick's frames of the process's vehicles per sample), so the
-datagrams are those records; an agent process's ``control`` and ``link`` payloads are in
-``records/agent/<id>`` and are counted by kind as well. A figure per vehicle-tick is a count over ticks × vehicles.
+markers included, which the log leaves out). The lockstep vehicle tees every MAVLink frame
+between it and its agent onto Zenoh (records of ``records/vehicle/<id>``, a tick's frames
+of the process's vehicles per sample), so the frames are those records; the UDP datagrams
+that carry them (a vehicle sends a tick's frames together, docs/vehicle.md "Datagrams") are
+the kernel's count of the UDP datagrams sent on this host (``OutDatagrams`` of
+``/proc/net/snmp``) from tick 0 to the end. An agent process's ``control`` and ``link``
+payloads are in ``records/agent/<id>`` and are counted by kind as well. A figure per
+vehicle-tick is a count over ticks × vehicles.
 
     python bench/messages.py [--sizes 3,24] [--seconds 10] [--out bench/results/messages.json]
 
@@ -45,6 +48,7 @@ class Counts:
         self.puts: Counter[str] = Counter()
         self.frames: Counter[str] = Counter()  # mavlink/down, mavlink/up
         self.records: Counter[str] = Counter()  # every record, by the kind it stands for
+        self.datagrams = 0  # UDP datagrams sent on the host over the run (the kernel's count)
         self._sub: Any = None
 
     def attach(self, session: Any, swarm: str) -> None:
@@ -71,6 +75,13 @@ class Counts:
             self._sub.undeclare()
 
 
+def udp_datagrams_sent() -> int:
+    """The kernel's count of UDP datagrams sent in this network namespace."""
+    lines = [line.split() for line in Path("/proc/net/snmp").read_text().splitlines()]
+    names, values = (row for row in lines if row[0] == "Udp:")
+    return int(values[names.index("OutDatagrams")])
+
+
 def fly(n: int, seconds: float, tmp: Path) -> tuple[Counts, int]:
     """One swarm run of ``n`` vehicles for ``seconds``: its counts and its ticks."""
     if n == 3:
@@ -84,10 +95,12 @@ def fly(n: int, seconds: float, tmp: Path) -> tuple[Counts, int]:
     def hook(tick: int, handles: SwarmHandles) -> None:
         if tick == -1:
             counts.attach(handles.session, handles.swarm)
+            counts.datagrams = -udp_datagrams_sent()
 
     try:
         result = run_swarm(scenario, tmp / f"n{n}.mcap", SwarmOptions(scenario_ref=ref), hook=hook)
     finally:
+        counts.datagrams += udp_datagrams_sent()
         counts.close()
     if not result.clean:
         raise SystemExit(f"messages: the N = {n} run was not clean")
@@ -109,11 +122,12 @@ def main(argv: list[str] | None = None) -> int:
                 "n": n,
                 "ticks": ticks,
                 "zenoh_puts_per_vehicle_tick": round(sum(counts.puts.values()) / per, 3),
-                "udp_datagrams_per_vehicle_tick": round(sum(counts.frames.values()) / per, 3),
+                "mavlink_frames_per_vehicle_tick": round(sum(counts.frames.values()) / per, 3),
+                "udp_datagrams_per_vehicle_tick": round(counts.datagrams / per, 3),
                 "puts_by_kind_per_vehicle_tick": {
                     k: round(c / per, 3) for k, c in sorted(counts.puts.items())
                 },
-                "datagrams_by_direction_per_vehicle_tick": {
+                "frames_by_direction_per_vehicle_tick": {
                     k: round(c / per, 3) for k, c in sorted(counts.frames.items())
                 },
                 "records_by_kind_per_vehicle_tick": {
@@ -123,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             kinds = "  ".join(f"{k} {v:g}" for k, v in row["puts_by_kind_per_vehicle_tick"].items())
             print(
-                f"N = {n:3d}: {row['zenoh_puts_per_vehicle_tick']:g} Zenoh puts and "
+                f"N = {n:3d}: {row['zenoh_puts_per_vehicle_tick']:g} Zenoh puts, "
+                f"{row['mavlink_frames_per_vehicle_tick']:g} MAVLink frames in "
                 f"{row['udp_datagrams_per_vehicle_tick']:g} UDP datagrams per vehicle-tick ({kinds})",
                 flush=True,
             )

@@ -35,6 +35,7 @@ from uavlink.mavlink.events import AccelerationSetpoint, AttitudeSetpoint, Veloc
 from uavlink.mavlink.params import VehicleSettings
 from uavlink.mavlink.states import Mode
 from uavlink.mavlink.telemetry import heartbeat_message
+from uavlink.mavlink.wire import datagrams_of
 from uavlink.process.addresses import ids_text
 from uavlink.process.pacing import Clock, RealTimeClock
 from uavlink.process.signals import install_stop_signals
@@ -156,7 +157,7 @@ class UdpTransport:
             _log.info("peer udp:%s:%d went quiet", *addr)
             del self.peers[addr]
         targets = list(dict.fromkeys([*self.peers, *self.outs]))
-        for frame in frames:
+        for frame in datagrams_of(frames):
             for addr in targets:
                 try:
                     self.sock.sendto(frame, addr)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import random
 import re
@@ -31,6 +32,7 @@ from vehicle_helpers import (
 )
 
 from uavlink.core.airframe import load_airframe
+from uavlink.mavlink.wire import MAX_COALESCED_BYTES, split_frames
 from uavlink.process.ports import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
@@ -182,6 +184,33 @@ def test_vehicle_frames_carry_incrementing_sequence_numbers(vehicle_port: int) -
         assert conn.mav_loss == 0  # pymavlink's own count of jumps in seq
     finally:
         conn.close()
+
+
+def test_a_ticks_frames_share_a_datagram(vehicle_port: int) -> None:
+    """docs/vehicle.md "Datagrams": what the vehicle sends at once comes in as few
+    datagrams as fit 1,472 bytes, each a whole sequence of frames, none lost (the seq
+    numbers run on across datagrams)."""
+    client = Client()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(1.0)
+    try:
+        sock.sendto(client.pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)),
+                    ("127.0.0.1", vehicle_port))  # fmt: skip
+        datagrams: list[bytes] = []
+        deadline = time.monotonic() + 10
+        while len(datagrams) < 100 and time.monotonic() < deadline:
+            with contextlib.suppress(TimeoutError):
+                datagrams.append(sock.recvfrom(65535)[0])
+    finally:
+        sock.close()
+    frames = [split_frames(d) for d in datagrams]
+    assert len(datagrams) == 100 and all(f for f in frames), frames
+    assert all(len(d) <= MAX_COALESCED_BYTES for d in datagrams)
+    assert max(len(f or []) for f in frames) >= 2  # a tick's telemetry together
+    seqs = [frame[4] for f in frames for frame in f or []]
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
+    kinds = {m.get_type() for m in client.decode([fr for f in frames for fr in f or []])}
+    assert {"LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT"} <= kinds
 
 
 def test_param_set_echo_and_effect(vehicle_port: int) -> None:

@@ -162,7 +162,8 @@ def test_the_sans_io_client_reads_what_an_endpoint_says_and_sends_in_sequence() 
 def test_the_client_decodes_only_what_it_reads() -> None:
     """Streams the agent ignores (ATTITUDE, VFR_HUD, …) are heard, not decoded: they leave
     no message and no wake-up, while a LOCAL_POSITION_NED and a STATUSTEXT are read, signed
-    or not, and a datagram of two frames is parsed whole."""
+    or not; a datagram of several frames (a vehicle's tick) is read frame by frame, and one
+    that is not a whole sequence of frames is parsed whole."""
     from uavlink.mavlink.client import READ_MESSAGES, VehicleClient
     from uavlink.mavlink.wire import new_codec, pack_next, single_frame
 
@@ -186,8 +187,18 @@ def test_the_client_decodes_only_what_it_reads() -> None:
         pair = [pack_next(vehicle, vehicle.attitude_encode(40, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
                 pack_next(vehicle, vehicle.local_position_ned_encode(40, 1, 2, -3, 4, 5, -6))]  # fmt: skip
         both = client.receive(pair[0] + pair[1], 4.0)
-        assert [m.get_type() for m in both] == ["ATTITUDE", "LOCAL_POSITION_NED"]
+        assert [m.get_type() for m in both] == ["LOCAL_POSITION_NED"] and client.last_heard == 4.0
+        assert client.position_at(40) == ([1.0, 2.0, 3.0], [4.0, 5.0, 6.0])
+        assert client.receive(pack_next(vehicle, vehicle.attitude_encode(60, 0, 0, 0, 0, 0, 0))
+                              + pack_next(vehicle, vehicle.attitude_encode(80, 0, 0, 0, 0, 0, 0)),
+                              5.0) == [] and client.last_heard == 5.0  # fmt: skip
         assert client.bad_frames == 0
+        # a frame and bytes that are no frame: the parser takes the datagram, as before
+        late = pack_next(vehicle, vehicle.local_position_ned_encode(100, 7, 8, -9, 0, 0, 0))
+        assert [m.get_type() for m in client.receive(late + b"\x00\x01", 6.0)] == [
+            "LOCAL_POSITION_NED"
+        ]
+        assert client.position_at(100) == ([7.0, 8.0, 9.0], [0.0, 0.0, 0.0])
 
 
 def test_a_wait_for_telemetry_ends_once_the_vehicle_is_gone() -> None:

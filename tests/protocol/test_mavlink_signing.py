@@ -100,6 +100,13 @@ def test_the_agent_client_checks_the_frames_it_does_not_decode() -> None:
         assert client.receive(spoof, 2.0) == []
     assert client.bad_frames == 2 and client.last_heard == 1.0  # not heard: not the vehicle
     assert client.position_at(40) is None
+    # in one datagram with the vehicle's frames, a spoofed one is refused on its own
+    genuine = pack_next(vehicle, vehicle.local_position_ned_encode(60, 1.0, 2.0, -3.0, 0, 0, 0))
+    spoofed = pack_next(unsigned, attitude)
+    assert [m.get_type() for m in client.receive(spoofed + genuine, 3.0)] == ["LOCAL_POSITION_NED"]
+    assert client.bad_frames == 3 and client.last_heard == 3.0
+    assert client.receive(pack_next(vehicle, attitude) + spoofed, 4.0) == []
+    assert client.bad_frames == 4 and client.last_heard == 4.0  # (heard: its first frame)
     # what the client sends is signed with its own link id
     sent = client.heartbeat()
     assert frame_signed(sent) and sent[-13] == COMPANION_LINK_ID

@@ -32,6 +32,7 @@ from uavlink.mavlink.wire import (
     pack_next,
     parse_datagram,
     single_frame,
+    split_frames,
     verify_signed_frame,
 )
 
@@ -107,24 +108,32 @@ class VehicleClient:
         """Take one datagram from the vehicle, received at ``now``; return its messages from
         the vehicle's system (bad frames are counted in :attr:`bad_frames`, never raised).
 
-        A datagram that is one frame of a message the client does not read
-        (:data:`READ_MESSAGES`: the vehicle streams ATTITUDE, VFR_HUD … to every peer) is
-        not decoded: it only counts as the vehicle being heard. Decoding is most of what a
-        pymavlink client costs. With a key its signature is still checked (a frame that
-        fails is a bad frame, and the vehicle not heard)."""
-        if single_frame(data) and frame_message_id(data) not in READ_MESSAGES:
-            if self.signed and not verify_signed_frame(self.codec, data):
+        A datagram may hold several frames (a vehicle sends a tick's frames together,
+        docs/vehicle.md "Datagrams"); each is read on its own. A frame of a message the
+        client does not read (:data:`READ_MESSAGES`: the vehicle streams ATTITUDE, VFR_HUD
+        … to every peer) is not decoded: it only counts as the vehicle being heard.
+        Decoding is most of what a pymavlink client costs. With a key its signature is
+        still checked (a frame that fails is a bad frame, and does not count as heard). A
+        datagram that is not a whole sequence of frames goes to the parser whole."""
+        taken: list[mavlink.MAVLink_message] = []
+        heard = False
+        for frame in split_frames(data) or [data]:
+            if single_frame(frame) and frame_message_id(frame) not in READ_MESSAGES:
+                if self.signed and not verify_signed_frame(self.codec, frame):
+                    self.bad_frames += 1
+                    continue
+                heard = True
+                continue
+            try:
+                messages, _ = parse_datagram(self.codec, frame)
+            except Exception:  # a peer's bad bytes never escape (counted)
                 self.bad_frames += 1
-                return []
-            self.last_heard = now
-            return []
-        try:
-            messages, _ = parse_datagram(self.codec, data)
-        except Exception:  # a peer's bad bytes never escape (counted)
-            self.bad_frames += 1
-            return []
-        taken = [msg for msg in messages if self._take(msg)]
-        if taken or not self.signed:  # (signed: only a frame with the key is the vehicle's)
+                continue
+            took = [msg for msg in messages if self._take(msg)]
+            taken += took
+            # (signed: only a frame with the key is the vehicle's)
+            heard = heard or bool(took) or not self.signed
+        if heard:
             self.last_heard = now
         return taken
 

@@ -1,6 +1,7 @@
 """MAVLink 2 on the wire, over pymavlink's codec (``MAVLink(file=None)``): making a codec,
 packing a message with the next sequence number, parsing one datagram on its own, signing
-timestamps, and reading a frame's header without decoding it.
+timestamps, reading a frame's header without decoding it, and frames put into datagrams
+and taken out of them by their headers' lengths.
 
 Both ends of a vehicle's link use these: the vehicle's endpoint
 (:mod:`uavlink.mavlink.endpoint`) and the client side (:mod:`uavlink.mavlink.client`).
@@ -10,13 +11,16 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
 __all__ = [
+    "MAX_COALESCED_BYTES",
     "MAX_DATAGRAM_BYTES",
     "MAX_FRAME_BYTES",
     "NEW_STREAM_WINDOW",
+    "datagrams_of",
     "frame_message_id",
     "frame_signed",
     "frame_source",
@@ -26,11 +30,15 @@ __all__ = [
     "reset_parser",
     "signing_timestamp",
     "single_frame",
+    "split_frames",
     "verify_signed_frame",
 ]
 
 MAX_DATAGRAM_BYTES = 2048  # larger datagrams are dropped unparsed (a MAVLink 2 frame is ≤ 280 B)
 MAX_FRAME_BYTES = 280  # the longest MAVLink 2 frame (signed, 255-byte payload)
+# the most a vehicle puts in one datagram: an Ethernet frame's UDP payload (1500 − 28), so a
+# datagram of several frames is never fragmented by IP
+MAX_COALESCED_BYTES = 1472
 _SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
 # A new signed stream is taken if its timestamp is at most this far (10 µs units: one
 # minute) behind the receiver's own: the MAVLink 2 signing rule, as pymavlink has it.
@@ -59,6 +67,41 @@ def single_frame(datagram: bytes) -> bool:
     if len(datagram) < 12 or datagram[0] != 0xFD:
         return False
     return len(datagram) == 12 + datagram[1] + (13 if datagram[2] & 0x01 else 0)
+
+
+def datagrams_of(frames: Sequence[bytes]) -> list[bytes]:
+    """``frames`` whole and in order, in as few datagrams as fit
+    :data:`MAX_COALESCED_BYTES` each (a longer frame alone in its own)."""
+    if len(frames) < 2:
+        return list(frames)
+    out: list[bytes] = []
+    run: list[bytes] = []
+    size = 0
+    for frame in frames:
+        if run and size + len(frame) > MAX_COALESCED_BYTES:
+            out.append(b"".join(run))
+            run, size = [], 0
+        run.append(frame)
+        size += len(frame)
+    out.append(b"".join(run))
+    return out
+
+
+def split_frames(datagram: bytes) -> list[bytes] | None:
+    """The MAVLink 2 frames a datagram is made of, by their headers' lengths (signed or
+    not), without decoding them; None if it is not a whole sequence of them (then only a
+    parser can say what it holds)."""
+    frames = []
+    at, end = 0, len(datagram)
+    while at < end:
+        if end - at < 12 or datagram[at] != 0xFD:
+            return None
+        length = 12 + datagram[at + 1] + (13 if datagram[at + 2] & 0x01 else 0)
+        if at + length > end:
+            return None
+        frames.append(datagram[at : at + length])
+        at += length
+    return frames
 
 
 def frame_signed(frame: bytes) -> bool:
