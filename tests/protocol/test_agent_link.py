@@ -9,9 +9,12 @@ import threading
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from uavlink.mavlink.wire import parse_datagram
 from uavlink.process.ports import free_udp_base
 from vehicles.agent_link import LinkReader, VehicleLink
 
@@ -199,6 +202,43 @@ def test_the_client_decodes_only_what_it_reads() -> None:
             "LOCAL_POSITION_NED"
         ]
         assert client.position_at(100) == ([7.0, 8.0, 9.0], [0.0, 0.0, 0.0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    values=st.lists(st.floats(width=32) | st.just(0.0), min_size=6, max_size=6),
+    stamp=st.integers(0, 2**32 - 1),
+    signed=st.booleans(),
+    source=st.sampled_from([3, 4]),
+    damage=st.sampled_from(["none", "crc", "flags", "signature"]),
+)
+def test_a_position_is_read_as_pymavlink_reads_it(
+    values: list[float], stamp: int, signed: bool, source: int, damage: str
+) -> None:
+    """The client's LOCAL_POSITION_NED without the parser against the parser itself: the
+    same sample taken or refused, the same bad frames counted (trailing zeros dropped by
+    MAVLink 2, NaN and infinities, another system's, a bad CRC, odd flags, a forgery)."""
+    from uavlink.mavlink.client import VehicleClient
+    from uavlink.mavlink.wire import new_codec, pack_next
+
+    key = bytes(range(32)) if signed else None
+    vehicle = new_codec(source, 1, signing_key=key, signing_unix_s=1.8e9)
+    frame = bytearray(pack_next(vehicle, vehicle.local_position_ned_encode(stamp, *values)))
+    if damage == "crc":
+        frame[10 + frame[1]] ^= 0xFF
+    elif damage == "flags":
+        frame[2] |= 0x02
+    elif damage == "signature" and signed:
+        frame[-1] ^= 0xFF
+    fast = VehicleClient(3, signing_key=key, signing_unix_s=1.8e9)
+    parsed = VehicleClient(3, signing_key=key, signing_unix_s=1.8e9)
+    got = fast.receive(bytes(frame), 1.0)
+    messages, _ = parse_datagram(parsed.codec, bytes(frame))  # (the parser's way)
+    want = [m for m in messages if parsed._take(m)]
+    assert [m.get_type() for m in got] == [m.get_type() for m in want]
+    assert [m.to_dict() for m in got] == [m.to_dict() for m in want]
+    assert fast.positions == parsed.positions and fast.newest_ms == parsed.newest_ms
+    assert fast.bad_frames == parsed.bad_frames
 
 
 def test_a_wait_for_telemetry_ends_once_the_vehicle_is_gone() -> None:

@@ -16,6 +16,7 @@ none (``"none"``).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -58,8 +59,11 @@ def _splitmix64(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
         return z ^ (z >> np.uint64(31))
 
 
+@functools.lru_cache(maxsize=256)
 def hash_base(seed: int, salt: int) -> np.uint64:
-    """The first stage of :func:`hash_uniform`'s hash, from ``(seed, salt)`` alone."""
+    """The first stage of :func:`hash_uniform`'s hash, from ``(seed, salt)`` alone (kept:
+    an agent asks for its loss draws' every tick, and numpy's call on one element costs
+    more than the rule's compiled work at a few links)."""
     return _splitmix64(np.array([(seed * 0x100000001B3 + salt) & _M64], dtype=np.uint64))[0]
 
 

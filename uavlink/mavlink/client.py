@@ -28,6 +28,7 @@ from uavlink.mavlink.params import AIRFRAME_PARAM_IDS
 from uavlink.mavlink.states import CUSTOM_MODE, Mode
 from uavlink.mavlink.wire import (
     frame_message_id,
+    frame_payload,
     new_codec,
     pack_next,
     parse_datagram,
@@ -55,6 +56,7 @@ READ_MESSAGES = frozenset({
     mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
     mavlink.MAVLINK_MSG_ID_STATUSTEXT,
 })  # fmt: skip
+_POSITION = mavlink.MAVLink_local_position_ned_message
 POSITIONS_KEPT = 128  # LOCAL_POSITION_NED samples kept (pruned to this above twice as many)
 
 # (p, v) in the model frame (x north, y east, z up): LOCAL_POSITION_NED with z and vz negated
@@ -113,12 +115,21 @@ class VehicleClient:
         client does not read (:data:`READ_MESSAGES`: the vehicle streams ATTITUDE, VFR_HUD
         … to every peer) is not decoded: it only counts as the vehicle being heard.
         Decoding is most of what a pymavlink client costs. With a key its signature is
-        still checked (a frame that fails is a bad frame, and does not count as heard). A
-        datagram that is not a whole sequence of frames goes to the parser whole."""
+        still checked (a frame that fails is a bad frame, and does not count as heard). The
+        LOCAL_POSITION_NED of every tick is read from its message's struct layout, as the
+        parser reads it, without the parser's byte-by-byte walk. A datagram that is not a
+        whole sequence of frames goes to the parser whole."""
         taken: list[mavlink.MAVLink_message] = []
         heard = False
         for frame in split_frames(data) or [data]:
-            if single_frame(frame) and frame_message_id(frame) not in READ_MESSAGES:
+            msgid = frame_message_id(frame) if single_frame(frame) else -1
+            if msgid == _POSITION.id:  # (every tick's: read without the parser)
+                position = self._position_frame(frame)
+                if position is not None:
+                    taken += position
+                    heard = heard or bool(position) or not self.signed
+                    continue
+            elif msgid >= 0 and msgid not in READ_MESSAGES:
                 if self.signed and not verify_signed_frame(self.codec, frame):
                     self.bad_frames += 1
                     continue
@@ -136,6 +147,26 @@ class VehicleClient:
         if heard:
             self.last_heard = now
         return taken
+
+    def _position_frame(self, frame: bytes) -> list[mavlink.MAVLink_message] | None:
+        """A LOCAL_POSITION_NED frame read from its message's own struct layout, as the
+        parser would read it: ``[msg]`` if taken, ``[]`` if refused (a bad signature,
+        counted) or not the vehicle's, None to leave it to the parser (a bad CRC, odd flags
+        or length: the parser counts what it refuses)."""
+        payload = frame_payload(frame, _POSITION.crc_extra, _POSITION.unpacker.size)
+        if payload is None:
+            return None
+        if self.signed and not verify_signed_frame(self.codec, frame):
+            self.bad_frames += 1
+            return []
+        if frame[5] != self.vehicle_sysid:
+            return []
+        msg = _POSITION(*_POSITION.unpacker.unpack(payload))
+        msg._header = mavlink.MAVLink_header(
+            _POSITION.id, frame[2], frame[3], frame[1], frame[4], frame[5], frame[6]
+        )
+        self._take_position(msg)
+        return [msg]
 
     def _take(self, msg: mavlink.MAVLink_message) -> bool:
         kind = msg.get_type()

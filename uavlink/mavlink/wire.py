@@ -22,6 +22,7 @@ __all__ = [
     "NEW_STREAM_WINDOW",
     "datagrams_of",
     "frame_message_id",
+    "frame_payload",
     "frame_signed",
     "frame_source",
     "new_codec",
@@ -102,6 +103,20 @@ def split_frames(datagram: bytes) -> list[bytes] | None:
         frames.append(datagram[at : at + length])
         at += length
     return frames
+
+
+def frame_payload(frame: bytes, crc_extra: int, size: int) -> bytes | None:
+    """The payload of one MAVLink 2 frame (signed or not) of a message whose payload is
+    ``size`` bytes, zero-padded to it (MAVLink 2 drops a payload's trailing zeros), if its
+    CRC with the message's ``crc_extra`` is right; None for anything else (a frame with
+    flags other than signing, a payload longer than ``size``, a bad CRC), which is then a
+    parser's to judge. Its signature is not checked here (:func:`verify_signed_frame`)."""
+    if not single_frame(frame) or frame[2] & ~0x01 or frame[1] > size:
+        return None
+    end = 10 + frame[1]
+    if mavlink.x25crc(frame[1:end] + bytes((crc_extra,))).crc != frame[end] | frame[end + 1] << 8:
+        return None
+    return frame[10:end] + bytes(size - frame[1])
 
 
 def frame_signed(frame: bytes) -> bool:
