@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import itertools
 
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -15,6 +15,8 @@ from uavlink.mavlink.wire import (
     datagrams_of,
     new_codec,
     pack_next,
+    parse_datagram,
+    reset_parser,
     single_frame,
     split_frames,
 )
@@ -69,3 +71,73 @@ def test_what_is_not_a_sequence_of_frames_is_not_split(
     assert split_frames(whole + b"\x00") is None  # (a trailing byte that starts no frame)
     assert split_frames(b"\xfe" + whole) is None  # (a MAVLink 1 magic first)
     assert split_frames(b"") == []
+
+
+_MESSAGES = (
+    lambda c: c.local_position_ned_encode(20, 1.0, 2.0, -3.0, 4.0, 5.0, -6.0),
+    lambda c: c.set_attitude_target_encode(20, 4, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5),
+    lambda c: c.heartbeat_encode(1, 0, 0, 0, 4),
+    lambda c: c.statustext_encode(6, b"hello"),
+    lambda c: c.param_set_encode(4, 1, b"SR0_EXTRA1", 4.0, 9),
+    lambda c: c.command_long_encode(4, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    picks=st.lists(
+        st.tuples(
+            st.integers(0, len(_MESSAGES) - 1),
+            st.sampled_from(["none", "crc", "flags", "signature", "unknown id"]),
+        ),
+        min_size=1,
+        max_size=6,
+    ),
+    sender_signs=st.booleans(),
+    receiver_keyed=st.booleans(),
+)
+def test_whole_frames_are_decoded_as_the_parser_decodes_them(
+    picks: list[tuple[int, str]], sender_signs: bool, receiver_keyed: bool
+) -> None:
+    """``parse_datagram`` on a datagram of whole frames against pymavlink's own parser, fed
+    the same bytes: the same messages, the same refusals with the same reasons, the same
+    signing state and counters afterwards."""
+    key = bytes(range(32))
+    sender = new_codec(4, 1, signing_key=key if sender_signs else None, signing_unix_s=1.8e9)
+    frames = []
+    for index, damage in picks:
+        frame = bytearray(pack_next(sender, _MESSAGES[index](sender)))
+        if damage == "crc":
+            frame[10 + frame[1]] ^= 0x5A
+        elif damage == "flags":
+            frame[2] |= 0x04
+        elif damage == "signature" and sender_signs:
+            frame[-2] ^= 0x01
+        elif damage == "unknown id":
+            frame[9] = 0x7F  # (an id no dialect message has)
+        frames.append(bytes(frame))
+    datagram = b"".join(frames)
+    assert split_frames(datagram) == frames
+    receivers = [
+        new_codec(9, 1, signing_key=key if receiver_keyed else None, signing_unix_s=1.8e9)
+        for _ in range(2)
+    ]
+    fast, _ = parse_datagram(receivers[0], datagram)
+    reset_parser(receivers[1])
+    slow = receivers[1].parse_buffer(datagram) or []
+
+    def seen(msgs: list[mavlink.MAVLink_message]) -> list[object]:
+        return [
+            (m.get_type(), getattr(m, "reason", None), bytes(m.get_msgbuf()),
+             None if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_type().startswith("UNKNOWN")
+             else m.to_dict())
+            for m in msgs
+        ]  # fmt: skip
+
+    assert seen(fast) == seen(slow)
+    a, b = receivers
+    assert a.signing.stream_timestamps == b.signing.stream_timestamps
+    assert a.signing.timestamp == b.signing.timestamp
+    assert (a.total_packets_received, a.total_receive_errors, a.total_bytes_received) == (
+        b.total_packets_received, b.total_receive_errors, b.total_bytes_received
+    )  # fmt: skip

@@ -21,6 +21,7 @@ __all__ = [
     "MAX_FRAME_BYTES",
     "NEW_STREAM_WINDOW",
     "datagrams_of",
+    "decode_frame",
     "frame_message_id",
     "frame_payload",
     "frame_signed",
@@ -232,8 +233,37 @@ def parse_datagram(
     """Every message of one datagram (BAD_DATA included), and how many bytes of a truncated
     frame it ends in (0 if none): a truncated frame never eats the next datagram.
 
-    Raises whatever pymavlink raises (it should not, in robust mode).
+    A datagram of whole MAVLink 2 frames (:func:`split_frames`, as a vehicle or client
+    sends them) is decoded frame by frame with pymavlink's own ``decode``, as its robust
+    parser decodes each frame it has found (:func:`decode_frame`), without the parser's
+    walk byte by byte, most of its cost; anything else goes through the parser. Raises
+    whatever pymavlink raises (it should not, in robust mode).
     """
+    frames = split_frames(data)
+    if frames:
+        return [decode_frame(codec, frame) for frame in frames], 0
     reset_parser(codec)
     messages = codec.parse_buffer(data) or []
     return messages, codec.buf_len()
+
+
+def decode_frame(codec: mavlink.MAVLink, frame: bytes) -> mavlink.MAVLink_message:
+    """One whole MAVLink 2 frame as pymavlink's robust parser reads a frame it has found
+    (pymavlink 2.4's ``__parse_char_legacy``, which pyproject.toml's bound keeps): flags
+    other than signing refused, ``decode`` (the CRC, the signature with the codec's key,
+    the fields), an error as BAD_DATA with its reason, the codec's counters kept."""
+    buf = bytearray(frame)
+    codec.total_bytes_received += len(buf)
+    codec.total_packets_received += 1
+    try:
+        flags = buf[2]
+        if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:  # (its text as pymavlink words it, with
+            # the expected length it has reset by then)
+            raise mavlink.MAVError(
+                "invalid incompat_flags 0x%x 0x%x %u"  # noqa: UP031
+                % (flags, buf[0], mavlink.HEADER_LEN_V2 + 2)
+            )
+        return codec.decode(buf)
+    except mavlink.MAVError as reason:
+        codec.total_receive_errors += 1
+        return mavlink.MAVLink_bad_data(buf, reason.message)
