@@ -150,6 +150,8 @@ class UdpTransport:
         peers[addr] = time.monotonic()
 
     def send(self, frames: Sequence[bytes]) -> None:
+        """``frames`` to every peer and ``--out`` target, in as few datagrams as fit
+        (docs/vehicle.md, "Datagrams")."""
         if not frames:
             return
         now = time.monotonic()
@@ -157,10 +159,10 @@ class UdpTransport:
             _log.info("peer udp:%s:%d went quiet", *addr)
             del self.peers[addr]
         targets = list(dict.fromkeys([*self.peers, *self.outs]))
-        for frame in datagrams_of(frames):
+        for datagram in datagrams_of(frames):
             for addr in targets:
                 try:
-                    self.sock.sendto(frame, addr)
+                    self.sock.sendto(datagram, addr)
                 except OSError:
                     self.send_errors += 1
 
