@@ -192,13 +192,15 @@ def test_a_ticks_frames_share_a_datagram(vehicle_port: int) -> None:
     numbers run on across datagrams)."""
     client = Client()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.settimeout(1.0)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # (a slow reader loses none)
+    sock.settimeout(0.5)
     try:
-        sock.sendto(client.pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)),
-                    ("127.0.0.1", vehicle_port))  # fmt: skip
         datagrams: list[bytes] = []
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60
         while len(datagrams) < 100 and time.monotonic() < deadline:
+            if not datagrams:  # a heartbeat until the vehicle (still starting?) answers
+                sock.sendto(client.pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)),
+                            ("127.0.0.1", vehicle_port))  # fmt: skip
             with contextlib.suppress(TimeoutError):
                 datagrams.append(sock.recvfrom(65535)[0])
     finally:
