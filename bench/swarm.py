@@ -17,14 +17,23 @@ Writes JSON and reports the CPU time the host took meanwhile (``benchlib``).
 
     python bench/swarm.py [--sizes 3,6,12,24,48,100] [--realtime-sizes 3,24] [--speed 5]
                           [--vehicles-per-process auto,1] [--duration S]
-                          [--out bench/results/swarm.json]
+                          [--against DIR [--pairs 3]] [--out bench/results/swarm.json]
+
+``--against DIR`` flies another checkout of uavlink (its own ``bench/swarm.py`` and
+library) in turns with this one, ``--pairs`` times (DIR first, then this one), each run a
+process of its own with the same options, and prints each pair's ratios, this / DIR: of
+the tick phase's speed, and of the CPU per vehicle-tick in all and per role. The machine's
+speed drifts by tens of per cent within minutes, so only pairs compare two builds.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -219,7 +228,12 @@ def main() -> int:
         "--constant-delay", action="store_true",
         help="the rings with a constant 0.5 s delay (default: the swarm issue's, a sinusoid in [0.3, 0.7] s with 5 %% loss)",
     )  # fmt: skip
+    parser.add_argument("--against", type=Path, help="another checkout, flown in turns")
+    parser.add_argument("--pairs", type=int, default=3, help="runs of each build (--against)")
     parser.add_argument("--out", default="bench/results/swarm.json")
+    args, _ = parser.parse_known_args()
+    if args.against is not None:
+        return fly_pairs(args)
     args = parser.parse_args()
     packings = [None if k == "auto" else int(k) for k in args.vehicles_per_process.split(",")]
     runs = [(int(s), False, k) for s in args.sizes.split(",") if s for k in packings] + [
@@ -259,6 +273,57 @@ def main() -> int:
     write_result(args.out, {
         "benchmark": "swarm", "unit": "simulated s per wall s; CPU ms per vehicle-tick",
         "cpu_stolen_fraction": stolen, "cpus": os.cpu_count(), "results": rows,
+    })  # fmt: skip
+    return 0
+
+
+def _without(argv: list[str], options: tuple[str, ...]) -> list[str]:
+    """``argv`` less ``options`` and their values (``--x V`` or ``--x=V``)."""
+    out, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg in options:
+            skip = True
+        elif not arg.startswith(tuple(f"{o}=" for o in options)):
+            out.append(arg)
+    return out
+
+
+def fly_pairs(args: argparse.Namespace) -> int:
+    """``--against``: both builds' runs in turns, and each pair's ratios."""
+    here = Path(__file__).resolve().parents[1]
+    sides = {"against": args.against.resolve(), "this": here}
+    passed = _without(sys.argv[1:], ("--against", "--pairs", "--out"))
+    out: dict[str, list[dict[str, Any]]] = {side: [] for side in sides}
+    steal0 = cpu_steal()
+    with tempfile.TemporaryDirectory(prefix="uavlink-bench-pairs-") as tmp:
+        for pair in range(args.pairs):
+            for side, checkout in sides.items():
+                result = Path(tmp) / f"{side}-{pair}.json"
+                print(f"--- pair {pair + 1}, {side}: {checkout}", flush=True)
+                env = {**os.environ, "PYTHONPATH": str(checkout)}
+                subprocess.run(
+                    [sys.executable, str(checkout / "bench" / "swarm.py"), *passed, "--out", str(result)],
+                    env=env, check=True,
+                )  # fmt: skip
+                out[side].append(json.loads(result.read_text())["results"])
+            for old, new in zip(out["against"][-1], out["this"][-1], strict=True):
+                roles = new["cpu_ms_per_vehicle_tick_by_role"]
+                per_role = ", ".join(
+                    f"{role} {ms / old['cpu_ms_per_vehicle_tick_by_role'][role]:.2f}"
+                    for role, ms in roles.items()
+                    if old["cpu_ms_per_vehicle_tick_by_role"].get(role)
+                )
+                print(f"pair {pair + 1} N = {new['n']} {new['mode']}: this / against: tick phase "
+                      f"{new['tick_phase_rtf'] / old['tick_phase_rtf']:.2f}, CPU per vehicle-tick "
+                      f"{new['cpu_ms_per_vehicle_tick'] / old['cpu_ms_per_vehicle_tick']:.2f} "
+                      f"({per_role})", flush=True)  # fmt: skip
+    stolen = stolen_fraction(steal0, cpu_steal())
+    print(f"CPU time stolen by the host during the runs: {stolen:.1%}")
+    write_result(args.out, {
+        "benchmark": "swarm pairs", "against": str(sides["against"]), "this": str(here),
+        "cpu_stolen_fraction": stolen, "runs": out,
     })  # fmt: skip
     return 0
 
