@@ -231,10 +231,9 @@ def main() -> int:
     parser.add_argument("--against", type=Path, help="another checkout, flown in turns")
     parser.add_argument("--pairs", type=int, default=3, help="runs of each build (--against)")
     parser.add_argument("--out", default="bench/results/swarm.json")
-    args, _ = parser.parse_known_args()
+    args = parser.parse_args()
     if args.against is not None:
         return fly_pairs(args)
-    args = parser.parse_args()
     packings = [None if k == "auto" else int(k) for k in args.vehicles_per_process.split(",")]
     runs = [(int(s), False, k) for s in args.sizes.split(",") if s for k in packings] + [
         (int(s), True, k) for s in args.realtime_sizes.split(",") if s for k in packings
