@@ -257,3 +257,22 @@ def mangled_datagram(rng: random.Random, valid: bytes) -> bytes:
     if kind == 5:
         return valid + rng.randbytes(rng.randrange(1, 30))
     return b""
+
+
+FRAME_DAMAGES = ("none", "crc", "flags", "signature", "unknown id")
+
+
+def damaged_frame(frame: bytes, damage: str) -> bytes:
+    """A whole MAVLink 2 ``frame`` with one :data:`FRAME_DAMAGES`: its CRC broken, an
+    incompatibility flag other than signing set, its signature broken (if it is signed),
+    a message id no dialect has; ``"none"`` leaves it as it is."""
+    b = bytearray(frame)
+    if damage == "crc":
+        b[10 + b[1]] ^= 0x5A
+    elif damage == "flags":
+        b[2] |= 0x04
+    elif damage == "signature" and b[2] & 0x01:
+        b[-2] ^= 0x01
+    elif damage == "unknown id":
+        b[9] = 0x7F
+    return bytes(b)

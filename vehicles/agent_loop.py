@@ -122,8 +122,8 @@ def fly_ticks(agents: Sequence[Agent], stop: threading.Event) -> None:
         publish_states()
         for (agent, _), result in zip(flying, results, strict=True):
             agent.finish_tick(tick, result)
-        for agent, _ in flying:  # (one put: they share their process's records)
-            agent.records.flush()
+        for records in {agent.records for agent, _ in flying}:  # (the process's one)
+            records.flush()
         for agent, _ in flying:
             agent.participant.done(k, agent.deadline_misses)
 

@@ -13,8 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
+from vehicle_helpers import FRAME_DAMAGES, damaged_frame
 
-from uavlink.mavlink.wire import parse_datagram
+from uavlink.mavlink.wire import reset_parser
 from uavlink.process.ports import free_udp_base
 from vehicles.agent_link import LinkReader, VehicleLink
 
@@ -210,7 +211,8 @@ def test_the_client_decodes_only_what_it_reads() -> None:
     stamp=st.integers(0, 2**32 - 1),
     signed=st.booleans(),
     source=st.sampled_from([3, 4]),
-    damage=st.sampled_from(["none", "crc", "flags", "signature"]),
+    # (an unknown id makes it no position: the skip path, checked in the signing tests)
+    damage=st.sampled_from([d for d in FRAME_DAMAGES if d != "unknown id"]),
 )
 def test_a_position_is_read_as_pymavlink_reads_it(
     values: list[float], stamp: int, signed: bool, source: int, damage: str
@@ -223,18 +225,14 @@ def test_a_position_is_read_as_pymavlink_reads_it(
 
     key = bytes(range(32)) if signed else None
     vehicle = new_codec(source, 1, signing_key=key, signing_unix_s=1.8e9)
-    frame = bytearray(pack_next(vehicle, vehicle.local_position_ned_encode(stamp, *values)))
-    if damage == "crc":
-        frame[10 + frame[1]] ^= 0xFF
-    elif damage == "flags":
-        frame[2] |= 0x02
-    elif damage == "signature" and signed:
-        frame[-1] ^= 0xFF
+    frame = damaged_frame(
+        pack_next(vehicle, vehicle.local_position_ned_encode(stamp, *values)), damage
+    )
     fast = VehicleClient(3, signing_key=key, signing_unix_s=1.8e9)
     parsed = VehicleClient(3, signing_key=key, signing_unix_s=1.8e9)
-    got = fast.receive(bytes(frame), 1.0)
-    messages, _ = parse_datagram(parsed.codec, bytes(frame))  # (the parser's way)
-    want = [m for m in messages if parsed._take(m)]
+    got = fast.receive(frame, 1.0)
+    reset_parser(parsed.codec)  # (pymavlink's parser itself, byte by byte)
+    want = [m for m in parsed.codec.parse_buffer(frame) or [] if parsed._take(m)]
     assert [m.get_type() for m in got] == [m.get_type() for m in want]
     assert [m.to_dict() for m in got] == [m.to_dict() for m in want]
     assert fast.positions == parsed.positions and fast.newest_ms == parsed.newest_ms

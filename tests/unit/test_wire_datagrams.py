@@ -9,6 +9,7 @@ import itertools
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
+from vehicle_helpers import FRAME_DAMAGES, damaged_frame
 
 from uavlink.mavlink.wire import (
     MAX_COALESCED_BYTES,
@@ -88,7 +89,7 @@ _MESSAGES = (
     picks=st.lists(
         st.tuples(
             st.integers(0, len(_MESSAGES) - 1),
-            st.sampled_from(["none", "crc", "flags", "signature", "unknown id"]),
+            st.sampled_from(FRAME_DAMAGES),
         ),
         min_size=1,
         max_size=6,
@@ -104,18 +105,10 @@ def test_whole_frames_are_decoded_as_the_parser_decodes_them(
     signing state and counters afterwards."""
     key = bytes(range(32))
     sender = new_codec(4, 1, signing_key=key if sender_signs else None, signing_unix_s=1.8e9)
-    frames = []
-    for index, damage in picks:
-        frame = bytearray(pack_next(sender, _MESSAGES[index](sender)))
-        if damage == "crc":
-            frame[10 + frame[1]] ^= 0x5A
-        elif damage == "flags":
-            frame[2] |= 0x04
-        elif damage == "signature" and sender_signs:
-            frame[-2] ^= 0x01
-        elif damage == "unknown id":
-            frame[9] = 0x7F  # (an id no dialect message has)
-        frames.append(bytes(frame))
+    frames = [
+        damaged_frame(pack_next(sender, _MESSAGES[index](sender)), damage)
+        for index, damage in picks
+    ]
     datagram = b"".join(frames)
     assert split_frames(datagram) == frames
     receivers = [
