@@ -53,12 +53,23 @@ def _mavlink2() -> None:
     use_mavlink2()  # signing is MAVLink 2 only; mavutil starts on 1 otherwise
 
 
+def _proc_file(pid: int, name: str) -> bytes:
+    """``/proc/<pid>/<name>`` once the kernel has set it up. A child's ``Popen`` returns when
+    its exec has closed the close-on-exec pipe, which is before the kernel has put the new
+    argument and environment areas in place: read in that window, ``cmdline`` and
+    ``environ`` are empty (the ground station is started last, just before tick -1)."""
+    deadline = time.monotonic() + WAIT_S
+    while not (raw := Path(f"/proc/{pid}/{name}").read_bytes()) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return raw
+
+
 def _cmdline(pid: int) -> bytes:
-    return Path(f"/proc/{pid}/cmdline").read_bytes()
+    return _proc_file(pid, "cmdline")
 
 
 def _environ(pid: int) -> dict[str, str]:
-    raw = Path(f"/proc/{pid}/environ").read_bytes()
+    raw = _proc_file(pid, "environ")
     pairs = (entry.partition(b"=") for entry in raw.split(b"\0") if entry)
     return {k.decode(errors="replace"): v.decode(errors="replace") for k, _, v in pairs}
 
