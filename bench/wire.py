@@ -1,6 +1,7 @@
 """The MAVLink link's per-frame CPU at both ends, without sockets: what a vehicle and its
 agent spend reading the frames of every tick (SET_ATTITUDE_TARGET at the vehicle,
-LOCAL_POSITION_NED and a tick's other telemetry at the agent), by each way of reading them.
+LOCAL_POSITION_NED and a tick's other telemetry at the agent), by each way of reading them,
+and packing them (the same frames at the other end), by each way of packing them.
 
 - ``parser``: pymavlink's robust parser over the datagram, byte by byte (``parse_buffer``
   after a reset: how every datagram was read before);
@@ -8,7 +9,10 @@ LOCAL_POSITION_NED and a tick's other telemetry at the agent), by each way of re
   each frame to pymavlink's own ``decode`` (what the vehicle does now);
 - ``client``: the agent's :meth:`uavlink.mavlink.client.VehicleClient.receive`, which
   reads LOCAL_POSITION_NED from its struct layout and leaves the frames it does not use
-  undecoded (a tick's datagram: LOCAL_POSITION_NED, ATTITUDE, VFR_HUD, as a vehicle sends it).
+  undecoded (a tick's datagram: LOCAL_POSITION_NED, ATTITUDE, VFR_HUD, as a vehicle sends it);
+- ``pymavlink pack``: the messages' own ``pack`` (how every frame was packed before);
+- ``pack_next``: :func:`uavlink.mavlink.wire.pack_next`, which packs a message of numbers
+  from its values in wire order (:func:`uavlink.mavlink.wire.pack_values`), the same bytes.
 
 Each figure is the median over ``--rounds`` of µs of CPU per datagram (``time.process_time``
 over ``--count`` datagrams), unsigned and signed (a fresh signed frame each time, as a
@@ -22,7 +26,8 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from benchlib import cpu_steal, stolen_fraction, write_result
 
@@ -33,25 +38,33 @@ KEY = bytes(range(32))
 UNIX_S = 1.8e9
 
 
-def _setpoints(codec, count: int) -> list[bytes]:  # type: ignore[no-untyped-def]
+def _setpoint_messages(codec, count: int) -> list[list]:  # type: ignore[no-untyped-def]
     q = [1.0, 0.0, 0.0, 0.0]
     return [
-        pack_next(codec, codec.set_attitude_target_encode(20 * i, 4, 1, 7, q, 0, 0, 0, 0.5))
+        [codec.set_attitude_target_encode(20 * i, 4, 1, 7, q, 0, 0, 0, 0.5)] for i in range(count)
+    ]
+
+
+def _tick_messages(codec, count: int) -> list[list]:  # type: ignore[no-untyped-def]
+    return [
+        [
+            codec.local_position_ned_encode(20 * i, 1.0, 2.0, -3.0, 150.0, 1.0, -0.5),
+            codec.attitude_encode(20 * i, 0.1, 0.05, 0.3, 0.0, 0.0, 0.0),
+            codec.vfr_hud_encode(150.0, 150.0, 90, 50, 3000.0, 0.0),
+        ]
         for i in range(count)
     ]
 
 
+def _setpoints(codec, count: int) -> list[bytes]:  # type: ignore[no-untyped-def]
+    return [b"".join(pack_next(codec, m) for m in ms) for ms in _setpoint_messages(codec, count)]
+
+
 def _ticks(codec, count: int) -> list[bytes]:  # type: ignore[no-untyped-def]
-    out = []
-    for i in range(count):
-        position = codec.local_position_ned_encode(20 * i, 1.0, 2.0, -3.0, 150.0, 1.0, -0.5)
-        attitude = codec.attitude_encode(20 * i, 0.1, 0.05, 0.3, 0.0, 0.0, 0.0)
-        hud = codec.vfr_hud_encode(150.0, 150.0, 90, 50, 3000.0, 0.0)
-        out.append(b"".join(pack_next(codec, m) for m in (position, attitude, hud)))
-    return out
+    return [b"".join(pack_next(codec, m) for m in ms) for ms in _tick_messages(codec, count)]
 
 
-def _cpu_us(read: Callable[[bytes], object], datagrams: list[bytes]) -> float:
+def _cpu_us(read: Callable[[Any], object], datagrams: Sequence[Any]) -> float:
     start = time.process_time()
     for datagram in datagrams:
         read(datagram)
@@ -84,6 +97,18 @@ def measure(count: int, signed: bool) -> dict[str, float]:
     out["tick at the agent: client"] = _cpu_us(
         lambda d: client.receive(d, 0.0), _ticks(codec(4), count)
     )
+    for what, messages_of in (
+        ("setpoint at the agent", _setpoint_messages),
+        ("tick at the vehicle", _tick_messages),
+    ):
+        messages = messages_of(codec(4), count)
+        theirs, ours = codec(4), codec(4)
+        out[f"{what}: pymavlink pack"] = _cpu_us(
+            lambda ms, c=theirs: [bytes(m.pack(c)) for m in ms], messages
+        )
+        out[f"{what}: pack_next"] = _cpu_us(
+            lambda ms, c=ours: [pack_next(c, m) for m in ms], messages
+        )
     return out
 
 

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-from collections.abc import Sequence
+import operator
+import struct
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -28,12 +31,14 @@ __all__ = [
     "frame_source",
     "new_codec",
     "pack_next",
+    "pack_values",
     "parse_datagram",
     "reset_parser",
     "signing_timestamp",
     "single_frame",
     "split_frames",
     "verify_signed_frame",
+    "wire_values",
 ]
 
 MAX_DATAGRAM_BYTES = 2048  # larger datagrams are dropped unparsed (a MAVLink 2 frame is ≤ 280 B)
@@ -204,12 +209,123 @@ def pack_next(codec: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
 
     ``MAVLink.pack`` stamps ``codec.seq`` but leaves the advancing to ``MAVLink.send``,
     which needs a file; without it every frame would carry the same number (and a
-    receiver count all but one as lost). Raises what pymavlink raises for a field out of
-    its wire type.
+    receiver count all but one as lost). A message of numbers only goes through
+    :func:`pack_values` with its fields read in wire order (:func:`wire_values`), the
+    bytes pymavlink's ``pack`` gives; one with text fields through pymavlink's ``pack``.
+    Raises what pymavlink raises for a field out of its wire type.
     """
+    values = _wire_values_of(type(msg))
+    if values is not None:
+        return pack_values(codec, type(msg), values(msg))
     frame = bytes(msg.pack(codec))
     codec.seq = (codec.seq + 1) % 256
     return frame
+
+
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, length, flags, compat, seq, sys, comp, id
+_CRC = struct.Struct("<H")
+_LINK_AND_TIMESTAMP = struct.Struct("<BQ")  # (the timestamp's first 6 bytes are sent)
+_crc16 = getattr(mavlink, "mcrf4xx", None)  # fastcrc's, as pymavlink's x25crc uses it
+
+
+def pack_values(
+    codec: mavlink.MAVLink, cls: type[mavlink.MAVLink_message], values: Sequence[Any]
+) -> bytes:
+    """The MAVLink 2 frame of a message of class ``cls`` from its payload's ``values`` in
+    wire order (``cls.ordered_fieldnames``, an array's elements one by one), with the
+    codec's sequence number (which then advances), system, component and signing: byte
+    for byte what pymavlink's ``MAVLink_message._pack`` makes (trailing zeros of the
+    payload dropped down to one byte, the CRC with the message's ``crc_extra``, the
+    signature of link id and timestamp, which then advances), without its per-frame
+    objects. Raises ``struct.error`` for a value out of its wire type."""
+    payload = cls.unpacker.pack(*values)
+    body = payload.rstrip(b"\0") or payload[:1]
+    signing = codec.signing
+    signed = signing.sign_outgoing
+    msg_id = cls.id
+    frame = _V2_HEADER.pack(
+        0xFD, len(body), mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, codec.seq,
+        codec.srcSystem, codec.srcComponent, msg_id & 0xFFFF, msg_id >> 16,
+    ) + body  # fmt: skip
+    crc_input = frame[1:] + bytes((cls.crc_extra,))
+    crc = mavlink.x25crc(crc_input).crc if _crc16 is None else _crc16(crc_input, 0xFFFF)
+    frame += _CRC.pack(crc)
+    if signed:
+        frame += _LINK_AND_TIMESTAMP.pack(signing.link_id, signing.timestamp)[:7]
+        frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
+        signing.timestamp += 1
+    codec.seq = (codec.seq + 1) % 256
+    return frame
+
+
+def wire_values(msg: mavlink.MAVLink_message) -> Sequence[Any] | None:
+    """``msg``'s payload values in wire order, as its ``pack`` hands them to its struct
+    (arrays element by element); None for a message with text fields (pymavlink packs
+    those from private attributes of its own) or none."""
+    values = _wire_values_of(type(msg))
+    return None if values is None else values(msg)
+
+
+_Values = Callable[[mavlink.MAVLink_message], Sequence[Any]]
+_READERS: dict[type, _Values | None] = {}  # per message class, once
+
+
+def _wire_values_of(cls: type[mavlink.MAVLink_message]) -> _Values | None:
+    try:
+        return _READERS[cls]
+    except KeyError:
+        reader = _READERS[cls] = _values_reader(cls)
+        return reader
+
+
+def _values_reader(cls: type[mavlink.MAVLink_message]) -> _Values | None:
+    """The reader of a message class's payload values, if it is numbers only and its
+    values give the bytes of the class's own ``pack`` for a probe message with a distinct
+    value in every field (checked here once, so a pymavlink whose ``pack`` reads fields
+    differently falls back to it)."""
+    names, lengths = list(cls.ordered_fieldnames), list(cls.array_lengths)
+    if not names or b"c" in bytes(cls.native_format) or len(lengths) != len(names):
+        return None
+    get = operator.attrgetter(*names)
+    if not any(lengths):
+        values: _Values = get if len(names) > 1 else lambda m: (get(m),)
+    else:
+        single = len(names) == 1
+        arrays = [(i, n) for i, n in reversed(list(enumerate(lengths))) if n]
+
+        def values(m: mavlink.MAVLink_message) -> Sequence[Any]:
+            out = [get(m)] if single else list(get(m))
+            for i, n in arrays:  # (from the last: the indices before stay right)
+                array = out[i]
+                part = array[:n]
+                if len(part) != n:  # (too short: the IndexError pymavlink's pack raises)
+                    part = [array[k] for k in range(n)]
+                out[i : i + 1] = part
+            return out
+
+    try:
+        probe = _probe_message(cls)
+        scratch = mavlink.MAVLink(None, 1, 1)
+        expected = bytes(probe.pack(scratch))
+        scratch.seq = 0
+        if pack_values(scratch, cls, values(probe)) != expected:
+            return None
+    except Exception:  # (a layout this reading does not know: pymavlink's pack then)
+        return None
+    return values
+
+
+def _probe_message(cls: type[mavlink.MAVLink_message]) -> mavlink.MAVLink_message:
+    """A message of ``cls`` with a different small value in every field and element (every
+    value fits every numeric wire type)."""
+    length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    args: list[Any] = []
+    k = 1
+    for name in cls.fieldnames:
+        n = length[name]
+        args.append([1 + (k + i) % 250 for i in range(n)] if n else 1 + k % 250)
+        k += max(n, 1)
+    return cls(*args)
 
 
 def reset_parser(codec: mavlink.MAVLink) -> None:

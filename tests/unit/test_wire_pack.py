@@ -1,0 +1,135 @@
+"""Frames packed without pymavlink's per-frame objects (uavlink.mavlink.wire:
+``pack_values``, ``pack_next``; docs/vehicle.md "Datagrams"): for every message of numbers
+only in the common dialect and any values of its wire types, the bytes pymavlink's own
+``pack`` gives, signed and unsigned, with the same sequence number and signing timestamp
+left behind; and the messages a vehicle streams and the agent sends every tick go that way."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink
+
+from uavlink.mavlink.client import VehicleClient
+from uavlink.mavlink.streams import STREAMS
+from uavlink.mavlink.wire import new_codec, pack_next, pack_values, wire_values
+
+_KEY = bytes(range(32))
+_CLASSES = sorted(mavlink.mavlink_map.values(), key=lambda cls: cls.id)  # the dialect's
+# the messages of numbers only (the others, with text, go through pymavlink's own pack)
+_NUMERIC = [cls for cls in _CLASSES if b"c" not in bytes(cls.native_format)]
+_INTS = {
+    "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),
+    "uint16_t": (0, 2**16 - 1), "int16_t": (-(2**15), 2**15 - 1),
+    "uint32_t": (0, 2**32 - 1), "int32_t": (-(2**31), 2**31 - 1),
+    "uint64_t": (0, 2**64 - 1), "int64_t": (-(2**63), 2**63 - 1),
+}  # fmt: skip
+
+
+def _value(kind: str) -> st.SearchStrategy:
+    """A value of a wire type, zero often (MAVLink 2 drops a payload's trailing zeros)."""
+    if kind in _INTS:
+        low, high = _INTS[kind]
+        return st.one_of(st.just(0), st.integers(low, high))
+    width = 32 if kind == "float" else 64
+    return st.one_of(st.just(0.0), st.floats(width=width, allow_nan=True))
+
+
+@st.composite
+def _message(draw: st.DrawFn, cls: type) -> mavlink.MAVLink_message:
+    length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    args = []
+    for name, kind in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        n = length[name]
+        one = _value(kind)
+        args.append(draw(st.lists(one, min_size=n, max_size=n)) if n else draw(one))
+    return cls(*args)
+
+
+def _codecs(signed: bool, seq: int) -> tuple[mavlink.MAVLink, mavlink.MAVLink]:
+    """Two codecs in the same state: one for pymavlink's pack, one for ours."""
+    out = []
+    for _ in range(2):
+        codec = new_codec(7, 191, signing_key=_KEY if signed else None, signing_unix_s=1.8e9)
+        codec.seq = seq
+        if signed:
+            codec.signing.link_id = 5
+        out.append(codec)
+    return out[0], out[1]
+
+
+@pytest.mark.parametrize("cls", _NUMERIC, ids=lambda cls: cls.msgname)
+@settings(max_examples=8, deadline=None)
+@given(data=st.data(), signed=st.booleans(), seq=st.integers(0, 255))
+def test_every_message_packs_as_pymavlink_packs_it(
+    cls: type, data: st.DataObject, signed: bool, seq: int
+) -> None:
+    msg = data.draw(_message(cls))
+    theirs, ours = _codecs(signed, seq)
+    try:
+        expected = bytes(msg.pack(theirs))
+    except (struct.error, OverflowError):  # a value pymavlink cannot pack either
+        with pytest.raises((struct.error, OverflowError)):
+            pack_next(ours, msg)
+        return
+    theirs.seq = (theirs.seq + 1) % 256  # (as pack_next advances it)
+    assert pack_next(ours, msg) == expected
+    assert ours.seq == theirs.seq == (seq + 1) % 256
+    assert ours.signing.timestamp == theirs.signing.timestamp
+    values = wire_values(msg)  # and straight from its values
+    assert values is not None
+    again_theirs, again_ours = _codecs(signed, seq)
+    assert pack_values(again_ours, cls, values) == bytes(msg.pack(again_theirs))
+
+
+def test_the_hot_messages_go_without_pymavlink_objects() -> None:
+    """Every streamed message and the agent's SET_ATTITUDE_TARGET: numbers only, so
+    packed from their values (a pymavlink whose layout this could not read would put them
+    back through its own pack: slower, and this test says so)."""
+    classes = [mavlink.mavlink_map[s.message_id] for s in STREAMS]
+    classes.append(mavlink.MAVLink_set_attitude_target_message)
+    for cls in classes:
+        probe = cls(*[[0] * n if n else 0 for n in _lengths_by_field(cls)])
+        assert wire_values(probe) is not None, cls.msgname
+    text = mavlink.MAVLink_statustext_message(4, b"text", 0, 0)
+    assert wire_values(text) is None  # (text fields: pymavlink's own pack)
+
+
+def _lengths_by_field(cls: type) -> list[int]:
+    length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    return [length[name] for name in cls.fieldnames]
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    stamp=st.integers(0, 2**32 - 1),
+    q=st.lists(st.floats(-1.0, 1.0, width=32), min_size=4, max_size=4),
+    thrust=st.floats(0.0, 1.0, width=32),
+    mask=st.integers(0, 255),
+    signed=st.booleans(),
+)
+def test_the_agents_setpoint_is_pymavlinks_frame(
+    stamp: int, q: list[float], thrust: float, mask: int, signed: bool
+) -> None:
+    key = _KEY if signed else None
+    client = VehicleClient(3, signing_key=key, signing_unix_s=1.8e9)
+    reference = new_codec(client.codec.srcSystem, client.codec.srcComponent,
+                          signing_key=key, signing_link_id=1, signing_unix_s=1.8e9)  # fmt: skip
+    msg = mavlink.MAVLink_set_attitude_target_message(stamp, 3, 1, mask, q, 0.0, 0.0, 0.0, thrust)  # fmt: skip
+    for _ in range(2):  # (the sequence number and the signing timestamp advance alike)
+        expected = bytes(msg.pack(reference))
+        reference.seq = (reference.seq + 1) % 256
+        assert client.set_attitude_target(stamp, q, thrust, mask) == expected
+
+
+def test_an_array_too_short_is_refused_as_pymavlink_refuses_it() -> None:
+    short = mavlink.MAVLink_set_attitude_target_message(0, 3, 1, 7, [1.0, 0.0, 0.0], 0, 0, 0, 0.5)
+    theirs, ours = _codecs(False, 0)
+    with pytest.raises(IndexError):
+        short.pack(theirs)
+    with pytest.raises(IndexError):
+        pack_next(ours, short)
+    assert ours.seq == 0  # (nothing was sent)
