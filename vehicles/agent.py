@@ -345,6 +345,7 @@ class Agent:
             state, t = self._state
             self._state = None
             self._publish("state", state, t)
+            self.inputs.published(state)  # (for this process's agents: not back through Zenoh)
 
     def send_setpoint(self, tick: Clock, result: AgentStep | None) -> None:
         """Send the tick's setpoint (and OFFBOARD, if the vehicle is not in it)."""

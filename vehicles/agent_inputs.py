@@ -221,6 +221,10 @@ class PeerInputs:
             return None
         return payload
 
+    def published(self, state: State) -> None:
+        """The agent published ``state``: into the process's store (:meth:`StateHub.local`)."""
+        self._hub.local(state)
+
     def heard(self, sender: int) -> None:
         """A sample of ``sender`` is in the store (:class:`StateHub`): a wait for it may be
         over."""
@@ -287,7 +291,9 @@ class StateHub:
 
     Each state sample is decoded, checked and stored once (:attr:`store`, which their cores
     read), then every agent hears of it (:meth:`PeerInputs.heard`); a bad one is counted by
-    every agent, as if each had subscribed itself. A sender's states must come in ``seq``
+    every agent, as if each had subscribed itself. The states of the process's own agents
+    are stored as they publish them (:meth:`local`): the subscription takes only other
+    sessions' (``Locality.REMOTE``). A sender's states must come in ``seq``
     order: a repeat or an older one is refused (the first sample stays). A command or an
     obstacle set is passed to every agent, which checks and counts it as its own; a token
     that comes or goes wakes every agent."""
@@ -298,7 +304,12 @@ class StateHub:
         self._agents: list[PeerInputs] = []
         self._lock = threading.Lock()
         self._newest_seq: dict[int, int] = {}
-        self._sub = session.declare_subscriber(key(swarm, "vehicle/*/state"), self._on_state)
+        import zenoh
+
+        # The states of this process's own agents go in by local(), not through Zenoh.
+        self._sub = session.declare_subscriber(
+            key(swarm, "vehicle/*/state"), self._on_state, allowed_origin=zenoh.Locality.REMOTE
+        )
         self._subs = [
             session.declare_subscriber(key(swarm, "ground/formation"), self._on_formation),
             session.declare_subscriber(key(swarm, "obstacles"), self._on_obstacles),
@@ -330,29 +341,43 @@ class StateHub:
         for inputs in self._agents:
             inputs.bad("state", why)
 
+    def local(self, state: State) -> None:
+        """A state an agent of this process has just published (its session's own puts do
+        not come back to the subscription): stored as a peer's would be, checked the same
+        way, without the round trip through Zenoh and the decoding."""
+        problem = check_state(state, self.scenario)
+        if problem is not None:
+            self._bad(problem)
+            return
+        self._take(state)
+
     def _on_state(self, sample: Any) -> None:
         try:
             state = self._checked(sample)
             if state is None:
                 return
-            sender, seq = state.sysid, state.seq
-            with self._lock:
-                newest = self._newest_seq.get(sender, -1)
-                if seq <= newest:
-                    refused: str | None = f"seq {seq} of {sender} after seq {newest}"
-                else:
-                    self._newest_seq[sender] = seq
-                    refused = None
-                    if not self.store.add(sender, seq, state.p, state.v) and self.store.full():
-                        refused = "too many samples before the agent is ready"
-            if refused is not None:
-                self._bad(refused)
-                return
-            for inputs in self._agents:
-                inputs.heard(sender)
+            self._take(state)
         except Exception as exc:  # a payload that got past validation: still never fatal
             _log.debug("state handler failed", exc_info=True)
             self._bad(f"{type(exc).__name__}: {exc}")
+
+    def _take(self, state: State) -> None:
+        """Store a checked state if it is its sender's newest by ``seq``; tell the agents."""
+        sender, seq = state.sysid, state.seq
+        with self._lock:
+            newest = self._newest_seq.get(sender, -1)
+            if seq <= newest:
+                refused: str | None = f"seq {seq} of {sender} after seq {newest}"
+            else:
+                self._newest_seq[sender] = seq
+                refused = None
+                if not self.store.add(sender, seq, state.p, state.v) and self.store.full():
+                    refused = "too many samples before the agent is ready"
+        if refused is not None:
+            self._bad(refused)
+            return
+        for inputs in self._agents:
+            inputs.heard(sender)
 
     def _checked(self, sample: Any) -> State | None:
         try:
