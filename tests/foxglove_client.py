@@ -63,8 +63,14 @@ def first_messages(
             elif frame[0] == MESSAGE_DATA:
                 sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
                 suffix = subscribed[sub_id]
-                if suffix not in first:  # (decoding only the first: a busy client reads on)
+                if suffix not in first:
                     first[suffix] = (log_time, json.loads(frame[13:]))
+                    # Its first is all this client reads of a channel: unsubscribed, so the
+                    # fast channels (states, transforms at the tick rate) do not fill the
+                    # server's backlog for this connection while a slow one (the scene at
+                    # 2 Hz) is still to come; a client starved of CPU on a loaded machine
+                    # would have the server drop messages for it (Foxglove's backlog).
+                    ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [sub_id]}))
     return channels, first
 
 
