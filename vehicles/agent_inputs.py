@@ -67,7 +67,8 @@ class PeerInputs:
 
     ``forward`` passes a frame from ``mavlink/up`` to the vehicle. ``hub``: the process's
     one subscription to the swarm's states, when it hosts several agents (by default the
-    agent subscribes itself).
+    agent subscribes itself). Agents on one session must share its one hub: a hub hears
+    only other sessions' states, and its own agents' by :meth:`published`.
     """
 
     def __init__(
