@@ -22,7 +22,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from log_helpers import state_control_payloads
 from mcap.stream_reader import StreamReader
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
+from wait_helpers import WAIT_S, until
 
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus.keys import parse_key, vehicle_key
@@ -45,7 +45,6 @@ from uavlink.scenario import load_scenario
 from uavlink.testing import SitlVehicle, use_mavlink2
 
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-WAIT_S = 30.0  # wall seconds any one expected reaction may take on a loaded machine
 
 
 @pytest.fixture(autouse=True)
@@ -76,14 +75,6 @@ def _environ(pid: int) -> dict[str, str]:
 
 def _key_forms(key: bytes) -> list[bytes]:
     return [key, key.hex().encode(), key.hex().upper().encode()]
-
-
-def _until(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout_s:g} s: {what}")
-        time.sleep(0.05)
 
 
 def _unsigned(sysid: int = 250, compid: int = 190) -> mavlink.MAVLink:
@@ -231,7 +222,7 @@ def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
         ):
             stranger.sendto(pack_next(codec, msg), bridge)
         ground = children["ground"]
-        _until(lambda: "GCS bridge: dropped" in ground.tail(50), "the bridge refusing")
+        until(lambda: "GCS bridge: dropped" in ground.tail(50), "the bridge refusing")
         try:
             state.stranger_answered = bool(stranger.recv(4096))
         except TimeoutError:
@@ -251,7 +242,7 @@ def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
         outside.sendto(pack_next(codec, codec.command_long_encode(2, 1, ARM, 0, 0, 0, 0, 0, 0, 0, 0)), vehicle_2)  # fmt: skip
         outside.close()
         vehicle_log = children["vehicle-2"]
-        _until(lambda: "rejected unsigned" in vehicle_log.tail(50), "vehicle 2 refusing")
+        until(lambda: "rejected unsigned" in vehicle_log.tail(50), "vehicle 2 refusing")
 
         # 3. forged frames on the bus for vehicle 3: dropped by its agent, the edge
         wrong = new_codec(255, 190, signing_key=bytes(32), signing_unix_s=time.time())
@@ -261,7 +252,7 @@ def _attack(state: _Attack, tick: int, handles: SwarmHandles) -> None:
             frame = pack_next(sender, sender.command_long_encode(3, 1, ARM, 0, 0, 0, 0, 0, 0, 0, 0))
             handles.session.put(up, frame)
         agent_log = children["agent-3"]
-        _until(
+        until(
             lambda: "signed or replayed frames from mavlink/up" in agent_log.tail(50),
             "agent 3 refusing",
         )

@@ -8,22 +8,14 @@ as much. docs/swarm.md, "Faults"."""
 from __future__ import annotations
 
 import threading
-import time
 from typing import Any
+
+from wait_helpers import WAIT_S, until
 
 from uavlink.bus.lockstep import GoneTokens, participant_key
 from uavlink.scenario import load_scenario
 from vehicles.agent_inputs import PeerInputs
 from vehicles.lockstep_clock import LockstepVehicleClock
-
-WAIT_S = 30.0  # a bound on a token's news reaching us, not a measured time
-
-
-def _until(predicate: Any, what: str) -> None:
-    deadline = time.monotonic() + WAIT_S
-    while not predicate():
-        assert time.monotonic() < deadline, what
-        time.sleep(0.01)
 
 
 def test_gone_tokens_follow_a_role_and_only_that_role(sessions: tuple[Any, Any, str]) -> None:
@@ -88,13 +80,13 @@ def test_an_agent_stops_waiting_for_a_neighbour_once_its_vehicle_or_agent_is_gon
         with inputs.lock:
             assert inputs.waited_for(core, needed) == [(3, 10)]
         tokens.pop(("agent", 3)).undeclare()
-        _until(lambda: 3 in inputs.gone, "agent 3's token to go")
+        until(lambda: 3 in inputs.gone, "agent 3's token to go")
         with inputs.lock:
             assert inputs.waited_for(core, needed) == []
         tokens[("vehicle", 2)] = peer.liveliness().declare_token(
             participant_key(swarm, "vehicle", 2)
         )
-        _until(lambda: 2 not in inputs.vehicles_gone, "vehicle 2's token to come back")
+        until(lambda: 2 not in inputs.vehicles_gone, "vehicle 2's token to come back")
         with inputs.lock:
             assert inputs.waited_for(core, needed) == [(2, 10)]
     finally:

@@ -5,24 +5,15 @@ through it, the process's own agents' states straight into its store."""
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
+from wait_helpers import until
 
 from uavlink.bus.keys import vehicle_key
 from uavlink.bus.messages import State, encode
 from uavlink.scenario import load_scenario
 from vehicles.agent_inputs import StateHub
-
-WAIT_S = 30.0  # a bound on a sample reaching us, not a measured time
-
-
-def _until(predicate: Any, what: str) -> None:
-    deadline = time.monotonic() + WAIT_S
-    while not predicate():
-        assert time.monotonic() < deadline, what
-        time.sleep(0.01)
 
 
 def test_a_process_stores_its_own_agents_states_and_hears_only_other_sessions(
@@ -43,10 +34,10 @@ def test_a_process_stores_its_own_agents_states_and_hears_only_other_sessions(
         peer = State(sysid=2, seq=4, t=0.08, p=[0.0, 50.0, 3000.0], v=[160.0, 0.0, 0.0])
         other.put(vehicle_key(swarm, 2, "state"), encode(peer))
         tick = np.array([4])
-        _until(lambda: bool(hub.store.held(hub.store.rows([2]), tick).all()), "the peer's state")
+        until(lambda: bool(hub.store.held(hub.store.rows([2]), tick).all()), "the peer's state")
         here.put(vehicle_key(swarm, 1, "state"), encode(own))  # (once more: still not heard)
         other.put(vehicle_key(swarm, 2, "state"), encode(peer))  # a repeat from a peer is
-        _until(lambda: bool(refused), "the peer's repeat refused")
+        until(lambda: bool(refused), "the peer's repeat refused")
         assert refused == ["seq 4 of 2 after seq 4"]  # refused; our own puts never came back
         assert hub.store.held(hub.store.rows([1]), tick).all()
         bad = State(sysid=1, seq=5, t=0.1, p=[math.nan, 0.0, 3000.0], v=[160.0, 0.0, 0.0])

@@ -1,5 +1,5 @@
 """Frames packed without pymavlink's per-frame objects (uavlink.mavlink.wire:
-``pack_values``, ``pack_next``; docs/vehicle.md "Datagrams"): for every message of numbers
+``pack_values``, ``pack_next``; docs/vehicle.md "Packing"): for every message of numbers
 only in the common dialect and any values of its wire types, the bytes pymavlink's own
 ``pack`` gives, signed and unsigned, with the same sequence number and signing timestamp
 left behind; and the messages a vehicle streams and the agent sends every tick go that way."""
@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
+from uavlink.log.mavlink_json import _INT_RANGES  # (the wire types' ranges)
 from uavlink.mavlink.client import VehicleClient
 from uavlink.mavlink.streams import STREAMS
 from uavlink.mavlink.wire import new_codec, pack_next, pack_values, wire_values
@@ -21,18 +22,12 @@ _KEY = bytes(range(32))
 _CLASSES = sorted(mavlink.mavlink_map.values(), key=lambda cls: cls.id)  # the dialect's
 # the messages of numbers only (the others, with text, go through pymavlink's own pack)
 _NUMERIC = [cls for cls in _CLASSES if b"c" not in bytes(cls.native_format)]
-_INTS = {
-    "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),
-    "uint16_t": (0, 2**16 - 1), "int16_t": (-(2**15), 2**15 - 1),
-    "uint32_t": (0, 2**32 - 1), "int32_t": (-(2**31), 2**31 - 1),
-    "uint64_t": (0, 2**64 - 1), "int64_t": (-(2**63), 2**63 - 1),
-}  # fmt: skip
 
 
 def _value(kind: str) -> st.SearchStrategy:
     """A value of a wire type, zero often (MAVLink 2 drops a payload's trailing zeros)."""
-    if kind in _INTS:
-        low, high = _INTS[kind]
+    if kind in _INT_RANGES:
+        low, high = _INT_RANGES[kind]
         return st.one_of(st.just(0), st.integers(low, high))
     width = 32 if kind == "float" else 64
     return st.one_of(st.just(0.0), st.floats(width=width, allow_nan=True))
@@ -40,10 +35,8 @@ def _value(kind: str) -> st.SearchStrategy:
 
 @st.composite
 def _message(draw: st.DrawFn, cls: type) -> mavlink.MAVLink_message:
-    length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
     args = []
-    for name, kind in zip(cls.fieldnames, cls.fieldtypes, strict=True):
-        n = length[name]
+    for n, kind in zip(_lengths_by_field(cls), cls.fieldtypes, strict=True):
         one = _value(kind)
         args.append(draw(st.lists(one, min_size=n, max_size=n)) if n else draw(one))
     return cls(*args)
