@@ -234,7 +234,8 @@ def test_a_position_is_read_as_pymavlink_reads_it(
     reset_parser(parsed.codec)  # (pymavlink's parser itself, byte by byte)
     want = [m for m in parsed.codec.parse_buffer(frame) or [] if parsed._take(m)]
     assert [m.get_type() for m in got] == [m.get_type() for m in want]
-    assert [m.to_dict() for m in got] == [m.to_dict() for m in want]
+    # (by repr: a NaN field, which both refuse as a sample, is never == another NaN)
+    assert [repr(m.to_dict()) for m in got] == [repr(m.to_dict()) for m in want]
     assert fast.positions == parsed.positions and fast.newest_ms == parsed.newest_ms
     assert fast.bad_frames == parsed.bad_frames
 
