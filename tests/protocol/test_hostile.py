@@ -27,7 +27,7 @@ import zenoh
 from uavlink.analysis.report import compute_report, load_run
 from uavlink.bus import records
 from uavlink.bus.keys import parse_key
-from uavlink.bus.messages import Clock, FormationCommand, LockstepDone, State, encode
+from uavlink.bus.messages import Clock, FormationCommand, LockstepDone, State, decode, encode
 from uavlink.bus.session import ZenohOptions, zenoh_config
 from uavlink.bus.trust import Credentials
 from uavlink.engines.swarm import SwarmHandles, SwarmOptions, SwarmResult, run_swarm
@@ -50,6 +50,7 @@ class Attacker:
         self.period_s = period_s
         self.session: Any = None
         self.recent: dict[int, list[bytes]] = defaultdict(list)  # real states, to replay
+        self.seen: dict[int, set[int]] = defaultdict(set)  # their seqs (a failure's witness)
         self.sent: dict[str, int] = defaultdict(int)
         self.alive_at_end: dict[str, bool] = {}
         self.ticks: int = 0
@@ -68,6 +69,7 @@ class Attacker:
             recent = self.recent[parsed.sysid]
             recent.append(sample.payload.to_bytes())
             del recent[:-10]
+            self.seen[parsed.sysid].add(decode(recent[-1], State).seq)
 
     def __call__(self, tick: int, h: SwarmHandles) -> None:
         if self.session is None:
@@ -269,11 +271,36 @@ def test_the_attack_changed_nothing_in_the_flight(runs: dict[str, Any]) -> None:
     attacked = _payloads(runs["attacked"][0], kinds)
     assert clean.keys() == attacked.keys()
     for channel in clean:
-        assert attacked[channel] == clean[channel], channel
+        assert attacked[channel] == clean[channel], _differences(channel, clean, attacked, runs)
     report_clean = compute_report(load_run(runs["clean"][0]))
     report_attacked = compute_report(load_run(runs["attacked"][0]))
     assert report_attacked["final"] == report_clean["final"]
     assert report_attacked["vehicles"] == list(IDS)
+
+
+def _differences(
+    channel: tuple[int | None, str],
+    clean: dict[tuple[int | None, str], list[bytes]],
+    attacked: dict[tuple[int | None, str], list[bytes]],
+    runs: dict[str, Any],
+) -> str:
+    """What differs on a channel, and for states whether the attacker's own subscription
+    saw the seqs the log lacks (then the log lost them; if not, they were never published)."""
+    sysid, kind = channel
+    if kind not in ("state", "control"):
+        return f"{channel}: {len(clean[channel])} payloads clean, {len(attacked[channel])} attacked"
+    seqs = {name: {json.loads(d)["seq"] for d in log[channel]} for name, log in (
+        ("clean", clean), ("attacked", attacked))}  # fmt: skip
+    lacks = sorted(seqs["clean"] - seqs["attacked"])
+    extra = sorted(seqs["attacked"] - seqs["clean"])
+    text = f"{channel}: the attacked log lacks seqs {lacks[:10]}, has others {extra[:10]}"
+    if kind == "state" and sysid is not None:
+        seen = runs["attacker"].seen[sysid]
+        text += f"; the attacker's subscription saw {sorted(set(lacks) & seen)[:10]} of those"
+    statuses = [json.loads(m.data) for m in read_messages(runs["attacked"][0])
+                if _kind(m.topic) == "status"]  # fmt: skip
+    misses = {s["sysid"]: s["deadline_misses"] for s in statuses}
+    return text + f"; agents' deadline misses {misses}"
 
 
 def test_agents_and_vehicles_report_the_bad_input_they_refused(runs: dict[str, Any]) -> None:
