@@ -9,7 +9,9 @@ exit), the CPU time per vehicle-tick over the tick phase (every process, this on
 and clock included; the whole command's CPU is in the JSON), the start-up time (launch to
 tick 0) and the peak RSS per process and in total (the sum of each process's peak,
 ``VmHWM``, this process included), and the CPU per vehicle-tick of each role (agents,
-vehicles, recorder, ground station, this process). In real time (``--realtime-sizes``, at
+vehicles, recorder, ground station, this process) and how much of it Zenoh's own threads
+took (by their names in ``/proc/<pid>/task``: its ``app``, ``acc``, ``tx``, ``rx`` and
+``net`` pools; the rest is the process's own threads, Python's). In real time (``--realtime-sizes``, at
 ``--speed``) it adds the share of late participant-ticks (the clock's count over ticks ×
 participants) and the state-exchange latency: from the clock's tick ``k`` to vehicle
 ``j``'s ``state`` of tick ``k``, both seen by a subscriber in this process (median, p99).
@@ -31,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -53,6 +56,11 @@ from uavlink.scenario import Scenario, load_scenario, parse_scenario
 DEFAULT_DURATION_S = {3: 40.0, 6: 20.0, 12: 20.0, 24: 10.0, 48: 6.0, 100: 4.0}
 
 
+# Zenoh's runtime threads (its "app", "acc", "tx", "rx" and "net" pools), by their names;
+# the rest of a process's CPU is its own threads' (Python's, and the native code they call)
+_ZENOH_THREAD = re.compile(r"(app|acc|tx|rx|net)-\d+")
+
+
 def _proc_figures(pid: int) -> tuple[float, int] | None:
     """(CPU seconds, peak RSS bytes) of a live process, from /proc."""
     try:
@@ -66,16 +74,31 @@ def _proc_figures(pid: int) -> tuple[float, int] | None:
     return cpu, int(hwm.split()[1]) * 1024
 
 
+def _zenoh_threads_cpu(pid: int) -> float:
+    """CPU seconds of a live process's Zenoh threads so far, from /proc/<pid>/task."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            if _ZENOH_THREAD.fullmatch((task / "comm").read_text().strip()):
+                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+                total += int(fields[11]) + int(fields[12])
+        except OSError:  # (a thread that ended meanwhile)
+            continue
+    return total / os.sysconf("SC_CLK_TCK")
+
+
 @dataclass
 class Watch:
     """What the run's hook sees: the wall time of tick 0, and every process's /proc figures
-    (this one's too: the router and the clock) at tick 0, every 50 ticks and the last."""
+    (this one's too: the router and the clock) at tick 0, every 50 ticks and the last; its
+    Zenoh threads' CPU at tick 0 and the last (a read of every thread: not more often)."""
 
     started: float
     last_tick: int
     first_tick_at: float | None = None
     at_first: dict[str, tuple[float, int]] = field(default_factory=dict)
     figures: dict[str, tuple[float, int]] = field(default_factory=dict)
+    zenoh_at: dict[int, dict[str, float]] = field(default_factory=dict)  # tick → process → s
 
     def __call__(self, tick: int, handles: SwarmHandles) -> None:
         if tick < 0 or (tick % 50 and tick != self.last_tick):
@@ -89,6 +112,8 @@ class Watch:
                 self.figures[name] = got
                 if tick == 0:
                     self.at_first[name] = got
+                if tick in (0, self.last_tick):
+                    self.zenoh_at.setdefault(tick, {})[name] = _zenoh_threads_cpu(pid)
 
     def tick_phase_cpu_s(self) -> float:
         """CPU seconds of every process from tick 0 to the last tick."""
@@ -97,6 +122,12 @@ class Watch:
             for name, (cpu, _) in self.figures.items()
             if name in self.at_first
         )
+
+    def tick_phase_zenoh_cpu_s(self) -> dict[str, float]:
+        """Per process alive at both, the CPU seconds of its Zenoh threads from tick 0 to the
+        last tick."""
+        first, last = self.zenoh_at.get(0, {}), self.zenoh_at.get(self.last_tick, {})
+        return {name: last[name] - first[name] for name in first if name in last}
 
 
 class ExchangeLatency:
@@ -183,6 +214,7 @@ def fly(
         "cpu_s_by_process_tick_phase": {
             name: cpu - watch.at_first[name][0] for name, (cpu, _) in watch.figures.items() if name in watch.at_first
         },
+        "zenoh_threads_cpu_s_by_process_tick_phase": watch.tick_phase_zenoh_cpu_s(),
         "peak_rss_mb_by_process": {name: rss / 2**20 for name, rss in peaks.items()},
         "peak_rss_mb_max": max(peaks.values(), default=0) / 2**20,
         "peak_rss_mb_total": sum(peaks.values()) / 2**20,
@@ -203,11 +235,14 @@ def role_of(process: str) -> str:
     return {"agents": "agent", "vehicles": "vehicle"}.get(head, head)
 
 
-def role_cpu_ms(row: dict[str, Any]) -> dict[str, float]:
-    """CPU ms per vehicle-tick of the tick phase, per role (the per-role table)."""
+def role_cpu_ms(
+    row: dict[str, Any], column: str = "cpu_s_by_process_tick_phase"
+) -> dict[str, float]:
+    """CPU ms per vehicle-tick of the tick phase, per role (the per-role table); of Zenoh's
+    threads only with ``column="zenoh_threads_cpu_s_by_process_tick_phase"``."""
     ticks = max(1, row["n"] * row["ticks"])
     out: dict[str, float] = {}
-    for name, cpu_s in row["cpu_s_by_process_tick_phase"].items():
+    for name, cpu_s in row[column].items():
         role = role_of(name)
         out[role] = out.get(role, 0.0) + 1000.0 * cpu_s / ticks
     return dict(sorted(out.items(), key=lambda item: -item[1]))
@@ -267,6 +302,10 @@ def main() -> int:
             row["cpu_ms_per_vehicle_tick_by_role"] = roles = role_cpu_ms(row)
             print("      CPU ms per vehicle-tick by role: "
                   + ", ".join(f"{role} {ms:.3f}" for role, ms in roles.items()), flush=True)  # fmt: skip
+            zenoh = role_cpu_ms(row, "zenoh_threads_cpu_s_by_process_tick_phase")
+            row["zenoh_threads_cpu_ms_per_vehicle_tick_by_role"] = zenoh
+            print("      of it in Zenoh's threads: "
+                  + ", ".join(f"{role} {zenoh.get(role, 0.0):.3f}" for role in roles), flush=True)  # fmt: skip
     stolen = stolen_fraction(steal0, cpu_steal())
     print(f"CPU time stolen by the host during the run: {stolen:.1%}")
     write_result(args.out, {
