@@ -16,11 +16,13 @@ the refused input counted where docs/swarm.md says.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pytest
 import zenoh
 
@@ -69,7 +71,9 @@ class Attacker:
             recent = self.recent[parsed.sysid]
             recent.append(sample.payload.to_bytes())
             del recent[:-10]
-            self.seen[parsed.sysid].add(decode(recent[-1], State).seq)
+            # (its own bad states come back to it too: a session hears its own puts)
+            with contextlib.suppress(msgspec.MsgspecError):
+                self.seen[parsed.sysid].add(decode(recent[-1], State).seq)
 
     def __call__(self, tick: int, h: SwarmHandles) -> None:
         if self.session is None:
