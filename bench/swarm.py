@@ -61,15 +61,19 @@ DEFAULT_DURATION_S = {3: 40.0, 6: 20.0, 12: 20.0, 24: 10.0, 48: 6.0, 100: 4.0}
 _ZENOH_THREAD = re.compile(r"(app|acc|tx|rx|net)-\d+")
 
 
+def _cpu_ticks(stat: Path) -> int:
+    """User + system clock ticks of a process or thread, from its ``stat`` file."""
+    fields = stat.read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])
+
+
 def _proc_figures(pid: int) -> tuple[float, int] | None:
     """(CPU seconds, peak RSS bytes) of a live process, from /proc."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        cpu = _cpu_ticks(Path(f"/proc/{pid}/stat")) / os.sysconf("SC_CLK_TCK")
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return None
-    ticks = os.sysconf("SC_CLK_TCK")
-    cpu = (int(stat[11]) + int(stat[12])) / ticks
     hwm = next((line for line in status.splitlines() if line.startswith("VmHWM:")), "VmHWM: 0 kB")
     return cpu, int(hwm.split()[1]) * 1024
 
@@ -80,8 +84,7 @@ def _zenoh_threads_cpu(pid: int) -> float:
     for task in Path(f"/proc/{pid}/task").glob("*"):
         try:
             if _ZENOH_THREAD.fullmatch((task / "comm").read_text().strip()):
-                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-                total += int(fields[11]) + int(fields[12])
+                total += _cpu_ticks(task / "stat")
         except OSError:  # (a thread that ended meanwhile)
             continue
     return total / os.sysconf("SC_CLK_TCK")

@@ -301,20 +301,23 @@ def _differences(
     if kind == "state" and sysid is not None:
         seen = runs["attacker"].seen[sysid]
         text += f"; the attacker's subscription saw {sorted(set(lacks) & seen)[:10]} of those"
-    statuses = [json.loads(m.data) for m in read_messages(runs["attacked"][0])
-                if _kind(m.topic) == "status"]  # fmt: skip
-    misses = {s["sysid"]: s["deadline_misses"] for s in statuses}
+    misses = {i: s["deadline_misses"] for i, s in _last_statuses(runs["attacked"][0]).items()}
     return text + f"; agents' deadline misses {misses}"
 
 
-def test_agents_and_vehicles_report_the_bad_input_they_refused(runs: dict[str, Any]) -> None:
-    """The agent side (its own branch): each agent's status counts what it refused."""
-    path, _ = runs["attacked"]
+def _last_statuses(path: Path) -> dict[int, dict[str, Any]]:
+    """The last ``status`` of each of the scenario's agents in a log."""
     last: dict[int, dict[str, Any]] = {}
     for msg in read_messages(path):
         parsed = parse_key(msg.topic)
         if parsed is not None and parsed.kind == "status" and parsed.sysid in IDS:
             last[parsed.sysid] = json.loads(msg.data)
+    return last
+
+
+def test_agents_and_vehicles_report_the_bad_input_they_refused(runs: dict[str, Any]) -> None:
+    """The agent side (its own branch): each agent's status counts what it refused."""
+    last = _last_statuses(runs["attacked"][0])
     assert set(last) == set(IDS)
     for sysid, status in last.items():
         assert sum(status.get("bad_input", {}).values()) > 0, (sysid, status)
