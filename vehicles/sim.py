@@ -2,7 +2,8 @@
 setpoint mapping of docs/vehicle.md, all maths delegated to the core: the CRUISE law
 (:mod:`uavlink.core.autopilot`), the inversion and setpoint mapping
 (:mod:`uavlink.core.inversion`) and the model's RK4 (:mod:`uavlink.core.model`), run
-interpreted on Python floats (~10–30 µs a call).
+interpreted on Python floats (~10–30 µs a call); a vehicle of a swarm flies the RK4
+compiled (:meth:`VehicleSim.use_compiled_physics`, ~3 µs a call, the same bits).
 
 Per control tick the vehicle loop calls :meth:`VehicleSim.handle` for the endpoint's events,
 :meth:`VehicleSim.advance` over the period, and :meth:`VehicleSim.update_control` to decide
@@ -13,7 +14,8 @@ interval from t_k to t_k+1 flies the setpoint computed from t_k telemetry).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from uavlink.core.airframe import Airframe
 from uavlink.core.autopilot import cruise_acceleration
@@ -68,6 +70,16 @@ class VehicleSim:
         self.energy_used_j = 0.0  # drawn from the battery (uavlink.core.battery)
         self.commanded: Inputs = (0.0, 0.0, 0.0)
         self.applied: Inputs = (0.0, 0.0, 0.0)
+        # the compiled RK4 (use_compiled_physics), with the airframe it has the numbers of
+        self._compiled: Callable[..., State] | None = None
+        self._constants: tuple[Airframe | None, Any] = (None, None)
+
+    def use_compiled_physics(self, kernel: Callable[..., State]) -> None:
+        """Fly ``kernel``, :func:`uavlink.control.compiled.vehicle_step`, from the next tick
+        on instead of the interpreted :func:`uavlink.core.model.step`: the same arithmetic
+        (``tests/unit/test_compiled.py``), several times cheaper, so a vehicle may change
+        over at any tick (another thread may call this)."""
+        self._compiled = kernel
 
     @property
     def airframe(self) -> Airframe:
@@ -172,7 +184,25 @@ class VehicleSim:
 
     def advance(self, dt_s: float) -> None:
         self.energy_used_j += electrical_power_w(self.applied[2], self.state[3]) * dt_s
-        self.state = step(self.state, self.applied, dt_s, self.airframe, self.substeps)
+        if self._compiled is None:
+            self.state = step(self.state, self.applied, dt_s, self.airframe, self.substeps)
+        else:
+            self.state = self._compiled_step(self.state, self.applied, dt_s)
+
+    def _compiled_step(self, state: State, inputs: Inputs, dt_s: float) -> State:
+        assert self._compiled is not None
+        airframe = self.airframe
+        if self._constants[0] is not airframe:  # (a parameter changed it)
+            from uavlink.control.compiled import airframe_constants
+
+            self._constants = (airframe, airframe_constants(airframe))
+        x, y, z, speed, chi, gamma = state
+        phi, lift, thrust = inputs
+        return self._compiled(
+            (float(x), float(y), float(z), float(speed), float(chi), float(gamma)),
+            (float(phi), float(lift), float(thrust)),
+            float(dt_s), self._constants[1], self.substeps,
+        )  # fmt: skip
 
     def telemetry(self, t_s: float) -> Telemetry:
         s = self.settings

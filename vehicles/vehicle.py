@@ -497,7 +497,9 @@ def run(args: argparse.Namespace) -> int:
                 for i in ids
             ]
             try:
-                return _fly_all(configs, clocks, transports, tees, request.event, states)
+                return _fly_all(
+                    configs, clocks, transports, tees, request.event, states, compiled=True
+                )
             finally:
                 agents_gone.undeclare()
                 participant.close()
@@ -513,8 +515,11 @@ def _fly_all(
     tees: Sequence[MavlinkTee | None],
     stop: threading.Event,
     states: Sequence[StatePublisher | None] | None = None,
+    *,
+    compiled: bool = False,
 ) -> int:
-    """The vehicles of one process in one loop, on one epoch: their ``SYSTEM_TIME``s agree."""
+    """The vehicles of one process in one loop, on one epoch: their ``SYSTEM_TIME``s agree.
+    ``compiled`` (a swarm's): their RK4 compiled once it is loaded (:func:`_load_physics`)."""
     epoch = time.time()
     outs = states if states is not None else [None] * len(configs)
     flights = [
@@ -523,6 +528,8 @@ def _fly_all(
             configs, clocks, transports, tees, outs, strict=True
         )
     ]
+    if compiled:
+        _load_physics(flights)
     try:
         fly(flights, _receive_any(flights, transports[0]), stop)
     finally:
@@ -534,3 +541,25 @@ def _fly_all(
               file=sys.stderr)  # fmt: skip
         return 1
     return 0
+
+
+def _load_physics(flights: Sequence[Flight]) -> None:
+    """Load the compiled RK4 (numba and its cached code, ~0.7 s; a compile the first time
+    a version runs) on a thread of its own, and hand it to the vehicles once it has flown a
+    step: they fly the interpreted RK4 until then, the same bits, so their announcing
+    themselves and the agents' set-up do not wait for it. If it cannot be loaded they fly
+    on interpreted (a warning says why)."""
+
+    def load() -> None:
+        try:
+            from uavlink.control.compiled import airframe_constants, vehicle_step
+
+            sim = flights[0].sim
+            vehicle_step(sim.state, (0.0, 0.0, 0.0), 0.02, airframe_constants(sim.airframe), 1)
+        except Exception as exc:  # (numba missing or broken: slower, not wrong)
+            _log.warning("the compiled physics could not be loaded (%s); flying interpreted", exc)
+            return
+        for flight in flights:
+            flight.sim.use_compiled_physics(vehicle_step)
+
+    threading.Thread(target=load, name="vehicle-physics", daemon=True).start()

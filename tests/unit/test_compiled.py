@@ -251,6 +251,31 @@ def test_compiled_inversion_and_rk4_are_the_interpreted_core() -> None:
     assert 0 < saturated < n  # both branches of the limits were exercised
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    state=st.tuples(
+        st.floats(-5e3, 5e3), st.floats(-5e3, 5e3), st.floats(-50.0, 3e3),
+        st.floats(1.0, 80.0), st.floats(-4.0, 4.0), st.floats(-1.4, 1.4),
+    ),
+    inputs=st.tuples(
+        st.floats(-2.0, 2.0) | st.just(float("nan")), st.floats(-50.0, 400.0),
+        st.floats(-10.0, 80.0) | st.just(float("inf")),
+    ),
+    dt=st.sampled_from([0.01, 0.02, 0.05]),
+    substeps=st.integers(1, 4),
+)  # fmt: skip
+def test_the_vehicles_compiled_rk4_is_the_interpreted_step(
+    state: tuple[float, ...], inputs: tuple[float, ...], dt: float, substeps: int
+) -> None:
+    """A swarm's vehicle flies :func:`kernels.vehicle_step`, any other the interpreted
+    :func:`model.step`: the same bits, the limits of non-finite inputs included."""
+    airframe = load_airframe()
+    constants = kernels.airframe_constants(airframe)
+    expected = model.step(state, inputs, dt, airframe, substeps)
+    got = kernels.vehicle_step(state, inputs, dt, constants, substeps)
+    assert np.array(got).tobytes() == np.array(expected).tobytes()
+
+
 def test_engine_flies_what_the_oracles_fly() -> None:
     """Ten seconds of paper-fig6 (obstacles, delay): the engine against a loop over the
     numpy oracles (formation_law, inversion.invert, dynamics.step) fed the same way."""

@@ -1,5 +1,5 @@
 """Frames packed without pymavlink's per-frame objects (uavlink.mavlink.wire:
-``pack_values``, ``pack_next``; docs/vehicle.md "Packing"): for every message of numbers
+``pack_values``, ``pack_next``, ``pack_args``; docs/vehicle.md "Packing"): for every message of numbers
 only in the common dialect and any values of its wire types, the bytes pymavlink's own
 ``pack`` gives, signed and unsigned, with the same sequence number and signing timestamp
 left behind; and the messages a vehicle streams and the agent sends every tick go that way."""
@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.log.mavlink_json import _INT_RANGES  # (the wire types' ranges)
 from uavlink.mavlink.client import VehicleClient
 from uavlink.mavlink.streams import STREAMS
-from uavlink.mavlink.wire import new_codec, pack_next, pack_values, wire_values
+from uavlink.mavlink.wire import new_codec, pack_args, pack_next, pack_values, wire_values
 
 _KEY = bytes(range(32))
 _CLASSES = sorted(mavlink.mavlink_map.values(), key=lambda cls: cls.id)  # the dialect's
@@ -34,12 +34,13 @@ def _value(kind: str) -> st.SearchStrategy:
 
 
 @st.composite
-def _message(draw: st.DrawFn, cls: type) -> mavlink.MAVLink_message:
+def _args(draw: st.DrawFn, cls: type) -> list:
+    """A message's constructor arguments, in ``cls.fieldnames`` order."""
     args = []
     for n, kind in zip(_lengths_by_field(cls), cls.fieldtypes, strict=True):
         one = _value(kind)
         args.append(draw(st.lists(one, min_size=n, max_size=n)) if n else draw(one))
-    return cls(*args)
+    return args
 
 
 def _codecs(signed: bool, seq: int) -> tuple[mavlink.MAVLink, mavlink.MAVLink]:
@@ -60,13 +61,16 @@ def _codecs(signed: bool, seq: int) -> tuple[mavlink.MAVLink, mavlink.MAVLink]:
 def test_every_message_packs_as_pymavlink_packs_it(
     cls: type, data: st.DataObject, signed: bool, seq: int
 ) -> None:
-    msg = data.draw(_message(cls))
+    args = data.draw(_args(cls))
+    msg = cls(*args)
     theirs, ours = _codecs(signed, seq)
     try:
         expected = bytes(msg.pack(theirs))
     except (struct.error, OverflowError):  # a value pymavlink cannot pack either
         with pytest.raises((struct.error, OverflowError)):
             pack_next(ours, msg)
+        with pytest.raises((struct.error, OverflowError)):
+            pack_args(ours, cls, args)
         return
     theirs.seq = (theirs.seq + 1) % 256  # (as pack_next advances it)
     assert pack_next(ours, msg) == expected
@@ -76,6 +80,9 @@ def test_every_message_packs_as_pymavlink_packs_it(
     assert values is not None
     again_theirs, again_ours = _codecs(signed, seq)
     assert pack_values(again_ours, cls, values) == bytes(msg.pack(again_theirs))
+    args_theirs, args_ours = _codecs(signed, seq)  # and from its constructor's arguments
+    assert pack_args(args_ours, cls, args) == bytes(msg.pack(args_theirs))
+    assert args_ours.signing.timestamp == args_theirs.signing.timestamp
 
 
 def test_the_hot_messages_go_without_pymavlink_objects() -> None:

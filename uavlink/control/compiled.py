@@ -6,16 +6,18 @@ the control law, :func:`uavlink.core.law.vehicle_law`; the inversion,
 :func:`uavlink.core.inversion.invert_from_trig`; and RK4,
 :func:`uavlink.core.model.step_from_velocity` (:func:`control_tick`). An agent process
 calls :func:`agents_tick` once per tick for all its agents: the law, the inversion and the
-saturation flags of each. Those are the core's scalar functions, the ones the SITL vehicle
-runs interpreted, compiled here unchanged (registered with numba below): one copy of the
-maths for every engine. Compilation changes no arithmetic (``tests/unit/test_compiled.py``
+saturation flags of each. A vehicle of a swarm calls :func:`vehicle_step`, its RK4, each
+tick. Those are the core's scalar functions, the ones a vehicle outside a swarm runs
+interpreted, compiled here unchanged (registered with numba below): one copy of the maths
+for every engine. Compilation changes no arithmetic (``tests/unit/test_compiled.py``
 checks it), so the batch engine's ``u`` is the agent's bit for bit, which ``uavlink
 verify`` relies on for batch logs.
 
 Importing this module imports numba (~0.4 s) and touches nothing else: no file is read or
 written and numba's configuration is left alone. The first call of a kernel sets up the
 cache (:func:`cache_dir`, :func:`_enable_caching`) and compiles (~10 s, then cached). The
-batch engine imports it when it starts, the formation agent when its core is made.
+batch engine imports it when it starts, the formation agent when its core is made, a
+vehicle process of a swarm on a thread of its own while its vehicles fly.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ __all__ = [
     "is_cached",
     "json_records",
     "skip_lost",
+    "vehicle_step",
     "velocities",
 ]
 
@@ -626,10 +629,26 @@ def _choose_links(
             s[i] = 0 if initial and oldest[i] == 0 else -1
 
 
+@numba.njit
+def _vehicle_step(
+    state: tuple[float, float, float, float, float, float],
+    inputs: tuple[float, float, float],
+    dt_s: float,
+    airframe: AirframeParams,
+    substeps: int,
+) -> tuple[float, float, float, float, float, float]:
+    """:func:`uavlink.core.model.step` of one vehicle (RK4 of Eqs. 1–6 in ``substeps``, the
+    inputs held and limited at the start): the SITL vehicle's physics tick, compiled. The
+    state and inputs are tuples of floats (an int among them would compile another
+    signature), the airframe :func:`airframe_constants`."""
+    vel = model.velocity_from_trig(state[3], model.axes_trig(state))
+    return model.step_from_velocity(state, vel, inputs, dt_s, airframe, substeps)
+
+
 # Compiled with a cache that _enable_caching sets up on first use (not at import).
 _DISPATCHERS: tuple[Any, ...] = (
     _gather_links, _vehicle_law, _agents_tick, _control_tick, _velocity_row, _velocities,
-    _write_int, _json_records, _splitmix64, _skip_lost, _choose_links,
+    _write_int, _json_records, _splitmix64, _skip_lost, _choose_links, _vehicle_step,
 )  # fmt: skip
 
 
@@ -652,3 +671,4 @@ velocities = _caching_on_first_call(_velocities)
 json_records = _caching_on_first_call(_json_records)
 skip_lost = _caching_on_first_call(_skip_lost)
 choose_links = _caching_on_first_call(_choose_links)
+vehicle_step = _caching_on_first_call(_vehicle_step)

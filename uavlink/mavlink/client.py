@@ -30,6 +30,7 @@ from uavlink.mavlink.wire import (
     frame_message_id,
     frame_payload,
     new_codec,
+    pack_args,
     pack_next,
     parse_datagram,
     single_frame,
@@ -296,17 +297,11 @@ class VehicleClient:
         type_mask: int = ATTITUDE_TYPE_MASK,
     ) -> bytes:
         """SET_ATTITUDE_TARGET: body quaternion ``q`` (w, x, y, z) and thrust in [0, 1],
-        stamped ``time_boot_ms`` (body rates ignored by the default mask)."""
-        return self.pack(
-            mavlink.MAVLink_set_attitude_target_message(
-                time_boot_ms,
-                self.vehicle_sysid,
-                VEHICLE_COMPONENT,
-                type_mask,
-                [float(c) for c in q],
-                0.0,
-                0.0,
-                0.0,
-                thrust,
-            )
-        )
+        stamped ``time_boot_ms`` (body rates ignored by the default mask). Packed from its
+        values, without the message object (every agent sends one a tick)."""
+        return pack_args(
+            self.codec,
+            mavlink.MAVLink_set_attitude_target_message,
+            (time_boot_ms, self.vehicle_sysid, VEHICLE_COMPONENT, type_mask,
+             [float(c) for c in q], 0.0, 0.0, 0.0, thrust),
+        )  # fmt: skip

@@ -68,8 +68,9 @@ from uavlink.mavlink.states import (
     mode_event_for_request,
     mode_from_custom_mode,
 )
-from uavlink.mavlink.streams import STREAMS_BY_ID, STREAMS_BY_NAME
+from uavlink.mavlink.streams import STREAMS_BY_ID, STREAMS_BY_NAME, Stream
 from uavlink.mavlink.telemetry import (
+    Args,
     Telemetry,
     autopilot_version_message,
     heartbeat_message,
@@ -78,6 +79,7 @@ from uavlink.mavlink.telemetry import (
 from uavlink.mavlink.wire import (
     MAX_DATAGRAM_BYTES,
     new_codec,
+    pack_args,
     pack_next,
     parse_datagram,
     signing_timestamp,
@@ -143,6 +145,9 @@ class VehicleEndpoint:
         self._out: list[bytes] = []
         self._events: list[Event] = []
         self._next_due: dict[str, float] = dict.fromkeys(DEFAULT_STREAM_RATES_HZ, t_s)
+        self._soonest_due = t_s  # the earliest of them (a tick before it sends no stream)
+        # the streams on: (the rates they are of, [(stream, interval s)] in the table's order)
+        self._streamed: tuple[dict[str, float] | None, list[tuple[Stream, float]]] = (None, [])
         # A vehicle started in OFFBOARD (a swarm run) holds its start state as the setpoint:
         # its agent has one setpoint timeout, from the start, to send the first one.
         self._last_setpoint_s: float | None = t_s if mode is Mode.OFFBOARD else None
@@ -242,17 +247,34 @@ class VehicleEndpoint:
         self.missions.tick(self)
         if self.mode is Mode.AUTO:
             self._fly_mission(t_s, telemetry)
-        for name, rate in self.settings.stream_rates_hz.items():
-            if rate <= 0.0 or t_s + 1e-9 < self._next_due[name]:
-                continue
-            interval = 1.0 / rate
-            due = self._next_due[name] + interval
-            self._next_due[name] = due if due > t_s else t_s + interval
-            msg = self.message_for(name)
-            if msg is not None:
-                self.send_message(msg)
+        if t_s + 1e-9 >= self._soonest_due:
+            self._send_streams(t_s, telemetry)
         services.drain_params(self)
         return self.data_to_send()
+
+    def _send_streams(self, t_s: float, telemetry: Telemetry) -> None:
+        """The streams due at ``t_s``, in the table's order, each then due again one
+        interval on (or an interval from now, if it fell behind)."""
+        rates = self.settings.stream_rates_hz
+        if self._streamed[0] is not rates:  # (the streams on, once per change of rates)
+            on = [(STREAMS_BY_NAME[name], 1.0 / rate) for name, rate in rates.items() if rate > 0]
+            self._streamed = (rates, on)
+        next_due, epoch = self._next_due, self.config.unix_epoch_s
+        soonest = math.inf
+        for stream, interval in self._streamed[1]:
+            name = stream.name
+            due = next_due[name]
+            if t_s + 1e-9 >= due:
+                due += interval
+                due = next_due[name] = due if due > t_s else t_s + interval
+                if stream.args is not None and stream.cls is not None:  # (from its values)
+                    self._send_packed(stream.cls, stream.args(telemetry, epoch))
+                else:
+                    msg = stream.build(self)
+                    if msg is not None:
+                        self.send_message(msg)
+            soonest = min(soonest, due)
+        self._soonest_due = soonest
 
     def data_to_send(self) -> list[bytes]:
         out, self._out = self._out, []
@@ -275,10 +297,22 @@ class VehicleEndpoint:
         try:
             frame = pack_next(self._codec, msg)
         except Exception as exc:  # a value out of its wire type: a bug, never fatal
-            self.counters.internal_errors += 1
-            _log.error("could not pack %s: %s", msg.get_type(), exc)
+            self._not_packed(msg.get_type(), exc)
             return
         self._out.append(frame)
+
+    def _send_packed(self, cls: type[mavlink.MAVLink_message], args: Args) -> None:
+        """:meth:`send_message` of ``cls(*args)``, packed without making the message."""
+        try:
+            frame = pack_args(self._codec, cls, args)
+        except Exception as exc:
+            self._not_packed(cls.msgname, exc)
+            return
+        self._out.append(frame)
+
+    def _not_packed(self, name: str, exc: Exception) -> None:
+        self.counters.internal_errors += 1
+        _log.error("could not pack %s: %s", name, exc)
 
     def heartbeat(self) -> mavlink.MAVLink_message:
         return heartbeat_message(self.mode, self.armed)
@@ -530,6 +564,6 @@ class VehicleEndpoint:
         self.settings = settings
         for name, rate in settings.stream_rates_hz.items():
             if rate != old_rates.get(name):
-                self._next_due[name] = self._now
+                self._next_due[name] = self._soonest_due = self._now
         self._events.append(SettingsChanged(self._now, pid, settings))
         _log.info("sysid %d: %s = %g", self.config.sysid, pid, get_param(settings, pid))

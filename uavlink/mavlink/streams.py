@@ -1,7 +1,9 @@
 """The vehicle's streamed messages, as one table (docs/vehicle.md, "Streams").
 
 Each :class:`Stream` is one message: its pymavlink id, the parameter that sets its rate
-(``SR_*_HZ``), its default rate and the function that builds it. The parameter table
+(``SR_*_HZ``), its default rate and the function that builds it; a telemetry message also
+the function of its constructor's arguments, from which the endpoint packs it every tick
+without making the message (:func:`uavlink.mavlink.wire.pack_args`). The parameter table
 (:mod:`uavlink.mavlink.params`), the scheduler, SET_MESSAGE_INTERVAL /
 GET_MESSAGE_INTERVAL and REQUEST_MESSAGE (:mod:`uavlink.mavlink.endpoint`,
 :mod:`uavlink.mavlink.commands`) all read it, so streaming one more message is one entry.
@@ -35,6 +37,7 @@ class StreamSource(Protocol):
 
 
 Builder = Callable[[StreamSource], "mavlink.MAVLink_message | None"]
+ArgsBuilder = Callable[[tm.Telemetry, float], tm.Args]
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,12 +47,16 @@ class Stream:
     param_id: str  # its rate parameter (16 characters at most)
     default_hz: float  # 0 = off until a client asks for it
     build: Builder
+    # a telemetry message: its class and constructor's arguments (snapshot, Unix time of
+    # t = 0), which `build` makes it from and the endpoint's tick packs directly
+    cls: type[mavlink.MAVLink_message] | None = None
+    args: ArgsBuilder | None = None
 
 
-def _of(build: Callable[[tm.Telemetry, float], mavlink.MAVLink_message]) -> Builder:
+def _of(args: ArgsBuilder, cls: type[mavlink.MAVLink_message]) -> Builder:
     def from_source(source: StreamSource) -> mavlink.MAVLink_message | None:
         tel = source.telemetry
-        return None if tel is None else build(tel, source.unix_epoch_s)
+        return None if tel is None else cls(*args(tel, source.unix_epoch_s))
 
     return from_source
 
@@ -58,20 +65,26 @@ def _stream(name: str, param_id: str, default_hz: float, build: Builder) -> Stre
     return Stream(name, getattr(mavlink, f"MAVLINK_MSG_ID_{name}"), param_id, default_hz, build)
 
 
+def _telemetry(name: str, param_id: str, default_hz: float, args: ArgsBuilder) -> Stream:
+    message_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+    cls = mavlink.mavlink_map[message_id]
+    return Stream(name, message_id, param_id, default_hz, _of(args, cls), cls, args)
+
+
 STREAMS: tuple[Stream, ...] = (
     _stream("HEARTBEAT", "SR_HEARTBEAT_HZ", 1.0, lambda s: s.heartbeat()),
     _stream("SYS_STATUS", "SR_SYS_STATUS_HZ", 1.0, lambda s: s.sys_status()),
-    _stream("SYSTEM_TIME", "SR_SYS_TIME_HZ", 1.0, _of(tm.system_time_message)),
-    _stream("ATTITUDE", "SR_ATTITUDE_HZ", 10.0, _of(tm.attitude_message)),
-    _stream("ATTITUDE_QUATERNION", "SR_ATT_QUAT_HZ", 10.0, _of(tm.attitude_quaternion_message)),
-    _stream("LOCAL_POSITION_NED", "SR_LOCAL_POS_HZ", 10.0, _of(tm.local_position_message)),
-    _stream("GLOBAL_POSITION_INT", "SR_GLOBAL_POS_HZ", 5.0, _of(tm.global_position_message)),
-    _stream("VFR_HUD", "SR_VFR_HUD_HZ", 4.0, _of(tm.vfr_hud_message)),
-    _stream("ATTITUDE_TARGET", "SR_ATT_TARGET_HZ", 10.0, _of(tm.attitude_target_message)),
-    _stream("HOME_POSITION", "SR_HOME_POS_HZ", 0.0, _of(tm.home_position_message)),
-    _stream("EXTENDED_SYS_STATE", "SR_EXT_STATE_HZ", 0.0, _of(tm.extended_sys_state_message)),
-    _stream("GPS_RAW_INT", "SR_GPS_RAW_HZ", 5.0, _of(tm.gps_raw_message)),
-    _stream("BATTERY_STATUS", "SR_BATTERY_HZ", 1.0, _of(tm.battery_status_message)),
+    _telemetry("SYSTEM_TIME", "SR_SYS_TIME_HZ", 1.0, tm.system_time_args),
+    _telemetry("ATTITUDE", "SR_ATTITUDE_HZ", 10.0, tm.attitude_args),
+    _telemetry("ATTITUDE_QUATERNION", "SR_ATT_QUAT_HZ", 10.0, tm.attitude_quaternion_args),
+    _telemetry("LOCAL_POSITION_NED", "SR_LOCAL_POS_HZ", 10.0, tm.local_position_args),
+    _telemetry("GLOBAL_POSITION_INT", "SR_GLOBAL_POS_HZ", 5.0, tm.global_position_args),
+    _telemetry("VFR_HUD", "SR_VFR_HUD_HZ", 4.0, tm.vfr_hud_args),
+    _telemetry("ATTITUDE_TARGET", "SR_ATT_TARGET_HZ", 10.0, tm.attitude_target_args),
+    _telemetry("HOME_POSITION", "SR_HOME_POS_HZ", 0.0, tm.home_position_args),
+    _telemetry("EXTENDED_SYS_STATE", "SR_EXT_STATE_HZ", 0.0, tm.extended_sys_state_args),
+    _telemetry("GPS_RAW_INT", "SR_GPS_RAW_HZ", 5.0, tm.gps_raw_args),
+    _telemetry("BATTERY_STATUS", "SR_BATTERY_HZ", 1.0, tm.battery_status_args),
     _stream("MISSION_CURRENT", "SR_MIS_CUR_HZ", 1.0, lambda s: s.mission_current()),
 )
 STREAMS_BY_NAME: dict[str, Stream] = {s.name: s for s in STREAMS}

@@ -1,6 +1,8 @@
-"""Telemetry messages of the vehicle endpoint: vehicle state → pymavlink message objects.
+"""Telemetry messages of the vehicle endpoint: vehicle state → MAVLink messages.
 
-Pure functions of a :class:`Telemetry` snapshot and the settings (the streamed messages),
+Pure functions of a :class:`Telemetry` snapshot and the settings (the streamed messages,
+as their constructors' arguments: a tick's frames are packed from them without pymavlink's
+message objects, :func:`uavlink.mavlink.wire.pack_args`),
 of the mode and arming state (HEARTBEAT), of the endpoint's counters (SYS_STATUS) and of
 the system id (AUTOPILOT_VERSION); the endpoint packs and schedules them. Frames follow
 docs/reference/conventions.md: MAVLink NED is ``(x, y, −z)`` of the model frame; ATTITUDE
@@ -17,7 +19,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Protocol
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -34,23 +36,24 @@ __all__ = [
     "GPS_EPH_CM",
     "GPS_EPV_CM",
     "GPS_SATELLITES",
+    "Args",
     "Telemetry",
     "TelemetrySettings",
-    "attitude_message",
-    "attitude_quaternion_message",
-    "attitude_target_message",
+    "attitude_args",
+    "attitude_quaternion_args",
+    "attitude_target_args",
     "autopilot_version_message",
-    "battery_status_message",
-    "extended_sys_state_message",
+    "battery_status_args",
+    "extended_sys_state_args",
     "global_position",
-    "global_position_message",
-    "gps_raw_message",
+    "global_position_args",
+    "gps_raw_args",
     "heartbeat_message",
-    "home_position_message",
-    "local_position_message",
+    "home_position_args",
+    "local_position_args",
     "sys_status_message",
-    "system_time_message",
-    "vfr_hud_message",
+    "system_time_args",
+    "vfr_hud_args",
 ]
 
 # The simulated GPS: a 3-D fix with these figures (a good open-sky receiver).
@@ -188,38 +191,37 @@ def _heading_cdeg(yaw_rad: float) -> int:
     return _clamp_int(math.degrees(yaw_rad) % 360.0 * 100.0, 0, 35999)
 
 
-# --- the streamed messages: one builder each, (snapshot, Unix time of t = 0) -> message ---
+# --- the streamed messages: one builder each, (snapshot, Unix time of t = 0) -> the
+# message's constructor arguments (uavlink.mavlink.streams makes or packs it from them) ---
+
+Args = tuple[Any, ...]
 
 
-def attitude_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def attitude_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     roll, pitch, yaw = tel.euler
     p, q, r = tel.body_rates
-    return mavlink.MAVLink_attitude_message(tel.time_boot_ms, roll, pitch, yaw, p, q, r)
+    return (tel.time_boot_ms, roll, pitch, yaw, p, q, r)
 
 
-def attitude_quaternion_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def attitude_quaternion_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     w, x, y, z = (float(c) for c in tel.attitude)
     p, q, r = tel.body_rates
-    return mavlink.MAVLink_attitude_quaternion_message(
-        tel.time_boot_ms, w, x, y, z, p, q, r, [1.0, 0.0, 0.0, 0.0]
-    )
+    return (tel.time_boot_ms, w, x, y, z, p, q, r, [1.0, 0.0, 0.0, 0.0])
 
 
-def local_position_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def local_position_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     north, east, down = ned_from_model(
         (float(tel.state[0]), float(tel.state[1]), float(tel.state[2]))
     )
     v = tel.velocity_ned
-    return mavlink.MAVLink_local_position_ned_message(
-        tel.time_boot_ms, north, east, down, float(v[0]), float(v[1]), float(v[2])
-    )
+    return (tel.time_boot_ms, north, east, down, float(v[0]), float(v[1]), float(v[2]))
 
 
-def global_position_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def global_position_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     st = tel.state
     lat, lon, alt = global_position(tel.settings, st)
     v = tel.velocity_ned
-    return mavlink.MAVLink_global_position_int_message(
+    return (
         tel.time_boot_ms,
         _i32(lat * 1e7),
         _i32(lon * 1e7),
@@ -232,14 +234,14 @@ def global_position_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVL
     )
 
 
-def gps_raw_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def gps_raw_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     """A perfect 3-D fix of the model's position: :data:`GPS_SATELLITES` satellites,
     eph/epv :data:`GPS_EPH_CM`/:data:`GPS_EPV_CM` (HDOP/VDOP × 100), ground speed
     ``V cos γ`` and course χ."""
     st = tel.state
     lat, lon, alt = global_position(tel.settings, st)
     ground_speed = float(st[3]) * math.cos(float(st[5]))
-    return mavlink.MAVLink_gps_raw_int_message(
+    return (
         _clamp_int(tel.t_s * 1e6, 0, 2**64 - 1),
         mavlink.GPS_FIX_TYPE_3D_FIX,
         _i32(lat * 1e7),
@@ -259,12 +261,12 @@ def gps_raw_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_mess
     )
 
 
-def vfr_hud_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def vfr_hud_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     s, st = tel.settings, tel.state
     speed, chi, gamma = float(st[3]), float(st[4]), float(st[5])
     throttle = _clamp_int(100.0 * float(tel.inputs[2]) / s.airframe.thrust_max_n, 0, 100)
     heading = _clamp_int(math.degrees(chi) % 360.0, 0, 359)
-    return mavlink.MAVLink_vfr_hud_message(
+    return (
         speed,
         speed * math.cos(gamma),
         heading,
@@ -274,9 +276,9 @@ def vfr_hud_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_mess
     )
 
 
-def attitude_target_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def attitude_target_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     q_t, thrust = tel.target
-    return mavlink.MAVLink_attitude_target_message(
+    return (
         tel.time_boot_ms,
         mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
         | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -289,17 +291,15 @@ def attitude_target_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVL
     )
 
 
-def system_time_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
-    return mavlink.MAVLink_system_time_message(
-        _clamp_int((unix_epoch_s + tel.t_s) * 1e6, 0, 2**64 - 1), tel.time_boot_ms
-    )
+def system_time_args(tel: Telemetry, unix_epoch_s: float) -> Args:
+    return (_clamp_int((unix_epoch_s + tel.t_s) * 1e6, 0, 2**64 - 1), tel.time_boot_ms)
 
 
-def home_position_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def home_position_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     """HOME_POSITION: RTL's destination (the model origin until DO_SET_HOME moves it)."""
     lat, lon, alt = global_position(tel.settings, tel.home_m)
     north, east, down = ned_from_model(tel.home_m)
-    return mavlink.MAVLink_home_position_message(
+    return (
         _i32(lat * 1e7),
         _i32(lon * 1e7),
         _i32(alt * 1000.0),
@@ -314,19 +314,19 @@ def home_position_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLin
     )
 
 
-def extended_sys_state_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def extended_sys_state_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     landed = mavlink.MAV_LANDED_STATE_IN_AIR if tel.airborne else mavlink.MAV_LANDED_STATE_ON_GROUND
-    return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+    return (mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
-def battery_status_message(tel: Telemetry, unix_epoch_s: float) -> mavlink.MAVLink_message:
+def battery_status_args(tel: Telemetry, unix_epoch_s: float) -> Args:
     """BATTERY_STATUS of the battery model (:mod:`uavlink.core.battery`): the pack voltage
     in ``voltages`` as MAVLink has it for a pack above 65.534 V (cell 0 full at 65534 mV,
     the rest in the next cells), current, mAh and hJ consumed, charge left."""
     b = tel.battery
     cells = _voltage_cells(b.voltage_v)
     consumed_mah = b.energy_used_j / max(tel.settings.battery_voltage_v, 1e-6) / 3.6
-    return mavlink.MAVLink_battery_status_message(
+    return (
         0,
         mavlink.MAV_BATTERY_FUNCTION_ALL,
         mavlink.MAV_BATTERY_TYPE_LIPO,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import inspect
 import operator
 import struct
 from collections.abc import Callable, Sequence
@@ -30,6 +31,7 @@ __all__ = [
     "frame_signed",
     "frame_source",
     "new_codec",
+    "pack_args",
     "pack_next",
     "pack_values",
     "parse_datagram",
@@ -214,12 +216,26 @@ def pack_next(codec: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     bytes pymavlink's ``pack`` gives; one with text fields through pymavlink's ``pack``.
     Raises what pymavlink raises for a field out of its wire type.
     """
-    values = _wire_values_of(type(msg))
+    values = _readers_of(type(msg))[0]
     if values is not None:
         return pack_values(codec, type(msg), values(msg))
     frame = bytes(msg.pack(codec))
     codec.seq = (codec.seq + 1) % 256
     return frame
+
+
+def pack_args(
+    codec: mavlink.MAVLink, cls: type[mavlink.MAVLink_message], args: Sequence[Any]
+) -> bytes:
+    """:func:`pack_next` of ``cls(*args)`` without making the message: ``args`` are its
+    constructor's, in ``cls.fieldnames`` order (an array as one sequence), and the frame
+    is byte for byte the message's (the reordering into wire order is checked against
+    pymavlink's ``pack`` once per class; a class it cannot be checked for is made and
+    packed). For the messages sent every tick: a vehicle's streams, the agent's setpoint."""
+    reorder = _readers_of(cls)[1]
+    if reorder is None:
+        return pack_next(codec, cls(*args))
+    return pack_values(codec, cls, reorder(args))
 
 
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, length, flags, compat, seq, sys, comp, id
@@ -262,62 +278,100 @@ def wire_values(msg: mavlink.MAVLink_message) -> Sequence[Any] | None:
     """``msg``'s payload values in wire order, as its ``pack`` hands them to its struct
     (arrays element by element); None for a message with text fields (pymavlink packs
     those from private attributes of its own) or none."""
-    values = _wire_values_of(type(msg))
+    values = _readers_of(type(msg))[0]
     return None if values is None else values(msg)
 
 
-_Values = Callable[[mavlink.MAVLink_message], Sequence[Any]]
-_READERS: dict[type, _Values | None] = {}  # per message class, once
+_Values = Callable[[Any], Sequence[Any]]
+# per message class, once: (a message's wire values, its constructor arguments' wire values)
+_READERS: dict[type, tuple[_Values | None, _Values | None]] = {}
 
 
-def _wire_values_of(cls: type[mavlink.MAVLink_message]) -> _Values | None:
+def _readers_of(cls: type[mavlink.MAVLink_message]) -> tuple[_Values | None, _Values | None]:
     try:
         return _READERS[cls]
     except KeyError:
-        reader = _READERS[cls] = _values_reader(cls)
-        return reader
+        readers = _READERS[cls] = (_checked(cls, _values_reader(cls), by_args=False),
+                                   _checked(cls, _values_reader(cls, by_args=True), by_args=True))  # fmt: skip
+        return readers
 
 
-def _values_reader(cls: type[mavlink.MAVLink_message]) -> _Values | None:
-    """The reader of a message class's payload values, if it is numbers only and its
-    values give the bytes of the class's own ``pack`` for a probe message with a distinct
-    value in every field (checked here once, so a pymavlink whose ``pack`` reads fields
-    differently falls back to it)."""
+def _values_reader(cls: type[mavlink.MAVLink_message], *, by_args: bool = False) -> _Values | None:
+    """The reader of a message class's payload values in wire order, from a message (its
+    attributes) or from its constructor's arguments (``by_args``, in ``cls.fieldnames``
+    order); None for a class with text fields, or none."""
     names, lengths = list(cls.ordered_fieldnames), list(cls.array_lengths)
     if not names or b"c" in bytes(cls.native_format) or len(lengths) != len(names):
         return None
-    get = operator.attrgetter(*names)
-    if not any(lengths):
-        values: _Values = get if len(names) > 1 else lambda m: (get(m),)
+    if by_args:
+        position = {name: i for i, name in enumerate(cls.fieldnames)}
+        get: Callable[[Any], Any] = _with_defaults(
+            cls, operator.itemgetter(*(position[n] for n in names))
+        )
     else:
-        single = len(names) == 1
-        arrays = [(i, n) for i, n in reversed(list(enumerate(lengths))) if n]
+        get = operator.attrgetter(*names)
+    single = len(names) == 1
+    if not any(lengths):
+        return get if not single else lambda m: (get(m),)
+    arrays = [(i, n) for i, n in reversed(list(enumerate(lengths))) if n]
 
-        def values(m: mavlink.MAVLink_message) -> Sequence[Any]:
-            out = [get(m)] if single else list(get(m))
-            for i, n in arrays:  # (from the last: the indices before stay right)
-                array = out[i]
-                part = array[:n]
-                if len(part) != n:  # (too short: the IndexError pymavlink's pack raises)
-                    part = [array[k] for k in range(n)]
-                out[i : i + 1] = part
-            return out
+    def values(m: Any) -> Sequence[Any]:
+        out = [get(m)] if single else list(get(m))
+        for i, n in arrays:  # (from the last: the indices before stay right)
+            array = out[i]
+            part = array[:n]
+            if len(part) != n:  # (too short: the IndexError pymavlink's pack raises)
+                part = [array[k] for k in range(n)]
+            out[i : i + 1] = part
+        return out
 
+    return values
+
+
+def _with_defaults(
+    cls: type[mavlink.MAVLink_message], get: Callable[[Any], Any]
+) -> Callable[[Any], Any]:
+    """``get`` of a message's constructor arguments with the ones left out (MAVLink 2's
+    extension fields) at the constructor's defaults, as the constructor takes them."""
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    defaults = tuple(p.default for p in params)
+    count = len(defaults)
+
+    def full(args: Sequence[Any]) -> Any:
+        if len(args) < count:
+            tail = defaults[len(args) :]
+            if inspect.Parameter.empty in tail:
+                raise TypeError(f"{cls.msgname}: {count - len(args)} arguments missing")
+            args = (*args, *tail)
+        return get(args)
+
+    return full
+
+
+def _checked(
+    cls: type[mavlink.MAVLink_message], values: _Values | None, *, by_args: bool
+) -> _Values | None:
+    """``values`` if they give the bytes of the class's own ``pack`` for a probe message
+    with a distinct value in every field (checked here once, so a pymavlink whose ``pack``
+    reads fields differently falls back to it)."""
+    if values is None:
+        return None
     try:
-        probe = _probe_message(cls)
+        args = _probe_args(cls)
+        probe = cls(*args)
         scratch = mavlink.MAVLink(None, 1, 1)
         expected = bytes(probe.pack(scratch))
         scratch.seq = 0
-        if pack_values(scratch, cls, values(probe)) != expected:
+        if pack_values(scratch, cls, values(args if by_args else probe)) != expected:
             return None
     except Exception:  # (a layout this reading does not know: pymavlink's pack then)
         return None
     return values
 
 
-def _probe_message(cls: type[mavlink.MAVLink_message]) -> mavlink.MAVLink_message:
-    """A message of ``cls`` with a different small value in every field and element (every
-    value fits every numeric wire type)."""
+def _probe_args(cls: type[mavlink.MAVLink_message]) -> list[Any]:
+    """The constructor arguments of a message of ``cls`` with a different small value in
+    every field and element (every value fits every numeric wire type)."""
     length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
     args: list[Any] = []
     k = 1
@@ -325,7 +379,7 @@ def _probe_message(cls: type[mavlink.MAVLink_message]) -> mavlink.MAVLink_messag
         n = length[name]
         args.append([1 + (k + i) % 250 for i in range(n)] if n else 1 + k % 250)
         k += max(n, 1)
-    return cls(*args)
+    return args
 
 
 def reset_parser(codec: mavlink.MAVLink) -> None:
