@@ -24,8 +24,10 @@ Writes JSON and reports the CPU time the host took meanwhile (``benchlib``).
 ``--against DIR`` flies another checkout of uavlink (its own ``bench/swarm.py`` and
 library) in turns with this one, ``--pairs`` times (DIR first, then this one), each run a
 process of its own with the same options, and prints each pair's ratios, this / DIR: of
-the tick phase's speed, and of the CPU per vehicle-tick in all and per role. The machine's
-speed drifts by tens of per cent within minutes, so only pairs compare two builds.
+the tick phase's speed, and of the CPU per vehicle-tick in all and per role, and each
+role's share of the swarm's CPU in both. The machine's speed drifts by tens of per cent
+within minutes and moves every role alike, so only pairs compare two builds, and a change
+to one role shows best in its share.
 """
 
 from __future__ import annotations
@@ -331,6 +333,13 @@ def _without(argv: list[str], options: tuple[str, ...]) -> list[str]:
     return out
 
 
+def role_shares(row: dict[str, Any]) -> dict[str, float]:
+    """Each role's share of the CPU of all the swarm's processes in a result row."""
+    roles = row["cpu_ms_per_vehicle_tick_by_role"]
+    total = sum(roles.values())
+    return {role: ms / total for role, ms in roles.items()} if total > 0 else {}
+
+
 def fly_pairs(args: argparse.Namespace) -> int:
     """``--against``: both builds' runs in turns, and each pair's ratios."""
     here = Path(__file__).resolve().parents[1]
@@ -360,6 +369,13 @@ def fly_pairs(args: argparse.Namespace) -> int:
                       f"{new['tick_phase_rtf'] / old['tick_phase_rtf']:.2f}, CPU per vehicle-tick "
                       f"{new['cpu_ms_per_vehicle_tick'] / old['cpu_ms_per_vehicle_tick']:.2f} "
                       f"({per_role})", flush=True)  # fmt: skip
+                # A role's share of the swarm's CPU: the machine's speed, which drifts by
+                # tens of per cent between runs here and moves every role alike, cancels.
+                shares, old_shares = role_shares(new), role_shares(old)
+                print("    share of the swarm's CPU, this / against: " + ", ".join(
+                    f"{role} {share:.3f} / {old_shares[role]:.3f}"
+                    for role, share in shares.items() if role in old_shares
+                ), flush=True)  # fmt: skip
     stolen = stolen_fraction(steal0, cpu_steal())
     print(f"CPU time stolen by the host during the runs: {stolen:.1%}")
     write_result(args.out, {

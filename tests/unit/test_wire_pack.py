@@ -2,7 +2,10 @@
 ``pack_values``, ``pack_next``, ``pack_args``; docs/vehicle.md "Packing"): for every message of numbers
 only in the common dialect and any values of its wire types, the bytes pymavlink's own
 ``pack`` gives, signed and unsigned, with the same sequence number and signing timestamp
-left behind; and the messages a vehicle streams and the agent sends every tick go that way."""
+left behind; and the messages a vehicle streams and the agent sends every tick go that way.
+And frames decoded without pymavlink's per-frame reading of the layout
+(``decode_frame``'s fast path for unsigned frames): the message pymavlink's ``decode``
+makes, and the same error for a frame it refuses."""
 
 from __future__ import annotations
 
@@ -16,7 +19,15 @@ from pymavlink.dialects.v20 import common as mavlink
 from uavlink.log.mavlink_json import _INT_RANGES  # (the wire types' ranges)
 from uavlink.mavlink.client import VehicleClient
 from uavlink.mavlink.streams import STREAMS
-from uavlink.mavlink.wire import new_codec, pack_args, pack_next, pack_values, wire_values
+from uavlink.mavlink.wire import (
+    _message_state,
+    decode_frame,
+    new_codec,
+    pack_args,
+    pack_next,
+    pack_values,
+    wire_values,
+)
 
 _KEY = bytes(range(32))
 _CLASSES = sorted(mavlink.mavlink_map.values(), key=lambda cls: cls.id)  # the dialect's
@@ -133,3 +144,69 @@ def test_an_array_too_short_is_refused_as_pymavlink_refuses_it() -> None:
     with pytest.raises(IndexError):
         pack_next(ours, short)
     assert ours.seq == 0  # (nothing was sent)
+
+
+@pytest.mark.parametrize("cls", _NUMERIC, ids=lambda cls: cls.msgname)
+@settings(max_examples=6, deadline=None)
+@given(data=st.data(), seq=st.integers(0, 255), source=st.integers(1, 255))
+def test_every_message_decodes_as_pymavlink_decodes_it(
+    cls: type, data: st.DataObject, seq: int, source: int
+) -> None:
+    msg = cls(*data.draw(_args(cls)))
+    packer = mavlink.MAVLink(None, source, 190)
+    packer.seq = seq
+    try:
+        frame = bytes(msg.pack(packer))
+    except (struct.error, OverflowError):
+        return
+    ours = new_codec(1, 1)
+    got = decode_frame(ours, frame)
+    expected = mavlink.MAVLink(None, 1, 1).decode(bytearray(frame))
+    assert _message_state(got) == _message_state(expected)
+    assert got.get_srcSystem() == source and got.get_seq() == seq
+    assert (ours.total_packets_received, ours.total_bytes_received) == (1, len(frame))
+
+
+def test_a_frame_pymavlink_refuses_is_refused_with_its_reason() -> None:
+    """A bad CRC, a length the header does not give, a payload longer than the message's
+    (a newer dialect's extensions: cut, as pymavlink cuts it)."""
+    cls = mavlink.MAVLink_set_attitude_target_message
+    frame = bytearray(cls(7, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5)
+                      .pack(mavlink.MAVLink(None, 9, 190)))  # fmt: skip
+    bad_crc = bytes(frame[:-1]) + bytes(((frame[-1] + 1) % 256,))
+    cut = bytes(frame[:-3]) + bytes(frame[-2:])
+    for bad in (bad_crc, cut):
+        got = decode_frame(new_codec(1, 1), bad)
+        assert got.get_type() == "BAD_DATA"
+        with pytest.raises(mavlink.MAVError) as refused:
+            mavlink.MAVLink(None, 1, 1).decode(bytearray(bad))
+        assert got.reason == refused.value.message
+    longer = bytearray(frame[: 10 + frame[1]]) + b"\x05\x06"  # two bytes past the payload
+    longer[1] += 2
+    crc = mavlink.x25crc(bytes(longer[1:]) + bytes((cls.crc_extra,))).crc
+    longer += struct.pack("<H", crc)
+    got = decode_frame(new_codec(1, 1), bytes(longer))
+    expected = mavlink.MAVLink(None, 1, 1).decode(bytearray(longer))
+    assert got.get_type() == "SET_ATTITUDE_TARGET"
+    assert _message_state(got) == _message_state(expected)
+
+
+def test_the_hot_frames_decode_without_pymavlinks_decode() -> None:
+    """SET_ATTITUDE_TARGET at the vehicle, the streamed telemetry at the agent: an
+    unsigned frame never reaches pymavlink's ``decode`` (a signed one always does)."""
+    classes = [mavlink.mavlink_map[s.message_id] for s in STREAMS]
+    classes.append(mavlink.MAVLink_set_attitude_target_message)
+    for cls in classes:
+        frame = bytes(cls(*_probe_zeros(cls)).pack(mavlink.MAVLink(None, 5, 1)))
+        codec = new_codec(1, 1)
+        codec.decode = None  # (called, it would raise)
+        assert decode_frame(codec, frame).get_type() == cls.msgname, cls.msgname
+    signed = new_codec(1, 1, signing_key=_KEY, signing_unix_s=1.8e9)
+    calls = []
+    signed.decode = calls.append  # type: ignore[method-assign]
+    decode_frame(signed, bytes(mavlink.MAVLink_heartbeat_message(1, 2, 3, 4, 5, 3).pack(signed)))
+    assert len(calls) == 1
+
+
+def _probe_zeros(cls: type) -> list:
+    return [[0] * n if n else 0 for n in _lengths_by_field(cls)]

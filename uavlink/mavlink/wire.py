@@ -404,9 +404,9 @@ def parse_datagram(
     frame it ends in (0 if none): a truncated frame never eats the next datagram.
 
     A datagram of whole MAVLink 2 frames (:func:`split_frames`, as a vehicle or client
-    sends them) is decoded frame by frame with pymavlink's own ``decode``, as its robust
-    parser decodes each frame it has found (:func:`decode_frame`), without the parser's
-    walk byte by byte, most of its cost; anything else goes through the parser. Raises
+    sends them) is decoded frame by frame as pymavlink's robust parser decodes each frame
+    it has found (:func:`decode_frame`), without the parser's walk byte by byte, most of
+    its cost; anything else goes through the parser. Raises
     whatever pymavlink raises (it should not, in robust mode).
     """
     frames = split_frames(data)
@@ -421,7 +421,11 @@ def decode_frame(codec: mavlink.MAVLink, frame: bytes) -> mavlink.MAVLink_messag
     """One whole MAVLink 2 frame as pymavlink's robust parser reads a frame it has found
     (pymavlink 2.4's ``__parse_char_legacy``, which pyproject.toml's bound keeps): flags
     other than signing refused, ``decode`` (the CRC, the signature with the codec's key,
-    the fields), an error as BAD_DATA with its reason, the codec's counters kept."""
+    the fields), an error as BAD_DATA with its reason, the codec's counters kept. An
+    unsigned frame of a message of numbers only, to a codec without a key, is read over the
+    message's layout worked out once (:func:`_fast_decoder`: the message ``decode`` makes,
+    in half its time); anything else, and any frame that reading refuses, goes to
+    ``decode``, which gives the reason."""
     buf = bytearray(frame)
     codec.total_bytes_received += len(buf)
     codec.total_packets_received += 1
@@ -433,7 +437,101 @@ def decode_frame(codec: mavlink.MAVLink, frame: bytes) -> mavlink.MAVLink_messag
                 "invalid incompat_flags 0x%x 0x%x %u"  # noqa: UP031
                 % (flags, buf[0], mavlink.HEADER_LEN_V2 + 2)
             )
+        if not flags and buf[0] == 0xFD and codec.signing.secret_key is None and len(buf) >= 12:
+            fast = _decoder_of(buf[7] | buf[8] << 8 | buf[9] << 16)
+            if fast is not None:
+                msg = fast(buf)
+                if msg is not None:
+                    return msg
         return codec.decode(buf)
     except mavlink.MAVError as reason:
         codec.total_receive_errors += 1
         return mavlink.MAVLink_bad_data(buf, reason.message)
+
+
+_Decoder = Callable[[bytearray], "mavlink.MAVLink_message | None"]
+_DECODERS: dict[int, _Decoder | None] = {}  # per message id, once
+
+
+def _decoder_of(msg_id: int) -> _Decoder | None:
+    try:
+        return _DECODERS[msg_id]
+    except KeyError:
+        cls = mavlink.mavlink_map.get(msg_id)
+        decoder = _DECODERS[msg_id] = None if cls is None else _checked_decoder(cls)
+        return decoder
+
+
+def _fast_decoder(cls: type[mavlink.MAVLink_message]) -> _Decoder | None:
+    """pymavlink's ``decode`` of an unsigned MAVLink 2 frame of a message of numbers only
+    (``cls``), with the layout's reading worked out once instead of per frame: the same
+    checks (the header's length, the CRC with the message's ``crc_extra``), the payload
+    zero-padded to its size, the fields in the constructor's order (an array as a list),
+    the message's header, buffer, payload and CRC set as ``decode`` sets them. None for a
+    frame any check refuses (then ``decode`` says why) and for a class with text fields."""
+    if b"c" in bytes(cls.native_format) or b"s" in bytes(cls.unpacker.format.encode()):
+        return None
+    unpack, size, crc_extra = cls.unpacker.unpack, cls.unpacker.size, cls.crc_extra
+    lengths = list(cls.lengths)
+    fields = []  # per constructor argument: (offset in the unpacked tuple, its length)
+    for order in cls.orders:
+        fields.append((sum(lengths[:order]), lengths[order]))
+    if all(length == 1 for _, length in fields):
+        pick: Callable[[tuple[Any, ...]], Any] = operator.itemgetter(*(at for at, _ in fields))
+        if len(fields) == 1:
+            single = pick
+            pick = lambda t: (single(t),)  # noqa: E731
+    else:
+
+        def pick(t: tuple[Any, ...]) -> list[Any]:
+            return [t[at] if n == 1 else list(t[at : at + n]) for at, n in fields]
+
+    header = mavlink.MAVLink_header
+    x25crc = mavlink.x25crc
+
+    def decode(buf: bytearray) -> mavlink.MAVLink_message | None:
+        mlen = buf[1]
+        end = 10 + mlen
+        if len(buf) != end + 2:
+            return None
+        crc = buf[end] | buf[end + 1] << 8
+        crc_input = bytes(buf[1:end]) + bytes((crc_extra,))
+        if crc != (x25crc(crc_input).crc if _crc16 is None else _crc16(crc_input, 0xFFFF)):
+            return None
+        payload = buf[10:end]
+        body = bytes(payload) + bytes(size - mlen) if mlen < size else bytes(payload[:size])
+        msg = cls(*pick(unpack(body)))
+        msg._signed = False
+        msg._msgbuf = buf
+        msg._payload = buf[6:end]
+        msg._crc = crc
+        msg._header = header(cls.id, 0, buf[3], mlen, buf[4], buf[5], buf[6])
+        return msg
+
+    return decode
+
+
+def _checked_decoder(cls: type[mavlink.MAVLink_message]) -> _Decoder | None:
+    """:func:`_fast_decoder` if it reads a probe frame (a different value in every field)
+    as pymavlink's ``decode`` does, else None (pymavlink's ``decode`` then)."""
+    decode = _fast_decoder(cls)
+    if decode is None:
+        return None
+    try:
+        scratch = mavlink.MAVLink(None, 3, 4)
+        frame = bytearray(cls(*_probe_args(cls)).pack(scratch))
+        theirs, ours = scratch.decode(bytearray(frame)), decode(bytearray(frame))
+        if ours is None or _message_state(ours) != _message_state(theirs):
+            return None
+    except Exception:  # (a layout this reading does not know)
+        return None
+    return decode
+
+
+def _message_state(msg: mavlink.MAVLink_message) -> tuple[Any, ...]:
+    """What a decoded message holds: its type, fields, header, buffer, payload and CRC."""
+    h = msg._header
+    fields = [repr(getattr(msg, name)) for name in msg.fieldnames]
+    return (type(msg), fields, (h.msgId, h.incompat_flags, h.compat_flags, h.mlen, h.seq,
+            h.srcSystem, h.srcComponent), bytes(msg._msgbuf), bytes(msg._payload), msg._crc,
+            msg._signed)  # fmt: skip
