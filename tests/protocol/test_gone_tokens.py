@@ -8,6 +8,7 @@ as much. docs/swarm.md, "Faults"."""
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 from wait_helpers import WAIT_S, until
@@ -51,7 +52,12 @@ def test_an_agent_stops_waiting_for_a_neighbour_once_its_vehicle_or_agent_is_gon
 ) -> None:
     """Agent 1 waits for samples of 2 and 3. Vehicle 2's token goes: a wait in progress
     ends (it is woken), and 2 is no longer waited for though its agent lives; agent 3's
-    token goes: neither is 3. Vehicle 2 back: 2 is waited for again."""
+    token goes: neither is 3. Vehicle 2 back: 2 is waited for again.
+
+    A token that goes within milliseconds of a liveliness subscriber's declaration on
+    another session may never reach it as gone (eclipse-zenoh 1.x, over a router: 2 of
+    200 tries with 0–8 ms between them, none of 300 with 50 ms; this test once waited its
+    whole timeout so): the inputs' subscriptions are first seen to take a probe's going."""
     observer, peer, swarm = sessions
     inputs = PeerInputs(observer, swarm, 1, load_scenario("paper-fig3"), lambda _frame: None)
     core: Any = _Core()
@@ -62,6 +68,7 @@ def test_an_agent_stops_waiting_for_a_neighbour_once_its_vehicle_or_agent_is_gon
         for j in (2, 3)
     }
     try:
+        _until_gone_is_seen(peer, swarm, inputs)
         with inputs.lock:
             assert inputs.waited_for(core, needed) == needed
         woken = threading.Event()
@@ -93,6 +100,22 @@ def test_an_agent_stops_waiting_for_a_neighbour_once_its_vehicle_or_agent_is_gon
         for token in tokens.values():
             token.undeclare()
         inputs.close()
+
+
+def _until_gone_is_seen(peer: Any, swarm: str, inputs: PeerInputs) -> None:
+    """Until both of ``inputs``' liveliness subscriptions take a token's going: a probe
+    token of an id the test does not use comes and goes, a new one each try."""
+    for role, gone in (("agent", inputs.gone), ("vehicle", inputs.vehicles_gone)):
+        for probe in range(100, 150):
+            token = peer.liveliness().declare_token(participant_key(swarm, role, probe))
+            token.undeclare()
+            deadline = time.monotonic() + 1.0
+            while probe not in gone and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if probe in gone:
+                break
+        else:
+            raise AssertionError(f"the {role} tokens' going was never seen")
 
 
 class _Granted:
