@@ -184,13 +184,15 @@ class VehicleSim:
 
     def advance(self, dt_s: float) -> None:
         self.energy_used_j += electrical_power_w(self.applied[2], self.state[3]) * dt_s
-        if self._compiled is None:
+        kernel = self._compiled
+        if kernel is None:
             self.state = step(self.state, self.applied, dt_s, self.airframe, self.substeps)
         else:
-            self.state = self._compiled_step(self.state, self.applied, dt_s)
+            self.state = self._compiled_step(kernel, self.state, self.applied, dt_s)
 
-    def _compiled_step(self, state: State, inputs: Inputs, dt_s: float) -> State:
-        assert self._compiled is not None
+    def _compiled_step(
+        self, kernel: Callable[..., State], state: State, inputs: Inputs, dt_s: float
+    ) -> State:
         airframe = self.airframe
         if self._constants[0] is not airframe:  # (a parameter changed it)
             from uavlink.control.compiled import airframe_constants
@@ -198,7 +200,7 @@ class VehicleSim:
             self._constants = (airframe, airframe_constants(airframe))
         x, y, z, speed, chi, gamma = state
         phi, lift, thrust = inputs
-        return self._compiled(
+        return kernel(
             (float(x), float(y), float(z), float(speed), float(chi), float(gamma)),
             (float(phi), float(lift), float(thrust)),
             float(dt_s), self._constants[1], self.substeps,

@@ -33,6 +33,9 @@ _KEY = bytes(range(32))
 _CLASSES = sorted(mavlink.mavlink_map.values(), key=lambda cls: cls.id)  # the dialect's
 # the messages of numbers only (the others, with text, go through pymavlink's own pack)
 _NUMERIC = [cls for cls in _CLASSES if b"c" not in bytes(cls.native_format)]
+# what goes every tick: every streamed message, and the agent's SET_ATTITUDE_TARGET
+_HOT = [mavlink.mavlink_map[s.message_id] for s in STREAMS]
+_HOT.append(mavlink.MAVLink_set_attitude_target_message)
 
 
 def _value(kind: str) -> st.SearchStrategy:
@@ -100,10 +103,8 @@ def test_the_hot_messages_go_without_pymavlink_objects() -> None:
     """Every streamed message and the agent's SET_ATTITUDE_TARGET: numbers only, so
     packed from their values (a pymavlink whose layout this could not read would put them
     back through its own pack: slower, and this test says so)."""
-    classes = [mavlink.mavlink_map[s.message_id] for s in STREAMS]
-    classes.append(mavlink.MAVLink_set_attitude_target_message)
-    for cls in classes:
-        probe = cls(*[[0] * n if n else 0 for n in _lengths_by_field(cls)])
+    for cls in _HOT:
+        probe = cls(*_probe_zeros(cls))
         assert wire_values(probe) is not None, cls.msgname
     text = mavlink.MAVLink_statustext_message(4, b"text", 0, 0)
     assert wire_values(text) is None  # (text fields: pymavlink's own pack)
@@ -194,9 +195,7 @@ def test_a_frame_pymavlink_refuses_is_refused_with_its_reason() -> None:
 def test_the_hot_frames_decode_without_pymavlinks_decode() -> None:
     """SET_ATTITUDE_TARGET at the vehicle, the streamed telemetry at the agent: an
     unsigned frame never reaches pymavlink's ``decode`` (a signed one always does)."""
-    classes = [mavlink.mavlink_map[s.message_id] for s in STREAMS]
-    classes.append(mavlink.MAVLink_set_attitude_target_message)
-    for cls in classes:
+    for cls in _HOT:
         frame = bytes(cls(*_probe_zeros(cls)).pack(mavlink.MAVLink(None, 5, 1)))
         codec = new_codec(1, 1)
         codec.decode = None  # (called, it would raise)
